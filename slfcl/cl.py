@@ -1,0 +1,187 @@
+"""OpenCL runtime: device choice, one context and queue per device, one program cache.
+
+Policy (as silx.opencl and pyclesperanto): an explicit device argument wins, then the
+``PYOPENCL_CTX`` environment variable ("platform:device" indices, or a substring of the device
+name), then the best device by score (GPUs before accelerators before CPUs, then compute units).
+
+Programs are built lazily, on first use, from the ``.cl`` files of ``cl_kernels/`` (``common.cl``
+always first) with the scene's compile-time constants prepended as ``#define`` lines: PoCL keys its
+binary cache on the source, and has served stale binaries when only ``-D`` options changed.
+``import slfcl`` never needs OpenCL; :func:`get_runtime` raises ``RuntimeError`` saying what to
+install when it is missing.
+"""
+from __future__ import annotations
+
+import os
+import threading
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+INSTALL_HINT = (
+    "slfcl needs an OpenCL driver and pyopencl: `pip install pyopencl` and, on Debian/Ubuntu, "
+    "`apt-get install pocl-opencl-icd ocl-icd-libopencl1` (a CPU driver), or your GPU vendor's OpenCL driver")
+
+
+def _cl():
+    try:
+        import pyopencl
+    except ImportError as e:  # pragma: no cover - exercised only without pyopencl
+        raise RuntimeError(f"pyopencl is not installed ({e}). {INSTALL_HINT}") from None
+    return pyopencl
+
+
+def kernel_dir() -> Path:
+    """Folder of the ``.cl`` sources: the installed ``slfcl.cl_kernels`` package, else the checkout's."""
+    try:
+        from importlib.resources import files
+        d = Path(str(files("slfcl.cl_kernels")))
+        if (d / "common.cl").is_file():
+            return d
+    except ModuleNotFoundError:
+        pass
+    d = Path(__file__).resolve().parent.parent / "cl_kernels"
+    if (d / "common.cl").is_file():
+        return d
+    raise RuntimeError("slfcl's OpenCL sources (cl_kernels/*.cl) are missing from this installation")
+
+
+@lru_cache(maxsize=None)
+def _source(name: str) -> str:
+    return (kernel_dir() / name).read_text()
+
+
+def list_devices() -> list:
+    cl = _cl()
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error as e:
+        raise RuntimeError(f"no OpenCL platform found ({e}). {INSTALL_HINT}") from None
+    devices = [d for p in platforms for d in p.get_devices()]
+    if not devices:
+        raise RuntimeError(f"OpenCL platforms exist but offer no device. {INSTALL_HINT}")
+    return devices
+
+
+def score_device(dev) -> float:
+    cl = _cl()
+    kind = {cl.device_type.GPU: 3, cl.device_type.ACCELERATOR: 2, cl.device_type.CPU: 1}
+    t = max((v for k, v in kind.items() if dev.type & k), default=0)
+    return t * 1e6 + dev.max_compute_units * max(dev.max_clock_frequency, 1)
+
+
+def _pick(spec: str):
+    devices = list_devices()
+    cl = _cl()
+    if ":" in spec or spec.isdigit():
+        p, _, d = spec.partition(":")
+        platforms = cl.get_platforms()
+        try:
+            plat = platforms[int(p or 0)]
+            devs = plat.get_devices()
+            return devs[int(d or 0)]
+        except (ValueError, IndexError):
+            raise RuntimeError(f"PYOPENCL_CTX / device {spec!r} names no device; have "
+                               + ", ".join(f"{i}:{j} {x.name}" for i, pl in enumerate(platforms)
+                                           for j, x in enumerate(pl.get_devices()))) from None
+    for dev in devices:
+        if spec.lower() in dev.name.lower() or spec.lower() in dev.platform.name.lower():
+            return dev
+    raise RuntimeError(f"no OpenCL device matches {spec!r}; have " + ", ".join(d.name for d in devices))
+
+
+class Runtime:
+    """One device: its context, a profiling-enabled queue and the program cache."""
+
+    def __init__(self, device):
+        cl = _cl()
+        self.cl = cl
+        self.device = device
+        self.context = cl.Context([device])
+        self.queue = cl.CommandQueue(self.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
+        self._programs: dict = {}
+        self._kernels: dict = {}
+        self._lock = threading.Lock()
+        self.builds = 0  # programs compiled so far (tests check laziness and specialisation)
+
+    def __repr__(self):
+        return f"Runtime({self.device.name!r} on {self.device.platform.name!r})"
+
+    def program(self, files: tuple[str, ...], defines: dict):
+        """The built program of ``common.cl`` + ``files`` specialised by ``defines``, cached."""
+        key = (tuple(files), tuple(sorted(defines.items())))
+        with self._lock:
+            prg = self._programs.get(key)
+            if prg is None:
+                head = "".join(f"#define {k} {v}\n" for k, v in sorted(defines.items()))
+                src = head + "\n".join(_source(f) for f in ("common.cl",) + tuple(files))
+                try:
+                    prg = self.cl.Program(self.context, src).build(options=["-cl-std=CL1.2"])
+                except self.cl.RuntimeError as e:
+                    raise RuntimeError(f"building {', '.join(files)} with {defines} failed on "
+                                       f"{self.device.name}:\n{e}") from None
+                self._programs[key] = prg
+                self.builds += 1
+            return prg
+
+    def kernel(self, files, name: str, defines: dict):
+        """The kernel ``name`` of :meth:`program`, one object per (program, name), reused."""
+        key = (tuple(files), tuple(sorted(defines.items())), name)
+        k = self._kernels.get(key)
+        if k is None:
+            k = self._kernels[key] = self.cl.Kernel(self.program(tuple(files), defines), name)
+        return k
+
+    def work_group(self, kernel, n: int, preferred: int = 64) -> tuple[int, int]:
+        """(global, local) sizes for n work-items: local clamped to what the built kernel allows,
+        and small enough that every compute unit gets a group; global padded to whole groups."""
+        cl = self.cl
+        wg_max = kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, self.device)
+        local = max(1, min(preferred, wg_max))
+        while local > 1 and -(-n // local) < self.device.max_compute_units:
+            local //= 2
+        return -(-n // local) * local, local
+
+    def to_device(self, a: np.ndarray):
+        a = np.ascontiguousarray(a)
+        mf = self.cl.mem_flags
+        return self.cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a if a.nbytes else np.zeros(1, a.dtype))
+
+    def empty(self, nbytes: int):
+        return self.cl.Buffer(self.context, self.cl.mem_flags.READ_WRITE, max(int(nbytes), 4))
+
+    def to_host(self, buf, shape, dtype) -> np.ndarray:
+        out = np.empty(shape, dtype)
+        if out.nbytes:
+            self.cl.enqueue_copy(self.queue, out, buf)
+        return out
+
+
+_runtimes: dict = {}
+_runtimes_lock = threading.Lock()
+
+
+def get_runtime(device=None) -> Runtime:
+    """The Runtime of ``device`` (a pyopencl.Device, a "platform:device" string or a name
+    substring), else of ``PYOPENCL_CTX``, else of the best-scoring device. One per device."""
+    if isinstance(device, Runtime):
+        return device
+    if device is None or isinstance(device, str):
+        spec = device if device is not None else os.environ.get("PYOPENCL_CTX", "")
+        dev = _pick(spec) if spec else max(list_devices(), key=score_device)
+    else:
+        dev = device
+    with _runtimes_lock:
+        key = dev.int_ptr
+        if key not in _runtimes:
+            _runtimes[key] = Runtime(dev)
+        return _runtimes[key]
+
+
+def opencl_available() -> tuple[bool, str]:
+    """(True, device name) if a kernel can run here, else (False, why)."""
+    try:
+        return True, get_runtime().device.name
+    except RuntimeError as e:
+        return False, str(e)

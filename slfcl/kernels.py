@@ -1,0 +1,127 @@
+"""Host side of the OpenCL kernels: argument packing, batching, scaling back to real units.
+
+Each function here has a float64 twin of the same name in :mod:`slfcl.reference`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .cl import get_runtime
+
+# Bound on what one launch holds on the device (the rest is streamed in further launches).
+MAX_BATCH_BYTES = 128 << 20
+
+
+def hrdf_shift(hrdf: np.ndarray) -> np.ndarray:
+    """Per HRDF, the power-of-two exponent that brings max|H| into [0.5, 1): exact scaling that
+    keeps the energies of radiance from 1e-40 to 1e38 inside float32's range."""
+    m = np.abs(hrdf.reshape(len(hrdf), -1)).max(axis=1).astype(np.float64) if hrdf.size else np.zeros(0)
+    _, e = np.frexp(m)
+    return np.where(m > 0, -e, 0).astype(np.int32)
+
+
+def _defines(m1, m2, nc, **extra):
+    d = {"M1": int(m1), "M2": int(m2), "NC": int(nc)}
+    d.update({k: int(v) for k, v in extra.items()})
+    return d
+
+
+def project(hrdf, U, V, pair_hrdf, pair_exemplar, thr2=None, kmax=None, coeffs=False, runtime=None):
+    """For each pair p, S = U_a^T H_h V_a (a = pair_exemplar[p], h = pair_hrdf[p]); keep the fewest
+    largest coefficients (channel-summed energy) whose dropped energy is <= thr2[h] (default 0),
+    at most ``kmax`` (default all).
+
+    Returns ``(residual, count)``: dropped energy (float64, real units) and kept count per pair;
+    with ``coeffs=True`` also ``idx`` (P, kmax) uint16 (r * m2 + c, increasing, valid up to count)
+    and ``val`` (P, kmax, C) float64.
+    """
+    rt = get_runtime(runtime)
+    hrdf = np.ascontiguousarray(hrdf, dtype=np.float32)
+    n, m1, m2, nc = hrdf.shape
+    mm = m1 * m2
+    kmax = mm if kmax is None else int(kmax)
+    if not 0 <= kmax <= mm:
+        raise ValueError(f"kmax = {kmax} must lie in [0, m1*m2 = {mm}]")
+    pair_hrdf = np.asarray(pair_hrdf, np.int64)
+    pair_exemplar = np.asarray(pair_exemplar, np.int64)
+    P = pair_hrdf.size
+    shift = hrdf_shift(hrdf)
+    scale2 = np.ldexp(1.0, 2 * shift.astype(np.int64))          # energy factor of the scaling
+    thr2 = np.zeros(n) if thr2 is None else np.broadcast_to(np.asarray(thr2, np.float64), (n,))
+    thr2_s = np.minimum(thr2 * scale2, np.finfo(np.float32).max).astype(np.float32)
+
+    residual = np.empty(P)
+    count = np.empty(P, np.int32)
+    if coeffs:
+        idx = np.zeros((P, kmax), np.uint16)
+        val = np.zeros((P, kmax, nc))
+    if P == 0:
+        return (residual, count, idx, val) if coeffs else (residual, count)
+
+    kern = rt.kernel(("project.cl",), "project", _defines(m1, m2, nc, **({"WRITE_COEFFS": 1} if coeffs else {})))
+    d_U = rt.to_device(np.asarray(U, np.float32))
+    d_V = rt.to_device(np.asarray(V, np.float32))
+    order = np.argsort(pair_hrdf, kind="stable")
+    per_pair = mm * nc * 4 + (kmax * (2 + 4 * nc) if coeffs else 0) + 16
+    step = max(1, min(P, MAX_BATCH_BYTES // per_pair, 1 << 20))
+    for s in range(0, P, step):
+        sel = order[s:s + step]
+        ph = pair_hrdf[sel]
+        lo, hi = int(ph.min()), int(ph.max()) + 1
+        npair = sel.size
+        d_res = rt.empty(npair * 4)
+        d_cnt = rt.empty(npair * 4)
+        args = [rt.to_device(hrdf[lo:hi]), rt.to_device(shift[lo:hi]), d_U, d_V,
+                rt.to_device((ph - lo).astype(np.int32)), rt.to_device(pair_exemplar[sel].astype(np.int32)),
+                rt.to_device(thr2_s[lo:hi]), np.int32(kmax), np.int32(npair), d_res, d_cnt]
+        if coeffs:
+            d_idx = rt.empty(npair * kmax * 2)
+            d_val = rt.empty(npair * kmax * nc * 4)
+            args += [d_idx, d_val]
+        gsize, lsize = rt.work_group(kern, npair, preferred=16)
+        kern(rt.queue, (gsize,), (lsize,), *args)
+        res_s = rt.to_host(d_res, npair, np.float32)
+        residual[sel] = res_s / scale2[ph]
+        count[sel] = rt.to_host(d_cnt, npair, np.int32)
+        if coeffs:
+            idx[sel] = rt.to_host(d_idx, (npair, kmax), np.uint16)
+            v = rt.to_host(d_val, (npair, kmax, nc), np.float32).astype(np.float64)
+            val[sel] = np.ldexp(v, -shift[ph].astype(np.int64)[:, None, None])
+    if coeffs:
+        # Slots past each pair's count are not written by the kernel: make them zero.
+        past = np.arange(kmax)[None, :] >= count[:, None]
+        idx[past] = 0
+        val[past] = 0.0
+        return residual, count, idx, val
+    return residual, count
+
+
+def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None):
+    """Decode n HRDFs from sparse codes: H = sum_t U_a[:, r_t] s_t V_a[:, c_t]^T, (n, m1, m2, C)
+    float32. ``offset`` (n + 1,) delimits each HRDF's coefficients in ``coef_idx``/``coef_val``."""
+    rt = get_runtime(runtime)
+    exemplar = np.asarray(exemplar, np.int64)
+    offset = np.asarray(offset, np.int64)
+    coef_val = np.asarray(coef_val, np.float32)
+    n = exemplar.size
+    nc = coef_val.shape[1]
+    mm = m1 * m2
+    out = np.empty((n, m1, m2, nc), np.float32)
+    if n == 0:
+        return out
+    kern = rt.kernel(("reconstruct.cl",), "reconstruct", _defines(m1, m2, nc))
+    d_U = rt.to_device(np.asarray(U, np.float32))
+    d_V = rt.to_device(np.asarray(V, np.float32))
+    step = max(1, min(n, MAX_BATCH_BYTES // (mm * nc * 4), (1 << 31) // mm - 1))
+    for s in range(0, n, step):
+        e = min(n, s + step)
+        a, b = int(offset[s]), int(offset[e])
+        ex = np.where(offset[s + 1:e + 1] > offset[s:e], exemplar[s:e], 0)  # empty codes: any exemplar
+        d_out = rt.empty((e - s) * mm * nc * 4)
+        gsize, lsize = rt.work_group(kern, (e - s) * mm, preferred=64)
+        kern(rt.queue, (gsize,), (lsize,), d_U, d_V, rt.to_device(ex.astype(np.int32)),
+             rt.to_device((offset[s:e + 1] - a).astype(np.int32)),
+             rt.to_device(np.asarray(coef_idx[a:b], np.uint16)), rt.to_device(coef_val[a:b]),
+             np.int32(e - s), d_out)
+        out[s:e] = rt.to_host(d_out, (e - s, m1, m2, nc), np.float32)
+    return out
