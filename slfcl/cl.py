@@ -32,11 +32,12 @@ def _cl():
     return pyopencl
 
 
-def kernel_dir() -> Path:
-    """Folder of the ``.cl`` sources: the installed ``slfcl.cl_kernels`` package, else the checkout's."""
+def kernel_dir():
+    """Folder of the ``.cl`` sources (a Traversable): the installed ``slfcl.cl_kernels`` package,
+    else the checkout's top-level ``cl_kernels/`` (running from a source tree)."""
     try:
         from importlib.resources import files
-        d = Path(str(files("slfcl.cl_kernels")))
+        d = files("slfcl.cl_kernels")
         if (d / "common.cl").is_file():
             return d
     except ModuleNotFoundError:

@@ -1,0 +1,325 @@
+"""Codecs behind one numcodecs-style interface, and their registry.
+
+A codec has a ``codec_id``, JSON-safe ``get_config()`` / ``from_config()``, equality by config,
+``encode(slf) -> bytes`` (the content of a .slfc file) and ``decode(bytes) -> SurfaceLightField``.
+Parameters are only stored (and checked) in ``__init__``; what encoding learns ends in ``_``
+(scikit-learn style): ``stats_`` holds the last encode's figures (timings, training energies).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from . import __version__, container
+from .container import FormatError
+from .slf import SurfaceLightField
+
+_REGISTRY: dict[str, type] = {}
+
+
+def register_codec(cls):
+    _REGISTRY[cls.codec_id] = cls
+    return cls
+
+
+def get_codec(config: dict):
+    """A codec from its config (``{"id": ..., **params}``)."""
+    config = dict(config)
+    cid = config.pop("id", None)
+    if cid not in _REGISTRY:
+        raise ValueError(f"unknown codec id {cid!r}; known: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[cid].from_config(config)
+
+
+def decode(data, device=None) -> SurfaceLightField:
+    """Decode the content of a .slfc file of any registered codec."""
+    header, sections = container.unpack(data)
+    cid = header.get("codec", {}).get("id") if isinstance(header.get("codec"), dict) else None
+    if cid not in _REGISTRY:
+        raise FormatError(f"header names codec {cid!r}, which this slfcl ({__version__}) does not know")
+    return _REGISTRY[cid].decode_parts(header, sections, device=device)
+
+
+def as_slf(slf) -> SurfaceLightField:
+    if isinstance(slf, SurfaceLightField):
+        return slf
+    if isinstance(slf, np.ndarray):
+        return SurfaceLightField(slf)
+    raise TypeError(f"expected a SurfaceLightField or a (N, m1, m2, C) float32 array, got {type(slf).__name__}")
+
+
+class Codec:
+    codec_id = ""
+    _params: tuple = ()
+
+    def get_config(self) -> dict:
+        return {"id": self.codec_id, **{k: getattr(self, k) for k in self._params}}
+
+    @classmethod
+    def from_config(cls, config: dict):
+        config = {k: v for k, v in config.items() if k != "id"}
+        unknown = set(config) - set(cls._params)
+        if unknown:
+            raise ValueError(f"{cls.__name__} has no parameter(s) {', '.join(sorted(unknown))}")
+        return cls(**config)
+
+    def __eq__(self, other):
+        return type(self) is type(other) and self.get_config() == other.get_config()
+
+    def __hash__(self):
+        return hash(tuple(sorted(self.get_config().items())))
+
+    def __repr__(self):
+        args = ", ".join(f"{k}={getattr(self, k)!r}" for k in self._params)
+        return f"{type(self).__name__}({args})"
+
+    def decode(self, data, device=None) -> SurfaceLightField:
+        header, sections = container.unpack(data)
+        if header.get("codec", {}).get("id") != self.codec_id:
+            raise FormatError(f"file holds codec {header.get('codec', {}).get('id')!r}, not {self.codec_id!r}")
+        return self.decode_parts(header, sections, device=device)
+
+
+# The geometry every codec stores the same way -------------------------------------------------
+
+def geometry_parts(slf: SurfaceLightField) -> tuple[dict, dict]:
+    """Header fields and sections for the texel layout: the mask (bit-packed) only if some texel
+    is invalid, the texel coordinates only if they are not the atlas in row-major order."""
+    n, m1, m2, c = slf.radiance.shape
+    header = {"n_texels": n, "m1": m1, "m2": m2, "channels": c, "mapping": slf.mapping,
+              "atlas_shape": list(slf.atlas_shape), "name": slf.name, "slfcl_version": __version__}
+    sections = {}
+    if not slf.mask.all():
+        sections["mask"] = np.packbits(slf.mask)
+    rows, cols = slf.atlas_shape
+    default = rows * cols == n and np.array_equal(slf.texels, np.stack(np.divmod(np.arange(n), cols), axis=1))
+    if not default:
+        sections["texels"] = slf.texels[slf.mask].astype(np.int32)
+    return header, sections
+
+
+def _need(header: dict, key: str, kind, lo=None, hi=None):
+    v = header.get(key)
+    if not isinstance(v, kind) or isinstance(v, bool) or (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise FormatError(f"header field {key!r} = {v!r} is missing or out of range")
+    return v
+
+
+def section(sections: dict, name: str, dtype, shape) -> np.ndarray:
+    """The named section, checked for dtype and shape (a -1 in shape matches any length)."""
+    a = sections.get(name)
+    if a is None:
+        raise FormatError(f"section {name!r} is missing")
+    if a.dtype != np.dtype(dtype) or a.ndim != len(shape) or any(s not in (-1, t) for s, t in zip(shape, a.shape)):
+        raise FormatError(f"section {name!r} is {a.dtype} {a.shape}, expected {np.dtype(dtype)} {tuple(shape)}")
+    return a
+
+
+def geometry_from(header: dict, sections: dict) -> dict:
+    """Checked keyword arguments of SurfaceLightField (all but radiance) from a file."""
+    n = _need(header, "n_texels", int, 1, 1 << 34)
+    m1 = _need(header, "m1", int, 1, 65535)
+    m2 = _need(header, "m2", int, 1, 65535)
+    c = _need(header, "channels", int, 1, 3)
+    if c not in (1, 3) or m1 * m2 > 65536:
+        raise FormatError(f"unsupported HRDF shape {m1}x{m2}x{c}")
+    atlas = header.get("atlas_shape")
+    if not (isinstance(atlas, list) and len(atlas) == 2 and all(isinstance(a, int) and 1 <= a <= 1 << 24 for a in atlas)):
+        raise FormatError(f"header field 'atlas_shape' = {atlas!r} is invalid")
+    if "mask" in sections:
+        packed = section(sections, "mask", np.uint8, ((n + 7) // 8,))
+        mask = np.unpackbits(packed, count=n).astype(bool)
+    else:
+        mask = np.ones(n, bool)
+    nv = int(mask.sum())
+    if "texels" in sections:
+        tv = section(sections, "texels", np.int32, (nv, 2))
+        if np.any(tv < 0) or np.any(tv >= np.array(atlas)):
+            raise FormatError("section 'texels' has coordinates outside the atlas")
+        texels = np.zeros((n, 2), np.int32)
+        texels[mask] = tv
+    else:
+        if atlas[0] * atlas[1] != n:
+            raise FormatError(f"atlas {atlas} does not hold the {n} texels and no texel section is present")
+        texels = None
+    mapping = header.get("mapping")
+    name = header.get("name", "")
+    if not isinstance(mapping, str) or not isinstance(name, str):
+        raise FormatError("header fields 'mapping'/'name' must be strings")
+    return {"shape": (n, m1, m2, c), "mask": mask, "texels": texels, "atlas_shape": tuple(atlas),
+            "mapping": mapping, "name": name}
+
+
+def assemble(geometry: dict, valid_radiance: np.ndarray) -> SurfaceLightField:
+    """The decoded SLF: valid texels' radiance clamped at 0 (lossy codes undershoot a little),
+    invalid texels zero; a decode that is not finite means a damaged file."""
+    if not np.all(np.isfinite(valid_radiance)):
+        raise FormatError("decoded radiance is not finite: the coefficients are damaged")
+    radiance = np.zeros(geometry["shape"], np.float32)
+    radiance[geometry["mask"]] = np.maximum(valid_radiance, 0.0)
+    try:
+        return SurfaceLightField(radiance, geometry["texels"], geometry["atlas_shape"], geometry["mask"],
+                                 geometry["mapping"], geometry["name"])
+    except ValueError as e:
+        raise FormatError(f"decoded light field is invalid: {e}") from None
+
+
+def check_choice(name, value, choices):
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+
+
+def check_number(name, value, lo=None, hi=None, integer=False, lo_open=False):
+    ok = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.integer, np.floating))
+    if not ok or isinstance(value, bool) or not np.isfinite(value) \
+            or (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi):
+        rng = f"{'(' if lo_open else '['}{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+        raise ValueError(f"{name} must be {'an integer' if integer else 'a number'} in {rng}, got {value!r}")
+
+
+class Timer:
+    """Wall-clock seconds per named stage (for stats_ and the report)."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def lap(self, name):
+        now = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - self._t
+        self._t = now
+
+
+@register_codec
+class EOBCodec(Codec):
+    """Clustered exemplar orthonormal bases (CEOB; Miandji, Kronander and Unger).
+
+    n_clusters      K-means clusters, each with its own exemplar set
+    n_exemplars     exemplar pairs (U_a, V_a) per cluster (fewer where a cluster has fewer HRDFs)
+    train_sparsity  T, coefficients per HRDF during training
+    tolerance       coding threshold: |H - H^| <= tolerance * |H| (relative) or <= tolerance (absolute)
+    threshold       "relative" or "absolute"
+    train_fraction  share of each cluster drawn (proportional to |H|) to train on, in (0, 1]
+    max_iter, tol   training stops after max_iter iterations or a relative energy drop below tol
+    feature         K-means feature space ("shape", "log", "raw"; see slfcl.cluster)
+    basis_dtype     storage of the bases, "float16" (coding uses the stored bases) or "float32"
+    random_state    seed: the same input and seed give identical bytes
+    """
+
+    codec_id = "eob"
+    _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "train_fraction",
+               "max_iter", "tol", "feature", "basis_dtype", "random_state")
+
+    def __init__(self, n_clusters=16, n_exemplars=8, train_sparsity=16, tolerance=0.05, threshold="relative",
+                 train_fraction=0.3, max_iter=20, tol=1e-3, feature="shape", basis_dtype="float16", random_state=0):
+        from .cluster import FEATURES
+        from .coding import THRESHOLDS
+        check_number("n_clusters", n_clusters, 1, 65535, integer=True)
+        check_number("n_exemplars", n_exemplars, 1, 65535, integer=True)
+        if n_clusters * n_exemplars > 65535:
+            raise ValueError(f"n_clusters * n_exemplars = {n_clusters * n_exemplars} exceeds 65535")
+        check_number("train_sparsity", train_sparsity, 1, integer=True)
+        check_number("tolerance", tolerance, 0.0)
+        check_choice("threshold", threshold, THRESHOLDS)
+        check_number("train_fraction", train_fraction, 0.0, 1.0, lo_open=True)
+        check_number("max_iter", max_iter, 0, integer=True)
+        check_number("tol", tol, 0.0)
+        check_choice("feature", feature, FEATURES)
+        check_choice("basis_dtype", basis_dtype, ("float16", "float32"))
+        check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
+        self.n_clusters, self.n_exemplars, self.train_sparsity = int(n_clusters), int(n_exemplars), int(train_sparsity)
+        self.tolerance, self.threshold, self.train_fraction = float(tolerance), threshold, float(train_fraction)
+        self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
+        self.basis_dtype, self.random_state = basis_dtype, int(random_state)
+
+    def encode(self, slf, device=None, progress=None) -> bytes:
+        from tqdm.auto import tqdm
+
+        from . import cluster, coding, eob
+        slf = as_slf(slf)
+        n, m1, m2, nc = slf.radiance.shape
+        if self.train_sparsity > m1 * m2:
+            raise ValueError(f"train_sparsity = {self.train_sparsity} exceeds the m1*m2 = {m1 * m2} coefficients of an HRDF")
+        timer = Timer()
+        H = np.ascontiguousarray(slf.radiance[slf.mask])          # a copy: the caller's array is never touched
+        rng = np.random.default_rng(self.random_state)
+        labels = cluster.kmeans(cluster.features(H, self.feature), self.n_clusters, self.random_state)
+        timer.lap("cluster")
+        norms = np.sqrt(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))
+        sample = cluster.training_sample(norms, labels, self.train_fraction, rng)
+        Us, Vs, cluster_exemplars, energies = [], [], [], []
+        n_found = int(labels.max()) + 1 if labels.size else 0
+        bar = tqdm(range(n_found), desc="train EOB", unit="cluster", disable=None if progress is None else not progress)
+        for c in bar:
+            part = sample[labels[sample] == c]
+            res = eob.train_cluster(H[part], self.n_exemplars, self.train_sparsity, self.max_iter, self.tol,
+                                    rng, device, on_iteration=lambda it, E: bar.set_postfix(iter=it, energy=f"{E:.3g}"))
+            cluster_exemplars.append(list(range(len(Us), len(Us) + len(res.U))))
+            Us += list(res.U)
+            Vs += list(res.V)
+            energies.append({"energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(part.size),
+                             "reseeded": res.reseeded, "reverted": res.reverted})
+        timer.lap("train")
+        store = np.float16 if self.basis_dtype == "float16" else np.float32
+        U = np.array(Us, store).reshape(-1, m1, m1)
+        V = np.array(Vs, store).reshape(-1, m2, m2)
+        thr2 = coding.thresholds2(H, self.tolerance, self.threshold)
+        codes = coding.greedy_code(H, labels, U, V, cluster_exemplars, thr2, runtime=device)
+        timer.lap("code")
+        # Keep only exemplars some HRDF uses, renumbered in order.
+        count = codes.count
+        used = np.unique(codes.exemplar[count > 0])
+        remap = np.zeros(max(len(U), 1), np.int64)
+        remap[used] = np.arange(used.size)
+        exemplar_cluster = np.concatenate([np.full(len(e), c) for c, e in enumerate(cluster_exemplars)] or [np.zeros(0)])
+        mant, expo = coding.quantise(codes.val, codes.offset)
+        header, sections = geometry_parts(slf)
+        header["codec"] = self.get_config()
+        sections.update({
+            "U": U[used], "V": V[used],
+            "exemplar_cluster": exemplar_cluster[used].astype(np.uint16),
+            "exemplar": np.where(count > 0, remap[codes.exemplar], 0).astype(np.uint16),
+            "count": count.astype(np.uint32),
+            "exponent": expo,
+            "coef_idx": codes.idx.astype(np.uint16),
+            "coef_val": mant,
+        })
+        data = container.pack(header, sections)
+        timer.lap("pack")
+        self.stats_ = {"seconds": timer.seconds, "clusters": n_found, "exemplars_trained": len(U),
+                       "exemplars_stored": int(used.size), "mean_count": float(count.mean()) if n else 0.0,
+                       "training": energies, "bytes": len(data), "raw_bytes": slf.nbytes}
+        return data
+
+    @classmethod
+    def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:
+        from . import coding, kernels
+        geo = geometry_from(header, sections)
+        n, m1, m2, c = geo["shape"]
+        nv = int(geo["mask"].sum())
+        U = section(sections, "U", sections.get("U", np.zeros(0, np.float16)).dtype, (-1, m1, m1))
+        if U.dtype not in (np.float16, np.float32):
+            raise FormatError(f"section 'U' has dtype {U.dtype}")
+        E = U.shape[0]
+        V = section(sections, "V", U.dtype, (E, m2, m2))
+        exemplar = section(sections, "exemplar", np.uint16, (nv,))
+        count = section(sections, "count", np.uint32, (nv,))
+        expo = section(sections, "exponent", np.int8, (nv,))
+        if np.any(count > m1 * m2):
+            raise FormatError(f"a texel claims more than m1*m2 = {m1 * m2} coefficients")
+        live = count > 0
+        if np.any(exemplar[live] >= E):
+            raise FormatError(f"a texel names exemplar {int(exemplar[live].max())} of {E}")
+        offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
+        total = int(offset[-1])
+        idx = section(sections, "coef_idx", np.uint16, (total,))
+        mant = section(sections, "coef_val", np.float16, (total, c))
+        if total and int(idx.max()) >= m1 * m2:
+            raise FormatError(f"a coefficient index {int(idx.max())} is out of range for {m1}x{m2} directions")
+        if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)) or not np.all(np.isfinite(mant)):
+            raise FormatError("bases or coefficients hold non-finite values")
+        vals = coding.dequantise(mant, expo, offset)
+        H = kernels.reconstruct(U.astype(np.float32), V.astype(np.float32), exemplar, offset, idx, vals, m1, m2,
+                                runtime=device)
+        return assemble(geo, H)

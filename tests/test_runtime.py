@@ -1,0 +1,84 @@
+"""Device choice, laziness, the no-OpenCL message, and the kernels shipped inside the wheel."""
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from slfcl import cl as slcl
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run_py(code, cwd, env=None, python=sys.executable):
+    return subprocess.run([python, "-c", textwrap.dedent(code)], cwd=cwd, capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, timeout=300)
+
+
+def test_import_needs_no_opencl(tmp_path):
+    """With pyopencl unimportable, `import slfcl` works and a kernel call says what to install."""
+    r = run_py(f"""
+        import sys; sys.modules['pyopencl'] = None; sys.path.insert(0, {str(ROOT)!r})
+        import numpy as np, slfcl
+        from slfcl import kernels
+        try:
+            kernels.reconstruct(np.eye(2)[None], np.eye(2)[None], [0], [0, 0], [], np.zeros((0, 1)), 2, 2)
+        except RuntimeError as e:
+            print("ERR", e)
+        """, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "ERR pyopencl is not installed" in r.stdout and "pocl-opencl-icd" in r.stdout
+
+
+def test_device_choice(runtime, monkeypatch):
+    devices = slcl.list_devices()
+    best = max(devices, key=slcl.score_device)
+    monkeypatch.delenv("PYOPENCL_CTX", raising=False)
+    assert slcl.get_runtime().device == best
+    assert slcl.get_runtime() is slcl.get_runtime()          # one runtime per device
+    monkeypatch.setenv("PYOPENCL_CTX", "0:0")
+    assert slcl.get_runtime().device == slcl._cl().get_platforms()[0].get_devices()[0]
+    assert slcl.get_runtime(devices[-1]).device == devices[-1]  # explicit beats the environment
+    monkeypatch.setenv("PYOPENCL_CTX", "no-such-device-xyz")
+    with pytest.raises(RuntimeError, match="no OpenCL device matches"):
+        slcl.get_runtime()
+    with pytest.raises(RuntimeError, match="names no device"):
+        slcl.get_runtime("7:9")
+
+
+def test_work_group_sizes_cover_and_spread(runtime):
+    k = runtime.kernel(("reconstruct.cl",), "reconstruct", {"M1": 2, "M2": 2, "NC": 1})
+    for n in (1, 7, 1000, 12345):
+        g, l = runtime.work_group(k, n)
+        assert g % l == 0 and g >= n and g - n < l
+        assert g // l >= min(runtime.device.max_compute_units, n) or l == 1
+
+
+def test_kernels_run_from_installed_wheel(runtime, tmp_path):
+    """Build the wheel, install it (no source tree on the path) and run a kernel from it."""
+    wheel_dir = tmp_path / "wheel"
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+                        "-w", str(wheel_dir), str(ROOT)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    wheel = next(wheel_dir.glob("slfcl-*.whl"))
+    import zipfile
+    names = zipfile.ZipFile(wheel).namelist()
+    assert {"slfcl/cl_kernels/common.cl", "slfcl/cl_kernels/project.cl", "slfcl/cl_kernels/reconstruct.cl"} <= set(names)
+    target = tmp_path / "site"
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target",
+                        str(target), str(wheel)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    r = run_py("""
+        import numpy as np, slfcl, slfcl.cl
+        print(slfcl.__file__); print(slfcl.cl.kernel_dir() / 'common.cl')
+        from slfcl import kernels
+        out = kernels.reconstruct(np.eye(3)[None], np.eye(2)[None], [0], [0, 1], np.array([3], np.uint16),
+                                  np.array([[2.0]], np.float32), 3, 2)
+        print(out[0, 1, 1, 0], out.sum())
+        """, tmp_path, env={"PYTHONPATH": str(target)})
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.split()
+    assert lines[0].startswith(str(target)) and lines[1].startswith(str(target))
+    assert lines[2:] == ["2.0", "2.0"]
