@@ -4,7 +4,10 @@
 """
 __version__ = "0.1.0"
 
+from . import hemisphere, metrics  # noqa: E402
 from .slf import SurfaceLightField  # noqa: E402
-from . import hemisphere  # noqa: E402
+from .container import FormatError, save, load  # noqa: E402
+from .codecs import EOBCodec, decode, get_codec, register_codec  # noqa: E402
 
-__all__ = ["SurfaceLightField", "hemisphere", "__version__"]
+__all__ = ["SurfaceLightField", "EOBCodec", "FormatError", "decode", "get_codec", "register_codec",
+           "save", "load", "hemisphere", "metrics", "__version__"]

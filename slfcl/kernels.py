@@ -82,18 +82,18 @@ def project(hrdf, U, V, pair_hrdf, pair_exemplar, thr2=None, kmax=None, coeffs=F
         kern(rt.queue, (gsize,), (lsize,), *args)
         res_s = rt.to_host(d_res, npair, np.float32)
         residual[sel] = res_s / scale2[ph]
-        count[sel] = rt.to_host(d_cnt, npair, np.int32)
+        c = rt.to_host(d_cnt, npair, np.int32)
+        count[sel] = c
         if coeffs:
-            idx[sel] = rt.to_host(d_idx, (npair, kmax), np.uint16)
-            v = rt.to_host(d_val, (npair, kmax, nc), np.float32).astype(np.float64)
-            val[sel] = np.ldexp(v, -shift[ph].astype(np.int64)[:, None, None])
-    if coeffs:
-        # Slots past each pair's count are not written by the kernel: make them zero.
-        past = np.arange(kmax)[None, :] >= count[:, None]
-        idx[past] = 0
-        val[past] = 0.0
-        return residual, count, idx, val
-    return residual, count
+            # Slots past each pair's count are not written by the kernel: make them zero.
+            past = np.arange(kmax)[None, :] >= c[:, None]
+            i = rt.to_host(d_idx, (npair, kmax), np.uint16)
+            v = rt.to_host(d_val, (npair, kmax, nc), np.float32)
+            i[past] = 0
+            v[past] = 0.0
+            idx[sel] = i
+            val[sel] = np.ldexp(v.astype(np.float64), -shift[ph].astype(np.int64)[:, None, None])
+    return (residual, count, idx, val) if coeffs else (residual, count)
 
 
 def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None):

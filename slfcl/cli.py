@@ -1,0 +1,172 @@
+"""The ``slfcl`` command line: encode | decode | info | demo, and capture | gbuffer (slfcl.capture).
+
+Bad input never ends in a traceback: the error is one line on stderr and the exit code is 2, and
+no output file is left half-written (every file is written to a temporary name and renamed).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _codec_from_args(args):
+    from .codecs import EOBCodec
+    return EOBCodec(n_clusters=args.clusters, n_exemplars=args.exemplars, train_sparsity=args.sparsity,
+                    tolerance=args.tolerance, threshold=args.threshold, train_fraction=args.train_fraction,
+                    max_iter=args.max_iter, random_state=args.seed)
+
+
+def _add_codec_options(p):
+    g = p.add_argument_group("EOB codec")
+    g.add_argument("--clusters", type=int, default=16, help="K-means clusters (default 16)")
+    g.add_argument("--exemplars", type=int, default=8, help="exemplar pairs per cluster (default 8)")
+    g.add_argument("--sparsity", type=int, default=16, help="coefficients per HRDF in training (default 16)")
+    g.add_argument("--tolerance", type=float, default=0.05, help="coding threshold (default 0.05)")
+    g.add_argument("--threshold", choices=("relative", "absolute"), default="relative")
+    g.add_argument("--train-fraction", type=float, default=0.3, help="share of HRDFs to train on (default 0.3)")
+    g.add_argument("--max-iter", type=int, default=20, help="training iterations at most (default 20)")
+    g.add_argument("--seed", type=int, default=0, help="random_state (default 0)")
+
+
+def _one_slf(path, name=None):
+    from .io import load_slfs
+    slfs = load_slfs(path)
+    if name is not None:
+        if name not in slfs:
+            raise ValueError(f"{path}: no object {name!r}; it holds {', '.join(slfs)}")
+        return slfs[name]
+    if len(slfs) != 1:
+        raise ValueError(f"{path} holds {len(slfs)} objects ({', '.join(slfs)}): choose one with --object")
+    return next(iter(slfs.values()))
+
+
+def cmd_encode(args) -> int:
+    from . import container
+    slf = _one_slf(args.input, args.object)
+    codec = _codec_from_args(args)
+    t = time.perf_counter()
+    data = codec.encode(slf, progress=not args.quiet)
+    dt = time.perf_counter() - t
+    container.save(args.output, data)
+    print(f"{args.output}: {len(data)} bytes, ratio {slf.nbytes / len(data):.1f}:1, "
+          f"{codec.stats_['mean_count']:.2f} coefficients per texel, encoded in {dt:.2f} s")
+    return 0
+
+
+def cmd_decode(args) -> int:
+    from . import container, io
+    from .codecs import decode
+    slf = decode(container.load(args.input))
+    io.save_slfs(args.output, {slf.name or "object": slf})
+    print(f"{args.output}: {slf}")
+    return 0
+
+
+def cmd_info(args) -> int:
+    from . import container
+    from .codecs import decode
+    from .metrics import snr_db
+    data = container.load(args.input)
+    d = container.describe(data)
+    h = d["header"]
+    info = {"file": str(args.input), "bytes": len(data), "format_version": d["version"],
+            "codec": h.get("codec"), "texels": h.get("n_texels"),
+            "hrdf": f"{h.get('m1')}x{h.get('m2')}x{h.get('channels')}", "atlas": h.get("atlas_shape"),
+            "sections": [{k: s[k] for k in ("name", "dtype", "shape", "raw_bytes", "stored_bytes", "compression")}
+                         for s in d["sections"]]}
+    counts = container.unpack(data)[1].get("count")
+    if counts is not None and counts.size:
+        info["coefficients"] = {"total": int(counts.sum()), "mean": float(counts.mean()), "max": int(counts.max()),
+                                "zero_texels": int((counts == 0).sum())}
+    slf = decode(data)
+    info["raw_bytes"] = slf.nbytes
+    info["ratio"] = round(slf.nbytes / len(data), 2)
+    if args.original:
+        orig = _one_slf(args.original, args.object)
+        if orig.radiance.shape != slf.radiance.shape:
+            raise ValueError(f"{args.original}: shape {orig.radiance.shape} differs from the file's {slf.radiance.shape}")
+        info["snr_db"] = round(snr_db(orig.radiance[orig.mask], slf.radiance[slf.mask]), 3)
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(f"{info['file']}: {info['bytes']} bytes, codec {info['codec'].get('id') if info['codec'] else '?'}, "
+              f"format v{info['format_version']}, {info['texels']} texels of {info['hrdf']}, ratio {info['ratio']}:1"
+              + (f", SNR {info['snr_db']} dB" if "snr_db" in info else ""))
+        for s in info["sections"]:
+            print(f"  {s['name']:<18} {s['dtype']:<8} {str(tuple(s['shape'])):<16} {s['raw_bytes']:>10} raw "
+                  f"{s['stored_bytes']:>10} stored ({s['compression']})")
+        if "coefficients" in info:
+            c = info["coefficients"]
+            print(f"  coefficients: {c['total']} in all, {c['mean']:.2f} per texel, at most {c['max']}, "
+                  f"{c['zero_texels']} texels with none")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+    return run_demo(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+    p = argparse.ArgumentParser(prog="slfcl", description="Surface light fields: capture, compress (CEOB), render.")
+    p.add_argument("--version", action="version", version=f"slfcl {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    e = sub.add_parser("encode", help="compress an SLF (.exr, .npz, .npy) into a .slfc file")
+    e.add_argument("input")
+    e.add_argument("-o", "--output", required=True)
+    e.add_argument("--object", help="which object of a multi-object SLF file")
+    e.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    _add_codec_options(e)
+    e.set_defaults(func=cmd_encode)
+
+    d = sub.add_parser("decode", help="decode a .slfc file into an SLF file (.exr, .npz, .npy)")
+    d.add_argument("input")
+    d.add_argument("-o", "--output", required=True)
+    d.set_defaults(func=cmd_decode)
+
+    i = sub.add_parser("info", help="sizes by section, coefficient statistics, ratio; SNR with --original")
+    i.add_argument("input")
+    i.add_argument("--original", help="the uncompressed SLF, to report the SNR")
+    i.add_argument("--object", help="object of the original file")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=cmd_info)
+
+    m = sub.add_parser("demo", help="the whole chain on a built-in scene, with its figures")
+    m.add_argument("-o", "--output", default="slfcl-out", help="output folder (default slfcl-out)")
+    m.add_argument("--quick", action="store_true", help="a small run, for tests")
+    m.add_argument("--synthetic", action="store_true", help="use the built-in synthetic SLF (no renderer needed)")
+    m.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    m.set_defaults(func=cmd_demo)
+
+    try:
+        from .capture import cli as capture_cli
+    except ImportError:  # pragma: no cover - the capture sub-package is part of every install
+        capture_cli = None
+    if capture_cli is not None and hasattr(capture_cli, "register"):
+        capture_cli.register(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    from .container import FormatError
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FormatError, FileNotFoundError, IsADirectoryError, PermissionError, RuntimeError) as e:
+        print(f"slfcl {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"slfcl {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

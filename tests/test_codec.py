@@ -1,0 +1,201 @@
+"""The CEOB codec: clustering, training, greedy coding, the file, the public API."""
+import json
+
+import numpy as np
+import pytest
+
+import slfcl
+from slfcl import cluster, coding, eob, kernels, metrics, reference
+from slfcl.synthetic import glossy_slf
+
+
+@pytest.fixture(scope="module")
+def slf():
+    return glossy_slf(rows=19, cols=23, m1=8, m2=8, seed=3, invalid_fraction=0.1, black_fraction=0.05)
+
+
+def small_codec(**kw):
+    args = dict(n_clusters=4, n_exemplars=3, train_sparsity=6, tolerance=0.05, train_fraction=0.5, max_iter=6)
+    args.update(kw)
+    return slfcl.EOBCodec(**args)
+
+
+def test_round_trip_snr_rises_as_tolerance_falls(runtime, slf):
+    snrs, sizes = [], []
+    for tol in (0.2, 0.1, 0.05, 0.02):
+        data = small_codec(tolerance=tol).encode(slf, progress=False)
+        back = slfcl.decode(data)
+        assert back.radiance.shape == slf.radiance.shape
+        assert np.array_equal(back.mask, slf.mask) and np.array_equal(back.texels, slf.texels)
+        snrs.append(metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]))
+        sizes.append(len(data))
+    assert all(b > a for a, b in zip(snrs, snrs[1:])), snrs
+    assert all(b > a for a, b in zip(sizes, sizes[1:])), sizes
+    assert snrs[2] > 20.0
+
+
+def test_tolerance_zero_is_lossless_to_float16(runtime, slf):
+    back = slfcl.decode(small_codec(tolerance=0.0).encode(slf, progress=False))
+    ref = slf.radiance[slf.mask].astype(np.float64)
+    err = np.abs(back.radiance[slf.mask] - ref)
+    # float16 bases and mantissas: relative precision 2^-11 per factor, a few factors deep.
+    assert np.linalg.norm(err) <= 4e-3 * np.linalg.norm(ref)
+    assert metrics.snr_db(ref, back.radiance[slf.mask]) > 50
+    back32 = slfcl.decode(small_codec(tolerance=0.0, basis_dtype="float32").encode(slf, progress=False))
+    assert metrics.snr_db(ref, back32.radiance[slf.mask]) > 60
+
+
+def test_deterministic_bytes(runtime, slf):
+    a = small_codec(random_state=5).encode(slf, progress=False)
+    b = small_codec(random_state=5).encode(slf, progress=False)
+    c = small_codec(random_state=6).encode(slf, progress=False)
+    assert a == b and a != c
+
+
+def test_what_the_file_holds(runtime, slf):
+    codec = small_codec()
+    data = codec.encode(slf, progress=False)
+    header, sec = slfcl.container.unpack(data)
+    nv = slf.n_valid
+    # Invalid texels are not in the file; every stored exemplar is used; zero HRDFs cost nothing.
+    assert sec["count"].shape == (nv,) and sec["exemplar"].shape == (nv,)
+    used = np.unique(sec["exemplar"][sec["count"] > 0])
+    assert np.array_equal(used, np.arange(sec["U"].shape[0]))
+    assert codec.stats_["exemplars_stored"] <= codec.stats_["exemplars_trained"]
+    H = slf.radiance[slf.mask]
+    zero = ~H.reshape(nv, -1).any(axis=1)
+    assert zero.any() and np.all(sec["count"][zero] == 0)
+    assert sec["coef_idx"].size == sec["count"].sum()
+    assert header["codec"] == codec.get_config()
+    assert "texels" not in sec                     # the atlas in row-major order needs no coordinates
+
+
+def test_config_round_trip_and_equality():
+    c = slfcl.EOBCodec(n_clusters=3, tolerance=0.02, threshold="absolute")
+    cfg = json.loads(json.dumps(c.get_config()))
+    assert slfcl.get_codec(cfg) == c and cfg["id"] == "eob"
+    assert slfcl.EOBCodec.from_config(cfg) == c and c != slfcl.EOBCodec()
+    with pytest.raises(ValueError, match="unknown codec"):
+        slfcl.get_codec({"id": "nope"})
+
+
+@pytest.mark.parametrize("kw,what", [
+    ({"n_clusters": 0}, "n_clusters"), ({"tolerance": -0.1}, "tolerance"), ({"train_fraction": 0.0}, "train_fraction"),
+    ({"train_fraction": 1.5}, "train_fraction"), ({"n_exemplars": 0}, "n_exemplars"), ({"threshold": "rms"}, "threshold"),
+    ({"feature": "xyz"}, "feature"), ({"max_iter": -1}, "max_iter"), ({"tolerance": float("nan")}, "tolerance"),
+])
+def test_bad_parameters(kw, what):
+    with pytest.raises(ValueError, match=what):
+        slfcl.EOBCodec(**kw)
+
+
+def test_sparsity_beyond_the_hrdf_and_untouched_input(runtime, slf):
+    with pytest.raises(ValueError, match="train_sparsity = 65 exceeds the m1\\*m2 = 64"):
+        small_codec(train_sparsity=65).encode(slf)
+    before = slf.radiance.copy()
+    small_codec().encode(slf, progress=False)
+    assert np.array_equal(before, slf.radiance)
+
+
+def test_format_errors_on_damage(runtime, slf):
+    data = small_codec().encode(slf, progress=False)
+    for cut in (0, 7, len(data) // 3, len(data) - 1):
+        with pytest.raises(slfcl.FormatError):
+            slfcl.decode(data[:cut])
+    rng = np.random.default_rng(0)
+    for pos in rng.choice(len(data), 40, replace=False):
+        bad = bytearray(data)
+        bad[pos] ^= 1 << int(rng.integers(8))
+        try:
+            back = slfcl.decode(bytes(bad))
+        except slfcl.FormatError:
+            continue
+        # Only padding may change without notice, and then the decode is the same.
+        assert np.array_equal(back.radiance, slfcl.decode(data).radiance)
+
+
+def test_training_energy_never_rises_and_bases_stay_orthonormal(runtime, rng):
+    H = glossy_slf(rows=13, cols=17, m1=7, m2=9, seed=int(rng.integers(1 << 30))).radiance
+    res = eob.train_cluster(H, n_exemplars=4, sparsity=5, max_iter=12, tol=0.0, rng=rng, runtime=runtime)
+    E = np.array(res.energy)
+    assert len(E) >= 3 and np.all(np.diff(E) <= 0), E
+    assert E[-1] < E[0]
+    for B in list(res.U) + list(res.V):
+        assert np.max(np.abs(B.T @ B - np.eye(len(B)))) < 1e-6
+
+
+def test_polar_factor(rng):
+    for shape_rank in [(6, 6), (6, 2), (6, 0)]:
+        m, r = shape_rank
+        Z = rng.normal(size=(m, r)) @ rng.normal(size=(r, m)) if r else np.zeros((m, m))
+        prev = np.linalg.qr(rng.normal(size=(m, m)))[0]
+        P = eob.polar(Z, prev)
+        assert np.max(np.abs(P.T @ P - np.eye(m))) < 1e-6
+        if r == m:   # full rank: the polar factor maximises tr(P^T Z) over orthonormal P
+            Q = np.linalg.qr(rng.normal(size=(m, m)))[0]
+            assert np.trace(P.T @ Z) >= np.trace(Q.T @ Z)
+        if r == 0:
+            assert np.allclose(P, prev)
+    # Repeated singular values: still orthonormal and optimal.
+    Z = np.diag([2.0, 2.0, 2.0, 1.0])
+    assert np.allclose(eob.polar(Z, np.eye(4)), np.eye(4))
+
+
+def test_training_sample_is_proportional_and_skips_black(rng):
+    norms = np.concatenate([np.zeros(50), np.full(50, 1.0), np.full(50, 9.0)])
+    labels = np.zeros(150, int)
+    counts = np.zeros(150)
+    for _ in range(200):
+        s = cluster.training_sample(norms, labels, 0.2, rng)
+        assert s.size == 30 and np.unique(s).size == 30
+        counts[s] += 1
+    assert counts[:50].sum() == 0
+    assert counts[100:].mean() > 2.5 * counts[50:100].mean()
+    # A cluster of only black texels trains nothing; a tiny lit cluster still gets one.
+    s = cluster.training_sample(np.array([0.0, 0.0, 3.0]), np.array([0, 0, 1]), 0.2, rng)
+    assert list(s) == [2]
+
+
+def test_tiny_clusters_and_more_clusters_than_texels(runtime, rng):
+    H = glossy_slf(rows=1, cols=5, m1=4, m2=4, seed=1, black_fraction=0).radiance
+    codec = slfcl.EOBCodec(n_clusters=16, n_exemplars=8, train_sparsity=4, tolerance=0.01, max_iter=4)
+    back = slfcl.decode(codec.encode(slfcl.SurfaceLightField(H), progress=False))
+    assert metrics.snr_db(H, back.radiance) > 35
+    assert codec.stats_["clusters"] <= 5 and codec.stats_["exemplars_trained"] <= 5
+
+
+def test_greedy_choice_is_the_fewest_coefficients(runtime, rng):
+    H = glossy_slf(rows=6, cols=7, m1=5, m2=6, seed=int(rng.integers(1 << 30))).radiance
+    n = len(H)
+    from scipy.stats import ortho_group
+    U = np.stack([ortho_group.rvs(5, random_state=rng) for _ in range(4)])
+    V = np.stack([ortho_group.rvs(6, random_state=rng) for _ in range(4)])
+    labels = (np.arange(n) % 2)
+    thr2 = coding.thresholds2(H, 0.1)
+    codes = coding.greedy_code(H, labels, U, V, [[0, 1], [2, 3]], thr2, runtime=runtime)
+    for i in range(n):
+        cands = [0, 1] if labels[i] == 0 else [2, 3]
+        _, cnt, _, _ = reference.project(H, U, V, [i, i], cands, thr2, 30)
+        assert codes.count[i] <= cnt.min() + 1       # float32 may straddle the threshold by one
+        assert codes.residual[i] <= thr2[i] * (1 + 1e-4)
+
+
+def test_absolute_threshold(runtime, slf):
+    H = slf.radiance[slf.mask]
+    t = coding.thresholds2(H, 0.5, "absolute")
+    assert np.all(t == 0.25)
+    data = small_codec(tolerance=0.05, threshold="absolute").encode(slf, progress=False)
+    back = slfcl.decode(data).radiance[slf.mask]
+    per = np.sqrt(np.sum((back.astype(np.float64) - H) ** 2, axis=(1, 2, 3)))
+    assert np.quantile(per, 0.95) <= 0.05 * 1.2    # float16 storage adds a little to the bound
+
+
+def test_quantise_round_trip(rng):
+    val = rng.normal(size=(50, 3)) * np.exp(rng.normal(0, 20, (50, 1)))
+    val[:5] *= 1e-30
+    offset = np.array([0, 5, 5, 20, 50])
+    mant, e = coding.quantise(val, offset)
+    back = coding.dequantise(mant, e, offset)
+    owner = np.repeat(np.arange(4), np.diff(offset))
+    peak = np.array([np.abs(val[owner == k]).max() if (owner == k).any() else 0 for k in range(4)])
+    assert np.all(np.abs(back - val) <= 2 ** -11 * peak[owner][:, None] + 1e-45)
