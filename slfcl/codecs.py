@@ -191,6 +191,9 @@ class Timer:
         self._t = now
 
 
+QUANT_SHARE = 0.25   # share of the error budget kept for quantisation noise (tools/bench_codec.py)
+
+
 @register_codec
 class EOBCodec(Codec):
     """Clustered exemplar orthonormal bases (CEOB; Miandji, Kronander and Unger).
@@ -253,7 +256,12 @@ class EOBCodec(Codec):
         bar = tqdm(range(n_found), desc="train EOB", unit="cluster", disable=None if progress is None else not progress)
         for c in bar:
             part = sample[labels[sample] == c]
-            res = eob.train_cluster(H[part], self.n_exemplars, self.train_sparsity, self.max_iter, self.tol,
+            # With relative thresholds every HRDF's coefficient count weighs the same whatever its
+            # brightness: train on unit-norm HRDFs so the energy counts shape, not intensity
+            # (measured: 5 % fewer coefficients at equal SNR on the synthetic scene).
+            Ht = H[part] if self.threshold == "absolute" else \
+                (H[part] / norms[part][:, None, None, None]).astype(np.float32)
+            res = eob.train_cluster(Ht, self.n_exemplars, self.train_sparsity, self.max_iter, self.tol,
                                     rng, device, on_iteration=lambda it, E: bar.set_postfix(iter=it, energy=f"{E:.3g}"))
             cluster_exemplars.append(list(range(len(Us), len(Us) + len(res.U))))
             Us += list(res.U)
@@ -265,7 +273,9 @@ class EOBCodec(Codec):
         U = np.array(Us, store).reshape(-1, m1, m1)
         V = np.array(Vs, store).reshape(-1, m2, m2)
         thr2 = coding.thresholds2(H, self.tolerance, self.threshold)
-        codes = coding.greedy_code(H, labels, U, V, cluster_exemplars, thr2, runtime=device)
+        # The error budget: (1 - QUANT_SHARE) for dropped coefficients, the rest (at least
+        # QUANT_SHARE) for quantisation noise.
+        codes = coding.greedy_code(H, labels, U, V, cluster_exemplars, (1 - QUANT_SHARE) * thr2, runtime=device)
         timer.lap("code")
         # Keep only exemplars some HRDF uses, renumbered in order.
         count = codes.count
@@ -273,7 +283,7 @@ class EOBCodec(Codec):
         remap = np.zeros(max(len(U), 1), np.int64)
         remap[used] = np.arange(used.size)
         exemplar_cluster = np.concatenate([np.full(len(e), c) for c, e in enumerate(cluster_exemplars)] or [np.zeros(0)])
-        mant, expo = coding.quantise(codes.val, codes.offset)
+        qval, step = coding.quantise(codes.val, codes.offset, np.maximum(thr2 - codes.residual, 0.0))
         header, sections = geometry_parts(slf)
         header["codec"] = self.get_config()
         sections.update({
@@ -281,9 +291,9 @@ class EOBCodec(Codec):
             "exemplar_cluster": exemplar_cluster[used].astype(np.uint16),
             "exemplar": np.where(count > 0, remap[codes.exemplar], 0).astype(np.uint16),
             "count": count.astype(np.uint32),
-            "exponent": expo,
+            "step": step,
             "coef_idx": codes.idx.astype(np.uint16),
-            "coef_val": mant,
+            "coef_val": qval,
         })
         data = container.pack(header, sections)
         timer.lap("pack")
@@ -305,7 +315,7 @@ class EOBCodec(Codec):
         V = section(sections, "V", U.dtype, (E, m2, m2))
         exemplar = section(sections, "exemplar", np.uint16, (nv,))
         count = section(sections, "count", np.uint32, (nv,))
-        expo = section(sections, "exponent", np.int8, (nv,))
+        step = section(sections, "step", np.int16, (nv,))
         if np.any(count > m1 * m2):
             raise FormatError(f"a texel claims more than m1*m2 = {m1 * m2} coefficients")
         live = count > 0
@@ -314,12 +324,14 @@ class EOBCodec(Codec):
         offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
         total = int(offset[-1])
         idx = section(sections, "coef_idx", np.uint16, (total,))
-        mant = section(sections, "coef_val", np.float16, (total, c))
+        qval = section(sections, "coef_val", np.int16, (total, c))
         if total and int(idx.max()) >= m1 * m2:
             raise FormatError(f"a coefficient index {int(idx.max())} is out of range for {m1}x{m2} directions")
-        if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)) or not np.all(np.isfinite(mant)):
-            raise FormatError("bases or coefficients hold non-finite values")
-        vals = coding.dequantise(mant, expo, offset)
+        if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)):
+            raise FormatError("bases hold non-finite values")
+        if np.any(np.abs(step.astype(np.int64)) > 8 * 160):
+            raise FormatError("a quantisation step is outside float32's range")
+        vals = coding.dequantise(qval, step, offset)
         H = kernels.reconstruct(U.astype(np.float32), V.astype(np.float32), exemplar, offset, idx, vals, m1, m2,
                                 runtime=device)
         return assemble(geo, H)

@@ -5,9 +5,9 @@ residual |H - H^| is under the threshold; the exemplar needing the fewest wins (
 error). Counts vary per HRDF: an all-zero HRDF costs none, an unreachable threshold caps at
 m1 * m2 (lossless up to the value precision).
 
-Values are stored as float16 mantissas under a per-HRDF power-of-two exponent (int8): the
-largest |value| of each HRDF maps into [0.5, 1), so nothing overflows for any float32 radiance
-and every HRDF keeps float16's 11-bit relative precision.
+Values are quantised uniformly per HRDF (see :func:`quantise`): the tolerance's error budget is
+split between the dropped coefficients and the quantisation noise, so the step follows the error
+the user allowed, and the integers are small enough for the entropy coder to pack them tight.
 """
 from __future__ import annotations
 
@@ -75,21 +75,44 @@ def greedy_code(hrdf, labels, U, V, cluster_exemplars, thr2, kmax=None, runtime=
     return Codes(exemplar, offset, idx[live], val[live], res)
 
 
-def quantise(val: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(total, C) float values -> (float16 mantissas (total, C), int8 exponent per HRDF)."""
+# Orthonormal colour transform (luminance + two opponent axes): R, G, B of one coefficient are
+# strongly correlated, so the opponent values are small and cost few bits; being orthonormal it
+# leaves the error energy, hence the tolerance's promise, unchanged.
+OPPONENT = np.array([[1, 1, 1], [1, 0, -1], [1, -2, 1]], np.float64) / np.sqrt([[3], [2], [6]])
+STEP_DENOM = 8          # steps are 2^(e / 8): an exponent e per HRDF, steps at most 9 % off target
+INT_MAX = 32767
+
+
+def quantise(val: np.ndarray, offset: np.ndarray, noise2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform scalar quantisation of each HRDF's coefficients with the step that spends its
+    allowed noise energy ``noise2`` (expected error Delta^2 / 12 per value), in the opponent colour
+    space. Returns (int16 values (total, C), int16 step exponent e per HRDF, Delta = 2^(e/8)).
+
+    A step never gets so small that a value leaves int16: then the precision is 15 bits relative
+    to the HRDF's largest coefficient (the lossless limit, tolerance 0)."""
     n = offset.size - 1
     cnt = np.diff(offset)
+    nc = val.shape[1] if val.ndim == 2 else 1
+    w = val @ OPPONENT.T if nc == 3 else np.asarray(val, np.float64)
     owner = np.repeat(np.arange(n), cnt)
     peak = np.zeros(n)
-    if val.size:
-        np.maximum.at(peak, owner, np.abs(val).max(axis=1))
-    _, e = np.frexp(peak)                 # peak = f * 2^e, f in [0.5, 1)
-    # int8 range; below 2^-128 the mantissas just get smaller (float32 itself ends at 2^-149).
-    e = np.clip(np.where(peak > 0, e, 0), -128, 127)
-    mant = np.ldexp(val, -e[owner][:, None]).astype(np.float16)
-    return mant, e.astype(np.int8)
+    if w.size:
+        np.maximum.at(peak, owner, np.abs(w).max(axis=1))
+    live = peak > 0
+    want = np.sqrt(12.0 * np.maximum(noise2, 0.0) / np.maximum(cnt * nc, 1))
+    e = np.zeros(n, np.int64)
+    with np.errstate(divide="ignore"):
+        e_want = np.floor(STEP_DENOM * np.log2(want))
+        e_min = np.ceil(STEP_DENOM * np.log2(peak / INT_MAX))
+    e[live] = np.maximum(np.where(want[live] > 0, e_want[live], -np.inf), e_min[live])
+    if np.any(np.abs(e) > INT_MAX):
+        raise ValueError("coefficient magnitudes beyond 2^4096 cannot be stored")
+    step = np.exp2(e / STEP_DENOM)
+    q = np.rint(w / step[owner][:, None])
+    return q.astype(np.int16), e.astype(np.int16)
 
 
-def dequantise(mant: np.ndarray, exponent: np.ndarray, offset: np.ndarray) -> np.ndarray:
+def dequantise(q: np.ndarray, exponent: np.ndarray, offset: np.ndarray) -> np.ndarray:
     owner = np.repeat(np.arange(exponent.size), np.diff(offset))
-    return np.ldexp(mant.astype(np.float32), exponent.astype(np.int32)[owner][:, None]).astype(np.float32)
+    w = q.astype(np.float64) * np.exp2(exponent.astype(np.float64) / STEP_DENOM)[owner][:, None]
+    return (w @ OPPONENT if q.shape[1] == 3 else w).astype(np.float32)

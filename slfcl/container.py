@@ -5,9 +5,9 @@ with :func:`unpack`; the byte layout is specified in ``docs/FORMAT.md``.
 Reading is defensive: every length, offset, count and shape in a file is checked against the
 file's own length and the documented limits before anything is allocated, every byte is covered
 by a CRC32 or must be zero padding, and anything wrong raises :class:`FormatError` naming what and
-where (byte offset or section name). The reader never allocates more than
-``MAX_ZSTD_RATIO`` (32768) times the file length for decoded arrays, the most a zstd frame can
-legitimately expand to.
+where (byte offset or section name). Decoded arrays total at most ``MAX_ZSTD_RATIO`` (32768)
+times the file length, the most zstd can legitimately expand to; the reader allocates those
+arrays plus one section's decompressed bytes, and nothing a size field asks for unchecked.
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ class FormatError(ValueError):
 MAGIC = b"\x89SLF\r\n\x1a\n"
 FORMAT_VERSION = 1
 ALIGN = 8
-ZSTD_LEVEL = 9                 # measured: level 19 is 2.4 % smaller but 20x slower (docs/FORMAT.md)
+ZSTD_LEVEL = 9                 # measured: level 19 is 2.5 % smaller but 23x slower (docs/FORMAT.md)
 MAX_HEADER_BYTES = 16 << 20
 MAX_SECTIONS = 65535
 MAX_NAME_BYTES = 255
@@ -101,9 +101,10 @@ def _encode_header(header) -> bytes:
         raise TypeError(f"header must be a dict, got {type(header).__name__}")
     _check_json(header, "header")
     try:
-        text = json.dumps(header, sort_keys=True, ensure_ascii=False, allow_nan=False,
+        # ASCII-only text (\u escapes) so any string, lone surrogates included, round-trips.
+        text = json.dumps(header, sort_keys=True, ensure_ascii=True, allow_nan=False,
                           separators=(",", ":")).encode("utf-8")
-    except (ValueError, UnicodeEncodeError) as e:   # e.g. lone surrogates, ints beyond str limits
+    except ValueError as e:   # e.g. ints beyond Python's int-to-str digit limit
         raise ValueError(f"header cannot be written as JSON: {e}") from None
     if len(text) > MAX_HEADER_BYTES:
         raise ValueError(f"header is {len(text)} bytes of JSON, more than {MAX_HEADER_BYTES}")
@@ -115,8 +116,7 @@ def _check_name(name) -> bytes:
         raise TypeError(f"section name {name!r} must be a str, got {type(name).__name__}")
     if not (1 <= len(name) <= MAX_NAME_BYTES) or not all(" " <= ch <= "~" for ch in name):
         raise ValueError(f"section name {name!r} must be 1..{MAX_NAME_BYTES} printable ASCII characters")
-    b = name.encode("ascii")
-    return b
+    return name.encode("ascii")
 
 
 def _zstd_compressor() -> zstandard.ZstdCompressor:
@@ -136,6 +136,8 @@ def _unshuffle(buf: bytes, itemsize: int) -> np.ndarray:
 
 def _encode_section(name: str, arr, mode: str, cctx) -> tuple[int, int, tuple, int, bytes]:
     """-> (dtype code, compression code, shape, raw length, stored bytes)."""
+    if isinstance(arr, np.generic):   # numpy scalars come back as 0-d arrays
+        arr = np.asarray(arr)
     if not isinstance(arr, np.ndarray):
         raise TypeError(f"section {name!r} must be a numpy array, got {type(arr).__name__}")
     code = _DTYPE_CODE.get((arr.dtype.kind, arr.dtype.itemsize)) if arr.dtype.fields is None else None
@@ -229,12 +231,52 @@ def _check_magic(head: bytes, n: int) -> None:
 
 
 class _Entry:
-    __slots__ = ("index", "name", "dtype", "comp", "shape", "crc", "raw_len", "stored_len", "offset", "at")
+    __slots__ = ("index", "name", "dtype", "comp", "shape", "crc", "raw_len", "stored_len", "offset", "at", "next")
+
+    def where(self) -> str:
+        return f"section {self.name!r} (table entry {self.index} at byte {self.at})"
 
     def describe(self) -> dict:
         return {"name": self.name, "dtype": self.dtype.name, "shape": list(self.shape),
                 "raw_bytes": self.raw_len, "stored_bytes": self.stored_len,
                 "compression": _COMPRESSIONS[self.comp], "offset": self.offset, "crc32": self.crc}
+
+
+def _parse_entry(mv: memoryview, i: int, pos: int, tend: int) -> _Entry:
+    """One section-table entry at ``pos``, with the checks that need no other entry."""
+    e = _Entry()
+    e.index, e.at = i, pos
+    if pos + _ENTRY.size > tend:
+        raise FormatError(f"section table entry {i} at byte {pos} runs past the table's end (byte {tend})")
+    nlen, dcode, ccode, ndim, e.crc, raw_len, stored_len, e.offset = _ENTRY.unpack_from(mv, pos)
+    p = pos + _ENTRY.size
+    if nlen < 1 or p + nlen + 8 * ndim > tend:
+        raise FormatError(f"section table entry {i} at byte {pos}: name length {nlen} / ndim {ndim} "
+                          f"run past the table's end (byte {tend})")
+    bname = bytes(mv[p:p + nlen])
+    if not bname.isascii() or not bname.decode("ascii").isprintable():
+        raise FormatError(f"section table entry {i} at byte {pos}: name {bname!r} is not printable ASCII")
+    e.name = bname.decode("ascii")
+    if dcode not in _DTYPES:
+        raise FormatError(f"{e.where()}: unknown dtype code {dcode}")
+    if ccode not in _COMPRESSIONS:
+        raise FormatError(f"{e.where()}: unknown compression code {ccode}")
+    if ndim > MAX_NDIM:
+        raise FormatError(f"{e.where()}: {ndim} dimensions, more than {MAX_NDIM}")
+    e.shape = struct.unpack_from(f"<{ndim}Q", mv, p + nlen)
+    e.next = p + nlen + 8 * ndim
+    e.dtype = dt = _DTYPES[dcode]
+    e.comp, e.raw_len, e.stored_len = ccode, raw_len, stored_len
+    if math.prod([max(d, 1) for d in e.shape]) * dt.itemsize >= MAX_ELEMENTS_BYTES:
+        raise FormatError(f"{e.where()}: shape {e.shape} is impossibly large")
+    if math.prod(e.shape) * dt.itemsize != raw_len:
+        raise FormatError(f"{e.where()}: raw length {raw_len} != shape {e.shape} x {dt.itemsize} bytes ({dt.name})")
+    if ccode == NONE and stored_len != raw_len:
+        raise FormatError(f"{e.where()}: uncompressed but stored length {stored_len} != raw length {raw_len}")
+    if ccode != NONE and raw_len > MAX_ZSTD_RATIO * stored_len:
+        raise FormatError(f"{e.where()}: raw length {raw_len} is more than {MAX_ZSTD_RATIO} x its "
+                          f"{stored_len} stored bytes, beyond what zstd can expand to")
+    return e
 
 
 def _zeros(mv: memoryview, a: int, b: int, what: str) -> None:
@@ -250,8 +292,18 @@ def _parse_json(text: memoryview):
                 raise FormatError(f"duplicate key {k!r} in the JSON header")
             d[k] = v
         return d
+
+    def finite(s):   # the writer never emits NaN/Infinity or overflowing numbers like 1e999
+        v = float(s)
+        if not math.isfinite(v):
+            raise FormatError(f"non-finite number {s[:20]!r} in the JSON header")
+        return v
+
+    def constant(s):
+        raise FormatError(f"non-finite number {s!r} in the JSON header")
     try:
-        obj = json.loads(str(text, "utf-8"), object_pairs_hook=no_dupes)
+        obj = json.loads(str(text, "utf-8"), object_pairs_hook=no_dupes, parse_float=finite,
+                         parse_constant=constant)
     except FormatError:
         raise
     except UnicodeDecodeError as e:
@@ -263,9 +315,8 @@ def _parse_json(text: memoryview):
     return obj
 
 
-def _parse(data):
-    """Validate everything but the section payloads' contents; -> (view, header, entries)."""
-    mv = _view(data)
+def _parse_prelude(mv: memoryview) -> tuple[int, int, int, int, int, int]:
+    """-> (version, header_len, table_len, count, table_offset, data_offset), CRC-checked."""
     n = len(mv)
     _check_magic(bytes(mv[:len(MAGIC)]), n)
     if n < PRELUDE_SIZE:
@@ -295,63 +346,46 @@ def _parse(data):
         raise FormatError(f"section table (bytes {table_off}..{table_off + tlen - 1}) is damaged: CRC32 mismatch")
     _zeros(mv, PRELUDE_SIZE + hlen, table_off, "the JSON header")
     _zeros(mv, table_off + tlen, data_off, "the section table")
-    header = _parse_json(mv[PRELUDE_SIZE:PRELUDE_SIZE + hlen])
+    return version, hlen, tlen, count, table_off, data_off
 
+
+def _parse_table(mv: memoryview, count: int, table_off: int, tlen: int, data_off: int) -> list[_Entry]:
+    """All entries; payloads must follow in table order, aligned, and end exactly at the file's end."""
+    n = len(mv)
     entries, names = [], set()
     pos, tend, expect = table_off, table_off + tlen, data_off
     for i in range(count):
-        at = pos
-        if pos + _ENTRY.size > tend:
-            raise FormatError(f"section table entry {i} at byte {at} runs past the table's end (byte {tend})")
-        nlen, dcode, ccode, ndim, crc, raw_len, stored_len, offset = _ENTRY.unpack_from(mv, pos)
-        pos += _ENTRY.size
-        if not 1 <= nlen or pos + nlen + 8 * ndim > tend:
-            raise FormatError(f"section table entry {i} at byte {at}: name length {nlen} / ndim {ndim} "
-                              f"run past the table's end (byte {tend})")
-        bname = bytes(mv[pos:pos + nlen])
-        pos += nlen
-        if not all(0x20 <= c <= 0x7E for c in bname):
-            raise FormatError(f"section table entry {i} at byte {at}: name {bname!r} is not printable ASCII")
-        name = bname.decode("ascii")
-        where = f"section {name!r} (table entry {i} at byte {at})"
-        if name in names:
-            raise FormatError(f"{where}: duplicate section name")
-        names.add(name)
-        if dcode not in _DTYPES:
-            raise FormatError(f"{where}: unknown dtype code {dcode}")
-        if ccode not in _COMPRESSIONS:
-            raise FormatError(f"{where}: unknown compression code {ccode}")
-        if ndim > MAX_NDIM:
-            raise FormatError(f"{where}: {ndim} dimensions, more than {MAX_NDIM}")
-        shape = tuple(_U64.unpack_from(mv, pos + 8 * k)[0] for k in range(ndim))
-        pos += 8 * ndim
-        dt = _DTYPES[dcode]
-        if math.prod(max(d, 1) for d in shape) * dt.itemsize >= MAX_ELEMENTS_BYTES:
-            raise FormatError(f"{where}: shape {shape} is impossibly large")
-        if math.prod(shape) * dt.itemsize != raw_len:
-            raise FormatError(f"{where}: raw length {raw_len} != shape {shape} x {dt.itemsize} bytes "
-                              f"({dt.name})")
-        if ccode == NONE and stored_len != raw_len:
-            raise FormatError(f"{where}: uncompressed but stored length {stored_len} != raw length {raw_len}")
-        if ccode != NONE and raw_len > MAX_ZSTD_RATIO * stored_len:
-            raise FormatError(f"{where}: raw length {raw_len} is more than {MAX_ZSTD_RATIO} x its "
-                              f"{stored_len} stored bytes, beyond what zstd can expand to")
-        if offset != expect:
-            raise FormatError(f"{where}: payload offset {offset}, expected {expect} (sections are "
+        e = _parse_entry(mv, i, pos, tend)
+        if e.name in names:
+            raise FormatError(f"{e.where()}: duplicate section name")
+        names.add(e.name)
+        if e.offset != expect:
+            raise FormatError(f"{e.where()}: payload offset {e.offset}, expected {expect} (sections are "
                               "stored in table order, 8-byte aligned, without gaps or overlaps)")
-        if offset + stored_len > n:
-            raise FormatError(f"truncated .slfc file: {n} bytes, but {where} ends at byte {offset + stored_len}")
-        e = _Entry()
-        e.index, e.name, e.dtype, e.comp, e.shape = i, name, dt, ccode, shape
-        e.crc, e.raw_len, e.stored_len, e.offset, e.at = crc, raw_len, stored_len, offset, at
+        end = e.offset + e.stored_len
+        if end > n:
+            raise FormatError(f"truncated .slfc file: {n} bytes, but {e.where()} ends at byte {end}")
+        expect = _align(end)
+        if any(mv[end:expect]):
+            raise FormatError(f"non-zero padding bytes {end}..{expect - 1} after {e.where()}")
         entries.append(e)
-        _zeros(mv, offset + stored_len, min(_align(offset + stored_len), n), f"section {name!r}")
-        expect = _align(offset + stored_len)
+        pos = e.next
     if pos != tend:
         raise FormatError(f"section table has {tend - pos} unused bytes after its {count} entries (byte {pos})")
     if n != expect:
         what = "truncated .slfc file" if n < expect else "trailing data after the last section"
         raise FormatError(f"{what}: file is {n} bytes, its layout ends at byte {expect}")
+    return entries
+
+
+# Small functions on purpose: tracemalloc (the fuzzer's memory check) pays per allocation in
+# proportion to the allocating function's size (line-number lookup).
+def _parse(data):
+    """Validate everything but the decompressed contents; -> (view, version, header, entries)."""
+    mv = _view(data)
+    version, hlen, tlen, count, table_off, data_off = _parse_prelude(mv)
+    header = _parse_json(mv[PRELUDE_SIZE:PRELUDE_SIZE + hlen])
+    entries = _parse_table(mv, count, table_off, tlen, data_off)
     for e in entries:
         if zlib.crc32(mv[e.offset:e.offset + e.stored_len]) != e.crc:
             raise FormatError(f"section {e.name!r} payload (bytes {e.offset}..{e.offset + e.stored_len - 1}) "
@@ -399,7 +433,7 @@ def unpack(data: bytes | memoryview) -> tuple[dict, dict[str, np.ndarray]]:
         mv, _, header, entries = _parse(mv)
         dctx = zstandard.ZstdDecompressor()
         return header, {e.name: _decode_section(mv, e, dctx) for e in entries}
-    except FormatError:
+    except (FormatError, MemoryError):   # MemoryError: a large valid file on a small machine
         raise
     except Exception as e:   # a gap in the checks above; keep the promise, but say it is one
         raise FormatError(f"internal error while reading .slfc data ({type(e).__name__}: {e}); "
@@ -478,12 +512,12 @@ def load(path) -> bytes:
     """Read a ``.slfc`` file's bytes. FileNotFoundError if missing; FormatError if it is too short
     or has no .slfc magic (full validation happens in :func:`unpack`)."""
     with open(path, "rb") as f:
-        data = f.read()
-    try:
-        _check_magic(data[:len(MAGIC)], len(data))
-        if len(data) < PRELUDE_SIZE:
-            raise FormatError(f"truncated .slfc file: {len(data)} bytes, shorter than the "
-                              f"{PRELUDE_SIZE}-byte prelude")
-    except FormatError as e:
-        raise FormatError(f"{os.fspath(path)}: {e}") from None
-    return data
+        head = f.read(PRELUDE_SIZE)   # check before reading a large foreign file whole
+        try:
+            _check_magic(head[:len(MAGIC)], len(head))
+            if len(head) < PRELUDE_SIZE:
+                raise FormatError(f"truncated .slfc file: {len(head)} bytes, shorter than the "
+                                  f"{PRELUDE_SIZE}-byte prelude")
+        except FormatError as e:
+            raise FormatError(f"{os.fspath(path)}: {e}") from None
+        return head + f.read()

@@ -26,14 +26,15 @@ def _defines(m1, m2, nc, **extra):
     return d
 
 
-def project(hrdf, U, V, pair_hrdf, pair_exemplar, thr2=None, kmax=None, coeffs=False, runtime=None):
+def project(hrdf, U, V, pair_hrdf, pair_exemplar, thr2=None, kmax=None, coeffs=False, runtime=None, profile=None):
     """For each pair p, S = U_a^T H_h V_a (a = pair_exemplar[p], h = pair_hrdf[p]); keep the fewest
     largest coefficients (channel-summed energy) whose dropped energy is <= thr2[h] (default 0),
     at most ``kmax`` (default all).
 
     Returns ``(residual, count)``: dropped energy (float64, real units) and kept count per pair;
     with ``coeffs=True`` also ``idx`` (P, kmax) uint16 (r * m2 + c, increasing, valid up to count)
-    and ``val`` (P, kmax, C) float64.
+    and ``val`` (P, kmax, C) float64. ``profile``, a dict, gets the kernels' own seconds added
+    under "kernel_s" (OpenCL profiling events).
     """
     rt = get_runtime(runtime)
     hrdf = np.ascontiguousarray(hrdf, dtype=np.float32)
@@ -79,7 +80,7 @@ def project(hrdf, U, V, pair_hrdf, pair_exemplar, thr2=None, kmax=None, coeffs=F
             d_val = rt.empty(npair * kmax * nc * 4)
             args += [d_idx, d_val]
         gsize, lsize = rt.work_group(kern, npair, preferred=16)
-        kern(rt.queue, (gsize,), (lsize,), *args)
+        _timed(kern(rt.queue, (gsize,), (lsize,), *args), profile)
         res_s = rt.to_host(d_res, npair, np.float32)
         residual[sel] = res_s / scale2[ph]
         c = rt.to_host(d_cnt, npair, np.int32)
@@ -96,7 +97,13 @@ def project(hrdf, U, V, pair_hrdf, pair_exemplar, thr2=None, kmax=None, coeffs=F
     return (residual, count, idx, val) if coeffs else (residual, count)
 
 
-def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None):
+def _timed(event, profile):
+    if profile is not None:
+        event.wait()
+        profile["kernel_s"] = profile.get("kernel_s", 0.0) + 1e-9 * (event.profile.end - event.profile.start)
+
+
+def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None, profile=None):
     """Decode n HRDFs from sparse codes: H = sum_t U_a[:, r_t] s_t V_a[:, c_t]^T, (n, m1, m2, C)
     float32. ``offset`` (n + 1,) delimits each HRDF's coefficients in ``coef_idx``/``coef_val``."""
     rt = get_runtime(runtime)
@@ -119,9 +126,9 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None
         ex = np.where(offset[s + 1:e + 1] > offset[s:e], exemplar[s:e], 0)  # empty codes: any exemplar
         d_out = rt.empty((e - s) * mm * nc * 4)
         gsize, lsize = rt.work_group(kern, (e - s) * mm, preferred=64)
-        kern(rt.queue, (gsize,), (lsize,), d_U, d_V, rt.to_device(ex.astype(np.int32)),
-             rt.to_device((offset[s:e + 1] - a).astype(np.int32)),
-             rt.to_device(np.asarray(coef_idx[a:b], np.uint16)), rt.to_device(coef_val[a:b]),
-             np.int32(e - s), d_out)
+        _timed(kern(rt.queue, (gsize,), (lsize,), d_U, d_V, rt.to_device(ex.astype(np.int32)),
+                    rt.to_device((offset[s:e + 1] - a).astype(np.int32)),
+                    rt.to_device(np.asarray(coef_idx[a:b], np.uint16)), rt.to_device(coef_val[a:b]),
+                    np.int32(e - s), d_out), profile)
         out[s:e] = rt.to_host(d_out, (e - s, m1, m2, nc), np.float32)
     return out

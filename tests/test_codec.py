@@ -190,12 +190,25 @@ def test_absolute_threshold(runtime, slf):
     assert np.quantile(per, 0.95) <= 0.05 * 1.2    # float16 storage adds a little to the bound
 
 
-def test_quantise_round_trip(rng):
-    val = rng.normal(size=(50, 3)) * np.exp(rng.normal(0, 20, (50, 1)))
-    val[:5] *= 1e-30
-    offset = np.array([0, 5, 5, 20, 50])
-    mant, e = coding.quantise(val, offset)
-    back = coding.dequantise(mant, e, offset)
-    owner = np.repeat(np.arange(4), np.diff(offset))
-    peak = np.array([np.abs(val[owner == k]).max() if (owner == k).any() else 0 for k in range(4)])
-    assert np.all(np.abs(back - val) <= 2 ** -11 * peak[owner][:, None] + 1e-45)
+@pytest.mark.parametrize("nc", [1, 3])
+def test_quantise_spends_the_noise_budget(rng, nc):
+    counts = np.array([5, 0, 15, 30, 400])
+    offset = np.concatenate([[0], np.cumsum(counts)])
+    val = rng.normal(size=(offset[-1], nc)) * np.exp(rng.normal(0, 20, (offset[-1], 1)))
+    val[:5] *= 1e-30                                   # a very dim HRDF
+    owner = np.repeat(np.arange(counts.size), counts)
+    energy = np.array([np.sum(val[owner == k] ** 2) for k in range(counts.size)])
+    noise2 = 1e-4 * energy
+    q, e = coding.quantise(val, offset, noise2)
+    assert q.dtype == np.int16 and e.dtype == np.int16
+    back = coding.dequantise(q, e, offset).astype(np.float64)
+    err = np.array([np.sum((back - val)[owner == k] ** 2) for k in range(counts.size)])
+    live = counts > 0
+    # Expected noise is at most the budget (step <= target); allow the spread of a small sample.
+    assert np.all(err[live] <= 3.0 * noise2[live])
+    assert err[counts.argmax()] <= 1.3 * noise2[counts.argmax()]
+    # Budget 0: the lossless limit, 15 bits relative to each HRDF's largest value.
+    q0, e0 = coding.quantise(val, offset, np.zeros(counts.size))
+    back0 = coding.dequantise(q0, e0, offset).astype(np.float64)
+    peak = np.array([np.abs(val[owner == k]).max() if counts[k] else 0 for k in range(counts.size)])
+    assert np.all(np.abs(back0 - val) <= 2.0 ** -14 * peak[owner][:, None] * (np.sqrt(3) if nc == 3 else 1))

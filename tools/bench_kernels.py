@@ -1,0 +1,111 @@
+#!/usr/bin/env python
+"""Kernel throughput against numpy on the same data, measured in one run.
+
+projection_vs_blas     numpy's fastest batched projection (two large float32 GEMMs per exemplar,
+                       layout change included) time / project.cl time (which also selects the
+                       top T and sums residuals); > 1 means the kernel is faster
+reconstruct_vs_memcpy  time of a numpy copy of the decoded output's size (the memory floor) /
+                       reconstruct.cl time; 1 would be decoding at memory speed
+
+Kernel times are OpenCL profiling-event times; *_wall_ms include transfers. Best of --repeat.
+Usage: python tools/bench_kernels.py [--n 16384] [--m 16] [--channels 3] [--exemplars 8] [--T 16]
+"""
+import argparse
+import time
+
+import numpy as np
+from scipy.stats import ortho_group
+
+from slfcl import kernels
+from slfcl.cl import get_runtime
+from slfcl.synthetic import glossy_slf
+
+
+def best(f, repeat):
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = f()
+        times.append(time.perf_counter() - t)
+    return min(times), out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=16384)
+    ap.add_argument("--m", type=int, default=16)
+    ap.add_argument("--channels", type=int, default=3)
+    ap.add_argument("--exemplars", type=int, default=8)
+    ap.add_argument("--T", type=int, default=16)
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args()
+    rt = get_runtime()
+    m, C, K = a.m, a.channels, a.exemplars
+    side = int(np.ceil(np.sqrt(a.n)))
+    H = glossy_slf(side, side, m, m, C).radiance[:a.n].copy()
+    n = len(H)
+    rng = np.random.default_rng(0)
+    U = np.stack([ortho_group.rvs(m, random_state=rng) for _ in range(K)]).astype(np.float32)
+    V = np.stack([ortho_group.rvs(m, random_state=rng) for _ in range(K)]).astype(np.float32)
+    ph, pe = np.repeat(np.arange(n), K), np.tile(np.arange(K), n)
+    print(f"device: {rt.device.name}")
+    print(f"data: {n} HRDFs of {m}x{m}x{C}, {K} exemplars, T = {a.T}: {n * K} projections")
+
+    kernels.project(H[:64], U, V, ph[:64 * K] % 64, pe[:64 * K], kmax=a.T, runtime=rt)   # build outside timing
+    prof = {}
+
+    def run_kernel():
+        prof.clear()
+        return kernels.project(H, U, V, ph, pe, kmax=a.T, runtime=rt, profile=prof)
+    t_wall, _ = best(run_kernel, a.repeat)
+    t_kern = prof["kernel_s"]
+
+    def numpy_gemm():   # S[a] = U_a^T H V_a for all HRDFs and channels: two GEMMs per exemplar
+        Ht = np.ascontiguousarray(H.transpose(1, 0, 3, 2)).reshape(m, -1)      # (i, n c j)
+        out = np.empty((K, m, n, C, m), np.float32)
+        for k in range(K):
+            A = (U[k].T @ Ht).reshape(-1, m)                                  # (p n c, j)
+            np.matmul(A, V[k], out=out[k].reshape(-1, m))
+        return out
+
+    def numpy_batched():  # the plain stacked form, for comparison
+        Hc = np.ascontiguousarray(H.transpose(0, 3, 1, 2))                   # (n, c, i, j)
+        return [U[k].T @ Hc @ V[k] for k in range(K)]
+    t_gemm, S = best(numpy_gemm, a.repeat)
+    t_batched, _ = best(numpy_batched, a.repeat)
+    t_blas = min(t_gemm, t_batched)
+    flops = 2.0 * n * K * C * m * m * (m + m)
+
+    # Reconstruction: codes with T coefficients per HRDF.
+    cnt = np.full(n, a.T)
+    offset = np.concatenate([[0], np.cumsum(cnt)])
+    idx = np.concatenate([np.sort(rng.choice(m * m, a.T, replace=False)) for _ in range(n)]).astype(np.uint16)
+    val = rng.normal(size=(offset[-1], C)).astype(np.float32)
+    ex = rng.integers(0, K, n)
+    kernels.reconstruct(U, V, ex[:8], offset[:9], idx, val, m, m, runtime=rt)
+    rprof = {}
+
+    def run_rec():
+        rprof.clear()
+        return kernels.reconstruct(U, V, ex, offset, idx, val, m, m, runtime=rt, profile=rprof)
+    t_rwall, out = best(run_rec, a.repeat)
+    t_rkern = rprof["kernel_s"]
+    src = np.ones_like(out)
+    dst = np.empty_like(out)
+    t_copy, _ = best(lambda: np.copyto(dst, src), a.repeat + 2)
+    gbs = 2 * out.nbytes / t_copy / 1e9
+
+    print(f"projection_kernel_ms: {t_kern * 1e3:.1f}")
+    print(f"projection_wall_ms: {t_wall * 1e3:.1f}")
+    print(f"projection_gflops: {flops / t_kern / 1e9:.1f}")
+    print(f"numpy_gemm_ms: {t_gemm * 1e3:.1f}")
+    print(f"numpy_batched_matmul_ms: {t_batched * 1e3:.1f}")
+    print(f"reconstruct_kernel_ms: {t_rkern * 1e3:.1f}")
+    print(f"reconstruct_wall_ms: {t_rwall * 1e3:.1f}")
+    print(f"memcpy_ms: {t_copy * 1e3:.1f} ({out.nbytes / 1e6:.1f} MB, {gbs:.1f} GB/s read+write)")
+    print(f"projection_vs_blas: {t_blas / t_kern:.2f}")
+    print(f"reconstruct_vs_memcpy: {t_copy / t_rkern:.2f}")
+
+
+if __name__ == "__main__":
+    main()
