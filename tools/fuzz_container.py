@@ -1,0 +1,497 @@
+"""Fuzz the .slfc reader: mutated copies of valid files must decode to the original or raise
+FormatError -- never another exception, never a hang, never a large allocation.
+
+Mutations: single and multiple bit flips, byte overwrites, truncation, appended / inserted /
+deleted bytes, structural fields (prelude and section-table integers) set to huge, negative
+(two's complement), off-by-one and random values, swapped sections (payloads, table entries or
+both), replaced JSON headers (deep nesting, invalid UTF-8, duplicate keys, huge numbers, non-objects)
+and damaged zstd payloads. About half the cases then recompute every CRC32 ("refixed") so the
+checks behind the checksums -- bounds, JSON, zstd, layout -- are exercised too, not only the CRCs.
+
+Outcome of each case:
+  unchanged     the mutation gave back the original bytes (not run)
+  rejected      FormatError (the expected outcome for a damaged file)
+  identical     decoded to exactly the original header and arrays
+  forged_valid  a refixed case that is a genuinely valid file with other content (it must then
+                survive pack -> unpack unchanged); without refixing this counts as ``wrong``
+  crashes       any other exception, a FormatError that reports an internal error, a ``wrong``
+                decode, an inconsistent forged file, or memory over the bound
+  hangs         a case slower than the time limit (a watchdog interrupts it at 5x the limit)
+
+Memory bound (tracemalloc peak during one unpack):
+  1 MiB + 16 x len(mutated file) + 2 x (raw bytes of the original file's sections)
+i.e. a damaged file may allocate what its undamaged original needed for its arrays plus a small
+multiple of its own length -- never what a corrupted size field asks for.
+
+    python tools/fuzz_container.py [--cases 100000] [--seed 0] [--time-limit 1.0]
+                                   [--corpus FILE.slfc ...] [--only-corpus] [--save-failures DIR]
+
+The last lines are ``cases: N``, ``crashes: N``, ``hangs: N``; exit status 1 if either is non-zero.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import signal
+import struct
+import sys
+import threading
+import time
+import tracemalloc
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+try:
+    import slfcl  # noqa: F401
+except ImportError:   # run from a source checkout without installing
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from slfcl.container import FormatError, pack, unpack  # noqa: E402
+
+MEM_SLACK = 1 << 20
+MEM_PER_FILE_BYTE = 16
+MEM_PER_RAW_BYTE = 2
+
+# The documented layout (docs/FORMAT.md), parsed here independently of slfcl.container.
+MAGIC = b"\x89SLF\r\n\x1a\n"
+PRELUDE = 40
+ENTRY = 32
+PRELUDE_FIELDS = [("version", 8, 2), ("flags", 10, 2), ("header_len", 12, 4), ("table_len", 16, 4),
+                  ("section_count", 20, 4), ("header_crc", 24, 4), ("table_crc", 28, 4),
+                  ("reserved", 32, 4), ("prelude_crc", 36, 4)]
+ENTRY_FIELDS = [("name_len", 0, 1), ("dtype", 1, 1), ("compression", 2, 1), ("ndim", 3, 1),
+                ("crc", 4, 4), ("raw_len", 8, 8), ("stored_len", 16, 8), ("offset", 24, 8)]
+_FMT = {1: "<B", 2: "<H", 4: "<I", 8: "<Q"}
+
+
+def _align(n: int) -> int:
+    return (n + 7) // 8 * 8
+
+
+def layout(b, fields: bool = True) -> dict:
+    """Best-effort parse of a possibly damaged file: integer fields and sections it can locate."""
+    n = len(b)
+    out = {"fields": [], "entries": []}
+    if n < PRELUDE:
+        return out
+    out["fields"] = list(PRELUDE_FIELDS) if fields else []
+    hlen, tlen, count = struct.unpack_from("<III", b, 12)
+    out["header"] = (PRELUDE, hlen)
+    t = _align(PRELUDE + hlen)
+    out["table"] = (t, tlen)
+    p, end = t, min(t + tlen, n)
+    for i in range(min(count, 100000)):
+        if p + ENTRY > end:
+            break
+        nlen, _, comp, ndim, _, raw, stored, off = struct.unpack_from("<BBBBIQQQ", b, p)
+        if fields:
+            out["fields"] += [(f"entry{i}.{name}", p + o, w) for name, o, w in ENTRY_FIELDS]
+            out["fields"] += [(f"entry{i}.dim{k}", p + ENTRY + nlen + 8 * k, 8) for k in range(ndim)
+                              if p + ENTRY + nlen + 8 * k + 8 <= end]
+        size = ENTRY + nlen + 8 * ndim
+        out["entries"].append({"at": p, "size": size, "offset": off, "stored": stored, "comp": comp})
+        p += size
+    return out
+
+
+def refix(b: bytearray) -> None:
+    """Recompute every CRC32 that can be located, innermost first (section, table, header, prelude)."""
+    n = len(b)
+    if n < PRELUDE:
+        return
+    lay = layout(b, fields=False)
+    t, tlen = lay["table"]
+    for e in lay["entries"]:
+        if e["offset"] + e["stored"] <= n and e["at"] + ENTRY <= n:
+            struct.pack_into("<I", b, e["at"] + 4, zlib.crc32(b[e["offset"]:e["offset"] + e["stored"]]))
+    if t + tlen <= n:
+        struct.pack_into("<I", b, 28, zlib.crc32(b[t:t + tlen]))
+    h, hlen = lay["header"]
+    if h + hlen <= n:
+        struct.pack_into("<I", b, 24, zlib.crc32(b[h:h + hlen]))
+    struct.pack_into("<I", b, 36, zlib.crc32(b[:36]))
+
+
+# ----------------------------------------------------------------------------------- mutations
+
+def _pos(rng: random.Random, b, lay) -> int:
+    # Half the positions land in the dense metadata (prelude, header, table), half anywhere.
+    meta_end = min(len(b), sum(lay.get("table", (PRELUDE, 0))) if lay.get("table") else PRELUDE)
+    if meta_end > 0 and rng.random() < 0.5:
+        return rng.randrange(meta_end)
+    return rng.randrange(len(b))
+
+
+def m_bitflip(rng, b, lay):
+    p = _pos(rng, b, lay)
+    b[p] ^= 1 << rng.randrange(8)
+    return b
+
+
+def m_bitflips(rng, b, lay):
+    for _ in range(rng.randint(2, 16)):
+        b = m_bitflip(rng, b, lay)
+    return b
+
+
+def m_byte(rng, b, lay):
+    b[_pos(rng, b, lay)] = rng.randrange(256)
+    return b
+
+
+def m_truncate(rng, b, lay):
+    return b[:rng.randrange(len(b))]
+
+
+def m_extend(rng, b, lay):
+    k = rng.randint(1, 64)
+    return b + (bytes(k) if rng.random() < 0.5 else rng.randbytes(k))
+
+
+def m_insert(rng, b, lay):
+    p = rng.randrange(len(b) + 1)
+    k = rng.randint(1, 32)
+    return b[:p] + (bytes(k) if rng.random() < 0.3 else rng.randbytes(k)) + b[p:]
+
+
+def m_delete(rng, b, lay):
+    p = rng.randrange(len(b))
+    return b[:p] + b[p + rng.randint(1, 32):]
+
+
+def m_field(rng, b, lay):
+    if not lay["fields"]:
+        return m_bitflip(rng, b, lay)
+    _, off, w = rng.choice(lay["fields"])
+    if off + w > len(b):
+        return m_bitflip(rng, b, lay)
+    orig = struct.unpack_from(_FMT[w], b, off)[0]
+    top = (1 << (8 * w)) - 1
+    v = rng.choice([0, 1, 2, 7, 8, 9, top, top - 1, top >> 1, (top >> 1) + 1, orig + 1, orig - 1,
+                    orig + 8, orig - 8, orig * 2, orig // 2, orig * 1000, 1 << 31, 1 << 32, 1 << 62,
+                    top + 1 - rng.randint(1, 9),                   # small negative numbers
+                    rng.getrandbits(8 * w), rng.randrange(1 << 16)])
+    struct.pack_into(_FMT[w], b, off, v & top)
+    return b
+
+
+def _pieces(b, lay):
+    """(entry bytes, payload bytes) per section, or None if the layout is not intact enough."""
+    t, tlen = lay.get("table", (0, 0))
+    ents = lay["entries"]
+    if len(ents) < 2:
+        return None
+    out = []
+    for e in ents:
+        if e["offset"] + e["stored"] > len(b) or e["at"] + e["size"] > len(b):
+            return None
+        out.append([bytearray(b[e["at"]:e["at"] + e["size"]]), bytes(b[e["offset"]:e["offset"] + e["stored"]])])
+    return t, tlen, out
+
+
+def m_swap(rng, b, lay):
+    got = _pieces(b, lay)
+    if got is None:
+        return m_delete(rng, b, lay)
+    t, tlen, pieces = got
+    i, j = rng.sample(range(len(pieces)), 2)
+    what = rng.choice(["payloads", "entries", "both"])
+    if what in ("entries", "both"):
+        pieces[i][0], pieces[j][0] = pieces[j][0], pieces[i][0]
+    if what in ("payloads", "both"):
+        pieces[i][1], pieces[j][1] = pieces[j][1], pieces[i][1]
+    # Reassemble with canonical offsets so the swap is not caught by the offset check alone.
+    table = b"".join(bytes(e) for e, _ in pieces)
+    if len(table) != tlen:
+        return m_delete(rng, b, lay)
+    pos = _align(t + tlen)
+    body = bytearray()
+    for k, (e, p) in enumerate(pieces):
+        struct.pack_into("<Q", e, 24, pos)
+        body += p + bytes(_align(len(p)) - len(p))
+        pos = _align(pos + len(p))
+    table = b"".join(bytes(e) for e, _ in pieces)
+    return bytearray(b[:t]) + table + bytes(_align(t + tlen) - t - tlen) + body
+
+
+def _bad_utf8(h: bytes, rng) -> bytes:
+    p = rng.randrange(max(len(h), 1))
+    return h[:p] + bytes([rng.choice([0xff, 0xc3, 0x80, 0xed])]) + h[p + rng.randint(0, 1):]
+
+
+_JSON_VARIANTS = [
+    lambda h, rng: b"[" * rng.choice([100, 5000, 200000]),
+    lambda h, rng: b'{"a":' * 3000 + b"1" + b"}" * 3000,
+    lambda h, rng: b'{"a":' + b"9" * rng.choice([4000, 5000, 100000]) + b"}",
+    lambda h, rng: rng.choice([b"", b"[]", b"1", b"null", b'"x"', b"{", b"}", b"\xef\xbb\xbf{}"]),
+    lambda h, rng: b'{"a":1,"a":2}',
+    lambda h, rng: b'{"a":1e999,"b":-1e999}',
+    lambda h, rng: b'{"a":NaN}',
+    lambda h, rng: b'{"s":"\\ud800"}',
+    lambda h, rng: _bad_utf8(h, rng),
+    lambda h, rng: h.replace(b":", b":" + b" " * rng.randint(1, 9), 1),
+    lambda h, rng: b'{"codec_id":"forged"}',
+]
+
+
+def m_json(rng, b, lay):
+    if "header" not in lay:
+        return m_bitflip(rng, b, lay)
+    h0, hlen = lay["header"]
+    old = bytes(b[h0:h0 + hlen])
+    new = rng.choice(_JSON_VARIANTS)(old, rng)
+    t_old = _align(PRELUDE + hlen)
+    t_new = _align(PRELUDE + len(new))
+    rest = bytes(b[t_old:])
+    out = bytearray(b[:PRELUDE]) + new + bytes(t_new - PRELUDE - len(new)) + rest
+    struct.pack_into("<I", out, 12, len(new))
+    if t_new != t_old:   # shift the payload offsets with the table so the layout stays coherent
+        for e in layout(out, fields=False)["entries"]:
+            if e["at"] + ENTRY <= len(out):
+                struct.pack_into("<Q", out, e["at"] + 24, (e["offset"] + t_new - t_old) % (1 << 64))
+    return out
+
+
+def m_zstd(rng, b, lay):
+    comp = [e for e in lay["entries"] if e["comp"] in (1, 2) and e["stored"] and e["offset"] + e["stored"] <= len(b)]
+    if not comp:
+        return m_bitflips(rng, b, lay)
+    e = rng.choice(comp)
+    for _ in range(rng.randint(1, 4)):
+        p = e["offset"] + (rng.randrange(min(e["stored"], 16)) if rng.random() < 0.4 else rng.randrange(e["stored"]))
+        if rng.random() < 0.5:
+            b[p] ^= 1 << rng.randrange(8)
+        else:
+            b[p] = rng.randrange(256)
+    return b
+
+
+# (mutation, weight, probability of refixing the CRCs afterwards)
+MUTATIONS = [(m_bitflip, 4, 0.5), (m_bitflips, 2, 0.5), (m_byte, 2, 0.5), (m_truncate, 2, 0.3),
+             (m_extend, 1, 0.3), (m_insert, 2, 0.5), (m_delete, 2, 0.5), (m_field, 5, 0.6),
+             (m_swap, 1, 0.6), (m_json, 2, 0.8), (m_zstd, 2, 0.9)]
+
+
+# -------------------------------------------------------------------------------------- running
+
+class _Hang(BaseException):
+    pass
+
+
+def _same(a, b) -> bool:
+    (ha, sa), (hb, sb) = a, b
+    if ha != hb or set(sa) != set(sb):
+        return False
+    return all(sa[k].dtype == sb[k].dtype and sa[k].shape == sb[k].shape
+               and sa[k].tobytes() == sb[k].tobytes() for k in sa)
+
+
+def _raw_total(result) -> int:
+    return sum(a.nbytes for a in result[1].values())
+
+
+def fuzz(files: list[bytes], cases: int, seed: int = 0, time_limit_per_case: float = 1.0,
+         progress: bool = False, save_failures: str | None = None) -> dict:
+    """Run ``cases`` mutated copies of ``files`` (valid .slfc bytes) through unpack; -> counts."""
+    if not files:
+        raise ValueError("no files to fuzz")
+    originals = [unpack(f) for f in files]              # a corpus file that fails here is a bug
+    raws = [_raw_total(r) for r in originals]
+    layouts = [layout(f) for f in files]
+    weights = [w for _, w, _ in MUTATIONS]
+    counts = {k: 0 for k in ("unchanged", "rejected", "identical", "forged_valid", "exceptions", "internal",
+                             "wrong", "inconsistent", "memory_over", "crashes", "hangs")}
+    by_mut = {m.__name__[2:]: {"cases": 0, "unchanged": 0, "rejected": 0, "accepted": 0, "bad": 0}
+              for m, _, _ in MUTATIONS}
+    failures = []
+    max_peak_ratio = max_peak = 0
+    max_t = 0.0
+    watchdog = threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer")
+    if watchdog:
+        def on_alarm(signum, frame):
+            raise _Hang()
+        old_handler = signal.signal(signal.SIGALRM, on_alarm)
+    # Trace only around unpack (tracing costs ~1 us per allocation), unless the caller traces.
+    outer_tracing = tracemalloc.is_tracing()
+    t_start = time.perf_counter()
+    try:
+        for i in range(cases):
+            rng = random.Random(f"{seed}/{i}")
+            fi = rng.randrange(len(files))
+            b = bytearray(files[fi])
+            mut, _, p_fix = rng.choices(MUTATIONS, weights)[0]
+            b = mut(rng, b, layouts[fi])
+            fixed = rng.random() < p_fix
+            if fixed:
+                refix(b)
+            data = bytes(b)
+            name = mut.__name__[2:]
+            by_mut[name]["cases"] += 1
+            if data == files[fi]:   # e.g. a CRC field flipped and then refixed: nothing to test
+                counts["unchanged"] += 1
+                by_mut[name]["unchanged"] += 1
+                continue
+            problem = None
+            result = None
+            if outer_tracing:
+                tracemalloc.reset_peak()
+            else:
+                tracemalloc.start()
+            base = tracemalloc.get_traced_memory()[0]
+            t0 = time.perf_counter()
+            try:
+                if watchdog:
+                    signal.setitimer(signal.ITIMER_REAL, max(5 * time_limit_per_case, 0.05))
+                try:
+                    result = unpack(data)
+                finally:
+                    if watchdog:
+                        signal.setitimer(signal.ITIMER_REAL, 0)
+            except _Hang:
+                problem = "hang (watchdog)"
+            except FormatError as e:
+                if "internal error" in str(e):
+                    problem, kind = f"internal: {e}", "internal"
+                else:
+                    counts["rejected"] += 1
+                    by_mut[name]["rejected"] += 1
+            except Exception as e:  # noqa: BLE001 - counting these is the point
+                problem, kind = f"{type(e).__name__}: {e}", "exceptions"
+            dt = time.perf_counter() - t0
+            peak = tracemalloc.get_traced_memory()[1] - base
+            if not outer_tracing:
+                tracemalloc.stop()
+            max_t = max(max_t, dt)
+            max_peak = max(max_peak, peak)
+            if result is not None:
+                if _same(result, originals[fi]):
+                    counts["identical"] += 1
+                    by_mut[name]["accepted"] += 1
+                elif not fixed:
+                    problem, kind = "wrong: damaged file decoded to different content", "wrong"
+                else:
+                    try:
+                        ok = _same(unpack(pack(*result)), result)
+                        why = "content changed"
+                    except Exception as e:  # noqa: BLE001
+                        ok, why = False, f"{type(e).__name__}: {e}"
+                    if ok:
+                        counts["forged_valid"] += 1
+                        by_mut[name]["accepted"] += 1
+                    else:
+                        problem = f"inconsistent: forged file does not survive pack/unpack ({why})"
+                        kind = "inconsistent"
+            bound = MEM_SLACK + MEM_PER_FILE_BYTE * len(data) + MEM_PER_RAW_BYTE * raws[fi]
+            max_peak_ratio = max(max_peak_ratio, peak / bound)
+            if problem is None and peak > bound:
+                problem, kind = f"memory: peak {peak} bytes > bound {bound}", "memory_over"
+            if problem is None and dt > time_limit_per_case:
+                problem = f"hang: {dt:.3f} s > {time_limit_per_case} s"
+            if problem is not None:
+                if problem.startswith("hang"):
+                    counts["hangs"] += 1
+                else:
+                    counts[kind] += 1
+                    counts["crashes"] += 1
+                by_mut[name]["bad"] += 1
+                if len(failures) < 20:
+                    failures.append({"case": i, "file": fi, "mutation": name, "refixed": fixed,
+                                     "problem": problem[:300]})
+                if save_failures:
+                    os.makedirs(save_failures, exist_ok=True)
+                    Path(save_failures, f"case{i}_{name}.slfc").write_bytes(data)
+            if progress and (i + 1) % 10000 == 0:
+                print(f"  {i + 1} cases, {time.perf_counter() - t_start:.1f} s, "
+                      f"{counts['crashes']} crashes, {counts['hangs']} hangs", flush=True)
+    finally:
+        if watchdog:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, old_handler)
+        if not outer_tracing and tracemalloc.is_tracing():
+            tracemalloc.stop()
+    counts.update(cases=cases, seconds=time.perf_counter() - t_start, max_case_seconds=max_t,
+                  max_peak_bytes=max_peak, max_peak_over_bound=max_peak_ratio,
+                  by_mutation=by_mut, failures=failures)
+    return counts
+
+
+# --------------------------------------------------------------------------- synthetic corpus
+
+def synthetic_corpus(seed: int = 0) -> list[bytes]:
+    """Valid files shaped like codec output, plus edge cases of the container itself."""
+    rng = np.random.default_rng(seed)
+    n, m, k = 48, 8, 3
+    q = np.linalg.qr(rng.standard_normal((2 * k, m, m)))[0].astype(np.float32)
+    counts = rng.integers(0, 12, n)
+    nnz = int(counts.sum())
+    idx = np.concatenate([np.sort(rng.choice(m * m, c, replace=False)) for c in counts]).astype(np.uint16)
+    eob_header = {"codec_id": "eob", "format": 1, "m1": m, "m2": m, "channels": 3, "mapping": "concentric",
+                  "atlas_shape": [8, 8], "config": {"n_clusters": 2, "n_exemplars": k, "tolerance": 0.05,
+                                                    "random_state": 0, "train_fraction": 0.3}}
+    eob = {"exemplars_u": q[:k], "exemplars_v": q[k:],
+           "records": np.stack([rng.integers(0, 2, n), rng.integers(0, k, n), counts], 1).astype(np.int32),
+           "offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+           "indices": idx,
+           "values": (rng.laplace(0, 0.2, (nnz, 3)).clip(-1, 1)).astype(np.float16),
+           "scales": (10.0 ** rng.uniform(-3, 4, n)).astype(np.float32),
+           "mask": rng.random(64) < 0.75,
+           "texels": np.flatnonzero(rng.random(64) < 0.75).astype(np.uint32)}
+    cpca = {"means": rng.standard_normal((4, m * m * 3)).astype(np.float32),
+            "components": rng.standard_normal((4, 6, m * m * 3)).astype(np.float16),
+            "weights": rng.standard_normal((n, 6)).astype(np.float16),
+            "cluster": rng.integers(0, 4, n).astype(np.uint8)}
+    dtypes = ["bool", "uint8", "int8", "uint16", "int16", "uint32", "int32", "uint64", "int64",
+              "float16", "float32", "float64"]
+    edge = {f"{dt}_{j}": np.asarray(rng.integers(0, 2, shape).astype(dt) if dt == "bool" else
+                                    (rng.standard_normal(shape) * 50).astype(dt))
+            for j, shape in enumerate([(), (0,), (3, 0, 2), (5,), (2, 1, 3, 1, 2)]) for dt in dtypes[j::3]}
+    many = {f"s{j:03d}": rng.integers(0, 1000, rng.integers(0, 20)).astype(rng.choice(dtypes[1:]))
+            for j in range(40)}
+    return [
+        pack(eob_header, eob),
+        pack(eob_header, eob, compress="none"),
+        pack({"codec_id": "cpca", "q": 6}, cpca),
+        pack({"codec_id": "x"}, {"a": np.array([1, 2, 3], np.uint8)}),
+        pack({}, {}),
+        pack({"edge": True, "text": "non-ASCII header text: \u00e9\u6f22"}, edge, compress="zstd"),
+        pack({"many": 40}, many),
+        pack({"zeros": 1}, {"z": np.zeros(16384, np.int32), "one": np.ones(3, np.float64)}),
+    ]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cases", type=int, default=100000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--time-limit", type=float, default=1.0, help="seconds per case (a hang beyond)")
+    ap.add_argument("--corpus", nargs="+", default=[], metavar="FILE", help="valid .slfc files to mutate")
+    ap.add_argument("--only-corpus", action="store_true", help="skip the synthetic files")
+    ap.add_argument("--save-failures", metavar="DIR", help="write each failing case's bytes here")
+    args = ap.parse_args(argv)
+    files = [] if args.only_corpus else synthetic_corpus(args.seed)
+    files += [Path(p).read_bytes() for p in args.corpus]
+    print(f"fuzzing {len(files)} files ({', '.join(str(len(f)) for f in files)} bytes), "
+          f"{args.cases} cases, seed {args.seed}, time limit {args.time_limit} s/case")
+    r = fuzz(files, args.cases, args.seed, args.time_limit, progress=True, save_failures=args.save_failures)
+    print(f"{'mutation':10s} {'cases':>7s} {'unchanged':>10s} {'rejected':>9s} {'accepted':>9s} {'bad':>5s}")
+    for k, v in r["by_mutation"].items():
+        print(f"{k:10s} {v['cases']:7d} {v['unchanged']:10d} {v['rejected']:9d} {v['accepted']:9d} {v['bad']:5d}")
+    for f in r["failures"]:
+        print(f"FAIL case {f['case']} file {f['file']} {f['mutation']} refixed={f['refixed']}: {f['problem']}")
+    for k in ("unchanged", "rejected", "identical", "forged_valid", "exceptions", "internal", "wrong", "inconsistent",
+              "memory_over"):
+        print(f"{k}: {r[k]}")
+    print(f"seconds: {r['seconds']:.1f}")
+    print(f"max_case_seconds: {r['max_case_seconds']:.4f}")
+    print(f"max_peak_bytes: {r['max_peak_bytes']}")
+    print(f"max_peak_over_bound: {r['max_peak_over_bound']:.3f}")
+    print(f"cases: {r['cases']}")
+    print(f"crashes: {r['crashes']}")
+    print(f"hangs: {r['hangs']}")
+    return 1 if r["crashes"] or r["hangs"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
