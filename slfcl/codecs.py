@@ -211,6 +211,7 @@ class EOBCodec(Codec):
     """
 
     codec_id = "eob"
+    rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
     _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "train_fraction",
                "max_iter", "tol", "feature", "basis_dtype", "random_state")
 

@@ -118,14 +118,14 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None
         return out
     kern = rt.kernel(("reconstruct.cl",), "reconstruct", _defines(m1, m2, nc))
     d_U = rt.to_device(np.asarray(U, np.float32))
-    d_V = rt.to_device(np.asarray(V, np.float32))
+    d_V = rt.to_device(np.asarray(V, np.float32).transpose(0, 2, 1))   # the kernel reads V^T
     step = max(1, min(n, MAX_BATCH_BYTES // (mm * nc * 4), (1 << 31) // mm - 1))
     for s in range(0, n, step):
         e = min(n, s + step)
         a, b = int(offset[s]), int(offset[e])
         ex = np.where(offset[s + 1:e + 1] > offset[s:e], exemplar[s:e], 0)  # empty codes: any exemplar
         d_out = rt.empty((e - s) * mm * nc * 4)
-        gsize, lsize = rt.work_group(kern, (e - s) * mm, preferred=64)
+        gsize, lsize = rt.work_group(kern, (e - s) * m1, preferred=16)
         _timed(kern(rt.queue, (gsize,), (lsize,), d_U, d_V, rt.to_device(ex.astype(np.int32)),
                     rt.to_device((offset[s:e + 1] - a).astype(np.int32)),
                     rt.to_device(np.asarray(coef_idx[a:b], np.uint16)), rt.to_device(coef_val[a:b]),

@@ -65,7 +65,9 @@ def test_kernels_run_from_installed_wheel(runtime, tmp_path):
     wheel = next(wheel_dir.glob("slfcl-*.whl"))
     import zipfile
     names = zipfile.ZipFile(wheel).namelist()
-    assert {"slfcl/cl_kernels/common.cl", "slfcl/cl_kernels/project.cl", "slfcl/cl_kernels/reconstruct.cl"} <= set(names)
+    kernels_here = {f"slfcl/cl_kernels/{p.name}" for p in (ROOT / "cl_kernels").glob("*.cl")}
+    modules_here = {str(p.relative_to(ROOT)) for p in (ROOT / "slfcl").rglob("*.py")}
+    assert kernels_here <= set(names) and modules_here <= set(names), "setup.cfg misses a package or kernel"
     target = tmp_path / "site"
     r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target",
                         str(target), str(wheel)], capture_output=True, text=True, timeout=300)

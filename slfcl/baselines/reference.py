@@ -1,0 +1,64 @@
+"""Float64 numpy twins of the baselines' decode kernels. Tests compare each kernel with its twin;
+nothing in the data path calls these. The SH twin evaluates the basis with scipy's complex
+``sph_harm_y`` (an implementation independent of the recurrence in sh.cl and sh.py)."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..hemisphere import directions
+
+
+def _f(a):
+    return np.asarray(a, np.float64)
+
+
+def cpca_decode(mean, mean_exp, comp, comp_off, cluster, weight, w_off, w_exp, m1, m2, nc):
+    n = len(cluster)
+    out = np.zeros((n, m1 * m2 * nc))
+    for i in range(n):
+        k = int(cluster[i])
+        P = _f(comp[comp_off[k]:comp_off[k + 1]])
+        w = _f(weight[w_off[i]:w_off[i + 1]])
+        out[i] = np.ldexp(_f(mean[k]), int(mean_exp[k])) + np.ldexp(w @ P, int(w_exp[i]))
+    return out.reshape(n, m1, m2, nc)
+
+
+def ksvd_decode(dictionary, offset, atom, value, expo, m1, m2, nc):
+    n = len(offset) - 1
+    out = np.zeros((n, m1 * m2 * nc))
+    for i in range(n):
+        t = slice(int(offset[i]), int(offset[i + 1]))
+        out[i] = np.ldexp(_f(value[t]) @ _f(dictionary)[np.asarray(atom[t], np.int64)], int(expo[i]))
+    return out.reshape(n, m1, m2, nc)
+
+
+def real_sh(w: np.ndarray, L: int) -> np.ndarray:
+    """(..., (L+1)^2) real SH (no Condon-Shortley phase, j = l*l + l + m) of unit directions (..., 3)."""
+    from scipy.special import sph_harm_y
+    w = _f(w)
+    theta = np.arccos(np.clip(w[..., 2], -1, 1))
+    phi = np.arctan2(w[..., 1], w[..., 0])
+    out = np.zeros(w.shape[:-1] + ((L + 1) ** 2,))
+    for l in range(L + 1):
+        for m in range(l + 1):
+            y = sph_harm_y(l, m, theta, phi)          # includes the (-1)^m phase: cancel it
+            if m == 0:
+                out[..., l * l + l] = y.real
+            else:
+                s = np.sqrt(2.0) * (-1.0) ** m
+                out[..., l * l + l + m] = s * y.real
+                out[..., l * l + l - m] = s * y.imag
+    return out
+
+
+def sh_decode(order, coef, expo, m1, m2):
+    order = np.asarray(order, np.int64)
+    n = order.size
+    nc = np.asarray(coef).shape[1]
+    B = real_sh(directions(m1, m2).reshape(-1, 3), int(order.max()) if n else 0)
+    offset = np.concatenate([[0], np.cumsum((order + 1) ** 2)])
+    out = np.zeros((n, m1 * m2, nc))
+    for i in range(n):
+        nb = (order[i] + 1) ** 2
+        out[i] = np.ldexp(B[:, :nb] @ _f(coef[offset[i]:offset[i + 1]]), int(expo[i]))
+    return out.reshape(n, m1, m2, nc)

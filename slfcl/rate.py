@@ -1,0 +1,173 @@
+"""Rate control: encode with any codec at a file size (or, for EOB, an SNR) by searching the
+codec's own rate knob, so codecs compare at equal bytes.
+
+Each codec class declares ``rate_knob = (parameter, lo, hi, scale, decreasing)``: a parameter
+whose value moves the file size monotonically (``decreasing``: larger values, smaller files),
+searched on a ``"log"`` or ``"linear"`` scale within [lo, hi] (a codec may narrow that per input
+with ``rate_bounds(slf)``). Codecs that do not declare one yet are looked up in
+:data:`RATE_KNOBS`. The baselines' knobs are continuous by design (CPCA: mean components per
+cluster with greedy allocation; SH: fractional order; K-SVD: OMP tolerance), so the size moves in
+small steps; where a step is still larger than the tolerance, the search ends on the two values
+that bracket the target and returns the nearer, with a warning.
+
+The search: start at the codec's own value, extrapolate (secant on log size) until the target
+is bracketed, then Illinois regula falsi (a bisection that converges superlinearly) until the size
+is within ``rel_tol``. The size is that of the whole file (``len(encode(slf))``). Every trial
+is recorded: knob value, bytes, relative error, seconds (and SNR for :func:`encode_to_snr`).
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+
+import numpy as np
+
+from .codecs import as_slf, check_number, get_codec
+
+# Knobs of codecs whose class does not declare ``rate_knob`` (EOB: its coding tolerance).
+RATE_KNOBS = {"eob": ("tolerance", 1e-4, 2.0, "log", True)}
+
+
+def rate_knob(codec, slf=None) -> tuple:
+    """(parameter, lo, hi, scale, decreasing) of ``codec``, bounds narrowed for ``slf``."""
+    knob = getattr(type(codec), "rate_knob", None) or RATE_KNOBS.get(getattr(codec, "codec_id", None))
+    if knob is None:
+        raise ValueError(f"codec {getattr(codec, 'codec_id', codec)!r} declares no rate_knob")
+    name, lo, hi, scale, decreasing = knob
+    if slf is not None and hasattr(codec, "rate_bounds"):
+        lo, hi = codec.rate_bounds(slf)
+    if scale not in ("log", "linear") or not lo < hi or (scale == "log" and lo <= 0):
+        raise ValueError(f"invalid rate knob {knob!r} of codec {codec.codec_id!r}")
+    return name, float(lo), float(hi), scale, bool(decreasing)
+
+
+def _search(codec, slf, measure, accept, max_trials, device):
+    """Find a knob value v with accept(g(v)), g = measure(data) increasing with the file size.
+
+    -> (data, codec, trials, best index). ``measure(data, codec)`` returns (g, extra fields)."""
+    name, lo, hi, scale, decreasing = rate_knob(codec, slf)
+    fwd = (lambda v: math.log(v)) if scale == "log" else (lambda v: v)
+    inv = (lambda t: math.exp(t)) if scale == "log" else (lambda t: t)
+    sgn = -1.0 if decreasing else 1.0           # in s = sgn * t the size rises with s
+    s_lo, s_hi = sorted((sgn * fwd(lo), sgn * fwd(hi)))
+    trials, results = [], {}
+
+    def run(s):
+        s = min(max(s, s_lo), s_hi)
+        if s in results:
+            return s, results[s][0]
+        v = inv(sgn * s)
+        cfg = codec.get_config()
+        cfg[name] = v
+        c = get_codec(cfg)
+        t0 = time.perf_counter()
+        data = c.encode(slf, device=device, progress=False)
+        sec = time.perf_counter() - t0
+        g, extra = measure(data, c)
+        trials.append({name: v, "bytes": len(data), "seconds": sec, **extra})
+        results[s] = (g, data, c, len(trials) - 1)
+        return s, g
+
+    s0 = sgn * fwd(min(max(float(getattr(codec, name)), lo), hi)) if getattr(codec, name) else (s_lo + s_hi) / 2
+    a = b = None                                 # bracket: g(a) < 0 < g(b)
+    s, g = run(s0)
+    prev, flat = None, 0
+    while len(trials) < max_trials and not accept(g):
+        if g < 0:
+            a = (s, g) if a is None or s > a[0] else a
+        else:
+            b = (s, g) if b is None or s < b[0] else b
+        if a is not None and b is not None:
+            if b[0] - a[0] <= 1e-9 * max(1.0, abs(a[0]), abs(b[0])):
+                break                            # a step of the size function: nothing in between
+            # Illinois: halve the weight of an end that stays put twice in a row.
+            ga, gb = a[1], b[1]
+            if prev == "a":
+                gb *= 0.5
+            elif prev == "b":
+                ga *= 0.5
+            s_new = a[0] - ga * (b[0] - a[0]) / (gb - ga)
+            width = b[0] - a[0]
+            s_new = min(max(s_new, a[0] + 0.02 * width), b[0] - 0.02 * width)
+            s2, g2 = run(s_new)
+            if s2 in (a[0], b[0]):
+                break
+            # A step of the size function wider than the tolerance: the bytes stop changing.
+            flat = flat + 1 if trials[-1]["bytes"] in (trials[results[a[0]][3]]["bytes"], trials[results[b[0]][3]]["bytes"]) else 0
+            if flat >= 4:
+                break
+            prev = "a" if g2 < 0 else "b"
+            s, g = s2, g2
+            continue
+        # Not bracketed yet: extrapolate from the last two trials (secant), else a first guess.
+        pts = sorted((k, v[0]) for k, v in results.items())
+        edge = s_hi if g < 0 else s_lo
+        if s == edge:
+            break                                # the target lies beyond the knob's range
+        if len(pts) >= 2:
+            (k1, g1), (k2, g2_) = (pts[-2:] if g < 0 else pts[:2])
+            slope = (g2_ - g1) / (k2 - k1) if k2 != k1 and g2_ != g1 else 0.0
+        else:
+            slope = 0.0
+        if slope <= 0:
+            slope = 1.0 if scale == "log" else max(abs(g) / max(abs(s), 1e-3), 1e-3)
+        step = -g / slope
+        span = 4.0 * (abs(s) + 1.0) if scale == "linear" else 3.0
+        s, g = run(s + max(-span, min(span, step)) * 1.25)
+    return trials, results
+
+
+def _best(trials, results, key):
+    _, data, c, _ = min(results.values(), key=lambda r: key(trials[r[3]]))
+    return data, c
+
+
+def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None):
+    """Encode ``slf`` with ``codec``'s rate knob tuned so the file is within ``rel_tol`` of
+    ``target_bytes``. -> (bytes, codec used, trials). If no knob value lands within the tolerance
+    (target beyond the knob's range, or a step of the size larger than the tolerance), the trial
+    nearest in size is returned and a RuntimeWarning says so."""
+    slf = as_slf(slf)
+    check_number("target_bytes", target_bytes, 1)
+    check_number("rel_tol", rel_tol, 0.0, 1.0, lo_open=True)
+    check_number("max_trials", max_trials, 1, integer=True)
+
+    def measure(data, c):
+        r = len(data) / target_bytes - 1.0
+        return math.log(len(data) / target_bytes), {"rel_error": r}
+
+    trials, results = _search(codec, slf, measure, lambda g: abs(math.expm1(g)) <= rel_tol, max_trials, device)
+    data, c = _best(trials, results, lambda t: abs(t["rel_error"]))
+    err = len(data) / target_bytes - 1.0
+    if abs(err) > rel_tol:
+        warnings.warn(f"{c.codec_id}: the nearest file to {target_bytes} bytes has {len(data)} "
+                      f"({100 * err:+.1f} %) after {len(trials)} trials", RuntimeWarning, stacklevel=2)
+    return data, c, trials
+
+
+def encode_to_snr(codec, slf, target_snr_db, tol_db=0.1, max_trials=16, device=None):
+    """Encode ``slf`` with the smallest file found whose SNR (dB, over the valid texels, see
+    :mod:`slfcl.metrics`) is >= ``target_snr_db``, stopping once within ``tol_db`` above it.
+    -> (bytes, codec used, trials). Meant for EOB (its tolerance); works for any codec with a
+    rate knob. If the target is out of reach, the highest SNR found is returned with a warning."""
+    from . import decode, metrics
+    slf = as_slf(slf)
+    check_number("target_snr_db", target_snr_db)
+    check_number("tol_db", tol_db, 0.0, lo_open=True)
+    ref = slf.radiance[slf.mask]
+
+    def measure(data, c):
+        snr = metrics.snr_db(ref, decode(data, device=device).radiance[slf.mask])
+        g = snr - target_snr_db if np.isfinite(snr) else 1e3
+        return g, {"snr_db": snr}
+
+    trials, results = _search(codec, slf, measure, lambda g: 0.0 <= g <= tol_db, max_trials, device)
+    ok = [t for t in trials if t["snr_db"] >= target_snr_db]
+    if ok:
+        data, c = _best(trials, results, lambda t: (t["snr_db"] < target_snr_db, t["bytes"]))
+    else:
+        data, c = _best(trials, results, lambda t: -t["snr_db"])
+        warnings.warn(f"{codec.codec_id}: SNR {target_snr_db} dB not reached; best "
+                      f"{max(t['snr_db'] for t in trials):.2f} dB after {len(trials)} trials", RuntimeWarning, stacklevel=2)
+    return data, c, trials

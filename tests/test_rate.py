@@ -1,0 +1,78 @@
+"""Rate control: every codec lands within 2 % of a byte target; EOB at an SNR target."""
+import numpy as np
+import pytest
+
+import slfcl
+from slfcl import metrics, rate
+from slfcl.baselines import CPCACodec, KSVDCodec, SHCodec
+from slfcl.synthetic import glossy_slf
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_blas_thread():
+    # Multi-threaded BLAS on the codecs' small SVDs thrashes a loaded 2-core machine.
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(1, "blas"):
+        yield
+
+
+@pytest.fixture(scope="module")
+def slf():
+    return glossy_slf(rows=23, cols=25, m1=8, m2=8, seed=2, invalid_fraction=0.05)
+
+
+def eob():
+    return slfcl.EOBCodec(n_clusters=4, n_exemplars=4, train_sparsity=8, max_iter=5)
+
+
+# CPCA's size moves in steps of one component (~1 / components in the file): 16 clusters keep
+# the steps under the tolerance at these budgets.
+CODECS = {"eob": eob, "cpca": lambda: CPCACodec(n_clusters=16, n_components=2),
+          "sh": lambda: SHCodec(order=1), "ksvd": lambda: KSVDCodec(n_atoms=64, sparsity=4)}
+
+
+@pytest.mark.parametrize("name", list(CODECS))
+@pytest.mark.parametrize("ratio", [12, 20])
+def test_encode_to_size_within_two_percent(runtime, slf, name, ratio):
+    codec = CODECS[name]()
+    target = slf.nbytes // ratio
+    data, used, trials = rate.encode_to_size(codec, slf, target, rel_tol=0.02)
+    knob = rate.rate_knob(codec)[0]
+    assert abs(len(data) / target - 1) <= 0.02, trials
+    assert len(trials) >= 1 and trials[-1]["bytes"] > 0 and all(knob in t and "seconds" in t for t in trials)
+    assert any(t["bytes"] == len(data) and t[knob] == getattr(used, knob) for t in trials)
+    # What it returns is the file of the codec it returns, and a complete one.
+    assert used.encode(slf, progress=False) == data
+    back = slfcl.decode(data)
+    assert metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]) > 5
+    others = {k: v for k, v in used.get_config().items() if k != knob}
+    assert others == {k: v for k, v in codec.get_config().items() if k != knob}
+
+
+def test_unreachable_target_returns_the_nearest_with_a_warning(runtime, slf):
+    with pytest.warns(RuntimeWarning, match="nearest"):
+        data, used, trials = rate.encode_to_size(SHCodec(order=1), slf, 10)
+    assert used.order == 0 and len(data) == min(t["bytes"] for t in trials)
+
+
+def test_encode_to_snr(runtime, slf):
+    target = 24.0
+    data, used, trials = rate.encode_to_snr(eob(), slf, target, tol_db=0.5)
+    snr = metrics.snr_db(slf.radiance[slf.mask], slfcl.decode(data).radiance[slf.mask])
+    assert snr >= target and all("snr_db" in t for t in trials)
+    # The smallest file found that reaches the target.
+    ok = [t for t in trials if t["snr_db"] >= target]
+    assert len(data) == min(t["bytes"] for t in ok)
+    assert snr <= target + 0.5 or len(trials) == 16
+
+
+def test_knobs_and_arguments():
+    assert rate.rate_knob(eob())[:1] == ("tolerance",)
+    assert rate.rate_knob(CPCACodec()) == CPCACodec.rate_knob[:3] + ("linear", False)
+    with pytest.raises(ValueError, match="rate_knob"):
+        rate.rate_knob(type("X", (), {"codec_id": "x"})())
+    arr = glossy_slf(rows=2, cols=3, m1=4, m2=4)
+    for kw, what in (({"target_bytes": 0}, "target_bytes"), ({"target_bytes": 100, "rel_tol": 0}, "rel_tol"),
+                     ({"target_bytes": 100, "max_trials": 0}, "max_trials")):
+        with pytest.raises(ValueError, match=what):
+            rate.encode_to_size(SHCodec(), arr, **kw)
