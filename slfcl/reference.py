@@ -53,3 +53,89 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2):
             out[h] += np.asarray(U[a][:, r], np.float64)[:, None, None] \
                 * np.asarray(V[a][:, c], np.float64)[None, :, None] * np.asarray(coef_val[t], np.float64)
     return out
+
+
+# Shading (shade.cl) ------------------------------------------------------------------------
+
+def footprint(objects, atlas, obj, uv):
+    """Twin of shade.cl's footprint: (P, 4) texel records (-1 unused) and weights summing to 1
+    over the valid texels of each pixel's 2 x 2 neighbourhood (zero where none is valid)."""
+    objects = np.asarray(objects)
+    P = len(obj)
+    tex = np.full((P, 4), -1, np.int64)
+    w = np.zeros((P, 4))
+    fg = obj >= 0
+    ob = objects[np.where(fg, obj, 0)]
+    rows, cols, base = ob[:, 0], ob[:, 1], ob[:, 2]
+    tx = uv[:, 0].astype(np.float64) * cols - 0.5
+    ty = uv[:, 1].astype(np.float64) * rows - 0.5
+    x0, y0 = np.floor(tx), np.floor(ty)
+    fx, fy = tx - x0, ty - y0
+    for k in range(4):
+        dx, dy = k & 1, k >> 1
+        x, y = x0.astype(np.int64) + dx, y0.astype(np.int64) + dy
+        wk = (fx if dx else 1 - fx) * (fy if dy else 1 - fy)
+        ok = fg & (wk > 0) & (x >= 0) & (y >= 0) & (x < cols) & (y < rows)
+        rec = np.full(P, -1, np.int64)
+        rec[ok] = atlas[(base + y * cols + x)[ok]]
+        ok &= rec >= 0
+        tex[ok, k] = rec[ok]
+        w[ok, k] = wk[ok]
+    s = w.sum(axis=1, keepdims=True)
+    return tex, np.divide(w, s, out=np.zeros_like(w), where=s > 0)
+
+
+def direction_cells(d, m1, m2):
+    """Twin of shade.cl's direction_cells: clamped cell indices (i0, i1, j0, j1) and fractions."""
+    from .hemisphere import hemisphere_to_square
+    sq = hemisphere_to_square(np.asarray(d, np.float64))
+    a, b = sq[:, 0] * m1 - 0.5, sq[:, 1] * m2 - 0.5
+    i, j = np.floor(a), np.floor(b)
+    fa, fb = a - i, b - j
+    i, j = i.astype(np.int64), j.astype(np.int64)
+    return (np.clip(i, 0, m1 - 1), np.clip(i + 1, 0, m1 - 1), np.clip(j, 0, m2 - 1), np.clip(j + 1, 0, m2 - 1)), fa, fb
+
+
+def shade_eob(obj, uv, view_dir, objects, atlas, records, coef_idx, coef_val, U, V, m1, m2):
+    """Twin of shade.cl's shade_eob: (P, C) radiance. records (n, 3): exemplar, first, count;
+    coef_idx packed r * m2 + c; coef_val (total, C)."""
+    obj = np.asarray(obj)
+    U = np.asarray(U, np.float64)
+    V = np.asarray(V, np.float64)
+    val = np.asarray(coef_val, np.float64)
+    P, C = len(obj), val.shape[1]
+    out = np.zeros((P, C))
+    tex, w = footprint(objects, atlas, obj, uv)
+    (i0, i1, j0, j1), fa, fb = direction_cells(view_dir, m1, m2)
+    for k in range(4):
+        live = np.flatnonzero(tex[:, k] >= 0)
+        rec = np.asarray(records)[tex[live, k]]
+        a, first, count = rec[:, 0], rec[:, 1], rec[:, 2]
+        for t in range(int(count.max()) if live.size else 0):
+            m = t < count
+            px, aa, ct = live[m], a[m], first[m] + t
+            r, c = np.divmod(np.asarray(coef_idx, np.int64)[ct], m2)
+            uu = (1 - fa[px]) * U[aa, i0[px], r] + fa[px] * U[aa, i1[px], r]
+            vv = (1 - fb[px]) * V[aa, j0[px], c] + fb[px] * V[aa, j1[px], c]
+            out[px] += (w[px, k] * uu * vv)[:, None] * val[ct]
+    out[obj < 0] = 0
+    return np.maximum(out, 0.0)
+
+
+def shade_raw(obj, uv, view_dir, objects, atlas, radiance):
+    """Twin of shade.cl's shade_raw: the same interpolation on uncompressed (n, m1, m2, C) HRDFs."""
+    obj = np.asarray(obj)
+    R = np.asarray(radiance, np.float64)
+    n, m1, m2, C = R.shape
+    out = np.zeros((len(obj), C))
+    tex, w = footprint(objects, atlas, obj, uv)
+    (i0, i1, j0, j1), fa, fb = direction_cells(view_dir, m1, m2)
+    for k in range(4):
+        live = np.flatnonzero(tex[:, k] >= 0)
+        t = tex[live, k]
+        a, b = fa[live][:, None], fb[live][:, None]
+        h = ((1 - a) * (1 - b) * R[t, i0[live], j0[live]] + (1 - a) * b * R[t, i0[live], j1[live]]
+             + a * (1 - b) * R[t, i1[live], j0[live]] + a * b * R[t, i1[live], j1[live]])
+        out[live] += w[live, k][:, None] * h
+    out[obj < 0] = 0
+    return np.maximum(out, 0.0)

@@ -1,0 +1,170 @@
+"""shade.cl against its float64 twins, seams, and the whole chain against a path-traced frame."""
+import numpy as np
+import pytest
+
+import slfcl
+from slfcl import container, io, reference
+from slfcl.gbuffer import GBuffer
+from slfcl.metrics import psnr_db, tonemap
+from slfcl.render import Renderer
+from slfcl.scene import decode_scene, pack_scene, unpack_scene
+from slfcl.synthetic import glossy_slf
+
+
+def rel(a, b):
+    return np.linalg.norm(np.asarray(a, np.float64) - b) / max(np.linalg.norm(b), 1e-300)
+
+
+def random_gbuffer(rng, h, w, objects):
+    """Random views with the awkward cases: background, uv on texel and atlas edges, grazing and
+    below-horizon directions."""
+    obj = rng.integers(-1, len(objects), (h, w))
+    uv = rng.random((h, w, 2))
+    uv.reshape(-1, 2)[::7] = np.round(uv.reshape(-1, 2)[::7] * 8) / 8      # on texel boundaries
+    uv.reshape(-1, 2)[1::11] = rng.choice([0.0, 1.0], (len(uv.reshape(-1, 2)[1::11]), 2))
+    d = rng.normal(size=(h, w, 3))
+    d[..., 2] = np.abs(d[..., 2])
+    d.reshape(-1, 3)[::5, 2] = 0.0                                       # grazing
+    d.reshape(-1, 3)[2::13, 2] = -0.05                                   # just below the horizon
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    return GBuffer(obj, uv, d, objects)
+
+
+@pytest.fixture(scope="module")
+def scene_objects():
+    a = glossy_slf(13, 17, 7, 9, seed=1, invalid_fraction=0.25)
+    b = glossy_slf(5, 3, 7, 9, seed=2, invalid_fraction=0.1)
+    b.name = "small"
+    return {"big": a, "small": b}
+
+
+@pytest.mark.parametrize("h,w", [(37, 53), (1, 1), (61, 7)])
+def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w):
+    codec = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=5, max_iter=3)
+    enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
+    gb = random_gbuffer(rng, h, w, list(scene_objects))
+    for objs in (enc, scene_objects):
+        r = Renderer(objs, device=runtime)
+        img = r.render(gb)
+        ref = r.reference(gb)
+        assert img.shape == (h, w, 3) and np.all(np.isfinite(img))
+        assert np.all(img[gb.object_index < 0] == 0)
+        if np.linalg.norm(ref) > 0:
+            assert rel(img, ref) <= 1e-5
+        assert r.timing["kernel_ms"] > 0 and r.timing["wall_ms"] >= r.timing["kernel_ms"]
+
+
+def test_eob_shading_is_bilinear_of_the_decoded_hrdf(runtime, rng, scene_objects):
+    """Separable interpolation of U and V rows equals bilinear interpolation of the decoded HRDF."""
+    codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2)
+    enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
+    dec = {k: slfcl.decode(v) for k, v in enc.items()}
+    gb = random_gbuffer(rng, 29, 31, list(scene_objects))
+    a = Renderer(enc, device=runtime).render(gb)
+    b = Renderer(dec, device=runtime).render(gb)
+    assert rel(a, b) <= 1e-5
+
+
+def test_direction_lookup_hits_cell_centres(runtime):
+    """At a cell centre's direction the shader returns that cell's value exactly."""
+    from slfcl.hemisphere import directions
+    slf = glossy_slf(1, 1, 6, 5, black_fraction=0)
+    d = directions(6, 5).reshape(1, -1, 3)
+    gb = GBuffer(np.zeros((1, 30), int), np.full((1, 30, 2), 0.5), d, ["synthetic"])
+    img = Renderer({"synthetic": slf}, device=runtime).render(gb)
+    assert rel(img[0], slf.radiance[0].reshape(30, 3)) <= 2e-5
+
+
+def test_no_bleeding_at_chart_edges(runtime):
+    """Walking uv from a chart's interior to its edge (beyond lie off-chart texels), and from the
+    edge of the next chart inwards: no darkening, no step larger than the neighbouring texels' own
+    difference, the edge texel's value held up to the chart's border."""
+    rows, cols, m = 4, 12, 4
+    n = rows * cols
+    col = np.arange(n) % cols
+    mask = (col != 5) & (col != 6)                       # two charts, a gap of two texels
+    base = glossy_slf(1, 1, m, m, black_fraction=0).radiance[0]
+    radiance = np.zeros((n, m, m, 3), np.float32)
+    radiance[mask] = base * (1.0 + 0.05 * col[mask])[:, None, None, None]
+    slf = slfcl.SurfaceLightField(radiance, atlas_shape=(rows, cols), mask=mask)
+    view = [0.3, 0.2, 0.93]
+    r = Renderer({"o": slf}, device=runtime)
+
+    def along(tx):
+        uv = np.stack([(np.asarray(tx) + 0.5) / cols, np.full(len(tx), 1.5 / rows)], axis=-1)[None]
+        return r.render(GBuffer(np.zeros((1, len(tx)), int), uv, np.tile(view, (1, len(tx), 1)), ["o"]))[0].sum(axis=1)
+    centres = along(np.arange(cols, dtype=float))
+    for lo, hi, edge in ((0.0, 4.5, 4), (6.5, 11.0, 7)):
+        line = along(np.linspace(lo, hi, 1001))
+        chart = centres[(np.arange(cols) >= np.floor(lo + 0.5)) & (np.arange(cols) <= np.ceil(hi - 0.5))]
+        assert np.max(np.abs(np.diff(line))) <= np.max(np.abs(np.diff(chart))) * 1.0001
+        assert line.min() >= 0.9999 * chart.min()
+        near_edge = line[:50] if edge == 7 else line[-50:]
+        assert np.allclose(near_edge, centres[edge], rtol=1e-6)
+
+
+def test_scene_file_round_trip_and_errors(runtime, scene_objects):
+    codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2)
+    parts = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
+    data = pack_scene(parts)
+    assert unpack_scene(data) == parts
+    dec = decode_scene(data)
+    assert list(dec) == ["big", "small"] and dec["small"].radiance.shape == scene_objects["small"].radiance.shape
+    assert list(unpack_scene(parts["big"])) == ["synthetic"]      # a plain file is a scene of one
+    with pytest.raises(slfcl.FormatError):
+        unpack_scene(data[:-9])
+    with pytest.raises(ValueError, match="unique"):
+        pack_scene({"": b"x"})
+
+
+def test_renderer_rejects_mixed_shapes(runtime):
+    with pytest.raises(ValueError, match="one scene, one shape"):
+        Renderer({"a": glossy_slf(2, 2, 4, 4), "b": glossy_slf(2, 2, 4, 5)}, device=runtime)
+    with pytest.raises(ValueError, match="not both"):
+        Renderer({"a": glossy_slf(2, 2, 4, 4), "b": b"x"}, device=runtime)
+
+
+def test_missing_object_warns_and_shades_black(runtime, scene_objects):
+    gb = GBuffer(np.zeros((2, 2), int), np.full((2, 2, 2), 0.5), np.tile([0, 0, 1.0], (2, 2, 1)), ["ghost"])
+    with pytest.warns(UserWarning, match="ghost"):
+        img = Renderer({"big": scene_objects["big"]}, device=runtime).render(gb)
+    assert np.all(img == 0)
+
+
+def test_whole_chain_against_path_traced_frame(runtime, tmp_path):
+    """Capture a small built-in scene, encode, render a view: the compressed render's PSNR against
+    the path-traced reference is within 1 dB of the uncompressed-SLF render's."""
+    pytest.importorskip("mitsuba", reason="the capture extra is not installed")
+    from slfcl.capture import capture_gbuffer, capture_slf, load_scene, orbit_cameras, render_reference
+    scene = load_scene("builtin:spheres", texels=16)
+    slfs = capture_slf(scene, angular=(8, 8), spp=16, progress=False)
+    cam = orbit_cameras(scene, n=1, width=96, height=72)[0]
+    gb = capture_gbuffer(scene, cam, objects=list(slfs))
+    ref = render_reference(scene, cam, spp=64)
+    codec = slfcl.EOBCodec(n_clusters=4, n_exemplars=4, max_iter=5, tolerance=0.03)
+    enc = {k: codec.encode(v, progress=False) for k, v in slfs.items()}
+    fg = gb.object_index >= 0
+    p_raw = psnr_db(tonemap(ref)[fg], tonemap(Renderer(slfs, device=runtime).render(gb))[fg])
+    p_eob = psnr_db(tonemap(ref)[fg], tonemap(Renderer(enc, device=runtime).render(gb))[fg])
+    assert p_raw > 25.0, p_raw            # capture + interpolation error of this tiny setting
+    assert p_eob >= p_raw - 1.0, (p_eob, p_raw)
+    # Seams: where neighbouring pixels of one object jump between charts (uv far apart), the
+    # shading agrees about as well as neighbouring pixels inside a chart.
+    img = Renderer(slfs, device=runtime).render(gb).sum(axis=2)
+    same = (gb.object_index[:, 1:] == gb.object_index[:, :-1]) & fg[:, 1:]
+    duv = np.abs(gb.uv[:, 1:] - gb.uv[:, :-1]).max(axis=2)
+    diff = np.abs(img[:, 1:] - img[:, :-1])
+    seam = same & (duv > 0.1)
+    inner = same & (duv < 0.05)
+    assert seam.sum() >= 3, "the view crosses no seam"
+    assert np.median(diff[seam]) <= 3 * np.median(diff[inner]) + 1e-3, (np.median(diff[seam]), np.median(diff[inner]))
+    assert np.max(diff[seam]) <= np.max(diff[inner]), (np.max(diff[seam]), np.max(diff[inner]))
+    # The command line does the same from files.
+    from slfcl.cli import main
+    container.save(tmp_path / "scene.slfc", pack_scene(enc))
+    io.save_gbuffer(tmp_path / "view.exr", gb)
+    assert main(["render", str(tmp_path / "scene.slfc"), "--gbuffer", str(tmp_path / "view.exr"),
+                 "-o", str(tmp_path / "frame.exr")]) == 0
+    frame = io.load_frame(tmp_path / "frame.exr")
+    assert (tmp_path / "frame.png").is_file()
+    assert rel(frame, Renderer(enc, device=runtime).render(gb)) <= 1e-6
