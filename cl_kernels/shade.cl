@@ -23,59 +23,50 @@
  * and the exemplars of a cluster, shared by many texels, stay in cache.
  */
 
-typedef struct { int4 tex; float4 w; int n; } Footprint;
-
-/* The valid texels of the 2 x 2 neighbourhood of uv in object o, weights summing to 1. */
-inline Footprint footprint(__global const int4 *objects, __global const int *atlas, int o, float2 uv)
+/* Neighbour k (0..3) of the 2 x 2 texels around uv in object o: its record, or -1 where it is
+ * outside the atlas, off the charts or of zero weight; *w gets its bilinear weight. */
+inline int2 texel2(__global const int4 *objects, __global const int *atlas, int o, float2 uv, int k)
 {
     const int4 ob = objects[o];            /* rows, cols, first atlas entry */
     const float tx = uv.x * ob.y - 0.5f, ty = uv.y * ob.x - 0.5f;
     const float fx0 = floor(tx), fy0 = floor(ty);
     const float fx = tx - fx0, fy = ty - fy0;
-    const int x0 = (int)fx0, y0 = (int)fy0;
-    Footprint f;
-    f.n = 0;
-    float wsum = 0.0f;
-    float tw[4];
-    int ti[4];
-    for (int k = 0; k < 4; ++k) {
-        const int dx = k & 1, dy = k >> 1;
-        const int x = x0 + dx, y = y0 + dy;
-        const float w = (dx ? fx : 1.0f - fx) * (dy ? fy : 1.0f - fy);
-        if (w <= 0.0f || x < 0 || y < 0 || x >= ob.y || y >= ob.x) continue;
-        const int rec = atlas[ob.z + y * ob.y + x];
-        if (rec < 0) continue;
-        ti[f.n] = rec;
-        tw[f.n] = w;
-        wsum += w;
-        f.n++;
-    }
-    f.tex = (int4)(-1, -1, -1, -1);
-    f.w = (float4)(0.0f, 0.0f, 0.0f, 0.0f);
-    for (int k = 0; k < f.n; ++k) {
-        const float w = tw[k] / wsum;
-        if (k == 0) { f.tex.s0 = ti[k]; f.w.s0 = w; }
-        if (k == 1) { f.tex.s1 = ti[k]; f.w.s1 = w; }
-        if (k == 2) { f.tex.s2 = ti[k]; f.w.s2 = w; }
-        if (k == 3) { f.tex.s3 = ti[k]; f.w.s3 = w; }
-    }
-    return f;
+    const int dx = k & 1, dy = k >> 1;
+    const int x = (int)fx0 + dx, y = (int)fy0 + dy;
+    const float w = (dx ? fx : 1.0f - fx) * (dy ? fy : 1.0f - fy);
+    if (w <= 0.0f || x < 0 || y < 0 || x >= ob.y || y >= ob.x) return (int2)(-1, 0);
+    return (int2)(atlas[ob.z + y * ob.y + x], as_int(w));
 }
 
 /* Cell indices and weights of the bilinear lookup of direction d: (i0, i1, j0, j1), (fa, fb). */
-inline int4 direction_cells(float3 d, float2 *frac)
+inline float2 direction_frac(float3 d)
+{
+    const float2 sq = slfcl_hemisphere_to_square(d);
+    const float a = sq.x * M1 - 0.5f, b = sq.y * M2 - 0.5f;
+    return (float2)(a - floor(a), b - floor(b));
+}
+
+inline int4 direction_cells(float3 d)
 {
     const float2 sq = slfcl_hemisphere_to_square(d);
     const float a = sq.x * M1 - 0.5f, b = sq.y * M2 - 0.5f;
     const float fa0 = floor(a), fb0 = floor(b);
-    *frac = (float2)(a - fa0, b - fb0);
     const int i = (int)fa0, j = (int)fb0;
     return (int4)(clamp(i, 0, M1 - 1), clamp(i + 1, 0, M1 - 1), clamp(j, 0, M2 - 1), clamp(j + 1, 0, M2 - 1));
 }
 
-inline void store(__global float *out, int p, const float *acc)
+/* PoCL's default work-group code vectorises across work-items only while the kernel keeps to
+ * plain scalar code: loop-carried accumulators are scalars (not vectors or private arrays) and
+ * indices are int (a size_t index in the final stores alone measured 20x slower). The host keeps
+ * every array of a launch below 2^31 elements. */
+inline void store(__global float *out, int p, float a0, float a1, float a2, float wsum)
 {
-    for (int c = 0; c < NC; ++c) out[(size_t)p * NC + c] = fmax(acc[c], 0.0f);
+    const float s = wsum > 0.0f ? 1.0f / wsum : 0.0f;     /* renormalise over the valid texels */
+    out[p * NC] = fmax(a0 * s, 0.0f);
+#if NC == 3
+    out[p * NC + 1] = fmax(a1 * s, 0.0f);
+    out[p * NC + 2] = fmax(a2 * s, 0.0f);
+#endif
 }
 
 __kernel void shade_eob(
@@ -93,35 +84,39 @@ __kernel void shade_eob(
 {
     const int p = get_global_id(0);
     if (p >= n_pix) return;
-    float acc[NC];
-    for (int c = 0; c < NC; ++c) acc[c] = 0.0f;
+    float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
     const int o = pix_object[p];
-    if (o < 0) { store(out, p, acc); return; }
-    const Footprint f = footprint(objects, atlas, o, pix_uv[p]);
-    float2 fr;
-    const int4 cell = direction_cells(pix_dir[p].xyz, &fr);
-    const int tex[4] = {f.tex.s0, f.tex.s1, f.tex.s2, f.tex.s3};
-    const float tw[4] = {f.w.s0, f.w.s1, f.w.s2, f.w.s3};
-    for (int k = 0; k < f.n; ++k) {
-        const int4 rec = records[tex[k]];
-        __global const float *U0 = U + (size_t)rec.x * M1 * M1 + cell.s0 * M1;
-        __global const float *U1 = U + (size_t)rec.x * M1 * M1 + cell.s1 * M1;
-        __global const float *V0 = V + (size_t)rec.x * M2 * M2 + cell.s2 * M2;
-        __global const float *V1 = V + (size_t)rec.x * M2 * M2 + cell.s3 * M2;
-        const int end = rec.y + min(rec.z, MAXK);
-        for (int t = rec.y; t < end; ++t) {
-            const float4 cf = coefs[t];
-            const uint rc = as_uint(cf.w);
-            const int r = rc & 0xFFFFu, c = rc >> 16;
-            const float g = tw[k] * mix(U0[r], U1[r], fr.x) * mix(V0[c], V1[c], fr.y);
-            acc[0] = fma(g, cf.x, acc[0]);
-#if NC == 3
-            acc[1] = fma(g, cf.y, acc[1]);
-            acc[2] = fma(g, cf.z, acc[2]);
-#endif
+    if (o >= 0) {
+        const float2 uv = pix_uv[p];
+        const float2 fr = direction_frac(pix_dir[p].xyz);
+        const int4 cell = direction_cells(pix_dir[p].xyz);
+        const float fa = fr.x, fb = fr.y;                 /* scalars: see store() */
+        const int u0 = cell.s0 * M1, u1 = cell.s1 * M1, v0 = cell.s2 * M2, v1 = cell.s3 * M2;
+        for (int k = 0; k < 4; ++k) {
+            const int2 tw = texel2(objects, atlas, o, uv, k);
+            const int tex = tw.x;
+            const float w = as_float(tw.y);
+            if (tex < 0) continue;
+            wsum += w;
+            const int4 rec = records[tex];
+            const int ex = rec.x, first = rec.y, end = rec.y + min(rec.z, MAXK);
+            __global const float *U0 = U + ex * M1 * M1 + u0;
+            __global const float *U1 = U + ex * M1 * M1 + u1;
+            __global const float *V0 = V + ex * M2 * M2 + v0;
+            __global const float *V1 = V + ex * M2 * M2 + v1;
+            for (int t = first; t < end; ++t) {
+                const float4 cf = coefs[t];
+                const uint rc = as_uint(cf.w);
+                const int r = rc & 0xFFFFu, c = rc >> 16;
+                const float ur = U0[r] + fa * (U1[r] - U0[r]), vc = V0[c] + fb * (V1[c] - V0[c]);
+                const float g = w * ur * vc;
+                a0 = fma(g, cf.x, a0);
+                a1 = fma(g, cf.y, a1);
+                a2 = fma(g, cf.z, a2);
+            }
         }
     }
-    store(out, p, acc);
+    store(out, p, a0, a1, a2, wsum);
 }
 
 /* The same interpolation on uncompressed HRDFs (N, M1, M2, NC): the image error then splits into
@@ -134,25 +129,34 @@ __kernel void shade_raw(
 {
     const int p = get_global_id(0);
     if (p >= n_pix) return;
-    float acc[NC];
-    for (int c = 0; c < NC; ++c) acc[c] = 0.0f;
+    float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
     const int o = pix_object[p];
-    if (o < 0) { store(out, p, acc); return; }
-    const Footprint f = footprint(objects, atlas, o, pix_uv[p]);
-    float2 fr;
-    const int4 cell = direction_cells(pix_dir[p].xyz, &fr);
-    const int tex[4] = {f.tex.s0, f.tex.s1, f.tex.s2, f.tex.s3};
-    const float tw[4] = {f.w.s0, f.w.s1, f.w.s2, f.w.s3};
-    const float w00 = (1 - fr.x) * (1 - fr.y), w01 = (1 - fr.x) * fr.y, w10 = fr.x * (1 - fr.y), w11 = fr.x * fr.y;
-    for (int k = 0; k < f.n; ++k) {
-        __global const float *H = radiance + (size_t)tex[k] * M1 * M2 * NC;
-        for (int c = 0; c < NC; ++c) {
-            const float h = w00 * H[(cell.s0 * M2 + cell.s2) * NC + c] + w01 * H[(cell.s0 * M2 + cell.s3) * NC + c]
-                          + w10 * H[(cell.s1 * M2 + cell.s2) * NC + c] + w11 * H[(cell.s1 * M2 + cell.s3) * NC + c];
-            acc[c] = fma(tw[k], h, acc[c]);
+    if (o >= 0) {
+        const float2 uv = pix_uv[p];
+        const float2 fr = direction_frac(pix_dir[p].xyz);
+        const int4 cell = direction_cells(pix_dir[p].xyz);
+        const float w00 = (1 - fr.x) * (1 - fr.y), w01 = (1 - fr.x) * fr.y, w10 = fr.x * (1 - fr.y), w11 = fr.x * fr.y;
+        const int c00 = (cell.s0 * M2 + cell.s2) * NC, c01 = (cell.s0 * M2 + cell.s3) * NC;
+        const int c10 = (cell.s1 * M2 + cell.s2) * NC, c11 = (cell.s1 * M2 + cell.s3) * NC;
+        for (int k = 0; k < 4; ++k) {
+            const int2 tw = texel2(objects, atlas, o, uv, k);
+            const int tex = tw.x;
+            const float w = as_float(tw.y);
+            if (tex < 0) continue;
+            wsum += w;
+            __global const float *H = radiance + tex * M1 * M2 * NC;
+#if NC == 3
+            const float4 h = w00 * (float4)(vload3(0, H + c00), 0.0f) + w01 * (float4)(vload3(0, H + c01), 0.0f)
+                           + w10 * (float4)(vload3(0, H + c10), 0.0f) + w11 * (float4)(vload3(0, H + c11), 0.0f);
+#else
+            const float4 h = (float4)(w00 * H[c00] + w01 * H[c01] + w10 * H[c10] + w11 * H[c11], 0.0f, 0.0f, 0.0f);
+#endif
+            a0 = fma(w, h.x, a0);
+            a1 = fma(w, h.y, a1);
+            a2 = fma(w, h.z, a2);
         }
     }
-    store(out, p, acc);
+    store(out, p, a0, a1, a2, wsum);
 }
 
 /* The memory floor of shading: read the G-buffer, write a frame (tools/bench_render.py). */
@@ -165,5 +169,5 @@ __kernel void gbuffer_copy(
     const float2 uv = pix_uv[p];
     const float4 d = pix_dir[p];
     const float v = (float)pix_object[p] + uv.x + uv.y + d.x + d.y + d.z;
-    for (int c = 0; c < NC; ++c) out[(size_t)p * NC + c] = v;
+    for (int c = 0; c < NC; ++c) out[p * NC + c] = v;
 }

@@ -1,69 +1,164 @@
-"""``slfcl demo``: the whole chain on a built-in scene, with its figures.
+"""``slfcl demo``: the whole chain on the built-in teapot scene, with its figures.
 
-Default: capture ``builtin:teapot`` with Mitsuba (cached in the output folder after the first
-run), encode every captured object with the EOB codec, decode, and report compression ratio, SNR,
-encode and decode time. ``--synthetic`` uses the built-in synthetic glossy SLF instead (no renderer
-needed); ``--quick`` shrinks everything for the tests.
+1. capture ``builtin:teapot`` with Mitsuba (cached in the output folder after the first run);
+2. encode every object with the EOB codec into one scene file;
+3. make an orbit of G-buffers and path-traced reference frames (cached too);
+4. render each view from the compressed SLFs (shade.cl) and from the uncompressed ones;
+5. write frames (EXR + PNG), a side-by-side image (reference | decoded | error heat map), and
+   print compression ratio, SNR, image PSNR against the reference, encode time and fps.
+
+``--synthetic`` runs steps 2 and 4 on the built-in synthetic SLF with a synthetic view (no
+renderer needed); ``--quick`` shrinks everything for the tests.
 """
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
 import numpy as np
 
 
-def _capture(out: Path, quick: bool, progress: bool) -> dict:
+def _settings(quick: bool) -> dict:
+    if quick:
+        return dict(scene="builtin:spheres", texels=16, angular=(8, 8), spp=8, views=1, size=(96, 72), ref_spp=16)
+    return dict(scene="builtin:teapot", texels=32, angular=(16, 16), spp=16, views=3, size=(320, 240), ref_spp=64)
+
+
+def _cached_capture(out: Path, st: dict, progress: bool):
+    """SLFs, G-buffers and reference frames of the settings, from the cache folder if there."""
     from . import io
-    from .capture import capture_slf, load_scene
-    name = "builtin:spheres" if quick else "builtin:teapot"
-    settings = dict(texels=8, angular=(8, 8), spp=8) if quick else dict(texels=32, angular=(16, 16), spp=32)
-    tag = name.split(":")[1] + "_{texels}t_{a}x{b}_{spp}spp".format(a=settings["angular"][0], b=settings["angular"][1],
-                                                                      **{k: v for k, v in settings.items() if k != "angular"})
-    cache = out / f"capture_{tag}.exr"
-    if cache.is_file():
-        print(f"capture: {name} from the cache {cache}")
-        return io.load_slfs(cache)
+    from .capture import capture_gbuffer, capture_slf, load_scene, orbit_cameras, render_reference
+    key = "{}_{}t_{}x{}_{}spp".format(st["scene"].split(":")[1], st["texels"], *st["angular"], st["spp"])
+    cache = out / "cache"
+    cache.mkdir(parents=True, exist_ok=True)
+    slf_path = cache / f"slf_{key}.exr"
+    views = [(cache / f"view_{key}_{st['size'][0]}x{st['size'][1]}_{k:03d}.exr",
+              cache / f"reference_{key}_{st['size'][0]}x{st['size'][1]}_{st['ref_spp']}spp_{k:03d}.exr")
+             for k in range(st["views"])]
+    scene = None
     t = time.perf_counter()
-    slfs = capture_slf(load_scene(name), progress=progress, **settings)
-    print(f"capture: {name}, {sum(s.n_valid for s in slfs.values())} texels in {time.perf_counter() - t:.1f} s")
-    io.save_slfs(cache, slfs)
-    return slfs
+    if slf_path.is_file():
+        slfs = io.load_slfs(slf_path)
+        print(f"capture: {st['scene']} from the cache ({slf_path})")
+    else:
+        scene = load_scene(st["scene"], texels=st["texels"])
+        slfs = capture_slf(scene, angular=st["angular"], spp=st["spp"], progress=progress)
+        io.save_slfs(slf_path, slfs)
+        print(f"capture: {st['scene']}, {sum(s.n_valid for s in slfs.values())} texels of "
+              f"{st['angular'][0]}x{st['angular'][1]} directions, {st['spp']} spp, in {time.perf_counter() - t:.1f} s")
+    gbs, refs = [], []
+    if all(v.is_file() and r.is_file() for v, r in views):
+        gbs = [io.load_gbuffer(v) for v, _ in views]
+        refs = [io.load_frame(r) for _, r in views]
+    else:
+        scene = scene or load_scene(st["scene"], texels=st["texels"])
+        cams = orbit_cameras(scene, n=st["views"], width=st["size"][0], height=st["size"][1])
+        t = time.perf_counter()
+        for (vp, rp), cam in zip(views, cams):
+            gb = capture_gbuffer(scene, cam, objects=list(slfs))
+            ref = render_reference(scene, cam, spp=st["ref_spp"])
+            io.save_gbuffer(vp, gb)
+            io.save_frame(rp, ref)
+            gbs.append(gb)
+            refs.append(ref)
+        print(f"views: {len(cams)} G-buffers and {st['ref_spp']} spp reference frames in {time.perf_counter() - t:.1f} s")
+    return slfs, gbs, refs
+
+
+def _synthetic(quick: bool):
+    from .gbuffer import GBuffer
+    from .synthetic import glossy_slf
+    slf = glossy_slf(24, 24, 8, 8) if quick else glossy_slf(64, 64, 16, 16)
+    h, w = (72, 96) if quick else (240, 320)
+    y, x = np.mgrid[0:h, 0:w]
+    uv = np.stack([(x + 0.5) / w, (y + 0.5) / h], axis=-1)
+    th = np.radians(50) * (x / w)
+    d = np.stack([np.sin(th), 0.2 * np.ones_like(th), np.cos(th)], axis=-1)
+    return {"synthetic": slf}, [GBuffer(np.zeros((h, w), int), uv, d / np.linalg.norm(d, axis=-1, keepdims=True),
+                                        ["synthetic"])], [None]
+
+
+def _heat(err01: np.ndarray) -> np.ndarray:
+    """|error| (0..1) as an RGB heat map (matplotlib's inferno when available)."""
+    e = np.clip(err01, 0, 1)
+    try:
+        from matplotlib import colormaps
+        return colormaps["inferno"](e)[..., :3]
+    except ImportError:  # pragma: no cover - the report extra brings matplotlib
+        return np.stack([e, e ** 2, e ** 4], axis=-1)
 
 
 def run_demo(args) -> int:
-    from . import container
+    from . import container, io
     from .codecs import EOBCodec, decode
-    from .metrics import snr_db
+    from .metrics import psnr_db, snr_db, tonemap
+    from .render import Renderer
+    from .scene import pack_scene
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     progress = not getattr(args, "quiet", False)
+    st = _settings(args.quick)
     if args.synthetic:
-        from .synthetic import glossy_slf
-        slfs = {"synthetic": glossy_slf(24, 24, 8, 8) if args.quick else glossy_slf(64, 64, 16, 16)}
-        print(f"synthetic SLF: {slfs['synthetic']}")
+        slfs, gbs, refs = _synthetic(args.quick)
     else:
-        slfs = _capture(out, args.quick, progress)
+        slfs, gbs, refs = _cached_capture(out, st, progress)
+
     codec = EOBCodec(n_clusters=4, n_exemplars=4, max_iter=5) if args.quick else EOBCodec()
-    total_raw = total_bytes = 0
-    rows = []
+    parts, rows = {}, []
+    t_all = time.perf_counter()
     for name, slf in slfs.items():
         t = time.perf_counter()
-        data = codec.encode(slf, progress=progress)
+        parts[name] = codec.encode(slf, progress=progress)
         t_enc = time.perf_counter() - t
-        path = out / f"{name}.slfc"
-        container.save(path, data)
-        t = time.perf_counter()
-        back = decode(data)
-        t_dec = time.perf_counter() - t
-        snr = snr_db(slf.radiance[slf.mask], back.radiance[back.mask])
-        total_raw += slf.nbytes
-        total_bytes += len(data)
-        rows.append((name, slf.n_valid, len(data), slf.nbytes / len(data), snr, t_enc, t_dec,
-                     codec.stats_["mean_count"]))
-    print(f"{'object':<14} {'texels':>7} {'bytes':>9} {'ratio':>8} {'SNR dB':>7} {'encode s':>9} {'decode s':>9} {'coef/texel':>10}")
+        back = decode(parts[name])
+        rows.append((name, slf.n_valid, len(parts[name]), slf.nbytes / len(parts[name]),
+                     snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]), t_enc, codec.stats_["mean_count"]))
+    t_encode = time.perf_counter() - t_all
+    scene_bytes = pack_scene(parts)
+    container.save(out / "scene.slfc", scene_bytes)
+    raw_bytes = sum(s.nbytes for s in slfs.values())
+    all_ref = np.concatenate([s.radiance[s.mask].ravel() for s in slfs.values()])
+    all_dec = np.concatenate([decode(parts[k]).radiance[s.mask].ravel() for k, s in slfs.items()])
+
+    eob, raw = Renderer(parts), Renderer(slfs)
+    psnr_eob, psnr_raw, psnr_codec, kernel_ms, wall_ms = [], [], [], [], []
+    for k, (gb, ref) in enumerate(zip(gbs, refs)):
+        eob.render(gb)                                        # first launch: driver set-up
+        img = eob.render(gb)
+        kernel_ms.append(eob.timing["kernel_ms"])
+        wall_ms.append(eob.timing["wall_ms"])
+        img_raw = raw.render(gb)
+        if img.shape[2] == 1:
+            img, img_raw = np.repeat(img, 3, axis=2), np.repeat(img_raw, 3, axis=2)
+        io.save_frame(out / f"frame_{k:03d}.exr", img)
+        fg = gb.object_index >= 0
+        psnr_codec.append(psnr_db(tonemap(img_raw)[fg], tonemap(img)[fg]))
+        left = tonemap(ref) if ref is not None else tonemap(img_raw)
+        if ref is not None:
+            psnr_eob.append(psnr_db(tonemap(ref)[fg], tonemap(img)[fg]))
+            psnr_raw.append(psnr_db(tonemap(ref)[fg], tonemap(img_raw)[fg]))
+        err = np.abs(left - tonemap(img)).mean(axis=2) * 4.0          # x4: small errors stay visible
+        io.save_png(out / f"side_by_side_{k:03d}.png", np.concatenate([left, tonemap(img), _heat(err)], axis=1))
+
+    print(f"{'object':<14} {'texels':>7} {'bytes':>9} {'ratio':>8} {'SNR dB':>7} {'encode s':>9} {'coef/texel':>10}")
     for r in rows:
-        print(f"{r[0]:<14} {r[1]:>7} {r[2]:>9} {r[3]:>7.1f}: {r[4]:>7.2f} {r[5]:>9.2f} {r[6]:>9.3f} {r[7]:>10.2f}")
-    print(f"compression ratio: {total_raw / max(total_bytes, 1):.1f}")
-    print(f"files in {out}/")
+        print(f"{r[0]:<14} {r[1]:>7} {r[2]:>9} {r[3]:>7.1f}: {r[4]:>7.2f} {r[5]:>9.2f} {r[6]:>10.2f}")
+    h, w = gbs[0].shape
+    figures = {
+        "compression_ratio": raw_bytes / len(scene_bytes),
+        "snr_db": snr_db(all_ref, all_dec),
+        "psnr_vs_reference_db": float(np.mean(psnr_eob)) if psnr_eob else None,
+        "psnr_uncompressed_vs_reference_db": float(np.mean(psnr_raw)) if psnr_raw else None,
+        "psnr_vs_uncompressed_db": float(np.mean(psnr_codec)),
+        "encode_s": t_encode,
+        "fps_kernel": 1e3 / float(np.mean(kernel_ms)),
+        "fps_wall": 1e3 / float(np.mean(wall_ms)),
+        "resolution": f"{w}x{h}",
+    }
+    (out / "figures.json").write_text(json.dumps(figures, indent=2) + "\n")
+    print(f"files: {out}/scene.slfc, frame_*.exr/png, side_by_side_*.png (reference | decoded | error x4), figures.json")
+    print("PSNR: sRGB tone-mapped, [0, 1]-clipped, over object pixels; SNR over all radiance values")
+    for k, v in figures.items():
+        print(f"{k}: {v:.2f}" if isinstance(v, float) else f"{k}: {v}")
     return 0

@@ -316,6 +316,15 @@ def _check_rgb(rgb, what="frame"):
     return rgb.astype(np.float32, copy=False)
 
 
+def save_png(path, img01) -> Path:
+    """Write an (H, W, 3) image with values in [0, 1] (e.g. tone-mapped) as an 8-bit PNG, atomically."""
+    path = Path(path)
+    data = _png_bytes(to_uint8(_check_rgb(img01, "image")))
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        f.write(data)
+    return path
+
+
 def save_frame(path, rgb, exposure: float = 1.0) -> Path:
     """Write an (H, W, 3) linear frame as EXR at ``path`` and its tone-mapped PNG beside it
     (slfcl.metrics.tonemap: sRGB of clip(exposure * rgb, 0, 1)). Returns the PNG path."""

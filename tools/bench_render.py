@@ -1,0 +1,82 @@
+#!/usr/bin/env python
+"""Shading speed at 1280x720 on the built-in teapot scene, measured in one run.
+
+shade_ms        shade_eob kernel time per frame (OpenCL profiling events, best of --repeat)
+floor_ms        gbuffer_copy kernel: reads the same G-buffer, writes the same frame (memory floor)
+shade_vs_floor  floor_ms / shade_ms (1 = shading as fast as just moving the pixels)
+mpix_per_s      megapixels shaded per second;  fps = 1000 / shade_ms
+Also the uncompressed-SLF shader (shade_raw) on the same view, for comparison.
+
+Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr] [--repeat 5]
+Without files it captures builtin:teapot at 16x16 directions, 4 spp (a minute), encodes it with
+the default EOBCodec and makes a 1280x720 G-buffer of its first orbit view.
+"""
+import argparse
+import time
+
+import numpy as np
+
+from slfcl import container, io
+from slfcl.render import Renderer
+from slfcl.scene import unpack_scene
+
+
+def kernel_ms(renderer, gb, repeat):
+    renderer.render(gb)
+    return min((renderer.render(gb), renderer.timing["kernel_ms"])[1] for _ in range(repeat))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene-file")
+    ap.add_argument("--gbuffer")
+    ap.add_argument("--repeat", type=int, default=5)
+    a = ap.parse_args()
+    slfs = None
+    if a.scene_file and a.gbuffer:
+        parts = unpack_scene(container.load(a.scene_file))
+        gb = io.load_gbuffer(a.gbuffer)
+    else:
+        import slfcl
+        from slfcl.capture import capture_gbuffer, capture_slf, load_scene, orbit_cameras
+        scene = load_scene("builtin:teapot", texels=32)
+        t = time.perf_counter()
+        slfs = capture_slf(scene, angular=(16, 16), spp=4, progress=False)
+        print(f"capture_s: {time.perf_counter() - t:.1f}")
+        t = time.perf_counter()
+        parts = {k: slfcl.EOBCodec().encode(v, progress=False) for k, v in slfs.items()}
+        print(f"encode_s: {time.perf_counter() - t:.1f}")
+        gb = capture_gbuffer(scene, orbit_cameras(scene, n=1, width=1280, height=720)[0], objects=list(slfs))
+    eob = Renderer(parts)
+    print(f"device: {eob.rt.device.name}")
+    print(f"view: {gb.shape[1]}x{gb.shape[0]}, {gb.coverage * 100:.0f} % of pixels on objects")
+    counts = eob.records[:, 2]
+    print(f"coefficients_per_texel: {counts.mean():.2f} (max {counts.max()})")
+    rt = eob.rt
+    copy = rt.kernel(("shade.cl",), "gbuffer_copy", {"M1": eob.m1, "M2": eob.m2, "NC": eob.channels, "MAXK": 1})
+    obj, uv, d = eob.pixel_arrays(gb)
+    n = obj.size
+    bufs = [rt.to_device(obj), rt.to_device(uv), rt.to_device(d)]
+    out = rt.empty(n * eob.channels * 4)
+    g, l = rt.work_group(copy, n, preferred=64)
+
+    def floor_once():
+        ev = copy(rt.queue, (g,), (l,), *bufs, np.int32(n), out)
+        ev.wait()
+        return 1e-6 * (ev.profile.end - ev.profile.start)
+    floor_once()
+    floor = min(floor_once() for _ in range(a.repeat))
+    shade = kernel_ms(eob, gb, a.repeat)
+    wall = eob.timing["wall_ms"]
+    if slfs is not None:
+        print(f"shade_raw_ms: {kernel_ms(Renderer(slfs), gb, a.repeat):.2f}")
+    print(f"shade_wall_ms: {wall:.2f}")
+    print(f"floor_ms: {floor:.3f}")
+    print(f"fps: {1e3 / shade:.1f}")
+    print(f"shade_ms: {shade:.2f}")
+    print(f"shade_vs_floor: {floor / shade:.3f}")
+    print(f"mpix_per_s: {n / shade / 1e3:.1f}")
+
+
+if __name__ == "__main__":
+    main()
