@@ -35,7 +35,10 @@ def _add_codec_options(p):
 
 def _one_slf(path, name=None):
     from .io import load_slfs
-    slfs = load_slfs(path)
+    try:
+        slfs = load_slfs(path)
+    except ValueError as e:   # e.g. a .npy of the wrong dtype: say which file it was
+        raise ValueError(e if str(path) in str(e) else f"{path}: {e}") from None
     if name is not None:
         if name not in slfs:
             raise ValueError(f"{path}: no object {name!r}; it holds {', '.join(slfs)}")
@@ -112,11 +115,18 @@ def cmd_demo(args) -> int:
     return run_demo(args)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with usage errors as one line on stderr (exit code 2), like every other error."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
-    p = argparse.ArgumentParser(prog="slfcl", description="Surface light fields: capture, compress (CEOB), render.")
+    p = _Parser(prog="slfcl", description="Surface light fields: capture, compress (CEOB), render.")
     p.add_argument("--version", action="version", version=f"slfcl {__version__}")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     e = sub.add_parser("encode", help="compress an SLF (.exr, .npz, .npy) into a .slfc file")
     e.add_argument("input")
@@ -145,23 +155,21 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     m.set_defaults(func=cmd_demo)
 
-    try:
-        from .capture import cli as capture_cli
-    except ImportError:  # pragma: no cover - the capture sub-package is part of every install
-        capture_cli = None
-    if capture_cli is not None and hasattr(capture_cli, "register"):
-        capture_cli.register(sub)
+    from .capture import cli as capture_cli
+    from . import render
+    capture_cli.register(sub)
+    render.register(sub)
     return p
 
 
 def main(argv=None) -> int:
-    from .container import FormatError
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FormatError, FileNotFoundError, IsADirectoryError, PermissionError, RuntimeError) as e:
-        print(f"slfcl {args.command}: error: {e}", file=sys.stderr)
+    except (ValueError, TypeError, OSError, RuntimeError, MemoryError) as e:   # FormatError is a ValueError
+        msg = " ".join(str(e).split()) or type(e).__name__   # one line, whatever the message holds
+        print(f"slfcl {args.command}: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"slfcl {args.command}: interrupted", file=sys.stderr)

@@ -35,15 +35,24 @@ def get_codec(config: dict):
 def decode(data, device=None) -> SurfaceLightField:
     """Decode the content of a .slfc file of any registered codec."""
     header, sections = container.unpack(data)
-    cid = header.get("codec", {}).get("id") if isinstance(header.get("codec"), dict) else None
+    cid = _codec_id(header)
     if cid not in _REGISTRY:
         raise FormatError(f"header names codec {cid!r}, which this slfcl ({__version__}) does not know")
     return _REGISTRY[cid].decode_parts(header, sections, device=device)
 
 
+def _codec_id(header: dict):
+    """The codec id a file's header names, or None (a damaged header may hold anything there)."""
+    codec = header.get("codec")
+    cid = codec.get("id") if isinstance(codec, dict) else None
+    return cid if isinstance(cid, str) else None
+
+
 def as_slf(slf) -> SurfaceLightField:
+    """The input of every encoder, validated now (before any work): a SurfaceLightField (checked
+    again, its arrays may have changed since it was made) or a radiance array."""
     if isinstance(slf, SurfaceLightField):
-        return slf
+        return slf.validate()
     if isinstance(slf, np.ndarray):
         return SurfaceLightField(slf)
     raise TypeError(f"expected a SurfaceLightField or a (N, m1, m2, C) float32 array, got {type(slf).__name__}")
@@ -76,8 +85,8 @@ class Codec:
 
     def decode(self, data, device=None) -> SurfaceLightField:
         header, sections = container.unpack(data)
-        if header.get("codec", {}).get("id") != self.codec_id:
-            raise FormatError(f"file holds codec {header.get('codec', {}).get('id')!r}, not {self.codec_id!r}")
+        if _codec_id(header) != self.codec_id:
+            raise FormatError(f"file holds codec {_codec_id(header)!r}, not {self.codec_id!r}")
         return self.decode_parts(header, sections, device=device)
 
 
@@ -116,8 +125,12 @@ def section(sections: dict, name: str, dtype, shape) -> np.ndarray:
     return a
 
 
-def geometry_from(header: dict, sections: dict) -> dict:
-    """Checked keyword arguments of SurfaceLightField (all but radiance) from a file."""
+def geometry_from(header: dict, sections: dict, per_texel: str | None = None) -> dict:
+    """Checked keyword arguments of SurfaceLightField (all but radiance) from a file.
+
+    ``per_texel`` names a section with one entry per valid texel: without a mask its length must
+    be n_texels, checked before anything of that size is made (a damaged n_texels then cannot
+    make the reader allocate more than the file's own sections hold)."""
     n = _need(header, "n_texels", int, 1, 1 << 34)
     m1 = _need(header, "m1", int, 1, 65535)
     m2 = _need(header, "m2", int, 1, 65535)
@@ -131,6 +144,11 @@ def geometry_from(header: dict, sections: dict) -> dict:
         packed = section(sections, "mask", np.uint8, ((n + 7) // 8,))
         mask = np.unpackbits(packed, count=n).astype(bool)
     else:
+        if per_texel is not None:
+            a = sections.get(per_texel)
+            if a is None or a.ndim < 1 or a.shape[0] != n:
+                raise FormatError(f"section {per_texel!r} is {None if a is None else a.shape}, "
+                                  f"expected one entry per texel ({n})")
         mask = np.ones(n, bool)
     nv = int(mask.sum())
     if "texels" in sections:
@@ -250,7 +268,8 @@ class EOBCodec(Codec):
         rng = np.random.default_rng(self.random_state)
         labels = cluster.kmeans(cluster.features(H, self.feature), self.n_clusters, self.random_state)
         timer.lap("cluster")
-        norms = np.sqrt(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))
+        energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))   # as coding.thresholds2 sums it
+        norms = np.sqrt(energy)
         sample = cluster.training_sample(norms, labels, self.train_fraction, rng)
         Us, Vs, cluster_exemplars, energies = [], [], [], []
         n_found = int(labels.max()) + 1 if labels.size else 0
@@ -269,21 +288,33 @@ class EOBCodec(Codec):
             Vs += list(res.V)
             energies.append({"energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(part.size),
                              "reseeded": res.reseeded, "reverted": res.reverted})
+        # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis
+        # pair is the constant, so a flat (diffuse) HRDF costs exactly one coefficient whatever
+        # the clustering and training made of it, and smooth HRDFs get a good basis too. Like
+        # any exemplar it is stored only if some HRDF uses it (its cluster: the count of clusters).
+        shared = len(Us)
+        Us.append(eob.dct_basis(m1))
+        Vs.append(eob.dct_basis(m2))
+        cluster_exemplars = [ex + [shared] for ex in cluster_exemplars]
         timer.lap("train")
         store = np.float16 if self.basis_dtype == "float16" else np.float32
         U = np.array(Us, store).reshape(-1, m1, m1)
         V = np.array(Vs, store).reshape(-1, m2, m2)
         thr2 = coding.thresholds2(H, self.tolerance, self.threshold)
         # The error budget: (1 - QUANT_SHARE) for dropped coefficients, the rest (at least
-        # QUANT_SHARE) for quantisation noise.
-        codes = coding.greedy_code(H, labels, U, V, cluster_exemplars, (1 - QUANT_SHARE) * thr2, runtime=device)
+        # QUANT_SHARE) for quantisation noise; an HRDF the empty code already fits (tolerance >= 1)
+        # stores nothing (an infinite drop budget), instead of coefficients it does not need.
+        drop2 = np.where(energy <= thr2, np.inf, (1 - QUANT_SHARE) * thr2)
+        codes = coding.greedy_code(H, labels, U, V, cluster_exemplars, drop2, runtime=device)
         timer.lap("code")
         # Keep only exemplars some HRDF uses, renumbered in order.
         count = codes.count
         used = np.unique(codes.exemplar[count > 0])
         remap = np.zeros(max(len(U), 1), np.int64)
         remap[used] = np.arange(used.size)
-        exemplar_cluster = np.concatenate([np.full(len(e), c) for c, e in enumerate(cluster_exemplars)] or [np.zeros(0)])
+        exemplar_cluster = np.full(len(U), n_found)
+        for c, ex in enumerate(cluster_exemplars):
+            exemplar_cluster[ex[:-1]] = c
         qval, step = coding.quantise(codes.val, codes.offset, np.maximum(thr2 - codes.residual, 0.0))
         header, sections = geometry_parts(slf)
         header["codec"] = self.get_config()
@@ -298,7 +329,8 @@ class EOBCodec(Codec):
         })
         data = container.pack(header, sections)
         timer.lap("pack")
-        self.stats_ = {"seconds": timer.seconds, "clusters": n_found, "exemplars_trained": len(U),
+        self.stats_ = {"seconds": timer.seconds, "clusters": n_found, "exemplars_trained": len(U) - 1,
+                       "dct_exemplar_used": bool(np.any(codes.exemplar[count > 0] == shared)),
                        "exemplars_stored": int(used.size), "mean_count": float(count.mean()) if n else 0.0,
                        "training": energies, "bytes": len(data), "raw_bytes": slf.nbytes}
         return data
@@ -306,7 +338,7 @@ class EOBCodec(Codec):
     @classmethod
     def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:
         from . import coding, kernels
-        geo = geometry_from(header, sections)
+        geo = geometry_from(header, sections, per_texel="count")
         n, m1, m2, c = geo["shape"]
         nv = int(geo["mask"].sum())
         U = section(sections, "U", sections.get("U", np.zeros(0, np.float16)).dtype, (-1, m1, m1))

@@ -107,8 +107,21 @@ def quantise(val: np.ndarray, offset: np.ndarray, noise2: np.ndarray) -> tuple[n
     e[live] = np.maximum(np.where(want[live] > 0, e_want[live], -np.inf), e_min[live])
     if np.any(np.abs(e) > INT_MAX):
         raise ValueError("coefficient magnitudes beyond 2^4096 cannot be stored")
-    step = np.exp2(e / STEP_DENOM)
-    q = np.rint(w / step[owner][:, None])
+    # The step above spends the budget on average (Delta^2 / 12); rounding can make more. Where
+    # it did, take the next finer step until the noise really made is within the budget (or the
+    # step is the finest int16 allows), so the tolerance is a bound per HRDF, not an average.
+    todo = live.copy()
+    q = np.zeros(w.shape)
+    for _ in range(1 + 2 * INT_MAX):
+        rows = todo[owner]
+        step = np.exp2(e / STEP_DENOM)
+        q[rows] = np.rint(w[rows] / step[owner[rows]][:, None])
+        noise = np.bincount(owner[rows], np.sum((q[rows] * step[owner[rows]][:, None] - w[rows]) ** 2, axis=1),
+                            minlength=n)
+        todo = todo & (noise > noise2) & (e > e_min)
+        if not todo.any():
+            break
+        e[todo] -= 1
     return q.astype(np.int16), e.astype(np.int16)
 
 

@@ -34,8 +34,15 @@ def polar(Z: np.ndarray, prev: np.ndarray | None = None, eps: float = 1e-9) -> n
     signal), ``Z + eps |Z| prev`` keeps them as in ``prev`` instead of an arbitrary SVD basis.
     """
     Z = np.asarray(Z, np.float64)
+    # The polar factor of c Z (c > 0) is that of Z: scale to max |z| = 1 first, so |Z|^2 can
+    # neither overflow (HDR sums of 1e300) nor lose the eps |Z| prev term to underflow (1e-300).
+    peak = float(np.max(np.abs(Z))) if Z.size else 0.0
+    if peak > 0 and np.isfinite(peak):
+        Z = Z / peak
+    elif not np.isfinite(peak):
+        raise ValueError("polar: Z holds non-finite values")
     if prev is not None:
-        Z = Z + eps * max(np.linalg.norm(Z), 1e-300) * np.asarray(prev, np.float64)
+        Z = Z + eps * (np.linalg.norm(Z) if peak > 0 else 1.0) * np.asarray(prev, np.float64)
     P, _, Qt = np.linalg.svd(Z)
     return P @ Qt
 
@@ -49,6 +56,14 @@ def bases_of(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     _, U = np.linalg.eigh(Gu)
     _, V = np.linalg.eigh(Gv)
     return U[:, ::-1].copy(), V[:, ::-1].copy()
+
+
+def dct_basis(m: int) -> np.ndarray:
+    """(m, m) orthonormal DCT-II basis as columns; column 0 is the constant 1/sqrt(m)."""
+    i = np.arange(m) + 0.5
+    C = np.cos(np.pi * np.outer(i, np.arange(m)) / m) * np.sqrt(2.0 / m)
+    C[:, 0] = np.sqrt(1.0 / m)
+    return C
 
 
 def dense_codes(idx, val, count, m1, m2):

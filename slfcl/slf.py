@@ -78,6 +78,12 @@ class SurfaceLightField:
             raise ValueError(f"texel {i} has {('row', 'col')[k]} {int(self.texels[i, k])} outside the atlas {self.atlas_shape}")
         self._check_values()
 
+    def validate(self) -> "SurfaceLightField":
+        """Check everything again (an SLF's arrays may have been changed since it was made):
+        ValueError naming the first bad texel, field or value; returns self."""
+        self.__post_init__()
+        return self
+
     def _check_values(self):
         r = self.radiance[self.mask]
         index = np.flatnonzero(self.mask)

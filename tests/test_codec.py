@@ -61,7 +61,8 @@ def test_what_the_file_holds(runtime, slf):
     assert sec["count"].shape == (nv,) and sec["exemplar"].shape == (nv,)
     used = np.unique(sec["exemplar"][sec["count"] > 0])
     assert np.array_equal(used, np.arange(sec["U"].shape[0]))
-    assert codec.stats_["exemplars_stored"] <= codec.stats_["exemplars_trained"]
+    # At most the trained ones plus the shared DCT exemplar (flat HRDFs: one coefficient).
+    assert codec.stats_["exemplars_stored"] <= codec.stats_["exemplars_trained"] + codec.stats_["dct_exemplar_used"]
     H = slf.radiance[slf.mask]
     zero = ~H.reshape(nv, -1).any(axis=1)
     assert zero.any() and np.all(sec["count"][zero] == 0)

@@ -23,7 +23,16 @@ Memory bound (tracemalloc peak during one unpack):
 i.e. a damaged file may allocate what its undamaged original needed for its arrays plus a small
 multiple of its own length -- never what a corrupted size field asks for.
 
-    python tools/fuzz_container.py [--cases 100000] [--seed 0] [--time-limit 1.0]
+Codec mode (``--codecs``): the corpus also holds small valid files of every registered codec
+(EOB, CPCA, SH, K-SVD; made by :func:`codec_corpus`), a further mutation rewrites their content
+*inside* a valid container (header fields and section values, dtypes and shapes set to junk, then
+packed afresh: the codecs' own checks, not the CRCs, must catch it), and every case also goes
+through ``slfcl.decode`` (which runs the decode kernels): it must give the original decode, raise
+FormatError, or -- only for a forged valid container -- give a finite, non-negative SLF; any other
+exception, a wrong decode or a hang is a crash. Decode memory bound: the unpack bound plus 8 x the
+decoded radiance bytes.
+
+    python tools/fuzz_container.py [--cases 100000] [--seed 0] [--time-limit 1.0] [--codecs]
                                    [--corpus FILE.slfc ...] [--only-corpus] [--save-failures DIR]
 
 The last lines are ``cases: N``, ``crashes: N``, ``hangs: N``; exit status 1 if either is non-zero.
@@ -31,6 +40,7 @@ The last lines are ``cases: N``, ``crashes: N``, ``hangs: N``; exit status 1 if 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import random
 import signal
@@ -39,6 +49,7 @@ import sys
 import threading
 import time
 import tracemalloc
+import warnings
 import zlib
 from pathlib import Path
 
@@ -268,7 +279,118 @@ def m_zstd(rng, b, lay):
     return b
 
 
+_JUNK = [-1, 0, 1, 2, 3, 7, 255, 65535, 65536, 1 << 31, 1 << 34, 1 << 40, 1 << 70, -(1 << 63), 0.5, -0.0, 1e300,
+         "", "x", None, True, False, [], {}, [1, 2], [0, 0], [1 << 30, 1 << 30], "eob", "cpca", "sh", "ksvd"]
+
+
+def _leaves(obj, path=()):
+    """(path, value) of every dict entry and list item of a JSON header."""
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list) else ()
+    for k, v in items:
+        yield path + (k,), v
+        yield from _leaves(v, path + (k,))
+
+
+def _mutate_header(rng, h):
+    leaves = list(_leaves(h))
+    if not leaves:
+        h["x"] = 1
+        return
+    path, v = rng.choice(leaves)
+    parent = h
+    for k in path[:-1]:
+        parent = parent[k]
+    if rng.random() < 0.15 and isinstance(parent, dict):
+        del parent[path[-1]]
+        return
+    choices = list(_JUNK)
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        choices += [v + 1, v - 1, v * 2, -v, v * 1000, v // 2 if isinstance(v, int) else v / 2]
+    parent[path[-1]] = json.loads(json.dumps(rng.choice(choices)))   # a fresh copy: _JUNK holds lists
+
+
+_DT = [np.bool_, np.uint8, np.int8, np.uint16, np.int16, np.uint32, np.int32, np.uint64, np.int64,
+       np.float16, np.float32, np.float64]
+
+
+def _extremes(dt):
+    dt = np.dtype(dt)
+    if dt.kind == "f":
+        f = np.finfo(dt)
+        return [np.nan, np.inf, -np.inf, 0.0, -0.0, float(f.max), -float(f.max), float(f.tiny), 1.0, -1.0, 65504.0]
+    if dt.kind == "b":
+        return [True, False]
+    i = np.iinfo(dt)
+    return [i.min, i.max, 0, 1, i.max // 2, (i.max // 2) + 1] + ([-1, -2] if i.min < 0 else [i.max - 1])
+
+
+def _mutate_section(rng, secs):
+    if not secs:
+        secs["x"] = np.zeros(3, np.uint8)
+        return
+    name = rng.choice(sorted(secs))
+    a = secs[name]
+    g = np.random.default_rng(rng.getrandbits(32))
+    what = rng.randrange(8)
+    if what == 0 and a.size:                      # a few values set to extremes of the dtype
+        flat = a.reshape(-1).copy()
+        for _ in range(rng.randint(1, 4)):
+            flat[rng.randrange(flat.size)] = rng.choice(_extremes(a.dtype))
+        secs[name] = flat.reshape(a.shape)
+    elif what == 1 and a.size:                    # +-1 on one value (off-by-one counts and indices)
+        flat = a.reshape(-1).copy()
+        j = rng.randrange(flat.size)
+        with np.errstate(over="ignore"):
+            flat[j] = flat[j] + a.dtype.type(1) if rng.random() < 0.5 or a.dtype.kind == "b" else flat[j] - a.dtype.type(1)
+        secs[name] = flat.reshape(a.shape)
+    elif what == 2:                               # random content, same dtype and shape
+        if a.dtype.kind == "f":
+            secs[name] = (g.standard_normal(a.shape) * 10.0 ** g.integers(-3, 6)).astype(a.dtype)
+        elif a.dtype.kind == "b":
+            secs[name] = g.random(a.shape) < 0.5
+        else:
+            hi = min(int(np.iinfo(a.dtype).max), rng.choice([2, 16, 1 << 16, 1 << 40]))
+            secs[name] = g.integers(0, hi, a.shape, dtype=a.dtype, endpoint=True)
+    elif what == 3:                               # another dtype
+        with np.errstate(all="ignore"):
+            secs[name] = a.astype(rng.choice(_DT))
+    elif what == 4:                               # another shape: one entry more or less, flat, transposed
+        k = rng.randrange(4)
+        if k == 0 and a.ndim and a.shape[0]:
+            secs[name] = a[:-1]
+        elif k == 1 and a.ndim:
+            secs[name] = np.concatenate([a, a[:1]]) if a.shape[0] else np.zeros((1,) + a.shape[1:], a.dtype)
+        elif k == 2:
+            secs[name] = a.reshape(-1)
+        else:
+            secs[name] = a.T.copy() if a.ndim > 1 else a.reshape(1, -1)
+    elif what == 5:
+        del secs[name]
+    elif what == 6:                               # another section's content under this name
+        other = rng.choice(sorted(secs))
+        secs[name], secs[other] = secs[other], secs[name]
+    else:
+        secs[f"extra{rng.randrange(3)}"] = g.integers(0, 9, rng.randrange(5)).astype(rng.choice(_DT))
+
+
+def m_codec(rng, b, lay):
+    """Junk inside a valid container: the codec's checks must catch what the CRCs cannot."""
+    if "content" not in lay:
+        return m_bitflip(rng, b, lay)
+    header, sections = lay["content"]
+    h = json.loads(json.dumps(header))
+    secs = {k: v.copy() for k, v in sections.items()}
+    with np.errstate(all="ignore"):   # junk on purpose: casts may overflow
+        for _ in range(rng.choice([1, 1, 1, 2, 3])):
+            if rng.random() < 0.35:
+                _mutate_header(rng, h)
+            else:
+                _mutate_section(rng, secs)
+    return bytearray(pack(h, secs))
+
+
 # (mutation, weight, probability of refixing the CRCs afterwards)
+CODEC_MUTATION = (m_codec, 6, 1.0)   # --codecs only; its files are valid containers (CRCs right)
 MUTATIONS = [(m_bitflip, 4, 0.5), (m_bitflips, 2, 0.5), (m_byte, 2, 0.5), (m_truncate, 2, 0.3),
              (m_extend, 1, 0.3), (m_insert, 2, 0.5), (m_delete, 2, 0.5), (m_field, 5, 0.6),
              (m_swap, 1, 0.6), (m_json, 2, 0.8), (m_zstd, 2, 0.9)]
@@ -292,19 +414,84 @@ def _raw_total(result) -> int:
     return sum(a.nbytes for a in result[1].values())
 
 
+def _same_slf(a, b) -> bool:
+    return (a.radiance.shape == b.radiance.shape and np.array_equal(a.radiance, b.radiance)
+            and np.array_equal(a.mask, b.mask) and np.array_equal(a.texels, b.texels)
+            and a.atlas_shape == b.atlas_shape and a.mapping == b.mapping and a.name == b.name)
+
+
+BUILD_SECONDS = 10.0   # a forged header (e.g. m2 = 7000) may need a new kernel specialisation built
+
+
+def _net(t0, rt, builds) -> float:
+    """Seconds since t0, less up to BUILD_SECONDS per kernel program built meanwhile."""
+    return max(0.0, time.perf_counter() - t0 - BUILD_SECONDS * (rt.builds - builds))
+
+
+def _decode_case(data, original, fixed, limit, watchdog):
+    """slfcl.decode of one mutated file -> (outcome, problem or None, seconds, decoded bytes).
+    Seconds spent building kernel programs (bounded work, not a hang) are not counted."""
+    import slfcl
+    from slfcl.cl import get_runtime
+    rt = get_runtime()
+    builds = rt.builds
+    t0 = time.perf_counter()
+    out = None
+    try:
+        if watchdog:
+            signal.setitimer(signal.ITIMER_REAL, max(5 * limit, 0.05) + 3 * BUILD_SECONDS)
+        try:
+            # A warning (overflow in a cast, ...) on a damaged file is a gap in the checks too.
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                out = slfcl.decode(data)
+        finally:
+            if watchdog:
+                signal.setitimer(signal.ITIMER_REAL, 0)
+    except _Hang:
+        return "hang", "hang (watchdog) in decode", _net(t0, rt, builds), 0
+    except FormatError as e:
+        if "internal error" in str(e):
+            return "internal", f"decode internal: {e}", _net(t0, rt, builds), 0
+        return "rejected", None, _net(t0, rt, builds), 0
+    except Exception as e:  # noqa: BLE001 - counting these is the point
+        return "exceptions", f"decode {type(e).__name__}: {e}", _net(t0, rt, builds), 0
+    dt = _net(t0, rt, builds)
+    nbytes = out.radiance.nbytes
+    if _same_slf(out, original):
+        return "identical", None, dt, nbytes
+    if not fixed:
+        return "wrong", "wrong: damaged file decoded to a different SLF", dt, nbytes
+    r = out.radiance
+    if r.dtype != np.float32 or not np.all(np.isfinite(r)) or np.any(r < 0):
+        return "wrong", "forged file decoded to non-finite or negative radiance", dt, nbytes
+    return "forged", None, dt, nbytes
+
+
 def fuzz(files: list[bytes], cases: int, seed: int = 0, time_limit_per_case: float = 1.0,
-         progress: bool = False, save_failures: str | None = None) -> dict:
-    """Run ``cases`` mutated copies of ``files`` (valid .slfc bytes) through unpack; -> counts."""
+         progress: bool = False, save_failures: str | None = None, decode: bool = False) -> dict:
+    """Run ``cases`` mutated copies of ``files`` (valid .slfc bytes) through unpack; -> counts.
+
+    ``decode``: the files are codec files; mutate their content too (m_codec) and run every case
+    through ``slfcl.decode`` as well (see the module docstring)."""
     if not files:
         raise ValueError("no files to fuzz")
     originals = [unpack(f) for f in files]              # a corpus file that fails here is a bug
     raws = [_raw_total(r) for r in originals]
     layouts = [layout(f) for f in files]
-    weights = [w for _, w, _ in MUTATIONS]
+    mutations = MUTATIONS + ([CODEC_MUTATION] if decode else [])
+    decoded = None
+    if decode:
+        import slfcl
+        decoded = [slfcl.decode(f) for f in files]      # a corpus file that fails here is a bug
+        for lay, content in zip(layouts, originals):
+            lay["content"] = content
+    weights = [w for _, w, _ in mutations]
     counts = {k: 0 for k in ("unchanged", "rejected", "identical", "forged_valid", "exceptions", "internal",
                              "wrong", "inconsistent", "memory_over", "crashes", "hangs")}
+    counts.update({f"decode_{k}": 0 for k in ("rejected", "identical", "forged")})
     by_mut = {m.__name__[2:]: {"cases": 0, "unchanged": 0, "rejected": 0, "accepted": 0, "bad": 0}
-              for m, _, _ in MUTATIONS}
+              for m, _, _ in mutations}
     failures = []
     max_peak_ratio = max_peak = 0
     max_t = 0.0
@@ -321,7 +508,7 @@ def fuzz(files: list[bytes], cases: int, seed: int = 0, time_limit_per_case: flo
             rng = random.Random(f"{seed}/{i}")
             fi = rng.randrange(len(files))
             b = bytearray(files[fi])
-            mut, _, p_fix = rng.choices(MUTATIONS, weights)[0]
+            mut, _, p_fix = rng.choices(mutations, weights)[0]
             b = mut(rng, b, layouts[fi])
             fixed = rng.random() < p_fix
             if fixed:
@@ -384,6 +571,29 @@ def fuzz(files: list[bytes], cases: int, seed: int = 0, time_limit_per_case: flo
                         problem = f"inconsistent: forged file does not survive pack/unpack ({why})"
                         kind = "inconsistent"
             bound = MEM_SLACK + MEM_PER_FILE_BYTE * len(data) + MEM_PER_RAW_BYTE * raws[fi]
+            if decoded is not None and problem is None:
+                # Decode only after unpack's own figures are taken; traced the same way.
+                if outer_tracing:
+                    tracemalloc.reset_peak()
+                else:
+                    tracemalloc.start()
+                base = tracemalloc.get_traced_memory()[0]
+                outcome, dproblem, ddt, nbytes = _decode_case(data, decoded[fi], fixed, time_limit_per_case, watchdog)
+                dpeak = tracemalloc.get_traced_memory()[1] - base
+                if not outer_tracing:
+                    tracemalloc.stop()
+                dt, max_t = max(dt, ddt), max(max_t, ddt)
+                dbound = bound + 8 * max(nbytes, decoded[fi].radiance.nbytes)
+                max_peak_ratio = max(max_peak_ratio, dpeak / dbound)
+                max_peak = max(max_peak, dpeak)
+                if dproblem is not None:
+                    problem, kind = dproblem, outcome
+                elif result is None and outcome != "rejected":
+                    problem, kind = "decode accepted a file unpack rejected", "wrong"
+                elif dpeak > dbound:
+                    problem, kind = f"memory: decode peak {dpeak} bytes > bound {dbound}", "memory_over"
+                else:
+                    counts[f"decode_{outcome}"] += 1
             max_peak_ratio = max(max_peak_ratio, peak / bound)
             if problem is None and peak > bound:
                 problem, kind = f"memory: peak {peak} bytes > bound {bound}", "memory_over"
@@ -461,6 +671,39 @@ def synthetic_corpus(seed: int = 0) -> list[bytes]:
     ]
 
 
+def codec_slfs(seed: int = 0):
+    """Two small SLFs (RGB with masked texels; one channel on a scattered atlas) for codec files."""
+    import slfcl
+    from slfcl.synthetic import glossy_slf
+    a = glossy_slf(rows=3, cols=4, m1=4, m2=4, seed=seed, invalid_fraction=0.2, black_fraction=0.1, supersample=1)
+    b = glossy_slf(rows=1, cols=6, m1=3, m2=7, channels=1, seed=seed + 1, black_fraction=0.0, supersample=1)
+    b = slfcl.SurfaceLightField(b.radiance, texels=np.array([[0, 5], [1, 1], [2, 0], [0, 0], [3, 3], [1, 4]]),
+                                atlas_shape=(4, 6), name="one-channel")
+    return a, b
+
+
+def codec_configs() -> list[dict]:
+    """A small configuration of every registered codec (the fixtures of tests/test_compat.py too)."""
+    return [{"id": "eob", "n_clusters": 2, "n_exemplars": 2, "train_sparsity": 4, "max_iter": 2, "train_fraction": 1.0},
+            {"id": "eob", "n_clusters": 1, "n_exemplars": 2, "train_sparsity": 3, "max_iter": 2, "basis_dtype": "float32",
+             "tolerance": 0.0},
+            {"id": "cpca", "n_clusters": 2, "n_components": 2},
+            {"id": "sh", "order": 1.5},
+            {"id": "ksvd", "n_atoms": 6, "sparsity": 2, "ksvd_iter": 1}]
+
+
+def codec_corpus(seed: int = 0) -> list[bytes]:
+    """Small valid files of every registered codec, each on both SLFs of :func:`codec_slfs`."""
+    import slfcl
+    from threadpoolctl import threadpool_limits
+    files = []
+    with threadpool_limits(1, "blas"):
+        for slf in codec_slfs(seed):
+            for cfg in codec_configs():
+                files.append(slfcl.get_codec(cfg).encode(slf, progress=False))
+    return files
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cases", type=int, default=100000)
@@ -469,19 +712,25 @@ def main(argv=None) -> int:
     ap.add_argument("--corpus", nargs="+", default=[], metavar="FILE", help="valid .slfc files to mutate")
     ap.add_argument("--only-corpus", action="store_true", help="skip the synthetic files")
     ap.add_argument("--save-failures", metavar="DIR", help="write each failing case's bytes here")
+    ap.add_argument("--codecs", action="store_true",
+                    help="add files of every registered codec, mutate their content, and decode every case")
     args = ap.parse_args(argv)
     files = [] if args.only_corpus else synthetic_corpus(args.seed)
     files += [Path(p).read_bytes() for p in args.corpus]
+    if args.codecs:
+        # Only codec files then: slfcl.decode of the container-only synthetic files is meaningless.
+        files = codec_corpus(args.seed) + [Path(p).read_bytes() for p in args.corpus]
     print(f"fuzzing {len(files)} files ({', '.join(str(len(f)) for f in files)} bytes), "
           f"{args.cases} cases, seed {args.seed}, time limit {args.time_limit} s/case")
-    r = fuzz(files, args.cases, args.seed, args.time_limit, progress=True, save_failures=args.save_failures)
+    r = fuzz(files, args.cases, args.seed, args.time_limit, progress=True, save_failures=args.save_failures,
+             decode=args.codecs)
     print(f"{'mutation':10s} {'cases':>7s} {'unchanged':>10s} {'rejected':>9s} {'accepted':>9s} {'bad':>5s}")
     for k, v in r["by_mutation"].items():
         print(f"{k:10s} {v['cases']:7d} {v['unchanged']:10d} {v['rejected']:9d} {v['accepted']:9d} {v['bad']:5d}")
     for f in r["failures"]:
         print(f"FAIL case {f['case']} file {f['file']} {f['mutation']} refixed={f['refixed']}: {f['problem']}")
     for k in ("unchanged", "rejected", "identical", "forged_valid", "exceptions", "internal", "wrong", "inconsistent",
-              "memory_over"):
+              "memory_over") + (("decode_rejected", "decode_identical", "decode_forged") if args.codecs else ()):
         print(f"{k}: {r[k]}")
     print(f"seconds: {r['seconds']:.1f}")
     print(f"max_case_seconds: {r['max_case_seconds']:.4f}")

@@ -173,7 +173,7 @@ class CPCACodec(Codec):
     @classmethod
     def decode_parts(cls, header, sections, device=None):
         from . import kernels
-        geo = geometry_from(header, sections)
+        geo = geometry_from(header, sections, per_texel="cluster")
         n, m1, m2, c = geo["shape"]
         D = m1 * m2 * c
         nv = int(geo["mask"].sum())

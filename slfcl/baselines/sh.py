@@ -141,12 +141,12 @@ class SHCodec(Codec):
     @classmethod
     def decode_parts(cls, header, sections, device=None):
         from . import kernels
-        geo = geometry_from(header, sections)
+        geo = geometry_from(header, sections, per_texel="order")
         n, m1, m2, c = geo["shape"]
         nv = int(geo["mask"].sum())
         order = section(sections, "order", np.uint8, (nv,))
         expo = section(sections, "exponent", np.int8, (nv,))
-        if nv and int(order.max() + 1) ** 2 > m1 * m2:
+        if nv and (int(order.max()) + 1) ** 2 > m1 * m2:   # int first: uint8 255 + 1 wraps
             raise FormatError(f"a texel claims SH order {int(order.max())}, more basis functions than "
                               f"the {m1}x{m2} directions")
         total = int(np.sum((order.astype(np.int64) + 1) ** 2))

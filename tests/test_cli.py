@@ -1,0 +1,162 @@
+"""The command line on bad input: one clear line on stderr, exit code 2, no traceback, and no
+output file (not even a partial or temporary one)."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from slfcl import container
+from slfcl.cli import main
+from slfcl.synthetic import glossy_slf
+
+FAST = ["-q", "--clusters", "2", "--exemplars", "2", "--sparsity", "4", "--max-iter", "2"]
+
+
+def run(argv, capsys):
+    """-> (exit code, stdout, stderr) of ``slfcl argv`` run in this process."""
+    try:
+        rc = main([str(a) for a in argv])
+    except SystemExit as e:   # argparse exits by itself
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def assert_one_line_error(rc, err, *words):
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err and "error" in lines[0]
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+@pytest.fixture(scope="module")
+def good_npy(tmp_path_factory):
+    p = tmp_path_factory.mktemp("in") / "scene.npy"
+    np.save(p, glossy_slf(rows=3, cols=5, m1=4, m2=4, seed=2, black_fraction=0).radiance)
+    return p
+
+
+@pytest.fixture(scope="module")
+def good_slfc(runtime, good_npy, tmp_path_factory):
+    out = tmp_path_factory.mktemp("enc") / "scene.slfc"
+    assert main(["encode", str(good_npy), "-o", str(out)] + FAST) == 0
+    return out
+
+
+def test_round_trip_works(runtime, good_npy, good_slfc, tmp_path, capsys):
+    capsys.readouterr()
+    rc, out, err = run(["decode", good_slfc, "-o", tmp_path / "back.npy"], capsys)
+    assert rc == 0 and (tmp_path / "back.npy").is_file(), err
+    rc, out, err = run(["info", good_slfc, "--original", good_npy], capsys)
+    assert rc == 0 and "SNR" in out, err
+
+
+@pytest.mark.parametrize("what,make,words", [
+    ("nan", lambda r: np.where(np.arange(r.size).reshape(r.shape) == 17, np.nan, r).astype(np.float32),
+     ["NaN", "texel 0"]),
+    ("negative", lambda r: np.where(np.arange(r.size).reshape(r.shape) == 5 * 48 + 2, -1.0, r).astype(np.float32),
+     ["negative", "texel 5"]),
+    ("inf", lambda r: np.where(np.arange(r.size).reshape(r.shape) == 100, np.inf, r).astype(np.float32),
+     ["infinite"]),
+    ("float64", lambda r: r.astype(np.float64), ["float32", "bad.npy"]),
+    ("rank3", lambda r: r[..., 0], ["rank 3", "bad.npy"]),
+    ("channels2", lambda r: r[..., :2], ["C = 1 or 3"]),
+])
+def test_encode_bad_npy(runtime, tmp_path, capsys, what, make, words):
+    r = glossy_slf(rows=2, cols=4, m1=4, m2=4, seed=1, black_fraction=0).radiance
+    src = tmp_path / "bad.npy"
+    np.save(src, make(r))
+    out = tmp_path / "out.slfc"
+    rc, _, err = run(["encode", src, "-o", out] + FAST, capsys)
+    assert_one_line_error(rc, err, *words)
+    assert sorted(os.listdir(tmp_path)) == ["bad.npy"]          # no output, no temporary file
+
+
+def test_encode_unreadable_inputs(tmp_path, capsys):
+    out = tmp_path / "out.slfc"
+    rc, _, err = run(["encode", tmp_path / "missing.npy", "-o", out], capsys)
+    assert_one_line_error(rc, err, "missing.npy", "no such file")
+    (tmp_path / "junk.npy").write_bytes(b"not a numpy file at all")
+    rc, _, err = run(["encode", tmp_path / "junk.npy", "-o", out], capsys)
+    assert_one_line_error(rc, err, "junk.npy")
+    rc, _, err = run(["encode", tmp_path / "scene.txt", "-o", out], capsys)
+    assert_one_line_error(rc, err, "unknown SLF file type")
+    assert sorted(os.listdir(tmp_path)) == ["junk.npy"]
+
+
+@pytest.mark.parametrize("opts,words", [
+    (["--clusters", "0"], ["n_clusters"]),
+    (["--exemplars", "0"], ["n_exemplars"]),
+    (["--tolerance", "-0.1"], ["tolerance"]),
+    (["--tolerance", "nan"], ["tolerance"]),
+    (["--train-fraction", "0"], ["train_fraction"]),
+    (["--train-fraction", "1.5"], ["train_fraction"]),
+    (["--sparsity", "17"], ["train_sparsity = 17", "m1*m2 = 16"]),
+    (["--clusters", "abc"], ["--clusters", "invalid int"]),
+    (["--threshold", "rms"], ["--threshold", "invalid choice"]),
+    (["--no-such-option"], ["unrecognized"]),
+])
+def test_encode_bad_options(good_npy, tmp_path, capsys, opts, words):
+    out = tmp_path / "out.slfc"
+    rc, _, err = run(["encode", good_npy, "-o", out, "-q"] + opts, capsys)
+    assert_one_line_error(rc, err, *words)
+    assert os.listdir(tmp_path) == []
+
+
+def test_encode_into_a_missing_folder_or_a_directory(runtime, good_npy, tmp_path, capsys):
+    rc, _, err = run(["encode", good_npy, "-o", tmp_path / "nope" / "out.slfc"] + FAST, capsys)
+    assert_one_line_error(rc, err)
+    (tmp_path / "d.slfc").mkdir()
+    rc, _, err = run(["encode", good_npy, "-o", tmp_path / "d.slfc"] + FAST, capsys)
+    assert_one_line_error(rc, err)
+    assert os.listdir(tmp_path) == ["d.slfc"] and os.listdir(tmp_path / "d.slfc") == []
+
+
+def damaged_files(good_slfc, folder):
+    data = good_slfc.read_bytes()
+    flip = bytearray(data)
+    flip[len(data) // 2] ^= 0x10
+    out = {"truncated.slfc": data[: len(data) // 3], "flipped.slfc": bytes(flip), "empty.slfc": b"",
+           "foreign.slfc": b"\x89PNG\r\n\x1a\n" + bytes(64), "tiny.slfc": data[:20]}
+    for name, b in out.items():
+        (folder / name).write_bytes(b)
+    return list(out)
+
+
+def test_decode_and_info_of_damaged_files(runtime, good_slfc, tmp_path, capsys):
+    names = damaged_files(good_slfc, tmp_path)
+    for name in names:
+        rc, _, err = run(["decode", tmp_path / name, "-o", tmp_path / "back.npy"], capsys)
+        assert_one_line_error(rc, err, "slfcl decode")
+        rc, out, err = run(["info", tmp_path / name], capsys)
+        assert_one_line_error(rc, err, "slfcl info")
+        assert out == ""
+    assert sorted(os.listdir(tmp_path)) == sorted(names)        # nothing written
+    rc, _, err = run(["decode", tmp_path / "missing.slfc", "-o", tmp_path / "back.npy"], capsys)
+    assert_one_line_error(rc, err, "missing.slfc")
+    rc, _, err = run(["info", good_slfc, "--original", tmp_path / "missing.npy"], capsys)
+    assert_one_line_error(rc, err, "missing.npy")
+
+
+def test_decode_to_an_unknown_type_writes_nothing(runtime, good_slfc, tmp_path, capsys):
+    rc, _, err = run(["decode", good_slfc, "-o", tmp_path / "back.txt"], capsys)
+    assert_one_line_error(rc, err, "unknown SLF file type")
+    assert os.listdir(tmp_path) == []
+
+
+def test_real_process_exit_code_and_stderr(good_slfc, tmp_path):
+    """The same through a real interpreter: exit status 2 and a single line, no traceback."""
+    bad = tmp_path / "bad.slfc"
+    bad.write_bytes(good_slfc.read_bytes()[:-9])
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd()] + sys.path))
+    p = subprocess.run([sys.executable, "-c", "import sys; from slfcl.cli import main; sys.exit(main())",
+                        "decode", str(bad), "-o", str(tmp_path / "out.npy")], capture_output=True, text=True,
+                       env=env, timeout=120)
+    assert p.returncode == 2, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+    assert "truncated" in p.stderr or "damaged" in p.stderr
+    assert not (tmp_path / "out.npy").exists()
