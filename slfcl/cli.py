@@ -33,12 +33,16 @@ def _add_codec_options(p):
     g.add_argument("--seed", type=int, default=0, help="random_state (default 0)")
 
 
-def _one_slf(path, name=None):
+def _load_slfs(path) -> dict:
     from .io import load_slfs
     try:
-        slfs = load_slfs(path)
+        return load_slfs(path)
     except ValueError as e:   # e.g. a .npy of the wrong dtype: say which file it was
         raise ValueError(e if str(path) in str(e) else f"{path}: {e}") from None
+
+
+def _one_slf(path, name=None):
+    slfs = _load_slfs(path)
     if name is not None:
         if name not in slfs:
             raise ValueError(f"{path}: no object {name!r}; it holds {', '.join(slfs)}")
@@ -49,36 +53,42 @@ def _one_slf(path, name=None):
 
 
 def cmd_encode(args) -> int:
+    """One object: a .slfc file; several (and no --object): a scene file holding each."""
     from . import container
-    slf = _one_slf(args.input, args.object)
+    from .scene import pack_scene
+    slfs = {args.object: _one_slf(args.input, args.object)} if args.object else _load_slfs(args.input)
     codec = _codec_from_args(args)
+    parts, raw = {}, 0
     t = time.perf_counter()
-    data = codec.encode(slf, progress=not args.quiet)
+    for name, slf in slfs.items():
+        parts[name] = codec.encode(slf, progress=not args.quiet)
+        raw += slf.nbytes
+        print(f"  {name}: {len(parts[name])} bytes, ratio {slf.nbytes / len(parts[name]):.1f}:1, "
+              f"{codec.stats_['mean_count']:.2f} coefficients per texel")
     dt = time.perf_counter() - t
+    data = next(iter(parts.values())) if len(parts) == 1 else pack_scene(parts)
     container.save(args.output, data)
-    print(f"{args.output}: {len(data)} bytes, ratio {slf.nbytes / len(data):.1f}:1, "
-          f"{codec.stats_['mean_count']:.2f} coefficients per texel, encoded in {dt:.2f} s")
+    print(f"{args.output}: {len(parts)} object(s), {len(data)} bytes, ratio {raw / len(data):.1f}:1, "
+          f"encoded in {dt:.2f} s")
     return 0
 
 
 def cmd_decode(args) -> int:
     from . import container, io
-    from .codecs import decode
-    slf = decode(container.load(args.input))
-    io.save_slfs(args.output, {slf.name or "object": slf})
-    print(f"{args.output}: {slf}")
+    from .scene import decode_scene
+    slfs = decode_scene(container.load(args.input))
+    io.save_slfs(args.output, slfs)
+    for name, slf in slfs.items():
+        print(f"{args.output}: {name}: {slf}")
     return 0
 
 
-def cmd_info(args) -> int:
+def _object_info(data) -> dict:
     from . import container
     from .codecs import decode
-    from .metrics import snr_db
-    data = container.load(args.input)
     d = container.describe(data)
     h = d["header"]
-    info = {"file": str(args.input), "bytes": len(data), "format_version": d["version"],
-            "codec": h.get("codec"), "texels": h.get("n_texels"),
+    info = {"bytes": len(data), "format_version": d["version"], "codec": h.get("codec"), "texels": h.get("n_texels"),
             "hrdf": f"{h.get('m1')}x{h.get('m2')}x{h.get('channels')}", "atlas": h.get("atlas_shape"),
             "sections": [{k: s[k] for k in ("name", "dtype", "shape", "raw_bytes", "stored_bytes", "compression")}
                          for s in d["sections"]]}
@@ -89,15 +99,36 @@ def cmd_info(args) -> int:
     slf = decode(data)
     info["raw_bytes"] = slf.nbytes
     info["ratio"] = round(slf.nbytes / len(data), 2)
-    if args.original:
-        orig = _one_slf(args.original, args.object)
-        if orig.radiance.shape != slf.radiance.shape:
-            raise ValueError(f"{args.original}: shape {orig.radiance.shape} differs from the file's {slf.radiance.shape}")
-        info["snr_db"] = round(snr_db(orig.radiance[orig.mask], slf.radiance[slf.mask]), 3)
+    return info, slf
+
+
+def cmd_info(args) -> int:
+    from . import container
+    from .metrics import snr_db
+    from .scene import unpack_scene
+    data = container.load(args.input)
+    objects = {}
+    originals = _load_slfs(args.original) if args.original else {}
+    if args.object and args.object not in originals:
+        raise ValueError(f"{args.original}: no object {args.object!r}")
+    for name, part in unpack_scene(data).items():
+        info, slf = _object_info(part)
+        orig = originals.get(args.object or name)
+        if orig is None and len(originals) == 1:
+            orig = next(iter(originals.values()))
+        if orig is not None:
+            if orig.radiance.shape != slf.radiance.shape:
+                raise ValueError(f"{args.original}: {name} has shape {orig.radiance.shape}, the file {slf.radiance.shape}")
+            info["snr_db"] = round(snr_db(orig.radiance[orig.mask], slf.radiance[slf.mask]), 3)
+        objects[name] = info
+    total = {"file": str(args.input), "bytes": len(data), "objects": objects,
+             "ratio": round(sum(i["raw_bytes"] for i in objects.values()) / len(data), 2)}
     if args.json:
-        print(json.dumps(info, indent=2))
-    else:
-        print(f"{info['file']}: {info['bytes']} bytes, codec {info['codec'].get('id') if info['codec'] else '?'}, "
+        print(json.dumps(total, indent=2))
+        return 0
+    print(f"{total['file']}: {total['bytes']} bytes, {len(objects)} object(s), ratio {total['ratio']}:1")
+    for name, info in objects.items():
+        print(f"{name}: {info['bytes']} bytes, codec {info['codec'].get('id') if info['codec'] else '?'}, "
               f"format v{info['format_version']}, {info['texels']} texels of {info['hrdf']}, ratio {info['ratio']}:1"
               + (f", SNR {info['snr_db']} dB" if "snr_db" in info else ""))
         for s in info["sections"]:
@@ -128,10 +159,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"slfcl {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    e = sub.add_parser("encode", help="compress an SLF (.exr, .npz, .npy) into a .slfc file")
+    e = sub.add_parser("encode", help="compress an SLF file (.exr, .npz, .npy) into a .slfc file "
+                                      "(a scene file when it holds several objects)")
     e.add_argument("input")
     e.add_argument("-o", "--output", required=True)
-    e.add_argument("--object", help="which object of a multi-object SLF file")
+    e.add_argument("--object", help="encode only this object of a multi-object SLF file")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     _add_codec_options(e)
     e.set_defaults(func=cmd_encode)

@@ -336,8 +336,11 @@ class EOBCodec(Codec):
         return data
 
     @classmethod
-    def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:
-        from . import coding, kernels
+    def read_codes(cls, header, sections) -> dict:
+        """The checked tables of an EOB file: geometry, bases U, V (float32), and per valid texel
+        its exemplar, coefficient offsets, packed indices and dequantised values (float32).
+        Shared by :meth:`decode_parts` and the renderer (slfcl.render)."""
+        from . import coding
         geo = geometry_from(header, sections, per_texel="count")
         n, m1, m2, c = geo["shape"]
         nv = int(geo["mask"].sum())
@@ -364,7 +367,15 @@ class EOBCodec(Codec):
             raise FormatError("bases hold non-finite values")
         if np.any(np.abs(step.astype(np.int64)) > 8 * 160):
             raise FormatError("a quantisation step is outside float32's range")
-        vals = coding.dequantise(qval, step, offset)
-        H = kernels.reconstruct(U.astype(np.float32), V.astype(np.float32), exemplar, offset, idx, vals, m1, m2,
+        return {"geometry": geo, "U": U.astype(np.float32), "V": V.astype(np.float32),
+                "exemplar": np.where(live, exemplar, 0).astype(np.int64), "offset": offset, "idx": idx,
+                "val": coding.dequantise(qval, step, offset)}
+
+    @classmethod
+    def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:
+        from . import kernels
+        t = cls.read_codes(header, sections)
+        m1, m2 = t["geometry"]["shape"][1:3]
+        H = kernels.reconstruct(t["U"], t["V"], t["exemplar"], t["offset"], t["idx"], t["val"], m1, m2,
                                 runtime=device)
-        return assemble(geo, H)
+        return assemble(t["geometry"], H)

@@ -34,36 +34,14 @@ def atlas_records(geometry_texels, mask, atlas_shape) -> np.ndarray:
 
 
 def eob_codes(data) -> dict:
-    """The checked tables of an EOB .slfc file: geometry, bases, per-texel codes, values."""
-    from . import coding, container
-    from .codecs import EOBCodec, FormatError, geometry_from, section
+    """The checked tables of an EOB .slfc file (see EOBCodec.read_codes)."""
+    from . import container
+    from .codecs import EOBCodec, FormatError
     header, sections = container.unpack(data)
-    if not isinstance(header.get("codec"), dict) or header["codec"].get("id") != EOBCodec.codec_id:
-        raise FormatError(f"the renderer shades EOB files; this one holds codec {header.get('codec')!r}")
-    # TODO(after the stability work lands): share these checks with EOBCodec.decode_parts.
-    geo = geometry_from(header, sections)
-    n, m1, m2, c = geo["shape"]
-    nv = int(geo["mask"].sum())
-    U = sections.get("U")
-    if U is None or U.dtype not in (np.float16, np.float32):
-        raise FormatError("section 'U' is missing or not float16/float32")
-    U = section(sections, "U", U.dtype, (-1, m1, m1))
-    V = section(sections, "V", U.dtype, (U.shape[0], m2, m2))
-    exemplar = section(sections, "exemplar", np.uint16, (nv,)).astype(np.int64)
-    count = section(sections, "count", np.uint32, (nv,)).astype(np.int64)
-    step = section(sections, "step", np.int16, (nv,))
-    if np.any(count > m1 * m2) or np.any(exemplar[count > 0] >= len(U)):
-        raise FormatError("texel records name impossible counts or exemplars")
-    offset = np.concatenate([[0], np.cumsum(count)])
-    idx = section(sections, "coef_idx", np.uint16, (int(offset[-1]),))
-    qval = section(sections, "coef_val", np.int16, (int(offset[-1]), c))
-    if idx.size and int(idx.max()) >= m1 * m2:
-        raise FormatError("a coefficient index is out of range")
-    val = coding.dequantise(qval, step, offset)
-    if not (np.all(np.isfinite(U)) and np.all(np.isfinite(V)) and np.all(np.isfinite(val))):
-        raise FormatError("bases or coefficients are not finite")
-    return {"geometry": geo, "U": U.astype(np.float32), "V": V.astype(np.float32),
-            "exemplar": np.where(count > 0, exemplar, 0), "offset": offset, "idx": idx, "val": val}
+    codec = header.get("codec")
+    if not isinstance(codec, dict) or codec.get("id") != EOBCodec.codec_id:
+        raise FormatError(f"the renderer shades EOB files; this one holds codec {codec!r}")
+    return EOBCodec.read_codes(header, sections)
 
 
 class Renderer:
@@ -110,6 +88,9 @@ class Renderer:
                 coef_base += int(codes["offset"][-1])
             rec_base += nv
         self.m1, self.m2, self.channels = shape
+        # shade.cl indexes with int (see its header): every table must stay below 2^31 elements.
+        if sum(int(np.prod(p.shape)) if self.raw else int(p[1].size) * 4 for p in parts) >= 2 ** 31:
+            raise ValueError("the scene's tables exceed 2^31 elements: render it in parts")
         self.objects = np.array(obj_rows, np.int32).reshape(-1, 4)
         self.atlas = np.concatenate(atlases).astype(np.int32)
         rt = self.rt

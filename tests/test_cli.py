@@ -160,3 +160,24 @@ def test_real_process_exit_code_and_stderr(good_slfc, tmp_path):
     assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
     assert "truncated" in p.stderr or "damaged" in p.stderr
     assert not (tmp_path / "out.npy").exists()
+
+
+def test_multi_object_files_make_scene_files(runtime, tmp_path, capsys):
+    """encode of a multi-object SLF writes a scene file; decode, info and render read it whole."""
+    from slfcl import io
+    from slfcl.cli import main
+    from slfcl.synthetic import glossy_slf
+    a, b = glossy_slf(6, 7, 4, 5, seed=1), glossy_slf(3, 4, 4, 5, seed=2)
+    io.save_slfs(tmp_path / "two.npz", {"a": a, "b": b})
+    opts = ["--clusters", "2", "--exemplars", "2", "--max-iter", "2", "-q"]
+    assert main(["encode", str(tmp_path / "two.npz"), "-o", str(tmp_path / "two.slfc")] + opts) == 0
+    assert main(["decode", str(tmp_path / "two.slfc"), "-o", str(tmp_path / "back.npz")]) == 0
+    back = io.load_slfs(tmp_path / "back.npz")
+    assert list(back) == ["a", "b"] and back["b"].radiance.shape == b.radiance.shape
+    capsys.readouterr()
+    assert main(["info", str(tmp_path / "two.slfc"), "--original", str(tmp_path / "two.npz")]) == 0
+    out = capsys.readouterr().out
+    assert "2 object(s)" in out and out.count("SNR") == 2
+    assert main(["encode", str(tmp_path / "two.npz"), "--object", "b", "-o", str(tmp_path / "b.slfc")] + opts) == 0
+    from slfcl.scene import unpack_scene
+    assert list(unpack_scene(container.load(tmp_path / "b.slfc"))) == ["synthetic"]   # one object: a plain file
