@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from . import __version__, container
+from .cache import _CACHE, cached, data_key
 from .container import FormatError
 from .slf import SurfaceLightField
 
@@ -255,20 +256,14 @@ class EOBCodec(Codec):
         self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
         self.basis_dtype, self.random_state = basis_dtype, int(random_state)
 
-    def encode(self, slf, device=None, progress=None) -> bytes:
+    def _train(self, H, energy, device, progress, timer):
+        """K-means, training sample and per-cluster EOB training (cached by :meth:`encode`)."""
         from tqdm.auto import tqdm
 
-        from . import cluster, coding, eob
-        slf = as_slf(slf)
-        n, m1, m2, nc = slf.radiance.shape
-        if self.train_sparsity > m1 * m2:
-            raise ValueError(f"train_sparsity = {self.train_sparsity} exceeds the m1*m2 = {m1 * m2} coefficients of an HRDF")
-        timer = Timer()
-        H = np.ascontiguousarray(slf.radiance[slf.mask])          # a copy: the caller's array is never touched
+        from . import cluster, eob
         rng = np.random.default_rng(self.random_state)
         labels = cluster.kmeans(cluster.features(H, self.feature), self.n_clusters, self.random_state)
         timer.lap("cluster")
-        energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))   # as coding.thresholds2 sums it
         norms = np.sqrt(energy)
         sample = cluster.training_sample(norms, labels, self.train_fraction, rng)
         Us, Vs, cluster_exemplars, energies = [], [], [], []
@@ -283,11 +278,30 @@ class EOBCodec(Codec):
                 (H[part] / norms[part][:, None, None, None]).astype(np.float32)
             res = eob.train_cluster(Ht, self.n_exemplars, self.train_sparsity, self.max_iter, self.tol,
                                     rng, device, on_iteration=lambda it, E: bar.set_postfix(iter=it, energy=f"{E:.3g}"))
-            cluster_exemplars.append(list(range(len(Us), len(Us) + len(res.U))))
+            cluster_exemplars.append(tuple(range(len(Us), len(Us) + len(res.U))))
             Us += list(res.U)
             Vs += list(res.V)
             energies.append({"energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(part.size),
                              "reseeded": res.reseeded, "reverted": res.reverted})
+        return labels, tuple(Us), tuple(Vs), tuple(cluster_exemplars), tuple(energies)
+
+    def encode(self, slf, device=None, progress=None) -> bytes:
+        from . import coding, eob
+        slf = as_slf(slf)
+        n, m1, m2, nc = slf.radiance.shape
+        if self.train_sparsity > m1 * m2:
+            raise ValueError(f"train_sparsity = {self.train_sparsity} exceeds the m1*m2 = {m1 * m2} coefficients of an HRDF")
+        timer = Timer()
+        H = np.ascontiguousarray(slf.radiance[slf.mask])          # a copy: the caller's array is never touched
+        energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))   # as coding.thresholds2 sums it
+        # Training depends on neither the tolerance nor the rate: the rate search reuses it.
+        key = ("eob-train", data_key(H), self.n_clusters, self.n_exemplars, self.train_sparsity, self.train_fraction,
+               self.max_iter, self.tol, self.feature, self.threshold == "absolute", self.random_state)
+        cold = key not in _CACHE
+        labels, Us, Vs, cluster_exemplars, energies = cached(
+            key, lambda: self._train(H, energy, device, progress, timer))
+        Us, Vs, cluster_exemplars = list(Us), list(Vs), [list(e) for e in cluster_exemplars]
+        n_found = len(cluster_exemplars)
         # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis
         # pair is the constant, so a flat (diffuse) HRDF costs exactly one coefficient whatever
         # the clustering and training made of it, and smooth HRDFs get a good basis too. Like
@@ -329,10 +343,10 @@ class EOBCodec(Codec):
         })
         data = container.pack(header, sections)
         timer.lap("pack")
-        self.stats_ = {"seconds": timer.seconds, "clusters": n_found, "exemplars_trained": len(U) - 1,
+        self.stats_ = {"seconds": timer.seconds, "cached_training": not cold, "clusters": n_found, "exemplars_trained": len(U) - 1,
                        "dct_exemplar_used": bool(np.any(codes.exemplar[count > 0] == shared)),
                        "exemplars_stored": int(used.size), "mean_count": float(count.mean()) if n else 0.0,
-                       "training": energies, "bytes": len(data), "raw_bytes": slf.nbytes}
+                       "training": list(energies), "bytes": len(data), "raw_bytes": slf.nbytes}
         return data
 
     @classmethod

@@ -138,7 +138,9 @@ def test_round_trip(runtime, slf, make):
     assert codec.decode(data).radiance.tobytes() == back.radiance.tobytes()
     header, sec = container.unpack(data)
     assert header["codec"] == codec.get_config()
-    assert data == make().encode(slf)                    # deterministic bytes
+    from slfcl import cache
+    cache.clear()
+    assert data == make().encode(slf)                    # deterministic bytes, learnt afresh
     with pytest.raises(slfcl.FormatError, match="not"):
         (SHCodec() if codec.codec_id != "sh" else CPCACodec()).decode(data)
 

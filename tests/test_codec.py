@@ -46,10 +46,16 @@ def test_tolerance_zero_is_lossless_to_float16(runtime, slf):
 
 
 def test_deterministic_bytes(runtime, slf):
+    from slfcl import cache
+    cache.clear()
     a = small_codec(random_state=5).encode(slf, progress=False)
+    cached = small_codec(random_state=5)
+    b_cached = cached.encode(slf, progress=False)
+    assert cached.stats_["cached_training"]          # the second encode reused the training
+    cache.clear()
     b = small_codec(random_state=5).encode(slf, progress=False)
     c = small_codec(random_state=6).encode(slf, progress=False)
-    assert a == b and a != c
+    assert a == b == b_cached and a != c
 
 
 def test_what_the_file_holds(runtime, slf):

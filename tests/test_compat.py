@@ -75,9 +75,14 @@ def test_fixtures_are_small():
 
 def _encode_all(threads):
     from threadpoolctl import threadpool_limits
+    from slfcl import cache
     slfs = fuzzmod.codec_slfs(3)
+    out = []
     with threadpool_limits(threads):
-        return [slfcl.get_codec(cfg).encode(slfs[0], progress=False) for cfg in fuzzmod.codec_configs()]
+        for cfg in fuzzmod.codec_configs():
+            cache.clear()                   # learn afresh with this thread count
+            out.append(slfcl.get_codec(cfg).encode(slfs[0], progress=False))
+    return out
 
 
 def test_identical_bytes_with_1_and_2_threads(runtime):

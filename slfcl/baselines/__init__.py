@@ -10,34 +10,9 @@ smaller files).
 """
 from __future__ import annotations
 
-import hashlib
-from collections import OrderedDict
-
 import numpy as np
 
-_CACHE: OrderedDict = OrderedDict()
-_CACHE_SIZE = 4
-
-
-def data_key(H: np.ndarray) -> str:
-    """A digest of the valid radiance: learned state cached under it is reused by later encodes
-    of the same data (the rate search re-encodes one SLF many times with one knob changed)."""
-    h = hashlib.blake2b(digest_size=16)
-    h.update(repr((H.shape, H.dtype.str)).encode())
-    h.update(np.ascontiguousarray(H).view(np.uint8).reshape(-1).data)
-    return h.hexdigest()
-
-
-def cached(key, compute):
-    """compute() once per key (a small LRU); results must be treated as read-only."""
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key]
-    value = compute()
-    _CACHE[key] = value
-    while len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return value
+from ..cache import _CACHE, cached, data_key  # noqa: F401  (the baselines' learned state is cached)
 
 
 def quantise16(val: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
