@@ -256,6 +256,17 @@ class EOBCodec(Codec):
         self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
         self.basis_dtype, self.random_state = basis_dtype, int(random_state)
 
+    def rate_bounds(self, slf) -> tuple[float, float]:
+        """The tolerance range slfcl.rate searches: relative, 1e-4 .. 2 (2: nothing is stored);
+        absolute (radiance units), up to the largest HRDF norm, where nothing is stored."""
+        if self.threshold == "relative":
+            return 1e-4, 2.0
+        slf = as_slf(slf)
+        H = slf.radiance[slf.mask].astype(np.float64)
+        top = float(np.sqrt(np.max(np.sum(H * H, axis=(1, 2, 3))))) if H.size else 1.0
+        top = top if top > 0 else 1.0
+        return 1e-7 * top, 1.01 * top
+
     def _train(self, H, energy, device, progress, timer):
         """K-means, training sample and per-cluster EOB training (cached by :meth:`encode`)."""
         from tqdm.auto import tqdm

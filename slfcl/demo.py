@@ -22,7 +22,7 @@ import numpy as np
 def _settings(quick: bool) -> dict:
     if quick:
         return dict(scene="builtin:spheres", texels=16, angular=(8, 8), spp=8, views=1, size=(96, 72), ref_spp=16)
-    return dict(scene="builtin:teapot", texels=32, angular=(16, 16), spp=16, views=3, size=(320, 240), ref_spp=64)
+    return dict(scene="builtin:teapot", texels=32, angular=(16, 16), spp=32, views=3, size=(320, 240), ref_spp=64)
 
 
 def _cached_capture(out: Path, st: dict, progress: bool):

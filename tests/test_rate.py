@@ -27,7 +27,9 @@ def eob():
 
 # CPCA's size moves in steps of one component (~1 / components in the file): 16 clusters keep
 # the steps under the tolerance at these budgets.
-CODECS = {"eob": eob, "cpca": lambda: CPCACodec(n_clusters=16, n_components=2),
+CODECS = {"eob": eob, "eob-absolute": lambda: slfcl.EOBCodec(n_clusters=4, n_exemplars=4, train_sparsity=8, max_iter=5,
+                                                              threshold="absolute"),
+          "cpca": lambda: CPCACodec(n_clusters=16, n_components=2),
           "sh": lambda: SHCodec(order=1), "ksvd": lambda: KSVDCodec(n_atoms=64, sparsity=4)}
 
 
