@@ -188,9 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=cmd_demo)
 
     from .capture import cli as capture_cli
-    from . import render
+    from . import render, report
     capture_cli.register(sub)
     render.register(sub)
+    report.register(sub)
     return p
 
 

@@ -62,3 +62,35 @@ def sh_decode(order, coef, expo, m1, m2):
         nb = (order[i] + 1) ** 2
         out[i] = np.ldexp(B[:, :nb] @ _f(coef[offset[i]:offset[i + 1]]), int(expo[i]))
     return out.reshape(n, m1, m2, nc)
+
+
+def shade_cpca(obj, uv, view_dir, objects, atlas, records, weights, means, comps, m1, m2):
+    """Twin of cpca_shade.cl's shade_cpca: (P, C) radiance. records (n, 4): cluster, first
+    weight, q, first component row; means (K, m1, m2, C) and comps (R, m1, m2, C) in real units.
+    The HRDF of each footprint texel at the four direction cells, clamped at 0 there (as the
+    decoder clamps), then bilinear between the cells and over the texels (slfcl.reference)."""
+    from ..reference import direction_cells, footprint
+    obj = np.asarray(obj)
+    records = np.asarray(records, np.int64)
+    wts = _f(weights)
+    mu = _f(means)
+    C = _f(comps)
+    nc = mu.shape[-1]
+    out = np.zeros((len(obj), nc))
+    tex, w = footprint(objects, atlas, obj, uv)
+    (i0, i1, j0, j1), fa, fb = direction_cells(view_dir, m1, m2)
+    for k in range(4):
+        live = np.flatnonzero(tex[:, k] >= 0)
+        rec = records[tex[live, k]]
+        a, b = fa[live][:, None], fb[live][:, None]
+        h = np.zeros((live.size, nc))
+        for i, j, cw in ((i0, j0, (1 - a) * (1 - b)), (i0, j1, (1 - a) * b), (i1, j0, a * (1 - b)), (i1, j1, a * b)):
+            ii, jj = i[live], j[live]
+            cell = mu[rec[:, 0], ii, jj]
+            for t in range(int(rec[:, 2].max()) if live.size else 0):
+                m = t < rec[:, 2]
+                cell[m] += wts[rec[m, 1] + t][:, None] * C[rec[m, 3] + t, ii[m], jj[m]]
+            h += cw * np.maximum(cell, 0.0)
+        out[live] += w[live, k][:, None] * h
+    out[obj < 0] = 0
+    return np.maximum(out, 0.0)

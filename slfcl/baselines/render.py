@@ -1,0 +1,130 @@
+"""Deferred shading of CPCA-coded surface light fields (cl_kernels/cpca_shade.cl).
+
+``CPCARenderer(objects)`` takes, per object name, the content of a CPCA .slfc file and shades
+G-buffers of those objects straight from the codes, with the G-buffer interface, the texel
+footprint, the direction interpolation and the timing of :class:`slfcl.render.Renderer` (it is
+one: ``render`` and ``pixel_arrays`` are inherited, only the tables and the kernel differ), so
+shading speeds of EOB and CPCA compare like for like: ``image = renderer.render(gbuffer)``,
+``renderer.timing`` (kernel and wall milliseconds), ``renderer.reference(gbuffer)`` (float64 twin).
+
+The tables go to the device in real units, float32 (as the EOB renderer's bases and values):
+per texel (cluster, first weight, q, first component row), the weights, the cluster means and
+the components, decoded once from the file's float16 mantissas and power-of-two exponents.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..cl import get_runtime
+from ..render import Renderer, atlas_records
+from ..slf import SurfaceLightField
+
+_INT_MAX = (1 << 31) - 1
+
+
+def cpca_codes(data) -> dict:
+    """The checked tables of a CPCA .slfc file, in real units: geometry, means (K, D) and
+    components (R, D) float32, per valid texel its cluster, its first weight and q, the weights."""
+    from .. import container
+    from ..codecs import FormatError, geometry_from, section
+    from .cpca import CPCACodec
+    header, sections = container.unpack(data)
+    codec = header.get("codec")
+    if not isinstance(codec, dict) or codec.get("id") != CPCACodec.codec_id:
+        raise FormatError(f"the CPCA renderer shades CPCA files; this one holds codec {codec!r}")
+    # TODO: share these checks with CPCACodec.decode_parts (they mirror it).
+    geo = geometry_from(header, sections, per_texel="cluster")
+    n, m1, m2, c = geo["shape"]
+    D = m1 * m2 * c
+    nv = int(geo["mask"].sum())
+    q = section(sections, "n_components", np.uint16, (-1,)).astype(np.int64)
+    K = q.size
+    mean = section(sections, "mean", np.float16, (K, D))
+    mean_e = section(sections, "mean_exponent", np.int8, (K,)).astype(np.int64)
+    comp_off = np.concatenate([[0], np.cumsum(q)]).astype(np.int64)
+    comp = section(sections, "components", np.float16, (int(comp_off[-1]), D))
+    cluster = section(sections, "cluster", np.uint16, (nv,)).astype(np.int64)
+    if nv and (K == 0 or int(cluster.max()) >= K):
+        raise FormatError(f"a texel names cluster {int(cluster.max())} of {K}")
+    w_cnt = q[cluster] if nv else np.zeros(0, np.int64)
+    w_off = np.concatenate([[0], np.cumsum(w_cnt)]).astype(np.int64)
+    weight = section(sections, "weight", np.float16, (int(w_off[-1]),))
+    w_e = section(sections, "weight_exponent", np.int8, (nv,)).astype(np.int64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        means = np.ldexp(mean.astype(np.float64), mean_e[:, None]).astype(np.float32)
+        w = np.ldexp(weight.astype(np.float64), np.repeat(w_e, w_cnt)).astype(np.float32)
+    comps = comp.astype(np.float32)
+    if not (np.all(np.isfinite(means)) and np.all(np.isfinite(comps)) and np.all(np.isfinite(w))):
+        raise FormatError("means, components or weights are not finite (in float32)")
+    return {"geometry": geo, "means": means, "comps": comps, "cluster": cluster, "w_off": w_off[:-1],
+            "q": w_cnt, "comp_off": comp_off[:-1][cluster] if nv else np.zeros(0, np.int64), "weights": w}
+
+
+class CPCARenderer(Renderer):
+    """Shades G-buffers of a fixed set of CPCA-coded objects (all with the same m1 x m2 x C).
+
+    objects   {name: content of a CPCA .slfc file}
+    device    as :func:`slfcl.cl.get_runtime`
+    """
+
+    def __init__(self, objects: dict, device=None):   # noqa: D107 - the tables differ, not the interface
+        if not objects:
+            raise ValueError("the renderer needs at least one object")
+        if any(isinstance(v, SurfaceLightField) for v in objects.values()):
+            raise ValueError("CPCARenderer shades CPCA .slfc contents; shade uncompressed SLFs with slfcl.render.Renderer")
+        self.rt = get_runtime(device)
+        self.raw = False
+        self.names = list(objects)
+        obj_rows, atlases, recs, weights, means, comps = [], [], [], [], [], []
+        shape = None
+        rec_base = cl_base = comp_base = w_base = atlas_base = 0
+        for name, data in objects.items():
+            codes = cpca_codes(data)
+            geo = codes["geometry"]
+            sh = geo["shape"][1:]
+            if shape is not None and sh != shape:
+                raise ValueError(f"object {name!r} has HRDFs of {sh}, others {shape}: one scene, one shape")
+            shape = sh
+            rows, cols = geo["atlas_shape"]
+            img = atlas_records(geo["texels"], geo["mask"], (rows, cols))
+            atlases.append(np.where(img >= 0, img + rec_base, -1))
+            obj_rows.append((rows, cols, atlas_base, 0))
+            atlas_base += rows * cols
+            recs.append(np.stack([codes["cluster"] + cl_base, codes["w_off"] + w_base, codes["q"],
+                                  codes["comp_off"] + comp_base], axis=1))
+            weights.append(codes["weights"])
+            means.append(codes["means"])
+            comps.append(codes["comps"])
+            rec_base += len(codes["cluster"])
+            cl_base += len(codes["means"])
+            comp_base += len(codes["comps"])
+            w_base += len(codes["weights"])
+        self.m1, self.m2, self.channels = shape
+        D = self.m1 * self.m2 * self.channels
+        self.objects = np.array(obj_rows, np.int32).reshape(-1, 4)
+        self.records = np.concatenate(recs).astype(np.int64).reshape(-1, 4)
+        self.weights = np.concatenate(weights).astype(np.float32)
+        self.means = np.concatenate(means).reshape(-1, self.m1, self.m2, self.channels)
+        self.comps = np.concatenate(comps).reshape(-1, self.m1, self.m2, self.channels)
+        for what, size in (("atlas entries", atlas_base), ("weights", self.weights.size),
+                           ("mean values", self.means.size), ("component values", self.comps.size)):
+            if size > _INT_MAX:
+                raise ValueError(f"the scene's {what} ({size}) exceed the shader's 2^31 - 1 limit")
+        self.atlas = np.concatenate(atlases).astype(np.int32)
+        self.records = self.records.astype(np.int32)
+        self.max_q = int(self.records[:, 2].max()) if len(self.records) else 0
+        rt = self.rt
+        defines = {"M1": self.m1, "M2": self.m2, "NC": self.channels, "MAXK": 1, "MAXQ": max(self.max_q, 1)}
+        self.kernel = rt.kernel(("shade.cl", "cpca_shade.cl"), "shade_cpca", defines)
+        self._tables = [rt.to_device(self.objects), rt.to_device(self.atlas), rt.to_device(self.records),
+                        rt.to_device(self.weights), rt.to_device(self.means.reshape(-1, D)),
+                        rt.to_device(self.comps.reshape(-1, D))]
+        self.timing: dict = {}
+
+    def reference(self, gb) -> np.ndarray:
+        """The float64 numpy twin of :meth:`render` (slow; for tests and checks)."""
+        from .reference import shade_cpca
+        obj, uv, d = self.pixel_arrays(gb)
+        out = shade_cpca(obj, uv, d[:, :3], self.objects, self.atlas, self.records, self.weights,
+                         self.means, self.comps, self.m1, self.m2)
+        return out.reshape(*gb.shape, self.channels)

@@ -1,0 +1,120 @@
+"""cpca_shade.cl against its float64 twin, and against the raw-SLF shader on the decoded SLF."""
+import numpy as np
+import pytest
+
+import slfcl
+from slfcl import container
+from slfcl.baselines import CPCACodec
+from slfcl.baselines.render import CPCARenderer, cpca_codes
+from slfcl.gbuffer import GBuffer
+from slfcl.render import Renderer
+from slfcl.synthetic import glossy_slf
+
+
+def rel(a, b):
+    return np.linalg.norm(np.asarray(a, np.float64) - b) / max(np.linalg.norm(b), 1e-300)
+
+
+def awkward_gbuffer(rng, h, w, objects):
+    """Random views with background, uv on texel boundaries and on the atlas' edges and corners,
+    grazing and just-below-horizon directions, directions on the square's edges (the pole)."""
+    obj = rng.integers(-1, len(objects), (h, w))
+    uv = rng.random((h, w, 2))
+    flat = uv.reshape(-1, 2)
+    flat[::7] = np.round(flat[::7] * 8) / 8
+    flat[1::11] = rng.choice([0.0, 1.0], (len(flat[1::11]), 2))
+    d = rng.normal(size=(h, w, 3))
+    d[..., 2] = np.abs(d[..., 2])
+    dd = d.reshape(-1, 3)
+    dd[::5, 2] = 0.0
+    dd[2::13, 2] = -0.05
+    dd[3::17] = [0.0, 0.0, 1.0]
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    return GBuffer(obj, uv, d, objects)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    a = glossy_slf(13, 17, 7, 9, seed=1, invalid_fraction=0.25)
+    b = glossy_slf(5, 3, 7, 9, seed=2, invalid_fraction=0.1)
+    return {"big": a, "small": b}
+
+
+CODECS = [CPCACodec(n_clusters=3, n_components=2, allocation="uniform", iterations=1),
+          CPCACodec(n_clusters=5, n_components=0.6),       # greedy: some clusters get no component
+          CPCACodec(n_clusters=2, n_components=9, iterations=0)]
+
+
+@pytest.mark.parametrize("h,w", [(37, 53), (1, 1), (61, 7)])
+@pytest.mark.parametrize("ci", range(len(CODECS)))
+def test_shade_cpca_matches_twin(runtime, rng, scene, h, w, ci):
+    enc = {k: CODECS[ci].encode(v) for k, v in scene.items()}
+    r = CPCARenderer(enc, device=runtime)
+    gb = awkward_gbuffer(rng, h, w, list(scene))
+    img = r.render(gb)
+    ref = r.reference(gb)
+    assert img.shape == (h, w, 3) and img.dtype == np.float32 and np.all(np.isfinite(img))
+    assert np.all(img[gb.object_index < 0] == 0) and np.all(img >= 0)
+    if np.linalg.norm(ref) > 0:
+        assert rel(img, ref) <= 1e-5
+    assert r.timing["kernel_ms"] > 0 and r.timing["wall_ms"] >= r.timing["kernel_ms"]
+
+
+def test_greedy_allocation_left_clusters_without_components(scene):
+    """The second codec above really exercises q = 0 texels (mean only) beside q > 0 ones."""
+    q = cpca_codes(CODECS[1].encode(scene["big"]))["q"]
+    assert (q == 0).any() and (q > 0).any()
+
+
+@pytest.mark.parametrize("ci", range(len(CODECS)))
+def test_cpca_render_equals_raw_render_of_decoded_slf(runtime, rng, scene, ci):
+    enc = {k: CODECS[ci].encode(v) for k, v in scene.items()}
+    dec = {k: slfcl.decode(v) for k, v in enc.items()}
+    gb = awkward_gbuffer(rng, 43, 47, list(scene))
+    a = CPCARenderer(enc, device=runtime).render(gb)
+    b = Renderer(dec, device=runtime).render(gb)
+    assert rel(a, b) <= 1e-5
+
+
+def test_single_channel_and_specialisation(runtime, rng):
+    """NC = 1 builds and matches its twin; scenes of other shapes get kernels of their own."""
+    s1 = glossy_slf(6, 7, 5, 4, channels=1, seed=3, invalid_fraction=0.2)
+    s3 = glossy_slf(6, 7, 4, 6, seed=3)
+    r1 = CPCARenderer({"o": CPCACodec(n_clusters=2, n_components=3).encode(s1)}, device=runtime)
+    r3 = CPCARenderer({"o": CPCACodec(n_clusters=2, n_components=3).encode(s3)}, device=runtime)
+    assert r1.kernel is not r3.kernel
+    gb = awkward_gbuffer(rng, 19, 23, ["o"])
+    img = r1.render(gb)
+    assert img.shape == (19, 23, 1)
+    assert rel(img, r1.reference(gb)) <= 1e-5
+    assert rel(r3.render(gb), r3.reference(gb)) <= 1e-5
+
+
+def test_rejects_other_inputs(runtime, scene):
+    eob = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=1).encode(scene["small"], progress=False)
+    with pytest.raises(slfcl.FormatError, match="CPCA"):
+        CPCARenderer({"o": eob}, device=runtime)
+    with pytest.raises(ValueError, match="Renderer"):
+        CPCARenderer({"o": scene["small"]}, device=runtime)
+    with pytest.raises(ValueError, match="at least one"):
+        CPCARenderer({}, device=runtime)
+    other = glossy_slf(3, 3, 4, 4)
+    with pytest.raises(ValueError, match="one scene, one shape"):
+        CPCARenderer({"a": CPCACodec(n_clusters=2).encode(scene["small"]), "b": CPCACodec(n_clusters=2).encode(other)},
+                     device=runtime)
+
+
+def test_damaged_tables_raise_format_error(runtime, scene):
+    data = CPCACodec(n_clusters=3, n_components=2).encode(scene["big"])
+    header, sections = container.unpack(data)
+    bad = dict(sections, cluster=np.full_like(sections["cluster"], 7))
+    with pytest.raises(slfcl.FormatError, match="cluster 7"):
+        CPCARenderer({"o": container.pack(header, bad)}, device=runtime)
+    bad = dict(sections, weight_exponent=np.full_like(sections["weight_exponent"], 127))
+    bad["weight"] = np.full_like(sections["weight"], 60000)
+    with pytest.raises(slfcl.FormatError, match="not finite"):
+        CPCARenderer({"o": container.pack(header, bad)}, device=runtime)
+    bad = dict(sections)
+    del bad["components"]
+    with pytest.raises(slfcl.FormatError, match="components"):
+        CPCARenderer({"o": container.pack(header, bad)}, device=runtime)

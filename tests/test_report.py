@@ -1,0 +1,135 @@
+"""``slfcl report`` end to end at a tiny size: every promised file, sane figures, failures contained."""
+import argparse
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from slfcl import io, report
+from slfcl.gbuffer import GBuffer
+from slfcl.render import Renderer
+from slfcl.synthetic import glossy_slf
+
+PNG = b"\x89PNG\r\n\x1a\n"
+TINY = ["--set", "eob.n_clusters=2", "--set", "eob.n_exemplars=2", "--set", "eob.train_sparsity=4",
+        "--set", "eob.max_iter=2", "--set", "cpca.n_clusters=4", "--set", "cpca.n_components=2",
+        "--set", "ksvd.n_atoms=16", "--set", "ksvd.sparsity=3"]
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """A two-object SLF file (the larger one is reported on by default), a view of it with
+    background and grazing pixels, and a 'path-traced' frame (the raw render, perturbed)."""
+    d = tmp_path_factory.mktemp("inputs")
+    big = glossy_slf(11, 13, 6, 6, seed=3, invalid_fraction=0.1)
+    big.name = "big"
+    small = glossy_slf(4, 5, 6, 6, seed=4)
+    small.name = "small"
+    io.save_slfs(d / "slf.exr", {"small": small, "big": big})
+    h, w = 29, 37
+    y, x = np.mgrid[0:h, 0:w]
+    uv = np.stack([(x + 0.5) / w, (y + 0.5) / h], axis=-1)
+    th = np.radians(89) * x / (w - 1)
+    view = np.stack([np.sin(th), 0.1 * np.ones_like(th), np.cos(th)], axis=-1)
+    view /= np.linalg.norm(view, axis=-1, keepdims=True)
+    obj = np.zeros((h, w), int)
+    obj[:4] = -1
+    obj[-3:, :9] = 1
+    gb = GBuffer(obj, uv, view, ["big", "small"])
+    io.save_gbuffer(d / "view.exr", gb)
+    ref = Renderer({"big": big, "small": small}).render(gb)
+    ref *= 1 + 0.02 * np.random.default_rng(0).standard_normal(ref.shape).astype(np.float32)
+    io.save_frame(d / "ref.exr", np.maximum(ref, 0))
+    return d, big
+
+
+def _cli(argv):
+    ap = argparse.ArgumentParser()
+    report.register(ap.add_subparsers(dest="command", required=True))
+    args = ap.parse_args(argv)
+    return args.func(args)
+
+
+def test_report_end_to_end(runtime, inputs, tmp_path, capsys):
+    d, big = inputs
+    out = tmp_path / "rep"
+    rc = _cli(["report", str(d / "slf.exr"), "--gbuffer", str(d / "view.exr"), "--reference", str(d / "ref.exr"),
+               "--budgets", "8,9kB", "--iterations", "0,1,2", "-q", "-o", str(out)] + TINY)
+    assert rc == 0, capsys.readouterr().err
+    promised = ["report.csv", "report.md", "report.json", "rate_distortion.png", "error_vs_time.png",
+                "eob_iterations.png", "crops_8x.png", "crops_9000B.png"]
+    for f in promised:
+        assert (out / f).is_file() and (out / f).stat().st_size > 200, f
+        if f.endswith(".png"):
+            assert (out / f).read_bytes()[:8] == PNG
+    with open(out / "report.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["codec"] for r in rows] == ["raw"] + ["eob", "cpca", "sh", "ksvd"] * 2
+    assert set(report.COLUMNS) <= set(rows[0])
+    targets = {"8x": big.nbytes / 8, "9000B": 9000}
+    for r in rows[1:]:
+        assert r["status"].startswith("ok"), r
+        assert abs(int(r["bytes"]) / targets[r["budget"]] - 1) <= 0.02 or "nearest" in r["status"], r
+        assert float(r["ratio"]) == pytest.approx(big.nbytes / int(r["bytes"]))
+        assert 0 < float(r["snr_db"]) < 80 and 0 < float(r["image_psnr_db"]) < 80 and float(r["psnr_vs_raw_db"]) > 0
+        assert float(r["encode_s"]) > 0 and float(r["decode_s"]) > 0 and float(r["shade_ms"]) > 0
+        assert r["shader"] == {"eob": "eob", "cpca": "cpca"}.get(r["codec"], "raw*")
+        assert json.loads(r["config"])["id"] == r["codec"]
+    md = (out / "report.md").read_text()
+    assert md.count("\n| ") == 1 + len(rows) and "raw*" in md and "raw shader" in md
+    summary = json.loads((out / "report.json").read_text())
+    assert summary["object"] == "big" and not summary["failures"]
+    sweep = summary["sweep"]
+    assert [s["max_iter"] for s in sweep] == [0, 1, 2]
+    assert [s["iterations_run"] for s in sweep] == [0, 1, 2]          # tol = 0: every iteration runs
+    # The training energy of the longest run never rises (Procrustes steps are reverted if they would).
+    for c in sweep[-1]["training"]:
+        assert all(b <= a * (1 + 1e-9) for a, b in zip(c["energy"], c["energy"][1:]))
+    assert "report.md" in capsys.readouterr().out
+
+
+def test_one_failure_is_reported_and_the_rest_comes_out(runtime, inputs, tmp_path, capsys, monkeypatch):
+    from slfcl.baselines import KSVDCodec
+    d, big = inputs
+
+    def boom(self, *a, **k):
+        raise RuntimeError("dictionary exploded")
+    monkeypatch.setattr(KSVDCodec, "encode", boom)
+    small = big.with_radiance(big.radiance)
+    gb = report.atlas_view(small, "big", (17, 19))
+    res = report.run_report({"big": small}, tmp_path, gbuffer=gb, codecs="eob,ksvd,cpca", budgets=[8],
+                            iterations=[], params={"eob": {"n_clusters": 2, "n_exemplars": 2, "max_iter": 1},
+                                                   "cpca": {"n_clusters": 4, "n_components": 2}}, progress=False)
+    err = capsys.readouterr().err
+    assert "ksvd at 8x failed: RuntimeError: dictionary exploded" in err
+    assert len(res["failures"]) == 1 and "ksvd" in res["failures"][0]
+    status = {r["codec"]: r["status"] for r in res["rows"]}
+    assert status["ksvd"].startswith("failed") and status["eob"].startswith("ok") and status["cpca"].startswith("ok")
+    md = (tmp_path / "report.md").read_text()
+    assert "failed: RuntimeError: dictionary exploded" in md
+    for f in ("report.csv", "rate_distortion.png", "error_vs_time.png", "crops_8x.png", "report.json"):
+        assert (tmp_path / f).is_file(), f
+    assert not (tmp_path / "eob_iterations.png").exists()       # no sweep was asked for
+
+
+def test_budgets_objects_and_bad_arguments(inputs, tmp_path):
+    assert report.parse_budget("30") == ("ratio", 30.0) == report.parse_budget("30x") == report.parse_budget(30)
+    assert report.parse_budget("40kB") == ("bytes", 40000.0) and report.parse_budget("1.5MB") == ("bytes", 1.5e6)
+    assert report.parse_budget("123B") == ("bytes", 123.0) and report.parse_budget("12:1") == ("ratio", 12.0)
+    for bad in ("0.5", "-3", "abc", "kB", "nan"):
+        with pytest.raises(ValueError, match="budget"):
+            report.parse_budget(bad)
+    slfs = io.load_slfs(inputs[0] / "slf.exr")
+    assert report.choose_object(slfs)[0] == "big" and report.choose_object(slfs, "small")[0] == "small"
+    with pytest.raises(ValueError, match="no object 'nope'"):
+        report.choose_object(slfs, "nope")
+    with pytest.raises(ValueError, match="CODEC.PARAMETER"):
+        report._parse_set(["max_iter=3"])
+    assert report._parse_set(["eob.max_iter=3", "eob.feature=log"]) == {"eob": {"max_iter": 3, "feature": "log"}}
+    with pytest.raises(ValueError, match="unknown codec"):
+        report.run_report(slfs, tmp_path, codecs="eob,jpeg")
+    with pytest.raises(ValueError, match="needs the --gbuffer"):
+        report.run_report(slfs, tmp_path, reference=np.zeros((2, 2, 3)))
+    with pytest.raises(ValueError, match="codec 'eob'"):
+        report.run_report(slfs, tmp_path, params={"eob": {"max_iter": -1}})

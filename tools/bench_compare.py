@@ -1,0 +1,83 @@
+#!/usr/bin/env python
+"""CEOB against the baselines at equal bytes, measured in one run.
+
+eob_minus_cpca_db   SNR(EOB) - SNR(CPCA) in dB at equal file bytes (each codec's rate knob searched
+                    to within 2 % of the budget), averaged over the budgets; likewise
+eob_minus_sh_db     ... against per-texel spherical harmonics, and
+eob_minus_ksvd_db   ... against the learned sparse dictionary (K-SVD)
+eob_vs_cpca_fps     EOB shading fps / CPCA shading fps (shade_eob vs shade_cpca kernel time, best of
+                    --repeat, on the same G-buffer), averaged over the budgets
+SNR: 10 log10(sum ref^2 / sum err^2) over the radiance of the valid texels (slfcl.metrics).
+Codecs as in `slfcl report` (slfcl.report.default_codec: class defaults, K-SVD 64 atoms) but for the
+rate knob; BLAS at one thread while encoding (slfcl.report.blas_threads).
+
+Usage: python tools/bench_compare.py [--slf FILE [--object NAME] [--gbuffer VIEW.exr]]
+                                     [--budgets 20,40] [--repeat 5]
+Without --slf it captures builtin:teapot (its teapot object) at 32 texels, 16x16 directions,
+--spp samples per direction (default 8; about a minute) and a 640x480 G-buffer of its first orbit
+view; with --slf and no --gbuffer, the shading speed is timed on a synthetic view over the atlas.
+"""
+import argparse
+import time
+
+import numpy as np
+
+from slfcl import io
+from slfcl.report import CODEC_NAMES, budget_label, choose_object, default_codec, measure_codecs, parse_budget
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--slf")
+    ap.add_argument("--object")
+    ap.add_argument("--gbuffer")
+    ap.add_argument("--budgets", default="20,40", help="two (or more) compression ratios or byte sizes")
+    ap.add_argument("--spp", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=5)
+    a = ap.parse_args()
+    t_all = time.perf_counter()
+    gb = None
+    if a.slf:
+        name, slf = choose_object(io.load_slfs(a.slf), a.object)
+        if a.gbuffer:
+            gb = io.load_gbuffer(a.gbuffer)
+        print(f"input: {a.slf}, object {name}")
+    else:
+        from slfcl.capture import capture_gbuffer, capture_slf, load_scene, orbit_cameras
+        scene = load_scene("builtin:teapot", texels=32, objects=["teapot"])
+        t = time.perf_counter()
+        slfs = capture_slf(scene, angular=(16, 16), spp=a.spp, progress=False)
+        name, slf = "teapot", slfs["teapot"]
+        print(f"capture_s: {time.perf_counter() - t:.1f} (builtin:teapot, 32 texels, 16x16 directions, {a.spp} spp)")
+        gb = capture_gbuffer(scene, orbit_cameras(scene, n=1, width=640, height=480)[0], objects=["teapot"])
+    print(f"slf: {slf}, raw {slf.nbytes} B")
+    budgets = [parse_budget(b) for b in a.budgets.split(",")]
+    codecs = {c: default_codec(c) for c in CODEC_NAMES}
+    rows, extras = measure_codecs(slf, name, codecs, budgets, gb=gb, repeat=a.repeat, progress=False, keep_images=False)
+    view = extras["gb"]
+    print(f"view: {view.shape[1]}x{view.shape[0]} {'G-buffer' if gb is not None else 'synthetic over the atlas'}, "
+          f"raw-SLF shader {extras['raw']['shade_ms']:.2f} ms")
+    print(f"{'codec':<6} {'budget':>8} {'bytes':>9} {'ratio':>6} {'SNR dB':>7} {'enc s':>7} {'dec s':>7} "
+          f"{'shade ms':>8} shader  settings / status")
+    for r in rows:
+        if r["status"].startswith("ok"):
+            print(f"{r['codec']:<6} {r['budget']:>8} {r['bytes']:>9} {r['ratio']:>6.1f} {r['snr_db']:>7.2f} "
+                  f"{r['encode_s']:>7.2f} {r['decode_s']:>7.3f} {r['shade_ms']:>8.2f} {r['shader']:<6}  {r['settings']}"
+                  + ("" if r["status"] == "ok" else f"  [{r['status']}]"))
+        else:
+            print(f"{r['codec']:<6} {r['budget']:>8}  {r['status']}")
+    by = {(r["codec"], r["budget"]): r for r in rows if r["status"].startswith("ok")}
+    labels = [budget_label(*b) for b in budgets]
+    figures = {}
+    for other in ("cpca", "sh", "ksvd"):
+        d = [by[("eob", b)]["snr_db"] - by[(other, b)]["snr_db"] for b in labels if ("eob", b) in by and (other, b) in by]
+        figures[f"eob_minus_{other}_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
+    fps = [by[("cpca", b)]["shade_ms"] / by[("eob", b)]["shade_ms"] for b in labels if ("eob", b) in by and ("cpca", b) in by]
+    figures["eob_vs_cpca_fps"] = float(np.mean(fps)) if len(fps) == len(labels) else float("nan")
+    print(f"total_s: {time.perf_counter() - t_all:.1f}")
+    for k, v in figures.items():
+        print(f"{k}: {v:.2f}")
+
+
+if __name__ == "__main__":
+    main()
