@@ -50,9 +50,10 @@ __kernel void shade_cpca(
         const float2 uv = pix_uv[p];
         const float2 fr = direction_frac(pix_dir[p].xyz);
         const int4 cell = direction_cells(pix_dir[p].xyz);
-        const float w00 = (1 - fr.x) * (1 - fr.y), w01 = (1 - fr.x) * fr.y, w10 = fr.x * (1 - fr.y), w11 = fr.x * fr.y;
-        const int c00 = (cell.s0 * M2 + cell.s2) * NC, c01 = (cell.s0 * M2 + cell.s3) * NC;
-        const int c10 = (cell.s1 * M2 + cell.s2) * NC, c11 = (cell.s1 * M2 + cell.s3) * NC;
+        const float4 cw = cell_weights(fr);
+        const int4 co = cell_offsets(cell);
+        const float w00 = cw.s0, w01 = cw.s1, w10 = cw.s2, w11 = cw.s3;   /* scalars: see store() */
+        const int c00 = co.s0, c01 = co.s1, c10 = co.s2, c11 = co.s3;
         for (int k = 0; k < 4; ++k) {
             const int2 tw = texel2(objects, atlas, o, uv, k);
             const int tex = tw.x;

@@ -55,6 +55,19 @@ inline int4 direction_cells(float3 d)
     return (int4)(clamp(i, 0, M1 - 1), clamp(i + 1, 0, M1 - 1), clamp(j, 0, M2 - 1), clamp(j + 1, 0, M2 - 1));
 }
 
+/* Bilinear weights of the four cells (i0 j0, i0 j1, i1 j0, i1 j1) around a direction, and
+ * their offsets in an HRDF of (M1, M2, NC) values. */
+inline float4 cell_weights(float2 fr)
+{
+    return (float4)((1 - fr.x) * (1 - fr.y), (1 - fr.x) * fr.y, fr.x * (1 - fr.y), fr.x * fr.y);
+}
+
+inline int4 cell_offsets(int4 cell)
+{
+    return (int4)((cell.s0 * M2 + cell.s2) * NC, (cell.s0 * M2 + cell.s3) * NC,
+                  (cell.s1 * M2 + cell.s2) * NC, (cell.s1 * M2 + cell.s3) * NC);
+}
+
 /* PoCL's default work-group code vectorises across work-items only while the kernel keeps to
  * plain scalar code: loop-carried accumulators are scalars (not vectors or private arrays) and
  * indices are int (a size_t index in the final stores alone measured 20x slower). The host keeps
@@ -135,9 +148,10 @@ __kernel void shade_raw(
         const float2 uv = pix_uv[p];
         const float2 fr = direction_frac(pix_dir[p].xyz);
         const int4 cell = direction_cells(pix_dir[p].xyz);
-        const float w00 = (1 - fr.x) * (1 - fr.y), w01 = (1 - fr.x) * fr.y, w10 = fr.x * (1 - fr.y), w11 = fr.x * fr.y;
-        const int c00 = (cell.s0 * M2 + cell.s2) * NC, c01 = (cell.s0 * M2 + cell.s3) * NC;
-        const int c10 = (cell.s1 * M2 + cell.s2) * NC, c11 = (cell.s1 * M2 + cell.s3) * NC;
+        const float4 cw = cell_weights(fr);
+        const int4 co = cell_offsets(cell);
+        const float w00 = cw.s0, w01 = cw.s1, w10 = cw.s2, w11 = cw.s3;   /* scalars: see store() */
+        const int c00 = co.s0, c01 = co.s1, c10 = co.s2, c11 = co.s3;
         for (int k = 0; k < 4; ++k) {
             const int2 tw = texel2(objects, atlas, o, uv, k);
             const int tex = tw.x;

@@ -33,6 +33,29 @@ def atlas_records(geometry_texels, mask, atlas_shape) -> np.ndarray:
     return img
 
 
+def scene_geometry(names, geometries) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """The shared part of every renderer's tables, for objects of one HRDF shape: per object
+    (rows, cols, first atlas entry, 0) int32, the concatenated atlas images (record numbers
+    counted over all objects' valid texels, -1 off the charts), and the shape (m1, m2, C)."""
+    obj_rows, atlases = [], []
+    shape = None
+    rec_base = atlas_base = 0
+    for name, geo in zip(names, geometries):
+        sh = tuple(geo["shape"][1:])
+        if shape is not None and sh != shape:
+            raise ValueError(f"object {name!r} has HRDFs of {sh}, others {shape}: one scene, one shape")
+        shape = sh
+        rows, cols = geo["atlas_shape"]
+        img = atlas_records(geo["texels"], geo["mask"], (rows, cols))
+        atlases.append(np.where(img >= 0, img + rec_base, -1))
+        obj_rows.append((rows, cols, atlas_base, 0))
+        atlas_base += rows * cols
+        rec_base += int(geo["mask"].sum())
+    if atlas_base >= 2 ** 31:
+        raise ValueError("the scene's atlases exceed 2^31 texels: render it in parts")
+    return np.array(obj_rows, np.int32).reshape(-1, 4), np.concatenate(atlases).astype(np.int32), shape
+
+
 def eob_codes(data) -> dict:
     """The checked tables of an EOB .slfc file (see EOBCodec.read_codes)."""
     from . import container
@@ -56,43 +79,27 @@ class Renderer:
             raise ValueError("give either compressed (.slfc bytes) or uncompressed objects, not both")
         self.raw = kinds == {True}
         self.names = list(objects)
-        obj_rows, atlases, parts = [], [], []
-        shape = None
-        rec_base = ex_base = coef_base = atlas_base = 0
-        for name, v in objects.items():
-            if self.raw:
-                geo = {"texels": v.texels, "mask": v.mask, "atlas_shape": v.atlas_shape,
-                       "shape": v.radiance.shape}
-                codes = None
-            else:
-                codes = eob_codes(v)
-                geo = codes["geometry"]
-            sh = geo["shape"][1:]
-            if shape is not None and sh != shape:
-                raise ValueError(f"object {name!r} has HRDFs of {sh}, others {shape}: one scene, one shape")
-            shape = sh
-            rows, cols = geo["atlas_shape"]
-            img = atlas_records(geo["texels"], geo["mask"], (rows, cols))
-            nv = int(geo["mask"].sum())
-            atlases.append(np.where(img >= 0, img + rec_base, -1))
-            obj_rows.append((rows, cols, atlas_base, 0))
-            atlas_base += rows * cols
-            if self.raw:
-                parts.append(np.ascontiguousarray(v.radiance[v.mask]))
-            else:
-                count = np.diff(codes["offset"])
-                rec = np.stack([codes["exemplar"] + ex_base, codes["offset"][:-1] + coef_base, count,
-                                np.zeros_like(count)], axis=1)
-                parts.append((rec, codes["idx"], codes["val"], codes["U"], codes["V"]))
-                ex_base += len(codes["U"])
-                coef_base += int(codes["offset"][-1])
-            rec_base += nv
+        if self.raw:
+            geos = [{"texels": v.texels, "mask": v.mask, "atlas_shape": v.atlas_shape, "shape": v.radiance.shape}
+                    for v in objects.values()]
+        else:
+            codes = [eob_codes(v) for v in objects.values()]
+            geos = [c["geometry"] for c in codes]
+        self.objects, self.atlas, shape = scene_geometry(self.names, geos)
         self.m1, self.m2, self.channels = shape
+        if self.raw:
+            parts = [np.ascontiguousarray(v.radiance[v.mask]) for v in objects.values()]
+        else:
+            parts, ex_base, coef_base = [], 0, 0
+            for c in codes:      # records in scene numbering: exemplar and coefficient offsets shift
+                count = np.diff(c["offset"])
+                rec = np.stack([c["exemplar"] + ex_base, c["offset"][:-1] + coef_base, count, np.zeros_like(count)], axis=1)
+                parts.append((rec, c["idx"], c["val"], c["U"], c["V"]))
+                ex_base += len(c["U"])
+                coef_base += int(c["offset"][-1])
         # shade.cl indexes with int (see its header): every table must stay below 2^31 elements.
         if sum(int(np.prod(p.shape)) if self.raw else int(p[1].size) * 4 for p in parts) >= 2 ** 31:
             raise ValueError("the scene's tables exceed 2^31 elements: render it in parts")
-        self.objects = np.array(obj_rows, np.int32).reshape(-1, 4)
-        self.atlas = np.concatenate(atlases).astype(np.int32)
         rt = self.rt
         defines = {"M1": self.m1, "M2": self.m2, "NC": self.channels}
         if self.raw:

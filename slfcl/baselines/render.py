@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..cl import get_runtime
-from ..render import Renderer, atlas_records
+from ..render import Renderer, scene_geometry
 from ..slf import SurfaceLightField
 
 _INT_MAX = (1 << 31) - 1
@@ -75,42 +75,28 @@ class CPCARenderer(Renderer):
         self.rt = get_runtime(device)
         self.raw = False
         self.names = list(objects)
-        obj_rows, atlases, recs, weights, means, comps = [], [], [], [], [], []
-        shape = None
-        rec_base = cl_base = comp_base = w_base = atlas_base = 0
-        for name, data in objects.items():
-            codes = cpca_codes(data)
-            geo = codes["geometry"]
-            sh = geo["shape"][1:]
-            if shape is not None and sh != shape:
-                raise ValueError(f"object {name!r} has HRDFs of {sh}, others {shape}: one scene, one shape")
-            shape = sh
-            rows, cols = geo["atlas_shape"]
-            img = atlas_records(geo["texels"], geo["mask"], (rows, cols))
-            atlases.append(np.where(img >= 0, img + rec_base, -1))
-            obj_rows.append((rows, cols, atlas_base, 0))
-            atlas_base += rows * cols
-            recs.append(np.stack([codes["cluster"] + cl_base, codes["w_off"] + w_base, codes["q"],
-                                  codes["comp_off"] + comp_base], axis=1))
-            weights.append(codes["weights"])
-            means.append(codes["means"])
-            comps.append(codes["comps"])
-            rec_base += len(codes["cluster"])
-            cl_base += len(codes["means"])
-            comp_base += len(codes["comps"])
-            w_base += len(codes["weights"])
+        codes = [cpca_codes(data) for data in objects.values()]
+        self.objects, self.atlas, shape = scene_geometry(self.names, [c["geometry"] for c in codes])
+        recs, weights, means, comps = [], [], [], []
+        cl_base = comp_base = w_base = 0
+        for c in codes:          # records in scene numbering: cluster, weight and component offsets shift
+            recs.append(np.stack([c["cluster"] + cl_base, c["w_off"] + w_base, c["q"], c["comp_off"] + comp_base], axis=1))
+            weights.append(c["weights"])
+            means.append(c["means"])
+            comps.append(c["comps"])
+            cl_base += len(c["means"])
+            comp_base += len(c["comps"])
+            w_base += len(c["weights"])
         self.m1, self.m2, self.channels = shape
         D = self.m1 * self.m2 * self.channels
-        self.objects = np.array(obj_rows, np.int32).reshape(-1, 4)
         self.records = np.concatenate(recs).astype(np.int64).reshape(-1, 4)
         self.weights = np.concatenate(weights).astype(np.float32)
         self.means = np.concatenate(means).reshape(-1, self.m1, self.m2, self.channels)
         self.comps = np.concatenate(comps).reshape(-1, self.m1, self.m2, self.channels)
-        for what, size in (("atlas entries", atlas_base), ("weights", self.weights.size),
+        for what, size in (("weights", self.weights.size),
                            ("mean values", self.means.size), ("component values", self.comps.size)):
             if size > _INT_MAX:
                 raise ValueError(f"the scene's {what} ({size}) exceed the shader's 2^31 - 1 limit")
-        self.atlas = np.concatenate(atlases).astype(np.int32)
         self.records = self.records.astype(np.int32)
         self.max_q = int(self.records[:, 2].max()) if len(self.records) else 0
         rt = self.rt
