@@ -78,3 +78,17 @@ def test_knobs_and_arguments():
                      ({"target_bytes": 100, "max_trials": 0}, "max_trials")):
         with pytest.raises(ValueError, match=what):
             rate.encode_to_size(SHCodec(), arr, **kw)
+
+
+def test_every_codec_within_two_percent_on_the_builtin_scene(runtime):
+    """The rate control on a captured built-in scene (small), not only on synthetic data."""
+    pytest.importorskip("mitsuba", reason="the capture extra is not installed")
+    from slfcl.capture import capture_slf, load_scene
+    slf = capture_slf(load_scene("builtin:spheres", texels=16), objects=["sphere"], angular=(8, 8), spp=4,
+                      progress=False)["sphere"]
+    codecs = {"eob": eob(), "cpca": CPCACodec(n_clusters=16, n_components=2), "sh": SHCodec(order=1),
+              "ksvd": KSVDCodec(n_atoms=32, sparsity=4)}
+    target = slf.nbytes // 15
+    for name, codec in codecs.items():
+        data, used, trials = rate.encode_to_size(codec, slf, target, rel_tol=0.02)
+        assert abs(len(data) / target - 1) <= 0.02, (name, [t["bytes"] for t in trials])

@@ -8,7 +8,7 @@ mpix_per_s      megapixels shaded per second;  fps = 1000 / shade_ms
 Also the uncompressed-SLF shader (shade_raw) on the same view, for comparison.
 
 Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr] [--repeat 5]
-Without files it captures builtin:teapot at 16x16 directions, 4 spp (a minute), encodes it with
+Without files it captures builtin:teapot at 16x16 directions, 16 spp (a minute), encodes it with
 the default EOBCodec and makes a 1280x720 G-buffer of its first orbit view.
 """
 import argparse
@@ -41,7 +41,7 @@ def main():
         from slfcl.capture import capture_gbuffer, capture_slf, load_scene, orbit_cameras
         scene = load_scene("builtin:teapot", texels=32)
         t = time.perf_counter()
-        slfs = capture_slf(scene, angular=(16, 16), spp=4, progress=False)
+        slfs = capture_slf(scene, angular=(16, 16), spp=16, progress=False)
         print(f"capture_s: {time.perf_counter() - t:.1f}")
         t = time.perf_counter()
         parts = {k: slfcl.EOBCodec().encode(v, progress=False) for k, v in slfs.items()}
