@@ -30,16 +30,30 @@ inline float3 slfcl_square_to_hemisphere(float2 u)
     return (float3)(p.x, p.y, z);
 }
 
+/* atan(z) for |z| <= 1 (Cephes' atanf: one range reduction, a degree-9 odd polynomial, about one
+ * float ulp): the inverse map needs no atan2, whose library call was the shader's costliest step. */
+inline float slfcl_atan_unit(float z)
+{
+    const float a = fabs(z);
+    const int big = a > 0.41421356237f;                       /* tan(pi / 8) */
+    const float x = big ? (a - 1.0f) / (a + 1.0f) : a;
+    const float x2 = x * x;
+    float y = (((8.05374449538e-2f * x2 - 1.38776856032e-1f) * x2 + 1.99777106478e-1f) * x2
+               - 3.33329491539e-1f) * x2 * x + x;
+    y += big ? 0.25f * SLFCL_PI : 0.0f;
+    return copysign(y, z);
+}
+
 inline float2 slfcl_disk_to_square(float2 p)
 {
-    int q02 = fabs(p.x) > fabs(p.y);
-    float r_sign = q02 ? p.x : p.y;
-    float r = copysign(length(p), r_sign);
-    float sgn = r_sign < 0.0f ? -1.0f : 1.0f;
-    float phi = atan2(p.y * sgn, p.x * sgn);
-    float t = 4.0f / SLFCL_PI * phi;
-    t = (q02 ? t : 2.0f - t) * r;
-    float a = q02 ? r : t, b = q02 ? t : r;
+    const int q02 = fabs(p.x) > fabs(p.y);
+    const float r_sign = q02 ? p.x : p.y;
+    const float r = copysign(length(p), r_sign);
+    const float sgn = r_sign < 0.0f ? -1.0f : 1.0f;
+    /* t = 4/pi * (the angle within the quadrant's octant pair); both ratios lie in [-1, 1]. */
+    const float num = q02 ? p.y * sgn : p.x * sgn, den = q02 ? p.x * sgn : p.y * sgn;
+    const float t = (den > 0.0f ? 4.0f / SLFCL_PI * slfcl_atan_unit(num / den) : 0.0f) * r;
+    const float a = q02 ? r : t, b = q02 ? t : r;
     return (float2)((a + 1.0f) * 0.5f, (b + 1.0f) * 0.5f);
 }
 

@@ -2,7 +2,7 @@
  * for a fair speed comparison with shade.cl's shade_eob).
  *
  * Built after shade.cl (the program is common.cl + shade.cl + this file), so the texel
- * footprint (texel2), the direction lookup (direction_frac, direction_cells) and the final
+ * footprint (texel2), the direction lookup (direction_cell_coords, direction_cells) and the final
  * renormalised store are shade.cl's own code: the interpolation is the same by construction.
  * Compile-time constants: M1, M2, NC as shade.cl (MAXK unused here), MAXQ (the scene's largest
  * component count, a bound against damaged tables).
@@ -48,8 +48,9 @@ __kernel void shade_cpca(
     const int o = pix_object[p];
     if (o >= 0) {
         const float2 uv = pix_uv[p];
-        const float2 fr = direction_frac(pix_dir[p].xyz);
-        const int4 cell = direction_cells(pix_dir[p].xyz);
+        const float2 ab = direction_cell_coords(pix_dir[p].xyz);
+        const float2 fr = ab - floor(ab);
+        const int4 cell = direction_cells(ab);
         const float4 cw = cell_weights(fr);
         const int4 co = cell_offsets(cell);
         const float w00 = cw.s0, w01 = cw.s1, w10 = cw.s2, w11 = cw.s3;   /* scalars: see store() */

@@ -38,20 +38,19 @@ inline int2 texel2(__global const int4 *objects, __global const int *atlas, int 
     return (int2)(atlas[ob.z + y * ob.y + x], as_int(w));
 }
 
-/* Cell indices and weights of the bilinear lookup of direction d: (i0, i1, j0, j1), (fa, fb). */
-inline float2 direction_frac(float3 d)
+/* The direction d in cell units of the square: (xi1 * M1 - 0.5, xi2 * M2 - 0.5). Its floor
+ * gives the cells of the bilinear lookup, the rest their weights. The map runs once per pixel:
+ * it is the most expensive step of the raw shader (atan2). */
+inline float2 direction_cell_coords(float3 d)
 {
     const float2 sq = slfcl_hemisphere_to_square(d);
-    const float a = sq.x * M1 - 0.5f, b = sq.y * M2 - 0.5f;
-    return (float2)(a - floor(a), b - floor(b));
+    return (float2)(sq.x * M1 - 0.5f, sq.y * M2 - 0.5f);
 }
 
-inline int4 direction_cells(float3 d)
+/* Cell indices (i0, i1, j0, j1) around cell coordinates ab, clamped at the square's edges. */
+inline int4 direction_cells(float2 ab)
 {
-    const float2 sq = slfcl_hemisphere_to_square(d);
-    const float a = sq.x * M1 - 0.5f, b = sq.y * M2 - 0.5f;
-    const float fa0 = floor(a), fb0 = floor(b);
-    const int i = (int)fa0, j = (int)fb0;
+    const int i = (int)floor(ab.x), j = (int)floor(ab.y);
     return (int4)(clamp(i, 0, M1 - 1), clamp(i + 1, 0, M1 - 1), clamp(j, 0, M2 - 1), clamp(j + 1, 0, M2 - 1));
 }
 
@@ -101,8 +100,9 @@ __kernel void shade_eob(
     const int o = pix_object[p];
     if (o >= 0) {
         const float2 uv = pix_uv[p];
-        const float2 fr = direction_frac(pix_dir[p].xyz);
-        const int4 cell = direction_cells(pix_dir[p].xyz);
+        const float2 ab = direction_cell_coords(pix_dir[p].xyz);
+        const float2 fr = ab - floor(ab);
+        const int4 cell = direction_cells(ab);
         const float fa = fr.x, fb = fr.y;                 /* scalars: see store() */
         const int u0 = cell.s0 * M1, u1 = cell.s1 * M1, v0 = cell.s2 * M2, v1 = cell.s3 * M2;
         for (int k = 0; k < 4; ++k) {
@@ -146,8 +146,9 @@ __kernel void shade_raw(
     const int o = pix_object[p];
     if (o >= 0) {
         const float2 uv = pix_uv[p];
-        const float2 fr = direction_frac(pix_dir[p].xyz);
-        const int4 cell = direction_cells(pix_dir[p].xyz);
+        const float2 ab = direction_cell_coords(pix_dir[p].xyz);
+        const float2 fr = ab - floor(ab);
+        const int4 cell = direction_cells(ab);
         const float4 cw = cell_weights(fr);
         const int4 co = cell_offsets(cell);
         const float w00 = cw.s0, w01 = cw.s1, w10 = cw.s2, w11 = cw.s3;   /* scalars: see store() */

@@ -29,14 +29,16 @@ def test_cell_centres_and_special_points():
 
 
 def test_matches_mitsuba():
-    mi = pytest.importorskip("mitsuba", reason="the capture extra (mitsuba) is not installed")
-    mi.set_variant("scalar_rgb")
+    pytest.importorskip("mitsuba", reason="the capture extra (mitsuba) is not installed")
+    from slfcl.capture._mitsuba import mitsuba
+    mi = mitsuba()       # the variant slfcl chose: setting another here would leak into later tests
     rng = np.random.default_rng(0)
-    for u in rng.random((200, 2)):
-        w = mi.warp.square_to_uniform_hemisphere(mi.Point2f(*u))
-        assert np.allclose(np.array(w), hs.square_to_hemisphere(u), atol=2e-6)
-        back = mi.warp.uniform_hemisphere_to_square(w)
-        assert np.allclose(np.array(back), hs.hemisphere_to_square(np.array(w)), atol=2e-5)
+    u = rng.random((200, 2))
+    for ui in u:
+        wi = np.array(mi.warp.square_to_uniform_hemisphere(mi.Point2f(float(ui[0]), float(ui[1])))).ravel()
+        assert np.allclose(wi, hs.square_to_hemisphere(ui), atol=2e-6)
+        back = np.array(mi.warp.uniform_hemisphere_to_square(mi.Vector3f(*[float(x) for x in wi]))).ravel()
+        assert np.allclose(back, hs.hemisphere_to_square(wi), atol=2e-5)
 
 
 MAP_TEST_KERNEL = """
