@@ -7,7 +7,9 @@ shade_vs_floor  floor_ms / shade_ms (1 = shading as fast as just moving the pixe
 mpix_per_s      megapixels shaded per second;  fps = 1000 / shade_ms
 Also the uncompressed-SLF shader (shade_raw) on the same view, for comparison.
 
-Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr] [--repeat 5]
+Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr | --synthetic] [--repeat 5]
+--synthetic shades the synthetic glossy SLF (64 x 64 texels, 16 x 16 x 3, default EOBCodec) on a
+1280x720 view of its atlas (no renderer needed).
 Without files it captures builtin:teapot at 16x16 directions, 16 spp (a minute), encodes it with
 the default EOBCodec and makes a 1280x720 G-buffer of its first orbit view.
 """
@@ -31,9 +33,22 @@ def main():
     ap.add_argument("--scene-file")
     ap.add_argument("--gbuffer")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--synthetic", action="store_true")
     a = ap.parse_args()
     slfs = None
-    if a.scene_file and a.gbuffer:
+    if a.synthetic:
+        import slfcl
+        from slfcl.gbuffer import GBuffer
+        from slfcl.synthetic import glossy_slf
+        slfs = {"synthetic": glossy_slf(64, 64, 16, 16)}
+        parts = {"synthetic": slfcl.EOBCodec().encode(slfs["synthetic"], progress=False)}
+        h, w = 720, 1280
+        y, x = np.mgrid[0:h, 0:w]
+        th = np.radians(60) * (x / w)
+        d = np.stack([np.sin(th), 0.2 * np.ones_like(th), np.cos(th)], axis=-1)
+        gb = GBuffer(np.zeros((h, w), int), np.stack([(x + 0.5) / w, (y + 0.5) / h], axis=-1),
+                     d / np.linalg.norm(d, axis=-1, keepdims=True), ["synthetic"])
+    elif a.scene_file and a.gbuffer:
         parts = unpack_scene(container.load(a.scene_file))
         gb = io.load_gbuffer(a.gbuffer)
     else:
