@@ -171,8 +171,9 @@ class CPCACodec(Codec):
         return data
 
     @classmethod
-    def decode_parts(cls, header, sections, device=None):
-        from . import kernels
+    def read_tables(cls, header, sections) -> dict:
+        """The checked tables of a CPCA file, as stored (float16 mantissas, int8 exponents):
+        shared by :meth:`decode_parts` and the CPCA renderer (slfcl.baselines.render)."""
         geo = geometry_from(header, sections, per_texel="cluster")
         n, m1, m2, c = geo["shape"]
         D = m1 * m2 * c
@@ -181,15 +182,25 @@ class CPCACodec(Codec):
         K = q.size
         mean = section(sections, "mean", np.float16, (K, D))
         mean_e = section(sections, "mean_exponent", np.int8, (K,))
-        comp_off = np.concatenate([[0], np.cumsum(q)])
+        comp_off = np.concatenate([[0], np.cumsum(q)]).astype(np.int64)
         comp = section(sections, "components", np.float16, (int(comp_off[-1]), D))
         cluster = section(sections, "cluster", np.uint16, (nv,)).astype(np.int64)
         if nv and (K == 0 or int(cluster.max()) >= K):
             raise FormatError(f"a texel names cluster {int(cluster.max())} of {K}")
-        w_off = np.concatenate([[0], np.cumsum(q[cluster])]) if nv else np.zeros(1, np.int64)
+        w_off = np.concatenate([[0], np.cumsum(q[cluster])]).astype(np.int64) if nv else np.zeros(1, np.int64)
         weight = section(sections, "weight", np.float16, (int(w_off[-1]),))
         w_e = section(sections, "weight_exponent", np.int8, (nv,))
         if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(comp)) and np.all(np.isfinite(weight))):
             raise FormatError("means, components or weights hold non-finite values")
-        H = kernels.cpca_decode(mean, mean_e, comp, comp_off, cluster, weight, w_off, w_e, m1, m2, c, runtime=device)
+        return {"geometry": geo, "q": q, "mean": mean, "mean_exponent": mean_e, "components": comp,
+                "comp_off": comp_off, "cluster": cluster, "weight": weight, "w_off": w_off, "weight_exponent": w_e}
+
+    @classmethod
+    def decode_parts(cls, header, sections, device=None):
+        from . import kernels
+        t = cls.read_tables(header, sections)
+        geo = t["geometry"]
+        n, m1, m2, c = geo["shape"]
+        H = kernels.cpca_decode(t["mean"], t["mean_exponent"], t["components"], t["comp_off"], t["cluster"],
+                                t["weight"], t["w_off"], t["weight_exponent"], m1, m2, c, runtime=device)
         return assemble(geo, H)

@@ -26,30 +26,20 @@ def cpca_codes(data) -> dict:
     """The checked tables of a CPCA .slfc file, in real units: geometry, means (K, D) and
     components (R, D) float32, per valid texel its cluster, its first weight and q, the weights."""
     from .. import container
-    from ..codecs import FormatError, geometry_from, section
+    from ..codecs import FormatError
     from .cpca import CPCACodec
     header, sections = container.unpack(data)
     codec = header.get("codec")
     if not isinstance(codec, dict) or codec.get("id") != CPCACodec.codec_id:
         raise FormatError(f"the CPCA renderer shades CPCA files; this one holds codec {codec!r}")
-    # TODO: share these checks with CPCACodec.decode_parts (they mirror it).
-    geo = geometry_from(header, sections, per_texel="cluster")
-    n, m1, m2, c = geo["shape"]
-    D = m1 * m2 * c
-    nv = int(geo["mask"].sum())
-    q = section(sections, "n_components", np.uint16, (-1,)).astype(np.int64)
-    K = q.size
-    mean = section(sections, "mean", np.float16, (K, D))
-    mean_e = section(sections, "mean_exponent", np.int8, (K,)).astype(np.int64)
-    comp_off = np.concatenate([[0], np.cumsum(q)]).astype(np.int64)
-    comp = section(sections, "components", np.float16, (int(comp_off[-1]), D))
-    cluster = section(sections, "cluster", np.uint16, (nv,)).astype(np.int64)
-    if nv and (K == 0 or int(cluster.max()) >= K):
-        raise FormatError(f"a texel names cluster {int(cluster.max())} of {K}")
+    t = CPCACodec.read_tables(header, sections)
+    geo, q, cluster = t["geometry"], t["q"], t["cluster"]
+    nv = cluster.size
+    mean, weight, comp, comp_off = t["mean"], t["weight"], t["components"], t["comp_off"]
+    mean_e = t["mean_exponent"].astype(np.int64)
+    w_e = t["weight_exponent"].astype(np.int64)
     w_cnt = q[cluster] if nv else np.zeros(0, np.int64)
-    w_off = np.concatenate([[0], np.cumsum(w_cnt)]).astype(np.int64)
-    weight = section(sections, "weight", np.float16, (int(w_off[-1]),))
-    w_e = section(sections, "weight_exponent", np.int8, (nv,)).astype(np.int64)
+    w_off = t["w_off"]
     with np.errstate(over="ignore", invalid="ignore"):
         means = np.ldexp(mean.astype(np.float64), mean_e[:, None]).astype(np.float32)
         w = np.ldexp(weight.astype(np.float64), np.repeat(w_e, w_cnt)).astype(np.float32)
