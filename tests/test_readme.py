@@ -17,3 +17,15 @@ def test_ci_runs_the_readme_test_command():
     awk = script.split("cmd=$(", 1)[1].split(" README.md)", 1)[0]
     out = subprocess.run(["bash", "-c", f"cd {ROOT} && {awk} README.md"], capture_output=True, text=True)
     assert out.stdout.strip() == "./setup.sh && .venv/bin/python -m pytest -q"
+
+
+def test_readme_python_example_runs(runtime, tmp_path, monkeypatch):
+    """The API example in the README is documentation that runs."""
+    text = (ROOT / "README.md").read_text()
+    code = text.split("```python\n", 1)[1].split("```", 1)[0]
+    monkeypatch.chdir(tmp_path)
+    namespace = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    assert (tmp_path / "scene.slfc").is_file()
+    assert namespace["image"].shape == (90, 160, 3) and namespace["image"].max() > 0
+    assert abs(len(namespace["cpca"]) / len(namespace["data"]) - 1) <= 0.02
