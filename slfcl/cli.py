@@ -9,9 +9,6 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
-
-import numpy as np
 
 
 def _codec_from_args(args):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import slfcl
-from slfcl import cluster, coding, eob, kernels, metrics, reference
+from slfcl import cluster, coding, eob, metrics, reference
 from slfcl.synthetic import glossy_slf
 
 

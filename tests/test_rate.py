@@ -1,5 +1,4 @@
 """Rate control: every codec lands within 2 % of a byte target; EOB at an SNR target."""
-import numpy as np
 import pytest
 
 import slfcl

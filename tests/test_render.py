@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import slfcl
-from slfcl import container, io, reference
+from slfcl import container, io
 from slfcl.gbuffer import GBuffer
 from slfcl.metrics import psnr_db, tonemap
 from slfcl.render import Renderer

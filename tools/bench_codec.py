@@ -8,8 +8,6 @@ Usage: python tools/bench_codec.py [--tolerance 0.05] [--threshold relative] [--
 import argparse
 import time
 
-import numpy as np
-
 import slfcl
 from slfcl import container
 from slfcl.metrics import snr_db

@@ -12,9 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..cache import _CACHE, cached, data_key  # noqa: F401  (the baselines' learned state is cached)
-
-
 def quantise16(val: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(total, C) values in groups ``offset`` (n + 1,) -> (float16 mantissas, int8 exponent per
     group): each group's largest |value| maps into [0.5, 1), so HDR values cannot overflow

@@ -24,7 +24,8 @@ import numpy as np
 from .. import container
 from ..codecs import (Codec, FormatError, Timer, as_slf, assemble, check_choice, check_number, geometry_from,
                       geometry_parts, register_codec, section)
-from . import cached, data_key, quantise16
+from ..cache import cached, data_key
+from . import quantise16
 
 MAX_TRAIN = 20000
 THRESHOLDS = ("relative", "absolute")

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import mesh as meshlib
-from ._mitsuba import is_jit, mitsuba
+from ._mitsuba import mitsuba
 
 DEFAULT_TEXELS = 32
 BUILTINS = ("teapot", "teapot-glossy", "spheres")
@@ -268,7 +268,7 @@ def load_scene(source, texels=DEFAULT_TEXELS, objects=None) -> Scene:
 def _prepare(scene, label, texels, objects, focus, inside, fixed) -> Scene:
     mi = mitsuba()
     integrator = scene.integrator()
-    shapes, atlas, order, unwrapped = {}, {}, [], []
+    atlas, order, unwrapped = {}, [], []
     replaced = {}
     candidates = [s for s in scene.shapes() if s.is_mesh() and not s.is_emitter() and not s.is_sensor()]
     by_id = {s.id(): s for s in scene.shapes()}
