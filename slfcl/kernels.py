@@ -20,6 +20,14 @@ def hrdf_shift(hrdf: np.ndarray) -> np.ndarray:
     return np.where(m > 0, -e, 0).astype(np.int32)
 
 
+def batches(n: int, per_item_bytes: int, per_item_elements: int):
+    """(start, end) ranges covering n items so that one launch writes at most MAX_BATCH_BYTES
+    and indexes fewer than 2^31 elements."""
+    step = max(1, min(n, MAX_BATCH_BYTES // max(per_item_bytes, 1), (1 << 31) // max(per_item_elements, 1) - 1))
+    for s in range(0, n, step):
+        yield s, min(n, s + step)
+
+
 def _defines(m1, m2, nc, **extra):
     d = {"M1": int(m1), "M2": int(m2), "NC": int(nc)}
     d.update({k: int(v) for k, v in extra.items()})
@@ -119,9 +127,7 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None
     kern = rt.kernel(("reconstruct.cl",), "reconstruct", _defines(m1, m2, nc))
     d_U = rt.to_device(np.asarray(U, np.float32))
     d_V = rt.to_device(np.asarray(V, np.float32).transpose(0, 2, 1))   # the kernel reads V^T
-    step = max(1, min(n, MAX_BATCH_BYTES // (mm * nc * 4), (1 << 31) // mm - 1))
-    for s in range(0, n, step):
-        e = min(n, s + step)
+    for s, e in batches(n, mm * nc * 4, mm):
         a, b = int(offset[s]), int(offset[e])
         ex = np.where(offset[s + 1:e + 1] > offset[s:e], exemplar[s:e], 0)  # empty codes: any exemplar
         d_out = rt.empty((e - s) * mm * nc * 4)

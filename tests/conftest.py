@@ -23,6 +23,15 @@ def runtime():
         pytest.skip(f"no OpenCL device: {e}")
 
 
+@pytest.fixture(scope="module")
+def one_blas_thread():
+    """BLAS on one thread for a module: multi-threaded BLAS on the codecs' many small SVDs
+    thrashes a loaded 2-core machine (measured 60x slower)."""
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(1, "blas"):
+        yield
+
+
 @pytest.fixture
 def rng(request):
     """Fresh random data every run (seeded from the clock), the seed printed on failure."""

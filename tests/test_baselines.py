@@ -12,12 +12,7 @@ from slfcl.baselines.sh import fit_matrix, sh_basis
 from slfcl.synthetic import glossy_slf
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_blas_thread():
-    # Multi-threaded BLAS on the codecs' small SVDs thrashes a loaded 2-core machine (60x slower).
-    from threadpoolctl import threadpool_limits
-    with threadpool_limits(1, "blas"):
-        yield
+pytestmark = pytest.mark.usefixtures("one_blas_thread")
 
 
 @pytest.fixture(scope="module")

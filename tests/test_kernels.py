@@ -177,3 +177,18 @@ def test_specialisations_are_distinct_programs_and_lazy(runtime, rng):
         assert rel(r, rr) <= 1e-5
     src = {k: runtime._programs[k].get_info(runtime.cl.program_info.SOURCE) for k in (key_a, key_b)}
     assert "#define M1 3\n" in src[key_a] and "#define M1 5\n" in src[key_b]
+
+
+def test_batched_launches_give_the_same_result(runtime, rng, monkeypatch):
+    """Inputs larger than one launch are streamed in batches; the result does not change."""
+    n, m1, m2, c = 211, 5, 7, 3
+    U, V = random_bases(rng, 2, m1), random_bases(rng, 2, m2)
+    ex, offset, idx, val = random_codes(rng, n, m1, m2, c, 2, 9)
+    H = glossy_hrdfs(rng, n, m1, m2, c)
+    whole = kernels.reconstruct(U, V, ex, offset, idx, val, m1, m2, runtime=runtime)
+    proj = kernels.project(H, U, V, np.repeat(np.arange(n), 2), np.tile([0, 1], n), kmax=4, runtime=runtime)
+    monkeypatch.setattr(kernels, "MAX_BATCH_BYTES", 3000)      # a few HRDFs per launch
+    assert list(kernels.batches(10, 1000, 1)) == [(0, 3), (3, 6), (6, 9), (9, 10)]
+    assert np.array_equal(kernels.reconstruct(U, V, ex, offset, idx, val, m1, m2, runtime=runtime), whole)
+    small = kernels.project(H, U, V, np.repeat(np.arange(n), 2), np.tile([0, 1], n), kmax=4, runtime=runtime)
+    assert np.array_equal(small[0], proj[0]) and np.array_equal(small[1], proj[1])

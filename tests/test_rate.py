@@ -7,12 +7,7 @@ from slfcl.baselines import CPCACodec, KSVDCodec, SHCodec
 from slfcl.synthetic import glossy_slf
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_blas_thread():
-    # Multi-threaded BLAS on the codecs' small SVDs thrashes a loaded 2-core machine.
-    from threadpoolctl import threadpool_limits
-    with threadpool_limits(1, "blas"):
-        yield
+pytestmark = pytest.mark.usefixtures("one_blas_thread")
 
 
 @pytest.fixture(scope="module")

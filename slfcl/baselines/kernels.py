@@ -10,13 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..cl import get_runtime
-from ..kernels import MAX_BATCH_BYTES, _defines, _timed
-
-
-def _batches(n: int, per_texel_bytes: int, per_texel_items: int):
-    step = max(1, min(n, MAX_BATCH_BYTES // max(per_texel_bytes, 1), (1 << 31) // max(per_texel_items, 1) - 1))
-    for s in range(0, n, step):
-        yield s, min(n, s + step)
+from ..kernels import _defines, _timed, batches
 
 
 def cpca_decode(mean, mean_exp, comp, comp_off, cluster, weight, w_off, w_exp, m1, m2, nc,
@@ -35,7 +29,7 @@ def cpca_decode(mean, mean_exp, comp, comp_off, cluster, weight, w_off, w_exp, m
     d_comp = rt.to_device(np.asarray(comp, np.float16))
     d_coff = rt.to_device(np.asarray(comp_off, np.int32))
     w_off = np.asarray(w_off, np.int64)
-    for s, e in _batches(n, D * 4, D):
+    for s, e in batches(n, D * 4, D):
         a, b = int(w_off[s]), int(w_off[e])
         d_out = rt.empty((e - s) * D * 4)
         g, l = rt.work_group(kern, (e - s) * D, preferred=64)
@@ -58,7 +52,7 @@ def ksvd_decode(dictionary, offset, atom, value, expo, m1, m2, nc, runtime=None,
         return out
     kern = rt.kernel(("ksvd.cl",), "ksvd_decode", _defines(m1, m2, nc))
     d_dict = rt.to_device(np.asarray(dictionary, np.float16))
-    for s, e in _batches(n, D * 4, D):
+    for s, e in batches(n, D * 4, D):
         a, b = int(offset[s]), int(offset[e])
         d_out = rt.empty((e - s) * D * 4)
         g, l = rt.work_group(kern, (e - s) * D, preferred=64)
@@ -82,7 +76,7 @@ def sh_decode(order, coef, expo, m1, m2, runtime=None, profile=None) -> np.ndarr
         return out
     offset = np.concatenate([[0], np.cumsum((order.astype(np.int64) + 1) ** 2)])
     kern = rt.kernel(("sh.cl",), "sh_decode", _defines(m1, m2, nc))
-    for s, e in _batches(n, mm * nc * 4, mm):
+    for s, e in batches(n, mm * nc * 4, mm):
         a, b = int(offset[s]), int(offset[e])
         d_out = rt.empty((e - s) * mm * nc * 4)
         g, l = rt.work_group(kern, (e - s) * mm, preferred=64)
