@@ -22,7 +22,9 @@ class SurfaceLightField:
     ``texels`` (N, 2) int gives each HRDF's (row, col) in an atlas of shape ``atlas_shape``
     (rows, cols); without it the texels form one row. ``mask`` (N,) bool marks the valid texels
     (on a chart); invalid ones carry no data, are never stored by a codec and decode to zero.
-    ``mapping`` names the square <-> hemisphere map of the directions.
+    ``mapping`` names the square <-> hemisphere map of the directions. ``variance``, optional,
+    has radiance's shape: per texel, direction cell and channel, the variance of the Monte-Carlo
+    mean that ``radiance`` holds (what a capture knows of its own noise; codecs may code down to it).
     """
 
     radiance: np.ndarray
@@ -32,6 +34,7 @@ class SurfaceLightField:
     mapping: str = "concentric"
     name: str = ""
     meta: dict = field(default_factory=dict)
+    variance: np.ndarray | None = None
 
     def __post_init__(self):
         r = self.radiance
@@ -77,6 +80,7 @@ class SurfaceLightField:
             i, k = _first_bad(out)
             raise ValueError(f"texel {i} has {('row', 'col')[k]} {int(self.texels[i, k])} outside the atlas {self.atlas_shape}")
         self._check_values()
+        self._check_variance()
 
     def validate(self) -> "SurfaceLightField":
         """Check everything again (an SLF's arrays may have been changed since it was made):
@@ -94,6 +98,21 @@ class SurfaceLightField:
                 raise ValueError(
                     f"radiance is {what} at texel {int(index[i])} (atlas row/col {tuple(self.texels[index[i]])}), "
                     f"direction ({a}, {b}), channel {c}: {r[i, a, b, c]!r}")
+
+    def _check_variance(self):
+        v = self.variance
+        if v is None:
+            return
+        if not isinstance(v, np.ndarray) or v.dtype != np.float32 or v.shape != self.radiance.shape:
+            got = f"{v.dtype} {v.shape}" if isinstance(v, np.ndarray) else type(v).__name__
+            raise ValueError(f"variance must be float32 of radiance's shape {self.radiance.shape}, got {got}")
+        r = v[self.mask]
+        index = np.flatnonzero(self.mask)
+        m = ~np.isfinite(r) | (r < 0)
+        if m.any():
+            i, a, b, c = _first_bad(m)
+            raise ValueError(f"variance is negative or not finite at texel {int(index[i])}, direction ({a}, {b}), "
+                             f"channel {c}: {r[i, a, b, c]!r}")
 
     # Shapes -----------------------------------------------------------------------------------
     @property
@@ -124,10 +143,11 @@ class SurfaceLightField:
         img[self.texels[v, 0], self.texels[v, 1]] = v
         return img
 
-    def with_radiance(self, radiance: np.ndarray) -> "SurfaceLightField":
-        """The same texels and mapping with other radiance (e.g. a decoded one)."""
+    def with_radiance(self, radiance: np.ndarray, variance: np.ndarray | None = None) -> "SurfaceLightField":
+        """The same texels and mapping with other radiance (e.g. a decoded or denoised one); the
+        variance is not carried over (it described the old radiance's noise)."""
         return SurfaceLightField(radiance, self.texels.copy(), self.atlas_shape, self.mask.copy(),
-                                 self.mapping, self.name, dict(self.meta))
+                                 self.mapping, self.name, dict(self.meta), variance)
 
     def __repr__(self):
         n, m1, m2, c = self.radiance.shape

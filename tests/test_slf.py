@@ -43,3 +43,21 @@ def test_bad_texels():
         SurfaceLightField(r, texels=np.array([[0, 0], [0, 5]]), atlas_shape=(1, 3))
     with pytest.raises(ValueError, match="mapping"):
         SurfaceLightField(r, mapping="octahedral")
+
+
+def test_variance_is_optional_and_checked(rng):
+    r = rng.random((7, 3, 5, 3), dtype=np.float32)
+    assert SurfaceLightField(r).variance is None
+    v = rng.random(r.shape, dtype=np.float32)
+    s = SurfaceLightField(r, variance=v)
+    assert s.variance is v
+    assert s.with_radiance(r * 2).variance is None
+    with pytest.raises(ValueError, match="variance must be float32"):
+        SurfaceLightField(r, variance=v[:6])
+    bad = v.copy()
+    bad[4, 2, 1, 0] = -1.0
+    with pytest.raises(ValueError, match=r"texel 4, direction \(2, 1\), channel 0"):
+        SurfaceLightField(r, variance=bad)
+    mask = np.ones(7, bool)
+    mask[4] = False
+    SurfaceLightField(r, mask=mask, variance=bad)   # invalid texels carry no data
