@@ -316,7 +316,7 @@ class EOBCodec(Codec):
         # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis
         # pair is the constant, so a flat (diffuse) HRDF costs exactly one coefficient whatever
         # the clustering and training made of it, and smooth HRDFs get a good basis too. Like
-        # any exemplar it is stored only if some HRDF uses it (its cluster: the count of clusters).
+        # any exemplar it is stored only if some HRDF uses it.
         shared = len(Us)
         Us.append(eob.dct_basis(m1))
         Vs.append(eob.dct_basis(m2))
@@ -337,15 +337,11 @@ class EOBCodec(Codec):
         used = np.unique(codes.exemplar[count > 0])
         remap = np.zeros(max(len(U), 1), np.int64)
         remap[used] = np.arange(used.size)
-        exemplar_cluster = np.full(len(U), n_found)
-        for c, ex in enumerate(cluster_exemplars):
-            exemplar_cluster[ex[:-1]] = c
         qval, step = coding.quantise(codes.val, codes.offset, np.maximum(thr2 - codes.residual, 0.0))
         header, sections = geometry_parts(slf)
         header["codec"] = self.get_config()
         sections.update({
             "U": U[used], "V": V[used],
-            "exemplar_cluster": exemplar_cluster[used].astype(np.uint16),
             "exemplar": np.where(count > 0, remap[codes.exemplar], 0).astype(np.uint16),
             "count": count.astype(np.uint32),
             "step": step,
