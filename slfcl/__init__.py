@@ -2,13 +2,13 @@
 
 ``import slfcl`` needs no OpenCL; kernels are built on first use (see :mod:`slfcl.cl`).
 """
-__version__ = "0.1.0"
-
-from . import hemisphere, metrics  # noqa: E402
-from .slf import SurfaceLightField  # noqa: E402
-from .container import FormatError, save, load  # noqa: E402
-from .codecs import EOBCodec, decode, get_codec, register_codec  # noqa: E402
-from . import baselines  # noqa: E402,F401  (registers cpca, sh, ksvd for slfcl.decode)
+from . import baselines  # noqa: F401  (registers cpca, sh, ksvd for slfcl.decode)
+from . import hemisphere, metrics
+from ._version import __version__
+from .codecs import decode, get_codec, register_codec
+from .container import FormatError, load, save
+from .eob_codec import EOBCodec
+from .slf import SurfaceLightField
 
 __all__ = ["SurfaceLightField", "EOBCodec", "FormatError", "decode", "get_codec", "register_codec",
            "save", "load", "hemisphere", "metrics", "__version__"]

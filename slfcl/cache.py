@@ -21,16 +21,17 @@ def data_key(H: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def cached(key, compute):
-    """compute() once per key (a small LRU); results must be treated as read-only."""
+def cached(key, compute) -> tuple[object, bool]:
+    """(compute() once per key, whether it came from the cache): a small LRU; values must be
+    treated as read-only."""
     if key in _CACHE:
         _CACHE.move_to_end(key)
-        return _CACHE[key]
+        return _CACHE[key], True
     value = compute()
     _CACHE[key] = value
     while len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)
-    return value
+    return value, False
 
 
 def clear() -> None:

@@ -12,7 +12,7 @@ import time
 
 
 def _codec_from_args(args):
-    from .codecs import EOBCodec
+    from .eob_codec import EOBCodec
     return EOBCodec(n_clusters=args.clusters, n_exemplars=args.exemplars, train_sparsity=args.sparsity,
                     tolerance=args.tolerance, threshold=args.threshold, train_fraction=args.train_fraction,
                     max_iter=args.max_iter, random_state=args.seed)
@@ -151,7 +151,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from ._version import __version__
     p = _Parser(prog="slfcl", description="Surface light fields: capture, compress (CEOB), render.")
     p.add_argument("--version", action="version", version=f"slfcl {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)

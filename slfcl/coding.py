@@ -8,6 +8,7 @@ m1 * m2 (lossless up to the value precision).
 Values are quantised uniformly per HRDF (see :func:`quantise`): the tolerance's error budget is
 split between the dropped coefficients and the quantisation noise, so the step follows the error
 the user allowed, and the integers are small enough for the entropy coder to pack them tight.
+:func:`code_and_quantise` does both steps under one budget (what the EOB codec stores).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import numpy as np
 from . import kernels
 
 THRESHOLDS = ("relative", "absolute")
+QUANT_SHARE = 0.25   # share of the error budget kept for quantisation noise (tools/bench_codec.py)
 
 
 def thresholds2(hrdf: np.ndarray, tolerance: float, mode: str = "relative") -> np.ndarray:
@@ -43,12 +45,12 @@ class Codes:
         return np.diff(self.offset)
 
 
-def greedy_code(hrdf, labels, U, V, cluster_exemplars, thr2, kmax=None, runtime=None) -> Codes:
+def greedy_code(hrdf, labels, U, V, cluster_exemplars, thr2, runtime=None) -> Codes:
     """Code every HRDF with the exemplars of its cluster. ``cluster_exemplars[c]`` lists the
     global exemplar indices of cluster c (into U, V)."""
     hrdf = np.ascontiguousarray(hrdf, np.float32)
     n, m1, m2, nc = hrdf.shape
-    kmax = m1 * m2 if kmax is None else kmax
+    kmax = m1 * m2
     exemplar = np.zeros(n, np.int64)
     for c, ex in enumerate(cluster_exemplars):
         members = np.flatnonzero(labels == c)
@@ -73,6 +75,23 @@ def greedy_code(hrdf, labels, U, V, cluster_exemplars, thr2, kmax=None, runtime=
     live = np.arange(kmax)[None, :] < cnt[:, None]
     offset = np.concatenate([[0], np.cumsum(cnt, dtype=np.int64)])
     return Codes(exemplar, offset, idx[live], val[live], res)
+
+
+def code_and_quantise(hrdf, labels, U, V, cluster_exemplars, tolerance, threshold="relative",
+                      runtime=None) -> tuple[Codes, np.ndarray, np.ndarray]:
+    """Greedy codes of every HRDF and their quantised values, both within one error budget per
+    HRDF (:func:`thresholds2` of ``tolerance``). Returns (codes, int16 values, int16 step
+    exponents), as :func:`greedy_code` and :func:`quantise`.
+
+    The budget: (1 - QUANT_SHARE) for dropped coefficients, the rest (at least QUANT_SHARE) for
+    quantisation noise; an HRDF the empty code already fits (tolerance >= 1) stores nothing (an
+    infinite drop budget), instead of coefficients it does not need."""
+    energy = np.sum(np.asarray(hrdf, np.float64) ** 2, axis=(1, 2, 3))
+    thr2 = thresholds2(hrdf, tolerance, threshold)
+    drop2 = np.where(energy <= thr2, np.inf, (1 - QUANT_SHARE) * thr2)
+    codes = greedy_code(hrdf, labels, U, V, cluster_exemplars, drop2, runtime=runtime)
+    qval, step = quantise(codes.val, codes.offset, np.maximum(thr2 - codes.residual, 0.0))
+    return codes, qval, step
 
 
 # Orthonormal colour transform (luminance + two opponent axes): R, G, B of one coefficient are

@@ -91,7 +91,8 @@ def _heat(err01: np.ndarray) -> np.ndarray:
 
 def run_demo(args) -> int:
     from . import container, io
-    from .codecs import EOBCodec, decode
+    from .codecs import decode
+    from .eob_codec import EOBCodec
     from .metrics import psnr_db, snr_db, tonemap
     from .render import Renderer
     from .scene import pack_scene

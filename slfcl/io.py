@@ -119,7 +119,7 @@ def _channel_names(c):
 
 
 def _slf_to_part(name: str, s: SurfaceLightField):
-    from . import __version__
+    from ._version import __version__
     n, m1, m2, c = s.radiance.shape
     rows, cols = s.atlas_shape
     flat = s.texels[:, 0].astype(np.int64) * cols + s.texels[:, 1]
@@ -262,7 +262,7 @@ _GB_CHANNELS = ("object_index", "u", "v", "view.x", "view.y", "view.z")
 def save_gbuffer(path, gb: GBuffer) -> None:
     """EXR with FLOAT channels object_index (-1 background; exact as float), u, v, view.x/y/z;
     the object names (JSON list) in attribute slfcl_objects, the camera in slfcl_camera."""
-    from . import __version__
+    from ._version import __version__
     path = Path(path)
     if path.suffix.lower() != ".exr":
         raise ValueError(f"{path}: a G-buffer is written as .exr")

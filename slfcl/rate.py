@@ -23,7 +23,8 @@ import warnings
 
 import numpy as np
 
-from .codecs import as_slf, check_number, get_codec
+from .codecs import get_codec
+from .layout import as_slf, check_number
 
 # Knobs of codecs whose class does not declare ``rate_knob`` (EOB: its coding tolerance).
 RATE_KNOBS = {"eob": ("tolerance", 1e-4, 2.0, "log", True)}
@@ -151,7 +152,8 @@ def encode_to_snr(codec, slf, target_snr_db, tol_db=0.1, max_trials=16, device=N
     :mod:`slfcl.metrics`) is >= ``target_snr_db``, stopping once within ``tol_db`` above it.
     -> (bytes, codec used, trials). Meant for EOB (its tolerance); works for any codec with a
     rate knob. If the target is out of reach, the highest SNR found is returned with a warning."""
-    from . import decode, metrics
+    from . import metrics
+    from .codecs import decode
     slf = as_slf(slf)
     check_number("target_snr_db", target_snr_db)
     check_number("tol_db", tol_db, 0.0, lo_open=True)

@@ -59,7 +59,8 @@ def scene_geometry(names, geometries) -> tuple[np.ndarray, np.ndarray, tuple]:
 def eob_codes(data) -> dict:
     """The checked tables of an EOB .slfc file (see EOBCodec.read_codes)."""
     from . import container
-    from .codecs import EOBCodec, FormatError
+    from .container import FormatError
+    from .eob_codec import EOBCodec
     header, sections = container.unpack(data)
     codec = header.get("codec")
     if not isinstance(codec, dict) or codec.get("id") != EOBCodec.codec_id:

@@ -58,7 +58,7 @@ REPORT_DEFAULTS = {"ksvd": {"n_atoms": 64}}
 def default_codec(name: str, **params):
     """The codec compared under ``name``: class defaults, then :data:`REPORT_DEFAULTS`, then ``params``."""
     from . import baselines
-    from .codecs import EOBCodec
+    from .eob_codec import EOBCodec
     classes = {"eob": EOBCodec, "cpca": baselines.CPCACodec, "sh": baselines.SHCodec, "ksvd": baselines.KSVDCodec}
     if name not in classes:
         raise ValueError(f"unknown codec {name!r}; choose from {', '.join(CODEC_NAMES)}")
@@ -188,8 +188,8 @@ def measure_codecs(slf, name, codecs: dict, budgets, gb=None, reference=None, de
 def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat, rel_tol, keep_images):
     from tqdm.auto import tqdm
 
-    from . import decode
     from .baselines.render import CPCARenderer
+    from .codecs import decode
     from .metrics import snr_db
     from .rate import encode_to_size
     from .render import Renderer
@@ -268,8 +268,8 @@ def eob_sweep(codec, slf, iterations=DEFAULT_ITERATIONS, device=None, progress=T
     max_iter, iterations run, encode seconds, bytes, SNR, and the training record (stats_)."""
     from tqdm.auto import tqdm
 
-    from . import cache, decode
-    from .codecs import get_codec
+    from . import cache
+    from .codecs import decode, get_codec
     from .metrics import snr_db
     ref = slf.radiance[slf.mask]
     out = []

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import __version__, container
+from . import container
+from ._version import __version__
 from .container import FormatError
 
 

@@ -26,10 +26,11 @@ import warnings
 import numpy as np
 
 from .. import container
-from ..codecs import (Codec, FormatError, Timer, as_slf, assemble, check_choice, check_number, geometry_from,
-                      geometry_parts, register_codec, section)
 from ..cache import cached, data_key
-from . import quantise16
+from ..codecs import Codec, register_codec
+from ..container import FormatError
+from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from .float16 import quantise16
 
 ALLOCATIONS = ("greedy", "uniform")
 
@@ -118,7 +119,7 @@ class CPCACodec(Codec):
         X = Hv.reshape(len(Hv), D).astype(np.float64)
         nv = len(X)
         labels = cached(("cpca-kmeans", data_key(Hv), self.n_clusters, self.random_state),
-                        lambda: kmeans_labels(X, self.n_clusters, self.random_state)) if nv else np.zeros(0, np.int64)
+                        lambda: kmeans_labels(X, self.n_clusters, self.random_state))[0] if nv else np.zeros(0, np.int64)
         timer.lap("cluster")
         max_q = int(np.ceil(self.n_components)) if self.allocation == "uniform" else \
             int(min(D, np.ceil(self.n_components * max(int(labels.max()) + 1 if nv else 1, 1))))

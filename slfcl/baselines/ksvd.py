@@ -22,13 +22,14 @@ import warnings
 import numpy as np
 
 from .. import container
-from ..codecs import (Codec, FormatError, Timer, as_slf, assemble, check_choice, check_number, geometry_from,
-                      geometry_parts, register_codec, section)
 from ..cache import cached, data_key
-from . import quantise16
+from ..codecs import Codec, register_codec
+from ..coding import THRESHOLDS
+from ..container import FormatError
+from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from .float16 import quantise16
 
 MAX_TRAIN = 20000
-THRESHOLDS = ("relative", "absolute")
 
 
 def omp(Dict: np.ndarray, X: np.ndarray, n_nonzero=None, tol2=None, norms2=None) -> np.ndarray:
@@ -119,8 +120,8 @@ class KSVDCodec(Codec):
         Xn = X[lit] / norms[lit, None]
         if lit.size:
             key = ("ksvd-dict", data_key(Hv), self.n_atoms, self.sparsity, self.ksvd_iter, self.alpha, self.random_state)
-            Dict = cached(key, lambda: learn_dictionary(Xn, self.n_atoms, self.sparsity, self.ksvd_iter, self.alpha,
-                                                        self.random_state))
+            Dict, _ = cached(key, lambda: learn_dictionary(Xn, self.n_atoms, self.sparsity, self.ksvd_iter, self.alpha,
+                                                           self.random_state))
         else:
             Dict = np.zeros((0, D))
         timer.lap("train")

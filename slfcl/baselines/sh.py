@@ -25,10 +25,11 @@ import math
 import numpy as np
 
 from .. import container
-from ..codecs import (Codec, FormatError, Timer, as_slf, assemble, check_number, geometry_from, geometry_parts,
-                      register_codec, section)
+from ..codecs import Codec, register_codec
+from ..container import FormatError
+from ..layout import Timer, as_slf, assemble, check_number, geometry_from, geometry_parts, section
 from ..hemisphere import directions
-from . import quantise16
+from .float16 import quantise16
 
 
 def sh_basis(w: np.ndarray, L: int) -> np.ndarray:

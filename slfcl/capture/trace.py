@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..hemisphere import square_to_hemisphere
 from ..slf import SurfaceLightField
 from ._mitsuba import is_jit, mitsuba

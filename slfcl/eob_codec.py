@@ -1,0 +1,193 @@
+"""EOBCodec: clustered exemplar orthonormal bases (CEOB), the flagship codec.
+
+Encoding: K-means clusters (:mod:`slfcl.cluster`), per cluster trained exemplar bases
+(:mod:`slfcl.eob`) plus one shared DCT exemplar, then greedy codes within the tolerance and their
+quantisation (:func:`slfcl.coding.code_and_quantise`); the training is cached
+(:mod:`slfcl.cache`) so the rate search reuses it. Decoding: :func:`slfcl.kernels.reconstruct`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import cluster, coding, container, eob, kernels
+from .cache import cached, data_key
+from .codecs import Codec, register_codec
+from .container import FormatError
+from .layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from .slf import SurfaceLightField
+
+
+@register_codec
+class EOBCodec(Codec):
+    """Clustered exemplar orthonormal bases (CEOB; Miandji, Kronander and Unger).
+
+    n_clusters      K-means clusters, each with its own exemplar set
+    n_exemplars     exemplar pairs (U_a, V_a) per cluster (fewer where a cluster has fewer HRDFs)
+    train_sparsity  T, coefficients per HRDF during training
+    tolerance       coding threshold: |H - H^| <= tolerance * |H| (relative) or <= tolerance (absolute)
+    threshold       "relative" or "absolute"
+    train_fraction  share of each cluster drawn (proportional to |H|) to train on, in (0, 1]
+    max_iter, tol   training stops after max_iter iterations or a relative energy drop below tol
+    feature         K-means feature space ("shape", "log", "raw"; see slfcl.cluster)
+    basis_dtype     storage of the bases, "float16" (coding uses the stored bases) or "float32"
+    random_state    seed: the same input and seed give identical bytes
+    """
+
+    codec_id = "eob"
+    rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
+    _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "train_fraction",
+               "max_iter", "tol", "feature", "basis_dtype", "random_state")
+
+    def __init__(self, n_clusters=16, n_exemplars=8, train_sparsity=16, tolerance=0.05, threshold="relative",
+                 train_fraction=0.3, max_iter=20, tol=1e-3, feature="shape", basis_dtype="float16", random_state=0):
+        check_number("n_clusters", n_clusters, 1, 65535, integer=True)
+        check_number("n_exemplars", n_exemplars, 1, 65535, integer=True)
+        if n_clusters * n_exemplars > 65535:
+            raise ValueError(f"n_clusters * n_exemplars = {n_clusters * n_exemplars} exceeds 65535")
+        check_number("train_sparsity", train_sparsity, 1, integer=True)
+        check_number("tolerance", tolerance, 0.0)
+        check_choice("threshold", threshold, coding.THRESHOLDS)
+        check_number("train_fraction", train_fraction, 0.0, 1.0, lo_open=True)
+        check_number("max_iter", max_iter, 0, integer=True)
+        check_number("tol", tol, 0.0)
+        check_choice("feature", feature, cluster.FEATURES)
+        check_choice("basis_dtype", basis_dtype, ("float16", "float32"))
+        check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
+        self.n_clusters, self.n_exemplars, self.train_sparsity = int(n_clusters), int(n_exemplars), int(train_sparsity)
+        self.tolerance, self.threshold, self.train_fraction = float(tolerance), threshold, float(train_fraction)
+        self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
+        self.basis_dtype, self.random_state = basis_dtype, int(random_state)
+
+    def rate_bounds(self, slf) -> tuple[float, float]:
+        """The tolerance range slfcl.rate searches: relative, 1e-4 .. 2 (2: nothing is stored);
+        absolute (radiance units), up to the largest HRDF norm, where nothing is stored."""
+        if self.threshold == "relative":
+            return 1e-4, 2.0
+        slf = as_slf(slf)
+        H = slf.radiance[slf.mask].astype(np.float64)
+        top = float(np.sqrt(np.max(np.sum(H * H, axis=(1, 2, 3))))) if H.size else 1.0
+        top = top if top > 0 else 1.0
+        return 1e-7 * top, 1.01 * top
+
+    def _train(self, H, energy, device, progress, timer):
+        """K-means, training sample and per-cluster EOB training (cached by :meth:`encode`)."""
+        from tqdm.auto import tqdm
+        rng = np.random.default_rng(self.random_state)
+        labels = cluster.kmeans(cluster.features(H, self.feature), self.n_clusters, self.random_state)
+        timer.lap("cluster")
+        norms = np.sqrt(energy)
+        sample = cluster.training_sample(norms, labels, self.train_fraction, rng)
+        Us, Vs, cluster_exemplars, energies = [], [], [], []
+        n_found = int(labels.max()) + 1 if labels.size else 0
+        bar = tqdm(range(n_found), desc="train EOB", unit="cluster", disable=None if progress is None else not progress)
+        for c in bar:
+            part = sample[labels[sample] == c]
+            # With relative thresholds every HRDF's coefficient count weighs the same whatever its
+            # brightness: train on unit-norm HRDFs so the energy counts shape, not intensity
+            # (measured: 5 % fewer coefficients at equal SNR on the synthetic scene).
+            Ht = H[part] if self.threshold == "absolute" else \
+                (H[part] / norms[part][:, None, None, None]).astype(np.float32)
+            res = eob.train_cluster(Ht, self.n_exemplars, self.train_sparsity, self.max_iter, self.tol,
+                                    rng, device, on_iteration=lambda it, E: bar.set_postfix(iter=it, energy=f"{E:.3g}"))
+            cluster_exemplars.append(tuple(range(len(Us), len(Us) + len(res.U))))
+            Us += list(res.U)
+            Vs += list(res.V)
+            energies.append({"energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(part.size),
+                             "reseeded": res.reseeded, "reverted": res.reverted})
+        return labels, tuple(Us), tuple(Vs), tuple(cluster_exemplars), tuple(energies)
+
+    def encode(self, slf, device=None, progress=None) -> bytes:
+        slf = as_slf(slf)
+        n, m1, m2, nc = slf.radiance.shape
+        if self.train_sparsity > m1 * m2:
+            raise ValueError(f"train_sparsity = {self.train_sparsity} exceeds the m1*m2 = {m1 * m2} coefficients of an HRDF")
+        timer = Timer()
+        H = np.ascontiguousarray(slf.radiance[slf.mask])          # a copy: the caller's array is never touched
+        energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))   # as coding.thresholds2 sums it
+        # Training depends on neither the tolerance nor the rate: the rate search reuses it.
+        key = ("eob-train", data_key(H), self.n_clusters, self.n_exemplars, self.train_sparsity, self.train_fraction,
+               self.max_iter, self.tol, self.feature, self.threshold == "absolute", self.random_state)
+        (labels, Us, Vs, cluster_exemplars, energies), warm = cached(
+            key, lambda: self._train(H, energy, device, progress, timer))
+        Us, Vs, cluster_exemplars = list(Us), list(Vs), [list(e) for e in cluster_exemplars]
+        n_found = len(cluster_exemplars)
+        # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis
+        # pair is the constant, so a flat (diffuse) HRDF costs exactly one coefficient whatever
+        # the clustering and training made of it, and smooth HRDFs get a good basis too. Like
+        # any exemplar it is stored only if some HRDF uses it.
+        shared = len(Us)
+        Us.append(eob.dct_basis(m1))
+        Vs.append(eob.dct_basis(m2))
+        cluster_exemplars = [ex + [shared] for ex in cluster_exemplars]
+        timer.lap("train")
+        store = np.float16 if self.basis_dtype == "float16" else np.float32
+        U = np.array(Us, store).reshape(-1, m1, m1)
+        V = np.array(Vs, store).reshape(-1, m2, m2)
+        codes, qval, step = coding.code_and_quantise(H, labels, U, V, cluster_exemplars, self.tolerance,
+                                                     self.threshold, runtime=device)
+        timer.lap("code")
+        # Keep only exemplars some HRDF uses, renumbered in order.
+        count = codes.count
+        used = np.unique(codes.exemplar[count > 0])
+        remap = np.zeros(max(len(U), 1), np.int64)
+        remap[used] = np.arange(used.size)
+        header, sections = geometry_parts(slf)
+        header["codec"] = self.get_config()
+        sections.update({
+            "U": U[used], "V": V[used],
+            "exemplar": np.where(count > 0, remap[codes.exemplar], 0).astype(np.uint16),
+            "count": count.astype(np.uint32),
+            "step": step,
+            "coef_idx": codes.idx.astype(np.uint16),
+            "coef_val": qval,
+        })
+        data = container.pack(header, sections)
+        timer.lap("pack")
+        self.stats_ = {"seconds": timer.seconds, "cached_training": warm, "clusters": n_found, "exemplars_trained": len(U) - 1,
+                       "dct_exemplar_used": bool(np.any(codes.exemplar[count > 0] == shared)),
+                       "exemplars_stored": int(used.size), "mean_count": float(count.mean()) if n else 0.0,
+                       "training": list(energies), "bytes": len(data), "raw_bytes": slf.nbytes}
+        return data
+
+    @classmethod
+    def read_codes(cls, header, sections) -> dict:
+        """The checked tables of an EOB file: geometry, bases U, V (float32), and per valid texel
+        its exemplar, coefficient offsets, packed indices and dequantised values (float32).
+        Shared by :meth:`decode_parts` and the renderer (slfcl.render)."""
+        geo = geometry_from(header, sections, per_texel="count")
+        n, m1, m2, c = geo["shape"]
+        nv = int(geo["mask"].sum())
+        U = section(sections, "U", sections.get("U", np.zeros(0, np.float16)).dtype, (-1, m1, m1))
+        if U.dtype not in (np.float16, np.float32):
+            raise FormatError(f"section 'U' has dtype {U.dtype}")
+        E = U.shape[0]
+        V = section(sections, "V", U.dtype, (E, m2, m2))
+        exemplar = section(sections, "exemplar", np.uint16, (nv,))
+        count = section(sections, "count", np.uint32, (nv,))
+        step = section(sections, "step", np.int16, (nv,))
+        if np.any(count > m1 * m2):
+            raise FormatError(f"a texel claims more than m1*m2 = {m1 * m2} coefficients")
+        live = count > 0
+        if np.any(exemplar[live] >= E):
+            raise FormatError(f"a texel names exemplar {int(exemplar[live].max())} of {E}")
+        offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
+        total = int(offset[-1])
+        idx = section(sections, "coef_idx", np.uint16, (total,))
+        qval = section(sections, "coef_val", np.int16, (total, c))
+        if total and int(idx.max()) >= m1 * m2:
+            raise FormatError(f"a coefficient index {int(idx.max())} is out of range for {m1}x{m2} directions")
+        if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)):
+            raise FormatError("bases hold non-finite values")
+        if np.any(np.abs(step.astype(np.int64)) > 8 * 160):
+            raise FormatError("a quantisation step is outside float32's range")
+        return {"geometry": geo, "U": U.astype(np.float32), "V": V.astype(np.float32),
+                "exemplar": np.where(live, exemplar, 0).astype(np.int64), "offset": offset, "idx": idx,
+                "val": coding.dequantise(qval, step, offset)}
+
+    @classmethod
+    def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:
+        t = cls.read_codes(header, sections)
+        m1, m2 = t["geometry"]["shape"][1:3]
+        H = kernels.reconstruct(t["U"], t["V"], t["exemplar"], t["offset"], t["idx"], t["val"], m1, m2,
+                                runtime=device)
+        return assemble(t["geometry"], H)
