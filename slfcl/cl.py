@@ -8,7 +8,8 @@ Programs are built lazily, on first use, from the ``.cl`` files of ``cl_kernels/
 always first) with the scene's compile-time constants prepended as ``#define`` lines: PoCL keys its
 binary cache on the source, and has served stale binaries when only ``-D`` options changed.
 ``import slfcl`` never needs OpenCL; :func:`get_runtime` raises ``RuntimeError`` saying what to
-install when it is missing.
+install when it is missing. Every kernel runs through :meth:`Runtime.launch` (one launch) or
+:meth:`Runtime.launch_batched` (items streamed in bounded launches).
 """
 from __future__ import annotations
 
@@ -18,6 +19,9 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+
+# Bound on what one launch holds on the device (the rest is streamed in further launches).
+MAX_BATCH_BYTES = 128 << 20
 
 INSTALL_HINT = (
     "slfcl needs an OpenCL driver and pyopencl: `pip install pyopencl` and, on Debian/Ubuntu, "
@@ -51,6 +55,14 @@ def kernel_dir():
 @lru_cache(maxsize=None)
 def _source(name: str) -> str:
     return (kernel_dir() / name).read_text()
+
+
+def batches(n: int, per_item_bytes: int, per_item_elements: int):
+    """(start, end) ranges covering n items so that one launch writes at most MAX_BATCH_BYTES
+    and indexes fewer than 2^31 elements."""
+    step = max(1, min(n, MAX_BATCH_BYTES // max(per_item_bytes, 1), (1 << 31) // max(per_item_elements, 1) - 1))
+    for s in range(0, n, step):
+        yield s, min(n, s + step)
 
 
 def list_devices() -> list:
@@ -143,6 +155,36 @@ class Runtime:
         while local > 1 and -(-n // local) < self.device.max_compute_units:
             local //= 2
         return -(-n // local) * local, local
+
+    def launch(self, kernel, n: int, *args, preferred: int = 64, profile: dict | None = None):
+        """Run ``kernel(*args)`` over n work-items (the global size padded to whole work-groups:
+        every kernel checks its own bound) -> its event. ``profile`` (a dict) gets the kernel's
+        own seconds added under "kernel_s" (OpenCL profiling)."""
+        g, l = self.work_group(kernel, n, preferred)
+        ev = kernel(self.queue, (g,), (l,), *args)
+        if profile is not None:
+            ev.wait()
+            profile["kernel_s"] = profile.get("kernel_s", 0.0) + 1e-9 * (ev.profile.end - ev.profile.start)
+        return ev
+
+    def launch_batched(self, program: tuple, n: int, item_shape: tuple, dtype, batch_args, work_items: int = 1,
+                       preferred: int = 64, profile: dict | None = None) -> np.ndarray:
+        """(n, *item_shape) ``dtype`` computed item by item, streamed in launches of :func:`batches`.
+
+        ``program`` = (files, kernel name, defines), built only if n > 0; for the batch of items
+        [s, e) the kernel gets ``*batch_args(s, e), int32(e - s), out`` over (e - s) * work_items
+        work-items and writes ``out`` ((e - s), *item_shape) of ``dtype``."""
+        out = np.empty((n, *item_shape), dtype)
+        if n == 0:
+            return out
+        kern = self.kernel(*program)
+        per_item = int(np.prod(item_shape, dtype=np.int64))
+        for s, e in batches(n, per_item * out.itemsize, per_item):
+            d_out = self.empty((e - s) * per_item * out.itemsize)
+            self.launch(kern, (e - s) * work_items, *batch_args(s, e), np.int32(e - s), d_out,
+                        preferred=preferred, profile=profile)
+            out[s:e] = self.to_host(d_out, (e - s, *item_shape), dtype)
+        return out
 
     def to_device(self, a: np.ndarray):
         a = np.ascontiguousarray(a)

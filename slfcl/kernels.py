@@ -6,10 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import cl
 from .cl import get_runtime
-
-# Bound on what one launch holds on the device (the rest is streamed in further launches).
-MAX_BATCH_BYTES = 128 << 20
 
 
 def hrdf_shift(hrdf: np.ndarray) -> np.ndarray:
@@ -20,15 +18,8 @@ def hrdf_shift(hrdf: np.ndarray) -> np.ndarray:
     return np.where(m > 0, -e, 0).astype(np.int32)
 
 
-def batches(n: int, per_item_bytes: int, per_item_elements: int):
-    """(start, end) ranges covering n items so that one launch writes at most MAX_BATCH_BYTES
-    and indexes fewer than 2^31 elements."""
-    step = max(1, min(n, MAX_BATCH_BYTES // max(per_item_bytes, 1), (1 << 31) // max(per_item_elements, 1) - 1))
-    for s in range(0, n, step):
-        yield s, min(n, s + step)
-
-
-def _defines(m1, m2, nc, **extra):
+def defines(m1, m2, nc, **extra) -> dict:
+    """The compile-time constants of an HRDF shape (and ``extra`` ones), as programs take them."""
     d = {"M1": int(m1), "M2": int(m2), "NC": int(nc)}
     d.update({k: int(v) for k, v in extra.items()})
     return d
@@ -67,12 +58,12 @@ def project(hrdf, U, V, pair_hrdf, pair_exemplar, thr2=None, kmax=None, coeffs=F
     if P == 0:
         return (residual, count, idx, val) if coeffs else (residual, count)
 
-    kern = rt.kernel(("project.cl",), "project", _defines(m1, m2, nc, **({"WRITE_COEFFS": 1} if coeffs else {})))
+    kern = rt.kernel(("project.cl",), "project", defines(m1, m2, nc, **({"WRITE_COEFFS": 1} if coeffs else {})))
     d_U = rt.to_device(np.asarray(U, np.float32))
     d_V = rt.to_device(np.asarray(V, np.float32))
     order = np.argsort(pair_hrdf, kind="stable")
     per_pair = mm * nc * 4 + (kmax * (2 + 4 * nc) if coeffs else 0) + 16
-    step = max(1, min(P, MAX_BATCH_BYTES // per_pair, 1 << 20))
+    step = max(1, min(P, cl.MAX_BATCH_BYTES // per_pair, 1 << 20))
     for s in range(0, P, step):
         sel = order[s:s + step]
         ph = pair_hrdf[sel]
@@ -87,8 +78,7 @@ def project(hrdf, U, V, pair_hrdf, pair_exemplar, thr2=None, kmax=None, coeffs=F
             d_idx = rt.empty(npair * kmax * 2)
             d_val = rt.empty(npair * kmax * nc * 4)
             args += [d_idx, d_val]
-        gsize, lsize = rt.work_group(kern, npair, preferred=16)
-        _timed(kern(rt.queue, (gsize,), (lsize,), *args), profile)
+        rt.launch(kern, npair, *args, preferred=16, profile=profile)
         res_s = rt.to_host(d_res, npair, np.float32)
         residual[sel] = res_s / scale2[ph]
         c = rt.to_host(d_cnt, npair, np.int32)
@@ -105,12 +95,6 @@ def project(hrdf, U, V, pair_hrdf, pair_exemplar, thr2=None, kmax=None, coeffs=F
     return (residual, count, idx, val) if coeffs else (residual, count)
 
 
-def _timed(event, profile):
-    if profile is not None:
-        event.wait()
-        profile["kernel_s"] = profile.get("kernel_s", 0.0) + 1e-9 * (event.profile.end - event.profile.start)
-
-
 def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None, profile=None):
     """Decode n HRDFs from sparse codes: H = sum_t U_a[:, r_t] s_t V_a[:, c_t]^T, (n, m1, m2, C)
     float32. ``offset`` (n + 1,) delimits each HRDF's coefficients in ``coef_idx``/``coef_val``."""
@@ -118,23 +102,14 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None
     exemplar = np.asarray(exemplar, np.int64)
     offset = np.asarray(offset, np.int64)
     coef_val = np.asarray(coef_val, np.float32)
-    n = exemplar.size
     nc = coef_val.shape[1]
-    mm = m1 * m2
-    out = np.empty((n, m1, m2, nc), np.float32)
-    if n == 0:
-        return out
-    kern = rt.kernel(("reconstruct.cl",), "reconstruct", _defines(m1, m2, nc))
     d_U = rt.to_device(np.asarray(U, np.float32))
     d_V = rt.to_device(np.asarray(V, np.float32).transpose(0, 2, 1))   # the kernel reads V^T
-    for s, e in batches(n, mm * nc * 4, mm):
+
+    def batch(s, e):
         a, b = int(offset[s]), int(offset[e])
         ex = np.where(offset[s + 1:e + 1] > offset[s:e], exemplar[s:e], 0)  # empty codes: any exemplar
-        d_out = rt.empty((e - s) * mm * nc * 4)
-        gsize, lsize = rt.work_group(kern, (e - s) * m1, preferred=16)
-        _timed(kern(rt.queue, (gsize,), (lsize,), d_U, d_V, rt.to_device(ex.astype(np.int32)),
-                    rt.to_device((offset[s:e + 1] - a).astype(np.int32)),
-                    rt.to_device(np.asarray(coef_idx[a:b], np.uint16)), rt.to_device(coef_val[a:b]),
-                    np.int32(e - s), d_out), profile)
-        out[s:e] = rt.to_host(d_out, (e - s, m1, m2, nc), np.float32)
-    return out
+        return (d_U, d_V, rt.to_device(ex.astype(np.int32)), rt.to_device((offset[s:e + 1] - a).astype(np.int32)),
+                rt.to_device(np.asarray(coef_idx[a:b], np.uint16)), rt.to_device(coef_val[a:b]))
+    return rt.launch_batched((("reconstruct.cl",), "reconstruct", defines(m1, m2, nc)), exemplar.size,
+                             (m1, m2, nc), np.float32, batch, work_items=m1, preferred=16, profile=profile)

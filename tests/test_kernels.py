@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy.stats import ortho_group
 
+from slfcl import cl as slcl
 from slfcl import kernels, reference
 
 
@@ -187,8 +188,8 @@ def test_batched_launches_give_the_same_result(runtime, rng, monkeypatch):
     H = glossy_hrdfs(rng, n, m1, m2, c)
     whole = kernels.reconstruct(U, V, ex, offset, idx, val, m1, m2, runtime=runtime)
     proj = kernels.project(H, U, V, np.repeat(np.arange(n), 2), np.tile([0, 1], n), kmax=4, runtime=runtime)
-    monkeypatch.setattr(kernels, "MAX_BATCH_BYTES", 3000)      # a few HRDFs per launch
-    assert list(kernels.batches(10, 1000, 1)) == [(0, 3), (3, 6), (6, 9), (9, 10)]
+    monkeypatch.setattr(slcl, "MAX_BATCH_BYTES", 3000)         # a few HRDFs per launch
+    assert list(slcl.batches(10, 1000, 1)) == [(0, 3), (3, 6), (6, 9), (9, 10)]
     assert np.array_equal(kernels.reconstruct(U, V, ex, offset, idx, val, m1, m2, runtime=runtime), whole)
     small = kernels.project(H, U, V, np.repeat(np.arange(n), 2), np.tile([0, 1], n), kmax=4, runtime=runtime)
     assert np.array_equal(small[0], proj[0]) and np.array_equal(small[1], proj[1])
