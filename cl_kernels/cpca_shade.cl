@@ -1,30 +1,24 @@
 /* cpca_shade.cl — deferred shading of CPCA-coded surface light fields (the baseline's shader,
  * for a fair speed comparison with shade.cl's shade_eob).
  *
- * Built after shade.cl (the program is common.cl + shade.cl + this file), so the texel
- * footprint (texel2), the direction lookup (direction_cell_coords, direction_cells) and the final
- * renormalised store are shade.cl's own code: the interpolation is the same by construction.
- * Compile-time constants: M1, M2, NC as shade.cl (MAXK unused here), MAXQ (the scene's largest
- * component count, a bound against damaged tables).
+ * The program is common.cl + footprint.cl + this file, so the texel footprint (texel2), the
+ * direction lookup (pixel_prologue) and the final renormalised store are footprint.cl's, as for
+ * shade.cl: the interpolation is the same by construction.
+ * Compile-time constants: M1, M2, NC, and MAXQ (the scene's largest component count, a bound
+ * against damaged tables).
  *
- * One work-item per pixel p of the G-buffer (object o, uv, view direction d):
- *  1. background (o < 0): zero;
- *  2. texels: the 2 x 2 atlas texels around uv, bilinear weights renormalised over the valid
- *     ones (shade.cl, step 2);
- *  3. directions: the four cells (i0|i1, j0|j1) around d and their bilinear weights, clamped at
- *     the square's edges (shade.cl, step 3);
- *  4. per texel t (cluster k, weights w_t1..w_tq): the HRDF at each of the four cells,
- *     H[cell] = mean_k[cell] + sum_j w_tj * component_kj[cell] (one accumulator per cell and
- *     channel, so each component costs 4 * NC loads and FMAs), clamped at 0 per cell as the
- *     decoder clamps the decoded HRDF, then bilinear between the cells;
- *  5. radiance = weighted sum over the texels, renormalised and clamped at 0 (shade.cl's store).
+ * One work-item per pixel p of the G-buffer (object o, uv, view direction d), steps 1-3 and 5 as
+ * footprint.cl says; step 4, per texel t (cluster k, weights w_t1..w_tq): the HRDF at each of the
+ * four direction cells, H[cell] = mean_k[cell] + sum_j w_tj * component_kj[cell] (one accumulator
+ * per cell and channel, so each component costs 4 * NC loads and FMAs), clamped at 0 per cell as
+ * the decoder clamps the decoded HRDF, then bilinear between the cells.
  *
  * Tables (real units, float32, decoded once on the host from the file's float16 mantissas and
  * power-of-two exponents): per texel one int4 record (cluster, first weight, q, first component
  * row); weights one after the other per texel; means (K, M1, M2, NC) and components
  * (sum q_k, M1, M2, NC) in C order, so a cell's NC channels lie together. Plain scalar code
- * (scalar accumulators, int indices; see shade.cl's note on PoCL's vectoriser); the host keeps
- * every table below 2^31 elements.
+ * (scalar accumulators, int indices; see footprint.cl's note on PoCL's vectoriser); the host
+ * keeps every table below 2^31 elements.
  */
 
 #define CPCA_D (M1 * M2 * NC)
@@ -45,15 +39,13 @@ __kernel void shade_cpca(
     const int p = get_global_id(0);
     if (p >= n_pix) return;
     float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
-    const int o = pix_object[p];
+    float2 uv, fr;
+    int4 cell;
+    const int o = pixel_prologue(pix_object, pix_uv, pix_dir, p, &uv, &cell, &fr);
     if (o >= 0) {
-        const float2 uv = pix_uv[p];
-        const float2 ab = direction_cell_coords(pix_dir[p].xyz);
-        const float2 fr = ab - floor(ab);
-        const int4 cell = direction_cells(ab);
         const float4 cw = cell_weights(fr);
         const int4 co = cell_offsets(cell);
-        const float w00 = cw.s0, w01 = cw.s1, w10 = cw.s2, w11 = cw.s3;   /* scalars: see store() */
+        const float w00 = cw.s0, w01 = cw.s1, w10 = cw.s2, w11 = cw.s3;   /* scalars: see footprint.cl */
         const int c00 = co.s0, c01 = co.s1, c10 = co.s2, c11 = co.s3;
         for (int k = 0; k < 4; ++k) {
             const int2 tw = texel2(objects, atlas, o, uv, k);

@@ -10,6 +10,9 @@ Parameters are only stored (and checked) in ``__init__``; what encoding learns e
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import Callable
+
 from . import container
 from ._version import __version__
 from .container import FormatError
@@ -35,10 +38,15 @@ def get_codec(config: dict):
 def decode(data, device=None) -> SurfaceLightField:
     """Decode the content of a .slfc file of any registered codec."""
     header, sections = container.unpack(data)
+    return codec_class(header).decode_parts(header, sections, device=device)
+
+
+def codec_class(header: dict) -> type:
+    """The registered codec class a file's header names."""
     cid = _codec_id(header)
     if cid not in _REGISTRY:
         raise FormatError(f"header names codec {cid!r}, which this slfcl ({__version__}) does not know")
-    return _REGISTRY[cid].decode_parts(header, sections, device=device)
+    return _REGISTRY[cid]
 
 
 def _codec_id(header: dict):
@@ -48,9 +56,33 @@ def _codec_id(header: dict):
     return cid if isinstance(cid, str) else None
 
 
+@dataclass(frozen=True)
+class Shader:
+    """How :class:`slfcl.render.Renderer` shades a codec's files straight from their codes.
+
+    files    the program's .cl files (after common.cl), each file after those it uses
+    kernel   (pix_object, pix_uv, pix_dir, objects, atlas, *tables, n_pix, out) -> (P, NC) radiance
+    tables   the names of the tables it reads, in argument order: keys of ``shading_tables``
+    refs     per column of the ``records`` table (one int4 per valid texel): the table whose rows
+             it counts, shifted when the objects of a scene are concatenated, or None
+    bound    the compile-time constant that gets the scene's largest ``records[:, 2]`` (a bound
+             against damaged tables), if any
+    defines  further compile-time constants
+    twin     the kernel's float64 twin: twin(obj, uv, view_dir, objects, atlas, (m1, m2, C), **tables)
+    """
+    files: tuple
+    kernel: str
+    tables: tuple
+    twin: Callable
+    refs: tuple = ()
+    bound: str | None = None
+    defines: dict = field(default_factory=dict)
+
+
 class Codec:
     codec_id = ""
     _params: tuple = ()
+    shader: Shader | None = None   # set by codecs the renderer shades from the codes (with shading_tables)
 
     def get_config(self) -> dict:
         return {"id": self.codec_id, **{k: getattr(self, k) for k in self._params}}
@@ -73,8 +105,19 @@ class Codec:
         args = ", ".join(f"{k}={getattr(self, k)!r}" for k in self._params)
         return f"{type(self).__name__}({args})"
 
-    def decode(self, data, device=None) -> SurfaceLightField:
+    @classmethod
+    def shading_tables(cls, header, sections) -> dict:
+        """The tables :attr:`shader` reads of one file (``shader.tables``, float32 but ``records``
+        (n_valid, 4) int64) and its ``geometry`` (as :func:`slfcl.layout.geometry_from`)."""
+        raise NotImplementedError(f"{cls.__name__} has no shader: decode its files and shade the light field")
+
+    @classmethod
+    def parts(cls, data) -> tuple[dict, dict]:
+        """(header, sections) of the content of a .slfc file of this codec."""
         header, sections = container.unpack(data)
-        if _codec_id(header) != self.codec_id:
-            raise FormatError(f"file holds codec {_codec_id(header)!r}, not {self.codec_id!r}")
-        return self.decode_parts(header, sections, device=device)
+        if _codec_id(header) != cls.codec_id:
+            raise FormatError(f"file holds codec {_codec_id(header)!r}, not {cls.codec_id!r}")
+        return header, sections
+
+    def decode(self, data, device=None) -> SurfaceLightField:
+        return self.decode_parts(*self.parts(data), device=device)

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import cluster, coding, container, eob, kernels
+from . import cluster, coding, container, eob, kernels, reference
 from .cache import cached, data_key
-from .codecs import Codec, register_codec
+from .codecs import Codec, Shader, register_codec
 from .container import FormatError
 from .layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
 from .slf import SurfaceLightField
@@ -34,6 +34,8 @@ class EOBCodec(Codec):
     """
 
     codec_id = "eob"
+    shader = Shader(files=("footprint.cl", "shade.cl"), kernel="shade_eob", tables=("records", "coefs", "U", "V"),
+                    refs=("U", "coefs", None, None), bound="MAXK", twin=reference.shade_eob)
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
     _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "train_fraction",
                "max_iter", "tol", "feature", "basis_dtype", "random_state")
@@ -183,6 +185,21 @@ class EOBCodec(Codec):
         return {"geometry": geo, "U": U.astype(np.float32), "V": V.astype(np.float32),
                 "exemplar": np.where(live, exemplar, 0).astype(np.int64), "offset": offset, "idx": idx,
                 "val": coding.dequantise(qval, step, offset)}
+
+    @classmethod
+    def shading_tables(cls, header, sections) -> dict:
+        """What shade_eob reads of one file: per valid texel an int4 record (exemplar, first
+        coefficient, count, 0); per coefficient one float4 (its values, the packed index
+        r | c << 16 in the last lane: one load per coefficient); the bases U, V."""
+        t = cls.read_codes(header, sections)
+        m2, nc = t["geometry"]["shape"][2:]
+        count = np.diff(t["offset"])
+        records = np.stack([t["exemplar"], t["offset"][:-1], count, np.zeros_like(count)], axis=1)
+        coefs = np.zeros((len(t["idx"]), 4), np.float32)
+        coefs[:, :nc] = t["val"]
+        r, c = np.divmod(t["idx"].astype(np.int64), m2)
+        coefs[:, 3] = (r | (c << 16)).astype(np.uint32).view(np.float32)
+        return {"geometry": t["geometry"], "records": records, "coefs": coefs, "U": t["U"], "V": t["V"]}
 
     @classmethod
     def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:

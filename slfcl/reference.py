@@ -58,7 +58,7 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2):
 # Shading (shade.cl) ------------------------------------------------------------------------
 
 def footprint(objects, atlas, obj, uv):
-    """Twin of shade.cl's footprint: (P, 4) texel records (-1 unused) and weights summing to 1
+    """Twin of footprint.cl's texel2 over k = 0..3: (P, 4) texel records (-1 unused) and weights summing to 1
     over the valid texels of each pixel's 2 x 2 neighbourhood (zero where none is valid)."""
     objects = np.asarray(objects)
     P = len(obj)
@@ -86,7 +86,7 @@ def footprint(objects, atlas, obj, uv):
 
 
 def direction_cells(d, m1, m2):
-    """Twin of shade.cl's direction_cells: clamped cell indices (i0, i1, j0, j1) and fractions."""
+    """Twin of footprint.cl's direction_cells: clamped cell indices (i0, i1, j0, j1) and fractions."""
     from .hemisphere import hemisphere_to_square
     sq = hemisphere_to_square(np.asarray(d, np.float64))
     a, b = sq[:, 0] * m1 - 0.5, sq[:, 1] * m2 - 0.5
@@ -96,15 +96,18 @@ def direction_cells(d, m1, m2):
     return (np.clip(i, 0, m1 - 1), np.clip(i + 1, 0, m1 - 1), np.clip(j, 0, m2 - 1), np.clip(j + 1, 0, m2 - 1)), fa, fb
 
 
-def shade_eob(obj, uv, view_dir, objects, atlas, records, coef_idx, coef_val, U, V, m1, m2):
-    """Twin of shade.cl's shade_eob: (P, C) radiance. records (n, 3): exemplar, first, count;
-    coef_idx packed r * m2 + c; coef_val (total, C)."""
+def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V):
+    """Twin of shade.cl's shade_eob: (P, C) radiance. records (n, 4): exemplar, first, count, -;
+    coefs (total, 4): values, then the index r | c << 16 as the bits of the last lane."""
+    m1, m2, C = shape
     obj = np.asarray(obj)
     U = np.asarray(U, np.float64)
     V = np.asarray(V, np.float64)
-    val = np.asarray(coef_val, np.float64)
-    P, C = len(obj), val.shape[1]
-    out = np.zeros((P, C))
+    coefs = np.ascontiguousarray(coefs, np.float32)
+    val = coefs[:, :C].astype(np.float64)
+    rc = coefs[:, 3].view(np.uint32).astype(np.int64)
+    rows, cols = rc & 0xFFFF, rc >> 16
+    out = np.zeros((len(obj), C))
     tex, w = footprint(objects, atlas, obj, uv)
     (i0, i1, j0, j1), fa, fb = direction_cells(view_dir, m1, m2)
     for k in range(4):
@@ -114,7 +117,7 @@ def shade_eob(obj, uv, view_dir, objects, atlas, records, coef_idx, coef_val, U,
         for t in range(int(count.max()) if live.size else 0):
             m = t < count
             px, aa, ct = live[m], a[m], first[m] + t
-            r, c = np.divmod(np.asarray(coef_idx, np.int64)[ct], m2)
+            r, c = rows[ct], cols[ct]
             uu = (1 - fa[px]) * U[aa, i0[px], r] + fa[px] * U[aa, i1[px], r]
             vv = (1 - fb[px]) * V[aa, j0[px], c] + fb[px] * V[aa, j1[px], c]
             out[px] += (w[px, k] * uu * vv)[:, None] * val[ct]
@@ -122,11 +125,11 @@ def shade_eob(obj, uv, view_dir, objects, atlas, records, coef_idx, coef_val, U,
     return np.maximum(out, 0.0)
 
 
-def shade_raw(obj, uv, view_dir, objects, atlas, radiance):
+def shade_raw(obj, uv, view_dir, objects, atlas, shape, radiance):
     """Twin of shade.cl's shade_raw: the same interpolation on uncompressed (n, m1, m2, C) HRDFs."""
     obj = np.asarray(obj)
-    R = np.asarray(radiance, np.float64)
-    n, m1, m2, C = R.shape
+    m1, m2, C = shape
+    R = np.asarray(radiance, np.float64).reshape(-1, m1, m2, C)
     out = np.zeros((len(obj), C))
     tex, w = footprint(objects, atlas, obj, uv)
     (i0, i1, j0, j1), fa, fb = direction_cells(view_dir, m1, m2)

@@ -1,11 +1,13 @@
-"""Deferred shading of surface light fields from a G-buffer (shade.cl), and ``slfcl render``.
+"""Deferred shading of surface light fields from a G-buffer, and ``slfcl render``.
 
-``Renderer(objects)`` takes, per object name, either the content of an EOB .slfc file (shaded
-from its sparse codes by ``shade_eob``) or an uncompressed SurfaceLightField (``shade_raw``, the
-same interpolation on raw radiance, so image error splits into capture/interpolation error and
-codec error). It builds the scene's tables once, keeps them on the device, and shades any
-G-buffer of those objects: ``image = renderer.render(gbuffer)``; ``renderer.timing`` then holds the
-kernel time (OpenCL profiling) and the wall time including transfers, in milliseconds.
+``Renderer(objects)`` takes, per object name, the content of a .slfc file or an uncompressed
+SurfaceLightField, and shades any G-buffer of those objects: ``image = renderer.render(gbuffer)``;
+``renderer.timing`` then holds the kernel time (OpenCL profiling) and the wall time including
+transfers, in milliseconds. A file is shaded straight from its codes by the shader its codec
+declares (:class:`slfcl.codecs.Shader`: EOB's ``shade_eob``, CPCA's ``shade_cpca``); an
+uncompressed SLF by ``shade_raw``, the same interpolation on raw radiance, so image error splits
+into capture/interpolation error and codec error. Every shader shares footprint.cl's texel and
+direction lookup. The scene's tables are built once and kept on the device.
 """
 from __future__ import annotations
 
@@ -15,26 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
+from . import container, reference
 from .cl import get_runtime
+from .codecs import Shader, codec_class
+from .container import FormatError
 from .gbuffer import GBuffer
-from .slf import SurfaceLightField
-
-
-def atlas_records(geometry_texels, mask, atlas_shape) -> np.ndarray:
-    """(rows * cols,) int32: the record (valid-texel number) of each atlas texel, -1 if none."""
-    rows, cols = atlas_shape
-    img = np.full(rows * cols, -1, np.int32)
-    valid = np.flatnonzero(mask)
-    if geometry_texels is None:
-        img[valid] = np.arange(valid.size)
-    else:
-        t = geometry_texels[valid]
-        img[t[:, 0] * cols + t[:, 1]] = np.arange(valid.size)
-    return img
+from .slf import SurfaceLightField, atlas_image
 
 
 def scene_geometry(names, geometries) -> tuple[np.ndarray, np.ndarray, tuple]:
-    """The shared part of every renderer's tables, for objects of one HRDF shape: per object
+    """The shared part of every shader's tables, for objects of one HRDF shape: per object
     (rows, cols, first atlas entry, 0) int32, the concatenated atlas images (record numbers
     counted over all objects' valid texels, -1 off the charts), and the shape (m1, m2, C)."""
     obj_rows, atlases = [], []
@@ -46,81 +38,102 @@ def scene_geometry(names, geometries) -> tuple[np.ndarray, np.ndarray, tuple]:
             raise ValueError(f"object {name!r} has HRDFs of {sh}, others {shape}: one scene, one shape")
         shape = sh
         rows, cols = geo["atlas_shape"]
-        img = atlas_records(geo["texels"], geo["mask"], (rows, cols))
+        nv = int(geo["mask"].sum())
+        img = atlas_image(geo["texels"], geo["mask"], (rows, cols), np.arange(nv)).ravel()
         atlases.append(np.where(img >= 0, img + rec_base, -1))
         obj_rows.append((rows, cols, atlas_base, 0))
         atlas_base += rows * cols
-        rec_base += int(geo["mask"].sum())
+        rec_base += nv
     if atlas_base >= 2 ** 31:
         raise ValueError("the scene's atlases exceed 2^31 texels: render it in parts")
     return np.array(obj_rows, np.int32).reshape(-1, 4), np.concatenate(atlases).astype(np.int32), shape
 
 
-def eob_codes(data) -> dict:
-    """The checked tables of an EOB .slfc file (see EOBCodec.read_codes)."""
-    from . import container
-    from .container import FormatError
-    from .eob_codec import EOBCodec
-    header, sections = container.unpack(data)
-    codec = header.get("codec")
-    if not isinstance(codec, dict) or codec.get("id") != EOBCodec.codec_id:
-        raise FormatError(f"the renderer shades EOB files; this one holds codec {codec!r}")
-    return EOBCodec.read_codes(header, sections)
+class RawSLF:
+    """The shader of uncompressed light fields: shade_raw reads the valid texels' radiance."""
+    codec_id = "raw"
+    # shade.cl holds shade_eob too, which needs its coefficient bound defined.
+    shader = Shader(files=("footprint.cl", "shade.cl"), kernel="shade_raw", tables=("radiance",),
+                    defines={"MAXK": 1}, twin=reference.shade_raw)
+
+    @staticmethod
+    def shading_tables(slf: SurfaceLightField) -> dict:
+        geo = {"texels": slf.texels, "mask": slf.mask, "atlas_shape": slf.atlas_shape, "shape": slf.radiance.shape}
+        return {"geometry": geo, "radiance": np.ascontiguousarray(slf.radiance[slf.mask], np.float32)}
+
+
+def shading_tables(name, obj) -> tuple[type, dict]:
+    """(the class whose shader shades ``obj``, its tables): an uncompressed SLF, or the content of
+    a .slfc file of a codec that declares a shader."""
+    if isinstance(obj, SurfaceLightField):
+        return RawSLF, RawSLF.shading_tables(obj)
+    header, sections = container.unpack(obj)
+    cls = codec_class(header)
+    if cls.shader is None:
+        raise ValueError(f"object {name!r}: codec {cls.codec_id!r} has no shader; decode the file "
+                         "(slfcl.decode) and shade the SurfaceLightField")
+    return cls, cls.shading_tables(header, sections)
+
+
+def concatenate_tables(shader: Shader, parts: list) -> dict:
+    """The scene's tables: each object's tables one after the other, the columns of its records
+    that count rows of another table shifted by the rows of the objects before it."""
+    bases = dict.fromkeys(shader.tables, 0)
+    joined = {k: [] for k in shader.tables}
+    for t in parts:
+        for k in shader.tables:
+            a = t[k]
+            if k == "records":
+                a = a.astype(np.int64) + np.array([bases[r] if r else 0 for r in shader.refs], np.int64)
+            joined[k].append(a)
+        for k in shader.tables:
+            bases[k] += len(t[k])
+    tables = {k: np.concatenate(v) for k, v in joined.items()}
+    # The shaders index with int (footprint.cl): every table must stay below 2^31 elements.
+    for k, a in tables.items():
+        if a.size >= 2 ** 31:
+            raise ValueError(f"the scene's {k} ({a.size} values) exceed the shaders' 2^31 limit: render it in parts")
+    if "records" in tables:
+        tables["records"] = tables["records"].astype(np.int32).reshape(-1, 4)
+    return tables
 
 
 class Renderer:
-    """Shades G-buffers of a fixed set of objects (all with the same m1 x m2 x C)."""
+    """Shades G-buffers of a fixed set of objects (all with the same m1 x m2 x C, all of one codec
+    or all uncompressed).
 
-    def __init__(self, objects: dict, device=None):
+    objects    {name: content of a .slfc file, or a SurfaceLightField}
+    device     as :func:`slfcl.cl.get_runtime`
+    codec_id   if given, the codec every object must hold (a check for callers comparing one codec)
+    """
+
+    def __init__(self, objects: dict, device=None, codec_id: str | None = None):
         if not objects:
             raise ValueError("the renderer needs at least one object")
-        self.rt = get_runtime(device)
-        kinds = {isinstance(v, SurfaceLightField) for v in objects.values()}
-        if len(kinds) != 1:
+        if len({isinstance(v, SurfaceLightField) for v in objects.values()}) != 1:
             raise ValueError("give either compressed (.slfc bytes) or uncompressed objects, not both")
-        self.raw = kinds == {True}
+        if codec_id is not None and isinstance(next(iter(objects.values())), SurfaceLightField):
+            raise ValueError(f"{type(self).__name__} shades {codec_id!r} files; shade uncompressed SLFs "
+                             "with slfcl.render.Renderer")
+        self.rt = get_runtime(device)
         self.names = list(objects)
-        if self.raw:
-            geos = [{"texels": v.texels, "mask": v.mask, "atlas_shape": v.atlas_shape, "shape": v.radiance.shape}
-                    for v in objects.values()]
-        else:
-            codes = [eob_codes(v) for v in objects.values()]
-            geos = [c["geometry"] for c in codes]
-        self.objects, self.atlas, shape = scene_geometry(self.names, geos)
+        classes, parts = zip(*(shading_tables(k, v) for k, v in objects.items()))
+        ids = sorted({c.codec_id for c in classes})
+        if codec_id is not None and ids != [codec_id]:
+            raise FormatError(f"{type(self).__name__} shades {codec_id!r} files; these hold {', '.join(ids)}")
+        if len(ids) != 1:
+            raise ValueError(f"one scene, one codec: the objects hold {', '.join(ids)}")
+        self.codec_id = ids[0]
+        self.shader = classes[0].shader
+        self.objects, self.atlas, shape = scene_geometry(self.names, [t["geometry"] for t in parts])
         self.m1, self.m2, self.channels = shape
-        if self.raw:
-            parts = [np.ascontiguousarray(v.radiance[v.mask]) for v in objects.values()]
-        else:
-            parts, ex_base, coef_base = [], 0, 0
-            for c in codes:      # records in scene numbering: exemplar and coefficient offsets shift
-                count = np.diff(c["offset"])
-                rec = np.stack([c["exemplar"] + ex_base, c["offset"][:-1] + coef_base, count, np.zeros_like(count)], axis=1)
-                parts.append((rec, c["idx"], c["val"], c["U"], c["V"]))
-                ex_base += len(c["U"])
-                coef_base += int(c["offset"][-1])
-        # shade.cl indexes with int (see its header): every table must stay below 2^31 elements.
-        if sum(int(np.prod(p.shape)) if self.raw else int(p[1].size) * 4 for p in parts) >= 2 ** 31:
-            raise ValueError("the scene's tables exceed 2^31 elements: render it in parts")
-        rt = self.rt
-        defines = {"M1": self.m1, "M2": self.m2, "NC": self.channels}
-        if self.raw:
-            self.radiance = np.concatenate(parts).astype(np.float32)
-            self.kernel = rt.kernel(("shade.cl",), "shade_raw", {**defines, "MAXK": 1})
-            self._tables = [rt.to_device(self.objects), rt.to_device(self.atlas), rt.to_device(self.radiance)]
-        else:
-            self.records = np.concatenate([p[0] for p in parts]).astype(np.int32)
-            self.coef_idx = np.concatenate([p[1] for p in parts]).astype(np.int64)
-            self.coef_val = np.concatenate([p[2] for p in parts]).astype(np.float32)
-            self.U = np.concatenate([p[3] for p in parts]).astype(np.float32)
-            self.V = np.concatenate([p[4] for p in parts]).astype(np.float32)
-            packed = np.zeros((len(self.coef_idx), 4), np.float32)
-            packed[:, :self.channels] = self.coef_val
-            r, c = np.divmod(self.coef_idx, self.m2)
-            packed[:, 3] = (r | (c << 16)).astype(np.uint32).view(np.float32)
-            self.max_count = int(self.records[:, 2].max()) if len(self.records) else 0
-            self.kernel = rt.kernel(("shade.cl",), "shade_eob", {**defines, "MAXK": max(self.max_count, 1)})
-            self._tables = [rt.to_device(self.objects), rt.to_device(self.atlas), rt.to_device(self.records),
-                            rt.to_device(packed), rt.to_device(self.U), rt.to_device(self.V)]
+        self.tables = concatenate_tables(self.shader, list(parts))
+        defines = {"M1": self.m1, "M2": self.m2, "NC": self.channels, **self.shader.defines}
+        if self.shader.bound:
+            records = self.tables["records"]
+            defines[self.shader.bound] = max(int(records[:, 2].max()) if len(records) else 0, 1)
+        self.kernel = self.rt.kernel(self.shader.files, self.shader.kernel, defines)
+        self._device_tables = [self.rt.to_device(a) for a in (self.objects, self.atlas, *self.tables.values())]
         self.timing: dict = {}
 
     def pixel_arrays(self, gb: GBuffer):
@@ -144,9 +157,8 @@ class Renderer:
         rt = self.rt
         n = obj.size
         d_out = rt.empty(n * self.channels * 4)
-        g, l = rt.work_group(self.kernel, n, preferred=64)
-        ev = self.kernel(rt.queue, (g,), (l,), rt.to_device(obj), rt.to_device(uv), rt.to_device(d),
-                         *self._tables, np.int32(n), d_out)
+        ev = rt.launch(self.kernel, n, rt.to_device(obj), rt.to_device(uv), rt.to_device(d),
+                       *self._device_tables, np.int32(n), d_out)
         img = rt.to_host(d_out, (*gb.shape, self.channels), np.float32)
         self.timing = {"kernel_ms": 1e-6 * (ev.profile.end - ev.profile.start),
                        "wall_ms": 1e3 * (time.perf_counter() - t0)}
@@ -154,13 +166,9 @@ class Renderer:
 
     def reference(self, gb: GBuffer) -> np.ndarray:
         """The float64 numpy twin of :meth:`render` (slow; for tests and checks)."""
-        from . import reference as ref
         obj, uv, d = self.pixel_arrays(gb)
-        if self.raw:
-            out = ref.shade_raw(obj, uv, d[:, :3], self.objects, self.atlas, self.radiance)
-        else:
-            out = ref.shade_eob(obj, uv, d[:, :3], self.objects, self.atlas, self.records, self.coef_idx,
-                                self.coef_val, self.U, self.V, self.m1, self.m2)
+        out = self.shader.twin(obj, uv, d[:, :3], self.objects, self.atlas, (self.m1, self.m2, self.channels),
+                               **self.tables)
         return out.reshape(*gb.shape, self.channels)
 
 
@@ -177,7 +185,7 @@ def _gbuffer_paths(path: Path, orbit):
 
 
 def cmd_render(args) -> int:
-    from . import container, io
+    from . import io
     from .scene import unpack_scene
     objects = {}
     for f in args.input:

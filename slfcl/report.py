@@ -57,12 +57,8 @@ REPORT_DEFAULTS = {"ksvd": {"n_atoms": 64}}
 
 def default_codec(name: str, **params):
     """The codec compared under ``name``: class defaults, then :data:`REPORT_DEFAULTS`, then ``params``."""
-    from . import baselines
-    from .eob_codec import EOBCodec
-    classes = {"eob": EOBCodec, "cpca": baselines.CPCACodec, "sh": baselines.SHCodec, "ksvd": baselines.KSVDCodec}
-    if name not in classes:
-        raise ValueError(f"unknown codec {name!r}; choose from {', '.join(CODEC_NAMES)}")
-    return classes[name](**{**REPORT_DEFAULTS.get(name, {}), **params})
+    from .codecs import get_codec
+    return get_codec({"id": name, **REPORT_DEFAULTS.get(name, {}), **params})
 
 
 @contextlib.contextmanager
@@ -188,7 +184,6 @@ def measure_codecs(slf, name, codecs: dict, budgets, gb=None, reference=None, de
 def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat, rel_tol, keep_images):
     from tqdm.auto import tqdm
 
-    from .baselines.render import CPCARenderer
     from .codecs import decode
     from .metrics import snr_db
     from .rate import encode_to_size
@@ -238,10 +233,9 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             back = decode(data, device=device)
             row["decode_s"] = time.perf_counter() - t
             row["snr_db"] = snr_db(ref, back.radiance[slf.mask])
-            if cname == "eob":
-                renderer, row["shader"] = Renderer({name: data}, device=device), "eob"
-            elif cname == "cpca":
-                renderer, row["shader"] = CPCARenderer({name: data}, device=device), "cpca"
+            # Shaded from the codes where the codec has a shader, else the decoded SLF by shade_raw.
+            if type(used).shader is not None:
+                renderer, row["shader"] = Renderer({name: data}, device=device), used.codec_id
             else:
                 renderer, row["shader"] = Renderer({name: back}, device=device), "raw*"
             img, row["shade_ms"] = _shade(renderer, view, repeat)

@@ -138,10 +138,7 @@ class SurfaceLightField:
 
     def atlas_index(self) -> np.ndarray:
         """(rows, cols) int32 image: the HRDF index of each atlas texel, -1 where none is valid."""
-        img = np.full(self.atlas_shape, -1, dtype=np.int32)
-        v = np.flatnonzero(self.mask)
-        img[self.texels[v, 0], self.texels[v, 1]] = v
-        return img
+        return atlas_image(self.texels, self.mask, self.atlas_shape, np.flatnonzero(self.mask))
 
     def with_radiance(self, radiance: np.ndarray, variance: np.ndarray | None = None) -> "SurfaceLightField":
         """The same texels and mapping with other radiance (e.g. a decoded or denoised one); the
@@ -153,3 +150,14 @@ class SurfaceLightField:
         n, m1, m2, c = self.radiance.shape
         return (f"SurfaceLightField({self.name + ', ' if self.name else ''}{self.n_valid}/{n} valid texels, "
                 f"{m1}x{m2} directions, C={c}, atlas {self.atlas_shape[0]}x{self.atlas_shape[1]}, {self.mapping})")
+
+
+def atlas_image(texels, mask, atlas_shape, values) -> np.ndarray:
+    """(rows, cols) int32 image of ``values`` (one per valid texel) at the valid texels' atlas
+    positions, -1 elsewhere; ``texels`` None means the atlas in row-major order."""
+    rows, cols = atlas_shape
+    img = np.full(rows * cols, -1, np.int32)
+    valid = np.flatnonzero(mask)
+    pos = valid if texels is None else texels[valid, 0] * cols + texels[valid, 1]
+    img[pos] = values
+    return img.reshape(rows, cols)

@@ -5,7 +5,7 @@ import pytest
 import slfcl
 from slfcl import container
 from slfcl.baselines import CPCACodec
-from slfcl.baselines.render import CPCARenderer, cpca_codes
+from slfcl.baselines.render import CPCARenderer
 from slfcl.gbuffer import GBuffer
 from slfcl.render import Renderer
 from slfcl.synthetic import glossy_slf
@@ -62,7 +62,7 @@ def test_shade_cpca_matches_twin(runtime, rng, scene, h, w, ci):
 
 def test_greedy_allocation_left_clusters_without_components(scene):
     """The second codec above really exercises q = 0 texels (mean only) beside q > 0 ones."""
-    q = cpca_codes(CODECS[1].encode(scene["big"]))["q"]
+    q = CPCACodec.shading_tables(*CPCACodec.parts(CODECS[1].encode(scene["big"])))["records"][:, 2]
     assert (q == 0).any() and (q > 0).any()
 
 

@@ -65,18 +65,17 @@ def main():
     eob = Renderer(parts)
     print(f"device: {eob.rt.device.name}")
     print(f"view: {gb.shape[1]}x{gb.shape[0]}, {gb.coverage * 100:.0f} % of pixels on objects")
-    counts = eob.records[:, 2]
+    counts = eob.tables["records"][:, 2]
     print(f"coefficients_per_texel: {counts.mean():.2f} (max {counts.max()})")
     rt = eob.rt
-    copy = rt.kernel(("shade.cl",), "gbuffer_copy", {"M1": eob.m1, "M2": eob.m2, "NC": eob.channels, "MAXK": 1})
+    copy = rt.kernel(("bench.cl",), "gbuffer_copy", {"NC": eob.channels})
     obj, uv, d = eob.pixel_arrays(gb)
     n = obj.size
     bufs = [rt.to_device(obj), rt.to_device(uv), rt.to_device(d)]
     out = rt.empty(n * eob.channels * 4)
-    g, l = rt.work_group(copy, n, preferred=64)
 
     def floor_once():
-        ev = copy(rt.queue, (g,), (l,), *bufs, np.int32(n), out)
+        ev = rt.launch(copy, n, *bufs, np.int32(n), out)
         ev.wait()
         return 1e-6 * (ev.profile.end - ev.profile.start)
     floor_once()

@@ -27,10 +27,11 @@ import numpy as np
 
 from .. import container
 from ..cache import cached, data_key
-from ..codecs import Codec, register_codec
+from ..codecs import Codec, Shader, register_codec
 from ..container import FormatError
 from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
 from .float16 import quantise16
+from .reference import shade_cpca
 
 ALLOCATIONS = ("greedy", "uniform")
 
@@ -91,6 +92,9 @@ class CPCACodec(Codec):
     """
 
     codec_id = "cpca"
+    shader = Shader(files=("footprint.cl", "cpca_shade.cl"), kernel="shade_cpca",
+                    tables=("records", "weights", "means", "comps"), refs=("means", "weights", None, "comps"),
+                    bound="MAXQ", twin=shade_cpca)
     _params = ("n_clusters", "n_components", "allocation", "iterations", "random_state")
     rate_knob = ("n_components", 0.0, 64.0, "linear", False)
 
@@ -196,6 +200,26 @@ class CPCACodec(Codec):
             raise FormatError("means, components or weights hold non-finite values")
         return {"geometry": geo, "q": q, "mean": mean, "mean_exponent": mean_e, "components": comp,
                 "comp_off": comp_off, "cluster": cluster, "weight": weight, "w_off": w_off, "weight_exponent": w_e}
+
+    @classmethod
+    def shading_tables(cls, header, sections) -> dict:
+        """What shade_cpca reads of one file, in real units (float32, decoded once from the
+        float16 mantissas and exponents): per valid texel an int4 record (cluster, first weight,
+        q, first component row), the weights, the means (K, D) and the components (R, D)."""
+        t = cls.read_tables(header, sections)
+        geo, q, cluster = t["geometry"], t["q"], t["cluster"]
+        nv = cluster.size
+        w_cnt = q[cluster] if nv else np.zeros(0, np.int64)
+        with np.errstate(over="ignore", invalid="ignore"):
+            means = np.ldexp(t["mean"].astype(np.float64), t["mean_exponent"].astype(np.int64)[:, None]).astype(np.float32)
+            w = np.ldexp(t["weight"].astype(np.float64),
+                         np.repeat(t["weight_exponent"].astype(np.int64), w_cnt)).astype(np.float32)
+        comps = t["components"].astype(np.float32)
+        if not (np.all(np.isfinite(means)) and np.all(np.isfinite(comps)) and np.all(np.isfinite(w))):
+            raise FormatError("means, components or weights are not finite (in float32)")
+        first_comp = t["comp_off"][:-1][cluster] if nv else np.zeros(0, np.int64)
+        records = np.stack([cluster, t["w_off"][:-1], w_cnt, first_comp], axis=1).astype(np.int64)
+        return {"geometry": geo, "records": records, "weights": w, "means": means, "comps": comps}
 
     @classmethod
     def decode_parts(cls, header, sections, device=None):

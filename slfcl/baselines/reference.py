@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..hemisphere import directions
+from ..reference import direction_cells, footprint
 
 
 def _f(a):
@@ -64,18 +65,17 @@ def sh_decode(order, coef, expo, m1, m2):
     return out.reshape(n, m1, m2, nc)
 
 
-def shade_cpca(obj, uv, view_dir, objects, atlas, records, weights, means, comps, m1, m2):
+def shade_cpca(obj, uv, view_dir, objects, atlas, shape, records, weights, means, comps):
     """Twin of cpca_shade.cl's shade_cpca: (P, C) radiance. records (n, 4): cluster, first
-    weight, q, first component row; means (K, m1, m2, C) and comps (R, m1, m2, C) in real units.
+    weight, q, first component row; means (K, m1 * m2 * C) and comps (R, m1 * m2 * C) in real units.
     The HRDF of each footprint texel at the four direction cells, clamped at 0 there (as the
     decoder clamps), then bilinear between the cells and over the texels (slfcl.reference)."""
-    from ..reference import direction_cells, footprint
     obj = np.asarray(obj)
     records = np.asarray(records, np.int64)
+    m1, m2, nc = shape
     wts = _f(weights)
-    mu = _f(means)
-    C = _f(comps)
-    nc = mu.shape[-1]
+    mu = _f(means).reshape(-1, m1, m2, nc)
+    C = _f(comps).reshape(-1, m1, m2, nc)
     out = np.zeros((len(obj), nc))
     tex, w = footprint(objects, atlas, obj, uv)
     (i0, i1, j0, j1), fa, fb = direction_cells(view_dir, m1, m2)
