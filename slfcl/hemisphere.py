@@ -82,8 +82,3 @@ def cell_centres(m1: int, m2: int) -> np.ndarray:
 def directions(m1: int, m2: int) -> np.ndarray:
     """(m1, m2, 3) unit directions at the cell centres of an m1 x m2 HRDF."""
     return square_to_hemisphere(cell_centres(m1, m2))
-
-
-def cell_solid_angle(m1: int, m2: int) -> float:
-    """Every cell of the equal-area map covers the same solid angle."""
-    return 2.0 * np.pi / (m1 * m2)

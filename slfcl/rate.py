@@ -4,8 +4,7 @@ codec's own rate knob, so codecs compare at equal bytes.
 Each codec class declares ``rate_knob = (parameter, lo, hi, scale, decreasing)``: a parameter
 whose value moves the file size monotonically (``decreasing``: larger values, smaller files),
 searched on a ``"log"`` or ``"linear"`` scale within [lo, hi] (a codec may narrow that per input
-with ``rate_bounds(slf)``). Codecs that do not declare one yet are looked up in
-:data:`RATE_KNOBS`. The baselines' knobs are continuous by design (CPCA: mean components per
+with ``rate_bounds(slf)``). The baselines' knobs are continuous by design (CPCA: mean components per
 cluster with greedy allocation; SH: fractional order; K-SVD: OMP tolerance), so the size moves in
 small steps; where a step is still larger than the tolerance, the search ends on the two values
 that bracket the target and returns the nearer, with a warning.
@@ -26,13 +25,10 @@ import numpy as np
 from .codecs import get_codec
 from .layout import as_slf, check_number
 
-# Knobs of codecs whose class does not declare ``rate_knob`` (EOB: its coding tolerance).
-RATE_KNOBS = {"eob": ("tolerance", 1e-4, 2.0, "log", True)}
-
 
 def rate_knob(codec, slf=None) -> tuple:
     """(parameter, lo, hi, scale, decreasing) of ``codec``, bounds narrowed for ``slf``."""
-    knob = getattr(type(codec), "rate_knob", None) or RATE_KNOBS.get(getattr(codec, "codec_id", None))
+    knob = getattr(type(codec), "rate_knob", None)
     if knob is None:
         raise ValueError(f"codec {getattr(codec, 'codec_id', codec)!r} declares no rate_knob")
     name, lo, hi, scale, decreasing = knob

@@ -2,7 +2,7 @@
 by Miandji et al. 2011).
 
 Encoding:
- 1. K-means (scikit-learn) of the vectorised HRDFs x_i (m1*m2*C values) into ``n_clusters``;
+ 1. K-means (:func:`slfcl.cluster.kmeans`) of the vectorised HRDFs x_i (m1*m2*C values) into ``n_clusters``;
  2. per cluster the mean mu_k and the principal components (SVD of the centred members, float64);
  3. allocation of components to clusters: ``"uniform"`` gives every cluster ``n_components``
     (classic CPCA); ``"greedy"`` (default) spends round(n_components * K) components on the
@@ -21,11 +21,9 @@ weight mantissas. The container's zstd (byte-shuffled) squeezes what float16 lea
 """
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
-from .. import container
+from .. import cluster, container
 from ..cache import cached, data_key
 from ..codecs import Codec, Shader, register_codec
 from ..container import FormatError
@@ -34,19 +32,6 @@ from .float16 import quantise16
 from .reference import shade_cpca
 
 ALLOCATIONS = ("greedy", "uniform")
-
-
-def kmeans_labels(X: np.ndarray, k: int, random_state: int) -> np.ndarray:
-    """Dense labels 0..K'-1 (K' <= k: duplicate points give fewer clusters)."""
-    from sklearn.cluster import KMeans
-    from sklearn.exceptions import ConvergenceWarning
-    k = min(k, len(X))
-    if k <= 1:
-        return np.zeros(len(X), np.int64)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        lab = KMeans(n_clusters=k, n_init=2, random_state=random_state).fit_predict(X.astype(np.float32))
-    return np.unique(lab, return_inverse=True)[1].astype(np.int64)
 
 
 def cluster_pca(X: np.ndarray, labels: np.ndarray, max_q: int):
@@ -123,7 +108,7 @@ class CPCACodec(Codec):
         X = Hv.reshape(len(Hv), D).astype(np.float64)
         nv = len(X)
         labels = cached(("cpca-kmeans", data_key(Hv), self.n_clusters, self.random_state),
-                        lambda: kmeans_labels(X, self.n_clusters, self.random_state))[0] if nv else np.zeros(0, np.int64)
+                        lambda: cluster.kmeans(X.astype(np.float32), self.n_clusters, self.random_state))[0] if nv else np.zeros(0, np.int64)
         timer.lap("cluster")
         max_q = int(np.ceil(self.n_components)) if self.allocation == "uniform" else \
             int(min(D, np.ceil(self.n_components * max(int(labels.max()) + 1 if nv else 1, 1))))
