@@ -157,7 +157,8 @@ def run_demo(args) -> int:
         "fps_wall": 1e3 / float(np.mean(wall_ms)),
         "resolution": f"{w}x{h}",
     }
-    (out / "figures.json").write_text(json.dumps(figures, indent=2) + "\n")
+    with io.atomic_path(out / "figures.json") as tmp:
+        Path(tmp).write_text(json.dumps(figures, indent=2) + "\n")
     print(f"files: {out}/scene.slfc, frame_*.exr/png, side_by_side_*.png (reference | decoded | error x4), figures.json")
     print("PSNR: sRGB tone-mapped, [0, 1]-clipped, over object pixels; SNR over all radiance values")
     for k, v in figures.items():

@@ -291,9 +291,29 @@ def _fmt(v, nd=2):
     return str(v)
 
 
+def write_text(path: Path, text: str) -> Path:
+    """Write ``text`` atomically (slfcl.io.atomic_path): a failed run leaves no half-written file."""
+    from .io import atomic_path
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
+    return path
+
+
+def save_figure(fig, path: Path, dpi: int) -> Path:
+    """Save and close a matplotlib figure, atomically."""
+    from .io import atomic_path
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip("."))
+    finally:
+        _plt().close(fig)
+    return path
+
+
 def write_tables(rows, out: Path, notes) -> list[Path]:
+    from .io import atomic_path
     csv_path, md_path = out / "report.csv", out / "report.md"
-    with open(csv_path, "w", newline="") as f:
+    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(COLUMNS + ("config",))
         for r in rows:
@@ -307,7 +327,7 @@ def write_tables(rows, out: Path, notes) -> list[Path]:
     for r in rows:
         cells = [_fmt(r.get(k), nd.get(k, 2)).replace("|", "/") for k in keys]
         lines.append("| " + " | ".join(cells) + " |")
-    md_path.write_text("# slfcl report\n\n" + "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n")
+    write_text(md_path, "# slfcl report\n\n" + "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n")
     return [csv_path, md_path]
 
 
@@ -349,8 +369,7 @@ def plot_rate_distortion(rows, out: Path, title: str) -> Path:
     fig.suptitle(title, fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.92))
     p = out / "rate_distortion.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    save_figure(fig, p, dpi=110)
     return p
 
 
@@ -375,8 +394,7 @@ def plot_error_vs_time(rows, out: Path, title: str, raw_row=None) -> Path:
     fig.suptitle("error against run time — " + title, fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.92))
     p = out / "error_vs_time.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    save_figure(fig, p, dpi=110)
     return p
 
 
@@ -408,8 +426,7 @@ def plot_eob_iterations(sweep, out: Path, title: str) -> Path:
     fig.suptitle("cost of each further EOB iteration (fixed tolerance, tol=0) — " + title, fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.92))
     p = out / "eob_iterations.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    save_figure(fig, p, dpi=110)
     return p
 
 
@@ -459,8 +476,7 @@ def plot_crops(label, images: dict, raw_img, reference, fg, rows, out: Path) -> 
                  "(PSNR vs the reference if given, else vs the uncompressed SLF)", fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.92))
     p = out / f"crops_{label}.png"
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
+    save_figure(fig, p, dpi=120)
     return p
 
 
@@ -582,7 +598,7 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
                "rows": [{k: v for k, v in r.items()} for r in all_rows],
                "sweep": [{k: v for k, v in sw.items()} for sw in sweep]}
     jpath = out / "report.json"
-    jpath.write_text(json.dumps(_json_safe(summary), indent=1) + "\n")
+    write_text(jpath, json.dumps(_json_safe(summary), indent=1) + "\n")
     files.append(jpath)
     return {"rows": rows, "raw": extras["raw"], "sweep": sweep, "files": files, "failures": failures}
 
