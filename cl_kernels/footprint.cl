@@ -1,4 +1,5 @@
-/* footprint.cl — the lookup every shader shares (listed after common.cl by each shading program).
+/* footprint.cl — the lookup every shader shares; a shading program is common.cl + footprint.cl +
+ * one codec's texel file (eob_shade.cl, raw_shade.cl, cpca_shade.cl) + shade.cl, the one kernel.
  *
  * Compile-time constants: M1, M2 (directions), NC (channels).
  *
@@ -10,14 +11,14 @@
  *     texel to its record in O(1) (texel2);
  *  3. directions: d -> (xi1, xi2) in the square (common.cl), bilinear between the cell centres
  *     ((i + .5) / M1, (j + .5) / M2), clamped at the square's edges (pixel_prologue);
- *  4. radiance = weighted sum over the texels, renormalised and clamped at 0 (store).
- * What a texel contributes at the four direction cells is each codec's own (shade.cl, cpca_shade.cl).
+ *  4. what each valid texel contributes at those directions: the codec's shade_texel;
+ *  5. radiance = weighted sum over the texels, renormalised and clamped at 0 (store).
  *
  * PoCL's default work-group code vectorises across work-items only while the kernel keeps to
  * plain scalar code: loop-carried accumulators are scalars (not vectors or private arrays) and
  * indices are int (a size_t index in the final stores alone measured 20x slower). So the helpers
- * below return small values, the 2 x 2 texel loop and its accumulators stay in each kernel, and
- * the host keeps every array of a launch below 2^31 elements.
+ * return small values or structs of scalars, shade_texel adds to the kernel's scalar accumulators
+ * (inlined, they stay scalars), and the host keeps every array of a launch below 2^31 elements.
  */
 
 /* Neighbour k (0..3) of the 2 x 2 texels around uv in object o: (its record, or -1 where it is
@@ -50,32 +51,35 @@ inline int4 direction_cells(float2 ab)
     return (int4)(clamp(i, 0, M1 - 1), clamp(i + 1, 0, M1 - 1), clamp(j, 0, M2 - 1), clamp(j + 1, 0, M2 - 1));
 }
 
-/* The per-pixel prologue of every shader: pixel p's object slot (returned; -1 for the background,
- * and then nothing else is read), its uv, the four direction cells around its view direction
- * (*cell: i0, i1, j0, j1) and the fractions between them (*fr). */
-inline int pixel_prologue(__global const int *pix_object, __global const float2 *pix_uv,
-                          __global const float4 *pix_dir, int p, float2 *uv, int4 *cell, float2 *fr)
+/* What every shader needs of a pixel: its object slot (-1: the background, then nothing else is
+ * set), uv, and the four direction cells around its view direction (i0|i1, j0|j1), the fractions
+ * between them, their bilinear weights and their offsets in an HRDF of (M1, M2, NC) values. */
+typedef struct {
+    int o;
+    float2 uv;
+    int i0, i1, j0, j1;
+    float fa, fb;
+    float w00, w01, w10, w11;       /* cells (i0 j0), (i0 j1), (i1 j0), (i1 j1) */
+    int c00, c01, c10, c11;
+} pixel_t;
+
+inline pixel_t pixel_prologue(__global const int *pix_object, __global const float2 *pix_uv,
+                              __global const float4 *pix_dir, int p)
 {
-    const int o = pix_object[p];
-    if (o < 0) return o;
-    *uv = pix_uv[p];
+    pixel_t px;
+    px.o = pix_object[p];
+    if (px.o < 0) return px;
+    px.uv = pix_uv[p];
     const float2 ab = direction_cell_coords(pix_dir[p].xyz);
-    *fr = ab - floor(ab);
-    *cell = direction_cells(ab);
-    return o;
-}
-
-/* Bilinear weights of the four cells (i0 j0, i0 j1, i1 j0, i1 j1) around a direction, and
- * their offsets in an HRDF of (M1, M2, NC) values. */
-inline float4 cell_weights(float2 fr)
-{
-    return (float4)((1 - fr.x) * (1 - fr.y), (1 - fr.x) * fr.y, fr.x * (1 - fr.y), fr.x * fr.y);
-}
-
-inline int4 cell_offsets(int4 cell)
-{
-    return (int4)((cell.s0 * M2 + cell.s2) * NC, (cell.s0 * M2 + cell.s3) * NC,
-                  (cell.s1 * M2 + cell.s2) * NC, (cell.s1 * M2 + cell.s3) * NC);
+    const int4 cell = direction_cells(ab);
+    px.i0 = cell.s0; px.i1 = cell.s1; px.j0 = cell.s2; px.j1 = cell.s3;
+    px.fa = ab.x - floor(ab.x);
+    px.fb = ab.y - floor(ab.y);
+    px.w00 = (1 - px.fa) * (1 - px.fb); px.w01 = (1 - px.fa) * px.fb;
+    px.w10 = px.fa * (1 - px.fb); px.w11 = px.fa * px.fb;
+    px.c00 = (px.i0 * M2 + px.j0) * NC; px.c01 = (px.i0 * M2 + px.j1) * NC;
+    px.c10 = (px.i1 * M2 + px.j0) * NC; px.c11 = (px.i1 * M2 + px.j1) * NC;
+    return px;
 }
 
 /* The pixel's radiance: the accumulated sums renormalised over the valid texels, clamped at 0. */

@@ -34,7 +34,7 @@ class EOBCodec(Codec):
     """
 
     codec_id = "eob"
-    shader = Shader(files=("footprint.cl", "shade.cl"), kernel="shade_eob", tables=("records", "coefs", "U", "V"),
+    shader = Shader(files=("footprint.cl", "eob_shade.cl", "shade.cl"), kernel="shade", tables=("records", "coefs", "U", "V"),
                     refs=("U", "coefs", None, None), bound="MAXK", twin=reference.shade_eob)
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
     _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "train_fraction",

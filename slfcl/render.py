@@ -52,9 +52,8 @@ def scene_geometry(names, geometries) -> tuple[np.ndarray, np.ndarray, tuple]:
 class RawSLF:
     """The shader of uncompressed light fields: shade_raw reads the valid texels' radiance."""
     codec_id = "raw"
-    # shade.cl holds shade_eob too, which needs its coefficient bound defined.
-    shader = Shader(files=("footprint.cl", "shade.cl"), kernel="shade_raw", tables=("radiance",),
-                    defines={"MAXK": 1}, twin=reference.shade_raw)
+    shader = Shader(files=("footprint.cl", "raw_shade.cl", "shade.cl"), kernel="shade", tables=("radiance",),
+                    twin=reference.shade_raw)
 
     @staticmethod
     def shading_tables(slf: SurfaceLightField) -> dict:

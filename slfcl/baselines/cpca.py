@@ -77,7 +77,7 @@ class CPCACodec(Codec):
     """
 
     codec_id = "cpca"
-    shader = Shader(files=("footprint.cl", "cpca_shade.cl"), kernel="shade_cpca",
+    shader = Shader(files=("footprint.cl", "cpca_shade.cl", "shade.cl"), kernel="shade",
                     tables=("records", "weights", "means", "comps"), refs=("means", "weights", None, "comps"),
                     bound="MAXQ", twin=shade_cpca)
     _params = ("n_clusters", "n_components", "allocation", "iterations", "random_state")
