@@ -1,0 +1,223 @@
+"""``slfcl report``: the codecs compared at equal bytes — error against size and against run time.
+
+For one object's surface light field, every codec is encoded at every byte budget by
+:func:`slfcl.rate.encode_to_size` (within 2 % of the target, everything in the file counted);
+then per (codec, budget):
+
+- **bytes, ratio** (raw float32 radiance of the valid texels / file bytes);
+- **SNR** (dB) of the decoded radiance over the valid texels (:mod:`slfcl.metrics`);
+- **encode s**: one fresh encode of the setting the rate search chose, learned-state caches
+  cleared (the search's own trials are in ``report.json``); **decode s**: ``slfcl.decode`` of the
+  file (after one warm-up decode, which pays the kernel build);
+- **shade ms/frame**: kernel time (OpenCL profiling, best of ``repeat``, after a warm-up launch)
+  of shading the view: EOB from its codes (shade.cl), CPCA from its codes (cpca_shade.cl), SH and
+  K-SVD have no shader of their own here, so they are shaded from their *decoded* SLF by the raw
+  shader (their speed is then the raw shader's, marked ``raw*``); without ``--gbuffer`` a synthetic
+  view over the atlas is shaded, for the timing only;
+- **image PSNR** (with ``--gbuffer`` and ``--reference``): sRGB tone-mapped, clipped to [0, 1],
+  peak 1, over the object's pixels, against the path-traced frame; **PSNR vs raw**: the same
+  against the uncompressed SLF shaded by the same interpolation (the codec's share of the error).
+
+Files in the output folder: ``report.csv``, ``report.md`` (the table and these definitions),
+``report.json`` (rows, rate-search trials, the EOB sweep), ``rate_distortion.png`` (SNR against
+bytes), ``error_vs_time.png`` (SNR against encode, decode and shade time), ``eob_iterations.png``
+(EOB training energy per iteration, and SNR and bytes against encode seconds for max_iter = 0, 1,
+2, 4, 8, ... at the first budget's tolerance, ``tol`` = 0 so each further iteration really runs),
+and with a view ``crops_<budget>.png`` (the same crop of the rendered view per codec at equal
+bytes). Each codec and budget runs in its own try: a failure is one row (status) and one line on
+stderr, and everything else still comes out.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .measure import (CODEC_NAMES, COLUMNS, DEFAULT_BUDGETS, DEFAULT_ITERATIONS, REPORT_DEFAULTS, SYNTHETIC_VIEW,
+                      atlas_view, blas_threads, budget_label, choose_object, default_codec, eob_sweep, measure_codecs,
+                      parse_budget)
+from .plots import (plot_crops, plot_eob_iterations, plot_error_vs_time, plot_rate_distortion, save_figure,
+                    write_tables, write_text)
+
+__all__ = ["run_report", "measure_codecs", "eob_sweep", "default_codec", "parse_budget", "budget_label",
+           "choose_object", "atlas_view", "blas_threads", "write_tables", "save_figure", "write_text", "CODEC_NAMES",
+           "COLUMNS", "DEFAULT_BUDGETS", "DEFAULT_ITERATIONS", "REPORT_DEFAULTS", "SYNTHETIC_VIEW"]
+
+
+def _json_safe(o):
+    if isinstance(o, dict):
+        return {str(k): _json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_safe(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        f = float(o)
+        return f if math.isfinite(f) else str(f)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, (str, int, bool)) or o is None:
+        return o
+    return str(o)
+
+
+def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, budgets=DEFAULT_BUDGETS,
+               object=None, iterations=DEFAULT_ITERATIONS, params=None, device=None, progress=True, repeat=3,
+               blas=1) -> dict:
+    """Write the report (see the module) into folder ``output``.
+
+    slf        path of an SLF file (.exr, .npz, .npy), a SurfaceLightField, or {name: SLF}
+    gbuffer    None, a path or a GBuffer of a view; reference: None, a path or an (H, W, 3) frame
+    codecs     names among "eob", "cpca", "sh", "ksvd"; params: {name: {parameter: value}}
+    budgets    compression ratios or byte counts (see :func:`parse_budget`)
+    object     which object of a multi-object file (default: the one with the most valid texels)
+    iterations max_iter values of the EOB sweep (empty: no sweep)
+    blas       BLAS threads while encoding (default 1, see :func:`blas_threads`; 0: the library's choice)
+    -> {"rows", "raw", "sweep", "files", "failures"}
+    """
+    from .. import io
+    from ..cl import get_runtime
+    from ..slf import SurfaceLightField
+    out = Path(output)
+    out.mkdir(parents=True, exist_ok=True)
+    if isinstance(slf, SurfaceLightField):
+        slfs = {slf.name or "object": slf}
+    elif isinstance(slf, dict):
+        slfs = dict(slf)
+    else:
+        slfs = io.load_slfs(slf)
+    name, s = choose_object(slfs, object)
+    gb = io.load_gbuffer(gbuffer) if isinstance(gbuffer, (str, Path)) else gbuffer
+    ref = io.load_frame(reference) if isinstance(reference, (str, Path)) else reference
+    if ref is not None:
+        if gb is None:
+            raise ValueError("--reference needs the --gbuffer of its view")
+        ref = np.asarray(ref, np.float32)
+        if ref.shape[:2] != gb.shape:
+            raise ValueError(f"reference frame {ref.shape[:2]} and G-buffer {gb.shape} differ in size")
+    if gb is not None and name not in gb.objects:
+        raise ValueError(f"the G-buffer shows objects {gb.objects}, not {name!r}")
+    names = [c.strip() for c in (codecs.split(",") if isinstance(codecs, str) else codecs) if c.strip()]
+    params = params or {}
+    unknown = set(params) - set(names)
+    if unknown:
+        raise ValueError(f"parameters given for codecs not in the report: {sorted(unknown)}")
+    instances, failures = {}, []
+    for c in names:
+        try:
+            instances[c] = default_codec(c, **params.get(c, {}))
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"codec {c!r}: {e}") from None
+    blist = [parse_budget(b) for b in (budgets.split(",") if isinstance(budgets, str) else budgets)]
+    rt = get_runtime(device)
+    rows, extras = measure_codecs(s, name, instances, blist, gb=gb, reference=ref, device=rt,
+                                  progress=progress, repeat=repeat, blas=blas)
+    failures += [f"{r['codec']} @ {r['budget']}: {r['status']}" for r in rows if not r["status"].startswith("ok")]
+    view = extras["gb"]
+    title = (f"{name}: {s.n_valid} texels of {s.angular_shape[0]}x{s.angular_shape[1]}x{s.channels}, "
+             f"raw {s.nbytes} B")
+    sweep = []
+    if "eob" in instances and iterations:
+        base = next((r for r in rows if r["codec"] == "eob" and r["status"].startswith("ok")), None)
+        try:
+            codec = default_codec("eob", **{k: v for k, v in (base["config"] if base else
+                                                               instances["eob"].get_config()).items() if k != "id"})
+            sweep = eob_sweep(codec, s, iterations, device=rt, progress=progress, blas=blas)
+        except Exception as e:
+            failures.append(f"EOB iteration sweep: {type(e).__name__}: {e}")
+            print(f"slfcl report: the EOB iteration sweep failed: {e}", file=sys.stderr)
+    notes = [
+        f"object {title}; device {rt.device.name}; ratio = raw float32 bytes of the valid texels / file bytes",
+        "SNR = 10 log10(sum ref^2 / sum (ref - decoded)^2) over all values of the valid texels",
+        "image PSNR: sRGB tone map of clip(radiance, 0, 1), peak 1, over the object's pixels, against the "
+        "reference frame; PSNR vs raw: the same against the uncompressed SLF shaded by shade_raw",
+        "encode s: one fresh encode of the chosen setting (the rate search took search_s, in report.csv); "
+        "decode s: slfcl.decode after a warm-up",
+        f"shade ms/frame: OpenCL kernel time, best of {repeat} after a warm-up, "
+        + (f"{view.shape[1]}x{view.shape[0]} view" if gb is not None else
+           f"synthetic {view.shape[1]}x{view.shape[0]} view over the atlas (no --gbuffer; timing only)")
+        + f"; uncompressed SLF (raw shader): {extras['raw']['shade_ms']:.2f} ms",
+        "codecs: class defaults but for the rate knob" + "".join(
+            f"; {c}: " + ", ".join(f"{k}={v}" for k, v in {**REPORT_DEFAULTS.get(c, {}), **params.get(c, {})}.items())
+            for c in names if {**REPORT_DEFAULTS.get(c, {}), **params.get(c, {})})
+        + f"; BLAS threads while encoding: {blas or 'library default'}",
+        "shader raw*: SH and K-SVD have no shader of their own here; they are shaded from their decoded SLF "
+        "by the raw shader, so their shading speed is the raw shader's, not a property of the codec",
+    ]
+    all_rows = [extras["raw"]] + rows
+    files = write_tables(all_rows, out, notes + [f"failed: {f}" for f in failures])
+    plots = [("rate_distortion", lambda: plot_rate_distortion(rows, out, title)),
+             ("error_vs_time", lambda: plot_error_vs_time(rows, out, title, extras["raw"]))]
+    if sweep:
+        plots.append(("eob_iterations", lambda: plot_eob_iterations(sweep, out, title)))
+    if gb is not None:
+        for label, imgs in extras["images"].items():
+            plots.append((f"crops_{label}", lambda label=label, imgs=imgs: plot_crops(
+                label, imgs, extras["raw_image"], ref, extras["fg"], rows, out)))
+    for what, make in plots:
+        try:
+            files.append(make())
+        except Exception as e:
+            failures.append(f"plot {what}: {type(e).__name__}: {e}")
+            print(f"slfcl report: plot {what} failed: {e}", file=sys.stderr)
+    summary = {"object": name, "device": rt.device.name, "notes": notes, "failures": failures,
+               "rows": [{k: v for k, v in r.items()} for r in all_rows],
+               "sweep": [{k: v for k, v in sw.items()} for sw in sweep]}
+    jpath = out / "report.json"
+    write_text(jpath, json.dumps(_json_safe(summary), indent=1) + "\n")
+    files.append(jpath)
+    return {"rows": rows, "raw": extras["raw"], "sweep": sweep, "files": files, "failures": failures}
+
+
+# Command line ---------------------------------------------------------------------------------
+
+def _parse_set(items) -> dict:
+    """["eob.max_iter=5", "cpca.n_clusters=8"] -> {"eob": {"max_iter": 5}, "cpca": {"n_clusters": 8}}."""
+    out: dict = {}
+    for it in items or []:
+        key, sep, val = it.partition("=")
+        codec, dot, param = key.partition(".")
+        if not sep or not dot or not codec or not param:
+            raise ValueError(f"--set {it!r}: expected CODEC.PARAMETER=VALUE, e.g. eob.max_iter=5")
+        try:
+            v = json.loads(val)
+        except ValueError:
+            v = val
+        out.setdefault(codec.strip(), {})[param.strip()] = v
+    return out
+
+
+def cmd_report(args) -> int:
+    iters = [int(v) for v in args.iterations.split(",") if v.strip()] if args.iterations else []
+    res = run_report(args.input, args.output, gbuffer=args.gbuffer, reference=args.reference, codecs=args.codecs,
+                     budgets=args.budgets, object=args.object, iterations=iters, params=_parse_set(args.set),
+                     progress=not args.quiet, repeat=args.repeat, blas=args.blas_threads)
+    print((Path(args.output) / "report.md").read_text())
+    print("files: " + ", ".join(str(p) for p in res["files"]))
+    if res["failures"]:
+        print(f"{len(res['failures'])} part(s) failed (see the table and stderr)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def register(sub) -> None:
+    """Add the ``report`` sub-command to the slfcl command line."""
+    p = sub.add_parser("report", help="codecs at equal bytes: error against size and run time, plots, crops")
+    p.add_argument("input", help="SLF file (.exr, .npz, .npy)")
+    p.add_argument("--object", help="object of a multi-object SLF file (default: the largest)")
+    p.add_argument("--gbuffer", help="G-buffer .exr of a view (image PSNR, shading time, crops)")
+    p.add_argument("--reference", help="path-traced frame .exr of the same view (image PSNR)")
+    p.add_argument("--codecs", default=",".join(CODEC_NAMES), help="comma-separated (default eob,cpca,sh,ksvd)")
+    p.add_argument("--budgets", default=",".join(DEFAULT_BUDGETS),
+                   help="comma-separated compression ratios (30, 30x) or sizes (40000B, 40kB); default 30,60")
+    p.add_argument("--iterations", default=",".join(map(str, DEFAULT_ITERATIONS)),
+                   help="max_iter values of the EOB iteration sweep (default 0,1,2,4,8; empty: none)")
+    p.add_argument("--set", action="append", metavar="CODEC.PARAM=VALUE",
+                   help="codec parameter, e.g. --set eob.n_clusters=8 (repeatable)")
+    p.add_argument("--repeat", type=int, default=3, help="shading launches timed per codec (best of; default 3)")
+    p.add_argument("--blas-threads", type=int, default=1,
+                   help="BLAS threads while encoding (default 1: timings without oversubscription; 0: library default)")
+    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_report)

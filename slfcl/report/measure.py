@@ -1,0 +1,245 @@
+"""The measurement of ``slfcl report``: every codec at every byte budget (rate search, a fresh
+timed encode, decode, shading from the codes or the decoded SLF), and the EOB iteration sweep.
+The module :mod:`slfcl.report` says what each figure means."""
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+import time
+import traceback
+import warnings
+
+import numpy as np
+
+from .. import cache
+from ..codecs import decode, get_codec
+from ..gbuffer import GBuffer
+from ..metrics import psnr_db, snr_db, tonemap
+from ..rate import encode_to_size, rate_knob
+from ..render import Renderer
+
+CODEC_NAMES = ("eob", "cpca", "sh", "ksvd")
+DEFAULT_BUDGETS = ("30", "60")
+DEFAULT_ITERATIONS = (0, 1, 2, 4, 8)
+SYNTHETIC_VIEW = (360, 640)          # (H, W) of the timing view when no G-buffer is given
+COLUMNS = ("codec", "settings", "budget", "target_bytes", "bytes", "ratio", "snr_db", "image_psnr_db",
+           "psnr_vs_raw_db", "encode_s", "decode_s", "shade_ms", "shader", "search_trials", "search_s", "status")
+
+
+# The report's settings where they differ from the class defaults: K-SVD's default 256 atoms are
+# a 256 x D float16 dictionary (393 kB at 16x16x3), more than a whole 20:1 budget of the built-in
+# teapot; 64 atoms leave most of the bytes to the codes.
+REPORT_DEFAULTS = {"ksvd": {"n_atoms": 64}}
+
+
+def default_codec(name: str, **params):
+    """The codec compared under ``name``: class defaults, then :data:`REPORT_DEFAULTS`, then ``params``."""
+    return get_codec({"id": name, **REPORT_DEFAULTS.get(name, {}), **params})
+
+
+@contextlib.contextmanager
+def blas_threads(n):
+    """BLAS limited to ``n`` threads (None or 0: the library's own choice). Multi-threaded BLAS on
+    the codecs' many small SVDs oversubscribes a busy machine: CPCA's encode measured 18x slower
+    (25 s against 1.4 s) on a 2-core machine with one other busy process."""
+    if not n:
+        yield
+        return
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(int(n), "blas"):
+        yield
+
+
+def parse_budget(value) -> tuple[str, float]:
+    """A budget: a number or "30", "30x", "30:1" is a compression ratio; "40000B", "40kB", "1.5MB"
+    are bytes (k = 1000). -> ("ratio" | "bytes", value)."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        kind, v = "ratio", float(value)
+    else:
+        s = str(value).strip()
+        units = (("MB", 1e6), ("kB", 1e3), ("KB", 1e3), ("B", 1.0))
+        for suffix, scale in units:
+            if s.endswith(suffix):
+                kind, v = "bytes", _number(s[:-len(suffix)], value) * scale
+                break
+        else:
+            kind, v = "ratio", _number(s[:-2] if s.endswith(":1") else s.rstrip("x"), value)
+    if not (math.isfinite(v) and v > 0) or (kind == "ratio" and v < 1):
+        raise ValueError(f"budget {value!r} must be a compression ratio >= 1 or a positive byte count")
+    return kind, v
+
+
+def _number(s, original) -> float:
+    try:
+        return float(s)
+    except ValueError:
+        raise ValueError(f"budget {original!r} is neither a ratio (30, 30x) nor bytes (40000B, 40kB)") from None
+
+
+def budget_label(kind: str, v: float) -> str:
+    return f"{v:g}x" if kind == "ratio" else f"{int(round(v))}B"
+
+
+def choose_object(slfs: dict, name=None):
+    """(name, SLF) of the object to report on: ``name``, else the one with the most valid texels."""
+    if not slfs:
+        raise ValueError("no surface light field given")
+    if name is not None:
+        if name not in slfs:
+            raise ValueError(f"no object {name!r}; there are {', '.join(slfs)}")
+        return name, slfs[name]
+    best = max(slfs, key=lambda k: slfs[k].n_valid)
+    return best, slfs[best]
+
+
+def atlas_view(slf, name: str, shape=SYNTHETIC_VIEW):
+    """A view of one object for timing when no G-buffer is given: uv sweeps the whole atlas
+    (neighbouring pixels on neighbouring texels, as in a real view), the direction sweeps the
+    hemisphere from grazing to normal."""
+    h, w = shape
+    y, x = np.mgrid[0:h, 0:w]
+    uv = np.stack([(x + 0.5) / w, (y + 0.5) / h], axis=-1)
+    th = np.radians(85) * (x / max(w - 1, 1))
+    ph = 2 * np.pi * (y / max(h, 1))
+    d = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1)
+    return GBuffer(np.zeros((h, w), np.int32), uv, d, [name])
+
+
+def _settings(codec) -> str:
+    """The knob the rate search set, then every parameter that differs from the class default."""
+    cfg = codec.get_config()
+    knob = rate_knob(codec)[0]
+    base = type(codec)().get_config()
+    fmt = (lambda v: f"{v:.4g}" if isinstance(v, float) else str(v))
+    parts = [f"{knob}={fmt(cfg[knob])}"] + [f"{k}={fmt(v)}" for k, v in cfg.items()
+                                              if k not in ("id", knob) and base.get(k) != v]
+    return " ".join(parts)
+
+
+def _fresh_encode(codec, slf, device):
+    """(bytes, seconds) of one cold encode: the learned-state cache (slfcl.cache) emptied first."""
+    cache.clear()
+    t = time.perf_counter()
+    data = codec.encode(slf, device=device, progress=False)
+    return data, time.perf_counter() - t
+
+
+def _shade(renderer, gb, repeat):
+    """(image, best kernel ms) after one warm-up launch."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)     # other objects of the view shade black
+        img = renderer.render(gb)
+        best = math.inf
+        for _ in range(max(1, repeat)):
+            img = renderer.render(gb)
+            best = min(best, renderer.timing["kernel_ms"])
+    return img, best
+
+
+def _psnr(ref_img, img, fg):
+    a, b = tonemap(ref_img), tonemap(img)
+    if a.shape[-1] != b.shape[-1]:
+        a, b = (np.repeat(x, 3, axis=-1) if x.shape[-1] == 1 else x for x in (a, b))
+    return psnr_db(a[fg], b[fg]) if fg.any() else float("nan")
+
+
+def measure_codecs(slf, name, codecs: dict, budgets, gb=None, reference=None, device=None, progress=True,
+                   repeat=3, rel_tol=0.02, keep_images=True, blas=1):
+    """Encode, decode and shade every codec at every budget. -> (rows, extras): rows as
+    :data:`COLUMNS` (+ "config", "trials"); extras holds "raw" (the uncompressed row), "images"
+    ({budget: {codec: frame}}) when a view is given, "stats" ({(codec, budget): stats_}), "gb".
+    ``blas``: BLAS threads during the encodes (:func:`blas_threads`)."""
+    with blas_threads(blas):
+        return _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat, rel_tol, keep_images)
+
+
+def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat, rel_tol, keep_images):
+    from tqdm.auto import tqdm
+    real_view = gb is not None
+    view = gb if real_view else atlas_view(slf, name)
+    fg = view.object_index == (view.objects.index(name) if name in view.objects else -2)
+    if real_view and not fg.any():
+        warnings.warn(f"the G-buffer shows no pixel of object {name!r}", stacklevel=2)
+    ref = slf.radiance[slf.mask]
+    raw_img, raw_ms = _shade(Renderer({name: slf}, device=device), view, repeat)
+    raw_row = {"codec": "raw", "settings": "uncompressed float32", "budget": "-", "target_bytes": slf.nbytes,
+               "bytes": slf.nbytes, "ratio": 1.0, "snr_db": math.inf,
+               "image_psnr_db": _psnr(reference, raw_img, fg) if reference is not None else None,
+               "psnr_vs_raw_db": None, "encode_s": None, "decode_s": None, "shade_ms": raw_ms, "shader": "raw",
+               "status": "ok"}
+    extras = {"raw": raw_row, "images": {}, "stats": {}, "gb": view, "raw_image": raw_img, "fg": fg}
+    rows = []
+    jobs = [(c, b) for b in budgets for c in codecs]
+    bar = tqdm(jobs, desc="report", unit="encode", disable=None if progress else True)
+    for cname, (kind, v) in bar:
+        label = budget_label(kind, v)
+        bar.set_postfix_str(f"{cname} @ {label}")
+        target = int(round(slf.nbytes / v)) if kind == "ratio" else int(round(v))
+        row = {"codec": cname, "budget": label, "target_bytes": target, "status": "ok"}
+        try:
+            codec = codecs[cname]
+            t0 = time.perf_counter()
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", RuntimeWarning)
+                data, used, trials = encode_to_size(codec, slf, target, rel_tol=rel_tol, device=device)
+            row["search_s"] = time.perf_counter() - t0
+            row["search_trials"] = len(trials)
+            row["trials"] = trials
+            notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+            fresh, row["encode_s"] = _fresh_encode(used, slf, device)
+            if fresh != data:
+                notes.append("the timed re-encode gave other bytes (not deterministic); its file is used")
+                data = fresh
+            extras["stats"][(cname, label)] = getattr(used, "stats_", None)
+            row["config"] = used.get_config()
+            row["settings"] = _settings(used)
+            row["bytes"] = len(data)
+            row["ratio"] = slf.nbytes / len(data)
+            decode(data, device=device)
+            t = time.perf_counter()
+            back = decode(data, device=device)
+            row["decode_s"] = time.perf_counter() - t
+            row["snr_db"] = snr_db(ref, back.radiance[slf.mask])
+            # Shaded from the codes where the codec has a shader, else the decoded SLF by shade_raw.
+            if type(used).shader is not None:
+                renderer, row["shader"] = Renderer({name: data}, device=device), used.codec_id
+            else:
+                renderer, row["shader"] = Renderer({name: back}, device=device), "raw*"
+            img, row["shade_ms"] = _shade(renderer, view, repeat)
+            if real_view:
+                row["psnr_vs_raw_db"] = _psnr(raw_img, img, fg)
+                if reference is not None:
+                    row["image_psnr_db"] = _psnr(reference, img, fg)
+                if keep_images:
+                    extras["images"].setdefault(label, {})[cname] = img
+            if notes:
+                row["status"] = "ok; " + " ".join(notes)
+        except Exception as e:      # one failure is one row: the rest of the report still comes out
+            msg = " ".join(f"{type(e).__name__}: {e}".split())
+            row["status"] = f"failed: {msg}"
+            print(f"slfcl report: {cname} at {label} failed: {msg}", file=sys.stderr)
+            if progress:
+                traceback.print_exc(file=sys.stderr)
+        rows.append(row)
+    return rows, extras
+
+
+def eob_sweep(codec, slf, iterations=DEFAULT_ITERATIONS, device=None, progress=True, blas=1):
+    """EOB at ``codec``'s settings with max_iter = each of ``iterations`` and tol = 0: per run
+    max_iter, iterations run, encode seconds, bytes, SNR, and the training record (stats_)."""
+    from tqdm.auto import tqdm
+    ref = slf.radiance[slf.mask]
+    out = []
+    for m in tqdm(list(iterations), desc="EOB iterations", unit="run", disable=None if progress else True):
+        c = get_codec({**codec.get_config(), "max_iter": int(m), "tol": 0.0})
+        cache.clear()                       # a cold encode: training included
+        with blas_threads(blas):
+            t = time.perf_counter()
+            data = c.encode(slf, device=device, progress=False)
+            sec = time.perf_counter() - t
+        tr = c.stats_["training"]
+        out.append({"max_iter": int(m), "iterations_run": max((len(x["energy"]) - 1 for x in tr), default=0),
+                    "encode_s": sec, "train_s": c.stats_["seconds"].get("train", float("nan")), "bytes": len(data),
+                    "snr_db": snr_db(ref, decode(data, device=device).radiance[slf.mask]), "training": tr})
+    return out

@@ -1,0 +1,205 @@
+"""The output of ``slfcl report``: the tables (CSV, Markdown), the plots and the crops, each file
+written atomically."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..io import atomic_path
+from ..metrics import tonemap
+from .measure import COLUMNS
+
+def _fmt(v, nd=2):
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    if isinstance(v, float):
+        return "inf" if math.isinf(v) else f"{v:.{nd}f}"
+    return str(v)
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Write ``text`` atomically (slfcl.io.atomic_path): a failed run leaves no half-written file."""
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
+    return path
+
+
+def save_figure(fig, path: Path, dpi: int) -> Path:
+    """Save and close a matplotlib figure, atomically."""
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip("."))
+    finally:
+        _plt().close(fig)
+    return path
+
+
+def write_tables(rows, out: Path, notes) -> list[Path]:
+    csv_path, md_path = out / "report.csv", out / "report.md"
+    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COLUMNS + ("config",))
+        for r in rows:
+            w.writerow([("" if r.get(k) is None else r.get(k)) for k in COLUMNS] + [json.dumps(r.get("config"))])
+    head = ("codec", "settings", "budget", "bytes", "ratio", "SNR dB", "image PSNR dB", "PSNR vs raw dB",
+            "encode s", "decode s", "shade ms/frame", "shader", "status")
+    keys = ("codec", "settings", "budget", "bytes", "ratio", "snr_db", "image_psnr_db", "psnr_vs_raw_db",
+            "encode_s", "decode_s", "shade_ms", "shader", "status")
+    nd = {"ratio": 1, "encode_s": 2, "decode_s": 3, "shade_ms": 2}
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [_fmt(r.get(k), nd.get(k, 2)).replace("|", "/") for k in keys]
+        lines.append("| " + " | ".join(cells) + " |")
+    write_text(md_path, "# slfcl report\n\n" + "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n")
+    return [csv_path, md_path]
+
+
+def _plt():
+    try:
+        import matplotlib
+    except ImportError:
+        raise RuntimeError("the report's plots need matplotlib: pip install slfcl[report]") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+COLOURS = {"eob": "C3", "cpca": "C0", "sh": "C2", "ksvd": "C1", "raw": "k"}
+
+
+def _ok(rows):
+    return [r for r in rows if r["status"].startswith("ok") and r.get("snr_db") is not None]
+
+
+def plot_rate_distortion(rows, out: Path, title: str) -> Path:
+    plt = _plt()
+    ok = _ok(rows)
+    with_img = any(r.get("image_psnr_db") is not None for r in ok)
+    fig, axes = plt.subplots(1, 2 if with_img else 1, figsize=(11 if with_img else 6, 4.2), squeeze=False)
+    for cname in dict.fromkeys(r["codec"] for r in ok):
+        rs = sorted((r for r in ok if r["codec"] == cname), key=lambda r: r["bytes"])
+        x = [r["bytes"] for r in rs]
+        axes[0, 0].plot(x, [r["snr_db"] for r in rs], "o-", color=COLOURS.get(cname), label=cname)
+        if with_img:
+            axes[0, 1].plot(x, [r.get("image_psnr_db") for r in rs], "o-", color=COLOURS.get(cname), label=cname)
+    axes[0, 0].set(xscale="log", xlabel="file bytes", ylabel="SNR of the radiance (dB)", title="rate-distortion")
+    if with_img:
+        axes[0, 1].set(xscale="log", xlabel="file bytes", ylabel="image PSNR vs reference (dB)",
+                       title="rendered view (sRGB, peak 1)")
+    for ax in axes.ravel():
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
+    p = out / "rate_distortion.png"
+    save_figure(fig, p, dpi=110)
+    return p
+
+
+def plot_error_vs_time(rows, out: Path, title: str, raw_row=None) -> Path:
+    plt = _plt()
+    ok = _ok(rows)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    for ax, key, label in zip(axes, ("encode_s", "decode_s", "shade_ms"),
+                              ("encode seconds", "decode seconds", "shade ms / frame (kernel)")):
+        for cname in dict.fromkeys(r["codec"] for r in ok):
+            rs = [r for r in ok if r["codec"] == cname and r.get(key) is not None]
+            mk = "s" if rs and rs[0].get("shader") == "raw*" and key == "shade_ms" else "o"
+            ax.plot([r[key] for r in rs], [r["snr_db"] for r in rs], mk, color=COLOURS.get(cname),
+                    label=cname + (" (raw shader)" if mk == "s" else ""), ms=7)
+            for r in rs:
+                ax.annotate(r["budget"], (r[key], r["snr_db"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        if key == "shade_ms" and raw_row is not None:
+            ax.axvline(raw_row["shade_ms"], color="k", ls=":", label="uncompressed (raw shader)")
+        ax.set(xscale="log", xlabel=label, ylabel="SNR (dB)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("error against run time — " + title, fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
+    p = out / "error_vs_time.png"
+    save_figure(fig, p, dpi=110)
+    return p
+
+
+def plot_eob_iterations(sweep, out: Path, title: str) -> Path:
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    last = max(sweep, key=lambda s: s["max_iter"])
+    total = None
+    for c in last["training"]:
+        e = np.asarray(c["energy"], np.float64)
+        if e.size == 0 or e[0] <= 0:
+            continue
+        axes[0].plot(np.arange(e.size), e / e[0], color="0.7", lw=0.8)
+        pad = np.full(last["max_iter"] + 1, e[-1])
+        pad[:e.size] = e
+        total = pad if total is None else total + pad
+    if total is not None:
+        axes[0].plot(np.arange(total.size), total / total[0], "o-", color="C3", label="all clusters")
+        axes[0].legend()
+    axes[0].set(xlabel="training iteration", ylabel="training energy / initial",
+                title=f"EOB training (max_iter={last['max_iter']}, grey: clusters)")
+    for ax, key, label in ((axes[1], "snr_db", "SNR (dB)"), (axes[2], "bytes", "file bytes")):
+        ax.plot([s["encode_s"] for s in sweep], [s[key] for s in sweep], "o-", color="C3")
+        for s in sweep:
+            ax.annotate(f"{s['max_iter']}", (s["encode_s"], s[key]), fontsize=8, xytext=(3, 3), textcoords="offset points")
+        ax.set(xlabel="encode seconds (labels: max_iter)", ylabel=label, title=f"{label} against encode time")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    fig.suptitle("cost of each further EOB iteration (fixed tolerance, tol=0) — " + title, fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
+    p = out / "eob_iterations.png"
+    save_figure(fig, p, dpi=110)
+    return p
+
+
+def crop_window(img, fg, side):
+    """(y0, x0, side): the window of the most detail (variance of the tone-mapped image) among
+    those mostly on the object."""
+    h, w = fg.shape
+    side = int(max(8, min(side, h, w)))
+    g = tonemap(img).mean(axis=-1)
+    best, pos = -1.0, (0, 0)
+    step = max(1, side // 4)
+    for y in range(0, h - side + 1, step):
+        for x in range(0, w - side + 1, step):
+            m = fg[y:y + side, x:x + side]
+            cov = m.mean()
+            if cov < 0.6 and best >= 0:
+                continue
+            score = float(g[y:y + side, x:x + side][m].var()) * cov if m.any() else 0.0
+            if score > best:
+                best, pos = score, (y, x)
+    return pos[0], pos[1], side
+
+
+def plot_crops(label, images: dict, raw_img, reference, fg, rows, out: Path) -> Path:
+    plt = _plt()
+    h, w = fg.shape
+    y0, x0, s = crop_window(raw_img, fg, max(32, min(h, w) // 2))
+    panels = ([("reference (path traced)", reference, None)] if reference is not None else []) + \
+        [("uncompressed SLF", raw_img, None)]
+    by = {r["codec"]: r for r in rows if r["budget"] == label}
+    for cname, img in images.items():
+        r = by.get(cname, {})
+        psnr = r.get("image_psnr_db") if r.get("image_psnr_db") is not None else r.get("psnr_vs_raw_db")
+        panels.append((f"{cname}: {r.get('bytes', '?')} B, SNR {_fmt(r.get('snr_db'))} dB\n"
+                       f"PSNR {_fmt(psnr)} dB", img, None))
+    fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 3.1), squeeze=False)
+    for ax, (t, img, _) in zip(axes[0], panels):
+        im = tonemap(img[y0:y0 + s, x0:x0 + s])
+        if im.shape[-1] == 1:
+            im = np.repeat(im, 3, axis=-1)
+        ax.imshow(im, interpolation="nearest")
+        ax.set_title(t, fontsize=7)
+        ax.axis("off")
+    fig.suptitle(f"crop ({x0}, {y0}) {s}x{s} px at {label}: equal bytes per codec "
+                 "(PSNR vs the reference if given, else vs the uncompressed SLF)", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
+    p = out / f"crops_{label}.png"
+    save_figure(fig, p, dpi=120)
+    return p
