@@ -11,12 +11,13 @@ import textwrap
 import numpy as np
 import pytest
 
-pytest.importorskip("mitsuba")
+from slfcl.capture import (Camera, capture_gbuffer, capture_slf, load_scene, orbit_cameras, render_reference,
+                           uv_to_texel, texel_centre_uv)
+from slfcl.capture._mitsuba import mitsuba
+from slfcl.hemisphere import hemisphere_to_square, square_to_hemisphere
 
-from slfcl.capture import (Camera, capture_gbuffer, capture_slf, load_scene, orbit_cameras,  # noqa: E402
-                           render_reference, uv_to_texel, texel_centre_uv)
-from slfcl.capture._mitsuba import mitsuba  # noqa: E402
-from slfcl.hemisphere import hemisphere_to_square, square_to_hemisphere  # noqa: E402
+# Without Mitsuba: a skip here, a failure in CI (tests/conftest.py).
+pytestmark = pytest.mark.usefixtures("mitsuba_extra")
 
 M = 8
 

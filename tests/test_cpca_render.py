@@ -6,31 +6,12 @@ import slfcl
 from slfcl import container
 from slfcl.baselines import CPCACodec
 from slfcl.baselines.render import CPCARenderer, cpca_codes
-from slfcl.gbuffer import GBuffer
 from slfcl.render import Renderer
 from slfcl.synthetic import glossy_slf
 
 
 def rel(a, b):
     return np.linalg.norm(np.asarray(a, np.float64) - b) / max(np.linalg.norm(b), 1e-300)
-
-
-def awkward_gbuffer(rng, h, w, objects):
-    """Random views with background, uv on texel boundaries and on the atlas' edges and corners,
-    grazing and just-below-horizon directions, directions on the square's edges (the pole)."""
-    obj = rng.integers(-1, len(objects), (h, w))
-    uv = rng.random((h, w, 2))
-    flat = uv.reshape(-1, 2)
-    flat[::7] = np.round(flat[::7] * 8) / 8
-    flat[1::11] = rng.choice([0.0, 1.0], (len(flat[1::11]), 2))
-    d = rng.normal(size=(h, w, 3))
-    d[..., 2] = np.abs(d[..., 2])
-    dd = d.reshape(-1, 3)
-    dd[::5, 2] = 0.0
-    dd[2::13, 2] = -0.05
-    dd[3::17] = [0.0, 0.0, 1.0]
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    return GBuffer(obj, uv, d, objects)
 
 
 @pytest.fixture(scope="module")
@@ -47,16 +28,16 @@ CODECS = [CPCACodec(n_clusters=3, n_components=2, allocation="uniform", iteratio
 
 @pytest.mark.parametrize("h,w", [(37, 53), (1, 1), (61, 7)])
 @pytest.mark.parametrize("ci", range(len(CODECS)))
-def test_shade_cpca_matches_twin(runtime, rng, scene, h, w, ci):
+def test_shade_cpca_matches_twin(runtime, rng, scene, h, w, ci, random_gbuffer):
     enc = {k: CODECS[ci].encode(v) for k, v in scene.items()}
     r = CPCARenderer(enc, device=runtime)
-    gb = awkward_gbuffer(rng, h, w, list(scene))
+    gb = random_gbuffer(rng, h, w, list(scene))
     img = r.render(gb)
     ref = r.reference(gb)
     assert img.shape == (h, w, 3) and img.dtype == np.float32 and np.all(np.isfinite(img))
     assert np.all(img[gb.object_index < 0] == 0) and np.all(img >= 0)
-    if np.linalg.norm(ref) > 0:
-        assert rel(img, ref) <= 1e-5
+    # Relative to the twin; where the twin is all zero (a 1x1 view of background) the image must be too.
+    assert np.linalg.norm(img - ref) <= 1e-5 * np.linalg.norm(ref), rel(img, ref)
     assert r.timing["kernel_ms"] > 0 and r.timing["wall_ms"] >= r.timing["kernel_ms"]
 
 
@@ -67,23 +48,23 @@ def test_greedy_allocation_left_clusters_without_components(scene):
 
 
 @pytest.mark.parametrize("ci", range(len(CODECS)))
-def test_cpca_render_equals_raw_render_of_decoded_slf(runtime, rng, scene, ci):
+def test_cpca_render_equals_raw_render_of_decoded_slf(runtime, rng, scene, ci, random_gbuffer):
     enc = {k: CODECS[ci].encode(v) for k, v in scene.items()}
     dec = {k: slfcl.decode(v) for k, v in enc.items()}
-    gb = awkward_gbuffer(rng, 43, 47, list(scene))
+    gb = random_gbuffer(rng, 43, 47, list(scene))
     a = CPCARenderer(enc, device=runtime).render(gb)
     b = Renderer(dec, device=runtime).render(gb)
     assert rel(a, b) <= 1e-5
 
 
-def test_single_channel_and_specialisation(runtime, rng):
+def test_single_channel_and_specialisation(runtime, rng, random_gbuffer):
     """NC = 1 builds and matches its twin; scenes of other shapes get kernels of their own."""
     s1 = glossy_slf(6, 7, 5, 4, channels=1, seed=3, invalid_fraction=0.2)
     s3 = glossy_slf(6, 7, 4, 6, seed=3)
     r1 = CPCARenderer({"o": CPCACodec(n_clusters=2, n_components=3).encode(s1)}, device=runtime)
     r3 = CPCARenderer({"o": CPCACodec(n_clusters=2, n_components=3).encode(s3)}, device=runtime)
     assert r1.kernel is not r3.kernel
-    gb = awkward_gbuffer(rng, 19, 23, ["o"])
+    gb = random_gbuffer(rng, 19, 23, ["o"])
     img = r1.render(gb)
     assert img.shape == (19, 23, 1)
     assert rel(img, r1.reference(gb)) <= 1e-5

@@ -28,8 +28,7 @@ def test_cell_centres_and_special_points():
     assert np.allclose(hs.square_to_hemisphere(u[0])[2], 0.0, atol=1e-12)
 
 
-def test_matches_mitsuba():
-    pytest.importorskip("mitsuba", reason="the capture extra (mitsuba) is not installed")
+def test_matches_mitsuba(mitsuba_extra):
     from slfcl.capture._mitsuba import mitsuba
     mi = mitsuba()       # the variant slfcl chose: setting another here would leak into later tests
     rng = np.random.default_rng(0)

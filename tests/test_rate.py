@@ -74,9 +74,8 @@ def test_knobs_and_arguments():
             rate.encode_to_size(SHCodec(), arr, **kw)
 
 
-def test_every_codec_within_two_percent_on_the_builtin_scene(runtime):
+def test_every_codec_within_two_percent_on_the_builtin_scene(runtime, mitsuba_extra):
     """The rate control on a captured built-in scene (small), not only on synthetic data."""
-    pytest.importorskip("mitsuba", reason="the capture extra is not installed")
     from slfcl.capture import capture_slf, load_scene
     slf = capture_slf(load_scene("builtin:spheres", texels=16), objects=["sphere"], angular=(8, 8), spp=4,
                       progress=False)["sphere"]

@@ -15,21 +15,6 @@ def rel(a, b):
     return np.linalg.norm(np.asarray(a, np.float64) - b) / max(np.linalg.norm(b), 1e-300)
 
 
-def random_gbuffer(rng, h, w, objects):
-    """Random views with the awkward cases: background, uv on texel and atlas edges, grazing and
-    below-horizon directions."""
-    obj = rng.integers(-1, len(objects), (h, w))
-    uv = rng.random((h, w, 2))
-    uv.reshape(-1, 2)[::7] = np.round(uv.reshape(-1, 2)[::7] * 8) / 8      # on texel boundaries
-    uv.reshape(-1, 2)[1::11] = rng.choice([0.0, 1.0], (len(uv.reshape(-1, 2)[1::11]), 2))
-    d = rng.normal(size=(h, w, 3))
-    d[..., 2] = np.abs(d[..., 2])
-    d.reshape(-1, 3)[::5, 2] = 0.0                                       # grazing
-    d.reshape(-1, 3)[2::13, 2] = -0.05                                   # just below the horizon
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    return GBuffer(obj, uv, d, objects)
-
-
 @pytest.fixture(scope="module")
 def scene_objects():
     a = glossy_slf(13, 17, 7, 9, seed=1, invalid_fraction=0.25)
@@ -39,7 +24,7 @@ def scene_objects():
 
 
 @pytest.mark.parametrize("h,w", [(37, 53), (1, 1), (61, 7)])
-def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w):
+def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w, random_gbuffer):
     codec = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=5, max_iter=3)
     enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
     gb = random_gbuffer(rng, h, w, list(scene_objects))
@@ -49,12 +34,12 @@ def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w):
         ref = r.reference(gb)
         assert img.shape == (h, w, 3) and np.all(np.isfinite(img))
         assert np.all(img[gb.object_index < 0] == 0)
-        if np.linalg.norm(ref) > 0:
-            assert rel(img, ref) <= 1e-5
+        # Relative to the twin; where the twin is all zero (a 1x1 view of background) the image must be too.
+        assert np.linalg.norm(img - ref) <= 1e-5 * np.linalg.norm(ref), rel(img, ref)
         assert r.timing["kernel_ms"] > 0 and r.timing["wall_ms"] >= r.timing["kernel_ms"]
 
 
-def test_eob_shading_is_bilinear_of_the_decoded_hrdf(runtime, rng, scene_objects):
+def test_eob_shading_is_bilinear_of_the_decoded_hrdf(runtime, rng, scene_objects, random_gbuffer):
     """Separable interpolation of U and V rows equals bilinear interpolation of the decoded HRDF."""
     codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2)
     enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
@@ -131,10 +116,9 @@ def test_missing_object_warns_and_shades_black(runtime, scene_objects):
     assert np.all(img == 0)
 
 
-def test_whole_chain_against_path_traced_frame(runtime, tmp_path):
+def test_whole_chain_against_path_traced_frame(runtime, tmp_path, mitsuba_extra):
     """Capture a small built-in scene, encode, render a view: the compressed render's PSNR against
     the path-traced reference is within 1 dB of the uncompressed-SLF render's."""
-    pytest.importorskip("mitsuba", reason="the capture extra is not installed")
     from slfcl.capture import capture_gbuffer, capture_slf, load_scene, orbit_cameras, render_reference
     scene = load_scene("builtin:spheres", texels=16)
     slfs = capture_slf(scene, angular=(8, 8), spp=16, progress=False)

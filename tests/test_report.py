@@ -6,8 +6,11 @@ import json
 import numpy as np
 import pytest
 
+import slfcl
 from slfcl import io, report
+from slfcl.baselines.render import CPCARenderer
 from slfcl.gbuffer import GBuffer
+from slfcl.metrics import psnr_db, snr_db, tonemap
 from slfcl.render import Renderer
 from slfcl.synthetic import glossy_slf
 
@@ -76,6 +79,7 @@ def test_report_end_to_end(runtime, inputs, tmp_path, capsys):
         assert float(r["encode_s"]) > 0 and float(r["decode_s"]) > 0 and float(r["shade_ms"]) > 0
         assert r["shader"] == {"eob": "eob", "cpca": "cpca"}.get(r["codec"], "raw*")
         assert json.loads(r["config"])["id"] == r["codec"]
+    rederive_rows(d, rows)
     md = (out / "report.md").read_text()
     assert md.count("\n| ") == 1 + len(rows) and "raw*" in md and "raw shader" in md
     summary = json.loads((out / "report.json").read_text())
@@ -87,6 +91,36 @@ def test_report_end_to_end(runtime, inputs, tmp_path, capsys):
     for c in sweep[-1]["training"]:
         assert all(b <= a * (1 + 1e-9) for a, b in zip(c["energy"], c["energy"][1:]))
     assert "report.md" in capsys.readouterr().out
+
+
+def rederive_rows(d, rows):
+    """Every codec's row at the first budget, figure by figure from its config alone: the same
+    bytes, the SNR of its decode, the PSNR of its render against the reference frame and against
+    the uncompressed render (tone-mapped, over the object's pixels, as the report states)."""
+    slf = io.load_slfs(d / "slf.exr")["big"]
+    gb, ref = io.load_gbuffer(d / "view.exr"), io.load_frame(d / "ref.exr")
+    fg = gb.object_index == gb.objects.index("big")
+
+    def psnr(a, b):
+        return psnr_db(tonemap(a)[fg], tonemap(b)[fg])
+
+    def shade(renderer):
+        with pytest.warns(UserWarning, match="small"):      # the view shows the other object too
+            return renderer.render(gb)
+    raw_img = shade(Renderer({"big": slf}))
+    assert float(rows[0]["image_psnr_db"]) == pytest.approx(psnr(ref, raw_img), abs=1e-9)
+    first = [r for r in rows[1:] if r["budget"] == rows[1]["budget"]]
+    assert [r["codec"] for r in first] == ["eob", "cpca", "sh", "ksvd"]
+    for r in first:
+        data = slfcl.get_codec(json.loads(r["config"])).encode(slf, progress=False)
+        assert len(data) == int(r["bytes"]), r
+        back = slfcl.decode(data)
+        assert float(r["snr_db"]) == pytest.approx(snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]), abs=1e-9)
+        renderer = {"eob": lambda: Renderer({"big": data}), "cpca": lambda: CPCARenderer({"big": data})}.get(
+            r["codec"], lambda: Renderer({"big": back}))()
+        img = shade(renderer)
+        assert float(r["image_psnr_db"]) == pytest.approx(psnr(ref, img), abs=1e-9), r["codec"]
+        assert float(r["psnr_vs_raw_db"]) == pytest.approx(psnr(raw_img, img), abs=1e-9), r["codec"]
 
 
 def test_one_failure_is_reported_and_the_rest_comes_out(runtime, inputs, tmp_path, capsys, monkeypatch):
