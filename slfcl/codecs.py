@@ -390,8 +390,14 @@ class EOBCodec(Codec):
             raise FormatError(f"a coefficient index {int(idx.max())} is out of range for {m1}x{m2} directions")
         if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)):
             raise FormatError("bases hold non-finite values")
-        if np.any(np.abs(step.astype(np.int64)) > 8 * 160):
-            raise FormatError("a quantisation step is outside float32's range")
+        # A step exponent is bounded so that every int16 value times its step, taken back from
+        # the opponent colour space, is a finite float32 (above: inf pixels; below 2^-160 every
+        # value underflows to 0 anyway). The decoder and the renderer both read through here.
+        e = step.astype(np.int64)
+        if e.size and (int(e.max()) > coding.step_exponent_max(c) or int(e.min()) < -coding.STEP_DENOM * 160):
+            i = int(np.argmax((e > coding.step_exponent_max(c)) | (e < -coding.STEP_DENOM * 160)))
+            raise FormatError(f"section 'step': exponent {int(e[i])} of valid texel {i} is outside "
+                              f"[{-coding.STEP_DENOM * 160}, {coding.step_exponent_max(c)}] (float32's range)")
         return {"geometry": geo, "U": U.astype(np.float32), "V": V.astype(np.float32),
                 "exemplar": np.where(live, exemplar, 0).astype(np.int64), "offset": offset, "idx": idx,
                 "val": coding.dequantise(qval, step, offset)}

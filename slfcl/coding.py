@@ -125,6 +125,13 @@ def quantise(val: np.ndarray, offset: np.ndarray, noise2: np.ndarray) -> tuple[n
     return q.astype(np.int16), e.astype(np.int16)
 
 
+def step_exponent_max(channels: int) -> int:
+    """The largest step exponent e whose every int16 value q * 2^(e/8), taken back from the
+    opponent colour space (|rows| sum to at most 1.69), is a finite float32 (897 for C = 3)."""
+    gain = float(np.abs(OPPONENT).sum(axis=0).max()) if channels == 3 else 1.0
+    return int(np.floor(STEP_DENOM * np.log2(float(np.finfo(np.float32).max) / ((INT_MAX + 1) * gain))))
+
+
 def dequantise(q: np.ndarray, exponent: np.ndarray, offset: np.ndarray) -> np.ndarray:
     owner = np.repeat(np.arange(exponent.size), np.diff(offset))
     w = q.astype(np.float64) * np.exp2(exponent.astype(np.float64) / STEP_DENOM)[owner][:, None]

@@ -56,15 +56,50 @@ def scene_geometry(names, geometries) -> tuple[np.ndarray, np.ndarray, tuple]:
     return np.array(obj_rows, np.int32).reshape(-1, 4), np.concatenate(atlases).astype(np.int32), shape
 
 
+# The shader sums, per pixel, 2x2 texels x 2x2 direction cells with weights summing to 1: a file
+# whose per-texel bound on |radiance| stays below this shades finite pixels (margin for rounding).
+SHADE_MAX = float(np.finfo(np.float32).max) / 16
+
+
+def check_shadeable(geometry: dict, bound: np.ndarray) -> None:
+    """The renderer refuses what slfcl.decode refuses (FormatError): an unknown hemisphere
+    mapping (the decoded SLF would be invalid), and texels whose radiance bound ``bound`` (per
+    valid texel, from the file's tables) could leave float32 (the decode would not be finite)."""
+    from .container import FormatError
+    from .hemisphere import MAPPINGS
+    if geometry["mapping"] not in MAPPINGS:
+        raise FormatError(f"header field 'mapping' = {geometry['mapping']!r} is not one of {MAPPINGS}")
+    bad = ~(np.asarray(bound, np.float64) <= SHADE_MAX)          # NaN counts as bad
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise FormatError(f"valid texel {i} could shade to {float(bound[i]):.3g}, beyond float32's range: "
+                          "the coefficients are damaged")
+
+
 def eob_codes(data) -> dict:
-    """The checked tables of an EOB .slfc file (see EOBCodec.read_codes)."""
+    """The checked tables of an EOB .slfc file (see EOBCodec.read_codes and check_shadeable)."""
     from . import container
     from .codecs import EOBCodec, FormatError
     header, sections = container.unpack(data)
     codec = header.get("codec")
     if not isinstance(codec, dict) or codec.get("id") != EOBCodec.codec_id:
         raise FormatError(f"the renderer shades EOB files; this one holds codec {codec!r}")
-    return EOBCodec.read_codes(header, sections)
+    t = EOBCodec.read_codes(header, sections)
+    # |H(x, y)| <= sum_t |U[x, r_t]| |v_t| |V[y, c_t]| <= max|U_e| max|V_e| sum_t |v_t| per channel.
+    nv = len(t["exemplar"])
+    count = np.diff(t["offset"])
+    owner = np.repeat(np.arange(nv), count)
+    absval = np.abs(t["val"].astype(np.float64)).reshape(len(owner), -1)
+    total = np.stack([np.bincount(owner, absval[:, k], minlength=nv) for k in range(absval.shape[1])], axis=1) \
+        if nv else np.zeros((0, 1))
+    ex = t["exemplar"]
+    peak_u = np.abs(t["U"].astype(np.float64)).reshape(len(t["U"]), -1).max(axis=1, initial=0.0)
+    peak_v = np.abs(t["V"].astype(np.float64)).reshape(len(t["V"]), -1).max(axis=1, initial=0.0)
+    live = count > 0
+    bound = np.zeros(nv)
+    bound[live] = peak_u[ex[live]] * peak_v[ex[live]] * total[live].max(axis=1)
+    check_shadeable(t["geometry"], bound)
+    return t
 
 
 class Renderer:

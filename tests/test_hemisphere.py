@@ -1,6 +1,5 @@
 """The square <-> hemisphere map in Python and in common.cl."""
 import numpy as np
-import pytest
 
 from slfcl import hemisphere as hs
 from slfcl.cl import _source

@@ -331,7 +331,7 @@ def _mutate_section(rng, secs):
     name = rng.choice(sorted(secs))
     a = secs[name]
     g = np.random.default_rng(rng.getrandbits(32))
-    what = rng.randrange(8)
+    what = rng.randrange(10)
     if what == 0 and a.size:                      # a few values set to extremes of the dtype
         flat = a.reshape(-1).copy()
         for _ in range(rng.randint(1, 4)):
@@ -366,6 +366,16 @@ def _mutate_section(rng, secs):
             secs[name] = a.T.copy() if a.ndim > 1 else a.reshape(1, -1)
     elif what == 5:
         del secs[name]
+    elif what == 8 and a.size and a.dtype.kind in "iu":     # values shifted by +-2^k (exponents, offsets)
+        flat = a.reshape(-1).astype(np.int64)
+        k = rng.randrange(1, 8 * a.dtype.itemsize)
+        sel = slice(None) if rng.random() < 0.3 else rng.randrange(flat.size)
+        flat[sel] += (1 << k) * rng.choice([1, -1])
+        info = np.iinfo(a.dtype)
+        secs[name] = np.clip(flat, info.min, info.max).astype(a.dtype).reshape(a.shape)
+    elif what == 9 and a.size and a.dtype.kind == "f":      # values scaled by 2^k (magnitudes near the range)
+        with np.errstate(over="ignore"):
+            secs[name] = (a.astype(np.float64) * 2.0 ** rng.randint(-160, 160)).astype(a.dtype)
     elif what == 6:                               # another section's content under this name
         other = rng.choice(sorted(secs))
         secs[name], secs[other] = secs[other], secs[name]
@@ -704,6 +714,245 @@ def codec_corpus(seed: int = 0) -> list[bytes]:
     return files
 
 
+# ------------------------------------------------------------------------- forged files
+
+FORGED_VIEW = (11, 13)       # the G-buffer every forged file is rendered with (h, w)
+FORGED_OUTCOMES = ("decode_rejected", "decode_identical", "decode_forged", "render_rejected", "render_ok",
+                   "render_stricter", "unchanged", "exceptions", "killed", "memory_over", "wrong", "lenient",
+                   "crashes", "hangs")
+
+
+def forge(rng: random.Random, header: dict, sections: dict) -> bytes:
+    """A valid container (every checksum right) around forged content: header values, section
+    values, shapes and dtypes changed (m_codec's mutations, one to three of them)."""
+    h = json.loads(json.dumps(header))
+    secs = {k: v.copy() for k, v in sections.items()}
+    with np.errstate(all="ignore"):   # junk on purpose: casts may overflow
+        for _ in range(rng.choice([1, 1, 1, 2, 3])):
+            if rng.random() < 0.3:
+                _mutate_header(rng, h)
+            else:
+                _mutate_section(rng, secs)
+    return pack(h, secs)
+
+
+def forged_view(name: str):
+    """A G-buffer of one object: uv over the whole atlas and its edges, directions from the
+    pole to below the horizon, a row of background."""
+    from slfcl.gbuffer import GBuffer
+    h, w = FORGED_VIEW
+    y, x = np.mgrid[0:h, 0:w]
+    uv = np.stack([x / (w - 1), y / (h - 1)], axis=-1)
+    th = np.radians(95) * x / (w - 1)
+    ph = 2 * np.pi * y / h
+    d = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1)
+    obj = np.zeros((h, w), np.int32)
+    obj[0] = -1
+    return GBuffer(obj, uv, d, [name])
+
+
+def _renderer_for(codec_id, data, decoded):
+    """The renderer slfcl offers for a file of this codec: its own shader (EOB, CPCA) from the
+    bytes, else the raw-SLF shader on the decoded SLF (None when the decode was refused)."""
+    from slfcl.render import Renderer
+    if codec_id == "eob":
+        return lambda: Renderer({"o": data})
+    if codec_id == "cpca":
+        from slfcl.baselines.render import CPCARenderer
+        return lambda: CPCARenderer({"o": data})
+    return None if decoded is None else (lambda: Renderer({"o": decoded}))
+
+
+def _forged_case(data, codec_id, original, limit, rt, hook=None):
+    """Decode and render one forged file -> (counts to add, problem or None). ``hook`` runs
+    where the decode does (the self-test's stand-in for a faulty reader)."""
+    import slfcl
+    add = []
+    builds = rt.builds
+    t0 = time.perf_counter()
+    decoded = None
+    with warnings.catch_warnings():
+        # A warning (overflow in a cast, ...) on a forged file is a gap in the checks too.
+        warnings.simplefilter("error")
+        try:
+            if hook is not None:
+                hook()
+            decoded = slfcl.decode(data)
+        except FormatError:
+            add.append("decode_rejected")
+        except MemoryError:
+            return add, ("memory_over", "decode: MemoryError (an allocation beyond the cap)")
+        except Exception as e:  # noqa: BLE001 - counting these is the point
+            return add, ("exceptions", f"decode {type(e).__name__}: {e}")
+        if decoded is not None:
+            r = decoded.radiance
+            if _same_slf(decoded, original):
+                add.append("decode_identical")
+            elif r.dtype != np.float32 or not np.all(np.isfinite(r)) or np.any(r < 0):
+                return add, ("wrong", "forged file decoded to non-finite or negative radiance")
+            else:
+                add.append("decode_forged")
+        make = _renderer_for(codec_id, data, decoded)
+        if make is not None:
+            try:
+                img = make().render(forged_view("o"))
+            except FormatError:
+                add.append("render_rejected")
+                if decoded is not None:
+                    add.append("render_stricter")
+            except MemoryError:
+                return add, ("memory_over", "render: MemoryError (an allocation beyond the cap)")
+            except Exception as e:  # noqa: BLE001
+                return add, ("exceptions", f"render {type(e).__name__}: {e}")
+            else:
+                if decoded is None:
+                    return add, ("lenient", "the renderer shaded a file slfcl.decode refuses")
+                if not np.all(np.isfinite(img)) or np.any(img < 0):
+                    return add, ("wrong", "the renderer shaded non-finite or negative pixels")
+                add.append("render_ok")
+    dt = max(0.0, time.perf_counter() - t0 - BUILD_SECONDS * (rt.builds - builds))
+    if dt > limit:
+        return add, ("hangs", f"hang: {dt:.3f} s > {limit} s")
+    return add, None
+
+
+def _forged_child(corpus_dir: str, seed: int, start: int, stop: int, limit: float, mem_cap_mb: int) -> int:
+    """One batch in this (child) process: JSON lines on stdout, {"start": i} before case i and
+    {"case": i, ...} after it, so the parent can name the case that killed or hung the child."""
+    import resource
+
+    import slfcl
+    from slfcl.cl import get_runtime
+    files = [p.read_bytes() for p in sorted(Path(corpus_dir).glob("*.slfc"))]
+    contents = [unpack(f) for f in files]
+    ids = [h["codec"]["id"] for h, _ in contents]
+    originals = [slfcl.decode(f) for f in files]
+    rt = get_runtime()
+    for f, cid, o in zip(files, ids, originals):       # build every kernel the originals need, then cap
+        make = _renderer_for(cid, f, o)
+        make().render(forged_view("o"))
+    with open("/proc/self/status") as st:
+        vm = next(int(line.split()[1]) * 1024 for line in st if line.startswith("VmSize:"))
+    cap = vm + mem_cap_mb * (1 << 20)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+    # SLFCL_FORGED_SELFTEST="kill=I,hang=J,alloc=K": cases I, J, K stand in for a reader that
+    # crashes, hangs or allocates without bound, so a test can see each one reported.
+    selftest = {int(v): k for k, v in (x.split("=") for x in os.environ.get("SLFCL_FORGED_SELFTEST", "").split(",") if x)}
+    hooks = {"kill": lambda: __import__("ctypes").string_at(0),       # a real SIGSEGV, as a bad kernel read
+             "hang": lambda: time.sleep(1e6),
+             "alloc": lambda: np.ones(1 << 40, np.uint8)}
+    out = sys.stdout
+    for i in range(start, stop):
+        rng = random.Random(f"forged/{seed}/{i}")
+        fi = rng.randrange(len(files))
+        data = forge(rng, *contents[fi])
+        print(json.dumps({"start": i}), file=out, flush=True)
+        if data == files[fi]:
+            add, problem = ["unchanged"], None
+        else:
+            add, problem = _forged_case(data, ids[fi], originals[fi], limit, rt, hooks.get(selftest.get(i)))
+        rec = {"case": i, "file": fi, "add": add}
+        if problem is not None:
+            rec["kind"], rec["problem"] = problem[0], problem[1][:300]
+        print(json.dumps(rec), file=out, flush=True)
+    return 0
+
+
+def fuzz_forged(cases: int, seed: int = 0, time_limit_per_case: float = 1.0, batch: int = 2000, workers: int = 1,
+                mem_cap_mb: int = 1024, hang_seconds: float = 120.0, progress: bool = False,
+                save_failures: str | None = None) -> dict:
+    """``cases`` forged files (see :func:`forge`) of every registered codec, each decoded and
+    rendered, in batches in child processes with an address-space cap (``mem_cap_mb`` over what
+    the child holds once its kernels are built). A child killed by a signal names its case a
+    crash (``killed``: an out-of-bounds kernel access), silence for ``hang_seconds`` a hang, a
+    MemoryError an unbounded allocation (``memory_over``). -> counts (FORGED_OUTCOMES), failures."""
+    import selectors
+    import subprocess
+    import tempfile
+    counts = {k: 0 for k in FORGED_OUTCOMES}
+    failures = []
+    t_start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="slfcl-forged-") as tmp:
+        corpus = codec_corpus(seed)
+        for k, f in enumerate(corpus):
+            Path(tmp, f"{k:03d}.slfc").write_bytes(f)
+        todo = [(a, min(a + batch, cases)) for a in range(0, cases, batch)]
+        running = {}
+        sel = selectors.DefaultSelector()
+        done = 0
+
+        def launch(lo, hi):
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--forged-child", tmp, str(seed), str(lo), str(hi),
+                   str(time_limit_per_case), str(mem_cap_mb)]
+            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
+            st = {"hi": hi, "current": None, "last": time.perf_counter(), "buf": ""}
+            running[p] = st
+            sel.register(p.stdout, selectors.EVENT_READ, p)
+
+        def fail(i, kind, problem, file=None):
+            counts["hangs" if kind == "hangs" else kind] += 1
+            if kind != "hangs":
+                counts["crashes"] += 1
+            if len(failures) < 20:
+                failures.append({"case": i, "file": file, "kind": kind, "problem": problem})
+            if save_failures and i is not None:
+                os.makedirs(save_failures, exist_ok=True)
+                rng = random.Random(f"forged/{seed}/{i}")
+                fi = rng.randrange(len(corpus))
+                Path(save_failures, f"forged{i}.slfc").write_bytes(forge(rng, *unpack(corpus[fi])))
+
+        def finish(p, st, hung=False):
+            sel.unregister(p.stdout)
+            if hung:
+                p.kill()
+            p.wait()
+            err = p.stderr.read()[-500:]
+            running.pop(p)
+            nxt = None if st["current"] is None else st["current"] + 1
+            if hung:
+                fail(st["current"], "hangs", f"no answer for {hang_seconds} s")
+            elif p.returncode != 0:
+                why = f"signal {-p.returncode}" if p.returncode < 0 else f"exit {p.returncode}"
+                if st["current"] is None and st.get("seen") is None:
+                    raise RuntimeError(f"a fuzzing child failed before its first case ({why}): {err}")
+                fail(st["current"], "killed", f"child died ({why}) in this case: {err.strip()[-200:]}")
+            else:
+                nxt = None
+            if nxt is not None and nxt < st["hi"]:
+                todo.insert(0, (nxt, st["hi"]))     # the rest of the batch in a fresh child
+
+        while todo or running:
+            while todo and len(running) < workers:
+                launch(*todo.pop(0))
+            for key, _ in sel.select(timeout=1.0):
+                p = key.data
+                st = running[p]
+                line = p.stdout.readline()
+                if not line:
+                    finish(p, st)
+                    continue
+                st["last"] = time.perf_counter()
+                rec = json.loads(line)
+                if "start" in rec:
+                    st["current"] = rec["start"]
+                    continue
+                st["current"], st["seen"] = None, True
+                for k in rec["add"]:
+                    counts[k] += 1
+                if "kind" in rec:
+                    fail(rec["case"], rec["kind"], rec["problem"], rec["file"])
+                done += 1
+                if progress and done % 10000 == 0:
+                    print(f"  {done} cases, {time.perf_counter() - t_start:.1f} s, {counts['crashes']} crashes, "
+                          f"{counts['hangs']} hangs", flush=True)
+            now = time.perf_counter()
+            for p, st in list(running.items()):
+                if st["current"] is not None and now - st["last"] > hang_seconds:
+                    finish(p, st, hung=True)
+    counts.update(cases=cases, seconds=time.perf_counter() - t_start, failures=failures, files=len(corpus))
+    return counts
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cases", type=int, default=100000)
@@ -714,7 +963,30 @@ def main(argv=None) -> int:
     ap.add_argument("--save-failures", metavar="DIR", help="write each failing case's bytes here")
     ap.add_argument("--codecs", action="store_true",
                     help="add files of every registered codec, mutate their content, and decode every case")
+    ap.add_argument("--forged", action="store_true",
+                    help="forged content in valid containers of every codec, decoded and rendered in child processes")
+    ap.add_argument("--workers", type=int, default=1, help="--forged: child processes at a time")
+    ap.add_argument("--batch", type=int, default=2000, help="--forged: cases per child process")
+    ap.add_argument("--mem-cap-mb", type=int, default=1024, help="--forged: address space a child may add (MiB)")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--forged-child"]:
+        d, seed, lo, hi, limit, cap = argv[1:7]
+        return _forged_child(d, int(seed), int(lo), int(hi), float(limit), int(cap))
     args = ap.parse_args(argv)
+    if args.forged:
+        print(f"forging {args.cases} files of every codec, seed {args.seed}, {args.workers} worker(s), "
+              f"batches of {args.batch}, +{args.mem_cap_mb} MiB address space per child")
+        r = fuzz_forged(args.cases, args.seed, args.time_limit, args.batch, args.workers, args.mem_cap_mb,
+                        progress=True, save_failures=args.save_failures)
+        for f in r["failures"]:
+            print(f"FAIL case {f['case']} file {f['file']} {f['kind']}: {f['problem']}")
+        for k in FORGED_OUTCOMES[:-2]:
+            print(f"{k}: {r[k]}")
+        print(f"seconds: {r['seconds']:.1f}")
+        print(f"cases: {r['cases']}")
+        print(f"crashes: {r['crashes']}")
+        print(f"hangs: {r['hangs']}")
+        return 1 if r["crashes"] or r["hangs"] else 0
     files = [] if args.only_corpus else synthetic_corpus(args.seed)
     files += [Path(p).read_bytes() for p in args.corpus]
     if args.codecs:

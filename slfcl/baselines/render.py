@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..cl import get_runtime
-from ..render import Renderer, scene_geometry
+from ..render import Renderer, check_shadeable, scene_geometry
 from ..slf import SurfaceLightField
 
 _INT_MAX = (1 << 31) - 1
@@ -46,6 +46,16 @@ def cpca_codes(data) -> dict:
     comps = comp.astype(np.float32)
     if not (np.all(np.isfinite(means)) and np.all(np.isfinite(comps)) and np.all(np.isfinite(w))):
         raise FormatError("means, components or weights are not finite (in float32)")
+    # |H| <= max|mean_k| + sum_j |w_j| max|component_j| per texel: the renderer refuses what the
+    # decoder would (a decode that is not finite), before anything is shaded.
+    comp_peak = np.abs(comps.astype(np.float64)).max(axis=1, initial=0.0)
+    mean_peak = np.abs(means.astype(np.float64)).max(axis=1, initial=0.0)
+    owner = np.repeat(np.arange(nv), w_cnt)
+    first_comp = comp_off[:-1][cluster] if nv else np.zeros(0, np.int64)
+    j = np.arange(owner.size) - w_off[:-1][owner]
+    bound = mean_peak[cluster] + np.bincount(owner, np.abs(w.astype(np.float64)) * comp_peak[first_comp[owner] + j],
+                                             minlength=nv)
+    check_shadeable(geo, bound)
     return {"geometry": geo, "means": means, "comps": comps, "cluster": cluster, "w_off": w_off[:-1],
             "q": w_cnt, "comp_off": comp_off[:-1][cluster] if nv else np.zeros(0, np.int64), "weights": w}
 
