@@ -118,8 +118,13 @@ CODECS = [
 ]
 
 
-@pytest.mark.parametrize("make", CODECS)
-def test_round_trip(runtime, slf, make):
+# SNR floors a little under what each reaches on this SLF (measured 15.7, 10.9, 13.9, 12.7, 21.0,
+# 19.5 dB); a decoder that outputs each texel's mean reaches 5.6 dB.
+SNR_FLOORS = [15.0, 10.0, 13.0, 12.0, 20.5, 19.0]
+
+
+@pytest.mark.parametrize("make,floor", zip(CODECS, SNR_FLOORS))
+def test_round_trip(runtime, slf, make, floor):
     codec = make()
     before = slf.radiance.copy()
     data = codec.encode(slf)
@@ -129,7 +134,7 @@ def test_round_trip(runtime, slf, make):
     assert np.array_equal(back.mask, slf.mask) and np.array_equal(back.texels, slf.texels)
     assert np.all(back.radiance[~slf.mask] == 0)
     snr = metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask])
-    assert snr > 8.0, snr
+    assert snr > floor, snr
     assert codec.decode(data).radiance.tobytes() == back.radiance.tobytes()
     header, sec = container.unpack(data)
     assert header["codec"] == codec.get_config()

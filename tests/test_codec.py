@@ -191,30 +191,43 @@ def test_absolute_threshold(runtime, slf):
     H = slf.radiance[slf.mask]
     t = coding.thresholds2(H, 0.5, "absolute")
     assert np.all(t == 0.25)
-    data = small_codec(tolerance=0.05, threshold="absolute").encode(slf, progress=False)
-    back = slfcl.decode(data).radiance[slf.mask]
-    per = np.sqrt(np.sum((back.astype(np.float64) - H) ** 2, axis=(1, 2, 3)))
-    assert np.quantile(per, 0.95) <= 0.05 * 1.2    # float16 storage adds a little to the bound
+    norm = np.sqrt(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))
+    # The promise, per texel and at the maximum: |H - H^| <= tolerance, plus the rounding of the
+    # stored bases (float16: a few 2^-11 off orthonormal, measured up to 1e-5 |H| over 0.05;
+    # float32: F32 rounding).
+    for basis, slack in (("float16", 2.0 ** -13), ("float32", 1e-5)):
+        data = small_codec(tolerance=0.05, threshold="absolute", basis_dtype=basis).encode(slf, progress=False)
+        back = slfcl.decode(data).radiance[slf.mask]
+        per = np.sqrt(np.sum((back.astype(np.float64) - H) ** 2, axis=(1, 2, 3)))
+        worst = int(np.argmax(per - slack * norm))
+        assert np.all(per <= 0.05 + slack * norm), (basis, per[worst], norm[worst])
 
 
 @pytest.mark.parametrize("nc", [1, 3])
 def test_quantise_spends_the_noise_budget(rng, nc):
     counts = np.array([5, 0, 15, 30, 400])
     offset = np.concatenate([[0], np.cumsum(counts)])
-    val = rng.normal(size=(offset[-1], nc)) * np.exp(rng.normal(0, 20, (offset[-1], 1)))
-    val[:5] *= 1e-30                                   # a very dim HRDF
     owner = np.repeat(np.arange(counts.size), counts)
-    energy = np.array([np.sum(val[owner == k] ** 2) for k in range(counts.size)])
-    noise2 = 1e-4 * energy
+
+    def per_hrdf(x):
+        return np.array([np.sum(x[owner == k] ** 2) for k in range(counts.size)])
+    # Values of moderate range (no HRDF at the int16 floor), one very dim HRDF.
+    val = rng.normal(size=(offset[-1], nc)) * np.exp(rng.uniform(-3, 3, (offset[-1], 1)))
+    val[:5] *= 1e-30
+    noise2 = 1e-4 * per_hrdf(val)
     q, e = coding.quantise(val, offset, noise2)
     assert q.dtype == np.int16 and e.dtype == np.int16
-    back = coding.dequantise(q, e, offset).astype(np.float64)
-    err = np.array([np.sum((back - val)[owner == k] ** 2) for k in range(counts.size)])
+    err = per_hrdf(coding.dequantise(q, e, offset).astype(np.float64) - val)
     live = counts > 0
-    # Expected noise is at most the budget (step <= target); allow the spread of a small sample.
-    assert np.all(err[live] <= 3.0 * noise2[live])
-    assert err[counts.argmax()] <= 1.3 * noise2[counts.argmax()]
-    # Budget 0: the lossless limit, 15 bits relative to each HRDF's largest value.
+    # The noise made is a hard bound per HRDF (the quantiser checks what it made; float32 output
+    # rounding aside), and it is spent: steps at most 2^(1/8) under target make about 0.84 of it
+    # on average; where there are enough values to average over (>= 30), at least a quarter.
+    assert np.all(err[live] <= noise2[live] * (1 + 1e-4)), err / np.maximum(noise2, 1e-300)
+    many = counts * nc >= 30
+    assert np.all(err[many] >= 0.25 * noise2[many]), err / np.maximum(noise2, 1e-300)
+    # Budget 0: the lossless limit, 15 bits relative to each HRDF's largest value, over a range
+    # as wide as float32 allows (e^+-80 times a normal stays inside it).
+    val = rng.normal(size=(offset[-1], nc)) * np.exp(np.clip(rng.normal(0, 20, (offset[-1], 1)), -80, 80))
     q0, e0 = coding.quantise(val, offset, np.zeros(counts.size))
     back0 = coding.dequantise(q0, e0, offset).astype(np.float64)
     peak = np.array([np.abs(val[owner == k]).max() if counts[k] else 0 for k in range(counts.size)])

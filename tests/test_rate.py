@@ -27,6 +27,13 @@ CODECS = {"eob": eob, "eob-absolute": lambda: slfcl.EOBCodec(n_clusters=4, n_exe
           "sh": lambda: SHCodec(order=1), "ksvd": lambda: KSVDCodec(n_atoms=64, sparsity=4)}
 
 
+# SNR floors a little under what each codec reaches here at each ratio (measured at 12:1: eob 35.1,
+# eob-absolute 36.4, cpca 31.9, sh 10.3, ksvd 29.6 dB; at 20:1: 27.5, 29.0, 22.9, 8.05, 18.1); a
+# decoder that outputs each texel's mean reaches 5.1 dB.
+SNR_FLOORS = {12: {"eob": 34.5, "eob-absolute": 35.5, "cpca": 31.0, "sh": 9.5, "ksvd": 29.0},
+              20: {"eob": 27.0, "eob-absolute": 28.5, "cpca": 22.0, "sh": 7.5, "ksvd": 17.5}}
+
+
 @pytest.mark.parametrize("name", list(CODECS))
 @pytest.mark.parametrize("ratio", [12, 20])
 def test_encode_to_size_within_two_percent(runtime, slf, name, ratio):
@@ -40,7 +47,7 @@ def test_encode_to_size_within_two_percent(runtime, slf, name, ratio):
     # What it returns is the file of the codec it returns, and a complete one.
     assert used.encode(slf, progress=False) == data
     back = slfcl.decode(data)
-    assert metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]) > 5
+    assert metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]) > SNR_FLOORS[ratio][name]
     others = {k: v for k, v in used.get_config().items() if k != knob}
     assert others == {k: v for k, v in codec.get_config().items() if k != knob}
 
