@@ -28,8 +28,10 @@ def _settings(quick: bool) -> dict:
 def _cached_capture(out: Path, st: dict, progress: bool):
     """SLFs, G-buffers and reference frames of the settings, from the cache folder if there."""
     from . import io
-    from .capture import capture_gbuffer, capture_slf, load_scene, orbit_cameras, render_reference
-    key = "{}_{}t_{}x{}_{}spp".format(st["scene"].split(":")[1], st["texels"], *st["angular"], st["spp"])
+    from .capture import STREAM_VERSION, capture_gbuffer, capture_slf, load_scene, orbit_cameras, render_reference
+    # The capture's random-stream version is in the key: a cache never serves another stream's samples.
+    key = "{}_{}t_{}x{}_{}spp_s{}".format(st["scene"].split(":")[1], st["texels"], *st["angular"], st["spp"],
+                                          STREAM_VERSION)
     cache = out / "cache"
     cache.mkdir(parents=True, exist_ok=True)
     slf_path = cache / f"slf_{key}.exr"

@@ -7,9 +7,18 @@ Channels (all 32-bit, ZIP-compressed, exact for any float32 value):
   R, G, B (or Y for C = 1)  radiance;
   A                          the mask: 1 on valid texels, 0 elsewhere (so viewers show only charts);
   texel (UINT)               1 + the HRDF's index in the SLF, 0 where the atlas has no texel
-                             (keeps the texel order, and texels the SLF holds but masks out).
+                             (keeps the texel order, and texels the SLF holds but masks out);
+  variance.R, variance.G, variance.B (or variance.Y), optional: the variance of each cell's
+                             Monte-Carlo mean (``SurfaceLightField.variance``; a capture writes it),
+                             at the same pixels as the radiance.
 Header attributes: slfcl_version, slfcl_m1, slfcl_m2, slfcl_channels, slfcl_n, slfcl_mapping,
 slfcl_name, slfcl_atlas_rows, slfcl_atlas_cols, slfcl_meta (JSON).
+
+SLF as .npz (numpy, compressed): ``names`` (the object names in order) and per object i
+``{i}_radiance`` (N, m1, m2, C) float32, ``{i}_texels`` (N, 2) int32, ``{i}_mask`` (N,) bool,
+``{i}_info`` (JSON: atlas_shape, mapping, name, meta) and, optional, ``{i}_variance`` (radiance's
+shape, float32). SLF as .npy: one object's radiance only. Files without variance load with
+``variance = None``.
 
 Every write goes to a temporary file in the target folder, then ``os.replace`` (atomic); on error
 the temporary file is removed and the old file, if any, is untouched.
@@ -140,6 +149,11 @@ def _slf_to_part(name: str, s: SurfaceLightField):
     chans = {k: img[..., i] for i, k in enumerate(_channel_names(c))}
     chans["A"] = np.repeat(np.repeat(alpha, m1, 0), m2, 1)
     chans["texel"] = np.repeat(np.repeat(index, m1, 0), m2, 1)
+    if s.variance is not None:
+        var = np.zeros((rows, cols, m1, m2, c), np.float32)
+        var[s.texels[:, 0], s.texels[:, 1]] = s.variance
+        vimg = var.transpose(0, 2, 1, 3, 4).reshape(rows * m1, cols * m2, c)
+        chans.update({"variance." + k: vimg[..., i] for i, k in enumerate(_channel_names(c))})
     try:
         meta = json.dumps(s.meta)
     except TypeError as e:
@@ -180,12 +194,24 @@ def _part_to_slf(path, part, header, chans) -> SurfaceLightField:
     tiles = img.reshape(rows, m1, cols, m2, c).transpose(0, 2, 1, 3, 4)
     radiance = np.ascontiguousarray(tiles[texels[:, 0], texels[:, 1]])
     mask = chans["A"][::m1, ::m2][texels[:, 0], texels[:, 1]] > 0.5
+    vnames = ["variance." + k for k in _channel_names(c)]
+    variance = None
+    if any(k in chans for k in vnames):
+        for k in vnames:
+            if k not in chans or chans[k].shape != (rows * m1, cols * m2) or chans[k].dtype != np.float32:
+                raise ValueError(f"{path}: part {part!r} variance channel {k!r} is missing or not FLOAT of "
+                                 f"{(rows * m1, cols * m2)} (has {sorted(chans)})")
+        vimg = np.stack([chans[k] for k in vnames], axis=-1).reshape(rows, m1, cols, m2, c).transpose(0, 2, 1, 3, 4)
+        variance = np.ascontiguousarray(vimg[texels[:, 0], texels[:, 1]])
     try:
         meta = json.loads(header.get("slfcl_meta", "{}"))
     except (TypeError, ValueError) as e:
         raise ValueError(f"{path}: part {part!r} attribute slfcl_meta is not JSON ({e})") from e
-    return SurfaceLightField(radiance, texels, (rows, cols), mask, str(header.get("slfcl_mapping", "concentric")),
-                             str(header.get("slfcl_name", part)), meta)
+    try:
+        return SurfaceLightField(radiance, texels, (rows, cols), mask, str(header.get("slfcl_mapping", "concentric")),
+                                 str(header.get("slfcl_name", part)), meta, variance)
+    except ValueError as e:
+        raise ValueError(f"{path}: part {part!r}: {e}") from e
 
 
 def save_slfs(path, slfs) -> None:
@@ -201,6 +227,8 @@ def save_slfs(path, slfs) -> None:
             arrays[f"{i}_radiance"] = s.radiance
             arrays[f"{i}_texels"] = s.texels
             arrays[f"{i}_mask"] = s.mask
+            if s.variance is not None:
+                arrays[f"{i}_variance"] = s.variance
             try:
                 info = json.dumps({"atlas_shape": list(s.atlas_shape), "mapping": s.mapping,
                                    "name": s.name, "meta": s.meta})
@@ -247,10 +275,13 @@ def load_slfs(path) -> dict:
         for i, k in enumerate(data["names"].tolist()):
             try:
                 info = json.loads(str(data[f"{i}_info"]))
+                var = data[f"{i}_variance"] if f"{i}_variance" in data.files else None
                 out[k] = SurfaceLightField(data[f"{i}_radiance"], data[f"{i}_texels"], tuple(info["atlas_shape"]),
-                                           data[f"{i}_mask"], info["mapping"], info["name"], info["meta"])
+                                           data[f"{i}_mask"], info["mapping"], info["name"], info["meta"], var)
             except KeyError as e:
                 raise ValueError(f"{path}: object {i} ({k!r}) lacks {e}") from e
+            except ValueError as e:
+                raise ValueError(f"{path}: object {i} ({k!r}): {e}") from e
         return out
 
 

@@ -47,7 +47,8 @@ def cmd_capture(args) -> int:
     texels = _texels(args.texels)
     scene = load_scene(args.scene, texels=DEFAULT_TEXELS if texels is None else texels, objects=args.objects)
     slfs = capture_slf(scene, objects=args.objects, angular=angular, spp=args.spp, seed=args.seed,
-                       progress=not args.quiet)
+                       progress=not args.quiet, workers=getattr(args, "workers", None),
+                       scheduler=getattr(args, "scheduler", None))
     save_slfs(out, slfs)
     for k, s in slfs.items():
         print(f"{k}: {s.n_valid} texels of a {s.atlas_shape[0]}x{s.atlas_shape[1]} atlas, "
@@ -118,6 +119,8 @@ def register(subparsers) -> None:
     p.add_argument("--spp", type=int, default=64, help="samples per direction cell and texel (default 64)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--workers", type=int, default=None, help="run on a local Dask cluster of N processes")
+    p.add_argument("--scheduler", default=None, help="run on the Dask cluster at ADDRESS (tcp://host:8786)")
     p.set_defaults(func=cmd_capture)
     g = subparsers.add_parser("gbuffer", help="G-buffer (and path-traced reference) of a view")
     g.add_argument("scene")

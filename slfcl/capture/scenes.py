@@ -35,6 +35,7 @@ class Scene:
     focus: list = field(default_factory=list)  # objects orbit cameras look at (default: all)
     up: tuple = (0.0, 0.0, 1.0)
     inside: tuple | None = None  # (min, max) box cameras must stay in (closed rooms), or None
+    spec: object = None  # what load_scene was given ("builtin:NAME", absolute XML path or dict): workers reload it
 
     @property
     def variant(self) -> str:
@@ -239,6 +240,7 @@ def load_scene(source, texels=DEFAULT_TEXELS, objects=None) -> Scene:
     mi = mitsuba()
     texels = _check_texels(texels)
     focus, inside, fixed = [], None, {}
+    spec = source
     if isinstance(source, dict):
         label = "<scene dict>"
         try:
@@ -246,13 +248,14 @@ def load_scene(source, texels=DEFAULT_TEXELS, objects=None) -> Scene:
         except Exception as e:
             raise ValueError(f"invalid Mitsuba scene dict: {e}") from e
     elif isinstance(source, (str, os.PathLike)) and str(source).startswith("builtin:"):
-        label = str(source)
+        label = spec = str(source)
         scene, focus, inside, fixed = _load_builtin(label.split(":", 1)[1], texels)
     elif isinstance(source, (str, os.PathLike)):
         path = Path(source)
         label = str(path)
         if not path.is_file():
             raise ValueError(f"scene file {path} does not exist")
+        spec = str(path.resolve())
         try:
             scene = mi.load_file(str(path), optimize=False)
         except Exception as e:
@@ -262,7 +265,9 @@ def load_scene(source, texels=DEFAULT_TEXELS, objects=None) -> Scene:
         raise ValueError(f"a scene is 'builtin:NAME', an XML path or a dict, got {type(source).__name__}")
     if not isinstance(scene, mi.Scene):
         raise ValueError(f"{label} describes a {type(scene).__name__}, not a scene")
-    return _prepare(scene, label, texels, objects, focus, inside, fixed)
+    out = _prepare(scene, label, texels, objects, focus, inside, fixed)
+    out.spec = spec
+    return out
 
 
 def _prepare(scene, label, texels, objects, focus, inside, fixed) -> Scene:
