@@ -224,12 +224,7 @@ def capture_block(scene, name, a, b, angular, spp, seed, on_texels=None) -> dict
             mean_u = s_u / np.maximum(n_u, 1)[:, None]
             d = np.where(ok[:, None], L - mean_u[pair], 0.0)
             m2_u = np.stack([np.bincount(pair, weights=d[:, c] ** 2, minlength=nv * M) for c in range(3)], 1)
-            tot = n + n_u
-            delta = mean_u - mean
-            f = np.divide(n_u, tot, out=np.zeros_like(tot), where=tot > 0)[:, None]
-            mean += delta * f
-            m2s += m2_u + delta ** 2 * (n[:, None] * f)
-            n = tot
+            n, mean, m2s = merge_moments(n, mean, m2s, n_u, mean_u, m2_u)
             rays += U
             kept += int(ok.sum())
         mean_all[sel] = mean.reshape(nv, M, 3)
@@ -248,6 +243,15 @@ def capture_block(scene, name, a, b, angular, spp, seed, on_texels=None) -> dict
     return {"object": name, "texels": tex_all, "radiance": mean_all.reshape(m).astype(np.float32),
             "variance": None if var_all is None else var_all.reshape(m).astype(np.float32),
             "rays": rays, "kept": kept, "seconds": time.perf_counter() - t_start, "variant": mi.variant()}
+
+
+def merge_moments(n, mean, m2, n_b, mean_b, m2_b):
+    """Chan et al.'s merge of (count (K,), mean (K, C), sum of squared deviations (K, C)) of two
+    disjoint sample sets: no sum of squares minus square of sums, so nothing cancels."""
+    tot = n + n_b
+    delta = mean_b - mean
+    f = np.divide(n_b, tot, out=np.zeros_like(tot, dtype=np.float64), where=tot > 0)[:, None]
+    return tot, mean + delta * f, m2 + m2_b + delta ** 2 * (n[:, None] * f)
 
 
 def _check_seed(seed):
