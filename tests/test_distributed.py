@@ -96,6 +96,19 @@ def test_scene_workers_cannot_load_is_refused(scene):
         capture_slf(bare, workers=1, **KW)
 
 
+def test_dict_scene_with_loaded_objects_is_refused():
+    from slfcl.capture.scenes import make_mesh
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    d = {"type": "scene", "quad": make_mesh("quad", v, np.array([[0, 1, 2], [0, 2, 3]]),
+                                            np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float), None,
+                                            {"type": "diffuse"}),
+         "env": {"type": "constant"}}
+    s = load_scene(d, texels=4)
+    assert capture_slf(s, **{**KW, "angular": (2, 2), "spp": 2})["quad"].variance is not None  # in-process: fine
+    with pytest.raises(ValueError, match="cannot be sent to workers"):
+        capture_slf(s, workers=1, **KW)
+
+
 def test_cli_bad_workers_writes_nothing(tmp_path):
     import argparse
     from slfcl.capture.cli import register

@@ -273,6 +273,8 @@ def load_scene(source, texels=DEFAULT_TEXELS, objects=None) -> Scene:
 def _prepare(scene, label, texels, objects, focus, inside, fixed) -> Scene:
     mi = mitsuba()
     integrator = scene.integrator()
+    if integrator is None:  # a dict without one (XML files get Mitsuba's default): the same default
+        integrator = mi.load_dict({"type": "path"})
     atlas, order, unwrapped = {}, [], []
     replaced = {}
     candidates = [s for s in scene.shapes() if s.is_mesh() and not s.is_emitter() and not s.is_sensor()]
