@@ -24,6 +24,6 @@ fi
 stamp=.venv/.slfcl-installed
 if [ ! -f "$stamp" ] || [ setup.cfg -nt "$stamp" ] || [ constraints.txt -nt "$stamp" ]; then
     .venv/bin/python -m pip install -q --upgrade "pip==25.3" "setuptools==80.9.0" "wheel==0.45.1"
-    .venv/bin/python -m pip install -q -c constraints.txt -e ".[capture,report,test]"
+    .venv/bin/python -m pip install -q -c constraints.txt -e ".[capture,report,denoise,test]"
     touch "$stamp"
 fi
