@@ -1,0 +1,394 @@
+"""Judging codecs against a converged reference: what a compressed, rendered SLF shows compared
+with what the scene really looks like, not with the noisy capture it was made from.
+
+A built-in scene is captured twice with independent random streams: the **input** at low spp
+(what a user would bake) and a **converged** reference at high spp; both, and a G-buffer of the
+scene's own camera, are cached on disk (computed once per setting; :func:`scene_pair`). Then
+:func:`judge` gives every codec the same input (raw, or denoised by :mod:`slfcl.denoise`),
+rate-controls it per object to each compression ratio (:func:`slfcl.rate.encode_to_size`, every
+object of the scene to the same ratio), and measures per (codec, ratio):
+
+- **image PSNR** (dB): the compressed objects rendered from the G-buffer against the *same*
+  renderer's image of the converged SLFs (so the interpolation of the renderer cancels and only
+  capture noise + codec error remain); tone map: sRGB encoding of clip(exposure * radiance, 0, 1)
+  (:func:`slfcl.metrics.tonemap`), peak 1, over the pixels that show a captured object;
+- **SLF SNR** (dB) against the converged SLF, and against the input the codec was given
+  (10 log10 sum ref^2 / sum err^2 over the valid texels of every object);
+- **bytes** (all objects' files), **ratio** (raw float32 bytes of the valid texels / bytes),
+  **encode s** (one cold encode per object of the setting the rate search chose, learned-state
+  cache cleared, summed), **shade ms** (OpenCL kernel time of the frame, best of ``repeat`` after
+  a warm-up); EOB and CPCA are shaded from their codes, SH and K-SVD from their decoded SLF by
+  the raw shader (they have no shader of their own: ``shader = "raw*"``);
+- **status**: "ok", or "budget not reached: nearest ..." when the codec's knob cannot get within
+  ``rel_tol`` of the target (the figures are then those of the nearest file, and the row takes no
+  part in the comparisons), or "failed: ..." (one row; the run goes on).
+
+The uncompressed rows (``codec = "input"``, and ``"noisy input"`` when the input was denoised) are
+rendered the same way. :func:`summary` then gives ``eob_minus_best_other_db`` per ratio (EOB's
+image PSNR minus the best of the other codecs that reached the budget) and EOB at 20:1 against
+the uncompressed low-spp input. ``tools/bench_images.py`` prints all of it.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+CODECS = ("eob", "cpca", "sh", "ksvd")
+RATIOS = (10, 20, 50, 100)
+COMPARE_RATIOS = (20, 50, 100)
+# Per built-in scene, the objects judged: the teapot rooms' walls are large diffuse quads that
+# would double the reference capture's time and say little the floor does not.
+SCENE_OBJECTS = {"spheres": None, "teapot": ("teapot", "floor"), "teapot-glossy": ("teapot", "floor")}
+DEFAULTS = dict(texels=16, angular=(8, 8), spp=32, ref_spp=1024, seed=0, ref_seed=1)
+COLUMNS = ("codec", "ratio_target", "bytes", "ratio", "image_psnr_db", "snr_conv_db", "snr_input_db",
+           "encode_s", "shade_ms", "shader", "settings", "status")
+
+
+# Captures -------------------------------------------------------------------------------------
+
+def _key(scene: str, texels, angular, spp, seed, objects) -> str:
+    name = scene.split(":", 1)[-1]
+    objs = "all" if objects is None else "+".join(objects)
+    t = texels if not isinstance(texels, (tuple, list)) else "x".join(map(str, texels))
+    return f"{name}_{objs}_{t}t_{angular[0]}x{angular[1]}_{spp}spp_seed{seed}"
+
+
+def cached_capture(scene: str, cache_dir, texels, angular, spp, seed, objects=None, progress=True) -> dict:
+    """{object: SLF} of ``scene`` captured at these settings, from ``cache_dir`` when there (a file
+    per setting, written atomically after the capture), else captured and stored."""
+    from . import __version__, io
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    path = cache_dir / f"slf_{_key(scene, texels, angular, spp, seed, objects)}.exr"
+    if path.is_file():
+        slfs = io.load_slfs(path)
+        if all(s.meta.get("slfcl_version") == __version__ for s in slfs.values()):
+            return slfs
+    from .capture import capture_slf, load_scene
+    sc = load_scene(scene, texels=texels, objects=objects)
+    t = time.perf_counter()
+    slfs = capture_slf(sc, objects=objects, angular=angular, spp=spp, seed=seed, progress=progress)
+    for s in slfs.values():
+        s.meta["capture_s"] = time.perf_counter() - t
+    io.save_slfs(path, slfs)
+    return slfs
+
+
+def cached_view(scene: str, cache_dir, texels, objects):
+    """G-buffer of the scene's own camera showing ``objects`` (cached like the captures)."""
+    from . import io
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    path = cache_dir / f"view_{_key(scene, texels, (0, 0), 0, 0, objects)}.exr"
+    if path.is_file():
+        return io.load_gbuffer(path)
+    from .capture import Camera, capture_gbuffer, load_scene
+    sc = load_scene(scene, texels=texels, objects=objects)
+    gb = capture_gbuffer(sc, Camera.from_scene(sc), objects=objects or list(sc.objects))
+    io.save_gbuffer(path, gb)
+    return gb
+
+
+def scene_pair(scene: str, cache_dir, texels=DEFAULTS["texels"], angular=DEFAULTS["angular"], spp=DEFAULTS["spp"],
+               ref_spp=DEFAULTS["ref_spp"], seed=DEFAULTS["seed"], ref_seed=DEFAULTS["ref_seed"], objects="default",
+               progress=True) -> dict:
+    """{"input", "converged": {object: SLF}, "gbuffer", "settings"} of a scene ("builtin:NAME" or
+    an XML path): the low-spp input and the converged reference, independent seeds, cached."""
+    if objects == "default":
+        objects = SCENE_OBJECTS.get(str(scene).split(":", 1)[-1]) if str(scene).startswith("builtin:") else None
+    objects = None if objects is None else list(objects)
+    if ref_spp <= spp:
+        raise ValueError(f"the converged reference needs more samples than the input: ref_spp {ref_spp} <= spp {spp}")
+    if seed == ref_seed:
+        raise ValueError(f"input and reference need independent noise: seed and ref_seed are both {seed}")
+    angular = tuple(int(a) for a in np.broadcast_to(np.atleast_1d(angular), (2,)))
+    inp = cached_capture(scene, cache_dir, texels, angular, spp, seed, objects, progress)
+    conv = cached_capture(scene, cache_dir, texels, angular, ref_spp, ref_seed, objects, progress)
+    gb = cached_view(scene, cache_dir, texels, objects or list(inp))
+    return {"input": inp, "converged": conv, "gbuffer": gb,
+            "settings": dict(scene=str(scene), texels=texels, angular=list(angular), spp=spp, ref_spp=ref_spp,
+                             seed=seed, ref_seed=ref_seed, objects=list(inp))}
+
+
+# Rendering and metrics ------------------------------------------------------------------------
+
+def renderer_for(files: dict, decoded: dict, device=None):
+    """(renderer, shader name) for one codec's objects: EOB and CPCA files shade from their codes,
+    every other codec from its decoded SLFs by the raw shader."""
+    from .baselines.render import CPCARenderer
+    from .render import Renderer
+    ids = {_codec_id(d) for d in files.values()}
+    if ids == {"eob"}:
+        return Renderer(files, device=device), "eob"
+    if ids == {"cpca"}:
+        return CPCARenderer(files, device=device), "cpca"
+    return Renderer(decoded, device=device), "raw*"
+
+
+def _codec_id(data) -> str:
+    from . import container
+    header, _ = container.unpack(data)
+    return str(header.get("codec", {}).get("id"))
+
+
+def shade(renderer, gb, repeat=3):
+    """(image, best kernel ms of ``repeat`` launches after a warm-up)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)       # objects not given here shade black
+        img = renderer.render(gb)
+        best = math.inf
+        for _ in range(max(1, int(repeat))):
+            img = renderer.render(gb)
+            best = min(best, renderer.timing["kernel_ms"])
+    return img, best
+
+
+def image_psnr(ref_img, img, fg, exposure=1.0) -> float:
+    """PSNR (dB, peak 1) of the tone-mapped images over the pixels ``fg`` (see the module)."""
+    from .metrics import psnr_db, tonemap
+    if not fg.any():
+        return float("nan")
+    return psnr_db(tonemap(ref_img, exposure)[fg], tonemap(img, exposure)[fg])
+
+
+def slf_snr(ref: dict, test: dict) -> float:
+    """SNR (dB) of ``test`` against ``ref`` over the valid texels of every object of ``ref``."""
+    from .metrics import snr_db
+    a = np.concatenate([ref[k].radiance[ref[k].mask].ravel() for k in ref])
+    b = np.concatenate([test[k].radiance[ref[k].mask].ravel() for k in ref])
+    return snr_db(a, b)
+
+
+def common_texels(inputs: dict, converged: dict) -> tuple[dict, dict, int]:
+    """Both captures restricted to the texels valid in both (a capture's mask depends on where
+    its random footprint samples land, so two seeds can differ at chart borders). -> (inputs,
+    converged, number of texels dropped). ValueError if objects or shapes differ."""
+    from .slf import SurfaceLightField
+    if set(inputs) != set(converged):
+        raise ValueError(f"input objects {sorted(inputs)} and converged objects {sorted(converged)} differ")
+    a_out, b_out, dropped = {}, {}, 0
+    for k in inputs:
+        a, b = inputs[k], converged[k]
+        if a.radiance.shape != b.radiance.shape or a.atlas_shape != b.atlas_shape \
+                or not np.array_equal(a.texels, b.texels):
+            raise ValueError(f"object {k!r}: input {a!r} and converged {b!r} do not share texels and shape")
+        both = a.mask & b.mask
+        if not both.any():
+            raise ValueError(f"object {k!r}: no texel is valid in both the input and the converged capture")
+        dropped += int((a.mask | b.mask).sum() - both.sum())
+        for s, out in ((a, a_out), (b, b_out)):
+            if np.array_equal(s.mask, both):
+                out[k] = s
+                continue
+            rad = np.where(both[:, None, None, None], s.radiance, 0).astype(np.float32)
+            var = None if s.variance is None else np.where(both[:, None, None, None], s.variance, 0).astype(np.float32)
+            out[k] = SurfaceLightField(rad, s.texels.copy(), s.atlas_shape, both.copy(), s.mapping, s.name,
+                                       dict(s.meta), var)
+    return a_out, b_out, dropped
+
+
+# The measurement ------------------------------------------------------------------------------
+
+def judge(inputs: dict, converged: dict, gbuffer, codecs=CODECS, ratios=RATIOS, denoise=False, params=None,
+          rel_tol=0.02, exposure=1.0, repeat=3, device=None, progress=True, blas=1) -> dict:
+    """Every codec at every ratio against the converged SLFs (see the module).
+
+    inputs, converged  {object: SLF} of the same texels (the low-spp capture, the reference)
+    gbuffer            a view showing those objects (the names of its objects)
+    codecs             names (see :func:`slfcl.report.default_codec`: "eob", "cpca", "sh", "ksvd"),
+                       or {label: codec instance}; params: {name: {parameter: value}}
+    denoise            False, True (OIDN RTLightmap, default quality) or a dict of
+                       :func:`slfcl.denoise.denoise_slf` options; every codec gets the same input
+    -> {"rows": [...], "summary": {...}, "notes": [...], "denoise_s": seconds or None}
+    """
+    from .report import blas_threads, default_codec
+    from .render import Renderer
+    inputs, converged, dropped = common_texels(inputs, converged)
+    names = list(inputs)
+    missing = [n for n in names if n not in gbuffer.objects]
+    if missing:
+        raise ValueError(f"the G-buffer shows {gbuffer.objects}, not {missing}")
+    for r in ratios:
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not r >= 1:
+            raise ValueError(f"compression ratios must be numbers >= 1, got {r!r}")
+    if isinstance(codecs, dict):
+        instances = dict(codecs)
+    else:
+        params = params or {}
+        instances = {c: default_codec(c, **params.get(c, {})) for c in codecs}
+    fg = np.isin(gbuffer.object_index, [gbuffer.objects.index(n) for n in names])
+    conv_img, _ = shade(Renderer(converged, device=device), gbuffer, repeat)
+    given, denoise_s = inputs, None
+    rows = []
+    if denoise:
+        from .denoise import denoise_slf
+        opts = denoise if isinstance(denoise, dict) else {}
+        t = time.perf_counter()
+        given = {k: denoise_slf(s, progress=progress, **opts) for k, s in inputs.items()}
+        denoise_s = time.perf_counter() - t
+        rows.append(_raw_row("noisy input", inputs, inputs, converged, gbuffer, conv_img, fg, exposure, repeat, device))
+    rows.append(_raw_row("input", given, given, converged, gbuffer, conv_img, fg, exposure, repeat, device))
+    if denoise:
+        rows[-1]["settings"] = f"denoised ({denoise_s:.1f} s)"
+    from tqdm.auto import tqdm
+    jobs = [(c, r) for r in ratios for c in instances]
+    with blas_threads(blas):
+        for cname, ratio in tqdm(jobs, desc="judge", unit="codec x ratio", disable=None if progress else True):
+            rows.append(_codec_row(cname, instances[cname], ratio, given, converged, gbuffer, conv_img, fg,
+                                   rel_tol, exposure, repeat, device, progress))
+    notes = [
+        "image PSNR: sRGB tone map of clip({} * radiance, 0, 1), peak 1, over the {} pixels of the captured objects, "
+        "against the same renderer's image of the converged SLFs".format(exposure, int(fg.sum())),
+        "SNR conv / input: 10 log10(sum ref^2 / sum err^2) over the valid texels, against the converged SLF / the SLF "
+        "the codecs were given",
+        "every object rate-controlled to the ratio (encode_to_size, within {:.0%}); bytes: all objects' files".format(rel_tol),
+        "encode s: one cold encode per object of the chosen setting, summed; shade ms: OpenCL kernel time, "
+        f"best of {repeat} after a warm-up; shader raw*: shaded from the decoded SLF by the raw shader",
+        "codecs: slfcl report's defaults (slfcl.report.default_codec) but for the rate knob",
+        f"texels: those valid in both captures ({dropped} valid in only one were left out)",
+    ]
+    return {"rows": rows, "summary": summary(rows), "notes": notes, "denoise_s": denoise_s}
+
+
+def _raw_row(label, slfs, given, converged, gb, conv_img, fg, exposure, repeat, device):
+    from .render import Renderer
+    img, ms = shade(Renderer(slfs, device=device), gb, repeat)
+    nbytes = sum(s.nbytes for s in slfs.values())
+    return {"codec": label, "ratio_target": 1, "bytes": nbytes, "ratio": 1.0,
+            "image_psnr_db": image_psnr(conv_img, img, fg, exposure), "snr_conv_db": slf_snr(converged, slfs),
+            "snr_input_db": slf_snr(given, slfs), "encode_s": None, "shade_ms": ms, "shader": "raw",
+            "settings": "uncompressed float32", "status": "ok"}
+
+
+def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol, exposure, repeat, device, progress):
+    from . import cache, decode
+    from .rate import encode_to_size, rate_knob
+    row = {"codec": cname, "ratio_target": ratio, "status": "ok"}
+    try:
+        files, decoded, enc_s, short, notes, settings, configs = {}, {}, 0.0, [], [], [], {}
+        for k, s in given.items():
+            target = max(1, int(round(s.nbytes / ratio)))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)      # judged below from the size itself
+                data, used, _ = encode_to_size(codec, s, target, rel_tol=rel_tol, device=device)
+            if abs(len(data) / target - 1) > rel_tol:
+                short.append(f"{k} {len(data)} B for {target} B ({100 * (len(data) / target - 1):+.0f} %)")
+            cache.clear()                                  # a cold encode: learning included
+            t = time.perf_counter()
+            fresh = used.encode(s, device=device, progress=False)
+            enc_s += time.perf_counter() - t
+            if fresh != data:
+                notes.append(f"{k}: the timed re-encode gave other bytes (not deterministic)")
+            files[k] = data
+            decoded[k] = decode(data, device=device)
+            configs[k] = used.get_config()
+            knob = rate_knob(used)[0]
+            value = used.get_config()[knob]
+            settings.append(f"{k}: {knob}={value:.4g}" if isinstance(value, float) else f"{k}: {knob}={value}")
+        renderer, row["shader"] = renderer_for(files, decoded, device)
+        img, row["shade_ms"] = shade(renderer, gb, repeat)
+        nbytes = sum(len(d) for d in files.values())
+        row.update(bytes=nbytes, ratio=sum(s.nbytes for s in given.values()) / nbytes, encode_s=enc_s,
+                   image_psnr_db=image_psnr(conv_img, img, fg, exposure), snr_conv_db=slf_snr(converged, decoded),
+                   snr_input_db=slf_snr(given, decoded), settings="; ".join(settings), config=configs)
+        if short:
+            row["status"] = "budget not reached: nearest " + ", ".join(short)
+        if notes:
+            row["status"] += "; " + " ".join(notes)
+    except Exception as e:          # one failure is one row: the rest of the run still comes out
+        row["status"] = "failed: " + " ".join(f"{type(e).__name__}: {e}".split())
+        print(f"judge: {cname} at {ratio}:1 failed: {row['status']}", file=sys.stderr)
+    return row
+
+
+def _reached(r) -> bool:
+    return str(r.get("status", "")).startswith("ok") and r.get("image_psnr_db") is not None
+
+
+def summary(rows) -> dict:
+    """Per ratio R of :data:`COMPARE_RATIOS` present: ``eob_minus_best_other_db@R`` (EOB's image
+    PSNR minus the best other codec's, both within budget) and ``best_other@R``; then EOB at 20:1
+    against the uncompressed low-spp input (``noisy input`` if the input was denoised, else
+    ``input``). A figure that cannot be given is None, and ``why`` says why."""
+    codec_rows = [r for r in rows if r["codec"] not in ("input", "noisy input")]
+    out, why = {}, {}
+
+    def eob_at(ratio, key):
+        e = next((r for r in codec_rows if r["codec"] == "eob" and r["ratio_target"] == ratio), None)
+        if e is None:
+            why[key] = f"no eob row at {ratio}:1"
+        elif not _reached(e):
+            real = f"{e['ratio']:.1f}:1, {e['image_psnr_db']:.2f} dB" if e.get("ratio") else "no file"
+            why[key] = f"eob missed the {ratio}:1 budget ({real}): {e['status']}"
+        else:
+            return e
+        return None
+
+    for ratio in COMPARE_RATIOS:
+        here = [r for r in codec_rows if r["ratio_target"] == ratio]
+        if not here:
+            continue
+        key = f"eob_minus_best_other_db@{ratio}"
+        out[key] = out[f"best_other@{ratio}"] = None
+        e = eob_at(ratio, key)
+        others = [r for r in here if r["codec"] != "eob" and _reached(r)]
+        if not others:
+            why.setdefault(key, f"no other codec reached {ratio}:1")
+        elif e is not None:
+            best = max(others, key=lambda r: r["image_psnr_db"])
+            out[key] = e["image_psnr_db"] - best["image_psnr_db"]
+            out[f"best_other@{ratio}"] = best["codec"]
+    low = next((r for r in rows if r["codec"] == "noisy input"), None) or \
+        next((r for r in rows if r["codec"] == "input"), None)
+    if low is not None and any(r["ratio_target"] == 20 for r in codec_rows):
+        key = "eob20_minus_lowspp_input_db"
+        e = eob_at(20, key)
+        out[key] = None if e is None else e["image_psnr_db"] - low["image_psnr_db"]
+        out["eob20_beats_lowspp_input"] = None if e is None else bool(out[key] >= 0)
+    out["why"] = why
+    return out
+
+
+# Output ---------------------------------------------------------------------------------------
+
+def fmt(v, nd=2):
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else ("inf" if math.isinf(v) else f"{v:.{nd}f}")
+    return str(v)
+
+
+def table(rows) -> str:
+    """The rows as a Markdown table."""
+    head = ("codec", "ratio", "bytes", "real ratio", "image PSNR dB", "SNR vs conv dB", "SNR vs input dB",
+            "encode s", "shade ms", "shader", "status")
+    keys = ("codec", "ratio_target", "bytes", "ratio", "image_psnr_db", "snr_conv_db", "snr_input_db",
+            "encode_s", "shade_ms", "shader", "status")
+    nd = {"ratio": 1, "shade_ms": 3}
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [(f"{r['ratio_target']}:1" if k == "ratio_target" else fmt(r.get(k), nd.get(k, 2))).replace("|", "/")
+                 for k in keys]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def to_json(obj) -> str:
+    def safe(o):
+        if isinstance(o, dict):
+            return {str(k): safe(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [safe(v) for v in o]
+        if isinstance(o, (float, np.floating)):
+            return float(o) if math.isfinite(float(o)) else str(float(o))
+        if isinstance(o, (np.integer, np.bool_)):
+            return o.item()
+        return o
+    return json.dumps(safe(obj), indent=1)

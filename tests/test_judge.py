@@ -1,0 +1,128 @@
+"""slfcl.judge: codecs at equal bytes judged against a converged reference. One run on a small
+synthetic scene (two objects, a noisy input and its clean "converged" twin), its figures
+recomputed independently (the float64 shading twin, numpy metrics), and the summary's rules."""
+import math
+
+import numpy as np
+import pytest
+
+from slfcl import SurfaceLightField, decode, get_codec
+from slfcl.gbuffer import GBuffer
+from slfcl.judge import common_texels, judge, summary, table
+from slfcl.render import Renderer
+from slfcl.synthetic import glossy_slf
+
+
+def _view(names, h=37, w=41):
+    """A view showing each object on its own band of columns, uv sweeping its atlas."""
+    y, x = np.mgrid[0:h, 0:w]
+    obj = np.where(x < w // 2, 0, 1).astype(np.int32)
+    obj[:3] = -1                                        # some background
+    uv = np.stack([((x % (w // 2)) + 0.5) / (w // 2), (y + 0.5) / h], axis=-1)
+    th = np.radians(70) * (y / h)
+    d = np.stack([np.sin(th) * np.cos(x * 0.3), np.sin(th) * np.sin(x * 0.3), np.cos(th)], axis=-1)
+    return GBuffer(obj, uv, d, list(names))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    clean = {"a": glossy_slf(11, 13, 4, 4, seed=1, highlight=5.0, invalid_fraction=0.1),
+             "b": glossy_slf(7, 9, 4, 4, seed=2, highlight=5.0)}
+    rng = np.random.default_rng(3)
+    noisy = {}
+    for k, s in clean.items():
+        s.name = k
+        r = np.maximum(s.radiance + rng.normal(0, 0.2 * s.radiance[s.mask].std(), s.radiance.shape), 0)
+        r[~s.mask] = 0
+        noisy[k] = s.with_radiance(r.astype(np.float32))
+    return noisy, clean, _view(list(clean))
+
+
+@pytest.fixture(scope="module")
+def result(scene):
+    noisy, clean, gb = scene
+    return judge(noisy, clean, gb, codecs=("sh", "cpca"), ratios=(10, 1000), progress=False, repeat=1)
+
+
+def _psnr_numpy(a, b, fg):
+    def srgb(x):
+        x = np.clip(x.astype(np.float64), 0, 1)
+        return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+    return 10 * math.log10(1.0 / np.mean((srgb(a)[fg] - srgb(b)[fg]) ** 2))
+
+
+def test_image_psnr_and_snr_recomputed_independently(scene, result):
+    noisy, clean, gb = scene
+    row = next(r for r in result["rows"] if r["codec"] == "sh" and r["ratio_target"] == 10)
+    assert row["status"] == "ok", row["status"]
+    # The same files again from the configs the rate search chose, decoded, shaded by the float64 twin.
+    back = {k: decode(get_codec(row["config"][k]).encode(noisy[k], progress=False)) for k in noisy}
+    assert row["bytes"] == sum(len(get_codec(row["config"][k]).encode(noisy[k], progress=False)) for k in noisy)
+    fg = gb.object_index >= 0
+    ref_img = Renderer(clean).reference(gb)
+    img = Renderer(back).reference(gb)
+    assert row["image_psnr_db"] == pytest.approx(_psnr_numpy(ref_img, img, fg), abs=0.05)
+    a = np.concatenate([clean[k].radiance[clean[k].mask].astype(np.float64).ravel() for k in clean])
+    b = np.concatenate([back[k].radiance[clean[k].mask].astype(np.float64).ravel() for k in clean])
+    assert row["snr_conv_db"] == pytest.approx(10 * math.log10((a * a).sum() / ((a - b) ** 2).sum()), abs=1e-6)
+    raw = next(r for r in result["rows"] if r["codec"] == "input")
+    assert raw["image_psnr_db"] == pytest.approx(_psnr_numpy(ref_img, Renderer(noisy).reference(gb), fg), abs=0.05)
+    assert raw["bytes"] == sum(s.nbytes for s in noisy.values()) and raw["snr_input_db"] == math.inf
+
+
+def test_every_codec_and_ratio_has_a_row_and_an_unreachable_budget_says_so(result):
+    rows = result["rows"]
+    assert [(r["codec"], r["ratio_target"]) for r in rows] == \
+        [("input", 1), ("sh", 10), ("cpca", 10), ("sh", 1000), ("cpca", 1000)]
+    far = [r for r in rows if r["ratio_target"] == 1000]
+    for r in far:                      # 1000:1 of a few hundred texels: smaller than any file can be
+        assert r["status"].startswith("budget not reached: nearest"), r["status"]
+        assert r["bytes"] > 0 and "%" in r["status"]
+    assert "| sh | 10:1 |" in table(rows)
+
+
+def test_a_failing_codec_is_one_row(scene):
+    noisy, clean, gb = scene
+
+    class Broken:
+        codec_id = "broken"
+
+        def get_config(self):
+            return {"id": "broken"}
+
+    res = judge(noisy, clean, gb, codecs={"broken": Broken()}, ratios=(10,), progress=False, repeat=1)
+    assert res["rows"][-1]["codec"] == "broken" and res["rows"][-1]["status"].startswith("failed: ValueError")
+
+
+def test_summary_compares_eob_with_the_best_other_within_budget():
+    def row(codec, ratio, psnr, status="ok"):
+        return {"codec": codec, "ratio_target": ratio, "image_psnr_db": psnr, "status": status, "ratio": ratio}
+    rows = [row("input", 1, 30.0), row("eob", 20, 31.5), row("cpca", 20, 30.5), row("sh", 20, 29.0),
+            row("ksvd", 20, 33.0, "budget not reached: nearest a 900 B for 500 B (+80 %)"),
+            row("eob", 50, 25.0, "budget not reached: nearest a 300 B for 200 B (+50 %)"), row("cpca", 50, 28.0)]
+    s = summary(rows)
+    assert s["eob_minus_best_other_db@20"] == pytest.approx(1.0) and s["best_other@20"] == "cpca"
+    assert s["eob_minus_best_other_db@50"] is None and "missed the 50:1 budget" in s["why"]["eob_minus_best_other_db@50"]
+    assert "eob_minus_best_other_db@100" not in s
+    assert s["eob20_minus_lowspp_input_db"] == pytest.approx(1.5) and s["eob20_beats_lowspp_input"] is True
+    # With a denoised input the comparison is still against the noisy low-spp capture.
+    s = summary([row("noisy input", 1, 32.0)] + rows)
+    assert s["eob20_minus_lowspp_input_db"] == pytest.approx(-0.5) and s["eob20_beats_lowspp_input"] is False
+
+
+def test_common_texels_and_bad_input(scene):
+    noisy, clean, gb = scene
+    other = {k: SurfaceLightField(s.radiance.copy(), s.texels, s.atlas_shape, s.mask.copy(), name=k)
+             for k, s in clean.items()}
+    other["a"].mask[np.flatnonzero(other["a"].mask)[:3]] = False
+    a, b, dropped = common_texels(noisy, other)
+    assert dropped == 3 and np.array_equal(a["a"].mask, b["a"].mask) and not a["a"].radiance[~a["a"].mask].any()
+    assert a["b"] is noisy["b"]
+    with pytest.raises(ValueError, match="objects"):
+        common_texels({"a": noisy["a"]}, clean)
+    with pytest.raises(ValueError, match="do not share"):
+        common_texels({"a": noisy["a"], "b": noisy["a"]}, clean)
+    with pytest.raises(ValueError, match="G-buffer shows"):
+        judge(noisy, clean, _view(["a", "c"]), codecs=("sh",), ratios=(10,), progress=False)
+    with pytest.raises(ValueError, match="ratios"):
+        judge(noisy, clean, gb, codecs=("sh",), ratios=(0.5,), progress=False)

@@ -1,0 +1,91 @@
+#!/usr/bin/env python
+"""Every codec at equal bytes, judged by rendered images against a converged reference.
+
+Per built-in scene: the input captured at --spp, a converged reference at --ref-spp (independent
+seeds), both cached in --cache (computed once per setting), and a G-buffer of the scene's camera.
+Every codec (eob, cpca, sh, ksvd at slfcl report's defaults) gets the same input (raw, or OIDN-
+denoised with --denoise), is rate-controlled per object to each ratio, rendered and compared
+(slfcl.judge states every definition; the notes under each table repeat them):
+
+  image PSNR      tone-mapped (sRGB of clip(exposure * radiance, 0, 1)), peak 1, over the objects'
+                  pixels, against the same renderer's image of the converged SLF
+  SNR conv/input  SLF SNR against the converged SLF / against the SLF the codecs were given
+  bytes, encode s, shade ms, status (a codec that cannot reach a budget says so, with its nearest size)
+
+Then per scene:
+  eob_minus_best_other_db@R    EOB's image PSNR - the best of CPCA / SH / K-SVD at R:1 (R = 20, 50, 100;
+                               only rows that reached the budget; "-" when EOB or all others missed it)
+  eob20_minus_lowspp_input_db  EOB at 20:1 - the uncompressed low-spp input (not denoised)
+  eob20_beats_lowspp_input     whether that is >= 0 (compression that denoises)
+
+Usage: python tools/bench_images.py [--scenes spheres,teapot,teapot-glossy] [--denoise | --both]
+         [--ratios 10,20,50,100] [--codecs eob,cpca,sh,ksvd] [--texels 16] [--angular 8x8]
+         [--spp 32] [--ref-spp 1024] [--cache .bench_cache] [--json out.json]
+The first run captures (about texels x directions x (spp + ref_spp) rays at ~0.5-1 M rays/s on
+2 cores: minutes per scene); later runs read the cache.
+"""
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from slfcl import judge
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", default="spheres,teapot,teapot-glossy", help="built-in scenes (comma-separated)")
+    ap.add_argument("--codecs", default=",".join(judge.CODECS))
+    ap.add_argument("--ratios", default=",".join(map(str, judge.RATIOS)))
+    ap.add_argument("--texels", type=int, default=judge.DEFAULTS["texels"])
+    ap.add_argument("--angular", default="{}x{}".format(*judge.DEFAULTS["angular"]))
+    ap.add_argument("--spp", type=int, default=judge.DEFAULTS["spp"])
+    ap.add_argument("--ref-spp", type=int, default=judge.DEFAULTS["ref_spp"])
+    ap.add_argument("--exposure", type=float, default=1.0)
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--denoise", action="store_true", help="give every codec the OIDN-denoised input")
+    g.add_argument("--both", action="store_true", help="one table with the raw input, one with the denoised")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--cache", default=".bench_cache", help="folder of the cached captures")
+    ap.add_argument("--json", help="write every row and summary here")
+    ap.add_argument("-q", "--quiet", action="store_true")
+    a = ap.parse_args()
+    angular = tuple(int(x) for x in a.angular.lower().split("x"))
+    ratios = [float(r) if "." in r else int(r) for r in a.ratios.split(",") if r.strip()]
+    codecs = [c.strip() for c in a.codecs.split(",") if c.strip()]
+    modes = [False, True] if a.both else [a.denoise]
+    out = {}
+    t_all = time.perf_counter()
+    for name in [s.strip() for s in a.scenes.split(",") if s.strip()]:
+        scene = name if ":" in name else "builtin:" + name
+        t = time.perf_counter()
+        pair = judge.scene_pair(scene, a.cache, texels=a.texels, angular=angular, spp=a.spp, ref_spp=a.ref_spp,
+                                progress=not a.quiet)
+        st = pair["settings"]
+        inp = pair["input"]
+        print(f"\n## {scene}: objects {', '.join(f'{k} ({s.n_valid} texels)' for k, s in inp.items())}; "
+              f"{angular[0]}x{angular[1]} directions; input {a.spp} spp (seed {st['seed']}), converged "
+              f"{a.ref_spp} spp (seed {st['ref_seed']}); view {pair['gbuffer'].shape[1]}x{pair['gbuffer'].shape[0]}; "
+              f"captures ready in {time.perf_counter() - t:.1f} s")
+        for dn in modes:
+            res = judge.judge(inp, pair["converged"], pair["gbuffer"], codecs=codecs, ratios=ratios, denoise=dn,
+                              exposure=a.exposure, repeat=a.repeat, progress=not a.quiet)
+            label = "denoised input (OIDN RTLightmap)" if dn else "raw input"
+            print(f"\n### {scene}, {label}\n")
+            print(judge.table(res["rows"]))
+            print()
+            for n in res["notes"]:
+                print(f"- {n}")
+            print()
+            for k, v in res["summary"].items():
+                if k != "why":
+                    print(f"{k}: {judge.fmt(v)}" + (f"  ({res['summary']['why'][k]})" if k in res["summary"]["why"] else ""))
+            out[f"{scene} {'denoised' if dn else 'raw'}"] = {"settings": st, **res}
+    print(f"\ntotal {time.perf_counter() - t_all:.0f} s")
+    if a.json:
+        Path(a.json).write_text(judge.to_json(out) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
