@@ -61,15 +61,14 @@ def _key(scene: str, texels, angular, spp, seed, objects) -> str:
 
 def cached_capture(scene: str, cache_dir, texels, angular, spp, seed, objects=None, progress=True) -> dict:
     """{object: SLF} of ``scene`` captured at these settings, from ``cache_dir`` when there (a file
-    per setting, written atomically after the capture), else captured and stored."""
-    from . import __version__, io
+    per setting, written atomically after the capture), else captured and stored. The file name
+    holds the settings, not the capture code: empty the folder after changing the capture."""
+    from . import io
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
     path = cache_dir / f"slf_{_key(scene, texels, angular, spp, seed, objects)}.exr"
     if path.is_file():
-        slfs = io.load_slfs(path)
-        if all(s.meta.get("slfcl_version") == __version__ for s in slfs.values()):
-            return slfs
+        return io.load_slfs(path)
     from .capture import capture_slf, load_scene
     sc = load_scene(scene, texels=texels, objects=objects)
     t = time.perf_counter()

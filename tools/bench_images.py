@@ -18,7 +18,7 @@ Then per scene:
   eob20_minus_lowspp_input_db  EOB at 20:1 - the uncompressed low-spp input (not denoised)
   eob20_beats_lowspp_input     whether that is >= 0 (compression that denoises)
 
-Usage: python tools/bench_images.py [--scenes spheres,teapot,teapot-glossy] [--denoise | --both]
+Usage: python tools/bench_images.py [--scenes spheres,teapot,teapot-glossy] [--denoise | --both] [--clamp-sigma K]
          [--ratios 10,20,50,100] [--codecs eob,cpca,sh,ksvd] [--texels 16] [--angular 8x8]
          [--spp 32] [--ref-spp 1024] [--cache .bench_cache] [--json out.json]
 The first run captures (about texels x directions x (spp + ref_spp) rays at ~0.5-1 M rays/s on
@@ -45,6 +45,9 @@ def main():
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--denoise", action="store_true", help="give every codec the OIDN-denoised input")
     g.add_argument("--both", action="store_true", help="one table with the raw input, one with the denoised")
+    ap.add_argument("--clamp-sigma", type=float, default=None,
+                    help="with --denoise/--both: keep denoised values within K standard errors of the capture "
+                         "(needs captures that record their variance)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--cache", default=".bench_cache", help="folder of the cached captures")
     ap.add_argument("--json", help="write every row and summary here")
@@ -68,9 +71,12 @@ def main():
               f"{a.ref_spp} spp (seed {st['ref_seed']}); view {pair['gbuffer'].shape[1]}x{pair['gbuffer'].shape[0]}; "
               f"captures ready in {time.perf_counter() - t:.1f} s")
         for dn in modes:
+            if dn and a.clamp_sigma is not None:
+                dn = {"clamp_sigma": a.clamp_sigma}
             res = judge.judge(inp, pair["converged"], pair["gbuffer"], codecs=codecs, ratios=ratios, denoise=dn,
                               exposure=a.exposure, repeat=a.repeat, progress=not a.quiet)
-            label = "denoised input (OIDN RTLightmap)" if dn else "raw input"
+            label = ("denoised input (OIDN RTLightmap" + (f", clamp_sigma {a.clamp_sigma})" if isinstance(dn, dict)
+                                                           else ")")) if dn else "raw input"
             print(f"\n### {scene}, {label}\n")
             print(judge.table(res["rows"]))
             print()
