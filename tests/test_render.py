@@ -142,7 +142,11 @@ def test_whole_chain_against_path_traced_frame(runtime, tmp_path, mitsuba_extra)
     inner = same & (duv < 0.05)
     assert seam.sum() >= 3, "the view crosses no seam"
     assert np.median(diff[seam]) <= 3 * np.median(diff[inner]) + 1e-3, (np.median(diff[seam]), np.median(diff[inner]))
-    assert np.max(diff[seam]) <= np.max(diff[inner]), (np.max(diff[seam]), np.max(diff[inner]))
+    # Not the maxima: at 16 spp the largest difference is Monte-Carlo noise (seam/inner maxima
+    # 1.76/0.81, 1.49/1.48, 0.87/0.91 at seeds 0, 1, 2; 0.71/0.72 at 64 spp), while a broken seam
+    # moves most seam pixels. Measured q90(seam) / q99(inner): 0.63-0.77 at those settings.
+    q_seam, q_inner = np.quantile(diff[seam], 0.9), np.quantile(diff[inner], 0.99)
+    assert q_seam <= 1.5 * q_inner, (q_seam, q_inner)
     # The command line does the same from files.
     from slfcl.cli import main
     container.save(tmp_path / "scene.slfc", pack_scene(enc))
