@@ -114,14 +114,22 @@ def test_physics_slf_matches_camera_trace(spheres, captured, view):
         pred, pix = s.radiance[h[ok], i[ok], j[ok]], ref[m][ok]
         # Means over the object agree to MC noise + the cell/footprint averaging (1-2 % measured).
         assert np.allclose(pred.mean(0), pix.mean(0), rtol=0.05), (name, pred.mean(0), pix.mean(0))
-        err = np.sqrt(np.mean((pred - pix) ** 2)) / pix.mean()
-        # The same lookup with the direction convention broken (cells transposed) must be worse.
-        wrong = s.radiance[h[ok], j[ok], i[ok]]
-        err_wrong = np.sqrt(np.mean((wrong - pix) ** 2)) / pix.mean()
-        limit = 0.5 if name == "sphere" else 0.2
-        assert err < limit, (name, err)
-        if name == "sphere":  # the glossy gold sphere is strongly view dependent
-            assert err_wrong > 1.5 * err, (err, err_wrong)
+        if name != "sphere":
+            # The plane is nearly view independent: per-cell Monte-Carlo noise makes its correct
+            # lookup no better than a broken one (measured 0.168 against 0.096-0.143), so only
+            # its mean is checked. The glossy gold sphere is strongly view dependent:
+            continue
+
+        def err_of(pred):
+            return np.sqrt(np.mean((pred - pix) ** 2)) / pix.mean()
+        R, hh, ii, jj = s.radiance, h[ok], i[ok], j[ok]
+        err = err_of(pred)
+        assert err < 0.4, err                          # measured 0.34 (MC noise of 48 and 256 spp)
+        # The same lookup with the direction convention broken must be clearly worse (measured
+        # 0.68, 1.31, 1.19, 1.00).
+        for what, wrong in (("transposed", R[hh, jj, ii]), ("mirrored in i", R[hh, M - 1 - ii, jj]),
+                            ("mirrored in j", R[hh, ii, M - 1 - jj]), ("view independent", R[hh].mean(axis=(1, 2)))):
+            assert err_of(wrong) > 1.5 * err, (what, err, err_of(wrong))
 
 
 def test_capture_and_gbuffer_frames_agree(spheres, view):

@@ -48,11 +48,26 @@ def good_slfc(runtime, good_npy, tmp_path_factory):
 
 
 def test_round_trip_works(runtime, good_npy, good_slfc, tmp_path, capsys):
+    import re
+
+    import slfcl
+    from slfcl import io
+    from slfcl.metrics import snr_db
     capsys.readouterr()
     rc, out, err = run(["decode", good_slfc, "-o", tmp_path / "back.npy"], capsys)
     assert rc == 0 and (tmp_path / "back.npy").is_file(), err
+    # What was written is the library's decode of the file, and close to the original.
+    (back,) = io.load_slfs(tmp_path / "back.npy").values()
+    orig = np.load(good_npy)
+    assert np.array_equal(back.radiance, slfcl.decode(good_slfc.read_bytes()).radiance)
+    snr = snr_db(orig, back.radiance)
+    assert back.radiance.shape == orig.shape and snr > 25, snr
     rc, out, err = run(["info", good_slfc, "--original", good_npy], capsys)
-    assert rc == 0 and "SNR" in out, err
+    assert rc == 0, err
+    said = re.search(r"SNR (\S+) dB", out)
+    assert said and float(said.group(1)) == round(snr, 3), out
+    said = re.search(r"ratio (\S+):1", out)
+    assert said and float(said.group(1)) == round(orig.nbytes / good_slfc.stat().st_size, 2), out
 
 
 @pytest.mark.parametrize("what,make,words", [

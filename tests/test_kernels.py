@@ -186,9 +186,23 @@ def test_batched_launches_give_the_same_result(runtime, rng, monkeypatch):
     ex, offset, idx, val = random_codes(rng, n, m1, m2, c, 2, 9)
     H = glossy_hrdfs(rng, n, m1, m2, c)
     whole = kernels.reconstruct(U, V, ex, offset, idx, val, m1, m2, runtime=runtime)
-    proj = kernels.project(H, U, V, np.repeat(np.arange(n), 2), np.tile([0, 1], n), kmax=4, runtime=runtime)
+    # Pairs in shuffled order (batches take them sorted by HRDF, and write back where they came
+    # from), a threshold, and the coefficients themselves: indices and values per pair.
+    ph, pe = rng.permutation(np.repeat(np.arange(n), 2)), rng.integers(0, 2, 2 * n)
+    thr2 = 0.05 ** 2 * np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
+    calls = [lambda: kernels.project(H, U, V, ph, pe, thr2, kmax=4, coeffs=True, runtime=runtime),
+             lambda: kernels.project(H, U, V, ph, pe, kmax=4, runtime=runtime)]
+    one = [c() for c in calls]
     monkeypatch.setattr(kernels, "MAX_BATCH_BYTES", 3000)      # a few HRDFs per launch
     assert list(kernels.batches(10, 1000, 1)) == [(0, 3), (3, 6), (6, 9), (9, 10)]
     assert np.array_equal(kernels.reconstruct(U, V, ex, offset, idx, val, m1, m2, runtime=runtime), whole)
-    small = kernels.project(H, U, V, np.repeat(np.arange(n), 2), np.tile([0, 1], n), kmax=4, runtime=runtime)
-    assert np.array_equal(small[0], proj[0]) and np.array_equal(small[1], proj[1])
+    for a, b in zip(one, [c() for c in calls]):
+        assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
+    # And what the launches agree on is right: the float64 twin's kept energy, pair by pair.
+    res, cnt, _, cval = one[0]
+    rres, rcnt, _, rval = reference.project(H, U, V, ph, pe, thr2, 4)
+    e = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))[ph]
+    same = cnt == rcnt
+    assert same.mean() > 0.9
+    kept = np.sum(cval ** 2, axis=(1, 2))
+    assert np.max(np.abs(kept - np.array([np.sum(v ** 2) for v in rval]))[same] / e[same]) <= 1e-5
