@@ -200,11 +200,15 @@ def test_fewer_texels_than_clusters(runtime, rng):
 
 
 def test_cluster_smaller_than_K(runtime, rng):
-    H = glossy(rng, rows=5, cols=6)
-    H[:2] = ggx(6, 6, 0.05, 2, rng)         # two texels of a shape unlike the rest
+    # Constructed, not left to K-means over random lobes: 28 texels of one lobe shape (brightness
+    # and a 1 % ripple vary; the clustering feature ignores brightness) and 2 of one sharp lobe
+    # at two brightnesses. Any 2-means split but this one costs far more: the small cluster is those 2.
+    one = glossy(rng, rows=1, cols=1)[0]
+    H = one[None] * rng.uniform(0.2, 5.0, (30, 1, 1, 1)) * (1 + 0.01 * rng.standard_normal((30,) + one.shape))
+    H[:2] = ggx(6, 6, 0.05, 1, rng) * np.array([1.0, 3.0])[:, None, None, None]
     c, sec, *_ = check(slf_of(H), runtime, n_clusters=2, n_exemplars=6)
-    sizes = [t["train_hrdfs"] for t in c.stats_["training"]]
-    assert min(sizes) < 6, sizes
+    sizes = sorted(t["train_hrdfs"] for t in c.stats_["training"])
+    assert sizes == [2, 28], sizes          # train_fraction 1: every HRDF of a cluster trains it
 
 
 def test_K_is_one(runtime, rng):

@@ -32,8 +32,22 @@ FormatError, or -- only for a forged valid container -- give a finite, non-negat
 exception, a wrong decode or a hang is a crash. Decode memory bound: the unpack bound plus 8 x the
 decoded radiance bytes.
 
+Forged mode (``--forged``): valid containers of every registered codec (the codec corpus) with
+forged content -- header values, section values (extremes, +-1, shifts by 2^k such as a step
+exponent of 1071 where 47 stood, floats scaled by 2^k, random content), dtypes and shapes -- each
+packed afresh with valid checksums, then decoded (``slfcl.decode``) *and* rendered (the codec's
+own renderer for EOB and CPCA, the raw-SLF shader on the decode for the others) on a small view.
+The decode must give the original, a finite non-negative SLF or FormatError; the renderer must
+refuse (FormatError) everything the decoder refuses and shade finite, non-negative pixels
+otherwise. Cases run in batches in child processes whose address space is capped (``--mem-cap-mb``
+over what a child holds once its kernels are built): a child killed by a signal (an out-of-bounds
+kernel access) is a crash of the case it was in, a MemoryError an unbounded allocation, a case
+over the time limit (CPU seconds, kernel builds excepted) or a silent child a hang.
+
     python tools/fuzz_container.py [--cases 100000] [--seed 0] [--time-limit 1.0] [--codecs]
                                    [--corpus FILE.slfc ...] [--only-corpus] [--save-failures DIR]
+    python tools/fuzz_container.py --forged [--cases 100000] [--seed 0] [--workers 1] [--batch 2000]
+                                   [--mem-cap-mb 1024] [--save-failures DIR]
 
 The last lines are ``cases: N``, ``crashes: N``, ``hangs: N``; exit status 1 if either is non-zero.
 """
@@ -769,7 +783,10 @@ def _forged_case(data, codec_id, original, limit, rt, hook=None):
     import slfcl
     add = []
     builds = rt.builds
-    t0 = time.perf_counter()
+    # CPU seconds of the whole process (PoCL's threads included), not wall seconds: on a shared
+    # machine a case may wait for a core; a loop that spins still counts, one that sleeps is
+    # the parent's silence watchdog's.
+    t0 = time.process_time()
     decoded = None
     with warnings.catch_warnings():
         # A warning (overflow in a cast, ...) on a forged file is a gap in the checks too.
@@ -810,9 +827,9 @@ def _forged_case(data, codec_id, original, limit, rt, hook=None):
                 if not np.all(np.isfinite(img)) or np.any(img < 0):
                     return add, ("wrong", "the renderer shaded non-finite or negative pixels")
                 add.append("render_ok")
-    dt = max(0.0, time.perf_counter() - t0 - BUILD_SECONDS * (rt.builds - builds))
+    dt = max(0.0, time.process_time() - t0 - BUILD_SECONDS * (rt.builds - builds))
     if dt > limit:
-        return add, ("hangs", f"hang: {dt:.3f} s > {limit} s")
+        return add, ("hangs", f"hang: {dt:.3f} CPU s > {limit} s")
     return add, None
 
 
