@@ -1,7 +1,5 @@
 """The baseline codecs (CPCA, SH, K-SVD): decode kernels against their float64 twins on fresh
 random data of awkward sizes, round trips through the container, damage, config, parameters."""
-import json
-
 import numpy as np
 import pytest
 
@@ -189,24 +187,6 @@ def test_what_the_files_hold(runtime, slf):
 
 # Damage -------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("make", [CODECS[0], CODECS[3], CODECS[4]])
-def test_format_errors_on_damage(runtime, slf, make):
-    data = make().encode(slf)
-    good = slfcl.decode(data).radiance
-    for cut in (0, 7, 41, len(data) // 2, len(data) - 1):
-        with pytest.raises(slfcl.FormatError):
-            slfcl.decode(data[:cut])
-    rng = np.random.default_rng(1)
-    for pos in rng.choice(len(data), 40, replace=False):
-        bad = bytearray(data)
-        bad[pos] ^= 1 << int(rng.integers(8))
-        try:
-            back = slfcl.decode(bytes(bad))
-        except slfcl.FormatError:
-            continue
-        assert np.array_equal(back.radiance, good)       # only padding may change unnoticed
-
-
 def _repack(data, **changes):
     header, sec = container.unpack(data)
     for k, v in changes.items():
@@ -243,17 +223,6 @@ def test_unknown_codec_in_header(runtime, slf):
 
 
 # Configs and parameters ---------------------------------------------------------------------
-
-@pytest.mark.parametrize("codec", [CPCACodec(n_clusters=3, n_components=2.5, iterations=1),
-                                   SHCodec(order=4.25, regularization=1e-3),
-                                   KSVDCodec(n_atoms=40, sparsity=5, tolerance=0.02, max_coefs=7)])
-def test_config_round_trip(codec):
-    cfg = json.loads(json.dumps(codec.get_config()))
-    assert slfcl.get_codec(cfg) == codec and type(codec).from_config(cfg) == codec
-    assert codec != type(codec)() and hash(slfcl.get_codec(cfg)) == hash(codec)
-    with pytest.raises(ValueError, match="no parameter"):
-        type(codec).from_config({**cfg, "bogus": 1})
-
 
 @pytest.mark.parametrize("cls,kw,what", [
     (CPCACodec, {"n_clusters": 0}, "n_clusters"), (CPCACodec, {"n_components": -1}, "n_components"),

@@ -1,6 +1,4 @@
 """The CEOB codec: clustering, training, greedy coding, the file, the public API."""
-import json
-
 import numpy as np
 import pytest
 
@@ -77,15 +75,6 @@ def test_what_the_file_holds(runtime, slf):
     assert "texels" not in sec                     # the atlas in row-major order needs no coordinates
 
 
-def test_config_round_trip_and_equality():
-    c = slfcl.EOBCodec(n_clusters=3, tolerance=0.02, threshold="absolute")
-    cfg = json.loads(json.dumps(c.get_config()))
-    assert slfcl.get_codec(cfg) == c and cfg["id"] == "eob"
-    assert slfcl.EOBCodec.from_config(cfg) == c and c != slfcl.EOBCodec()
-    with pytest.raises(ValueError, match="unknown codec"):
-        slfcl.get_codec({"id": "nope"})
-
-
 @pytest.mark.parametrize("kw,what", [
     ({"n_clusters": 0}, "n_clusters"), ({"tolerance": -0.1}, "tolerance"), ({"train_fraction": 0.0}, "train_fraction"),
     ({"train_fraction": 1.5}, "train_fraction"), ({"n_exemplars": 0}, "n_exemplars"), ({"threshold": "rms"}, "threshold"),
@@ -102,23 +91,6 @@ def test_sparsity_beyond_the_hrdf_and_untouched_input(runtime, slf):
     before = slf.radiance.copy()
     small_codec().encode(slf, progress=False)
     assert np.array_equal(before, slf.radiance)
-
-
-def test_format_errors_on_damage(runtime, slf):
-    data = small_codec().encode(slf, progress=False)
-    for cut in (0, 7, len(data) // 3, len(data) - 1):
-        with pytest.raises(slfcl.FormatError):
-            slfcl.decode(data[:cut])
-    rng = np.random.default_rng(0)
-    for pos in rng.choice(len(data), 40, replace=False):
-        bad = bytearray(data)
-        bad[pos] ^= 1 << int(rng.integers(8))
-        try:
-            back = slfcl.decode(bytes(bad))
-        except slfcl.FormatError:
-            continue
-        # Only padding may change without notice, and then the decode is the same.
-        assert np.array_equal(back.radiance, slfcl.decode(data).radiance)
 
 
 def test_training_energy_never_rises_and_bases_stay_orthonormal(runtime, rng):

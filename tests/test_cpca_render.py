@@ -95,6 +95,15 @@ def test_damaged_tables_raise_format_error(runtime, scene):
     bad["weight"] = np.full_like(sections["weight"], 60000)
     with pytest.raises(slfcl.FormatError, match="not finite"):
         CPCARenderer({"o": container.pack(header, bad)}, device=runtime)
+    # Every table finite in float32, but mean + weight * component beyond it: the decode would
+    # not be finite, so the renderer refuses too (it would shade inf pixels).
+    bad = dict(sections, mean=np.full_like(sections["mean"], 60000), weight=np.full_like(sections["weight"], 60000),
+               mean_exponent=np.full_like(sections["mean_exponent"], 112),
+               weight_exponent=np.full_like(sections["weight_exponent"], 112))
+    with pytest.raises(slfcl.FormatError, match="finite"):
+        slfcl.decode(container.pack(header, bad))
+    with pytest.raises(slfcl.FormatError, match="float32"):
+        CPCARenderer({"o": container.pack(header, bad)}, device=runtime)
     bad = dict(sections)
     del bad["components"]
     with pytest.raises(slfcl.FormatError, match="components"):

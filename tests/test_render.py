@@ -109,6 +109,44 @@ def test_renderer_rejects_mixed_shapes(runtime):
         Renderer({"a": glossy_slf(2, 2, 4, 4), "b": b"x"}, device=runtime)
 
 
+def test_forged_codes_are_refused_by_the_decoder_and_the_renderer_alike(runtime, scene_objects):
+    """Forged content in a valid container: what slfcl.decode refuses, the renderer refuses too
+    (FormatError, before anything is shaded) -- never inf or NaN pixels."""
+    from slfcl.coding import step_exponent_max
+    data = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2).encode(scene_objects["small"],
+                                                                                          progress=False)
+    header, sec = container.unpack(data)
+    live = int(np.argmax(sec["count"] > 0))
+    first = int(np.sum(sec["count"][:live]))
+
+    def forged(head=None, **changes):
+        return container.pack(head or header, {**sec, **changes})
+    gb = GBuffer(np.zeros((3, 4), int), np.random.default_rng(0).random((3, 4, 2)), np.tile([0.3, 0.1, 0.95], (3, 4, 1)),
+                 ["o"])
+    # A step exponent shifted by 2^10 (47 -> 1071 in the file the forged fuzzing found): |q| 2^(e/8)
+    # is beyond float32; one step past the largest allowed exponent, whatever the values.
+    big = sec["step"].copy()
+    big[live] += 1024
+    edge = sec["step"].copy()
+    edge[live] = step_exponent_max(3) + 1
+    huge = {"U": sec["U"].astype(np.float32) * 1e20, "V": sec["V"].astype(np.float32) * 1e20}   # finite, orthogonal x 1e20
+    cases = [(forged(step=big), "step"), (forged(step=edge), "step"), (forged(**huge), "finite|float32"),
+             (forged(dict(header, mapping="octahedral")), "mapping")]
+    for bad, what in cases:
+        with pytest.raises(slfcl.FormatError, match=what):
+            slfcl.decode(bad)
+        with pytest.raises(slfcl.FormatError, match=what):
+            Renderer({"o": bad}, device=runtime)
+    # The largest allowed exponent itself, with values that fit: decoded and shaded, finite.
+    edge[live] = step_exponent_max(3)
+    val = np.zeros_like(sec["coef_val"])
+    val[first, 0] = 1
+    ok = forged(step=edge, coef_val=val)
+    assert np.all(np.isfinite(slfcl.decode(ok).radiance))
+    img = Renderer({"o": ok}, device=runtime).render(gb)
+    assert np.all(np.isfinite(img)) and img.max() > 1e30
+
+
 def test_missing_object_warns_and_shades_black(runtime, scene_objects):
     gb = GBuffer(np.zeros((2, 2), int), np.full((2, 2, 2), 0.5), np.tile([0, 0, 1.0], (2, 2, 1)), ["ghost"])
     with pytest.warns(UserWarning, match="ghost"):
