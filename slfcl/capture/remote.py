@@ -14,6 +14,7 @@ import hashlib
 import logging
 import os
 import pickle
+import time
 import zlib
 
 import numpy as np
@@ -143,12 +144,14 @@ def run_block(spec, texels, objects, name, a, b, angular, spp, seed, threads):
 
 
 def run_tasks(scene, tasks, angular, spp, seed, on_done, workers=None, scheduler=None, client=None):
-    """Submit every task, then ``on_done(result, a, b)`` as each finishes (in completion order)."""
+    """Submit every task, then ``on_done(result, a, b)`` as each finishes (in completion order);
+    returns the seconds from the first submission to the last result (cluster start not counted)."""
     spec = _spec_of(scene)
     distributed = _dask()
     digests = {o: uv_digest(scene, o) for o in {t[0] for t in tasks}}
     texels = list(scene.texels) if isinstance(scene.texels, tuple) else scene.texels
     with open_client(workers, scheduler, client) as (c, threads):
+        t_submit = time.perf_counter()
         spec_f = c.scatter(spec, broadcast=True) if isinstance(spec, dict) else spec
         futures = {}
         for (o, a, b) in tasks:
@@ -167,3 +170,4 @@ def run_tasks(scene, tasks, angular, spp, seed, on_done, workers=None, scheduler
                                    "(different slfcl / Mitsuba / xatlas versions?)")
             on_done(res, a, b)
             fut.release()
+    return time.perf_counter() - t_submit

@@ -346,8 +346,8 @@ def capture_slf(scene, objects=None, texels=None, angular=(16, 16), spp=64, seed
 
     try:
         if remote:
-            dist.run_tasks(scene, tasks, (m1, m2), spp, seed, _done, workers=workers, scheduler=scheduler,
-                           client=client)
+            t_cluster = dist.run_tasks(scene, tasks, (m1, m2), spp, seed, _done, workers=workers,
+                                       scheduler=scheduler, client=client)
         else:
             for (o, a, b) in tasks:
                 _done(capture_block(scene, o, a, b, (m1, m2), spp, seed, on_texels=_bar), a, b)
@@ -357,12 +357,13 @@ def capture_slf(scene, objects=None, texels=None, angular=(16, 16), spp=64, seed
     if stats["variants"] - {mi.variant()}:
         raise RuntimeError(f"workers captured with Mitsuba variant(s) {sorted(stats['variants'])}, this process "
                            f"uses {mi.variant()}: set SLFCL_MITSUBA_VARIANT alike everywhere")
-    elapsed = time.perf_counter() - t_start
+    elapsed = t_cluster if remote else time.perf_counter() - t_start
     total = stats["rays"]
     rays_per_s = total / max(elapsed, 1e-9)
     kept = stats["kept"] / max(total, 1)
     print(f"slfcl capture: {total} rays in {elapsed:.1f} s = {rays_per_s / 1e6:.3f} Mrays/s "
-          f"({mi.variant()}, {kept * 100:.2f} % of samples landed on their texel)", file=sys.stderr)
+          f"({mi.variant()}, {kept * 100:.2f} % of samples landed on their texel"
+          + (f"; {len(tasks)} tasks on the cluster, its start not counted" if remote else "") + ")", file=sys.stderr)
     out = {}
     for o in objects:
         rad, var, mask = full[o]
