@@ -315,7 +315,7 @@ def capture_slf(scene, objects=None, texels=None, angular=(16, 16), spp=64, seed
                 np.zeros(scene.atlas_shapes[o][0] * scene.atlas_shapes[o][1], bool)) for o in objects}
     n_atlas = sum(b - a for _, a, b in tasks)
     bar = None
-    if progress is True:
+    if progress and not callable(progress):
         from tqdm import tqdm
         bar = tqdm(total=n_atlas, unit="texel", desc=f"capture {len(objects)} objects x {m1}x{m2} x {spp} spp"
                    + (f" ({len(tasks)} tasks)" if remote else ""), file=sys.stderr, smoothing=0.1)
