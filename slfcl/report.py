@@ -57,12 +57,8 @@ REPORT_DEFAULTS = {"ksvd": {"n_atoms": 64}}
 
 def default_codec(name: str, **params):
     """The codec compared under ``name``: class defaults, then :data:`REPORT_DEFAULTS`, then ``params``."""
-    from . import baselines
-    from .codecs import EOBCodec
-    classes = {"eob": EOBCodec, "cpca": baselines.CPCACodec, "sh": baselines.SHCodec, "ksvd": baselines.KSVDCodec}
-    if name not in classes:
-        raise ValueError(f"unknown codec {name!r}; choose from {', '.join(CODEC_NAMES)}")
-    return classes[name](**{**REPORT_DEFAULTS.get(name, {}), **params})
+    from .codecs import get_codec
+    return get_codec({"id": name, **REPORT_DEFAULTS.get(name, {}), **params})
 
 
 @contextlib.contextmanager
@@ -188,8 +184,7 @@ def measure_codecs(slf, name, codecs: dict, budgets, gb=None, reference=None, de
 def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat, rel_tol, keep_images):
     from tqdm.auto import tqdm
 
-    from . import decode
-    from .baselines.render import CPCARenderer
+    from .codecs import decode
     from .metrics import snr_db
     from .rate import encode_to_size
     from .render import Renderer
@@ -238,10 +233,9 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             back = decode(data, device=device)
             row["decode_s"] = time.perf_counter() - t
             row["snr_db"] = snr_db(ref, back.radiance[slf.mask])
-            if cname == "eob":
-                renderer, row["shader"] = Renderer({name: data}, device=device), "eob"
-            elif cname == "cpca":
-                renderer, row["shader"] = CPCARenderer({name: data}, device=device), "cpca"
+            # Shaded from the codes where the codec has a shader, else the decoded SLF by shade_raw.
+            if type(used).shader is not None:
+                renderer, row["shader"] = Renderer({name: data}, device=device), used.codec_id
             else:
                 renderer, row["shader"] = Renderer({name: back}, device=device), "raw*"
             img, row["shade_ms"] = _shade(renderer, view, repeat)
@@ -268,8 +262,8 @@ def eob_sweep(codec, slf, iterations=DEFAULT_ITERATIONS, device=None, progress=T
     max_iter, iterations run, encode seconds, bytes, SNR, and the training record (stats_)."""
     from tqdm.auto import tqdm
 
-    from . import cache, decode
-    from .codecs import get_codec
+    from . import cache
+    from .codecs import decode, get_codec
     from .metrics import snr_db
     ref = slf.radiance[slf.mask]
     out = []
@@ -297,9 +291,29 @@ def _fmt(v, nd=2):
     return str(v)
 
 
+def write_text(path: Path, text: str) -> Path:
+    """Write ``text`` atomically (slfcl.io.atomic_path): a failed run leaves no half-written file."""
+    from .io import atomic_path
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
+    return path
+
+
+def save_figure(fig, path: Path, dpi: int) -> Path:
+    """Save and close a matplotlib figure, atomically."""
+    from .io import atomic_path
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip("."))
+    finally:
+        _plt().close(fig)
+    return path
+
+
 def write_tables(rows, out: Path, notes) -> list[Path]:
+    from .io import atomic_path
     csv_path, md_path = out / "report.csv", out / "report.md"
-    with open(csv_path, "w", newline="") as f:
+    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(COLUMNS + ("config",))
         for r in rows:
@@ -313,7 +327,7 @@ def write_tables(rows, out: Path, notes) -> list[Path]:
     for r in rows:
         cells = [_fmt(r.get(k), nd.get(k, 2)).replace("|", "/") for k in keys]
         lines.append("| " + " | ".join(cells) + " |")
-    md_path.write_text("# slfcl report\n\n" + "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n")
+    write_text(md_path, "# slfcl report\n\n" + "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n")
     return [csv_path, md_path]
 
 
@@ -355,8 +369,7 @@ def plot_rate_distortion(rows, out: Path, title: str) -> Path:
     fig.suptitle(title, fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.92))
     p = out / "rate_distortion.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    save_figure(fig, p, dpi=110)
     return p
 
 
@@ -381,8 +394,7 @@ def plot_error_vs_time(rows, out: Path, title: str, raw_row=None) -> Path:
     fig.suptitle("error against run time — " + title, fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.92))
     p = out / "error_vs_time.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    save_figure(fig, p, dpi=110)
     return p
 
 
@@ -414,8 +426,7 @@ def plot_eob_iterations(sweep, out: Path, title: str) -> Path:
     fig.suptitle("cost of each further EOB iteration (fixed tolerance, tol=0) — " + title, fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.92))
     p = out / "eob_iterations.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    save_figure(fig, p, dpi=110)
     return p
 
 
@@ -465,8 +476,7 @@ def plot_crops(label, images: dict, raw_img, reference, fg, rows, out: Path) -> 
                  "(PSNR vs the reference if given, else vs the uncompressed SLF)", fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.92))
     p = out / f"crops_{label}.png"
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
+    save_figure(fig, p, dpi=120)
     return p
 
 
@@ -588,7 +598,7 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
                "rows": [{k: v for k, v in r.items()} for r in all_rows],
                "sweep": [{k: v for k, v in sw.items()} for sw in sweep]}
     jpath = out / "report.json"
-    jpath.write_text(json.dumps(_json_safe(summary), indent=1) + "\n")
+    write_text(jpath, json.dumps(_json_safe(summary), indent=1) + "\n")
     files.append(jpath)
     return {"rows": rows, "raw": extras["raw"], "sweep": sweep, "files": files, "failures": failures}
 
