@@ -195,7 +195,7 @@ def common_texels(inputs: dict, converged: dict) -> tuple[dict, dict, int]:
 # The measurement ------------------------------------------------------------------------------
 
 def judge(inputs: dict, converged: dict, gbuffer, codecs=CODECS, ratios=RATIOS, denoise=False, params=None,
-          rel_tol=0.02, exposure=1.0, repeat=3, device=None, progress=True, blas=1) -> dict:
+          rel_tol=0.02, exposure=1.0, repeat=3, device=None, progress=True, blas=1, log=None) -> dict:
     """Every codec at every ratio against the converged SLFs (see the module).
 
     inputs, converged  {object: SLF} of the same texels (the low-spp capture, the reference)
@@ -204,6 +204,7 @@ def judge(inputs: dict, converged: dict, gbuffer, codecs=CODECS, ratios=RATIOS, 
                        or {label: codec instance}; params: {name: {parameter: value}}
     denoise            False, True (OIDN RTLightmap, default quality) or a dict of
                        :func:`slfcl.denoise.denoise_slf` options; every codec gets the same input
+    log                None or a callable given each row as soon as it is measured
     -> {"rows": [...], "summary": {...}, "notes": [...], "denoise_s": seconds or None}
     """
     from .report import blas_threads, default_codec
@@ -241,6 +242,8 @@ def judge(inputs: dict, converged: dict, gbuffer, codecs=CODECS, ratios=RATIOS, 
         for cname, ratio in tqdm(jobs, desc="judge", unit="codec x ratio", disable=None if progress else True):
             rows.append(_codec_row(cname, instances[cname], ratio, given, converged, gbuffer, conv_img, fg,
                                    rel_tol, exposure, repeat, device, progress))
+            if log is not None:
+                log(rows[-1])
     notes = [
         "image PSNR: sRGB tone map of clip({} * radiance, 0, 1), peak 1, over the {} pixels of the captured objects, "
         "against the same renderer's image of the converged SLFs".format(exposure, int(fg.sum())),

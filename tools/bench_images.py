@@ -32,6 +32,11 @@ from pathlib import Path
 from slfcl import judge
 
 
+def _log(r):
+    print(f"  {r['codec']} {r['ratio_target']}:1: {judge.fmt(r.get('bytes'))} B, image PSNR "
+          f"{judge.fmt(r.get('image_psnr_db'))} dB, {r['status'][:90]}", file=sys.stderr, flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes", default="spheres,teapot,teapot-glossy", help="built-in scenes (comma-separated)")
@@ -74,7 +79,7 @@ def main():
             if dn and a.clamp_sigma is not None:
                 dn = {"clamp_sigma": a.clamp_sigma}
             res = judge.judge(inp, pair["converged"], pair["gbuffer"], codecs=codecs, ratios=ratios, denoise=dn,
-                              exposure=a.exposure, repeat=a.repeat, progress=not a.quiet)
+                              exposure=a.exposure, repeat=a.repeat, progress=not a.quiet, log=_log)
             label = ("denoised input (OIDN RTLightmap" + (f", clamp_sigma {a.clamp_sigma})" if isinstance(dn, dict)
                                                            else ")")) if dn else "raw input"
             print(f"\n### {scene}, {label}\n")
