@@ -13,7 +13,8 @@ from . import cluster, coding, container, eob, kernels, reference
 from .cache import cached, data_key
 from .codecs import Codec, Shader, register_codec
 from .container import FormatError
-from .layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from .layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
+                     geometry_parts, section)
 from .slf import SurfaceLightField
 
 
@@ -180,8 +181,15 @@ class EOBCodec(Codec):
             raise FormatError(f"a coefficient index {int(idx.max())} is out of range for {m1}x{m2} directions")
         if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)):
             raise FormatError("bases hold non-finite values")
-        if np.any(np.abs(step.astype(np.int64)) > 8 * 160):
-            raise FormatError("a quantisation step is outside float32's range")
+        # A step exponent is bounded so that every int16 value times its step, taken back from
+        # the opponent colour space, is a finite float32 (above: inf pixels; below 2^-160 every
+        # value underflows to 0 anyway). The decoder and the renderer both read through here.
+        e = step.astype(np.int64)
+        lo, hi = -coding.STEP_DENOM * 160, coding.step_exponent_max(c)
+        if e.size and (int(e.max()) > hi or int(e.min()) < lo):
+            i = int(np.argmax((e > hi) | (e < lo)))
+            raise FormatError(f"section 'step': exponent {int(e[i])} of valid texel {i} is outside "
+                              f"[{lo}, {hi}] (float32's range)")
         return {"geometry": geo, "U": U.astype(np.float32), "V": V.astype(np.float32),
                 "exemplar": np.where(live, exemplar, 0).astype(np.int64), "offset": offset, "idx": idx,
                 "val": coding.dequantise(qval, step, offset)}
@@ -194,6 +202,18 @@ class EOBCodec(Codec):
         t = cls.read_codes(header, sections)
         m2, nc = t["geometry"]["shape"][2:]
         count = np.diff(t["offset"])
+        # |H(x, y)| <= sum_t |U[x, r_t]| |v_t| |V[y, c_t]| <= max|U_e| max|V_e| sum_t |v_t| per channel.
+        nv = len(t["exemplar"])
+        owner = np.repeat(np.arange(nv), count)
+        absval = np.abs(t["val"].astype(np.float64)).reshape(len(owner), -1)
+        total = np.stack([np.bincount(owner, absval[:, k], minlength=nv) for k in range(absval.shape[1])], axis=1) \
+            if nv else np.zeros((0, 1))
+        peak_u = np.abs(t["U"].astype(np.float64)).reshape(len(t["U"]), -1).max(axis=1, initial=0.0)
+        peak_v = np.abs(t["V"].astype(np.float64)).reshape(len(t["V"]), -1).max(axis=1, initial=0.0)
+        live = count > 0
+        bound = np.zeros(nv)
+        bound[live] = peak_u[t["exemplar"][live]] * peak_v[t["exemplar"][live]] * total[live].max(axis=1)
+        check_shadeable(t["geometry"], bound)
         records = np.stack([t["exemplar"], t["offset"][:-1], count, np.zeros_like(count)], axis=1)
         coefs = np.zeros((len(t["idx"]), 4), np.float32)
         coefs[:, :nc] = t["val"]

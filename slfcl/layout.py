@@ -117,6 +117,26 @@ def assemble(geometry: dict, valid_radiance: np.ndarray) -> SurfaceLightField:
         raise FormatError(f"decoded light field is invalid: {e}") from None
 
 
+# A shader sums, per pixel, 2x2 texels x 2x2 direction cells with weights summing to 1: a file
+# whose per-texel bound on |radiance| stays below this shades finite pixels (margin for rounding).
+SHADE_MAX = float(np.finfo(np.float32).max) / 16
+
+
+def check_shadeable(geometry: dict, bound: np.ndarray) -> None:
+    """A codec's shading tables refuse what its decoder refuses (FormatError): an unknown
+    hemisphere mapping (the decoded SLF would be invalid), and texels whose radiance bound
+    ``bound`` (per valid texel, from the file's tables) could leave float32 (the decode would not
+    be finite)."""
+    from .hemisphere import MAPPINGS
+    if geometry["mapping"] not in MAPPINGS:
+        raise FormatError(f"header field 'mapping' = {geometry['mapping']!r} is not one of {MAPPINGS}")
+    bad = ~(np.asarray(bound, np.float64) <= SHADE_MAX)          # NaN counts as bad
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise FormatError(f"valid texel {i} could shade to {float(bound[i]):.3g}, beyond float32's range: "
+                          "the coefficients are damaged")
+
+
 def check_choice(name, value, choices):
     if value not in choices:
         raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")

@@ -27,7 +27,8 @@ from .. import cluster, container
 from ..cache import cached, data_key
 from ..codecs import Codec, Shader, register_codec
 from ..container import FormatError
-from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
+                      geometry_parts, section)
 from .float16 import quantise16
 from .reference import shade_cpca
 
@@ -203,6 +204,15 @@ class CPCACodec(Codec):
         if not (np.all(np.isfinite(means)) and np.all(np.isfinite(comps)) and np.all(np.isfinite(w))):
             raise FormatError("means, components or weights are not finite (in float32)")
         first_comp = t["comp_off"][:-1][cluster] if nv else np.zeros(0, np.int64)
+        # |H| <= max|mean_k| + sum_j |w_j| max|component_j| per texel: the renderer refuses what the
+        # decoder would (a decode that is not finite), before anything is shaded.
+        comp_peak = np.abs(comps.astype(np.float64)).max(axis=1, initial=0.0)
+        mean_peak = np.abs(means.astype(np.float64)).max(axis=1, initial=0.0)
+        owner = np.repeat(np.arange(nv), w_cnt)
+        j = np.arange(owner.size) - t["w_off"][:-1][owner]
+        bound = mean_peak[cluster] + np.bincount(owner, np.abs(w.astype(np.float64)) * comp_peak[first_comp[owner] + j],
+                                                 minlength=nv)
+        check_shadeable(geo, bound)
         records = np.stack([cluster, t["w_off"][:-1], w_cnt, first_comp], axis=1).astype(np.int64)
         return {"geometry": geo, "records": records, "weights": w, "means": means, "comps": comps}
 
