@@ -83,6 +83,7 @@ class Codec:
     codec_id = ""
     _params: tuple = ()
     shader: Shader | None = None   # set by codecs the renderer shades from the codes (with shading_tables)
+    choices: dict = {}             # {parameter: its allowed values}, for parameters that take one of a few
 
     def get_config(self) -> dict:
         return {"id": self.codec_id, **{k: getattr(self, k) for k in self._params}}

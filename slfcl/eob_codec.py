@@ -40,6 +40,7 @@ class EOBCodec(Codec):
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
     _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "train_fraction",
                "max_iter", "tol", "feature", "basis_dtype", "random_state")
+    choices = {"threshold": coding.THRESHOLDS, "feature": cluster.FEATURES, "basis_dtype": ("float16", "float32")}
 
     def __init__(self, n_clusters=16, n_exemplars=8, train_sparsity=16, tolerance=0.05, threshold="relative",
                  train_fraction=0.3, max_iter=20, tol=1e-3, feature="shape", basis_dtype="float16", random_state=0):
@@ -49,12 +50,12 @@ class EOBCodec(Codec):
             raise ValueError(f"n_clusters * n_exemplars = {n_clusters * n_exemplars} exceeds 65535")
         check_number("train_sparsity", train_sparsity, 1, integer=True)
         check_number("tolerance", tolerance, 0.0)
-        check_choice("threshold", threshold, coding.THRESHOLDS)
+        check_choice("threshold", threshold, self.choices["threshold"])
         check_number("train_fraction", train_fraction, 0.0, 1.0, lo_open=True)
         check_number("max_iter", max_iter, 0, integer=True)
         check_number("tol", tol, 0.0)
-        check_choice("feature", feature, cluster.FEATURES)
-        check_choice("basis_dtype", basis_dtype, ("float16", "float32"))
+        check_choice("feature", feature, self.choices["feature"])
+        check_choice("basis_dtype", basis_dtype, self.choices["basis_dtype"])
         check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
         self.n_clusters, self.n_exemplars, self.train_sparsity = int(n_clusters), int(n_exemplars), int(train_sparsity)
         self.tolerance, self.threshold, self.train_fraction = float(tolerance), threshold, float(train_fraction)

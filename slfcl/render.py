@@ -1,4 +1,4 @@
-"""Deferred shading of surface light fields from a G-buffer, and ``slfcl render``.
+"""Deferred shading of surface light fields from a G-buffer (``slfcl render``: :mod:`slfcl.cli.render`).
 
 ``Renderer(objects)`` takes, per object name, the content of a .slfc file or an uncompressed
 SurfaceLightField, and shades any G-buffer of those objects: ``image = renderer.render(gbuffer)``;
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 
@@ -169,57 +168,3 @@ class Renderer:
         out = self.shader.twin(obj, uv, d[:, :3], self.objects, self.atlas, (self.m1, self.m2, self.channels),
                                **self.tables)
         return out.reshape(*gb.shape, self.channels)
-
-
-def _gbuffer_paths(path: Path, orbit):
-    if orbit is None:
-        return [path]
-    if orbit < 1:
-        raise ValueError(f"--orbit needs at least 1 view, got {orbit}")
-    paths = [path.with_name(f"{path.stem}_{k:03d}{path.suffix}") for k in range(orbit)]
-    for p in paths:
-        if not p.is_file():
-            raise ValueError(f"{p}: no such G-buffer (slfcl gbuffer --orbit {orbit} writes them)")
-    return paths
-
-
-def cmd_render(args) -> int:
-    from . import io
-    from .scene import unpack_scene
-    objects = {}
-    for f in args.input:
-        for name, data in unpack_scene(container.load(f)).items():
-            if name in objects:
-                raise ValueError(f"{f}: object {name!r} is given twice")
-            objects[name] = data
-    renderer = Renderer(objects)
-    out = Path(args.output)
-    if out.suffix.lower() not in (".exr", ".png"):
-        raise ValueError(f"{out}: render writes .exr (with a .png beside it)")
-    views = _gbuffer_paths(Path(args.gbuffer), args.orbit)
-    gbs = [io.load_gbuffer(p) for p in views]
-    frames, kernel_ms, wall_ms = [], [], []
-    for k, gb in enumerate(gbs):
-        renderer.render(gb)                 # a first run per view size pays the driver's set-up
-        img = renderer.render(gb)
-        frames.append(img if img.shape[2] == 3 else np.repeat(img, 3, axis=2))
-        kernel_ms.append(renderer.timing["kernel_ms"])
-        wall_ms.append(renderer.timing["wall_ms"])
-        print(f"frame {k}: {gb.shape[1]}x{gb.shape[0]}, kernel {kernel_ms[-1]:.2f} ms, "
-              f"wall {wall_ms[-1]:.2f} ms (with transfers)")
-    for k, img in enumerate(frames):
-        p = out.with_suffix(".exr") if len(frames) == 1 else out.with_name(f"{out.stem}_{k:03d}.exr")
-        io.save_frame(p, img, exposure=args.exposure)
-    print(f"mean fps: {1e3 / np.mean(kernel_ms):.1f} (kernel), {1e3 / np.mean(wall_ms):.1f} (wall)")
-    return 0
-
-
-def register(sub) -> None:
-    """Add the ``render`` sub-command to the slfcl command line."""
-    p = sub.add_parser("render", help="shade compressed SLFs per pixel of a G-buffer (OpenCL)")
-    p.add_argument("input", nargs="+", help=".slfc files (one object each, or scene files)")
-    p.add_argument("--gbuffer", required=True, help="G-buffer .exr of `slfcl gbuffer`")
-    p.add_argument("--orbit", type=int, default=None, help="render GBUFFER_000.exr ... of `slfcl gbuffer --orbit N`")
-    p.add_argument("-o", "--output", required=True, help="frame .exr (a tone-mapped .png is written beside it)")
-    p.add_argument("--exposure", type=float, default=1.0, help="exposure of the .png (default 1)")
-    p.set_defaults(func=cmd_render)

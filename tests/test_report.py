@@ -8,6 +8,7 @@ import pytest
 
 import slfcl
 from slfcl import io, report
+from slfcl.cli import report as report_cli
 from slfcl.baselines.render import CPCARenderer
 from slfcl.gbuffer import GBuffer
 from slfcl.metrics import psnr_db, snr_db, tonemap
@@ -49,7 +50,7 @@ def inputs(tmp_path_factory):
 
 def _cli(argv):
     ap = argparse.ArgumentParser()
-    report.register(ap.add_subparsers(dest="command", required=True))
+    report_cli.register(ap.add_subparsers(dest="command", required=True))
     args = ap.parse_args(argv)
     return args.func(args)
 
@@ -159,8 +160,8 @@ def test_budgets_objects_and_bad_arguments(inputs, tmp_path):
     with pytest.raises(ValueError, match="no object 'nope'"):
         report.choose_object(slfs, "nope")
     with pytest.raises(ValueError, match="CODEC.PARAMETER"):
-        report._parse_set(["max_iter=3"])
-    assert report._parse_set(["eob.max_iter=3", "eob.feature=log"]) == {"eob": {"max_iter": 3, "feature": "log"}}
+        report_cli.parse_set(["max_iter=3"])
+    assert report_cli.parse_set(["eob.max_iter=3", "eob.feature=log"]) == {"eob": {"max_iter": 3, "feature": "log"}}
     with pytest.raises(ValueError, match="unknown codec"):
         report.run_report(slfs, tmp_path, codecs="eob,jpeg")
     with pytest.raises(ValueError, match="needs the --gbuffer"):
