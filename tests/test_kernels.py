@@ -164,6 +164,8 @@ def test_specialisations_are_distinct_programs_and_lazy(runtime, rng):
     b = glossy_hrdfs(rng, 4, 5, 3, 1)
     key_a = (("project.cl",), (("M1", 3), ("M2", 5), ("NC", 1)))
     key_b = (("project.cl",), (("M1", 5), ("M2", 3), ("NC", 1)))
+    from slfcl.cl import Runtime
+    runtime = Runtime(runtime.device)       # a fresh one: what earlier tests (or seeds) built does not count
     assert key_a not in runtime._programs and key_b not in runtime._programs  # nothing built ahead
     before = runtime.builds
     ra, _ = kernels.project(a, U3, V5, np.arange(4), np.zeros(4, int), kmax=2, runtime=runtime)
