@@ -126,6 +126,27 @@ def test_fuzz_codec_files_2000_cases(runtime, rng):
     assert r["decode_rejected"] + r["decode_identical"] + r["decode_forged"] + r["unchanged"] == 2000
 
 
+def test_forged_files_decode_and_render_safely(runtime, rng):
+    """A small run of the forged-file fuzzing (tools/fuzz_container.py --forged): forged content
+    of every codec in valid containers, decoded and rendered in capped child processes."""
+    r = fuzzmod.fuzz_forged(240, seed=int(rng.integers(1 << 31)), batch=240)
+    assert r["crashes"] == 0 and r["hangs"] == 0, r["failures"]
+    assert r["decode_rejected"] > 50 and r["decode_forged"] > 0 and r["render_ok"] > 20 and r["render_rejected"] > 20
+    assert r["decode_rejected"] + r["decode_identical"] + r["decode_forged"] + r["unchanged"] == 240
+
+
+def test_forged_fuzzing_reports_crashes_hangs_and_allocations(runtime, monkeypatch):
+    """The fuzzer itself: cases standing in for a reader that segfaults (as an out-of-bounds
+    kernel read does), sleeps forever or allocates 1 TiB are each reported as such, and the
+    batch goes on after them in a fresh child."""
+    monkeypatch.setenv("SLFCL_FORGED_SELFTEST", "kill=3,hang=7,alloc=11")
+    r = fuzzmod.fuzz_forged(16, seed=5, batch=16, hang_seconds=6)
+    kinds = {f["case"]: f["kind"] for f in r["failures"]}
+    assert kinds == {3: "killed", 7: "hangs", 11: "memory_over"}, r["failures"]
+    assert r["crashes"] == 2 and r["hangs"] == 1
+    assert r["decode_rejected"] + r["decode_identical"] + r["decode_forged"] + r["unchanged"] == 16 - 3
+
+
 if __name__ == "__main__" and "--make-fixtures" in sys.argv:
     make_fixtures()
     print(json.dumps(sorted(p.name for p in FIXTURES.iterdir())))

@@ -84,3 +84,36 @@ def test_kernels_run_from_installed_wheel(runtime, tmp_path):
     lines = r.stdout.split()
     assert lines[0].startswith(str(target)) and lines[1].startswith(str(target))
     assert lines[2:] == ["2.0", "2.0"]
+
+
+def test_ci_fails_without_mitsuba_and_on_any_skip(tmp_path):
+    """The CI switch (CI / SLFCL_REQUIRE_OPENCL) makes a missing capture extra a failure, and a
+    run with any skipped test fails; outside CI both are skips and the run passes."""
+    root = Path(__file__).resolve().parent
+    (tmp_path / "conftest.py").write_text((root / "conftest.py").read_text())
+    (tmp_path / "test_x.py").write_text(textwrap.dedent("""
+        import pytest
+        def test_capture(mitsuba_extra):
+            pass
+        def test_skipped():
+            pytest.skip("for a reason")
+        def test_fine():
+            pass
+    """))
+    env = {k: v for k, v in os.environ.items() if k not in ("CI", "SLFCL_REQUIRE_OPENCL")}
+
+    def pytest_run(*args, hide_mitsuba=True, **extra):
+        code = ("import sys\n" + ("sys.modules['mitsuba'] = None\n" if hide_mitsuba else "")
+                + f"import pytest\nsys.exit(pytest.main(['-q', '-p', 'no:cacheprovider', *{list(args)!r}]))\n")
+        return subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                              env={**env, **extra}, timeout=300)
+    r = pytest_run()
+    assert r.returncode == 0 and "1 passed, 2 skipped" in r.stdout, r.stdout + r.stderr
+    assert "capture extra is not installed" in pytest_run("-rs").stdout
+    r = pytest_run(SLFCL_REQUIRE_OPENCL="1")
+    assert r.returncode == 1 and "1 passed, 1 skipped, 1 error" in r.stdout, r.stdout + r.stderr
+    assert "capture extra is not installed" in r.stdout and "a skip in CI is a failure" in r.stdout
+    r = pytest_run("-k", "skipped", CI="true")                      # a skip alone fails CI too
+    assert r.returncode == 1 and "1 skipped" in r.stdout, r.stdout
+    r = pytest_run("-k", "capture or fine", hide_mitsuba=False, CI="1")
+    assert r.returncode == 0 and "2 passed" in r.stdout, r.stdout + r.stderr
