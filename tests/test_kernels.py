@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy.stats import ortho_group
 
+from slfcl import cl as slcl
 from slfcl import kernels, reference
 
 
@@ -195,8 +196,8 @@ def test_batched_launches_give_the_same_result(runtime, rng, monkeypatch):
     calls = [lambda: kernels.project(H, U, V, ph, pe, thr2, kmax=4, coeffs=True, runtime=runtime),
              lambda: kernels.project(H, U, V, ph, pe, kmax=4, runtime=runtime)]
     one = [c() for c in calls]
-    monkeypatch.setattr(kernels, "MAX_BATCH_BYTES", 3000)      # a few HRDFs per launch
-    assert list(kernels.batches(10, 1000, 1)) == [(0, 3), (3, 6), (6, 9), (9, 10)]
+    monkeypatch.setattr(slcl, "MAX_BATCH_BYTES", 3000)         # a few HRDFs per launch
+    assert list(slcl.batches(10, 1000, 1)) == [(0, 3), (3, 6), (6, 9), (9, 10)]
     assert np.array_equal(kernels.reconstruct(U, V, ex, offset, idx, val, m1, m2, runtime=runtime), whole)
     for a, b in zip(one, [c() for c in calls]):
         assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))

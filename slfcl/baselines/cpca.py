@@ -2,7 +2,7 @@
 by Miandji et al. 2011).
 
 Encoding:
- 1. K-means (scikit-learn) of the vectorised HRDFs x_i (m1*m2*C values) into ``n_clusters``;
+ 1. K-means (:func:`slfcl.cluster.kmeans`) of the vectorised HRDFs x_i (m1*m2*C values) into ``n_clusters``;
  2. per cluster the mean mu_k and the principal components (SVD of the centred members, float64);
  3. allocation of components to clusters: ``"uniform"`` gives every cluster ``n_components``
     (classic CPCA); ``"greedy"`` (default) spends round(n_components * K) components on the
@@ -21,30 +21,18 @@ weight mantissas. The container's zstd (byte-shuffled) squeezes what float16 lea
 """
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
-from .. import container
-from ..codecs import (Codec, FormatError, Timer, as_slf, assemble, check_choice, check_number, geometry_from,
-                      geometry_parts, register_codec, section)
+from .. import cluster, container
 from ..cache import cached, data_key
-from . import quantise16
+from ..codecs import Codec, Shader, register_codec
+from ..container import FormatError
+from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
+                      geometry_parts, section)
+from .float16 import quantise16
+from .reference import shade_cpca
 
 ALLOCATIONS = ("greedy", "uniform")
-
-
-def kmeans_labels(X: np.ndarray, k: int, random_state: int) -> np.ndarray:
-    """Dense labels 0..K'-1 (K' <= k: duplicate points give fewer clusters)."""
-    from sklearn.cluster import KMeans
-    from sklearn.exceptions import ConvergenceWarning
-    k = min(k, len(X))
-    if k <= 1:
-        return np.zeros(len(X), np.int64)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        lab = KMeans(n_clusters=k, n_init=2, random_state=random_state).fit_predict(X.astype(np.float32))
-    return np.unique(lab, return_inverse=True)[1].astype(np.int64)
 
 
 def cluster_pca(X: np.ndarray, labels: np.ndarray, max_q: int):
@@ -90,6 +78,9 @@ class CPCACodec(Codec):
     """
 
     codec_id = "cpca"
+    shader = Shader(files=("footprint.cl", "cpca_shade.cl", "shade.cl"), kernel="shade",
+                    tables=("records", "weights", "means", "comps"), refs=("means", "weights", None, "comps"),
+                    bound="MAXQ", twin=shade_cpca)
     _params = ("n_clusters", "n_components", "allocation", "iterations", "random_state")
     rate_knob = ("n_components", 0.0, 64.0, "linear", False)
 
@@ -118,7 +109,7 @@ class CPCACodec(Codec):
         X = Hv.reshape(len(Hv), D).astype(np.float64)
         nv = len(X)
         labels = cached(("cpca-kmeans", data_key(Hv), self.n_clusters, self.random_state),
-                        lambda: kmeans_labels(X, self.n_clusters, self.random_state)) if nv else np.zeros(0, np.int64)
+                        lambda: cluster.kmeans(X.astype(np.float32), self.n_clusters, self.random_state))[0] if nv else np.zeros(0, np.int64)
         timer.lap("cluster")
         max_q = int(np.ceil(self.n_components)) if self.allocation == "uniform" else \
             int(min(D, np.ceil(self.n_components * max(int(labels.max()) + 1 if nv else 1, 1))))
@@ -195,6 +186,35 @@ class CPCACodec(Codec):
             raise FormatError("means, components or weights hold non-finite values")
         return {"geometry": geo, "q": q, "mean": mean, "mean_exponent": mean_e, "components": comp,
                 "comp_off": comp_off, "cluster": cluster, "weight": weight, "w_off": w_off, "weight_exponent": w_e}
+
+    @classmethod
+    def shading_tables(cls, header, sections) -> dict:
+        """What shade_cpca reads of one file, in real units (float32, decoded once from the
+        float16 mantissas and exponents): per valid texel an int4 record (cluster, first weight,
+        q, first component row), the weights, the means (K, D) and the components (R, D)."""
+        t = cls.read_tables(header, sections)
+        geo, q, cluster = t["geometry"], t["q"], t["cluster"]
+        nv = cluster.size
+        w_cnt = q[cluster] if nv else np.zeros(0, np.int64)
+        with np.errstate(over="ignore", invalid="ignore"):
+            means = np.ldexp(t["mean"].astype(np.float64), t["mean_exponent"].astype(np.int64)[:, None]).astype(np.float32)
+            w = np.ldexp(t["weight"].astype(np.float64),
+                         np.repeat(t["weight_exponent"].astype(np.int64), w_cnt)).astype(np.float32)
+        comps = t["components"].astype(np.float32)
+        if not (np.all(np.isfinite(means)) and np.all(np.isfinite(comps)) and np.all(np.isfinite(w))):
+            raise FormatError("means, components or weights are not finite (in float32)")
+        first_comp = t["comp_off"][:-1][cluster] if nv else np.zeros(0, np.int64)
+        # |H| <= max|mean_k| + sum_j |w_j| max|component_j| per texel: the renderer refuses what the
+        # decoder would (a decode that is not finite), before anything is shaded.
+        comp_peak = np.abs(comps.astype(np.float64)).max(axis=1, initial=0.0)
+        mean_peak = np.abs(means.astype(np.float64)).max(axis=1, initial=0.0)
+        owner = np.repeat(np.arange(nv), w_cnt)
+        j = np.arange(owner.size) - t["w_off"][:-1][owner]
+        bound = mean_peak[cluster] + np.bincount(owner, np.abs(w.astype(np.float64)) * comp_peak[first_comp[owner] + j],
+                                                 minlength=nv)
+        check_shadeable(geo, bound)
+        records = np.stack([cluster, t["w_off"][:-1], w_cnt, first_comp], axis=1).astype(np.int64)
+        return {"geometry": geo, "records": records, "weights": w, "means": means, "comps": comps}
 
     @classmethod
     def decode_parts(cls, header, sections, device=None):
