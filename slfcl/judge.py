@@ -67,9 +67,11 @@ def cached_capture(scene: str, cache_dir, texels, angular, spp, seed, objects=No
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
     path = cache_dir / f"slf_{_key(scene, texels, angular, spp, seed, objects)}.exr"
+    from .capture import STREAM_VERSION, capture_slf, load_scene
     if path.is_file():
-        return io.load_slfs(path)
-    from .capture import capture_slf, load_scene
+        slfs = io.load_slfs(path)
+        if all(s.meta.get("stream") == STREAM_VERSION for s in slfs.values()):
+            return slfs  # else a capture of another random stream: captured again below
     sc = load_scene(scene, texels=texels, objects=objects)
     t = time.perf_counter()
     slfs = capture_slf(sc, objects=objects, angular=angular, spp=spp, seed=seed, progress=progress)
