@@ -17,8 +17,9 @@ object of the scene to the same ratio), and measures per (codec, ratio):
 - **bytes** (all objects' files), **ratio** (raw float32 bytes of the valid texels / bytes),
   **encode s** (one cold encode per object of the setting the rate search chose, learned-state
   cache cleared, summed), **shade ms** (OpenCL kernel time of the frame, best of ``repeat`` after
-  a warm-up); EOB and CPCA are shaded from their codes, SH and K-SVD from their decoded SLF by
-  the raw shader (they have no shader of their own: ``shader = "raw*"``);
+  a warm-up); codecs with a shader (EOB, CPCA) are shaded from their codes by
+  :class:`slfcl.render.Renderer`, the others from their decoded SLF by the raw shader
+  (``shader = "raw*"``);
 - **status**: "ok", or "budget not reached: nearest ..." when the codec's knob cannot get within
   ``rel_tol`` of the target (the figures are then those of the nearest file, and the row takes no
   part in the comparisons), or "failed: ..." (one row; the run goes on).
@@ -118,22 +119,16 @@ def scene_pair(scene: str, cache_dir, texels=DEFAULTS["texels"], angular=DEFAULT
 # Rendering and metrics ------------------------------------------------------------------------
 
 def renderer_for(files: dict, decoded: dict, device=None):
-    """(renderer, shader name) for one codec's objects: EOB and CPCA files shade from their codes,
-    every other codec from its decoded SLFs by the raw shader."""
-    from .baselines.render import CPCARenderer
-    from .render import Renderer
-    ids = {_codec_id(d) for d in files.values()}
-    if ids == {"eob"}:
-        return Renderer(files, device=device), "eob"
-    if ids == {"cpca"}:
-        return CPCARenderer(files, device=device), "cpca"
-    return Renderer(decoded, device=device), "raw*"
-
-
-def _codec_id(data) -> str:
+    """(renderer, shader name) for one codec's objects: the one Renderer shades the files of a
+    codec that declares a shader from its codes; any other codec's decoded SLFs go to the raw
+    shader (``"raw*"``)."""
     from . import container
-    header, _ = container.unpack(data)
-    return str(header.get("codec", {}).get("id"))
+    from .codecs import codec_class
+    from .render import Renderer
+    classes = {codec_class(container.unpack(d)[0]) for d in files.values()}
+    if len(classes) == 1 and next(iter(classes)).shader is not None:
+        return Renderer(files, device=device), next(iter(classes)).codec_id
+    return Renderer(decoded, device=device), "raw*"
 
 
 def shade(renderer, gb, repeat=3):
