@@ -59,6 +59,22 @@ def section(sections: dict, name: str, dtype, shape) -> np.ndarray:
     return a
 
 
+# What a decoder may allocate on a file's word: an all-invalid SLF compresses to almost nothing
+# (its mask is zeros), yet decodes to n_texels full HRDFs. Raise it to decode larger light fields.
+MAX_DECODED_BYTES = 16 << 30
+
+
+def check_decoded_size(n: int, m1: int, m2: int, c: int, atlas: list) -> None:
+    """FormatError before anything is allocated when the SLF a header declares (float32 radiance
+    of every texel, int32 texel coordinates, the atlas image a renderer builds) exceeds
+    :data:`MAX_DECODED_BYTES`, read at call time (``slfcl.layout.MAX_DECODED_BYTES = ...``)."""
+    need = n * m1 * m2 * c * 4 + n * 8 + int(atlas[0]) * int(atlas[1]) * 4
+    if need > MAX_DECODED_BYTES:
+        raise FormatError(f"header declares {n} texels of {m1}x{m2}x{c} on a {atlas[0]}x{atlas[1]} atlas: "
+                          f"{need / 2 ** 30:.3g} GiB decoded, above the limit of {MAX_DECODED_BYTES / 2 ** 30:.3g} GiB "
+                          "(slfcl.layout.MAX_DECODED_BYTES; raise it to decode larger light fields)")
+
+
 def geometry_from(header: dict, sections: dict, per_texel: str | None = None) -> dict:
     """Checked keyword arguments of SurfaceLightField (all but radiance) from a file.
 
@@ -74,6 +90,7 @@ def geometry_from(header: dict, sections: dict, per_texel: str | None = None) ->
     atlas = header.get("atlas_shape")
     if not (isinstance(atlas, list) and len(atlas) == 2 and all(isinstance(a, int) and 1 <= a <= 1 << 24 for a in atlas)):
         raise FormatError(f"header field 'atlas_shape' = {atlas!r} is invalid")
+    check_decoded_size(n, m1, m2, c, atlas)
     if "mask" in sections:
         packed = section(sections, "mask", np.uint8, ((n + 7) // 8,))
         mask = np.unpackbits(packed, count=n).astype(bool)

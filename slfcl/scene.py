@@ -39,7 +39,14 @@ def unpack_scene(data) -> dict:
     return {n: sections[f"object{i}"].tobytes() for i, n in enumerate(names)}
 
 
+def iter_scene(data, device=None):
+    """(name, SurfaceLightField) of each object of a scene file (or a single .slfc file), decoded
+    one at a time: peak memory is the file plus one object's decode, not the whole scene's."""
+    from .codecs import decode
+    for name, part in unpack_scene(data).items():
+        yield name, decode(part, device=device)
+
+
 def decode_scene(data, device=None) -> dict:
     """{name: SurfaceLightField} of a scene file or a single .slfc file."""
-    from .codecs import decode
-    return {n: decode(b, device=device) for n, b in unpack_scene(data).items()}
+    return dict(iter_scene(data, device=device))
