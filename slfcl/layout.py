@@ -10,6 +10,7 @@ import numpy as np
 
 from ._version import __version__
 from .container import FormatError
+from .hemisphere import MAPPINGS
 from .slf import SurfaceLightField
 
 
@@ -144,7 +145,6 @@ def check_shadeable(geometry: dict, bound: np.ndarray) -> None:
     hemisphere mapping (the decoded SLF would be invalid), and texels whose radiance bound
     ``bound`` (per valid texel, from the file's tables) could leave float32 (the decode would not
     be finite)."""
-    from .hemisphere import MAPPINGS
     if geometry["mapping"] not in MAPPINGS:
         raise FormatError(f"header field 'mapping' = {geometry['mapping']!r} is not one of {MAPPINGS}")
     bad = ~(np.asarray(bound, np.float64) <= SHADE_MAX)          # NaN counts as bad

@@ -22,7 +22,8 @@ import warnings
 
 import numpy as np
 
-from .codecs import get_codec
+from . import metrics
+from .codecs import decode, get_codec
 from .layout import as_slf, check_number
 
 
@@ -148,8 +149,6 @@ def encode_to_snr(codec, slf, target_snr_db, tol_db=0.1, max_trials=16, device=N
     :mod:`slfcl.metrics`) is >= ``target_snr_db``, stopping once within ``tol_db`` above it.
     -> (bytes, codec used, trials). Meant for EOB (its tolerance); works for any codec with a
     rate knob. If the target is out of reach, the highest SNR found is returned with a warning."""
-    from . import metrics
-    from .codecs import decode
     slf = as_slf(slf)
     check_number("target_snr_db", target_snr_db)
     check_number("tol_db", tol_db, 0.0, lo_open=True)

@@ -10,6 +10,7 @@ import numpy as np
 
 from . import container
 from ._version import __version__
+from .codecs import decode
 from .container import FormatError
 
 
@@ -42,7 +43,6 @@ def unpack_scene(data) -> dict:
 def iter_scene(data, device=None):
     """(name, SurfaceLightField) of each object of a scene file (or a single .slfc file), decoded
     one at a time: peak memory is the file plus one object's decode, not the whole scene's."""
-    from .codecs import decode
     for name, part in unpack_scene(data).items():
         yield name, decode(part, device=device)
 

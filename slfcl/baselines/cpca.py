@@ -29,6 +29,7 @@ from ..codecs import Codec, Shader, register_codec
 from ..container import FormatError
 from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
                       geometry_parts, section)
+from . import kernels
 from .float16 import quantise16
 from .reference import shade_cpca
 
@@ -218,7 +219,6 @@ class CPCACodec(Codec):
 
     @classmethod
     def decode_parts(cls, header, sections, device=None):
-        from . import kernels
         t = cls.read_tables(header, sections)
         geo = t["geometry"]
         n, m1, m2, c = geo["shape"]

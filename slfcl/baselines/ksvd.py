@@ -27,6 +27,7 @@ from ..codecs import Codec, register_codec
 from ..coding import THRESHOLDS
 from ..container import FormatError
 from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from . import kernels
 from .float16 import quantise16
 
 MAX_TRAIN = 20000
@@ -154,7 +155,6 @@ class KSVDCodec(Codec):
 
     @classmethod
     def decode_parts(cls, header, sections, device=None):
-        from . import kernels
         geo = geometry_from(header, sections, per_texel="count")
         n, m1, m2, c = geo["shape"]
         D = m1 * m2 * c

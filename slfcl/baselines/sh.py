@@ -29,6 +29,7 @@ from ..codecs import Codec, register_codec
 from ..container import FormatError
 from ..layout import Timer, as_slf, assemble, check_number, geometry_from, geometry_parts, section
 from ..hemisphere import directions
+from . import kernels
 from .float16 import quantise16
 
 
@@ -141,7 +142,6 @@ class SHCodec(Codec):
 
     @classmethod
     def decode_parts(cls, header, sections, device=None):
-        from . import kernels
         geo = geometry_from(header, sections, per_texel="order")
         n, m1, m2, c = geo["shape"]
         nv = int(geo["mask"].sum())
