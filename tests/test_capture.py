@@ -257,7 +257,7 @@ def test_bad_input_clear_errors(tmp_path, spheres):
 
 
 def _cli(argv):
-    from slfcl.capture.cli import register
+    from slfcl.cli.capture import register
     p = argparse.ArgumentParser()
     register(p.add_subparsers(dest="cmd"))
     a = p.parse_args(argv)

@@ -111,7 +111,7 @@ def test_dict_scene_with_loaded_objects_is_refused():
 
 def test_cli_bad_workers_writes_nothing(tmp_path):
     import argparse
-    from slfcl.capture.cli import register
+    from slfcl.cli.capture import register
     p = argparse.ArgumentParser()
     register(p.add_subparsers(dest="cmd"))
     out = tmp_path / "o.exr"

@@ -1,4 +1,4 @@
-"""The ``slfcl`` command line, one module per subcommand: capture | gbuffer (:mod:`.capture`),
+"""The ``slfcl`` command line, one module per subcommand: capture and gbuffer (:mod:`.capture`),
 encode, decode, info, render, report, demo.
 
 Bad input never ends in a traceback: the error is one line on stderr and the exit code is 2, and
