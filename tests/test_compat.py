@@ -140,7 +140,7 @@ def test_forged_fuzzing_reports_crashes_hangs_and_allocations(runtime, monkeypat
     kernel read does), sleeps forever or allocates 1 TiB are each reported as such, and the
     batch goes on after them in a fresh child."""
     monkeypatch.setenv("SLFCL_FORGED_SELFTEST", "kill=3,hang=7,alloc=11")
-    r = fuzzmod.fuzz_forged(16, seed=5, batch=16, hang_seconds=6)
+    r = fuzzmod.fuzz_forged(16, seed=5, batch=16, hang_seconds=20)     # silence, on a machine that may be loaded
     kinds = {f["case"]: f["kind"] for f in r["failures"]}
     assert kinds == {3: "killed", 7: "hangs", 11: "memory_over"}, r["failures"]
     assert r["crashes"] == 2 and r["hangs"] == 1

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import slfcl
-from slfcl import io, report
-from slfcl.baselines.render import CPCARenderer
+from slfcl import container, io, report
+from slfcl.codecs import codec_class
 from slfcl.gbuffer import GBuffer
 from slfcl.metrics import psnr_db, snr_db, tonemap
 from slfcl.render import Renderer
@@ -116,9 +116,9 @@ def rederive_rows(d, rows):
         assert len(data) == int(r["bytes"]), r
         back = slfcl.decode(data)
         assert float(r["snr_db"]) == pytest.approx(snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]), abs=1e-9)
-        renderer = {"eob": lambda: Renderer({"big": data}), "cpca": lambda: CPCARenderer({"big": data})}.get(
-            r["codec"], lambda: Renderer({"big": back}))()
-        img = shade(renderer)
+        # From the file where the codec has a shader of its own, else the decoded SLF.
+        own = codec_class(container.unpack(data)[0]).shader is not None
+        img = shade(Renderer({"big": data if own else back}))
         assert float(r["image_psnr_db"]) == pytest.approx(psnr(ref, img), abs=1e-9), r["codec"]
         assert float(r["psnr_vs_raw_db"]) == pytest.approx(psnr(raw_img, img), abs=1e-9), r["codec"]
 

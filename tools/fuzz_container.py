@@ -766,14 +766,13 @@ def forged_view(name: str):
 
 
 def _renderer_for(codec_id, data, decoded):
-    """The renderer slfcl offers for a file of this codec: its own shader (EOB, CPCA) from the
-    bytes, else the raw-SLF shader on the decoded SLF (None when the decode was refused)."""
+    """The renderer slfcl offers for a file of this codec: the codec's own shader straight from
+    the bytes where it declares one (EOB, CPCA), else the raw-SLF shader on the decoded SLF
+    (None when the decode was refused)."""
+    from slfcl.codecs import codec_class
     from slfcl.render import Renderer
-    if codec_id == "eob":
+    if codec_class({"codec": {"id": codec_id}}).shader is not None:
         return lambda: Renderer({"o": data})
-    if codec_id == "cpca":
-        from slfcl.baselines.render import CPCARenderer
-        return lambda: CPCARenderer({"o": data})
     return None if decoded is None else (lambda: Renderer({"o": decoded}))
 
 
