@@ -121,15 +121,15 @@ def test_forged_codes_are_refused_by_the_decoder_and_the_renderer_alike(runtime,
 
     def forged(head=None, **changes):
         return container.pack(head or header, {**sec, **changes})
-    gb = GBuffer(np.zeros((3, 4), int), np.random.default_rng(0).random((3, 4, 2)), np.tile([0.3, 0.1, 0.95], (3, 4, 1)),
-                 ["o"])
+    gb = GBuffer(np.zeros((3, 4), int), np.random.default_rng(0).random((3, 4, 2)),
+                 np.tile([0.3, 0.1, 0.95], (3, 4, 1)), ["o"])
     # A step exponent shifted by 2^10 (47 -> 1071 in the file the forged fuzzing found): |q| 2^(e/8)
     # is beyond float32; one step past the largest allowed exponent, whatever the values.
     big = sec["step"].copy()
     big[live] += 1024
     edge = sec["step"].copy()
     edge[live] = step_exponent_max(3) + 1
-    huge = {"U": sec["U"].astype(np.float32) * 1e20, "V": sec["V"].astype(np.float32) * 1e20}   # finite, orthogonal x 1e20
+    huge = {k: sec[k].astype(np.float32) * 1e20 for k in ("U", "V")}      # finite: orthonormal x 1e20
     cases = [(forged(step=big), "step"), (forged(step=edge), "step"), (forged(**huge), "finite|float32"),
              (forged(dict(header, mapping="octahedral")), "mapping")]
     for bad, what in cases:
