@@ -766,12 +766,17 @@ def forged_view(name: str):
 
 
 def _renderer_for(codec_id, data, decoded):
-    """The renderer slfcl offers for a file of this codec: the codec's own shader straight from
-    the bytes where it declares one (EOB, CPCA), else the raw-SLF shader on the decoded SLF
-    (None when the decode was refused)."""
+    """The renderer slfcl offers for this file, chosen as a caller would, by the codec its header
+    names: that codec's own shader straight from the bytes where it declares one (EOB, CPCA), else
+    the raw-SLF shader on the decoded SLF (None when the decode was refused). ``codec_id`` (the
+    original's) decides only when the header cannot be read (then the renderer must refuse it)."""
     from slfcl.codecs import codec_class
     from slfcl.render import Renderer
-    if codec_class({"codec": {"id": codec_id}}).shader is not None:
+    try:
+        cls = codec_class(unpack(data)[0])
+    except FormatError:
+        cls = codec_class({"codec": {"id": codec_id}})
+    if cls.shader is not None:
         return lambda: Renderer({"o": data})
     return None if decoded is None else (lambda: Renderer({"o": decoded}))
 
