@@ -133,3 +133,15 @@ def test_in_process_capture_imports_no_dask():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip() == "[]"
+
+
+def test_worker_loads_its_scene_once(monkeypatch):
+    from slfcl.capture import scenes
+    calls = []
+    real = scenes.load_scene
+    monkeypatch.setattr(scenes, "load_scene", lambda *a, **k: calls.append(a) or real(*a, **k))
+    monkeypatch.setattr(remote, "_SCENES", {})
+    a = remote.worker_scene("builtin:spheres", (4, 4), ["plane"])
+    assert remote.worker_scene("builtin:spheres", (4, 4), ["plane"]) is a and len(calls) == 1
+    b = remote.worker_scene("builtin:spheres", (4, 4), ["sphere"])  # another scene: loaded, the old one let go
+    assert b is not a and len(calls) == 2 and len(remote._SCENES) == 1
