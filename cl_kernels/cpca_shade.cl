@@ -25,7 +25,7 @@
     __global const float *comps         /* (n_components, CPCA_D) */
 #define SHADE_TABLE_ARGS records, weights, means, comps
 
-inline void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
+inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
 {
     const float w00 = px->w00, w01 = px->w01, w10 = px->w10, w11 = px->w11;
     const int c00 = px->c00, c01 = px->c01, c10 = px->c10, c11 = px->c11;

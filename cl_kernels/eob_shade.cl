@@ -18,7 +18,7 @@
     __global const float *V             /* (n_exemplars, M2, M2) */
 #define SHADE_TABLE_ARGS records, coefs, U, V
 
-inline void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
+inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
 {
     const int4 rec = records[tex];
     const int ex = rec.x, first = rec.y, end = rec.y + min(rec.z, MAXK);

@@ -18,7 +18,8 @@
  * plain scalar code: loop-carried accumulators are scalars (not vectors or private arrays) and
  * indices are int (a size_t index in the final stores alone measured 20x slower). So the helpers
  * return small values or structs of scalars, shade_texel adds to the kernel's scalar accumulators
- * (inlined, they stay scalars), and the host keeps every array of a launch below 2^31 elements.
+ * (always inlined, so they stay scalars: left to the inliner, CPCA's shade_texel stayed a call and
+ * shaded 1.4x slower), and the host keeps every array of a launch below 2^31 elements.
  */
 
 /* Neighbour k (0..3) of the 2 x 2 texels around uv in object o: (its record, or -1 where it is
@@ -63,7 +64,7 @@ typedef struct {
     int c00, c01, c10, c11;
 } pixel_t;
 
-inline pixel_t pixel_prologue(__global const int *pix_object, __global const float2 *pix_uv,
+inline __attribute__((always_inline)) pixel_t pixel_prologue(__global const int *pix_object, __global const float2 *pix_uv,
                               __global const float4 *pix_dir, int p)
 {
     pixel_t px;

@@ -6,7 +6,7 @@
 #define SHADE_TABLES __global const float *radiance     /* concatenated (n_texels, M1, M2, NC) */
 #define SHADE_TABLE_ARGS radiance
 
-inline void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
+inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
 {
     __global const float *H = radiance + tex * M1 * M2 * NC;
 #if NC == 3
