@@ -840,10 +840,12 @@ def _forged_case(data, codec_id, original, limit, rt, hook=None):
 def _forged_child(corpus_dir: str, seed: int, start: int, stop: int, limit: float, mem_cap_mb: int) -> int:
     """One batch in this (child) process: JSON lines on stdout, {"start": i} before case i and
     {"case": i, ...} after it, so the parent can name the case that killed or hung the child."""
+    import faulthandler
     import resource
 
     import slfcl
     from slfcl.cl import get_runtime
+    faulthandler.enable()             # a segfault leaves its Python stack in the child's log
     files = [p.read_bytes() for p in sorted(Path(corpus_dir).glob("*.slfc"))]
     contents = [unpack(f) for f in files]
     ids = [h["codec"]["id"] for h, _ in contents]
@@ -905,8 +907,9 @@ def fuzz_forged(cases: int, seed: int = 0, time_limit_per_case: float = 1.0, bat
         def launch(lo, hi):
             cmd = [sys.executable, str(Path(__file__).resolve()), "--forged-child", tmp, str(seed), str(lo), str(hi),
                    str(time_limit_per_case), str(mem_cap_mb)]
-            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
-            st = {"hi": hi, "current": None, "last": time.perf_counter(), "buf": ""}
+            log = open(Path(tmp, f"child{lo}.err"), "w+b")      # a file: a chatty child never blocks on it
+            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log)
+            st = {"hi": hi, "current": None, "last": time.perf_counter(), "buf": "", "log": log}
             running[p] = st
             sel.register(p.stdout, selectors.EVENT_READ, p)
 
@@ -927,7 +930,9 @@ def fuzz_forged(cases: int, seed: int = 0, time_limit_per_case: float = 1.0, bat
             if hung:
                 p.kill()
             p.wait()
-            err = p.stderr.read()[-500:]
+            st["log"].seek(0)
+            err = st["log"].read().decode(errors="replace")[-500:]
+            st["log"].close()
             running.pop(p)
             nxt = None if st["current"] is None else st["current"] + 1
             if hung:
@@ -948,24 +953,28 @@ def fuzz_forged(cases: int, seed: int = 0, time_limit_per_case: float = 1.0, bat
             for key, _ in sel.select(timeout=1.0):
                 p = key.data
                 st = running[p]
-                line = p.stdout.readline()
-                if not line:
+                # Unbuffered: what the pipe holds now, every complete line of it (a buffered
+                # readline would leave lines where select cannot see them).
+                chunk = os.read(p.stdout.fileno(), 1 << 16)
+                if not chunk:
                     finish(p, st)
                     continue
                 st["last"] = time.perf_counter()
-                rec = json.loads(line)
-                if "start" in rec:
-                    st["current"] = rec["start"]
-                    continue
-                st["current"], st["seen"] = None, True
-                for k in rec["add"]:
-                    counts[k] += 1
-                if "kind" in rec:
-                    fail(rec["case"], rec["kind"], rec["problem"], rec["file"])
-                done += 1
-                if progress and done % 10000 == 0:
-                    print(f"  {done} cases, {time.perf_counter() - t_start:.1f} s, {counts['crashes']} crashes, "
-                          f"{counts['hangs']} hangs", flush=True)
+                *lines, st["buf"] = (st["buf"] + chunk.decode()).split("\n")
+                for line in lines:
+                    rec = json.loads(line)
+                    if "start" in rec:
+                        st["current"] = rec["start"]
+                        continue
+                    st["current"], st["seen"] = None, True
+                    for k in rec["add"]:
+                        counts[k] += 1
+                    if "kind" in rec:
+                        fail(rec["case"], rec["kind"], rec["problem"], rec["file"])
+                    done += 1
+                    if progress and done % 10000 == 0:
+                        print(f"  {done} cases, {time.perf_counter() - t_start:.1f} s, {counts['crashes']} crashes, "
+                              f"{counts['hangs']} hangs", flush=True)
             now = time.perf_counter()
             for p, st in list(running.items()):
                 if st["current"] is not None and now - st["last"] > hang_seconds:
