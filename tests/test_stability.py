@@ -203,7 +203,8 @@ def test_cluster_smaller_than_K(runtime, rng):
     # Constructed, not left to K-means over random lobes: 28 texels of one lobe shape (brightness
     # and a 1 % ripple vary; the clustering feature ignores brightness) and 2 of one sharp lobe
     # at two brightnesses. Any 2-means split but this one costs far more: the small cluster is those 2.
-    one = glossy(rng, rows=1, cols=1)[0]
+    G = glossy(rng, rows=2, cols=3)
+    one = G[np.argmax(G.sum(axis=(1, 2, 3)))]          # a lit one (glossy() blackens a few)
     H = one[None] * rng.uniform(0.2, 5.0, (30, 1, 1, 1)) * (1 + 0.01 * rng.standard_normal((30,) + one.shape))
     H[:2] = ggx(6, 6, 0.05, 1, rng) * np.array([1.0, 3.0])[:, None, None, None]
     c, sec, *_ = check(slf_of(H), runtime, n_clusters=2, n_exemplars=6)
