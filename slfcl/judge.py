@@ -42,7 +42,7 @@ import numpy as np
 
 CODECS = ("eob", "cpca", "sh", "ksvd")
 RATIOS = (10, 20, 50, 100)
-COMPARE_RATIOS = (20, 50, 100)
+COMPARE_RATIOS = (10, 20, 50, 100)      # the goal is stated at 20, 50 and 100:1; 10:1 is where every codec fits today
 # Per built-in scene, the objects judged: the teapot rooms' walls are large diffuse quads that
 # would double the reference capture's time and say little the floor does not.
 SCENE_OBJECTS = {"spheres": None, "teapot": ("teapot", "floor"), "teapot-glossy": ("teapot", "floor")}

@@ -13,7 +13,7 @@ denoised with --denoise), is rate-controlled per object to each ratio, rendered 
   bytes, encode s, shade ms, status (a codec that cannot reach a budget says so, with its nearest size)
 
 Then per scene:
-  eob_minus_best_other_db@R    EOB's image PSNR - the best of CPCA / SH / K-SVD at R:1 (R = 20, 50, 100;
+  eob_minus_best_other_db@R    EOB's image PSNR - the best of CPCA / SH / K-SVD at R:1 (R = 10, 20, 50, 100;
                                only rows that reached the budget; "-" when EOB or all others missed it)
   eob20_minus_lowspp_input_db  EOB at 20:1 - the uncompressed low-spp input (not denoised)
   eob20_beats_lowspp_input     whether that is >= 0 (compression that denoises)
