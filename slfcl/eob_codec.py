@@ -206,11 +206,11 @@ class EOBCodec(Codec):
         # |H(x, y)| <= sum_t |U[x, r_t]| |v_t| |V[y, c_t]| <= max|U_e| max|V_e| sum_t |v_t| per channel.
         nv = len(t["exemplar"])
         owner = np.repeat(np.arange(nv), count)
-        absval = np.abs(t["val"].astype(np.float64)).reshape(len(owner), -1)
+        absval = np.abs(t["val"].astype(np.float64)).reshape(len(owner), nc)
         total = np.stack([np.bincount(owner, absval[:, k], minlength=nv) for k in range(absval.shape[1])], axis=1) \
             if nv else np.zeros((0, 1))
-        peak_u = np.abs(t["U"].astype(np.float64)).reshape(len(t["U"]), -1).max(axis=1, initial=0.0)
-        peak_v = np.abs(t["V"].astype(np.float64)).reshape(len(t["V"]), -1).max(axis=1, initial=0.0)
+        peak_u = np.abs(t["U"].astype(np.float64)).max(axis=(1, 2), initial=0.0)   # (E,), E may be 0
+        peak_v = np.abs(t["V"].astype(np.float64)).max(axis=(1, 2), initial=0.0)
         live = count > 0
         bound = np.zeros(nv)
         bound[live] = peak_u[t["exemplar"][live]] * peak_v[t["exemplar"][live]] * total[live].max(axis=1)

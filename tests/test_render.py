@@ -194,3 +194,12 @@ def test_whole_chain_against_path_traced_frame(runtime, tmp_path, mitsuba_extra)
     frame = io.load_frame(tmp_path / "frame.exr")
     assert (tmp_path / "frame.png").is_file()
     assert rel(frame, Renderer(enc, device=runtime).render(gb)) <= 1e-6
+
+
+def test_a_file_without_coefficients_shades_black(runtime, rng, random_gbuffer):
+    """At tolerance 2 (relative) nothing is stored: the file still shades, to zero, like its decode."""
+    data = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, tolerance=2.0, threshold="relative").encode(
+        glossy_slf(11, 7, 8, 8, seed=1), progress=False)
+    assert not slfcl.decode(data).radiance.any()
+    img = Renderer({"o": data}, device=runtime).render(random_gbuffer(rng, 13, 17, ["o"]))
+    assert img.shape == (13, 17, 3) and not img.any()
