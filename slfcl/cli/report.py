@@ -24,7 +24,48 @@ def parse_set(items) -> dict:
     return out
 
 
+def cmd_converged(args) -> int:
+    """``slfcl report IN --converged REF --gbuffer VIEW``: every codec at every ratio judged by
+    its rendered image against the render of the converged SLF (:mod:`slfcl.judge`)."""
+    from .. import io, judge
+    from ..report import parse_budget
+    if not args.gbuffer:
+        raise ValueError("--converged needs the --gbuffer of a view of the objects")
+    ratios = []
+    for b in args.budgets.split(","):
+        if b.strip():
+            kind, v = parse_budget(b)
+            if kind != "ratio":
+                raise ValueError(f"--converged judges compression ratios; budget {b!r} is a byte count")
+            ratios.append(v)
+    inputs, converged = io.load_slfs(args.input), io.load_slfs(args.converged)
+    if args.object:
+        if args.object not in inputs or args.object not in converged:
+            raise ValueError(f"object {args.object!r} is not in both {args.input} and {args.converged}")
+        inputs, converged = {args.object: inputs[args.object]}, {args.object: converged[args.object]}
+    extra = set(inputs) ^ set(converged)
+    if extra:
+        raise ValueError(f"{args.input} and {args.converged} hold other objects: {sorted(extra)}")
+    res = judge.judge(inputs, converged, io.load_gbuffer(args.gbuffer),
+                      codecs=[c.strip() for c in args.codecs.split(",") if c.strip()], ratios=ratios,
+                      denoise=args.denoise, params=parse_set(args.set), repeat=args.repeat,
+                      progress=not args.quiet, blas=args.blas_threads)
+    text = "\n".join([judge.table(res["rows"]), "", *("- " + n for n in res["notes"]), "",
+                      *(f"{k}: {judge.fmt(v)}" for k, v in res["summary"].items() if k != "why"),
+                      *(f"why {k}: {v}" for k, v in res["summary"]["why"].items())]) + "\n"
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, content in (("converged.md", text), ("converged.json", judge.to_json(res))):
+        with io.atomic_path(out / name) as tmp:
+            Path(tmp).write_text(content)
+    print(text, end="")
+    print(f"files: {out / 'converged.md'}, {out / 'converged.json'}")
+    return 1 if any(r["status"].startswith("failed") for r in res["rows"]) else 0
+
+
 def cmd_report(args) -> int:
+    if args.converged:
+        return cmd_converged(args)
     iters = [int(v) for v in args.iterations.split(",") if v.strip()] if args.iterations else []
     res = run_report(args.input, args.output, gbuffer=args.gbuffer, reference=args.reference, codecs=args.codecs,
                      budgets=args.budgets, object=args.object, iterations=iters, params=parse_set(args.set),
@@ -43,6 +84,11 @@ def register(sub) -> None:
     p.add_argument("--object", help="object of a multi-object SLF file (default: the largest)")
     p.add_argument("--gbuffer", help="G-buffer .exr of a view (image PSNR, shading time, crops)")
     p.add_argument("--reference", help="path-traced frame .exr of the same view (image PSNR)")
+    p.add_argument("--converged", metavar="REF",
+                   help="SLF file of the same objects captured to convergence (high spp): judge every codec "
+                        "at every ratio by its rendered image against REF's render (needs --gbuffer)")
+    p.add_argument("--denoise", action="store_true",
+                   help="with --converged: give every codec the input denoised by OIDN (slfcl.denoise)")
     p.add_argument("--codecs", default=",".join(CODEC_NAMES), help="comma-separated (default eob,cpca,sh,ksvd)")
     p.add_argument("--budgets", default=",".join(DEFAULT_BUDGETS),
                    help="comma-separated compression ratios (30, 30x) or sizes (40000B, 40kB); default 30,60")
