@@ -1,14 +1,20 @@
 """Rate control: encode with any codec at a file size (or, for EOB, an SNR) by searching the
 codec's own rate knob, so codecs compare at equal bytes.
 
-Each codec class declares ``rate_knob = (parameter, lo, hi, scale, decreasing)``: a parameter
+Each codec declares ``rate_knob = (parameter, lo, hi, scale, decreasing)`` (a class attribute,
+or an instance attribute where the knob depends on the codec's settings): a parameter
 whose value moves the file size monotonically (``decreasing``: larger values, smaller files),
 searched on a ``"log"`` or ``"linear"`` scale within [lo, hi] (a codec may narrow that per input
 with ``rate_bounds(slf)``). Codecs that do not declare one yet are looked up in
 :data:`RATE_KNOBS`. The baselines' knobs are continuous by design (CPCA: mean components per
-cluster with greedy allocation; SH: fractional order; K-SVD: OMP tolerance), so the size moves in
-small steps; where a step is still larger than the tolerance, the search ends on the two values
-that bracket the target and returns the nearer, with a warning.
+cluster with greedy allocation; SH: fractional order; K-SVD: OMP tolerance; CPCA and K-SVD with
+their "rd" defaults: ``bits``, the budget in bits per value their dictionary, its precision and the
+codes are planned for), so the size moves in small steps; where a step is still larger than the
+tolerance, the search ends on the two values that bracket the target and returns the nearer.
+
+A target out of reach (beyond what the knob's range can make, or inside a step of the size) gives
+a RuntimeWarning, or with ``strict=True`` a ValueError, that names why: the smallest (largest)
+file the codec makes, or the two sizes the target falls between.
 
 The search: start at the codec's own value, extrapolate (secant on log size) until the target
 is bracketed, then Illinois regula falsi (a bisection that converges superlinearly) until the size
@@ -31,7 +37,7 @@ RATE_KNOBS = {"eob": ("tolerance", 1e-4, 2.0, "log", True)}
 
 def rate_knob(codec, slf=None) -> tuple:
     """(parameter, lo, hi, scale, decreasing) of ``codec``, bounds narrowed for ``slf``."""
-    knob = getattr(type(codec), "rate_knob", None) or RATE_KNOBS.get(getattr(codec, "codec_id", None))
+    knob = getattr(codec, "rate_knob", None) or RATE_KNOBS.get(getattr(codec, "codec_id", None))
     if knob is None:
         raise ValueError(f"codec {getattr(codec, 'codec_id', codec)!r} declares no rate_knob")
     name, lo, hi, scale, decreasing = knob
@@ -123,11 +129,30 @@ def _best(trials, results, key):
     return data, c
 
 
-def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None):
+def _miss(codec, trials, target, rel_tol, knob):
+    """Why no trial landed within the tolerance, in words."""
+    small = min(trials, key=lambda t: t["bytes"])
+    large = max(trials, key=lambda t: t["bytes"])
+    below = [t for t in trials if t["bytes"] < target]
+    above = [t for t in trials if t["bytes"] > target]
+    if not below:
+        return (f"the smallest file it makes is {small['bytes']} bytes ({knob} = {small[knob]:.6g}, "
+                f"the end of its range or of the search)")
+    if not above:
+        return (f"the largest file it makes is {large['bytes']} bytes ({knob} = {large[knob]:.6g}, "
+                f"the end of its range or of the search)")
+    lo = max(below, key=lambda t: t["bytes"])
+    hi = min(above, key=lambda t: t["bytes"])
+    return (f"its sizes jump from {lo['bytes']} to {hi['bytes']} bytes between {knob} = {lo[knob]:.6g} and "
+            f"{hi[knob]:.6g} (no value in between came within {100 * rel_tol:g} % in {len(trials)} trials)")
+
+
+def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None, strict=False):
     """Encode ``slf`` with ``codec``'s rate knob tuned so the file is within ``rel_tol`` of
     ``target_bytes``. -> (bytes, codec used, trials). If no knob value lands within the tolerance
     (target beyond the knob's range, or a step of the size larger than the tolerance), the trial
-    nearest in size is returned and a RuntimeWarning says so."""
+    nearest in size is returned and a RuntimeWarning says why (the smallest or largest file the
+    codec makes, or the sizes the target falls between); with ``strict`` a ValueError does."""
     slf = as_slf(slf)
     check_number("target_bytes", target_bytes, 1)
     check_number("rel_tol", rel_tol, 0.0, 1.0, lo_open=True)
@@ -141,8 +166,12 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
     data, c = _best(trials, results, lambda t: abs(t["rel_error"]))
     err = len(data) / target_bytes - 1.0
     if abs(err) > rel_tol:
-        warnings.warn(f"{c.codec_id}: the nearest file to {target_bytes} bytes has {len(data)} "
-                      f"({100 * err:+.1f} %) after {len(trials)} trials", RuntimeWarning, stacklevel=2)
+        why = _miss(c, trials, target_bytes, rel_tol, rate_knob(codec)[0])
+        msg = (f"{c.codec_id}: no file within {100 * rel_tol:g} % of {target_bytes} bytes: {why}; the nearest "
+               f"has {len(data)} ({100 * err:+.1f} %) after {len(trials)} trials")
+        if strict:
+            raise ValueError(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=2)
     return data, c, trials
 
 

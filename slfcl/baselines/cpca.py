@@ -14,10 +14,25 @@ Encoding:
  5. weights w_i = least squares on the *stored* (float16) components and mean, so quantisation of
     the bases is not compounded by projecting on bases the decoder does not have.
 
-Storage (the choice: float16 everywhere with power-of-two scales where values are HDR):
+Allocation ``"rd"`` (the default) chooses the dictionary for the data and the budget instead:
+``bits`` (bits per stored HRDF value of the whole file, the continuous rate knob) sets a byte
+budget; for every number of clusters K up to ``n_clusters`` (1, 2, 4, ... and the bound; "auto":
+up to n_valid / 16, at most 64) the uniform quantisation step s that meets the budget is solved
+for with the Gaussian rate model of :mod:`slfcl.baselines.quant`, where a component stays only
+while the error it removes exceeds its own bytes (weights and entries) at the exchange rate of
+that step, and the K with the least modelled error wins (a cluster pays for its mean and labels
+the same way). Every value is stored at the precision the step implies, water-filled: weights at
+s, component k of eigenvalue l at s / sqrt(l) (its error reaches every member through its
+weights), a cluster mean of n members at s / sqrt(n); integers zigzag-coded, entropy-coded by
+the container's zstd. ``n_components`` is then an upper bound per cluster ("auto": none).
+
+Storage of "greedy" / "uniform" (the v1 layout; the choice: float16 everywhere with power-of-two scales where values are HDR):
 components float16 as they are (orthonormal rows, |entries| <= 1); means as float16 mantissas
 under a per-cluster exponent; per texel its cluster (uint16), an exponent (int8) and q_k float16
 weight mantissas. The container's zstd (byte-shuffled) squeezes what float16 leaves.
+Storage of "rd": the same sections but ``mean``, ``components`` and ``weight`` hold zigzag-coded
+integers (uint8/16/32) and ``mean_step`` (K,), ``component_step`` (R,), ``weight_step`` (1,)
+float32 their steps, no exponents (docs/FORMAT.md).
 """
 from __future__ import annotations
 
@@ -30,8 +45,11 @@ from ..codecs import (Codec, FormatError, Timer, as_slf, assemble, check_choice,
                       geometry_parts, register_codec, section)
 from ..cache import cached, data_key
 from . import quantise16
+from .quant import LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, solve_budget, steps_section, unzigzag, zigzag
 
-ALLOCATIONS = ("greedy", "uniform")
+ALLOCATIONS = ("rd", "greedy", "uniform")
+AUTO_MAX_CLUSTERS = 64
+BITS_DEFAULT = 1.6          # 20:1 for float32 radiance
 
 
 def kmeans_labels(X: np.ndarray, k: int, random_state: int) -> np.ndarray:
@@ -62,6 +80,35 @@ def cluster_pca(X: np.ndarray, labels: np.ndarray, max_q: int):
     return out
 
 
+def cluster_pca_gram(X: np.ndarray, labels: np.ndarray):
+    """As :func:`cluster_pca` with every component, from the eigenvectors of the smaller Gram
+    matrix (members x members or D x D; float64): many times faster than an SVD for the
+    "rd" allocation, which needs the whole spectrum of every candidate clustering."""
+    out = []
+    D = X.shape[1]
+    for k in range(int(labels.max()) + 1):
+        Y = X[labels == k]
+        mu = Y.mean(axis=0)
+        Y = Y - mu
+        r = min(len(Y) - 1, D)
+        if r <= 0:
+            out.append((mu, np.zeros((0, D)), np.zeros(0)))
+            continue
+        if len(Y) <= D:
+            w, U = np.linalg.eigh(Y @ Y.T)
+            w, U = w[::-1][:r], U[:, ::-1][:, :r]
+            ok = w > w[0] * 1e-24 if w.size and w[0] > 0 else np.zeros(r, bool)
+            w, U = w[ok], U[:, ok]
+            P = (U.T @ Y) / np.sqrt(w)[:, None]
+        else:
+            w, V = np.linalg.eigh(Y.T @ Y)
+            w, P = w[::-1][:r], V[:, ::-1][:, :r].T
+            ok = w > (w[0] * 1e-24 if w.size and w[0] > 0 else np.inf)
+            w, P = w[ok], P[ok]
+        out.append((mu, P, np.maximum(w, 0.0)))
+    return out
+
+
 def allocate(pcas, sizes, n_components, allocation, D) -> np.ndarray:
     """Components per cluster: uniform, or the round(n_components * K) (cluster, component)
     pairs of largest eigenvalue per stored value (D + cluster size)."""
@@ -82,34 +129,73 @@ def allocate(pcas, sizes, n_components, allocation, D) -> np.ndarray:
 class CPCACodec(Codec):
     """Clustered PCA (see the module for the algorithm and storage).
 
-    n_clusters    K-means clusters, 1 .. 65535
-    n_components  components per cluster (mean, when allocation is "greedy": may be fractional)
-    allocation    "greedy" (error per byte across clusters) or "uniform" (classic CPCA)
+    n_clusters    K-means clusters, 1 .. 65535 ("rd": an upper bound, or "auto")
+    n_components  components per cluster (mean, when allocation is "greedy": may be fractional;
+                  "rd": an upper bound per cluster, or "auto")
+    allocation    "rd" (dictionary and precision chosen for the budget ``bits``, the default),
+                  "greedy" (error per byte across clusters) or "uniform" (classic CPCA); the
+                  last two write the v1 float16 layout
     iterations    rounds of reassignment by reconstruction error after K-means, >= 0
     random_state  seed of K-means
+    bits          "rd" only: the file's budget in bits per valid HRDF value (32: float32), >= 0
+    prune         "rd" only: choose the number of clusters for the budget and keep a component
+                  only while it pays for itself (False: n_clusters clusters, every component up
+                  to n_components; only the step is chosen for the budget)
     """
 
     codec_id = "cpca"
-    _params = ("n_clusters", "n_components", "allocation", "iterations", "random_state")
-    rate_knob = ("n_components", 0.0, 64.0, "linear", False)
+    _params = ("n_clusters", "n_components", "allocation", "iterations", "random_state", "bits", "prune")
+    # Parameters added after format v1: left out of the config at their default, so the config
+    # stored in an older file reads back equal to itself.
+    _added = {"bits": BITS_DEFAULT, "prune": True}
+    rate_knob = ("bits", 0.0, 16.0, "linear", False)       # "rd"; v1 allocations: see __init__
 
-    def __init__(self, n_clusters=16, n_components=8, allocation="greedy", iterations=2, random_state=0):
-        check_number("n_clusters", n_clusters, 1, 65535, integer=True)
-        check_number("n_components", n_components, 0, 65535)
+    def __init__(self, n_clusters="auto", n_components="auto", allocation="rd", iterations=2, random_state=0,
+                 bits=BITS_DEFAULT, prune=True):
         check_choice("allocation", allocation, ALLOCATIONS)
+        if n_clusters == "auto" and allocation == "rd":
+            pass
+        else:
+            check_number("n_clusters", n_clusters, 1, 65535, integer=True)
+        if n_components == "auto" and allocation == "rd":
+            pass
+        else:
+            check_number("n_components", n_components, 0, 65535)
         if allocation == "uniform" and not float(n_components).is_integer():
             raise ValueError(f"n_components must be an integer with allocation='uniform', got {n_components!r}")
         check_number("iterations", iterations, 0, 1000, integer=True)
         check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
-        self.n_clusters, self.allocation = int(n_clusters), allocation
-        self.n_components = int(n_components) if float(n_components).is_integer() else float(n_components)
+        check_number("bits", bits, 0.0, 32.0)
+        self.allocation = allocation
+        self.n_clusters = n_clusters if n_clusters == "auto" else int(n_clusters)
+        self.n_components = n_components if n_components == "auto" else \
+            int(n_components) if float(n_components).is_integer() else float(n_components)
         self.iterations, self.random_state = int(iterations), int(random_state)
+        if not isinstance(prune, bool):
+            raise TypeError(f"prune must be True or False, got {prune!r}")
+        self.bits, self.prune = float(bits), prune
+        if allocation != "rd":        # the v1 knob: (mean) components per cluster
+            self.rate_knob = ("n_components", 0.0, 64.0, "linear", False)
+
+    def get_config(self) -> dict:
+        cfg = super().get_config()
+        for k, v in self._added.items():
+            if cfg[k] == v:
+                del cfg[k]
+        return cfg
 
     def rate_bounds(self, slf) -> tuple[float, float]:
         slf = as_slf(slf)
+        if self.allocation == "rd":
+            return 0.0, 16.0
         return 0.0, float(min(slf.n_valid, int(np.prod(slf.radiance.shape[1:]))))
 
     def encode(self, slf, device=None, progress=None) -> bytes:
+        if self.allocation == "rd":
+            return self._encode_rd(as_slf(slf))
+        return self._encode_v1(slf)
+
+    def _encode_v1(self, slf) -> bytes:
         slf = as_slf(slf)
         n, m1, m2, nc = slf.radiance.shape
         D = m1 * m2 * nc
@@ -171,6 +257,164 @@ class CPCACodec(Codec):
                        "components": [int(v) for v in q], "moved": moved}
         return data
 
+    # -------------------------------------------------------------------- "rd" allocation
+
+    def _structures(self, X, key):
+        """{K: (labels, per-cluster (mean, components, eigenvalues))} for the candidate cluster
+        counts, learnt once per input (the rate search only changes ``bits``)."""
+        nv, D = X.shape
+        top = min(AUTO_MAX_CLUSTERS, max(1, nv // 16)) if self.n_clusters == "auto" else self.n_clusters
+        top = max(1, min(top, nv))
+        cands = sorted({k for k in (1, 2, 4, 8, 16, 32, 64, 128, 256, 512) if k < top and self.prune} | {top})
+
+        def learn():
+            out = {}
+            for k in cands:
+                lab = kmeans_labels(X, k, self.random_state)
+                out[k] = (lab, cluster_pca_gram(X, lab))
+            return out
+        return cached(("cpca-rd", key, top, self.random_state, self.prune), learn)
+
+    def _plan(self, pcas, sizes, labels, D, budget_bits):
+        """Step, components per cluster and modelled error for this clustering at the budget."""
+        K = len(pcas)
+        cap = D if self.n_components == "auto" else int(np.floor(self.n_components))
+        lam = np.concatenate([p[2] for p in pcas]) if K else np.zeros(0)
+        own = np.concatenate([np.full(len(p[2]), k) for k, p in enumerate(pcas)]).astype(np.int64)
+        rank = np.concatenate([np.arange(len(p[2])) for p in pcas]).astype(np.int64)
+        nk = sizes[own].astype(np.float64)
+        mu_rms = np.array([np.sqrt(np.mean(p[0] ** 2)) for p in pcas])
+        fixed = label_bits(labels, K) + 48.0 * K          # labels; per cluster its q and step
+        allowed = rank < cap
+
+        def plan(step):
+            rw = np.sqrt(lam / np.maximum(nk, 1)) / step
+            rc = np.sqrt(lam / D) / step
+            cbits = nk * gauss_bits(rw) + D * gauss_bits(rc) + 32.0
+            kept_err = lam * (gauss_noise(rw) + gauss_noise(rc))
+            keep = allowed & ((lam - kept_err > LAMBDA_PER_BIT * step * step * cbits) | (not self.prune))
+            rm = mu_rms * np.sqrt(sizes) / step
+            bits = fixed + np.sum(D * gauss_bits(rm)) + np.sum(cbits[keep])
+            err = np.sum(sizes * D * mu_rms ** 2 * gauss_noise(rm)) + np.sum(kept_err[keep]) + np.sum(lam[~keep])
+            return bits, err, keep
+
+        scale = float(np.sqrt(max(np.sum(lam) + np.sum(sizes * D * mu_rms ** 2), 1e-300)))
+        step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=scale * 1e-9, hi=scale * 10.0)
+        bits, err, keep = plan(step)
+        q = np.bincount(own[keep], minlength=K) if K else np.zeros(0, np.int64)
+        return step, q, err
+
+    def _encode_rd(self, slf) -> bytes:
+        n, m1, m2, nc = slf.radiance.shape
+        D = m1 * m2 * nc
+        timer = Timer()
+        Hv = slf.radiance[slf.mask]
+        X = Hv.reshape(len(Hv), D).astype(np.float64)
+        nv = len(X)
+        header, sections = geometry_parts(slf)
+        header["codec"] = self.get_config()
+        overhead = len(container.pack(header, sections)) + 8 * 80        # header, table, frames
+        budget = max(self.bits * nv * D - 8.0 * overhead, 0.0)
+        if nv:
+            structures = self._structures(X, data_key(Hv))
+            timer.lap("cluster")
+            best = None
+            for K, (lab, pcas) in structures.items():
+                sizes = np.bincount(lab, minlength=len(pcas))
+                step, q, err = self._plan(pcas, sizes, lab, D, budget)
+                if best is None or err < best[0]:
+                    best = (err, lab, pcas, sizes, step, q)
+            _, labels, pcas, sizes, step, q = best
+            moved = []
+            for _ in range(self.iterations):
+                errs = np.empty((nv, len(pcas)))
+                for k, (mu, P, _) in enumerate(pcas):
+                    Y = X - mu
+                    errs[:, k] = np.sum(Y * Y, axis=1) - np.sum((Y @ P[:q[k]].T) ** 2, axis=1)
+                new = np.argmin(errs, axis=1)
+                moved.append(int(np.count_nonzero(new != labels)))
+                if moved[-1] == 0:
+                    break
+                labels = np.unique(new, return_inverse=True)[1].astype(np.int64)
+                pcas = cluster_pca_gram(X, labels)
+                sizes = np.bincount(labels, minlength=len(pcas))
+                step, q, _ = self._plan(pcas, sizes, labels, D, budget)
+            timer.lap("pca")
+        else:
+            labels, pcas, sizes, step, q, moved = np.zeros(0, np.int64), [], np.zeros(0, np.int64), 1.0, \
+                np.zeros(0, np.int64), []
+        K = len(pcas)
+        # Water-filled steps: an error in a mean reaches its n members, one in component j its
+        # members through their weights (energy = eigenvalue): equal error per bit everywhere.
+        mean_step = (step / np.sqrt(np.maximum(sizes, 1))).astype(np.float32)
+        means = np.array([p[0] for p in pcas]).reshape(K, D)
+        mean_i = np.round(means / mean_step[:, None].astype(np.float64))
+        mean_q = mean_i * mean_step[:, None]
+        comp_i, comp_step, qs = [], [], np.zeros(K, np.int64)
+        for k, (mu, P, lam) in enumerate(pcas):
+            cs = (step / np.sqrt(np.maximum(lam[:q[k]], 1e-300))).astype(np.float32)
+            ci = np.round(P[:q[k]] / cs[:, None].astype(np.float64))
+            live = np.any(ci != 0, axis=1)             # a component that rounds to zero stores nothing
+            live = np.cumsum(~live) == 0                # keep the prefix (components by eigenvalue)
+            qs[k] = int(live.sum())
+            comp_i.append(ci[live])
+            comp_step.append(cs[live])
+        q = qs
+        comp_i = np.concatenate(comp_i or [np.zeros((0, D))]).reshape(-1, D)
+        comp_step = np.concatenate(comp_step or [np.zeros(0, np.float32)]).astype(np.float32)
+        comp_off = np.concatenate([[0], np.cumsum(q)]).astype(np.int64)
+        comp_q = comp_i * comp_step[:, None]
+        w_cnt = q[labels] if nv else np.zeros(0, np.int64)
+        w_off = np.concatenate([[0], np.cumsum(w_cnt)]).astype(np.int64)
+        weights = np.zeros(int(w_off[-1]))
+        wstep = np.float32(step)
+        for k in range(K):
+            members = np.flatnonzero(labels == k)
+            if q[k] == 0 or members.size == 0:
+                continue
+            P = comp_q[comp_off[k]:comp_off[k + 1]]
+            W = np.linalg.lstsq(P.T, (X[members] - mean_q[k]).T, rcond=None)[0].T
+            weights[(w_off[members][:, None] + np.arange(q[k])[None, :]).ravel()] = W.ravel()
+        weight_i = np.round(weights / np.float64(wstep))
+        timer.lap("quantise")
+        sections.update({"mean": zigzag(mean_i), "mean_step": mean_step, "components": zigzag(comp_i),
+                         "component_step": comp_step, "n_components": q.astype(np.uint16),
+                         "cluster": labels.astype(np.uint16), "weight": zigzag(weight_i),
+                         "weight_step": np.array([wstep], np.float32)})
+        data = container.pack(header, sections)
+        timer.lap("pack")
+        self.stats_ = {"seconds": timer.seconds, "bytes": len(data), "raw_bytes": slf.nbytes, "clusters": K,
+                       "components": [int(v) for v in q], "moved": moved, "step": float(step)}
+        return data
+
+    @classmethod
+    def _read_rd(cls, sections, K, D, nv):
+        """The "rd" layout's integers and steps -> the v1 tables (float16 mantissas under
+        power-of-two exponents) the decode kernel and the renderer read."""
+        q = section(sections, "n_components", np.uint16, (K,)).astype(np.int64)
+        R = int(q.sum())
+        mean = unzigzag(section(sections, "mean", sections.get("mean", np.zeros(0, np.uint8)).dtype, (K, D)), "mean")
+        comp = unzigzag(section(sections, "components", sections.get("components", np.zeros(0, np.uint8)).dtype,
+                                (R, D)), "components")
+        ms = steps_section(sections.get("mean_step"), "mean_step", K)
+        cs = steps_section(sections.get("component_step"), "component_step", R)
+        ws = steps_section(sections.get("weight_step"), "weight_step", 1)
+        cluster = section(sections, "cluster", np.uint16, (nv,)).astype(np.int64)
+        if nv and (K == 0 or int(cluster.max()) >= K):
+            raise FormatError(f"a texel names cluster {int(cluster.max())} of {K}")
+        w_off = np.concatenate([[0], np.cumsum(q[cluster])]).astype(np.int64) if nv else np.zeros(1, np.int64)
+        wz = sections.get("weight", np.zeros(0, np.uint8))
+        weight = unzigzag(section(sections, "weight", wz.dtype, (int(w_off[-1]),)), "weight") * ws[0]
+        with np.errstate(over="ignore", invalid="ignore"):
+            mean_m, mean_e = quantise16((mean * ms[:, None]).reshape(-1, 1), np.arange(K + 1) * D)
+            comp_v = comp * cs[:, None]
+            w_m, w_e = quantise16(weight[:, None], w_off)
+        if np.any(np.abs(comp_v) > 60000) or not (np.all(np.isfinite(mean_m)) and np.all(np.isfinite(w_m))):
+            raise FormatError("means, components or weights are out of range")
+        return {"q": q, "mean": mean_m.reshape(K, D), "mean_exponent": mean_e, "components": comp_v.astype(np.float16),
+                "comp_off": np.concatenate([[0], np.cumsum(q)]).astype(np.int64), "cluster": cluster,
+                "weight": w_m[:, 0], "w_off": w_off, "weight_exponent": w_e}
+
     @classmethod
     def read_tables(cls, header, sections) -> dict:
         """The checked tables of a CPCA file, as stored (float16 mantissas, int8 exponents):
@@ -179,6 +423,9 @@ class CPCACodec(Codec):
         n, m1, m2, c = geo["shape"]
         D = m1 * m2 * c
         nv = int(geo["mask"].sum())
+        if "weight_step" in sections:
+            K = section(sections, "n_components", np.uint16, (-1,)).size
+            return {"geometry": geo, **cls._read_rd(sections, K, D, nv)}
         q = section(sections, "n_components", np.uint16, (-1,)).astype(np.int64)
         K = q.size
         mean = section(sections, "mean", np.float16, (K, D))

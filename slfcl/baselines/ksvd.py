@@ -14,6 +14,20 @@ the count varies per texel, and ``tolerance`` is the continuous rate knob.
 
 Storage: atoms float16 (unit norm); per texel a count (uint16) and exponent (int8); the codes
 as (atom uint16, value float16 mantissa) pairs.
+
+Threshold ``"rd"`` (the default) chooses the dictionary and the precision for the budget
+instead: ``bits`` (bits per stored HRDF value of the whole file) is the continuous rate knob.
+The trained atoms are ordered by use; for each prefix of the dictionary (``n_atoms``, half as
+many, ... at least 8; only the whole one when ``prune`` is off) the OMP path of every HRDF is
+computed once (up to ``max_coefs``, default 64, atoms). For a uniform quantisation step s, each
+HRDF stops where its error plus s-priced bits (:mod:`slfcl.baselines.quant`) is least, and an
+atom stays only while the error its coefficients remove exceeds its own bytes and theirs at
+that price; s is solved for so the modelled file meets the budget, and the prefix with the least
+modelled error wins. Atom a is stored at step s / sqrt(U_a) (U_a: the energy its coefficients
+carry, water-filling), values at s, the codes refitted by least squares on the stored atoms;
+integers zigzag-coded, entropy-coded by the container's zstd. "rd" layout: ``atoms`` (A, D) and
+``value`` zigzag integers, ``atom_step`` (A,) and ``value_step`` (1,) float32, ``count`` and
+``atom`` (uint8 or uint16) as above, no exponent (docs/FORMAT.md).
 """
 from __future__ import annotations
 
@@ -26,9 +40,14 @@ from ..codecs import (Codec, FormatError, Timer, as_slf, assemble, check_choice,
                       geometry_parts, register_codec, section)
 from ..cache import cached, data_key
 from . import quantise16
+from .quant import LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, solve_budget, steps_section, unzigzag, zigzag
 
 MAX_TRAIN = 20000
-THRESHOLDS = ("relative", "absolute")
+THRESHOLDS = ("rd", "relative", "absolute")
+BITS_DEFAULT = 1.6          # 20:1 for float32 radiance
+AUTO_MAX_ATOMS = 256
+RD_MAX_COEFS = 64
+MIN_PREFIX = 8
 
 
 def omp(Dict: np.ndarray, X: np.ndarray, n_nonzero=None, tol2=None, norms2=None) -> np.ndarray:
@@ -74,40 +93,236 @@ def learn_dictionary(Xn: np.ndarray, n_atoms: int, sparsity: int, ksvd_iter: int
     return Dict
 
 
+def omp_path(Dict: np.ndarray, X: np.ndarray, T: int):
+    """OMP paths of the rows of X over the rows of Dict, T steps: (R (n, T+1) residual energies
+    after 0..T steps, non-increasing; order (n, T) the atom added at each step, -1 once a path
+    ended early). One HRDF at a time: scikit-learn's path for several targets assumes they all
+    run the same number of steps."""
+    from sklearn.linear_model import orthogonal_mp_gram
+    n = len(X)
+    R = np.zeros((n, T + 1))
+    order = np.full((n, T), -1, np.int64)
+    R[:, 0] = np.sum(X * X, axis=1)
+    G = Dict @ Dict.T
+    XY = X @ Dict.T
+    for i in np.flatnonzero(R[:, 0] > 0) if T > 0 else ():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            P = np.asarray(orthogonal_mp_gram(G, XY[i], n_nonzero_coefs=T, return_path=True)).reshape(len(Dict), -1)
+        nz = P != 0
+        steps = P.shape[1]
+        R[i, 1:steps + 1] = R[i, 0] - 2 * (XY[i] @ P) + np.einsum("at,ab,bt->t", P, G, P)
+        R[i, steps + 1:] = R[i, steps] if steps else R[i, 0]
+        new = nz & ~np.concatenate([np.zeros((len(Dict), 1), bool), nz[:, :-1]], axis=1)
+        has = new.any(axis=0)
+        order[i, :steps][has] = np.argmax(new[:, has], axis=0)
+        # A step that added nothing (the path ended): it stays where it was.
+        for t in np.flatnonzero(~has):
+            R[i, t + 1] = R[i, t]
+    R = np.minimum.accumulate(np.maximum(R, 0.0), axis=1)
+    return R, order
+
+
 @register_codec
 class KSVDCodec(Codec):
     """Learned sparse dictionary (see the module).
 
-    n_atoms       dictionary size, 1 .. 65535 (may exceed m1*m2*C: overcomplete)
+    n_atoms       dictionary size, 1 .. 65535 (may exceed m1*m2*C: overcomplete); "rd": an upper
+                  bound, or "auto" (n_valid / 4, at most 256)
     sparsity      atoms per HRDF during training, >= 1
     tolerance     coding threshold, >= 0 (|H - H^| <= tolerance |H| when relative)
-    threshold     "relative" or "absolute"
-    max_coefs     most atoms per coded HRDF (None: n_atoms)
+    threshold     "rd" (rate-distortion, for the budget ``bits``; the default), "relative" or
+                  "absolute" (these two write the v1 float16 layout)
+    max_coefs     most atoms per coded HRDF (None: n_atoms; "rd": 64)
     ksvd_iter     K-SVD sweeps after the mini-batch initialisation, >= 0
     alpha         L1 penalty of the mini-batch initialisation (unit-norm HRDFs), > 0
     random_state  seed
+    bits          "rd": the file's budget in bits per valid HRDF value (32: float32), >= 0
+    prune         "rd": choose the dictionary's size for the budget and drop atoms that do not
+                  pay for themselves (False: every trained atom may be used)
     """
 
     codec_id = "ksvd"
-    _params = ("n_atoms", "sparsity", "tolerance", "threshold", "max_coefs", "ksvd_iter", "alpha", "random_state")
-    rate_knob = ("tolerance", 1e-4, 1.0, "log", True)
+    _params = ("n_atoms", "sparsity", "tolerance", "threshold", "max_coefs", "ksvd_iter", "alpha", "random_state",
+               "bits", "prune")
+    # Parameters added after format v1: left out of the config at their default, so the config
+    # stored in an older file reads back equal to itself.
+    _added = {"bits": BITS_DEFAULT, "prune": True}
+    rate_knob = ("bits", 0.0, 16.0, "linear", False)       # "rd"; v1 thresholds: see __init__
 
-    def __init__(self, n_atoms=256, sparsity=8, tolerance=0.05, threshold="relative", max_coefs=None,
-                 ksvd_iter=2, alpha=0.05, random_state=0):
-        check_number("n_atoms", n_atoms, 1, 65535, integer=True)
+    def __init__(self, n_atoms="auto", sparsity=8, tolerance=0.05, threshold="rd", max_coefs=None,
+                 ksvd_iter=2, alpha=0.05, random_state=0, bits=BITS_DEFAULT, prune=True):
+        check_choice("threshold", threshold, THRESHOLDS)
+        if not (n_atoms == "auto" and threshold == "rd"):
+            check_number("n_atoms", n_atoms, 1, 65535, integer=True)
         check_number("sparsity", sparsity, 1, 65535, integer=True)
         check_number("tolerance", tolerance, 0.0)
-        check_choice("threshold", threshold, THRESHOLDS)
         if max_coefs is not None:
             check_number("max_coefs", max_coefs, 1, 65535, integer=True)
         check_number("ksvd_iter", ksvd_iter, 0, 1000, integer=True)
         check_number("alpha", alpha, 0.0, lo_open=True)
         check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
-        self.n_atoms, self.sparsity, self.tolerance = int(n_atoms), int(sparsity), float(tolerance)
+        check_number("bits", bits, 0.0, 32.0)
+        if not isinstance(prune, bool):
+            raise TypeError(f"prune must be True or False, got {prune!r}")
+        self.n_atoms = n_atoms if n_atoms == "auto" else int(n_atoms)
+        self.sparsity, self.tolerance = int(sparsity), float(tolerance)
         self.threshold, self.max_coefs = threshold, None if max_coefs is None else int(max_coefs)
         self.ksvd_iter, self.alpha, self.random_state = int(ksvd_iter), float(alpha), int(random_state)
+        self.bits, self.prune = float(bits), prune
+        if threshold != "rd":         # the v1 knob: the OMP tolerance
+            self.rate_knob = ("tolerance", 1e-4, 1.0, "log", True)
+
+    def get_config(self) -> dict:
+        cfg = super().get_config()
+        for k, v in self._added.items():
+            if cfg[k] == v:
+                del cfg[k]
+        return cfg
+
+    def rate_bounds(self, slf) -> tuple[float, float]:
+        return self.rate_knob[1:3]
 
     def encode(self, slf, device=None, progress=None) -> bytes:
+        if self.threshold == "rd":
+            return self._encode_rd(as_slf(slf))
+        return self._encode_v1(slf)
+
+    # ---------------------------------------------------------------------------- "rd"
+
+    def _dictionary(self, X, Hkey):
+        """Trained atoms ordered by the energy their training codes carry, and per candidate
+        prefix size the OMP path of every HRDF: (Dict, {A: (R (n, T+1), order (n, T))}),
+        learnt once per input (the rate search only changes ``bits``)."""
+        nv, D = X.shape
+        top = min(AUTO_MAX_ATOMS, max(MIN_PREFIX, nv // 4)) if self.n_atoms == "auto" else self.n_atoms
+        T = min(self.max_coefs or RD_MAX_COEFS, D)
+
+        def learn():
+            norms = np.linalg.norm(X, axis=1)
+            lit = np.flatnonzero(norms > 0)
+            Xn = X[lit] / norms[lit, None]
+            Dict = learn_dictionary(Xn, top, self.sparsity, self.ksvd_iter, self.alpha, self.random_state)
+            use = np.sum(omp(Dict, Xn, n_nonzero=min(self.sparsity, len(Dict))) ** 2, axis=0)
+            Dict = Dict[np.argsort(-use, kind="stable")]
+            A = len(Dict)
+            sizes = [A]
+            while self.prune and sizes[-1] // 2 >= MIN_PREFIX:
+                sizes.append(sizes[-1] // 2)
+            return Dict, {a: omp_path(Dict[:a], X, min(T, a)) for a in sizes}
+        return cached(("ksvd-rd", Hkey, top, T, self.sparsity, self.ksvd_iter, self.alpha, self.random_state,
+                       self.prune), learn)
+
+    def _planner(self, R, order, A, D):
+        """plan(step) -> (modelled bits, modelled error, kept path steps (n, T), kept atoms (A,))."""
+        n, T1 = R.shape
+        T = T1 - 1
+        g = np.maximum(R[:, :-1] - R[:, 1:], 0.0)                      # (n, T) gains along the path
+        idx_bits = float(np.log2(max(A, 2)))
+        valid = order >= 0
+
+        def plan(step):
+            lam = LAMBDA_PER_BIT * step * step
+            r = np.sqrt(g) / step
+            b = np.where(valid, idx_bits + gauss_bits(r), np.inf)
+            e = g * gauss_noise(r)
+            J = np.concatenate([R[:, :1], R[:, 1:] + np.cumsum(e + lam * b, axis=1)], axis=1)
+            stop = np.argmin(J, axis=1)                                 # steps kept per HRDF
+            take = np.arange(T)[None, :] < stop[:, None]
+            a = order[take]
+            U = np.bincount(a, weights=g[take], minlength=A)
+            cgain = np.bincount(a, weights=(g - e - lam * np.where(valid, b, 0))[take], minlength=A)
+            ra = np.sqrt(U / D) / step
+            abits = D * gauss_bits(ra) + 32.0
+            anoise = U * gauss_noise(ra)
+            keep = (U > 0) & ((cgain - anoise > lam * abits) | (not self.prune))
+            kt = take & keep[np.where(valid, order, 0)]
+            counts = kt.sum(axis=1)
+            bits = float(np.sum(np.where(kt, b, 0.0)) + np.sum(abits[keep]) + label_bits(counts, T + 1))
+            err = float(np.sum(R[np.arange(n), stop]) + np.sum(np.where(take & ~kt, g, 0.0))
+                        + np.sum(np.where(kt, e, 0.0)) + np.sum(anoise[keep]))
+            return bits, err, kt, keep
+        return plan
+
+    def _plan(self, R, order, A, D, budget_bits):
+        """The step whose plan meets the budget: (step, modelled error, kept steps, kept atoms)."""
+        plan = self._planner(R, order, A, D)
+        scale = float(np.sqrt(max(np.sum(R[:, 0]), 1e-300)))
+        step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=scale * 1e-9, hi=scale * 10.0)
+        bits, err, kt, keep = plan(step)
+        return step, err, kt, keep
+
+    def _encode_rd(self, slf) -> bytes:
+        n, m1, m2, nc = slf.radiance.shape
+        D = m1 * m2 * nc
+        timer = Timer()
+        Hv = slf.radiance[slf.mask]
+        X = Hv.reshape(len(Hv), D).astype(np.float64)
+        nv = len(X)
+        header, sections = geometry_parts(slf)
+        header["codec"] = self.get_config()
+        overhead = len(container.pack(header, sections)) + 8 * 80
+        budget = max(self.bits * nv * D - 8.0 * overhead, 0.0)
+        lit = np.linalg.norm(X, axis=1) > 0
+        if lit.any():
+            Dict, paths = self._dictionary(X, data_key(Hv))
+            timer.lap("train")
+            best = None
+            for A, (R, order) in paths.items():
+                step, err, kt, keep = self._plan(R, order, A, D, budget)
+                if best is None or err < best[0]:
+                    best = (err, A, step, kt, keep, order, R)
+            _, A, step, kt, keep, order, R = best
+        else:
+            Dict, A, step = np.zeros((0, D)), 0, 1.0
+            kt, keep, order = np.zeros((nv, 0), bool), np.zeros(0, bool), np.zeros((nv, 0), np.int64)
+        timer.lap("plan")
+        # Atoms kept (in dictionary order), each at the step its use earns (water-filling).
+        kept = np.flatnonzero(keep)
+        # The energy each atom's coefficients carry, from the path gains (as the plan priced it).
+        atom_step = np.zeros(0, np.float32)
+        if kept.size:
+            g = np.maximum(R[:, :-1] - R[:, 1:], 0.0)
+            U = np.bincount(order[kt], weights=g[kt], minlength=A)[kept]
+            atom_step = (step / np.sqrt(np.maximum(U, 1e-300))).astype(np.float32)
+        atom_i = np.round(Dict[kept] / atom_step[:, None].astype(np.float64)) if kept.size else np.zeros((0, D))
+        Dq = atom_i * atom_step[:, None]
+        remap = np.full(max(A, 1), -1, np.int64)
+        remap[kept] = np.arange(kept.size)
+        # Per HRDF: least squares on the stored atoms of its kept path steps, then quantised.
+        count = kt.sum(axis=1)
+        support = [remap[order[i, kt[i]]] for i in range(nv)]
+        vals = [np.zeros(0)] * nv
+        for t in np.unique(count[count > 0]):
+            rows = np.flatnonzero(count == t)
+            S = np.stack([support[i] for i in rows])                    # (r, t)
+            B = Dq[S]                                                  # (r, t, D)
+            G = np.einsum("rtd,rsd->rts", B, B) + 1e-12 * np.eye(t)[None] * np.max(np.abs(B)) ** 2
+            y = np.einsum("rtd,rd->rt", B, X[rows])
+            sol = np.linalg.solve(G, y[..., None])[..., 0]
+            for j, i in enumerate(rows):
+                vals[i] = sol[j]
+        vq = [np.round(v / np.float64(np.float32(step))) for v in vals]
+        atom_col = [s_[v != 0] for s_, v in zip(support, vq)]            # a value rounding to 0 stores nothing
+        vq = [v[v != 0] for v in vq]
+        order_cols = [np.argsort(c, kind="stable") for c in atom_col]    # atoms increasing within a texel
+        atom_col = [c[o] for c, o in zip(atom_col, order_cols)]
+        vq = [v[o] for v, o in zip(vq, order_cols)]
+        count = np.array([len(c) for c in atom_col], np.int64)
+        cols = np.concatenate(atom_col or [np.zeros(0, np.int64)]).astype(np.int64)
+        qv = np.concatenate(vq or [np.zeros(0)])
+        timer.lap("code")
+        sections.update({"atoms": zigzag(atom_i), "atom_step": atom_step, "count": count.astype(np.uint16),
+                         "atom": cols.astype(np.uint8 if kept.size <= 256 else np.uint16), "value": zigzag(qv),
+                         "value_step": np.array([step], np.float32)})
+        data = container.pack(header, sections)
+        timer.lap("pack")
+        self.stats_ = {"seconds": timer.seconds, "bytes": len(data), "raw_bytes": slf.nbytes,
+                       "mean_count": float(count.mean()) if nv else 0.0, "atoms": int(kept.size),
+                       "atoms_trained": int(len(Dict)), "prefix": int(A), "step": float(step)}
+        return data
+
+    def _encode_v1(self, slf) -> bytes:
         slf = as_slf(slf)
         n, m1, m2, nc = slf.radiance.shape
         D = m1 * m2 * nc
@@ -152,12 +367,41 @@ class KSVDCodec(Codec):
         return data
 
     @classmethod
+    def _read_rd(cls, sections, D, nv):
+        """The "rd" layout -> the v1 tables the decode kernel reads (float16 atoms; per texel
+        float16 value mantissas under a power-of-two exponent)."""
+        az = sections.get("atoms", np.zeros(0, np.uint8))
+        atoms_i = unzigzag(section(sections, "atoms", az.dtype, (-1, D)), "atoms")
+        A = len(atoms_i)
+        astep = steps_section(sections.get("atom_step"), "atom_step", A)
+        vstep = steps_section(sections.get("value_step"), "value_step", 1)
+        count = section(sections, "count", np.uint16, (nv,))
+        offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
+        at = sections.get("atom", np.zeros(0, np.uint8))
+        if at.dtype not in (np.uint8, np.uint16):
+            raise FormatError(f"section 'atom' has dtype {at.dtype}, expected uint8 or uint16")
+        atom = section(sections, "atom", at.dtype, (int(offset[-1]),)).astype(np.uint16)
+        vz = sections.get("value", np.zeros(0, np.uint8))
+        value = unzigzag(section(sections, "value", vz.dtype, (int(offset[-1]),)), "value") * vstep[0]
+        with np.errstate(over="ignore", invalid="ignore"):
+            atoms = (atoms_i * astep[:, None]).astype(np.float16)
+            mant, expo = quantise16(value[:, None], offset)
+        return atoms, count, expo, offset, atom, mant[:, 0]
+
+    @classmethod
     def decode_parts(cls, header, sections, device=None):
         from . import kernels
         geo = geometry_from(header, sections, per_texel="count")
         n, m1, m2, c = geo["shape"]
         D = m1 * m2 * c
         nv = int(geo["mask"].sum())
+        if "value_step" in sections:
+            atoms, count, expo, offset, atom, value = cls._read_rd(sections, D, nv)
+            if atom.size and int(atom.max()) >= len(atoms):
+                raise FormatError(f"a code names atom {int(atom.max())} of {len(atoms)}")
+            if not (np.all(np.isfinite(atoms)) and np.all(np.isfinite(value))):
+                raise FormatError("atoms or values hold non-finite values")
+            return assemble(geo, kernels.ksvd_decode(atoms, offset, atom, value, expo, m1, m2, c, runtime=device))
         atoms = section(sections, "atoms", np.float16, (-1, D))
         count = section(sections, "count", np.uint16, (nv,))
         expo = section(sections, "exponent", np.int8, (nv,))

@@ -1,0 +1,107 @@
+"""Uniform quantisation at a step chosen from the error budget, with a rate model, shared by the
+baselines' rate-controlled layouts (CPCA and K-SVD).
+
+- ``zigzag(q)`` stores signed integers as unsigned (0, -1, 1, -2, ... -> 0, 1, 2, 3, ...) in the
+  smallest of uint8 / uint16 / uint32 that holds them: the container's zstd then entropy-codes
+  the low byte plane and the (mostly zero) high planes cost almost nothing, where two's
+  complement would spend the sign again in every high byte. ``unzigzag`` inverts it.
+- ``gauss_bits(r)`` / ``gauss_noise(r)``: the entropy (bits) and the mean squared error (as a
+  fraction of the variance) of a zero-mean Gaussian of standard deviation r (in steps) rounded to
+  the nearest step: the rate model that decides, before anything is quantised, which dictionary
+  entries pay for themselves and which step meets a byte budget. At high rate they tend to
+  log2(r) + 2.05 bits and 1 / (12 r^2); at low rate to 0 bits and 1 (everything rounds to 0).
+- ``LAMBDA_PER_BIT`` * step^2: the slope (squared error per bit) of a uniform quantiser at that
+  step, d(step^2/12) / d(log2(1/step)) = ln 2 step^2 / 6, the exchange rate between bytes and error.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..codecs import FormatError
+
+LAMBDA_PER_BIT = math.log(2.0) / 6.0
+_UINTS = (np.uint8, np.uint16, np.uint32)
+
+
+def zigzag(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, np.int64)
+    z = np.where(q >= 0, 2 * q, -2 * q - 1)
+    top = int(z.max()) if z.size else 0
+    if top >= 1 << 32:
+        raise ValueError(f"a quantised value ({top}) does not fit 32 bits: the step is too fine for the data")
+    for t in _UINTS:
+        if top <= np.iinfo(t).max:
+            return z.astype(t)
+
+
+def unzigzag(z: np.ndarray, name: str) -> np.ndarray:
+    if z.dtype not in [np.dtype(t) for t in _UINTS]:
+        raise FormatError(f"section {name!r} has dtype {z.dtype}, expected uint8, uint16 or uint32")
+    z = z.astype(np.int64)
+    return np.where(z & 1, -(z >> 1) - 1, z >> 1)
+
+
+def _tables():
+    lr = np.linspace(-10.0, 14.0, 481)                      # log2 of r = sigma / step
+    bits, noise = np.empty_like(lr), np.empty_like(lr)
+    x = np.linspace(-8.0, 8.0, 4001)                         # in standard deviations
+    pdf = np.exp(-0.5 * x * x)
+    pdf /= pdf.sum()
+    for i, l in enumerate(lr):
+        r = 2.0 ** l
+        if r > 64:                                           # the high-rate limit is exact enough here
+            bits[i], noise[i] = l + 0.5 * math.log2(2 * math.pi * math.e), 1.0 / (12 * r * r)
+            continue
+        k = np.round(x * r)
+        p = np.bincount((k - k.min()).astype(np.int64), weights=pdf)
+        p = p[p > 0]
+        bits[i] = float(-(p * np.log2(p)).sum())
+        noise[i] = float(np.sum(pdf * (x - k / r) ** 2))
+    return lr, bits, noise
+
+
+_LR, _BITS, _NOISE = _tables()
+
+
+def gauss_bits(r) -> np.ndarray:
+    lr = np.log2(np.maximum(np.asarray(r, np.float64), 2.0 ** -10))
+    return np.where(lr > _LR[-1], lr + 2.047, np.interp(lr, _LR, _BITS))
+
+
+def gauss_noise(r) -> np.ndarray:
+    r = np.maximum(np.asarray(r, np.float64), 2.0 ** -10)
+    lr = np.log2(r)
+    return np.where(lr > _LR[-1], 1.0 / (12 * r * r), np.interp(lr, _LR, _NOISE))
+
+
+def label_bits(labels: np.ndarray, k: int) -> float:
+    """Order-0 entropy of a label array (bits in all): what zstd spends on it, about."""
+    if labels.size == 0 or k <= 1:
+        return 0.0
+    p = np.bincount(labels, minlength=k) / labels.size
+    p = p[p > 0]
+    return float(-labels.size * np.sum(p * np.log2(p)))
+
+
+def steps_section(steps, name: str, n: int) -> np.ndarray:
+    """A float32 section of quantisation steps, checked: n finite positive values."""
+    s = np.asarray(steps)
+    if s.dtype != np.float32 or s.shape != (n,):
+        raise FormatError(f"section {name!r} is {s.dtype} {s.shape}, expected float32 ({n},)")
+    if n and not (np.all(np.isfinite(s)) and np.all(s > 0)):
+        raise FormatError(f"section {name!r} holds a step that is not finite and positive")
+    return s.astype(np.float64)
+
+
+def solve_budget(bits_of, budget_bits, lo=1e-12, hi=1e12, iters=60) -> float:
+    """The step s (log-bisection) where the decreasing function bits_of(s) meets budget_bits."""
+    a, b = math.log(lo), math.log(hi)
+    for _ in range(iters):
+        m = 0.5 * (a + b)
+        if bits_of(math.exp(m)) > budget_bits:
+            a = m
+        else:
+            b = m
+    return math.exp(0.5 * (a + b))

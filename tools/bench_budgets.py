@@ -1,0 +1,85 @@
+#!/usr/bin/env python
+"""Every baseline at every budget, and how close each gets to a converged light field.
+
+Two measurements, in one run, of CPCA, SH and K-SVD with their class defaults (only the rate knob
+is searched, by slfcl.rate.encode_to_size, rel_tol 2 %):
+
+reach      on the clean synthetic object (glossy_slf, --texels^2 texels, 16x16x3 directions),
+           for each ratio of --reach (default 5,10,20,50,100,200): the file's bytes, its error
+           against the budget and the SNR against the input, or the error the search raised.
+converged  on a noisy input (the same clean object plus Gaussian noise of standard deviation
+           --noise times the rms radiance, clipped at 0), for each ratio of --ratios (default
+           10,20,50,100): SNR of the decoded file against the *clean* object (the converged
+           reference) and, for comparison, the SNR of the noisy input itself.
+SNR: 10 log10(sum ref^2 / sum err^2) over the valid texels' radiance (slfcl.metrics.snr_db).
+
+Usage: python tools/bench_budgets.py [--texels 32] [--noise 0.1] [--codecs cpca,sh,ksvd]
+"""
+import argparse
+import time
+import warnings
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+import slfcl
+from slfcl import metrics, rate
+from slfcl.baselines import CPCACodec, KSVDCodec, SHCodec
+from slfcl.synthetic import glossy_slf
+
+CODECS = {"cpca": CPCACodec, "sh": SHCodec, "ksvd": KSVDCodec}
+
+
+def run(codec, slf, ratio, ref):
+    target = slf.nbytes // ratio
+    t = time.perf_counter()
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        try:
+            data, used, trials = rate.encode_to_size(codec, slf, target)
+        except ValueError as e:
+            return {"error": str(e), "seconds": time.perf_counter() - t}
+    back = slfcl.decode(data)
+    return {"bytes": len(data), "target": target, "rel": len(data) / target - 1, "trials": len(trials),
+            "snr": metrics.snr_db(ref.radiance[ref.mask], back.radiance[ref.mask]),
+            "seconds": time.perf_counter() - t, "warning": "; ".join(str(x.message) for x in w)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--texels", type=int, default=32)
+    ap.add_argument("--noise", type=float, default=0.1)
+    ap.add_argument("--codecs", default="cpca,sh,ksvd")
+    ap.add_argument("--reach", default="5,10,20,50,100,200")
+    ap.add_argument("--ratios", default="10,20,50,100")
+    ap.add_argument("--skip-reach", action="store_true")
+    a = ap.parse_args()
+    clean = glossy_slf(a.texels, a.texels, 16, 16, seed=0)
+    rng = np.random.default_rng(1)
+    rms = float(np.sqrt(np.mean(clean.radiance.astype(np.float64) ** 2)))
+    noisy_rad = np.maximum(clean.radiance + rng.normal(0, a.noise * rms, clean.radiance.shape), 0).astype(np.float32)
+    noisy = slfcl.SurfaceLightField(noisy_rad, atlas_shape=clean.atlas_shape, mask=clean.mask, name="noisy")
+    print(f"object: glossy_slf({a.texels}, {a.texels}, 16, 16), raw {clean.nbytes} B; noisy input SNR vs clean "
+          f"{metrics.snr_db(clean.radiance[clean.mask], noisy.radiance[clean.mask]):.2f} dB (noise {a.noise} x rms)")
+    with threadpool_limits(1, "blas"):
+        for name in a.codecs.split(","):
+            codec = CODECS[name]()
+            if not a.skip_reach:
+                for ratio in map(int, a.reach.split(",")):
+                    r = run(codec, clean, ratio, clean)
+                    if "error" in r:
+                        print(f"reach {name:<5} {ratio:>4}:1 ERROR {r['error']} ({r['seconds']:.1f} s)")
+                    else:
+                        print(f"reach {name:<5} {ratio:>4}:1 bytes {r['bytes']:>8} ({100 * r['rel']:+6.1f} %) "
+                              f"SNR {r['snr']:6.2f} dB trials {r['trials']:>2} {r['seconds']:6.1f} s {r['warning'][:90]}")
+            for ratio in map(int, a.ratios.split(",")):
+                r = run(codec, noisy, ratio, clean)
+                if "error" in r:
+                    print(f"converged {name:<5} {ratio:>4}:1 ERROR {r['error']}")
+                else:
+                    print(f"converged {name:<5} {ratio:>4}:1 bytes {r['bytes']:>8} ({100 * r['rel']:+6.1f} %) "
+                          f"SNR_vs_clean {r['snr']:6.2f} dB {r['seconds']:6.1f} s {r['warning'][:90]}")
+
+
+if __name__ == "__main__":
+    main()
