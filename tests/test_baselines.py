@@ -148,8 +148,8 @@ def test_quality_follows_the_rate_knob(runtime, slf):
         return metrics.snr_db(ref, slfcl.decode(d).radiance[slf.mask]), len(d)
 
     for series in ([SHCodec(order=o) for o in (0, 1, 1.5, 3)],
-                   [CPCACodec(n_clusters=4, n_components=q) for q in (0, 1, 2.5, 6)],
-                   [KSVDCodec(n_atoms=32, sparsity=4, tolerance=t, ksvd_iter=1) for t in (0.3, 0.15, 0.05)]):
+                   [CPCACodec(n_clusters=4, n_components=q, allocation="greedy") for q in (0, 1, 2.5, 6)],
+                   [KSVDCodec(n_atoms=32, sparsity=4, tolerance=t, threshold="relative", ksvd_iter=1) for t in (0.3, 0.15, 0.05)]):
         snr, size = zip(*[snr_size(c) for c in series])
         assert all(b > a for a, b in zip(snr, snr[1:])), (series[0].codec_id, snr)
         assert all(b > a for a, b in zip(size, size[1:])), (series[0].codec_id, size)
@@ -161,7 +161,7 @@ def test_near_lossless_limits(runtime, slf):
     D = int(np.prod(slf.radiance.shape[1:]))
     full = slfcl.decode(CPCACodec(n_clusters=2, n_components=D, allocation="uniform", iterations=0).encode(slf))
     assert metrics.snr_db(ref, full.radiance[slf.mask]) > 55
-    tight = slfcl.decode(KSVDCodec(n_atoms=D, sparsity=4, tolerance=1e-3, ksvd_iter=0).encode(slf))
+    tight = slfcl.decode(KSVDCodec(n_atoms=D, sparsity=4, tolerance=1e-3, threshold="relative", ksvd_iter=0).encode(slf))
     assert metrics.snr_db(ref, tight.radiance[slf.mask]) > 55
 
 
@@ -176,7 +176,7 @@ def test_what_the_files_hold(runtime, slf):
     _, sec = container.unpack(SHCodec(order=2.5).encode(slf))
     assert sec["order"].shape == (nv,) and set(np.unique(sec["order"])) == {2, 3}
     assert np.count_nonzero(sec["order"] == 3) == round(0.5 * nv)
-    codec = CPCACodec(n_clusters=4, n_components=2.5)
+    codec = CPCACodec(n_clusters=4, n_components=2.5, allocation="greedy")
     _, sec = container.unpack(codec.encode(slf))
     assert sec["cluster"].shape == (nv,) and sec["n_components"].sum() == round(2.5 * len(sec["n_components"]))
     assert sec["weight"].size == sec["n_components"][sec["cluster"]].astype(int).sum()
@@ -216,14 +216,14 @@ def _repack(data, **changes):
     (CODECS[0], {"cluster": lambda a: a + 100}, "cluster"),
     (CODECS[0], {"weight": lambda a: a[:-1]}, "weight"),
     (CODECS[0], {"components": lambda a: a.astype(np.float32)}, "components"),
-    (CODECS[0], {"mean": lambda a: np.full_like(a, np.inf)}, "non-finite"),
+    (CODECS[1], {"mean": lambda a: np.full_like(a, np.inf)}, "non-finite"),
     (CODECS[0], {"n_components": None}, "n_components"),
     (CODECS[2], {"order": lambda a: a + 5}, "order"),
     (CODECS[2], {"coef": lambda a: a[:, :1]}, "coef"),
     (CODECS[2], {"exponent": lambda a: a[1:]}, "exponent"),
     (CODECS[4], {"atom": lambda a: a + 1000}, "atom"),
     (CODECS[4], {"count": lambda a: a + 1}, "atom"),
-    (CODECS[4], {"value": lambda a: np.full_like(a, np.nan)}, "non-finite"),
+    (CODECS[5], {"value": lambda a: np.full_like(a, np.nan)}, "non-finite"),
 ])
 def test_inconsistent_sections_raise_format_error(runtime, slf, make, changes, match):
     with pytest.raises(slfcl.FormatError, match=match):

@@ -22,7 +22,7 @@ def slf():
 
 CODECS = {"cpca": lambda: CPCACodec(),
           "sh": lambda: SHCodec(),
-          "ksvd": lambda: KSVDCodec(n_atoms=48, ksvd_iter=1),
+          "ksvd": lambda: KSVDCodec(n_atoms=24, ksvd_iter=1),
           "eob": lambda: slfcl.EOBCodec()}
 
 # EOB's dictionary does not yet pay for itself: its 16 clusters x 8 exemplar pairs alone outweigh
@@ -105,12 +105,12 @@ def test_pruning_never_adds_bytes_or_cost_at_a_step(runtime, slf):
     from slfcl.cache import data_key
     X = slf.radiance[slf.mask].reshape(slf.n_valid, -1).astype(np.float64)
     D = X.shape[1]
-    codec = KSVDCodec(n_atoms=48, ksvd_iter=1)
+    codec = KSVDCodec(n_atoms=24, ksvd_iter=1)
     _, paths = codec._dictionary(X, data_key(slf.radiance[slf.mask]))
     A = max(paths)
     R, order = paths[A]
     pruned = codec._planner(R, order, A, D)
-    whole = KSVDCodec(n_atoms=48, ksvd_iter=1, prune=False)._planner(R, order, A, D)
+    whole = KSVDCodec(n_atoms=24, ksvd_iter=1, prune=False)._planner(R, order, A, D)
     dropped = 0
     for step in np.sqrt(np.mean(X * X)) * np.array([0.01, 0.1, 0.5, 2.0]):
         bp, ep, ktp, kp = pruned(step)
@@ -128,7 +128,7 @@ def test_rd_layouts_hold_integers_and_steps(runtime, slf):
         assert sec[k].dtype.kind == "u"
     assert sec["weight_step"].shape == (1,) and sec["mean_step"].shape == sec["n_components"].shape
     assert "weight_exponent" not in sec
-    _, sec = container.unpack(KSVDCodec(n_atoms=48, ksvd_iter=1, bits=0.5).encode(slf))
+    _, sec = container.unpack(KSVDCodec(n_atoms=24, ksvd_iter=1, bits=0.5).encode(slf))
     assert sec["atoms"].dtype.kind == "u" and sec["value"].dtype.kind == "u" and "exponent" not in sec
     assert sec["atom_step"].shape == (len(sec["atoms"]),) and sec["atom"].size == sec["count"].sum()
     assert np.all(sec["atom_step"] > 0)
@@ -138,9 +138,9 @@ def test_rd_layouts_hold_integers_and_steps(runtime, slf):
     (lambda: CPCACodec(bits=0.5), {"weight_step": np.array([-1.0], np.float32)}, "weight_step"),
     (lambda: CPCACodec(bits=0.5), {"mean": lambda a: a.astype(np.int16)}, "mean"),
     (lambda: CPCACodec(bits=0.5), {"component_step": lambda a: a[:-1]}, "component_step"),
-    (lambda: KSVDCodec(n_atoms=48, ksvd_iter=1, bits=0.5), {"atom_step": lambda a: a * np.nan}, "atom_step"),
-    (lambda: KSVDCodec(n_atoms=48, ksvd_iter=1, bits=0.5), {"atom": lambda a: a.astype(np.int32)}, "atom"),
-    (lambda: KSVDCodec(n_atoms=48, ksvd_iter=1, bits=0.5), {"value": lambda a: a[1:]}, "value"),
+    (lambda: KSVDCodec(n_atoms=24, ksvd_iter=1, bits=0.5), {"atom_step": lambda a: a * np.nan}, "atom_step"),
+    (lambda: KSVDCodec(n_atoms=24, ksvd_iter=1, bits=0.5), {"atom": lambda a: a.astype(np.int32)}, "atom"),
+    (lambda: KSVDCodec(n_atoms=24, ksvd_iter=1, bits=0.5), {"value": lambda a: a[1:]}, "value"),
 ])
 def test_damaged_rd_sections_raise_format_error(runtime, slf, make, changes, match):
     header, sec = container.unpack(make().encode(slf))

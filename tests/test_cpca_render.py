@@ -41,7 +41,7 @@ def scene():
 
 
 CODECS = [CPCACodec(n_clusters=3, n_components=2, allocation="uniform", iterations=1),
-          CPCACodec(n_clusters=5, n_components=0.6),       # greedy: some clusters get no component
+          CPCACodec(n_clusters=5, n_components=0.6, allocation="greedy"),       # greedy: some clusters get no component
           CPCACodec(n_clusters=2, n_components=9, iterations=0)]
 
 
@@ -105,7 +105,7 @@ def test_rejects_other_inputs(runtime, scene):
 
 
 def test_damaged_tables_raise_format_error(runtime, scene):
-    data = CPCACodec(n_clusters=3, n_components=2).encode(scene["big"])
+    data = CPCACodec(n_clusters=3, n_components=2, allocation="greedy").encode(scene["big"])
     header, sections = container.unpack(data)
     bad = dict(sections, cluster=np.full_like(sections["cluster"], 7))
     with pytest.raises(slfcl.FormatError, match="cluster 7"):

@@ -23,7 +23,7 @@ def eob():
 # the steps under the tolerance at these budgets.
 CODECS = {"eob": eob, "eob-absolute": lambda: slfcl.EOBCodec(n_clusters=4, n_exemplars=4, train_sparsity=8, max_iter=5,
                                                               threshold="absolute"),
-          "cpca": lambda: CPCACodec(n_clusters=16, n_components=2),
+          "cpca": lambda: CPCACodec(n_clusters=16),
           "sh": lambda: SHCodec(order=1), "ksvd": lambda: KSVDCodec(n_atoms=64, sparsity=4)}
 
 
@@ -80,7 +80,7 @@ def test_every_codec_within_two_percent_on_the_builtin_scene(runtime):
     from slfcl.capture import capture_slf, load_scene
     slf = capture_slf(load_scene("builtin:spheres", texels=16), objects=["sphere"], angular=(8, 8), spp=4,
                       progress=False)["sphere"]
-    codecs = {"eob": eob(), "cpca": CPCACodec(n_clusters=16, n_components=2), "sh": SHCodec(order=1),
+    codecs = {"eob": eob(), "cpca": CPCACodec(n_clusters=16), "sh": SHCodec(order=1),
               "ksvd": KSVDCodec(n_atoms=32, sparsity=4)}
     target = slf.nbytes // 15
     for name, codec in codecs.items():

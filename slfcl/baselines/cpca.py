@@ -153,6 +153,8 @@ class CPCACodec(Codec):
     def __init__(self, n_clusters="auto", n_components="auto", allocation="rd", iterations=2, random_state=0,
                  bits=BITS_DEFAULT, prune=True):
         check_choice("allocation", allocation, ALLOCATIONS)
+        if allocation == "uniform" and isinstance(n_components, (int, float)) and not float(n_components).is_integer():
+            raise ValueError(f"n_components must be an integer with allocation='uniform', got {n_components!r}")
         if n_clusters == "auto" and allocation == "rd":
             pass
         else:
@@ -275,7 +277,7 @@ class CPCACodec(Codec):
             return out
         return cached(("cpca-rd", key, top, self.random_state, self.prune), learn)
 
-    def _plan(self, pcas, sizes, labels, D, budget_bits):
+    def _plan(self, pcas, sizes, labels, D, budget_bits, peak):
         """Step, components per cluster and modelled error for this clustering at the budget."""
         K = len(pcas)
         cap = D if self.n_components == "auto" else int(np.floor(self.n_components))
@@ -299,7 +301,10 @@ class CPCACodec(Codec):
             return bits, err, keep
 
         scale = float(np.sqrt(max(np.sum(lam) + np.sum(sizes * D * mu_rms ** 2), 1e-300)))
-        step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=scale * 1e-9, hi=scale * 10.0)
+        # The finest step: 2^-16 of the largest value (beyond any float32 radiance's use, and
+        # the integers stay within 32 bits).
+        fine = max(peak * 2.0 ** -16, scale * 1e-12)
+        step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=fine, hi=max(scale * 10.0, 2 * fine))
         bits, err, keep = plan(step)
         q = np.bincount(own[keep], minlength=K) if K else np.zeros(0, np.int64)
         return step, q, err
@@ -315,13 +320,14 @@ class CPCACodec(Codec):
         header["codec"] = self.get_config()
         overhead = len(container.pack(header, sections)) + 8 * 80        # header, table, frames
         budget = max(self.bits * nv * D - 8.0 * overhead, 0.0)
+        peak = float(np.max(np.abs(X))) if X.size else 0.0
         if nv:
             structures = self._structures(X, data_key(Hv))
             timer.lap("cluster")
             best = None
             for K, (lab, pcas) in structures.items():
                 sizes = np.bincount(lab, minlength=len(pcas))
-                step, q, err = self._plan(pcas, sizes, lab, D, budget)
+                step, q, err = self._plan(pcas, sizes, lab, D, budget, peak)
                 if best is None or err < best[0]:
                     best = (err, lab, pcas, sizes, step, q)
             _, labels, pcas, sizes, step, q = best
@@ -338,7 +344,7 @@ class CPCACodec(Codec):
                 labels = np.unique(new, return_inverse=True)[1].astype(np.int64)
                 pcas = cluster_pca_gram(X, labels)
                 sizes = np.bincount(labels, minlength=len(pcas))
-                step, q, _ = self._plan(pcas, sizes, labels, D, budget)
+                step, q, _ = self._plan(pcas, sizes, labels, D, budget, peak)
             timer.lap("pca")
         else:
             labels, pcas, sizes, step, q, moved = np.zeros(0, np.int64), [], np.zeros(0, np.int64), 1.0, \

@@ -27,7 +27,7 @@ modelled error wins. Atom a is stored at step s / sqrt(U_a) (U_a: the energy its
 carry, water-filling), values at s, the codes refitted by least squares on the stored atoms;
 integers zigzag-coded, entropy-coded by the container's zstd. "rd" layout: ``atoms`` (A, D) and
 ``value`` zigzag integers, ``atom_step`` (A,) and ``value_step`` (1,) float32, ``count`` and
-``atom`` (uint8 or uint16) as above, no exponent (docs/FORMAT.md).
+``atom`` (uint16) as above, no exponent (docs/FORMAT.md).
 """
 from __future__ import annotations
 
@@ -244,11 +244,12 @@ class KSVDCodec(Codec):
             return bits, err, kt, keep
         return plan
 
-    def _plan(self, R, order, A, D, budget_bits):
+    def _plan(self, R, order, A, D, budget_bits, peak):
         """The step whose plan meets the budget: (step, modelled error, kept steps, kept atoms)."""
         plan = self._planner(R, order, A, D)
         scale = float(np.sqrt(max(np.sum(R[:, 0]), 1e-300)))
-        step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=scale * 1e-9, hi=scale * 10.0)
+        fine = max(peak * 2.0 ** -16, scale * 1e-12)      # as CPCA: 32-bit integers, finer than any use
+        step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=fine, hi=max(scale * 10.0, 2 * fine))
         bits, err, kt, keep = plan(step)
         return step, err, kt, keep
 
@@ -269,7 +270,7 @@ class KSVDCodec(Codec):
             timer.lap("train")
             best = None
             for A, (R, order) in paths.items():
-                step, err, kt, keep = self._plan(R, order, A, D, budget)
+                step, err, kt, keep = self._plan(R, order, A, D, budget, float(np.max(np.abs(X))))
                 if best is None or err < best[0]:
                     best = (err, A, step, kt, keep, order, R)
             _, A, step, kt, keep, order, R = best
@@ -313,7 +314,7 @@ class KSVDCodec(Codec):
         qv = np.concatenate(vq or [np.zeros(0)])
         timer.lap("code")
         sections.update({"atoms": zigzag(atom_i), "atom_step": atom_step, "count": count.astype(np.uint16),
-                         "atom": cols.astype(np.uint8 if kept.size <= 256 else np.uint16), "value": zigzag(qv),
+                         "atom": cols.astype(np.uint16), "value": zigzag(qv),
                          "value_step": np.array([step], np.float32)})
         data = container.pack(header, sections)
         timer.lap("pack")
@@ -377,10 +378,7 @@ class KSVDCodec(Codec):
         vstep = steps_section(sections.get("value_step"), "value_step", 1)
         count = section(sections, "count", np.uint16, (nv,))
         offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
-        at = sections.get("atom", np.zeros(0, np.uint8))
-        if at.dtype not in (np.uint8, np.uint16):
-            raise FormatError(f"section 'atom' has dtype {at.dtype}, expected uint8 or uint16")
-        atom = section(sections, "atom", at.dtype, (int(offset[-1]),)).astype(np.uint16)
+        atom = section(sections, "atom", np.uint16, (int(offset[-1]),))
         vz = sections.get("value", np.zeros(0, np.uint8))
         value = unzigzag(section(sections, "value", vz.dtype, (int(offset[-1]),)), "value") * vstep[0]
         with np.errstate(over="ignore", invalid="ignore"):

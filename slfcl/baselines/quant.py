@@ -65,15 +65,26 @@ def _tables():
 _LR, _BITS, _NOISE = _tables()
 
 
+_D = _LR[1] - _LR[0]
+
+
+def _lookup(lr, table):
+    """Linear interpolation on the uniform log2 grid (several times faster than np.interp)."""
+    x = (np.clip(lr, _LR[0], _LR[-1]) - _LR[0]) / _D
+    i = np.minimum(x.astype(np.int64), len(_LR) - 2)
+    f = x - i
+    return table[i] * (1.0 - f) + table[i + 1] * f
+
+
 def gauss_bits(r) -> np.ndarray:
     lr = np.log2(np.maximum(np.asarray(r, np.float64), 2.0 ** -10))
-    return np.where(lr > _LR[-1], lr + 2.047, np.interp(lr, _LR, _BITS))
+    return np.where(lr > _LR[-1], lr + 2.047, _lookup(lr, _BITS))
 
 
 def gauss_noise(r) -> np.ndarray:
     r = np.maximum(np.asarray(r, np.float64), 2.0 ** -10)
     lr = np.log2(r)
-    return np.where(lr > _LR[-1], 1.0 / (12 * r * r), np.interp(lr, _LR, _NOISE))
+    return np.where(lr > _LR[-1], 1.0 / (12 * r * r), _lookup(lr, _NOISE))
 
 
 def label_bits(labels: np.ndarray, k: int) -> float:
@@ -95,7 +106,7 @@ def steps_section(steps, name: str, n: int) -> np.ndarray:
     return s.astype(np.float64)
 
 
-def solve_budget(bits_of, budget_bits, lo=1e-12, hi=1e12, iters=60) -> float:
+def solve_budget(bits_of, budget_bits, lo=1e-12, hi=1e12, iters=36) -> float:
     """The step s (log-bisection) where the decreasing function bits_of(s) meets budget_bits."""
     a, b = math.log(lo), math.log(hi)
     for _ in range(iters):
