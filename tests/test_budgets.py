@@ -22,7 +22,7 @@ def slf():
 
 CODECS = {"cpca": lambda: CPCACodec(),
           "sh": lambda: SHCodec(),
-          "ksvd": lambda: KSVDCodec(n_atoms=24, ksvd_iter=1),
+          "ksvd": lambda: KSVDCodec(n_atoms=64, ksvd_iter=1),
           "eob": lambda: slfcl.EOBCodec()}
 
 # EOB's dictionary does not yet pay for itself: its 16 clusters x 8 exemplar pairs alone outweigh
@@ -30,6 +30,9 @@ CODECS = {"cpca": lambda: CPCACodec(),
 EOB_SHORT = pytest.mark.xfail(strict=True, reason="EOB's exemplars are stored whatever the budget: "
                               "its smallest file is larger than this budget")
 EOB_UNREACHED = {50, 100, 200}
+# SH has no dictionary to shrink: at order 0 a texel keeps 3 float16 coefficients, more than
+# 200:1 of an 8 x 8 x 3 HRDF (3.8 bytes); the search must say so (on 16 x 16 x 3 it reaches 200:1).
+DOCUMENTED_ERROR = {("sh", 200)}
 
 
 def cases():
@@ -44,6 +47,12 @@ def cases():
 @pytest.mark.parametrize("name,ratio", cases())
 def test_every_budget_within_two_percent(runtime, slf, name, ratio):
     target = slf.nbytes // ratio
+    if (name, ratio) in DOCUMENTED_ERROR:
+        with pytest.raises(ValueError, match=r"smallest file it makes is \d+ bytes") as e:
+            rate.encode_to_size(CODECS[name](), slf, target, rel_tol=0.02, strict=True)
+        smallest = len(SHCodec(order=0).encode(slf))
+        assert f"smallest file it makes is {smallest} bytes" in str(e.value) and smallest > 1.02 * target
+        return
     data, used, trials = rate.encode_to_size(CODECS[name](), slf, target, rel_tol=0.02, strict=True)
     assert abs(len(data) / target - 1) <= 0.02, [t["bytes"] for t in trials]
     back = slfcl.decode(data)
