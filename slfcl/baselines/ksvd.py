@@ -213,8 +213,10 @@ class KSVDCodec(Codec):
         return cached(("ksvd-rd", Hkey, top, T, self.sparsity, self.ksvd_iter, self.alpha, self.random_state,
                        self.prune), learn)
 
-    def _planner(self, R, order, A, D):
-        """plan(step) -> (modelled bits, modelled error, kept path steps (n, T), kept atoms (A,))."""
+    def _planner(self, R, order, A, D, prune_atoms=None):
+        """plan(step) -> (modelled bits, modelled error, kept path steps (n, T), kept atoms (A,));
+        ``prune_atoms`` (default: ``prune``) drops the atoms that do not pay for themselves."""
+        prune_atoms = self.prune if prune_atoms is None else prune_atoms
         n, T1 = R.shape
         T = T1 - 1
         g = np.maximum(R[:, :-1] - R[:, 1:], 0.0)                      # (n, T) gains along the path
@@ -235,7 +237,7 @@ class KSVDCodec(Codec):
             ra = np.sqrt(U / D) / step
             abits = D * gauss_bits(ra) + 32.0
             anoise = U * gauss_noise(ra)
-            keep = (U > 0) & ((cgain - anoise > lam * abits) | (not self.prune))
+            keep = (U > 0) & ((cgain - anoise > lam * abits) | (not prune_atoms))
             kt = take & keep[np.where(valid, order, 0)]
             counts = kt.sum(axis=1)
             bits = float(np.sum(np.where(kt, b, 0.0)) + np.sum(abits[keep]) + label_bits(counts, T + 1))
@@ -244,9 +246,9 @@ class KSVDCodec(Codec):
             return bits, err, kt, keep
         return plan
 
-    def _plan(self, R, order, A, D, budget_bits, peak):
+    def _plan(self, R, order, A, D, budget_bits, peak, prune_atoms=None):
         """The step whose plan meets the budget: (step, modelled error, kept steps, kept atoms)."""
-        plan = self._planner(R, order, A, D)
+        plan = self._planner(R, order, A, D, prune_atoms)
         scale = float(np.sqrt(max(np.sum(R[:, 0]), 1e-300)))
         fine = max(peak * 2.0 ** -16, scale * 1e-12)      # as CPCA: 32-bit integers, finer than any use
         step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=fine, hi=max(scale * 10.0, 2 * fine))
@@ -269,10 +271,13 @@ class KSVDCodec(Codec):
             Dict, paths = self._dictionary(X, data_key(Hv))
             timer.lap("train")
             best = None
+            # Per prefix, with and without dropping atoms one by one (the model's per-atom price
+            # ignores that users would recode: at high rates keeping them all can model better).
             for A, (R, order) in paths.items():
-                step, err, kt, keep = self._plan(R, order, A, D, budget, float(np.max(np.abs(X))))
-                if best is None or err < best[0]:
-                    best = (err, A, step, kt, keep, order, R)
+                for pa in ((True, False) if self.prune else (False,)):
+                    step, err, kt, keep = self._plan(R, order, A, D, budget, float(np.max(np.abs(X))), pa)
+                    if best is None or err < best[0]:
+                        best = (err, A, step, kt, keep, order, R)
             _, A, step, kt, keep, order, R = best
         else:
             Dict, A, step = np.zeros((0, D)), 0, 1.0
