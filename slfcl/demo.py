@@ -28,8 +28,10 @@ def _settings(quick: bool) -> dict:
 def _cached_capture(out: Path, st: dict, progress: bool):
     """SLFs, G-buffers and reference frames of the settings, from the cache folder if there."""
     from . import io
-    from .capture import capture_gbuffer, capture_slf, load_scene, orbit_cameras, render_reference
-    key = "{}_{}t_{}x{}_{}spp".format(st["scene"].split(":")[1], st["texels"], *st["angular"], st["spp"])
+    from .capture import STREAM_VERSION, capture_gbuffer, capture_slf, load_scene, orbit_cameras, render_reference
+    # The capture's random-stream version is in the key: a cache never serves another stream's samples.
+    key = "{}_{}t_{}x{}_{}spp_s{}".format(st["scene"].split(":")[1], st["texels"], *st["angular"], st["spp"],
+                                          STREAM_VERSION)
     cache = out / "cache"
     cache.mkdir(parents=True, exist_ok=True)
     slf_path = cache / f"slf_{key}.exr"
@@ -91,7 +93,8 @@ def _heat(err01: np.ndarray) -> np.ndarray:
 
 def run_demo(args) -> int:
     from . import container, io
-    from .codecs import EOBCodec, decode
+    from .codecs import decode
+    from .eob_codec import EOBCodec
     from .metrics import psnr_db, snr_db, tonemap
     from .render import Renderer
     from .scene import pack_scene
@@ -156,7 +159,8 @@ def run_demo(args) -> int:
         "fps_wall": 1e3 / float(np.mean(wall_ms)),
         "resolution": f"{w}x{h}",
     }
-    (out / "figures.json").write_text(json.dumps(figures, indent=2) + "\n")
+    with io.atomic_path(out / "figures.json") as tmp:
+        Path(tmp).write_text(json.dumps(figures, indent=2) + "\n")
     print(f"files: {out}/scene.slfc, frame_*.exr/png, side_by_side_*.png (reference | decoded | error x4), figures.json")
     print("PSNR: sRGB tone-mapped, [0, 1]-clipped, over object pixels; SNR over all radiance values")
     for k, v in figures.items():

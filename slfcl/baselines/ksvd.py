@@ -36,14 +36,15 @@ import warnings
 import numpy as np
 
 from .. import container
-from ..codecs import (Codec, FormatError, Timer, as_slf, assemble, check_choice, check_number, geometry_from,
-                      geometry_parts, register_codec, section)
 from ..cache import cached, data_key
-from . import quantise16
+from ..codecs import Codec, register_codec
+from ..container import FormatError
+from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from .float16 import quantise16
 from .quant import LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, solve_budget, steps_section, unzigzag, zigzag
 
 MAX_TRAIN = 20000
-THRESHOLDS = ("rd", "relative", "absolute")
+THRESHOLDS = ("rd", "relative", "absolute")      # coding.THRESHOLDS and the rate-distortion plan
 BITS_DEFAULT = 1.6          # 20:1 for float32 radiance
 AUTO_MAX_ATOMS = 256
 RD_MAX_COEFS = 64
@@ -211,7 +212,7 @@ class KSVDCodec(Codec):
                 sizes.append(sizes[-1] // 2)
             return Dict, {a: omp_path(Dict[:a], X, min(T, a)) for a in sizes}
         return cached(("ksvd-rd", Hkey, top, T, self.sparsity, self.ksvd_iter, self.alpha, self.random_state,
-                       self.prune), learn)
+                       self.prune), learn)[0]
 
     def _planner(self, R, order, A, D, prune_atoms=None):
         """plan(step) -> (modelled bits, modelled error, kept path steps (n, T), kept atoms (A,));
@@ -340,8 +341,8 @@ class KSVDCodec(Codec):
         Xn = X[lit] / norms[lit, None]
         if lit.size:
             key = ("ksvd-dict", data_key(Hv), self.n_atoms, self.sparsity, self.ksvd_iter, self.alpha, self.random_state)
-            Dict = cached(key, lambda: learn_dictionary(Xn, self.n_atoms, self.sparsity, self.ksvd_iter, self.alpha,
-                                                        self.random_state))
+            Dict, _ = cached(key, lambda: learn_dictionary(Xn, self.n_atoms, self.sparsity, self.ksvd_iter, self.alpha,
+                                                           self.random_state))
         else:
             Dict = np.zeros((0, D))
         timer.lap("train")

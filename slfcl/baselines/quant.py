@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from ..codecs import FormatError
+from ..container import FormatError
 
 LAMBDA_PER_BIT = math.log(2.0) / 6.0
 _UINTS = (np.uint8, np.uint16, np.uint32)
