@@ -292,9 +292,9 @@ class CPCACodec(Codec):
             return bits, err, keep
 
         scale = float(np.sqrt(max(np.sum(lam) + np.sum(sizes * D * mu_rms ** 2), 1e-300)))
-        # The finest step: 2^-16 of the largest value (beyond any float32 radiance's use, and
-        # the integers stay within 32 bits).
-        fine = max(peak * 2.0 ** -16, scale * 1e-12)
+        # The finest step: 2^-24 of the largest value (float32's precision; the integers stay
+        # far below 2^53, exact in float64).
+        fine = max(peak * 2.0 ** -24, scale * 1e-15)
         step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=fine, hi=max(scale * 10.0, 2 * fine))
         bits, err, keep = plan(step)
         q = np.bincount(own[keep], minlength=K) if K else np.zeros(0, np.int64)

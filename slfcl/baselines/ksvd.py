@@ -251,7 +251,7 @@ class KSVDCodec(Codec):
         """The step whose plan meets the budget: (step, modelled error, kept steps, kept atoms)."""
         plan = self._planner(R, order, A, D, prune_atoms)
         scale = float(np.sqrt(max(np.sum(R[:, 0]), 1e-300)))
-        fine = max(peak * 2.0 ** -16, scale * 1e-12)      # as CPCA: 32-bit integers, finer than any use
+        fine = max(peak * 2.0 ** -24, scale * 1e-15)      # as CPCA: float32's precision
         step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=fine, hi=max(scale * 10.0, 2 * fine))
         bits, err, kt, keep = plan(step)
         return step, err, kt, keep

@@ -2,7 +2,7 @@
 baselines' rate-controlled layouts (CPCA and K-SVD).
 
 - ``zigzag(q)`` stores signed integers as unsigned (0, -1, 1, -2, ... -> 0, 1, 2, 3, ...) in the
-  smallest of uint8 / uint16 / uint32 that holds them: the container's zstd then entropy-codes
+  smallest of uint8 / uint16 / uint32 / uint64 that holds them: the container's zstd then entropy-codes
   the low byte plane and the (mostly zero) high planes cost almost nothing, where two's
   complement would spend the sign again in every high byte. ``unzigzag`` inverts it.
 - ``gauss_bits(r)`` / ``gauss_noise(r)``: the entropy (bits) and the mean squared error (as a
@@ -22,15 +22,15 @@ import numpy as np
 from ..container import FormatError
 
 LAMBDA_PER_BIT = math.log(2.0) / 6.0
-_UINTS = (np.uint8, np.uint16, np.uint32)
+_UINTS = (np.uint8, np.uint16, np.uint32, np.uint64)
 
 
 def zigzag(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, np.int64)
     z = np.where(q >= 0, 2 * q, -2 * q - 1)
     top = int(z.max()) if z.size else 0
-    if top >= 1 << 32:
-        raise ValueError(f"a quantised value ({top}) does not fit 32 bits: the step is too fine for the data")
+    if top >= 1 << 53:
+        raise ValueError(f"a quantised value ({top}) exceeds 2^53: the step is too fine for the data")
     for t in _UINTS:
         if top <= np.iinfo(t).max:
             return z.astype(t)
@@ -38,7 +38,9 @@ def zigzag(q: np.ndarray) -> np.ndarray:
 
 def unzigzag(z: np.ndarray, name: str) -> np.ndarray:
     if z.dtype not in [np.dtype(t) for t in _UINTS]:
-        raise FormatError(f"section {name!r} has dtype {z.dtype}, expected uint8, uint16 or uint32")
+        raise FormatError(f"section {name!r} has dtype {z.dtype}, expected uint8, uint16, uint32 or uint64")
+    if z.size and int(z.max()) >= 1 << 53:
+        raise FormatError(f"section {name!r} holds an integer beyond 2^53")
     z = z.astype(np.int64)
     return np.where(z & 1, -(z >> 1) - 1, z >> 1)
 
