@@ -40,6 +40,7 @@ from ..cache import cached, data_key
 from ..codecs import Codec, register_codec
 from ..container import FormatError
 from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from . import kernels
 from .float16 import quantise16
 from .quant import LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, solve_budget, steps_section, unzigzag, zigzag
 
@@ -394,7 +395,6 @@ class KSVDCodec(Codec):
 
     @classmethod
     def decode_parts(cls, header, sections, device=None):
-        from . import kernels
         geo = geometry_from(header, sections, per_texel="count")
         n, m1, m2, c = geo["shape"]
         D = m1 * m2 * c
