@@ -186,7 +186,8 @@ def test_old_configs_read_back_equal_and_new_parameters_are_kept():
     old = {"id": "cpca", "n_clusters": 2, "n_components": 2, "allocation": "greedy", "iterations": 2,
            "random_state": 0}
     assert slfcl.get_codec(old).get_config() == old
-    assert CPCACodec(bits=0.3).get_config()["bits"] == 0.3 and "bits" not in CPCACodec().get_config()
+    assert CPCACodec(bits=0.3).get_config()["bits"] == 0.3 and CPCACodec().get_config()["bits"] == 1.6
+    assert "bits" not in CPCACodec(n_clusters=2, n_components=2, allocation="greedy").get_config()
     assert slfcl.get_codec(KSVDCodec(prune=False).get_config()) == KSVDCodec(prune=False)
     assert rate.rate_knob(CPCACodec(n_clusters=4, n_components=2, allocation="greedy"))[0] == "n_components"
     assert rate.rate_knob(KSVDCodec(n_atoms=16, threshold="relative"))[0] == "tolerance"

@@ -137,8 +137,8 @@ class CPCACodec(Codec):
                     tables=("records", "weights", "means", "comps"), refs=("means", "weights", None, "comps"),
                     bound="MAXQ", twin=shade_cpca)
     _params = ("n_clusters", "n_components", "allocation", "iterations", "random_state", "bits", "prune")
-    # Parameters added after format v1: left out of the config at their default, so the config
-    # stored in an older file reads back equal to itself.
+    # Parameters added after format v1: left out of a v1 mode's config at their default, so the
+    # config stored in an older file reads back equal to itself.
     _added = {"bits": BITS_DEFAULT, "prune": True}
     rate_knob = ("bits", 0.0, 16.0, "linear", False)       # "rd"; v1 allocations: see __init__
 
@@ -173,9 +173,10 @@ class CPCACodec(Codec):
 
     def get_config(self) -> dict:
         cfg = super().get_config()
-        for k, v in self._added.items():
-            if cfg[k] == v:
-                del cfg[k]
+        if self.allocation != "rd":                 # the v1 modes: their configs read back as older files hold them
+            for k, v in self._added.items():
+                if cfg[k] == v:
+                    del cfg[k]
         return cfg
 
     def rate_bounds(self, slf) -> tuple[float, float]:

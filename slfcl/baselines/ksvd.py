@@ -147,8 +147,8 @@ class KSVDCodec(Codec):
     codec_id = "ksvd"
     _params = ("n_atoms", "sparsity", "tolerance", "threshold", "max_coefs", "ksvd_iter", "alpha", "random_state",
                "bits", "prune")
-    # Parameters added after format v1: left out of the config at their default, so the config
-    # stored in an older file reads back equal to itself.
+    # Parameters added after format v1: left out of a v1 mode's config at their default, so the
+    # config stored in an older file reads back equal to itself.
     _added = {"bits": BITS_DEFAULT, "prune": True}
     rate_knob = ("bits", 0.0, 16.0, "linear", False)       # "rd"; v1 thresholds: see __init__
 
@@ -177,9 +177,10 @@ class KSVDCodec(Codec):
 
     def get_config(self) -> dict:
         cfg = super().get_config()
-        for k, v in self._added.items():
-            if cfg[k] == v:
-                del cfg[k]
+        if self.threshold != "rd":                 # the v1 modes: their configs read back as older files hold them
+            for k, v in self._added.items():
+                if cfg[k] == v:
+                    del cfg[k]
         return cfg
 
     def rate_bounds(self, slf) -> tuple[float, float]:
