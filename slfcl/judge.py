@@ -266,7 +266,8 @@ def _raw_row(label, slfs, given, converged, gb, conv_img, fg, exposure, repeat, 
 
 
 def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol, exposure, repeat, device, progress):
-    from . import cache, decode
+    from . import cache
+    from .codecs import decode
     from .rate import encode_to_size, rate_knob
     row = {"codec": cname, "ratio_target": ratio, "status": "ok"}
     try:
