@@ -188,7 +188,9 @@ def test_all_zero_slf(runtime):
 
 
 def test_single_texel(runtime, rng):
-    H = glossy(rng)[3:4]
+    G = glossy(rng)
+    lit = np.flatnonzero(G.reshape(len(G), -1).any(axis=1))   # glossy() blackens some: pick a lit one
+    H = G[lit[0]:lit[0] + 1]
     c, sec, Hd, _, _ = check(slf_of(H), runtime, n_clusters=8, n_exemplars=4)
     assert sec["U"].shape[0] == 1
 
