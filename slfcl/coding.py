@@ -129,3 +129,34 @@ def dequantise(q: np.ndarray, exponent: np.ndarray, offset: np.ndarray) -> np.nd
     owner = np.repeat(np.arange(exponent.size), np.diff(offset))
     w = q.astype(np.float64) * np.exp2(exponent.astype(np.float64) / STEP_DENOM)[owner][:, None]
     return (w @ OPPONENT if q.shape[1] == 3 else w).astype(np.float32)
+
+
+# Exemplar bases at the precision the tolerance needs ------------------------------------------
+#
+# Entries of an orthonormal basis lie in [-1, 1]. Rounding them to a step Delta adds about
+# (m1 + m2) Delta^2 / 12 |H|^2 to the error of an HRDF coded with the pair (each of the m1 + m2
+# rows of U and V perturbs every coefficient's contribution), so a step from the error budget
+# keeps that share of the promise; the small integers then cost a few bits each after the
+# container's zstd instead of float16's 16.
+BASIS_E_MIN = -119       # finest basis step 2^(-119/8): |q| <= 30048 fits int16
+
+
+def basis_exponent(rel2: float, m1: int, m2: int) -> int:
+    """The step exponent e (Delta = 2^(e/8)) whose rounding noise, relative to |H|^2, is at most
+    ``rel2``; the finest int16 allows for a zero budget."""
+    if not rel2 > 0:
+        return BASIS_E_MIN
+    delta = np.sqrt(12.0 * rel2 / (m1 + m2))
+    return int(np.clip(np.floor(STEP_DENOM * np.log2(delta)), BASIS_E_MIN, 0))
+
+
+def quantise_bases(B: np.ndarray, exponent: np.ndarray) -> np.ndarray:
+    """int16 (E, m, m) B / 2^(e_a / 8), one exponent per basis."""
+    step = np.exp2(np.asarray(exponent, np.float64) / STEP_DENOM)[:, None, None]
+    return np.rint(np.asarray(B, np.float64) / step).astype(np.int16)
+
+
+def dequantise_bases(q: np.ndarray, exponent: np.ndarray) -> np.ndarray:
+    """float32 (E, m, m) bases from their integers and step exponents."""
+    step = np.exp2(np.asarray(exponent, np.float64) / STEP_DENOM)[:, None, None]
+    return (q.astype(np.float64) * step).astype(np.float32)

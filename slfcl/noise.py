@@ -1,0 +1,60 @@
+"""The noise energy of each HRDF: what a coder may leave out because the noise explains it.
+
+A Monte-Carlo capture's HRDF is the converged one plus noise; coding it below its noise energy
+N_i = E|noise_i|^2 spends bytes on the noise (and keeps it in the decoded SLF). The discrepancy
+principle stops at a residual of N_i instead: what is left out is what the noise explains.
+
+- ``from_variance``: N_i = sum over directions and channels of the per-cell variance of the
+  Monte-Carlo mean (``SurfaceLightField.variance``, recorded at capture).
+- ``estimate``: without a recorded variance, a robust estimate from the data: in the basis that
+  compacts an HRDF best (its coding candidates), the signal sits in few large coefficients and
+  white noise spreads evenly over all m1*m2 of them, so a low quantile of the sorted coefficient
+  energies is noise alone. The per-coefficient noise energy is that quantile divided by the same
+  quantile of the chi-square law of C channels' squared Gaussian noise, times m1*m2 coefficients.
+  Estimates are pooled over each HRDF's cluster (the median of its members' estimates, scaled by
+  each member's own level) to tame the spread of a 256-value sample.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+NOISE_MODES = ("off", "variance", "estimate", "auto")
+QUANTILE = 0.25     # of the sorted energies, counted from the smallest: noise alone in a compact basis
+
+
+def from_variance(variance: np.ndarray) -> np.ndarray:
+    """(n,) float64 sum of the per-cell variance of (n, m1, m2, C) HRDFs."""
+    return np.sum(np.asarray(variance, np.float64), axis=(1, 2, 3))
+
+
+def _chi2_quantile(q: float, dof: int) -> float:
+    from scipy.stats import chi2
+    return float(chi2.ppf(q, dof))
+
+
+def estimate(rel_sorted: np.ndarray, pair_hrdf: np.ndarray, energy: np.ndarray, n_channels: int,
+             labels: np.ndarray | None = None) -> np.ndarray:
+    """(n,) estimated noise energy per HRDF from its candidates' sorted relative coefficient
+    energies (:class:`slfcl.rd.Candidates` ``rel``, descending): the least over its candidates
+    of the QUANTILE energy, in units of chi-square(C) noise (see the module docstring)."""
+    n = energy.size
+    mm = rel_sorted.shape[1]
+    if rel_sorted.shape[0] == 0:
+        return np.zeros(n)
+    k = min(mm - 1, int(round((1.0 - QUANTILE) * (mm - 1))))
+    low = rel_sorted[:, k].astype(np.float64)             # the QUANTILE-th smallest
+    per = np.full(n, np.inf)
+    np.minimum.at(per, pair_hrdf, low)
+    per[~np.isfinite(per)] = 0.0
+    sigma2 = per * energy / _chi2_quantile(QUANTILE, n_channels)   # per coefficient and channel
+    N = sigma2 * mm * n_channels
+    if labels is not None and n:
+        # Pool within clusters: the noise-to-signal ratio of a member is near its cluster's.
+        ratio = np.divide(N, energy, out=np.zeros(n), where=energy > 0)
+        pooled = np.zeros(n)
+        for c in np.unique(labels):
+            m = (labels == c) & (energy > 0)
+            if m.any():
+                pooled[m] = np.median(ratio[m])
+        N = pooled * energy
+    return N

@@ -1,0 +1,491 @@
+"""Rate–distortion coding of HRDFs with their cluster's exemplars: which exemplar each HRDF uses,
+how many coefficients it keeps, and which exemplars are worth storing at all.
+
+Every (HRDF i, candidate exemplar a) pair is projected once, S = U_a^T H_i V_a (float64), and its
+channel-summed coefficient energies are sorted; from those alone every mode below is a count:
+
+- ``"rd"`` (one Lagrangian criterion for the whole object): a coefficient is kept when the
+  distortion it saves, w_i e_ij, exceeds the price of its bytes, lambda * b; lambda is the one
+  value that meets the object's distortion target sum_i w_i |H_i - H^_i|^2 <= D. Each HRDF takes
+  the exemplar of least D_ia + lambda R_ia. Keeping the largest weighted energies first is what
+  minimises the total distortion at a given number of coefficients (reverse water-filling with
+  equal cost per coefficient), instead of one threshold per HRDF that spends bytes where little
+  is seen (a dim texel at relative tolerance) or starves an HRDF of many mid-sized coefficients.
+- ``"per-hrdf"``: the fewest largest coefficients whose dropped energy is <= thr2_i (the relative
+  and absolute thresholds), the exemplar needing the fewest (ties: least error) — as
+  :func:`slfcl.coding.greedy_code` does with the project kernel.
+
+A noise floor (``floor2_i``, the noise energy of HRDF i, see :mod:`slfcl.noise`) caps every HRDF's
+count at the fewest coefficients whose dropped energy is within its floor: coefficients beyond are
+what the noise explains (the discrepancy principle), and coding them would code noise.
+
+Exemplar pruning (:func:`prune`): an exemplar stays only while what it saves (the rise of its
+members' costs if they moved to their next-best exemplar of the cluster) exceeds its own bytes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .coding import Codes
+
+CHUNK_BYTES = 32 << 20      # float64 coefficients projected at a time
+
+
+def _project(H, U, V, ph, pe):
+    """S (P, m1*m2, C) float64 of pairs (ph, pe)."""
+    Ht = np.asarray(H[ph], np.float64).transpose(0, 3, 1, 2)                    # (P, C, m1, m2)
+    Ua = np.asarray(U, np.float64)[pe].transpose(0, 2, 1)[:, None]
+    Va = np.asarray(V, np.float64)[pe][:, None]
+    S = Ua @ Ht @ Va                                                             # (P, C, m1, m2)
+    P, C, m1, m2 = S.shape
+    return S.reshape(P, C, m1 * m2).transpose(0, 2, 1)
+
+
+@dataclass
+class Candidates:
+    """Sorted coefficient energies of every (HRDF, candidate exemplar) pair."""
+    pair_hrdf: np.ndarray    # (P,) int64, grouped by HRDF
+    pair_ex: np.ndarray      # (P,) int64 global exemplar index
+    rel: np.ndarray          # (P, mm) float32: energies / |H_i|^2, descending
+    tail: np.ndarray         # (P, mm + 1) float32: tail[k] = sum_{j >= k} rel[j] (dropped if k kept)
+    energy: np.ndarray       # (n,) float64 |H_i|^2
+
+    def first(self, n):
+        """(n,) index of each HRDF's first pair (HRDFs without candidates: -1)."""
+        out = np.full(n, -1, np.int64)
+        out[self.pair_hrdf[::-1]] = np.arange(self.pair_hrdf.size)[::-1]
+        return out
+
+
+def candidates(H, labels, U, V, cluster_exemplars) -> Candidates:
+    """Project every lit HRDF on every exemplar of its cluster."""
+    H = np.asarray(H)
+    n, m1, m2, nc = H.shape
+    mm = m1 * m2
+    energy = np.sum(np.asarray(H, np.float64) ** 2, axis=(1, 2, 3))
+    ph, pe = [], []
+    for c, ex in enumerate(cluster_exemplars):
+        members = np.flatnonzero((labels == c) & (energy > 0))
+        if members.size == 0:
+            continue
+        if len(ex) == 0:
+            raise RuntimeError(f"cluster {c} has light but no exemplars")  # training guarantees one
+        ph.append(np.repeat(members, len(ex)))
+        pe.append(np.tile(np.asarray(ex, np.int64), members.size))
+    ph = np.concatenate(ph) if ph else np.zeros(0, np.int64)
+    pe = np.concatenate(pe) if pe else np.zeros(0, np.int64)
+    order = np.argsort(ph, kind="stable")
+    ph, pe = ph[order], pe[order]
+    P = ph.size
+    rel = np.empty((P, mm), np.float32)
+    tail = np.empty((P, mm + 1), np.float32)
+    step = max(1, CHUNK_BYTES // (mm * nc * 8 * 3))
+    for s in range(0, P, step):
+        sl = slice(s, min(P, s + step))
+        S = _project(H, U, V, ph[sl], pe[sl])
+        e = np.sum(S * S, axis=2) / energy[ph[sl]][:, None]
+        e = -np.sort(-e, axis=1)
+        rel[sl] = e
+        # Summed from the small end (all positive terms, no cancellation), in float64.
+        t = np.cumsum(e[:, ::-1], axis=1)[:, ::-1]
+        tail[sl, :mm] = t
+        tail[sl, mm] = 0.0
+    return Candidates(ph, pe, rel, tail, energy)
+
+
+def _count_within(tail, frac):
+    """Per pair, the fewest coefficients whose dropped share is <= frac (per pair)."""
+    return np.sum(tail[:, :-1] > frac[:, None], axis=1)
+
+
+def _pick(cand, cost, tiebreak, n):
+    """Per HRDF, the pair of least cost (then least tiebreak, then first) -> (n,) pair index, -1
+    for HRDFs without pairs."""
+    order = np.lexsort((np.arange(cost.size), tiebreak, cost, cand.pair_hrdf))
+    first = np.ones(order.size, bool)
+    first[1:] = cand.pair_hrdf[order][1:] != cand.pair_hrdf[order][:-1]
+    best = np.full(n, -1, np.int64)
+    best[cand.pair_hrdf[order][first]] = order[first]
+    return best
+
+
+@dataclass
+class Allocation:
+    pair: np.ndarray         # (n,) chosen pair per HRDF (-1: nothing to code)
+    count: np.ndarray        # (n,) coefficients kept
+    dropped: np.ndarray      # (n,) dropped energy |H_i|^2 * tail (unweighted)
+    threshold: float         # rd: the weighted energy a kept coefficient exceeds (lambda * b)
+    noise_limited: np.ndarray   # (n,) bool: the noise floor, not the rate, set the count
+
+
+def per_hrdf(cand: Candidates, thr2, floor2=None, live=None) -> Allocation:
+    """Fewest coefficients meeting each HRDF's own budget thr2 (and no more than its noise floor
+    needs); the exemplar needing the fewest, ties: least error."""
+    n = cand.energy.size
+    e = np.maximum(cand.energy[cand.pair_hrdf], 1e-300)
+    budget = np.asarray(thr2, np.float64)
+    if floor2 is not None:
+        budget = np.maximum(budget, floor2)
+    k = _count_within(cand.tail, budget[cand.pair_hrdf] / e)
+    rows = np.arange(cand.pair_hrdf.size)
+    res = cand.tail[rows, k].astype(np.float64)
+    cost = k.astype(np.float64) + (0 if live is None else np.where(live[cand.pair_ex], 0, np.inf))
+    best = _pick(cand, cost, res, n)
+    return _finish(cand, best, k, np.inf, floor2, n)
+
+
+def _finish(cand, best, k, threshold, floor2, n):
+    ok = best >= 0
+    count = np.zeros(n, np.int64)
+    dropped = cand.energy.copy()
+    count[ok] = k[best[ok]]
+    dropped[ok] = cand.energy[ok] * cand.tail[best[ok], count[ok]]
+    limited = np.zeros(n, bool)
+    if floor2 is not None:
+        kf = _count_within(cand.tail[best[ok]], floor2[ok] / np.maximum(cand.energy[ok], 1e-300))
+        limited[ok] = count[ok] >= kf
+    return Allocation(best, count, dropped, threshold, limited)
+
+
+def _rd_counts(cand, t, weight, kcap):
+    """Per pair, coefficients of weighted energy above t (at most kcap), their weighted dropped
+    energy and the Lagrangian cost D + t * count (t = lambda * bytes per coefficient)."""
+    a = (weight * cand.energy)[cand.pair_hrdf]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rt = np.where(a > 0, t / a, np.inf)
+    k = np.minimum(np.sum(cand.rel > rt[:, None], axis=1), kcap)
+    rows = np.arange(k.size)
+    D = a * cand.tail[rows, k]
+    return k, D, D + t * k
+
+
+def _threshold_for(cand, best, weight, kcap, target):
+    """For a fixed choice of pairs, the weighted energy threshold t whose dropped total meets
+    ``target``: every eligible coefficient (rank < kcap) sorted, the smallest dropped first."""
+    ok = best >= 0
+    b = best[ok]
+    a = (weight * cand.energy)[ok]
+    forced = float(np.sum(a * cand.tail[b, kcap[b]]))
+    if target - forced <= 0:
+        return 0.0                                    # keep every eligible coefficient
+    rank = np.arange(cand.rel.shape[1])[None, :]
+    vals = (cand.rel[b].astype(np.float64) * a[:, None])[rank < kcap[b][:, None]]
+    vals.sort()
+    csum = np.cumsum(vals)
+    i = int(np.searchsorted(csum, target - forced, side="right"))   # the i smallest can go
+    if i >= vals.size:
+        return np.inf
+    return float(vals[i - 1]) if i > 0 else 0.0
+
+
+def rate_distortion(cand: Candidates, target, weight=None, floor2=None, live=None, rounds=4) -> Allocation:
+    """Global Lagrangian allocation meeting sum_i w_i dropped_i <= ``target`` (weighted energy)."""
+    n = cand.energy.size
+    weight = np.ones(n) if weight is None else np.asarray(weight, np.float64)
+    mm = cand.rel.shape[1]
+    rows = np.arange(cand.pair_hrdf.size)
+    if floor2 is None:
+        kcap = np.full(rows.size, mm)
+    else:
+        kcap = _count_within(cand.tail, floor2[cand.pair_hrdf] / np.maximum(cand.energy[cand.pair_hrdf], 1e-300))
+    dead = np.zeros(rows.size) if live is None else np.where(live[cand.pair_ex], 0.0, np.inf)
+    # Start from the exemplar that compacts each HRDF best at a quarter of its coefficients.
+    q = max(1, mm // 16)
+    best = _pick(cand, -(1.0 - cand.tail[:, q]) + dead, rows, n)
+    t = 0.0
+    seen = set()
+    for _ in range(rounds):
+        t = _threshold_for(cand, best, weight, kcap, target)
+        k, D, J = _rd_counts(cand, t, weight, kcap)
+        new = _pick(cand, J + dead, D, n)
+        key = new.tobytes()
+        if np.array_equal(new, best) or key in seen:
+            best = new
+            break
+        seen.add(key)
+        best = new
+    t = _threshold_for(cand, best, weight, kcap, target)
+    k, _, _ = _rd_counts(cand, t, weight, kcap)
+    return _finish(cand, best, k, t, floor2, n)
+
+
+def pair_costs(cand: Candidates, alloc_kind, *, thr2=None, t=None, weight=None, floor2=None):
+    """Each pair's cost in the currency its mode compares: per-HRDF: coefficients; rd: D + t k."""
+    n = cand.energy.size
+    if alloc_kind == "per-hrdf":
+        e = np.maximum(cand.energy[cand.pair_hrdf], 1e-300)
+        budget = np.asarray(thr2, np.float64) if floor2 is None else np.maximum(thr2, floor2)
+        return _count_within(cand.tail, budget[cand.pair_hrdf] / e).astype(np.float64)
+    weight = np.ones(n) if weight is None else weight
+    mm = cand.rel.shape[1]
+    kcap = np.full(cand.pair_hrdf.size, mm) if floor2 is None else _count_within(
+        cand.tail, floor2[cand.pair_hrdf] / np.maximum(cand.energy[cand.pair_hrdf], 1e-300))
+    return _rd_counts(cand, t, weight, kcap)[2]
+
+
+def prune(cand: Candidates, cost, price, n_exemplars, keep=()):
+    """Exemplars worth their bytes. ``cost`` (P,) each pair's cost, ``price`` (E,) each exemplar's
+    own cost in the same currency; ``keep`` exemplars are never removed (the shared DCT pair, which
+    the file does not store). Greedy: remove the exemplar whose saving falls shortest of its price
+    while one does, each removal moving its HRDFs to their next-best live exemplar.
+    -> (E,) bool live."""
+    live = np.ones(n_exemplars, bool)
+    keep = np.asarray(list(keep), np.int64)
+    price = np.asarray(price, np.float64)
+    n = cand.energy.size
+    hs, ex = cand.pair_hrdf, cand.pair_ex
+    while True:
+        c = np.where(live[ex], cost, np.inf)
+        order = np.lexsort((np.arange(c.size), c, hs))
+        first = np.ones(order.size, bool)
+        first[1:] = hs[order][1:] != hs[order][:-1]
+        second = np.zeros(order.size, bool)
+        second[1:] = (~first[1:]) & first[:-1]
+        best_cost = np.full(n, np.inf)
+        best_ex = np.full(n, -1)
+        next_cost = np.full(n, np.inf)
+        best_cost[hs[order][first]] = c[order][first]
+        best_ex[hs[order][first]] = ex[order][first]
+        next_cost[hs[order][second]] = c[order][second]
+        has = best_ex >= 0
+        saving = np.zeros(n_exemplars)
+        np.add.at(saving, best_ex[has], next_cost[has] - best_cost[has])   # inf: no alternative
+        net = saving - price
+        net[~live] = np.inf
+        net[keep] = np.inf
+        used = np.zeros(n_exemplars, bool)
+        used[best_ex[has]] = True
+        # An exemplar nobody uses costs its price and saves nothing: gone first.
+        net[live & ~used & ~np.isin(np.arange(n_exemplars), keep)] = -np.inf
+        a = int(np.argmin(net))
+        if not net[a] < 0:
+            return live
+        live[a] = False
+
+
+def codes(H, U, V, cand: Candidates, alloc: Allocation) -> Codes:
+    """The coefficients the allocation keeps: per HRDF the ``count`` largest of its chosen pair,
+    indices increasing (float64 values, residual the dropped energy)."""
+    H = np.asarray(H)
+    n, m1, m2, nc = H.shape
+    ok = np.flatnonzero(alloc.pair >= 0)
+    exemplar = np.zeros(n, np.int64)
+    count = np.where(alloc.pair >= 0, alloc.count, 0)
+    exemplar[ok] = cand.pair_ex[alloc.pair[ok]]
+    exemplar[count == 0] = 0
+    offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
+    idx = np.zeros(offset[-1], np.uint16)
+    val = np.zeros((offset[-1], nc))
+    residual = cand.energy.copy()
+    mm = m1 * m2
+    step = max(1, CHUNK_BYTES // (mm * nc * 8 * 3))
+    live = ok[count[ok] > 0]
+    for s in range(0, live.size, step):
+        hs = live[s:s + step]
+        S = _project(H, U, V, hs, exemplar[hs])
+        e = np.sum(S * S, axis=2)
+        order = np.lexsort((np.broadcast_to(np.arange(mm), e.shape), -e), axis=1)
+        for r, h in enumerate(hs):
+            k = count[h]
+            sel = np.sort(order[r, :k])
+            idx[offset[h]:offset[h + 1]] = sel
+            val[offset[h]:offset[h + 1]] = S[r, sel]
+            residual[h] = float(np.sum(np.delete(e[r], sel)))
+    return Codes(exemplar, offset, idx, val, residual)
+
+
+# One object, end to end: bases at their precision, candidates, allocation, pruning, values ------
+
+QUANT_SHARE = 0.25   # share of the error budget for the values' quantisation noise
+BASIS_SHARE = 0.05   # share for the bases' rounding (quantised bases only)
+ALLOCATIONS = ("rd", "relative", "absolute")
+
+
+class ObjectCoder:
+    """Codes one object's HRDFs with its trained exemplars (``Us``, ``Vs``: lists of float64
+    orthonormal matrices; ``cluster_exemplars[c]`` their indices for cluster c, the last entry of
+    every cluster the shared DCT pair ``shared``, which the file need not store).
+
+    ``allocation``: "rd" (tolerance = the object's relative error |H - H^| / |H| over all its
+    HRDFs, weighted by ``weight``), "relative" or "absolute" (per HRDF, see coding.thresholds2).
+    ``floor2``: per HRDF noise energy (times the user's scale) below which nothing is coded.
+    """
+
+    def __init__(self, H, labels, Us, Vs, cluster_exemplars, shared, allocation, tolerance,
+                 basis_dtype="auto", floor2=None, weight=None):
+        from . import coding
+        self.H = np.ascontiguousarray(H, np.float32)
+        n, m1, m2, nc = self.H.shape
+        self.labels, self.shared, self.allocation = labels, int(shared), allocation
+        self.tolerance, self.basis_dtype = float(tolerance), basis_dtype
+        self.energy = np.sum(self.H.astype(np.float64) ** 2, axis=(1, 2, 3))
+        self.weight = np.ones(n) if weight is None else np.asarray(weight, np.float64)
+        self.floor2 = None if floor2 is None else np.asarray(floor2, np.float64)
+        self.cluster_exemplars = cluster_exemplars
+        E = len(Us)
+        if basis_dtype == "auto":
+            bs = BASIS_SHARE
+            if allocation == "absolute":
+                rel2 = bs * self.tolerance ** 2 / max(float(self.energy.max(initial=0.0)), 1e-300)
+            else:
+                rel2 = bs * self.tolerance ** 2
+            e = coding.basis_exponent(rel2, m1, m2)
+            self.basis_exp = np.full(E, e, np.int16)
+            U = coding.dequantise_bases(coding.quantise_bases(np.array(Us), self.basis_exp), self.basis_exp)
+            V = coding.dequantise_bases(coding.quantise_bases(np.array(Vs), self.basis_exp), self.basis_exp)
+            self.basis_share = bs
+        else:
+            store = np.float16 if basis_dtype == "float16" else np.float32
+            U = np.array(Us).astype(store).astype(np.float32)
+            V = np.array(Vs).astype(store).astype(np.float32)
+            self.basis_exp, self.basis_share = None, 0.0
+        # The shared DCT pair is not stored: the decoder computes it, in float32 as here.
+        from .eob import dct_basis
+        U[self.shared] = dct_basis(m1).astype(np.float32)
+        V[self.shared] = dct_basis(m2).astype(np.float32)
+        self.U, self.V = U, V
+        self.cand = candidates(self.H, labels, U, V, cluster_exemplars)
+        drop = 1.0 - QUANT_SHARE - self.basis_share
+        self.drop_floor = None if self.floor2 is None else (1.0 - QUANT_SHARE) * self.floor2
+        if allocation == "rd":
+            self.target = self.tolerance ** 2 * float(np.sum(self.weight * self.energy))
+            self.drop_target = drop * self.target
+        else:
+            from .coding import thresholds2
+            thr2 = thresholds2(self.H, self.tolerance, allocation)
+            self.thr2 = thr2
+            # An HRDF the empty code already fits stores nothing (an infinite drop budget).
+            self.drop2 = np.where(self.energy <= thr2, np.inf, drop * thr2)
+
+    def allocate(self, live=None) -> Allocation:
+        if self.allocation == "rd":
+            if self.drop_target >= float(np.sum(self.weight * self.energy)):
+                live = None   # the empty code fits: nothing stored
+                a = rate_distortion(self.cand, np.inf, self.weight, self.drop_floor, live)
+            else:
+                a = rate_distortion(self.cand, self.drop_target, self.weight, self.drop_floor, live)
+        else:
+            a = per_hrdf(self.cand, self.drop2, self.drop_floor, live)
+        return a
+
+    def costs(self, alloc):
+        if self.allocation == "rd":
+            return pair_costs(self.cand, "rd", t=alloc.threshold, weight=self.weight, floor2=self.drop_floor)
+        return pair_costs(self.cand, "per-hrdf", thr2=self.drop2, floor2=self.drop_floor)
+
+    def exemplar_bytes(self):
+        """Each exemplar's bytes as the file would hold it alone (zstd of its integers or floats)."""
+        import zstandard
+        z = zstandard.ZstdCompressor(level=9)
+        out = np.zeros(len(self.U))
+        for a in range(len(self.U)):
+            if a == self.shared:
+                continue
+            if self.basis_exp is not None:
+                from . import coding
+                e = self.basis_exp[a:a + 1]
+                parts = [coding.quantise_bases(B[a:a + 1].astype(np.float64), e) for B in (self.U, self.V)]
+            else:
+                parts = [B[a].astype(np.float16 if self.basis_dtype == "float16" else np.float32) for B in (self.U, self.V)]
+            # Byte planes, as the container's zstd-shuffle stores them.
+            out[a] = sum(len(z.compress(np.ascontiguousarray(p).view(np.uint8).reshape(-1, p.itemsize).T.tobytes()))
+                         for p in parts)
+        return out
+
+    def prune(self, alloc, bytes_per_coef):
+        """Live exemplars after pruning those whose bytes exceed the coefficient bytes they save."""
+        price_bytes = self.exemplar_bytes()
+        cost = self.costs(alloc)
+        if self.allocation == "rd":
+            price = alloc.threshold * price_bytes / bytes_per_coef if np.isfinite(alloc.threshold) else price_bytes
+        else:
+            price = price_bytes / bytes_per_coef
+        return prune(self.cand, cost, price, len(self.U), keep=(self.shared,))
+
+    def finish(self, alloc):
+        """-> (Codes, quantised values int16, step exponents int16)."""
+        from . import coding
+        c = codes(self.H, self.U, self.V, self.cand, alloc)
+        n = self.energy.size
+        count = c.count
+        if self.allocation == "rd":
+            total = max(int(count.sum()), 1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                noise2 = np.where(self.weight > 0, QUANT_SHARE * self.target * count / (total * self.weight), np.inf)
+        else:
+            noise2 = (1.0 - self.basis_share) * self.thr2 - c.residual
+        if self.floor2 is not None:
+            noise2 = np.maximum(noise2, self.floor2 - c.residual)
+        # A budget beyond the HRDF's energy rounds every value to zero anyway.
+        noise2 = np.minimum(np.where(np.isnan(noise2), np.inf, np.maximum(noise2, 0.0)), self.energy)
+        qval, step = coding.quantise(c.val, c.offset, noise2[:n])
+        return c, qval, step
+
+
+def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int) -> dict:
+    """The EOB sections of a coded object: stored exemplars renumbered in order (the shared DCT
+    pair, when used, is not stored: the optional section ``shared_dct`` says that exemplar index E,
+    one past the stored ones, names it), bases as int16 with ``basis_step`` or as floats."""
+    from . import coding
+    count = c.count
+    used = np.unique(c.exemplar[count > 0])
+    stored = used[used != coder.shared]
+    dct_used = bool(np.any(used == coder.shared))
+    remap = np.zeros(len(coder.U), np.int64)
+    remap[stored] = np.arange(stored.size)
+    remap[coder.shared] = stored.size
+    exemplar_cluster = np.full(len(coder.U), n_clusters)
+    for k, ex in enumerate(coder.cluster_exemplars):
+        exemplar_cluster[[e for e in ex if e != coder.shared]] = k
+    if coder.basis_exp is not None:
+        e = coder.basis_exp[stored]
+        U = coding.quantise_bases(coder.U[stored].astype(np.float64), e)
+        V = coding.quantise_bases(coder.V[stored].astype(np.float64), e)
+    else:
+        dt = np.float16 if coder.basis_dtype == "float16" else np.float32
+        U, V = coder.U[stored].astype(dt), coder.V[stored].astype(dt)
+    out = {"U": U, "V": V}
+    if coder.basis_exp is not None:
+        out["basis_step"] = coder.basis_exp[stored].astype(np.int16)
+    if dct_used:
+        out["shared_dct"] = np.array(1, np.uint8)
+    out.update({
+        "exemplar_cluster": exemplar_cluster[stored].astype(np.uint16),
+        "exemplar": np.where(count > 0, remap[c.exemplar], 0).astype(np.uint16),
+        "count": count.astype(np.uint32),
+        "step": step,
+        "coef_idx": c.idx.astype(np.uint16),
+        "coef_val": qval,
+    })
+    return out
+
+
+def read_bases(sections: dict, m1: int, m2: int, section, FormatError):
+    """float32 U (E', m1, m1), V (E', m2, m2) of an EOB file: float16/float32 sections (format v1)
+    or int16 with ``basis_step``, plus the DCT pair at index E when ``shared_dct`` is present."""
+    from . import coding
+    from .eob import dct_basis
+    a = sections.get("U")
+    dt = a.dtype if a is not None else np.dtype(np.float16)
+    if dt not in (np.float16, np.float32, np.int16):
+        raise FormatError(f"section 'U' has dtype {dt}")
+    U = section(sections, "U", dt, (-1, m1, m1))
+    E = U.shape[0]
+    V = section(sections, "V", dt, (E, m2, m2))
+    if dt == np.int16:
+        e = section(sections, "basis_step", np.int16, (E,))
+        if np.any(e > 0) or np.any(e < coding.BASIS_E_MIN):
+            raise FormatError(f"section 'basis_step' holds an exponent outside [{coding.BASIS_E_MIN}, 0]")
+        U, V = coding.dequantise_bases(U, e), coding.dequantise_bases(V, e)
+    elif "basis_step" in sections:
+        raise FormatError("section 'basis_step' given for float bases")
+    U, V = U.astype(np.float32), V.astype(np.float32)
+    if "shared_dct" in sections:
+        flag = section(sections, "shared_dct", np.uint8, ())
+        if int(flag) != 1:
+            raise FormatError(f"section 'shared_dct' is {int(flag)}, expected 1")
+        U = np.concatenate([U, dct_basis(m1).astype(np.float32)[None]])
+        V = np.concatenate([V, dct_basis(m2).astype(np.float32)[None]])
+    return U, V

@@ -1,0 +1,116 @@
+"""Rate–distortion allocation, exemplar pruning and quantised bases (slfcl.rd, slfcl.coding)."""
+import numpy as np
+import pytest
+from scipy.stats import ortho_group
+
+from slfcl import coding, rd, reference
+from slfcl.eob import dct_basis
+from slfcl.synthetic import glossy_slf
+
+
+def _bases(rng, m1, m2, k):
+    U = np.stack([ortho_group.rvs(m1, random_state=rng) for _ in range(k)] + [dct_basis(m1)])
+    V = np.stack([ortho_group.rvs(m2, random_state=rng) for _ in range(k)] + [dct_basis(m2)])
+    return U, V
+
+
+@pytest.fixture(scope="module")
+def case():
+    rng = np.random.default_rng(11)
+    H = glossy_slf(rows=7, cols=11, m1=5, m2=7, seed=4, supersample=1, black_fraction=0.1).radiance
+    U, V = _bases(rng, 5, 7, 4)
+    labels = np.arange(len(H)) % 2
+    ce = [[0, 1, 4], [2, 3, 4]]
+    return H, labels, U, V, ce, rd.candidates(H, labels, U, V, ce)
+
+
+def test_candidates_match_the_projection_twin(case):
+    H, labels, U, V, ce, cand = case
+    e = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
+    assert np.all(e[cand.pair_hrdf] > 0) and np.all(np.diff(cand.pair_hrdf) >= 0)
+    for p in range(0, cand.pair_hrdf.size, 7):
+        h, a = cand.pair_hrdf[p], cand.pair_ex[p]
+        # The projection twin's residual at each count is the tail of the sorted energies.
+        for k in (0, 3, 11):
+            res, cnt, _, _ = reference.project(H, U, V, [h], [a], np.zeros(len(H)), k)
+            assert cnt[0] == k
+            assert abs(res[0] - e[h] * cand.tail[p, k]) <= 1e-5 * e[h]
+        assert np.all(np.diff(cand.rel[p]) <= 0)
+
+
+def test_per_hrdf_meets_every_budget_with_the_fewest(case):
+    H, labels, U, V, ce, cand = case
+    thr2 = coding.thresholds2(H, 0.1)
+    a = rd.per_hrdf(cand, thr2)
+    c = rd.codes(H, U, V, cand, a)
+    lit = cand.energy > 0
+    assert np.all(c.residual[lit] <= thr2[lit] * (1 + 1e-5))
+    for i in np.flatnonzero(lit)[::5]:
+        cands = ce[labels[i]]
+        _, cnt, _, _ = reference.project(H, U, V, [i] * 3, cands, thr2, 35)
+        assert c.count[i] <= cnt.min() + 1        # float32 energies may straddle by one
+    # The reconstruction from the kept coefficients has exactly the dropped energy as error.
+    for i in np.flatnonzero(lit)[:6]:
+        S = np.zeros((35, H.shape[3]))
+        S[c.idx[c.offset[i]:c.offset[i + 1]]] = c.val[c.offset[i]:c.offset[i + 1]]
+        a_ = c.exemplar[i]
+        Hh = np.einsum("ip,pqc,jq->ijc", U[a_], S.reshape(5, 7, -1), V[a_])
+        assert abs(np.sum((Hh - H[i]) ** 2) - c.residual[i]) <= 1e-6 * cand.energy[i]
+
+
+def test_rd_meets_the_target_with_no_more_coefficients_than_per_hrdf(case):
+    H, labels, U, V, ce, cand = case
+    for tol in (0.3, 0.1, 0.03):
+        per = rd.per_hrdf(cand, coding.thresholds2(H, tol))
+        target = float(per.dropped.sum())
+        glob = rd.rate_distortion(cand, target)
+        assert glob.dropped.sum() <= target * (1 + 1e-6)
+        # One criterion for all HRDFs: the same total error with fewer (or as many) coefficients.
+        assert glob.count.sum() <= per.count.sum()
+    # Monotone: a larger target never keeps more.
+    counts = [rd.rate_distortion(cand, f * float(np.sum(cand.energy))).count.sum() for f in (1e-4, 1e-3, 1e-2, 0.1)]
+    assert all(b <= a for a, b in zip(counts, counts[1:])) and counts[0] > counts[-1]
+
+
+def test_noise_floor_caps_the_count(case):
+    H, labels, U, V, ce, cand = case
+    floor2 = 0.02 * cand.energy
+    a = rd.rate_distortion(cand, 1e-9 * float(cand.energy.sum()), floor2=floor2)
+    c = rd.codes(H, U, V, cand, a)
+    lit = cand.energy > 0
+    # Coded down to the floor, not below: the residual is within one coefficient of it.
+    assert np.all(c.residual[lit] <= floor2[lit] * (1 + 1e-5))
+    first = a.pair[lit]
+    last_kept = cand.rel[first, np.maximum(a.count[lit] - 1, 0)] * cand.energy[lit]
+    assert np.all(c.residual[lit] + last_kept > floor2[lit] * (1 - 1e-5))
+    assert np.all(a.noise_limited[lit])
+
+
+def test_prune_removes_exemplars_that_do_not_pay(case):
+    H, labels, U, V, ce, cand = case
+    per = rd.per_hrdf(cand, coding.thresholds2(H, 0.1))
+    cost = rd.pair_costs(cand, "per-hrdf", thr2=coding.thresholds2(H, 0.1))
+    free = rd.prune(cand, cost, np.zeros(len(U)), len(U), keep=(4,))
+    used = np.unique(cand.pair_ex[per.pair[per.pair >= 0]])
+    assert set(np.flatnonzero(free)) == set(used) | {4}        # free: exactly the used ones stay
+    dear = rd.prune(cand, cost, np.full(len(U), 1e9), len(U), keep=(4,))
+    assert np.array_equal(np.flatnonzero(dear), [4])          # only what is never removed
+    # At a moderate price, what stays saves more than it costs.
+    price = np.full(len(U), 3.0)
+    live = rd.prune(cand, cost, price, len(U), keep=(4,))
+    total = lambda lv: rd.per_hrdf(cand, coding.thresholds2(H, 0.1), live=lv).count.sum() + price[lv].sum() - price[4]
+    assert total(live) <= total(np.ones(len(U), bool))
+
+
+@pytest.mark.parametrize("m1,m2", [(5, 7), (13, 3)])
+def test_quantised_bases_round_trip_within_the_step(rng, m1, m2):
+    B = np.stack([ortho_group.rvs(m1, random_state=rng) for _ in range(3)])
+    for rel2 in (0.0, 1e-6, 1e-3):
+        e = np.full(3, coding.basis_exponent(rel2, m1, m2), np.int16)
+        q = coding.quantise_bases(B, e)
+        assert q.dtype == np.int16
+        back = coding.dequantise_bases(q, e).astype(np.float64)
+        step = 2.0 ** (e[0] / coding.STEP_DENOM)
+        assert np.max(np.abs(back - B)) <= 0.5 * step * (1 + 1e-6) + 1e-7
+        if rel2 > 0:
+            assert (m1 + m2) * step ** 2 / 12 <= rel2
