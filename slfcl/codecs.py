@@ -210,56 +210,82 @@ class Timer:
         self._t = now
 
 
-QUANT_SHARE = 0.25   # share of the error budget kept for quantisation noise (tools/bench_codec.py)
+AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays (tools/bench_codec.py)
 
 
 @register_codec
 class EOBCodec(Codec):
     """Clustered exemplar orthonormal bases (CEOB; Miandji, Kronander and Unger).
 
-    n_clusters      K-means clusters, each with its own exemplar set
-    n_exemplars     exemplar pairs (U_a, V_a) per cluster (fewer where a cluster has fewer HRDFs)
+    n_clusters      K-means clusters, each with its own exemplar set: an upper bound, or "auto"
+    n_exemplars     exemplar pairs (U_a, V_a) per cluster, an upper bound (fewer where a cluster
+                    has fewer HRDFs, or where an exemplar does not pay for its bytes), or "auto"
     train_sparsity  T, coefficients per HRDF during training
-    tolerance       coding threshold: |H - H^| <= tolerance * |H| (relative) or <= tolerance (absolute)
-    threshold       "relative" or "absolute"
+    tolerance       the rate knob: "rd": |H - H^| <= tolerance |H| over the whole object; per HRDF
+                    |H_i - H^_i| <= tolerance |H_i| ("relative") or <= tolerance ("absolute")
+    threshold       "rd" (one rate-distortion criterion for all HRDFs, see slfcl.rd), "relative"
+                    or "absolute" (one threshold per HRDF)
+    noise           "off"; "variance": never code an HRDF below its noise energy (the SLF's
+                    variance, when it has one); "estimate": the same with the noise estimated from
+                    the data (slfcl.noise); "auto": the variance if present, else the estimate
+    noise_scale     multiplies the noise energy (1: the discrepancy principle)
+    prune           drop exemplars whose bytes exceed the coefficient bytes they save
     train_fraction  share of each cluster drawn (proportional to |H|) to train on, in (0, 1]
     max_iter, tol   training stops after max_iter iterations or a relative energy drop below tol
     feature         K-means feature space ("shape", "log", "raw"; see slfcl.cluster)
-    basis_dtype     storage of the bases, "float16" (coding uses the stored bases) or "float32"
+    basis_dtype     storage of the bases: "auto" (integers at the step the tolerance needs,
+                    entropy-coded), "float16" or "float32"; coding uses the stored values
     random_state    seed: the same input and seed give identical bytes
     """
 
     codec_id = "eob"
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
-    _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "train_fraction",
-               "max_iter", "tol", "feature", "basis_dtype", "random_state")
+    _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_scale",
+               "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
 
-    def __init__(self, n_clusters=16, n_exemplars=8, train_sparsity=16, tolerance=0.05, threshold="relative",
-                 train_fraction=0.3, max_iter=20, tol=1e-3, feature="shape", basis_dtype="float16", random_state=0):
+    def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.05, threshold="rd",
+                 noise="variance", noise_scale=1.0, prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
+                 feature="shape", basis_dtype="auto", random_state=0):
         from .cluster import FEATURES
-        from .coding import THRESHOLDS
-        check_number("n_clusters", n_clusters, 1, 65535, integer=True)
-        check_number("n_exemplars", n_exemplars, 1, 65535, integer=True)
-        if n_clusters * n_exemplars > 65535:
-            raise ValueError(f"n_clusters * n_exemplars = {n_clusters * n_exemplars} exceeds 65535")
+        from .noise import NOISE_MODES
+        from .rd import ALLOCATIONS
+        if n_clusters != "auto":
+            check_number("n_clusters", n_clusters, 1, 65535, integer=True)
+        if n_exemplars != "auto":
+            check_number("n_exemplars", n_exemplars, 1, 65535, integer=True)
+        k = AUTO_CLUSTERS if n_clusters == "auto" else n_clusters
+        x = AUTO_EXEMPLARS if n_exemplars == "auto" else n_exemplars
+        if k * x > 65535:
+            raise ValueError(f"n_clusters * n_exemplars = {k * x} exceeds 65535")
         check_number("train_sparsity", train_sparsity, 1, integer=True)
         check_number("tolerance", tolerance, 0.0)
-        check_choice("threshold", threshold, THRESHOLDS)
+        check_choice("threshold", threshold, ALLOCATIONS)
+        check_choice("noise", noise, NOISE_MODES)
+        check_number("noise_scale", noise_scale, 0.0)
+        if not isinstance(prune, bool):
+            raise TypeError(f"prune must be True or False, got {prune!r}")
         check_number("train_fraction", train_fraction, 0.0, 1.0, lo_open=True)
         check_number("max_iter", max_iter, 0, integer=True)
         check_number("tol", tol, 0.0)
         check_choice("feature", feature, FEATURES)
-        check_choice("basis_dtype", basis_dtype, ("float16", "float32"))
+        check_choice("basis_dtype", basis_dtype, ("auto", "float16", "float32"))
         check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
-        self.n_clusters, self.n_exemplars, self.train_sparsity = int(n_clusters), int(n_exemplars), int(train_sparsity)
+        self.n_clusters = n_clusters if n_clusters == "auto" else int(n_clusters)
+        self.n_exemplars = n_exemplars if n_exemplars == "auto" else int(n_exemplars)
+        self.train_sparsity = int(train_sparsity)
         self.tolerance, self.threshold, self.train_fraction = float(tolerance), threshold, float(train_fraction)
+        self.noise, self.noise_scale, self.prune = noise, float(noise_scale), prune
         self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
         self.basis_dtype, self.random_state = basis_dtype, int(random_state)
 
+    def _sizes(self):
+        return (AUTO_CLUSTERS if self.n_clusters == "auto" else self.n_clusters,
+                AUTO_EXEMPLARS if self.n_exemplars == "auto" else self.n_exemplars)
+
     def rate_bounds(self, slf) -> tuple[float, float]:
-        """The tolerance range slfcl.rate searches: relative, 1e-4 .. 2 (2: nothing is stored);
-        absolute (radiance units), up to the largest HRDF norm, where nothing is stored."""
-        if self.threshold == "relative":
+        """The tolerance range slfcl.rate searches: rd and relative, 1e-4 .. 2 (2: nothing is
+        stored); absolute (radiance units), up to the largest HRDF norm, where nothing is stored."""
+        if self.threshold != "absolute":
             return 1e-4, 2.0
         slf = as_slf(slf)
         H = slf.radiance[slf.mask].astype(np.float64)
@@ -272,8 +298,9 @@ class EOBCodec(Codec):
         from tqdm.auto import tqdm
 
         from . import cluster, eob
+        n_clusters, n_exemplars = self._sizes()
         rng = np.random.default_rng(self.random_state)
-        labels = cluster.kmeans(cluster.features(H, self.feature), self.n_clusters, self.random_state)
+        labels = cluster.kmeans(cluster.features(H, self.feature), n_clusters, self.random_state)
         timer.lap("cluster")
         norms = np.sqrt(energy)
         sample = cluster.training_sample(norms, labels, self.train_fraction, rng)
@@ -284,10 +311,11 @@ class EOBCodec(Codec):
             part = sample[labels[sample] == c]
             # With relative thresholds every HRDF's coefficient count weighs the same whatever its
             # brightness: train on unit-norm HRDFs so the energy counts shape, not intensity
-            # (measured: 5 % fewer coefficients at equal SNR on the synthetic scene).
-            Ht = H[part] if self.threshold == "absolute" else \
-                (H[part] / norms[part][:, None, None, None]).astype(np.float32)
-            res = eob.train_cluster(Ht, self.n_exemplars, self.train_sparsity, self.max_iter, self.tol,
+            # (measured: 5 % fewer coefficients at equal SNR on the synthetic scene). Also for
+            # "rd", though it weighs errors by energy: 2 % fewer bytes at 38 dB than training
+            # on the raw HRDFs (glossy_slf 64x64, 16 x 8 exemplars).
+            Ht = (H[part] / norms[part][:, None, None, None]).astype(np.float32) if self._unit_training() else H[part]
+            res = eob.train_cluster(Ht, n_exemplars, self.train_sparsity, self.max_iter, self.tol,
                                     rng, device, on_iteration=lambda it, E: bar.set_postfix(iter=it, energy=f"{E:.3g}"))
             cluster_exemplars.append(tuple(range(len(Us), len(Us) + len(res.U))))
             Us += list(res.U)
@@ -296,18 +324,33 @@ class EOBCodec(Codec):
                              "reseeded": res.reseeded, "reverted": res.reverted})
         return labels, tuple(Us), tuple(Vs), tuple(cluster_exemplars), tuple(energies)
 
+    def _unit_training(self):
+        return self.threshold != "absolute"
+
+    def _noise_floor(self, slf, oc):
+        """(noise energy per valid HRDF times noise_scale, or None; where it came from)."""
+        from . import noise
+        mode = self.noise
+        have = slf.variance is not None
+        if mode == "off" or (mode == "variance" and not have):
+            return None, "off" if mode == "off" else "off (no variance)"
+        if have and mode in ("variance", "auto"):
+            return self.noise_scale * noise.from_variance(slf.variance[slf.mask]), "variance"
+        c = oc.cand
+        return self.noise_scale * noise.estimate(c.rel, c.pair_hrdf, c.energy, oc.H.shape[3], oc.labels), "estimated"
+
     def encode(self, slf, device=None, progress=None) -> bytes:
-        from . import coding, eob
+        from . import eob, rd
         slf = as_slf(slf)
         n, m1, m2, nc = slf.radiance.shape
         if self.train_sparsity > m1 * m2:
             raise ValueError(f"train_sparsity = {self.train_sparsity} exceeds the m1*m2 = {m1 * m2} coefficients of an HRDF")
         timer = Timer()
         H = np.ascontiguousarray(slf.radiance[slf.mask])          # a copy: the caller's array is never touched
-        energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))   # as coding.thresholds2 sums it
+        energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
         # Training depends on neither the tolerance nor the rate: the rate search reuses it.
-        key = ("eob-train", data_key(H), self.n_clusters, self.n_exemplars, self.train_sparsity, self.train_fraction,
-               self.max_iter, self.tol, self.feature, self.threshold == "absolute", self.random_state)
+        key = ("eob-train", data_key(H), self._sizes(), self.train_sparsity, self.train_fraction,
+               self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
         cold = key not in _CACHE
         labels, Us, Vs, cluster_exemplars, energies = cached(
             key, lambda: self._train(H, energy, device, progress, timer))
@@ -315,48 +358,51 @@ class EOBCodec(Codec):
         n_found = len(cluster_exemplars)
         # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis
         # pair is the constant, so a flat (diffuse) HRDF costs exactly one coefficient whatever
-        # the clustering and training made of it, and smooth HRDFs get a good basis too. Like
-        # any exemplar it is stored only if some HRDF uses it (its cluster: the count of clusters).
+        # the clustering and training made of it, and smooth HRDFs get a good basis too. The
+        # decoder computes it: the file only says whether some HRDF uses it.
         shared = len(Us)
         Us.append(eob.dct_basis(m1))
         Vs.append(eob.dct_basis(m2))
         cluster_exemplars = [ex + [shared] for ex in cluster_exemplars]
         timer.lap("train")
-        store = np.float16 if self.basis_dtype == "float16" else np.float32
-        U = np.array(Us, store).reshape(-1, m1, m1)
-        V = np.array(Vs, store).reshape(-1, m2, m2)
-        thr2 = coding.thresholds2(H, self.tolerance, self.threshold)
-        # The error budget: (1 - QUANT_SHARE) for dropped coefficients, the rest (at least
-        # QUANT_SHARE) for quantisation noise; an HRDF the empty code already fits (tolerance >= 1)
-        # stores nothing (an infinite drop budget), instead of coefficients it does not need.
-        drop2 = np.where(energy <= thr2, np.inf, (1 - QUANT_SHARE) * thr2)
-        codes = coding.greedy_code(H, labels, U, V, cluster_exemplars, drop2, runtime=device)
-        timer.lap("code")
-        # Keep only exemplars some HRDF uses, renumbered in order.
-        count = codes.count
-        used = np.unique(codes.exemplar[count > 0])
-        remap = np.zeros(max(len(U), 1), np.int64)
-        remap[used] = np.arange(used.size)
-        exemplar_cluster = np.full(len(U), n_found)
-        for c, ex in enumerate(cluster_exemplars):
-            exemplar_cluster[ex[:-1]] = c
-        qval, step = coding.quantise(codes.val, codes.offset, np.maximum(thr2 - codes.residual, 0.0))
-        header, sections = geometry_parts(slf)
+
+        oc = rd.ObjectCoder(H, labels, Us, Vs, cluster_exemplars, shared, self.threshold, self.tolerance,
+                            self.basis_dtype)
+        floor2, noise_from = self._noise_floor(slf, oc)
+        oc.set_floor(floor2)
+        timer.lap("project")
+        header, geo = geometry_parts(slf)
         header["codec"] = self.get_config()
-        sections.update({
-            "U": U[used], "V": V[used],
-            "exemplar_cluster": exemplar_cluster[used].astype(np.uint16),
-            "exemplar": np.where(count > 0, remap[codes.exemplar], 0).astype(np.uint16),
-            "count": count.astype(np.uint32),
-            "step": step,
-            "coef_idx": codes.idx.astype(np.uint16),
-            "coef_val": qval,
-        })
-        data = container.pack(header, sections)
-        timer.lap("pack")
-        self.stats_ = {"seconds": timer.seconds, "cached_training": not cold, "clusters": n_found, "exemplars_trained": len(U) - 1,
-                       "dct_exemplar_used": bool(np.any(codes.exemplar[count > 0] == shared)),
-                       "exemplars_stored": int(used.size), "mean_count": float(count.mean()) if n else 0.0,
+
+        def pack(alloc):
+            c, qval, step = oc.finish(alloc)
+            sections = dict(geo)
+            sections.update(rd.file_sections(oc, c, qval, step, n_found))
+            return container.pack(header, sections), c, sections
+
+        alloc = oc.allocate()
+        data, codes, sections = pack(alloc)
+        live_n, pruned = len(Us), False
+        if self.prune:
+            # What one coefficient costs in this file, measured: the price exemplars compete with.
+            coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "step", "count")})
+            live = oc.prune(alloc, max(len(coef), 1) / max(int(codes.count.sum()), 1))
+            if not live.all():
+                alloc2 = oc.allocate(live)
+                data2, codes2, sections2 = pack(alloc2)
+                # Pruning is a prediction from estimated bytes: never keep a larger file.
+                if len(data2) < len(data):
+                    data, codes, sections, alloc, live_n, pruned = data2, codes2, sections2, alloc2, int(live.sum()), True
+        timer.lap("code")
+        count = codes.count
+        self.stats_ = {"seconds": timer.seconds, "cached_training": not cold, "clusters": n_found,
+                       "exemplars_trained": len(Us) - 1,
+                       "dct_exemplar_used": "shared_dct" in sections,
+                       "exemplars_stored": int(sections["U"].shape[0]), "pruned": pruned,
+                       "mean_count": float(count.mean()) if n else 0.0,
+                       "noise": noise_from, "noise_limited": float(np.mean(alloc.noise_limited)) if count.size else 0.0,
+                       "residual2": codes.residual, "noise2": floor2,
+                       "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
                        "training": list(energies), "bytes": len(data), "raw_bytes": slf.nbytes}
         return data
 
@@ -369,11 +415,9 @@ class EOBCodec(Codec):
         geo = geometry_from(header, sections, per_texel="count")
         n, m1, m2, c = geo["shape"]
         nv = int(geo["mask"].sum())
-        U = section(sections, "U", sections.get("U", np.zeros(0, np.float16)).dtype, (-1, m1, m1))
-        if U.dtype not in (np.float16, np.float32):
-            raise FormatError(f"section 'U' has dtype {U.dtype}")
+        from .rd import read_bases
+        U, V = read_bases(sections, m1, m2, section, FormatError)
         E = U.shape[0]
-        V = section(sections, "V", U.dtype, (E, m2, m2))
         exemplar = section(sections, "exemplar", np.uint16, (nv,))
         count = section(sections, "count", np.uint32, (nv,))
         step = section(sections, "step", np.int16, (nv,))

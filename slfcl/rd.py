@@ -322,7 +322,6 @@ class ObjectCoder:
         self.tolerance, self.basis_dtype = float(tolerance), basis_dtype
         self.energy = np.sum(self.H.astype(np.float64) ** 2, axis=(1, 2, 3))
         self.weight = np.ones(n) if weight is None else np.asarray(weight, np.float64)
-        self.floor2 = None if floor2 is None else np.asarray(floor2, np.float64)
         self.cluster_exemplars = cluster_exemplars
         E = len(Us)
         if basis_dtype == "auto":
@@ -348,7 +347,7 @@ class ObjectCoder:
         self.U, self.V = U, V
         self.cand = candidates(self.H, labels, U, V, cluster_exemplars)
         drop = 1.0 - QUANT_SHARE - self.basis_share
-        self.drop_floor = None if self.floor2 is None else (1.0 - QUANT_SHARE) * self.floor2
+        self.set_floor(floor2)
         if allocation == "rd":
             self.target = self.tolerance ** 2 * float(np.sum(self.weight * self.energy))
             self.drop_target = drop * self.target
@@ -358,6 +357,12 @@ class ObjectCoder:
             self.thr2 = thr2
             # An HRDF the empty code already fits stores nothing (an infinite drop budget).
             self.drop2 = np.where(self.energy <= thr2, np.inf, drop * thr2)
+
+    def set_floor(self, floor2):
+        """Per HRDF noise energy never coded below (None: no floor); dropped coefficients take
+        (1 - QUANT_SHARE) of it, the values' rounding the rest."""
+        self.floor2 = None if floor2 is None else np.asarray(floor2, np.float64)
+        self.drop_floor = None if self.floor2 is None else (1.0 - QUANT_SHARE) * self.floor2
 
     def allocate(self, live=None) -> Allocation:
         if self.allocation == "rd":

@@ -66,7 +66,7 @@ def test_what_the_file_holds(runtime, slf):
     # Invalid texels are not in the file; every stored exemplar is used; zero HRDFs cost nothing.
     assert sec["count"].shape == (nv,) and sec["exemplar"].shape == (nv,)
     used = np.unique(sec["exemplar"][sec["count"] > 0])
-    assert np.array_equal(used, np.arange(sec["U"].shape[0]))
+    assert np.array_equal(used, np.arange(sec["U"].shape[0] + ("shared_dct" in sec)))  # DCT: one past the stored
     # At most the trained ones plus the shared DCT exemplar (flat HRDFs: one coefficient).
     assert codec.stats_["exemplars_stored"] <= codec.stats_["exemplars_trained"] + codec.stats_["dct_exemplar_used"]
     H = slf.radiance[slf.mask]

@@ -61,7 +61,8 @@ def test_fixture_still_decodes(runtime, name, k, cfg):
     assert np.array_equal(back.mask, src.mask) and np.array_equal(back.texels[src.mask], src.texels[src.mask])
     assert back.atlas_shape == src.atlas_shape and back.name == src.name
     # The stored config still builds the same codec, and the codec's own decode agrees.
-    assert slfcl.get_codec(header["codec"]).get_config() == header["codec"]
+    # (parameters added since take their defaults)
+    assert header["codec"].items() <= slfcl.get_codec(header["codec"]).get_config().items()
     assert np.array_equal(slfcl.get_codec(header["codec"]).decode(data, device=runtime).radiance, back.radiance)
 
 
