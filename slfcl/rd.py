@@ -430,17 +430,21 @@ class ObjectCoder:
 
 
 def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int) -> dict:
-    """The EOB sections of a coded object: stored exemplars renumbered in order (the shared DCT
-    pair, when used, is not stored: the optional section ``shared_dct`` says that exemplar index E,
-    one past the stored ones, names it), bases as int16 with ``basis_step`` or as floats."""
+    """The EOB sections of a coded object: stored exemplars renumbered in order, bases as int16
+    with ``basis_step`` (then the shared DCT pair, when used, is not stored: the optional section
+    ``shared_dct`` says that exemplar index E, one past the stored ones, names it) or as floats."""
     from . import coding
     count = c.count
     used = np.unique(c.exemplar[count > 0])
-    stored = used[used != coder.shared]
-    dct_used = bool(np.any(used == coder.shared))
+    # Quantised bases (the new layout) leave the DCT pair to the decoder; float bases keep the
+    # version-1 layout, where it is stored like any exemplar.
+    implicit = coder.basis_exp is not None
+    stored = used[used != coder.shared] if implicit else used
+    dct_used = implicit and bool(np.any(used == coder.shared))
     remap = np.zeros(len(coder.U), np.int64)
     remap[stored] = np.arange(stored.size)
-    remap[coder.shared] = stored.size
+    if dct_used:
+        remap[coder.shared] = stored.size
     exemplar_cluster = np.full(len(coder.U), n_clusters)
     for k, ex in enumerate(coder.cluster_exemplars):
         exemplar_cluster[[e for e in ex if e != coder.shared]] = k

@@ -49,3 +49,41 @@ def test_estimate_is_near_the_true_noise_and_small_on_clean_data(runtime):
         est0, e0 = _estimate(clean.radiance, runtime)
         # On clean data the "noise" found is far below what this much noise would be.
         assert np.median(est0 / e0) < 0.05 * np.median(true / e0), (np.median(est0 / e0), np.median(true / e0))
+
+
+def test_residual_matches_the_stored_noise_energy_per_hrdf(runtime):
+    # 16x16 directions: lobes compact in few coefficients, noise spread over 256 (on 8x8 the
+    # discrepancy principle removes as much signal as noise: measured -0.8 dB at 10 % noise).
+    clean, slf = noisy_slf(0.1, m=16)
+    c = slfcl.EOBCodec(n_clusters=2, n_exemplars=4, train_sparsity=6, max_iter=4, tolerance=1e-4, noise="variance")
+    back = slfcl.decode(c.encode(slf, device=runtime, progress=False), device=runtime)
+    assert c.stats_["noise"] == "variance" and c.stats_["noise_limited"] > 0.95
+    N = noise.from_variance(slf.variance)
+    r = np.sum((back.radiance.astype(np.float64) - slf.radiance) ** 2, axis=(1, 2, 3))
+    # The discrepancy principle: coded down to the noise energy, not below, not above.
+    ratio = r / N
+    assert np.all(ratio <= 1.0 + 1e-3), ratio.max()
+    assert np.median(ratio) >= 0.75, np.median(ratio)
+    # What is left out is mostly noise: the decode is nearer the clean SLF than the input is.
+    assert metrics.snr_db(clean.radiance, back.radiance) > metrics.snr_db(clean.radiance, slf.radiance)
+    # Without the floor the same tolerance codes the noise: a much larger file, as noisy as its input.
+    off = slfcl.EOBCodec(n_clusters=2, n_exemplars=4, train_sparsity=6, max_iter=4, tolerance=1e-4, noise="off")
+    assert len(off.encode(slf, device=runtime, progress=False)) > 2 * c.stats_["bytes"]
+
+
+def test_estimated_noise_is_used_and_said_so(runtime):
+    clean, slf = noisy_slf(0.1, m=16)
+    bare = slfcl.SurfaceLightField(slf.radiance, atlas_shape=slf.atlas_shape)
+    kw = dict(n_clusters=2, n_exemplars=4, train_sparsity=6, max_iter=4, tolerance=1e-3)
+    est = slfcl.EOBCodec(noise="auto", **kw)
+    data = est.encode(bare, device=runtime, progress=False)
+    assert est.stats_["noise"] == "estimated"
+    var = slfcl.EOBCodec(noise="auto", **kw)
+    var.encode(slf, device=runtime, progress=False)
+    assert var.stats_["noise"] == "variance"
+    none = slfcl.EOBCodec(noise="variance", **kw)
+    big = none.encode(bare, device=runtime, progress=False)
+    assert none.stats_["noise"].startswith("off")
+    assert len(data) < len(big)
+    back = slfcl.decode(data).radiance
+    assert metrics.snr_db(clean.radiance, back) > metrics.snr_db(clean.radiance, slf.radiance)

@@ -114,3 +114,76 @@ def test_quantised_bases_round_trip_within_the_step(rng, m1, m2):
         assert np.max(np.abs(back - B)) <= 0.5 * step * (1 + 1e-6) + 1e-7
         if rel2 > 0:
             assert (m1 + m2) * step ** 2 / 12 <= rel2
+
+
+# ------------------------------------------------------------------------------ the codec
+
+import slfcl                                  # noqa: E402
+from slfcl import container, metrics, rate    # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def small():
+    return glossy_slf(rows=17, cols=19, m1=8, m2=8, seed=5, invalid_fraction=0.05)
+
+
+def test_pruning_never_makes_a_larger_file_and_drops_what_does_not_pay(runtime, small):
+    for kw in ({"tolerance": 0.05}, {"tolerance": 0.02, "threshold": "relative"}, {"tolerance": 0.01, "basis_dtype": "float16"}):
+        args = dict(n_clusters=4, n_exemplars=6, train_sparsity=6, max_iter=4, **kw)
+        on = slfcl.EOBCodec(prune=True, **args)
+        off = slfcl.EOBCodec(prune=False, **args)
+        a, b = on.encode(small, device=runtime, progress=False), off.encode(small, device=runtime, progress=False)
+        assert len(a) <= len(b), kw
+        assert on.stats_["exemplars_stored"] <= off.stats_["exemplars_stored"]
+    # 24 exemplars of 8x8 for 300 texels: most cannot pay for themselves.
+    assert on.stats_["pruned"] and on.stats_["exemplars_stored"] < off.stats_["exemplars_stored"]
+
+
+def test_size_falls_monotonically_with_the_rate_knob(runtime, small):
+    name, lo, hi, scale, decreasing = rate.rate_knob(slfcl.EOBCodec(), small)
+    assert (name, decreasing) == ("tolerance", True) and slfcl.EOBCodec.rate_knob[0] == "tolerance"
+    sizes, snrs = [], []
+    for tol in np.geomspace(0.003, 0.5, 9):
+        c = slfcl.EOBCodec(n_clusters=4, n_exemplars=4, train_sparsity=6, max_iter=4, tolerance=float(tol))
+        data = c.encode(small, device=runtime, progress=False)
+        sizes.append(len(data))
+        snrs.append(metrics.snr_db(small.radiance[small.mask], slfcl.decode(data).radiance[small.mask]))
+    assert all(b <= a for a, b in zip(sizes, sizes[1:])), sizes
+    assert all(b <= a + 0.05 for a, b in zip(snrs, snrs[1:])), snrs
+    # "rd": tolerance is the object's relative error; the SNR is about -20 log10(tolerance).
+    for tol, snr in zip(np.geomspace(0.003, 0.5, 9)[:6], snrs[:6]):
+        assert -20 * np.log10(tol) - 0.5 <= snr <= -20 * np.log10(tol) + 4, (tol, snr)
+
+
+def test_rd_beats_per_hrdf_thresholds_at_equal_bytes(runtime, small):
+    """The global criterion's whole point: more SNR for the same file size."""
+
+    common = dict(n_clusters=4, n_exemplars=4, train_sparsity=6, max_iter=4)
+    target = small.nbytes // 30
+    out = {}
+    for thr in ("rd", "relative", "absolute"):
+        data, _, _ = rate.encode_to_size(slfcl.EOBCodec(threshold=thr, **common), small, target, device=runtime)
+        out[thr] = metrics.snr_db(small.radiance[small.mask], slfcl.decode(data).radiance[small.mask]) - \
+            10 * np.log10(len(data) / target)          # a 1 % size miss is worth ~0.05 dB
+    assert out["rd"] >= max(out["relative"], out["absolute"]) - 0.1, out
+
+
+def test_new_format_sections_and_damage(runtime, small):
+    c = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=0.02)
+    data = c.encode(small, device=runtime, progress=False)
+    header, sec = container.unpack(data)
+    assert sec["U"].dtype == np.int16 and sec["basis_step"].shape == (sec["U"].shape[0],)
+    back = slfcl.decode(data)
+    # Old readers' layout, float16 bases, decodes through the same reader.
+    c16 = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=0.02, basis_dtype="float16")
+    _, sec16 = container.unpack(c16.encode(small, device=runtime, progress=False))
+    assert sec16["U"].dtype == np.float16 and "basis_step" not in sec16
+    # Bad basis steps and flags are format errors naming the section.
+    for name, bad in (("basis_step", lambda a: a + 200), ("shared_dct", lambda a: a + 1), ("basis_step", lambda a: a[:-1])):
+        if name not in sec:
+            continue
+        s2 = dict(sec)
+        s2[name] = bad(sec[name]).astype(sec[name].dtype)
+        with pytest.raises(slfcl.FormatError, match=name):
+            slfcl.decode(container.pack(header, s2))
+    assert metrics.snr_db(small.radiance[small.mask], back.radiance[small.mask]) > 30

@@ -29,7 +29,7 @@ F32_TINY = 2.0 ** -150   # half the spacing of float32 denormals: the output's a
 
 def codec(**kw):
     args = dict(n_clusters=3, n_exemplars=3, train_sparsity=4, tolerance=0.05, train_fraction=1.0, max_iter=6,
-                tol=0.0, basis_dtype="float32", random_state=1)
+                tol=0.0, basis_dtype="float32", random_state=1, threshold="relative")  # a per-HRDF promise
     args.update(kw)
     return slfcl.EOBCodec(**args)
 
