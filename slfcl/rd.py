@@ -391,7 +391,7 @@ class ObjectCoder:
             if self.basis_exp is not None:
                 from . import coding
                 e = self.basis_exp[a:a + 1]
-                parts = [coding.quantise_bases(B[a:a + 1].astype(np.float64), e) for B in (self.U, self.V)]
+                parts = [coding.zigzag(coding.quantise_bases(B[a:a + 1].astype(np.float64), e)) for B in (self.U, self.V)]
             else:
                 parts = [B[a].astype(np.float16 if self.basis_dtype == "float16" else np.float32) for B in (self.U, self.V)]
             # Byte planes, as the container's zstd-shuffle stores them.
@@ -450,8 +450,8 @@ def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int) -> 
         exemplar_cluster[[e for e in ex if e != coder.shared]] = k
     if coder.basis_exp is not None:
         e = coder.basis_exp[stored]
-        U = coding.quantise_bases(coder.U[stored].astype(np.float64), e)
-        V = coding.quantise_bases(coder.V[stored].astype(np.float64), e)
+        U = coding.zigzag(coding.quantise_bases(coder.U[stored].astype(np.float64), e))
+        V = coding.zigzag(coding.quantise_bases(coder.V[stored].astype(np.float64), e))
     else:
         dt = np.float16 if coder.basis_dtype == "float16" else np.float32
         U, V = coder.U[stored].astype(dt), coder.V[stored].astype(dt)
@@ -466,28 +466,35 @@ def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int) -> 
         "count": count.astype(np.uint32),
         "step": step,
         "coef_idx": c.idx.astype(np.uint16),
-        "coef_val": qval,
     })
+    if implicit:   # the new layout: values zigzag-coded, one channel after the other
+        out["coef_zz"] = np.ascontiguousarray(coding.zigzag(qval).T)
+    else:
+        out["coef_val"] = qval
     return out
 
 
 def read_bases(sections: dict, m1: int, m2: int, section, FormatError):
     """float32 U (E', m1, m1), V (E', m2, m2) of an EOB file: float16/float32 sections (format v1)
-    or int16 with ``basis_step``, plus the DCT pair at index E when ``shared_dct`` is present."""
+    or zigzag-coded integers (uint16) with ``basis_step``, plus the DCT pair at index E when
+    ``shared_dct`` is present."""
     from . import coding
     from .eob import dct_basis
     a = sections.get("U")
+    if "shared_dct" in sections and "basis_step" not in sections:
+        raise FormatError("section 'shared_dct' belongs to the quantised-basis layout, which has 'basis_step'")
     dt = a.dtype if a is not None else np.dtype(np.float16)
-    if dt not in (np.float16, np.float32, np.int16):
+    if dt not in (np.float16, np.float32, np.uint16):
         raise FormatError(f"section 'U' has dtype {dt}")
     U = section(sections, "U", dt, (-1, m1, m1))
     E = U.shape[0]
     V = section(sections, "V", dt, (E, m2, m2))
-    if dt == np.int16:
+    if dt == np.uint16:
         e = section(sections, "basis_step", np.int16, (E,))
         if np.any(e > 0) or np.any(e < coding.BASIS_E_MIN):
             raise FormatError(f"section 'basis_step' holds an exponent outside [{coding.BASIS_E_MIN}, 0]")
-        U, V = coding.dequantise_bases(U, e), coding.dequantise_bases(V, e)
+        U = coding.dequantise_bases(coding.unzigzag(U), e)
+        V = coding.dequantise_bases(coding.unzigzag(V), e)
     elif "basis_step" in sections:
         raise FormatError("section 'basis_step' given for float bases")
     U, V = U.astype(np.float32), V.astype(np.float32)
@@ -498,3 +505,14 @@ def read_bases(sections: dict, m1: int, m2: int, section, FormatError):
         U = np.concatenate([U, dct_basis(m1).astype(np.float32)[None]])
         V = np.concatenate([V, dct_basis(m2).astype(np.float32)[None]])
     return U, V
+
+
+def read_values(sections: dict, total: int, c: int, section, FormatError) -> np.ndarray:
+    """int16 (total, C) quantised values: ``coef_val`` (format v1, interleaved) or ``coef_zz``
+    (uint16 zigzag, planar (C, total)), never both."""
+    from . import coding
+    if "coef_zz" in sections:
+        if "coef_val" in sections:
+            raise FormatError("sections 'coef_val' and 'coef_zz' both present")
+        return coding.unzigzag(section(sections, "coef_zz", np.uint16, (c, total))).T
+    return section(sections, "coef_val", np.int16, (total, c))

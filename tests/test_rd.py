@@ -172,14 +172,16 @@ def test_new_format_sections_and_damage(runtime, small):
     c = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=0.02)
     data = c.encode(small, device=runtime, progress=False)
     header, sec = container.unpack(data)
-    assert sec["U"].dtype == np.int16 and sec["basis_step"].shape == (sec["U"].shape[0],)
+    assert sec["U"].dtype == np.uint16 and sec["basis_step"].shape == (sec["U"].shape[0],)
+    assert "coef_val" not in sec and sec["coef_zz"].shape == (3, sec["coef_idx"].size)
     back = slfcl.decode(data)
     # Old readers' layout, float16 bases, decodes through the same reader.
     c16 = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=0.02, basis_dtype="float16")
     _, sec16 = container.unpack(c16.encode(small, device=runtime, progress=False))
     assert sec16["U"].dtype == np.float16 and "basis_step" not in sec16
     # Bad basis steps and flags are format errors naming the section.
-    for name, bad in (("basis_step", lambda a: a + 200), ("shared_dct", lambda a: a + 1), ("basis_step", lambda a: a[:-1])):
+    for name, bad in (("basis_step", lambda a: a + 200), ("shared_dct", lambda a: a + 1), ("basis_step", lambda a: a[:-1]),
+                      ("coef_zz", lambda a: a[:, :-1])):
         if name not in sec:
             continue
         s2 = dict(sec)
@@ -187,3 +189,10 @@ def test_new_format_sections_and_damage(runtime, small):
         with pytest.raises(slfcl.FormatError, match=name):
             slfcl.decode(container.pack(header, s2))
     assert metrics.snr_db(small.radiance[small.mask], back.radiance[small.mask]) > 30
+
+
+def test_zigzag_round_trips_every_int16(rng):
+    q = np.concatenate([np.arange(-32768, 32768), rng.integers(-40, 40, 1001)]).astype(np.int16)
+    z = coding.zigzag(q)
+    assert z.dtype == np.uint16 and np.array_equal(coding.unzigzag(z), q)
+    assert np.array_equal(coding.zigzag(np.array([0, -1, 1, -2, 2], np.int16)), [0, 1, 2, 3, 4])
