@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import coding
 from .coding import Codes
 
 CHUNK_BYTES = 32 << 20      # float64 coefficients projected at a time
@@ -298,7 +299,7 @@ def codes(H, U, V, cand: Candidates, alloc: Allocation) -> Codes:
 
 # One object, end to end: bases at their precision, candidates, allocation, pruning, values ------
 
-QUANT_SHARE = 0.25   # share of the error budget for the values' quantisation noise
+QUANT_SHARE = coding.QUANT_SHARE   # share of the error budget for the values' quantisation noise
 BASIS_SHARE = 0.05   # share for the bases' rounding (quantised bases only)
 ALLOCATIONS = ("rd", "relative", "absolute")
 
@@ -445,9 +446,6 @@ def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int) -> 
     remap[stored] = np.arange(stored.size)
     if dct_used:
         remap[coder.shared] = stored.size
-    exemplar_cluster = np.full(len(coder.U), n_clusters)
-    for k, ex in enumerate(coder.cluster_exemplars):
-        exemplar_cluster[[e for e in ex if e != coder.shared]] = k
     if coder.basis_exp is not None:
         e = coder.basis_exp[stored]
         U = coding.zigzag(coding.quantise_bases(coder.U[stored].astype(np.float64), e))
@@ -461,7 +459,6 @@ def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int) -> 
     if dct_used:
         out["shared_dct"] = np.array(1, np.uint8)
     out.update({
-        "exemplar_cluster": exemplar_cluster[stored].astype(np.uint16),
         "exemplar": np.where(count > 0, remap[c.exemplar], 0).astype(np.uint16),
         "count": count.astype(np.uint32),
         "step": step,

@@ -1,0 +1,252 @@
+"""EOBCodec: clustered exemplar orthonormal bases (CEOB), the flagship codec.
+
+Encoding: K-means clusters (:mod:`slfcl.cluster`), per cluster trained exemplar bases
+(:mod:`slfcl.eob`) plus one shared DCT exemplar; then :class:`slfcl.rd.ObjectCoder` quantises the
+bases, allocates coefficients (one rate-distortion criterion for the object, or a threshold per
+HRDF; never below an HRDF's noise energy, :mod:`slfcl.noise`), prunes exemplars that do not pay
+for their bytes and quantises the values; the training is cached (:mod:`slfcl.cache`) so the rate
+search reuses it. Decoding: :func:`slfcl.kernels.reconstruct`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import cluster, coding, container, eob, kernels, rd
+from . import noise as noise_mod
+from .cache import cached, data_key
+from .codecs import Codec, register_codec
+from .container import FormatError
+from .layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from .slf import SurfaceLightField
+
+
+AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays (tools/bench_codec.py)
+
+
+@register_codec
+class EOBCodec(Codec):
+    """Clustered exemplar orthonormal bases (CEOB; Miandji, Kronander and Unger).
+
+    n_clusters      K-means clusters, each with its own exemplar set: an upper bound, or "auto"
+    n_exemplars     exemplar pairs (U_a, V_a) per cluster, an upper bound (fewer where a cluster
+                    has fewer HRDFs, or where an exemplar does not pay for its bytes), or "auto"
+    train_sparsity  T, coefficients per HRDF during training
+    tolerance       the rate knob: "rd": |H - H^| <= tolerance |H| over the whole object; per HRDF
+                    |H_i - H^_i| <= tolerance |H_i| ("relative") or <= tolerance ("absolute")
+    threshold       "rd" (one rate-distortion criterion for all HRDFs, see slfcl.rd), "relative"
+                    or "absolute" (one threshold per HRDF)
+    noise           "off"; "variance": never code an HRDF below its noise energy (the SLF's
+                    variance, when it has one); "estimate": the same with the noise estimated from
+                    the data (slfcl.noise); "auto": the variance if present, else the estimate
+    noise_scale     multiplies the noise energy (1: the discrepancy principle)
+    prune           drop exemplars whose bytes exceed the coefficient bytes they save
+    train_fraction  share of each cluster drawn (proportional to |H|) to train on, in (0, 1]
+    max_iter, tol   training stops after max_iter iterations or a relative energy drop below tol
+    feature         K-means feature space ("shape", "log", "raw"; see slfcl.cluster)
+    basis_dtype     storage of the bases: "auto" (integers at the step the tolerance needs,
+                    entropy-coded), "float16" or "float32"; coding uses the stored values
+    random_state    seed: the same input and seed give identical bytes
+    """
+
+    codec_id = "eob"
+    rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
+    _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_scale",
+               "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
+
+    def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.05, threshold="rd",
+                 noise="variance", noise_scale=1.0, prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
+                 feature="shape", basis_dtype="auto", random_state=0):
+        if n_clusters != "auto":
+            check_number("n_clusters", n_clusters, 1, 65535, integer=True)
+        if n_exemplars != "auto":
+            check_number("n_exemplars", n_exemplars, 1, 65535, integer=True)
+        k = AUTO_CLUSTERS if n_clusters == "auto" else n_clusters
+        x = AUTO_EXEMPLARS if n_exemplars == "auto" else n_exemplars
+        if k * x > 65535:
+            raise ValueError(f"n_clusters * n_exemplars = {k * x} exceeds 65535")
+        check_number("train_sparsity", train_sparsity, 1, integer=True)
+        check_number("tolerance", tolerance, 0.0)
+        check_choice("threshold", threshold, rd.ALLOCATIONS)
+        check_choice("noise", noise, noise_mod.NOISE_MODES)
+        check_number("noise_scale", noise_scale, 0.0)
+        if not isinstance(prune, bool):
+            raise TypeError(f"prune must be True or False, got {prune!r}")
+        check_number("train_fraction", train_fraction, 0.0, 1.0, lo_open=True)
+        check_number("max_iter", max_iter, 0, integer=True)
+        check_number("tol", tol, 0.0)
+        check_choice("feature", feature, cluster.FEATURES)
+        check_choice("basis_dtype", basis_dtype, ("auto", "float16", "float32"))
+        check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
+        self.n_clusters = n_clusters if n_clusters == "auto" else int(n_clusters)
+        self.n_exemplars = n_exemplars if n_exemplars == "auto" else int(n_exemplars)
+        self.train_sparsity = int(train_sparsity)
+        self.tolerance, self.threshold, self.train_fraction = float(tolerance), threshold, float(train_fraction)
+        self.noise, self.noise_scale, self.prune = noise, float(noise_scale), prune
+        self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
+        self.basis_dtype, self.random_state = basis_dtype, int(random_state)
+
+    def _sizes(self):
+        return (AUTO_CLUSTERS if self.n_clusters == "auto" else self.n_clusters,
+                AUTO_EXEMPLARS if self.n_exemplars == "auto" else self.n_exemplars)
+
+    def rate_bounds(self, slf) -> tuple[float, float]:
+        """The tolerance range slfcl.rate searches: rd and relative, 1e-4 .. 2 (2: nothing is
+        stored); absolute (radiance units), up to the largest HRDF norm, where nothing is stored."""
+        if self.threshold != "absolute":
+            return 1e-4, 2.0
+        slf = as_slf(slf)
+        H = slf.radiance[slf.mask].astype(np.float64)
+        top = float(np.sqrt(np.max(np.sum(H * H, axis=(1, 2, 3))))) if H.size else 1.0
+        top = top if top > 0 else 1.0
+        return 1e-7 * top, 1.01 * top
+
+    def _train(self, H, energy, device, progress, timer):
+        """K-means, training sample and per-cluster EOB training (cached by :meth:`encode`)."""
+        from tqdm.auto import tqdm
+
+        n_clusters, n_exemplars = self._sizes()
+        rng = np.random.default_rng(self.random_state)
+        labels = cluster.kmeans(cluster.features(H, self.feature), n_clusters, self.random_state)
+        timer.lap("cluster")
+        norms = np.sqrt(energy)
+        sample = cluster.training_sample(norms, labels, self.train_fraction, rng)
+        Us, Vs, cluster_exemplars, energies = [], [], [], []
+        n_found = int(labels.max()) + 1 if labels.size else 0
+        bar = tqdm(range(n_found), desc="train EOB", unit="cluster", disable=None if progress is None else not progress)
+        for c in bar:
+            part = sample[labels[sample] == c]
+            # With relative thresholds every HRDF's coefficient count weighs the same whatever its
+            # brightness: train on unit-norm HRDFs so the energy counts shape, not intensity
+            # (measured: 5 % fewer coefficients at equal SNR on the synthetic scene). Also for
+            # "rd", though it weighs errors by energy: 2 % fewer bytes at 38 dB than training
+            # on the raw HRDFs (glossy_slf 64x64, 16 x 8 exemplars).
+            Ht = (H[part] / norms[part][:, None, None, None]).astype(np.float32) if self._unit_training() else H[part]
+            res = eob.train_cluster(Ht, n_exemplars, self.train_sparsity, self.max_iter, self.tol,
+                                    rng, device, on_iteration=lambda it, E: bar.set_postfix(iter=it, energy=f"{E:.3g}"))
+            cluster_exemplars.append(tuple(range(len(Us), len(Us) + len(res.U))))
+            Us += list(res.U)
+            Vs += list(res.V)
+            energies.append({"energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(part.size),
+                             "reseeded": res.reseeded, "reverted": res.reverted})
+        return labels, tuple(Us), tuple(Vs), tuple(cluster_exemplars), tuple(energies)
+
+    def _unit_training(self):
+        return self.threshold != "absolute"
+
+    def _noise_floor(self, slf, oc):
+        """(noise energy per valid HRDF times noise_scale, or None; where it came from)."""
+        noise = noise_mod
+        mode = self.noise
+        have = slf.variance is not None
+        if mode == "off" or (mode == "variance" and not have):
+            return None, "off" if mode == "off" else "off (no variance)"
+        if have and mode in ("variance", "auto"):
+            return self.noise_scale * noise.from_variance(slf.variance[slf.mask]), "variance"
+        c = oc.cand
+        return self.noise_scale * noise.estimate(c.rel, c.pair_hrdf, c.energy, oc.H.shape[3], oc.labels), "estimated"
+
+    def encode(self, slf, device=None, progress=None) -> bytes:
+        slf = as_slf(slf)
+        n, m1, m2, nc = slf.radiance.shape
+        if self.train_sparsity > m1 * m2:
+            raise ValueError(f"train_sparsity = {self.train_sparsity} exceeds the m1*m2 = {m1 * m2} coefficients of an HRDF")
+        timer = Timer()
+        H = np.ascontiguousarray(slf.radiance[slf.mask])          # a copy: the caller's array is never touched
+        energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
+        # Training depends on neither the tolerance nor the rate: the rate search reuses it.
+        key = ("eob-train", data_key(H), self._sizes(), self.train_sparsity, self.train_fraction,
+               self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
+        (labels, Us, Vs, cluster_exemplars, energies), warm = cached(
+            key, lambda: self._train(H, energy, device, progress, timer))
+        Us, Vs, cluster_exemplars = list(Us), list(Vs), [list(e) for e in cluster_exemplars]
+        n_found = len(cluster_exemplars)
+        # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis
+        # pair is the constant, so a flat (diffuse) HRDF costs exactly one coefficient whatever
+        # the clustering and training made of it, and smooth HRDFs get a good basis too. The
+        # decoder computes it: the file only says whether some HRDF uses it.
+        shared = len(Us)
+        Us.append(eob.dct_basis(m1))
+        Vs.append(eob.dct_basis(m2))
+        cluster_exemplars = [ex + [shared] for ex in cluster_exemplars]
+        timer.lap("train")
+
+        oc = rd.ObjectCoder(H, labels, Us, Vs, cluster_exemplars, shared, self.threshold, self.tolerance,
+                            self.basis_dtype)
+        floor2, noise_from = self._noise_floor(slf, oc)
+        oc.set_floor(floor2)
+        timer.lap("project")
+        header, geo = geometry_parts(slf)
+        header["codec"] = self.get_config()
+
+        def pack(alloc):
+            c, qval, step = oc.finish(alloc)
+            sections = dict(geo)
+            sections.update(rd.file_sections(oc, c, qval, step, n_found))
+            return container.pack(header, sections), c, sections
+
+        alloc = oc.allocate()
+        data, codes, sections = pack(alloc)
+        live_n, pruned = len(Us), False
+        if self.prune:
+            # What one coefficient costs in this file, measured: the price exemplars compete with.
+            coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "step", "count")
+                                       if k in sections})
+            live = oc.prune(alloc, max(len(coef), 1) / max(int(codes.count.sum()), 1))
+            if not live.all():
+                alloc2 = oc.allocate(live)
+                data2, codes2, sections2 = pack(alloc2)
+                # Pruning is a prediction from estimated bytes: never keep a larger file.
+                if len(data2) < len(data):
+                    data, codes, sections, alloc, live_n, pruned = data2, codes2, sections2, alloc2, int(live.sum()), True
+        timer.lap("code")
+        count = codes.count
+        self.stats_ = {"seconds": timer.seconds, "cached_training": warm, "clusters": n_found,
+                       "exemplars_trained": len(Us) - 1,
+                       "dct_exemplar_used": "shared_dct" in sections,
+                       "exemplars_stored": int(sections["U"].shape[0]), "pruned": pruned,
+                       "mean_count": float(count.mean()) if n else 0.0,
+                       "noise": noise_from, "noise_limited": float(np.mean(alloc.noise_limited)) if count.size else 0.0,
+                       "residual2": codes.residual, "noise2": floor2,
+                       "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
+                       "training": list(energies), "bytes": len(data), "raw_bytes": slf.nbytes}
+        return data
+
+    @classmethod
+    def read_codes(cls, header, sections) -> dict:
+        """The checked tables of an EOB file: geometry, bases U, V (float32), and per valid texel
+        its exemplar, coefficient offsets, packed indices and dequantised values (float32).
+        Shared by :meth:`decode_parts` and the renderer (slfcl.render)."""
+        geo = geometry_from(header, sections, per_texel="count")
+        n, m1, m2, c = geo["shape"]
+        nv = int(geo["mask"].sum())
+        U, V = rd.read_bases(sections, m1, m2, section, FormatError)
+        E = U.shape[0]
+        exemplar = section(sections, "exemplar", np.uint16, (nv,))
+        count = section(sections, "count", np.uint32, (nv,))
+        step = section(sections, "step", np.int16, (nv,))
+        if np.any(count > m1 * m2):
+            raise FormatError(f"a texel claims more than m1*m2 = {m1 * m2} coefficients")
+        live = count > 0
+        if np.any(exemplar[live] >= E):
+            raise FormatError(f"a texel names exemplar {int(exemplar[live].max())} of {E}")
+        offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
+        total = int(offset[-1])
+        idx = section(sections, "coef_idx", np.uint16, (total,))
+        qval = rd.read_values(sections, total, c, section, FormatError)
+        if total and int(idx.max()) >= m1 * m2:
+            raise FormatError(f"a coefficient index {int(idx.max())} is out of range for {m1}x{m2} directions")
+        if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)):
+            raise FormatError("bases hold non-finite values")
+        if np.any(np.abs(step.astype(np.int64)) > 8 * 160):
+            raise FormatError("a quantisation step is outside float32's range")
+        return {"geometry": geo, "U": U.astype(np.float32), "V": V.astype(np.float32),
+                "exemplar": np.where(live, exemplar, 0).astype(np.int64), "offset": offset, "idx": idx,
+                "val": coding.dequantise(qval, step, offset)}
+
+    @classmethod
+    def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:
+        t = cls.read_codes(header, sections)
+        m1, m2 = t["geometry"]["shape"][1:3]
+        H = kernels.reconstruct(t["U"], t["V"], t["exemplar"], t["offset"], t["idx"], t["val"], m1, m2,
+                                runtime=device)
+        return assemble(t["geometry"], H)
