@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import cluster, coding, container, eob, kernels, rd
+from . import cluster, coding, container, eob, kernels, rd, reference
 from . import noise as noise_mod
 from .cache import cached, data_key
-from .codecs import Codec, register_codec
+from .codecs import Codec, Shader, register_codec
 from .container import FormatError
-from .layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from .layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
+                     geometry_parts, section)
 from .slf import SurfaceLightField
 
 
@@ -49,13 +50,19 @@ class EOBCodec(Codec):
     """
 
     codec_id = "eob"
+    shader = Shader(files=("footprint.cl", "eob_shade.cl", "shade.cl"), kernel="shade", tables=("records", "coefs", "U", "V"),
+                    refs=("U", "coefs", None, None), bound="MAXK", twin=reference.shade_eob)
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
     _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_scale",
                "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
+    choices = {"threshold": rd.ALLOCATIONS, "noise": noise_mod.NOISE_MODES, "feature": cluster.FEATURES,
+               "basis_dtype": ("auto", "float16", "float32")}
 
     def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.05, threshold="rd",
                  noise="variance", noise_scale=1.0, prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
                  feature="shape", basis_dtype="auto", random_state=0):
+        # "auto" or a number (the command line gives numbers as text)
+        n_clusters, n_exemplars = (int(v) if isinstance(v, str) and v.isdigit() else v for v in (n_clusters, n_exemplars))
         if n_clusters != "auto":
             check_number("n_clusters", n_clusters, 1, 65535, integer=True)
         if n_exemplars != "auto":
@@ -66,16 +73,16 @@ class EOBCodec(Codec):
             raise ValueError(f"n_clusters * n_exemplars = {k * x} exceeds 65535")
         check_number("train_sparsity", train_sparsity, 1, integer=True)
         check_number("tolerance", tolerance, 0.0)
-        check_choice("threshold", threshold, rd.ALLOCATIONS)
-        check_choice("noise", noise, noise_mod.NOISE_MODES)
+        check_choice("threshold", threshold, self.choices["threshold"])
+        check_choice("noise", noise, self.choices["noise"])
         check_number("noise_scale", noise_scale, 0.0)
         if not isinstance(prune, bool):
             raise TypeError(f"prune must be True or False, got {prune!r}")
         check_number("train_fraction", train_fraction, 0.0, 1.0, lo_open=True)
         check_number("max_iter", max_iter, 0, integer=True)
         check_number("tol", tol, 0.0)
-        check_choice("feature", feature, cluster.FEATURES)
-        check_choice("basis_dtype", basis_dtype, ("auto", "float16", "float32"))
+        check_choice("feature", feature, self.choices["feature"])
+        check_choice("basis_dtype", basis_dtype, self.choices["basis_dtype"])
         check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
         self.n_clusters = n_clusters if n_clusters == "auto" else int(n_clusters)
         self.n_exemplars = n_exemplars if n_exemplars == "auto" else int(n_exemplars)
@@ -237,11 +244,45 @@ class EOBCodec(Codec):
             raise FormatError(f"a coefficient index {int(idx.max())} is out of range for {m1}x{m2} directions")
         if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)):
             raise FormatError("bases hold non-finite values")
-        if np.any(np.abs(step.astype(np.int64)) > 8 * 160):
-            raise FormatError("a quantisation step is outside float32's range")
+        # A step exponent is bounded so that every int16 value times its step, taken back from
+        # the opponent colour space, is a finite float32 (above: inf pixels; below 2^-160 every
+        # value underflows to 0 anyway). The decoder and the renderer both read through here.
+        e = step.astype(np.int64)
+        lo, hi = -coding.STEP_DENOM * 160, coding.step_exponent_max(c)
+        if e.size and (int(e.max()) > hi or int(e.min()) < lo):
+            i = int(np.argmax((e > hi) | (e < lo)))
+            raise FormatError(f"section 'step': exponent {int(e[i])} of valid texel {i} is outside "
+                              f"[{lo}, {hi}] (float32's range)")
         return {"geometry": geo, "U": U.astype(np.float32), "V": V.astype(np.float32),
                 "exemplar": np.where(live, exemplar, 0).astype(np.int64), "offset": offset, "idx": idx,
                 "val": coding.dequantise(qval, step, offset)}
+
+    @classmethod
+    def shading_tables(cls, header, sections) -> dict:
+        """What shade_eob reads of one file: per valid texel an int4 record (exemplar, first
+        coefficient, count, 0); per coefficient one float4 (its values, the packed index
+        r | c << 16 in the last lane: one load per coefficient); the bases U, V."""
+        t = cls.read_codes(header, sections)
+        m2, nc = t["geometry"]["shape"][2:]
+        count = np.diff(t["offset"])
+        # |H(x, y)| <= sum_t |U[x, r_t]| |v_t| |V[y, c_t]| <= max|U_e| max|V_e| sum_t |v_t| per channel.
+        nv = len(t["exemplar"])
+        owner = np.repeat(np.arange(nv), count)
+        absval = np.abs(t["val"].astype(np.float64)).reshape(len(owner), -1)
+        total = np.stack([np.bincount(owner, absval[:, k], minlength=nv) for k in range(absval.shape[1])], axis=1) \
+            if nv else np.zeros((0, 1))
+        peak_u = np.abs(t["U"].astype(np.float64)).reshape(len(t["U"]), -1).max(axis=1, initial=0.0)
+        peak_v = np.abs(t["V"].astype(np.float64)).reshape(len(t["V"]), -1).max(axis=1, initial=0.0)
+        live = count > 0
+        bound = np.zeros(nv)
+        bound[live] = peak_u[t["exemplar"][live]] * peak_v[t["exemplar"][live]] * total[live].max(axis=1)
+        check_shadeable(t["geometry"], bound)
+        records = np.stack([t["exemplar"], t["offset"][:-1], count, np.zeros_like(count)], axis=1)
+        coefs = np.zeros((len(t["idx"]), 4), np.float32)
+        coefs[:, :nc] = t["val"]
+        r, c = np.divmod(t["idx"].astype(np.int64), m2)
+        coefs[:, 3] = (r | (c << 16)).astype(np.uint32).view(np.float32)
+        return {"geometry": t["geometry"], "records": records, "coefs": coefs, "U": t["U"], "V": t["V"]}
 
     @classmethod
     def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:

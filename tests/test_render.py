@@ -15,21 +15,6 @@ def rel(a, b):
     return np.linalg.norm(np.asarray(a, np.float64) - b) / max(np.linalg.norm(b), 1e-300)
 
 
-def random_gbuffer(rng, h, w, objects):
-    """Random views with the awkward cases: background, uv on texel and atlas edges, grazing and
-    below-horizon directions."""
-    obj = rng.integers(-1, len(objects), (h, w))
-    uv = rng.random((h, w, 2))
-    uv.reshape(-1, 2)[::7] = np.round(uv.reshape(-1, 2)[::7] * 8) / 8      # on texel boundaries
-    uv.reshape(-1, 2)[1::11] = rng.choice([0.0, 1.0], (len(uv.reshape(-1, 2)[1::11]), 2))
-    d = rng.normal(size=(h, w, 3))
-    d[..., 2] = np.abs(d[..., 2])
-    d.reshape(-1, 3)[::5, 2] = 0.0                                       # grazing
-    d.reshape(-1, 3)[2::13, 2] = -0.05                                   # just below the horizon
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
-    return GBuffer(obj, uv, d, objects)
-
-
 @pytest.fixture(scope="module")
 def scene_objects():
     a = glossy_slf(13, 17, 7, 9, seed=1, invalid_fraction=0.25)
@@ -39,7 +24,7 @@ def scene_objects():
 
 
 @pytest.mark.parametrize("h,w", [(37, 53), (1, 1), (61, 7)])
-def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w):
+def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w, random_gbuffer):
     codec = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=5, max_iter=3)
     enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
     gb = random_gbuffer(rng, h, w, list(scene_objects))
@@ -49,12 +34,12 @@ def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w):
         ref = r.reference(gb)
         assert img.shape == (h, w, 3) and np.all(np.isfinite(img))
         assert np.all(img[gb.object_index < 0] == 0)
-        if np.linalg.norm(ref) > 0:
-            assert rel(img, ref) <= 1e-5
+        # Relative to the twin; where the twin is all zero (a 1x1 view of background) the image must be too.
+        assert np.linalg.norm(img - ref) <= 1e-5 * np.linalg.norm(ref), rel(img, ref)
         assert r.timing["kernel_ms"] > 0 and r.timing["wall_ms"] >= r.timing["kernel_ms"]
 
 
-def test_eob_shading_is_bilinear_of_the_decoded_hrdf(runtime, rng, scene_objects):
+def test_eob_shading_is_bilinear_of_the_decoded_hrdf(runtime, rng, scene_objects, random_gbuffer):
     """Separable interpolation of U and V rows equals bilinear interpolation of the decoded HRDF."""
     codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2)
     enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
@@ -124,6 +109,44 @@ def test_renderer_rejects_mixed_shapes(runtime):
         Renderer({"a": glossy_slf(2, 2, 4, 4), "b": b"x"}, device=runtime)
 
 
+def test_forged_codes_are_refused_by_the_decoder_and_the_renderer_alike(runtime, scene_objects):
+    """Forged content in a valid container: what slfcl.decode refuses, the renderer refuses too
+    (FormatError, before anything is shaded) -- never inf or NaN pixels."""
+    from slfcl.coding import step_exponent_max
+    data = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2).encode(scene_objects["small"],
+                                                                                          progress=False)
+    header, sec = container.unpack(data)
+    live = int(np.argmax(sec["count"] > 0))
+    first = int(np.sum(sec["count"][:live]))
+
+    def forged(head=None, **changes):
+        return container.pack(head or header, {**sec, **changes})
+    gb = GBuffer(np.zeros((3, 4), int), np.random.default_rng(0).random((3, 4, 2)), np.tile([0.3, 0.1, 0.95], (3, 4, 1)),
+                 ["o"])
+    # A step exponent shifted by 2^10 (47 -> 1071 in the file the forged fuzzing found): |q| 2^(e/8)
+    # is beyond float32; one step past the largest allowed exponent, whatever the values.
+    big = sec["step"].copy()
+    big[live] += 1024
+    edge = sec["step"].copy()
+    edge[live] = step_exponent_max(3) + 1
+    huge = {"U": sec["U"].astype(np.float32) * 1e20, "V": sec["V"].astype(np.float32) * 1e20}   # finite, orthogonal x 1e20
+    cases = [(forged(step=big), "step"), (forged(step=edge), "step"), (forged(**huge), "finite|float32"),
+             (forged(dict(header, mapping="octahedral")), "mapping")]
+    for bad, what in cases:
+        with pytest.raises(slfcl.FormatError, match=what):
+            slfcl.decode(bad)
+        with pytest.raises(slfcl.FormatError, match=what):
+            Renderer({"o": bad}, device=runtime)
+    # The largest allowed exponent itself, with values that fit: decoded and shaded, finite.
+    edge[live] = step_exponent_max(3)
+    val = np.zeros_like(sec["coef_val"])
+    val[first, 0] = 1
+    ok = forged(step=edge, coef_val=val)
+    assert np.all(np.isfinite(slfcl.decode(ok).radiance))
+    img = Renderer({"o": ok}, device=runtime).render(gb)
+    assert np.all(np.isfinite(img)) and img.max() > 1e30
+
+
 def test_missing_object_warns_and_shades_black(runtime, scene_objects):
     gb = GBuffer(np.zeros((2, 2), int), np.full((2, 2, 2), 0.5), np.tile([0, 0, 1.0], (2, 2, 1)), ["ghost"])
     with pytest.warns(UserWarning, match="ghost"):
@@ -131,10 +154,9 @@ def test_missing_object_warns_and_shades_black(runtime, scene_objects):
     assert np.all(img == 0)
 
 
-def test_whole_chain_against_path_traced_frame(runtime, tmp_path):
+def test_whole_chain_against_path_traced_frame(runtime, tmp_path, mitsuba_extra):
     """Capture a small built-in scene, encode, render a view: the compressed render's PSNR against
     the path-traced reference is within 1 dB of the uncompressed-SLF render's."""
-    pytest.importorskip("mitsuba", reason="the capture extra is not installed")
     from slfcl.capture import capture_gbuffer, capture_slf, load_scene, orbit_cameras, render_reference
     scene = load_scene("builtin:spheres", texels=16)
     slfs = capture_slf(scene, angular=(8, 8), spp=16, progress=False)
@@ -158,7 +180,11 @@ def test_whole_chain_against_path_traced_frame(runtime, tmp_path):
     inner = same & (duv < 0.05)
     assert seam.sum() >= 3, "the view crosses no seam"
     assert np.median(diff[seam]) <= 3 * np.median(diff[inner]) + 1e-3, (np.median(diff[seam]), np.median(diff[inner]))
-    assert np.max(diff[seam]) <= np.max(diff[inner]), (np.max(diff[seam]), np.max(diff[inner]))
+    # Not the maxima: at 16 spp the largest difference is Monte-Carlo noise (seam/inner maxima
+    # 1.76/0.81, 1.49/1.48, 0.87/0.91 at seeds 0, 1, 2; 0.71/0.72 at 64 spp), while a broken seam
+    # moves most seam pixels. Measured q90(seam) / q99(inner): 0.63-0.77 at those settings.
+    q_seam, q_inner = np.quantile(diff[seam], 0.9), np.quantile(diff[inner], 0.99)
+    assert q_seam <= 1.5 * q_inner, (q_seam, q_inner)
     # The command line does the same from files.
     from slfcl.cli import main
     container.save(tmp_path / "scene.slfc", pack_scene(enc))
