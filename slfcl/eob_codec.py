@@ -21,6 +21,12 @@ from .layout import (Timer, as_slf, assemble, check_choice, check_number, check_
 from .slf import SurfaceLightField
 
 
+def _int_or_auto(text):
+    return text if text == "auto" else int(text)
+
+
+_int_or_auto.__name__ = "int"      # argparse: "invalid int value" ("auto" is the one word taken)
+
 AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays (tools/bench_codec.py)
 
 
@@ -38,8 +44,13 @@ class EOBCodec(Codec):
                     or "absolute" (one threshold per HRDF)
     noise           "off"; "variance": never code an HRDF below its noise energy (the SLF's
                     variance, when it has one); "estimate": the same with the noise estimated from
-                    the data (slfcl.noise); "auto": the variance if present, else the estimate
+                    the data (slfcl.noise); "auto": the variance if present, else the estimate.
+                    Off by default, measured: on `slfcl demo --quick` (8x8 directions, 8 spp) the
+                    noise floor costs 2.8 dB of image PSNR at equal bytes (rendering already
+                    averages noise over texels; a floor per HRDF also removes signal)
     noise_scale     multiplies the noise energy (1: the discrepancy principle)
+    weight          "rd" only: "tonemap" weighs each HRDF's error by how much it shows after the
+                    sRGB tone map (dark texels more), "none" by radiance alone
     prune           drop exemplars whose bytes exceed the coefficient bytes they save
     train_fraction  share of each cluster drawn (proportional to |H|) to train on, in (0, 1]
     max_iter, tol   training stops after max_iter iterations or a relative energy drop below tol
@@ -54,12 +65,13 @@ class EOBCodec(Codec):
                     refs=("U", "coefs", None, None), bound="MAXK", twin=reference.shade_eob)
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
     _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_scale",
-               "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
-    choices = {"threshold": rd.ALLOCATIONS, "noise": noise_mod.NOISE_MODES, "feature": cluster.FEATURES,
+               "weight", "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
+    choices = {"threshold": rd.ALLOCATIONS, "noise": noise_mod.NOISE_MODES, "weight": rd.WEIGHTS, "feature": cluster.FEATURES,
                "basis_dtype": ("auto", "float16", "float32")}
+    option_types = {"n_clusters": _int_or_auto, "n_exemplars": _int_or_auto}   # for slfcl.cli.options
 
     def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.05, threshold="rd",
-                 noise="variance", noise_scale=1.0, prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
+                 noise="off", noise_scale=1.0, weight="none", prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
                  feature="shape", basis_dtype="auto", random_state=0):
         # "auto" or a number (the command line gives numbers as text)
         n_clusters, n_exemplars = (int(v) if isinstance(v, str) and v.isdigit() else v for v in (n_clusters, n_exemplars))
@@ -76,6 +88,7 @@ class EOBCodec(Codec):
         check_choice("threshold", threshold, self.choices["threshold"])
         check_choice("noise", noise, self.choices["noise"])
         check_number("noise_scale", noise_scale, 0.0)
+        check_choice("weight", weight, self.choices["weight"])
         if not isinstance(prune, bool):
             raise TypeError(f"prune must be True or False, got {prune!r}")
         check_number("train_fraction", train_fraction, 0.0, 1.0, lo_open=True)
@@ -88,7 +101,7 @@ class EOBCodec(Codec):
         self.n_exemplars = n_exemplars if n_exemplars == "auto" else int(n_exemplars)
         self.train_sparsity = int(train_sparsity)
         self.tolerance, self.threshold, self.train_fraction = float(tolerance), threshold, float(train_fraction)
-        self.noise, self.noise_scale, self.prune = noise, float(noise_scale), prune
+        self.noise, self.noise_scale, self.weight, self.prune = noise, float(noise_scale), weight, prune
         self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
         self.basis_dtype, self.random_state = basis_dtype, int(random_state)
 
@@ -178,7 +191,7 @@ class EOBCodec(Codec):
         timer.lap("train")
 
         oc = rd.ObjectCoder(H, labels, Us, Vs, cluster_exemplars, shared, self.threshold, self.tolerance,
-                            self.basis_dtype)
+                            self.basis_dtype, weight=rd.tonemap_weight(H) if self.weight == "tonemap" else None)
         floor2, noise_from = self._noise_floor(slf, oc)
         oc.set_floor(floor2)
         timer.lap("project")

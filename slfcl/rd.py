@@ -513,3 +513,15 @@ def read_values(sections: dict, total: int, c: int, section, FormatError) -> np.
             raise FormatError("sections 'coef_val' and 'coef_zz' both present")
         return coding.unzigzag(section(sections, "coef_zz", np.uint16, (c, total))).T
     return section(sections, "coef_val", np.int16, (total, c))
+
+
+WEIGHTS = ("none", "tonemap")
+
+
+def tonemap_weight(H: np.ndarray) -> np.ndarray:
+    """Per HRDF, how much a unit of radiance error shows in a tone-mapped image
+    (:func:`slfcl.metrics.tonemap`, sRGB of clip(x, 0, 1)): the squared slope of the sRGB curve at
+    the HRDF's mean value (clamped to [0.0031308, 1], the curve's linear toe and its clip), so an
+    error in a dark texel, which sRGB brightens, weighs more than the same error in a bright one."""
+    x = np.clip(np.asarray(H, np.float64).mean(axis=(1, 2, 3)), 0.0031308, 1.0)
+    return (1.055 / 2.4 * x ** (1.0 / 2.4 - 1.0)) ** 2

@@ -196,3 +196,17 @@ def test_zigzag_round_trips_every_int16(rng):
     z = coding.zigzag(q)
     assert z.dtype == np.uint16 and np.array_equal(coding.unzigzag(z), q)
     assert np.array_equal(coding.zigzag(np.array([0, -1, 1, -2, 2], np.int16)), [0, 1, 2, 3, 4])
+
+
+def test_version1_files_read_to_the_same_tables_bit_for_bit():
+    """The v1 fixtures' bases and values come out of the new reader exactly as v1 read them."""
+    from pathlib import Path
+    files = sorted((Path(__file__).parent / "fixtures").glob("v1_eob*.slfc"))
+    assert files
+    for f in files:
+        header, sec = container.unpack(container.load(f))
+        t = slfcl.EOBCodec.read_codes(header, sec)
+        assert np.array_equal(t["U"], sec["U"].astype(np.float32)) and np.array_equal(t["V"], sec["V"].astype(np.float32))
+        offset = np.concatenate([[0], np.cumsum(sec["count"], dtype=np.int64)])
+        assert np.array_equal(t["val"], coding.dequantise(sec["coef_val"], sec["step"], offset))
+        assert np.array_equal(t["idx"], sec["coef_idx"])

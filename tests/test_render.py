@@ -113,8 +113,8 @@ def test_forged_codes_are_refused_by_the_decoder_and_the_renderer_alike(runtime,
     """Forged content in a valid container: what slfcl.decode refuses, the renderer refuses too
     (FormatError, before anything is shaded) -- never inf or NaN pixels."""
     from slfcl.coding import step_exponent_max
-    data = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2).encode(scene_objects["small"],
-                                                                                          progress=False)
+    data = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2,   # float bases: forged below
+                          basis_dtype="float16").encode(scene_objects["small"], progress=False)
     header, sec = container.unpack(data)
     live = int(np.argmax(sec["count"] > 0))
     first = int(np.sum(sec["count"][:live]))

@@ -45,6 +45,7 @@ def add_codec_options(parser, cls, title=None) -> None:
         flags.append("--" + p.name.replace("_", "-"))
         kind = type(p.default) if p.default is not inspect.Parameter.empty and p.default is not None else str
         kind = _boolean if kind is bool else kind     # bool("false") is True
+        kind = getattr(cls, "option_types", {}).get(p.name, kind)
         g.add_argument(*flags, dest=p.name, type=kind, default=p.default, choices=cls.choices.get(p.name),
                        help=f"{docs.get(p.name, p.name)} (default {p.default!r})".replace("%", "%%"))
 
