@@ -159,7 +159,7 @@ def _rd_counts(cand, t, weight, kcap):
     k = np.minimum(np.sum(cand.rel > rt[:, None], axis=1), kcap)
     rows = np.arange(k.size)
     D = a * cand.tail[rows, k]
-    return k, D, D + t * k
+    return k, D, D + np.where(k > 0, t * k, 0.0)
 
 
 def _threshold_for(cand, best, weight, kcap, target):
@@ -197,8 +197,11 @@ def rate_distortion(cand: Candidates, target, weight=None, floor2=None, live=Non
     best = _pick(cand, -(1.0 - cand.tail[:, q]) + dead, rows, n)
     t = 0.0
     seen = set()
+    # The threshold meets the target as if there were no floors; the floors then only cap counts,
+    # so a noise floor never makes the file larger (nor spends the bytes it saves elsewhere).
+    free = np.full(rows.size, mm)
     for _ in range(rounds):
-        t = _threshold_for(cand, best, weight, kcap, target)
+        t = _threshold_for(cand, best, weight, free, target)
         k, D, J = _rd_counts(cand, t, weight, kcap)
         new = _pick(cand, J + dead, D, n)
         key = new.tobytes()
@@ -207,7 +210,7 @@ def rate_distortion(cand: Candidates, target, weight=None, floor2=None, live=Non
             break
         seen.add(key)
         best = new
-    t = _threshold_for(cand, best, weight, kcap, target)
+    t = _threshold_for(cand, best, weight, free, target)
     k, _, _ = _rd_counts(cand, t, weight, kcap)
     return _finish(cand, best, k, t, floor2, n)
 
