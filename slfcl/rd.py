@@ -460,7 +460,7 @@ def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int) -> 
     if coder.basis_exp is not None:
         out["basis_step"] = coder.basis_exp[stored].astype(np.int16)
     if dct_used:
-        out["shared_dct"] = np.array(1, np.uint8)
+        out["shared_dct"] = np.ones(1, np.uint8)
     out.update({
         "exemplar": np.where(count > 0, remap[c.exemplar], 0).astype(np.uint16),
         "count": count.astype(np.uint32),
@@ -499,9 +499,9 @@ def read_bases(sections: dict, m1: int, m2: int, section, FormatError):
         raise FormatError("section 'basis_step' given for float bases")
     U, V = U.astype(np.float32), V.astype(np.float32)
     if "shared_dct" in sections:
-        flag = section(sections, "shared_dct", np.uint8, ())
-        if int(flag) != 1:
-            raise FormatError(f"section 'shared_dct' is {int(flag)}, expected 1")
+        flag = section(sections, "shared_dct", np.uint8, (1,))
+        if int(flag[0]) != 1:
+            raise FormatError(f"section 'shared_dct' is {int(flag[0])}, expected 1")
         U = np.concatenate([U, dct_basis(m1).astype(np.float32)[None]])
         V = np.concatenate([V, dct_basis(m2).astype(np.float32)[None]])
     return U, V

@@ -18,7 +18,10 @@ def forged_all_invalid(n_texels, atlas, m=16):
     slf = glossy_slf(rows=4, cols=4, m1=m, m2=m)
     header, sections = container.unpack(slfcl.EOBCodec(n_clusters=1, n_exemplars=1, max_iter=0).encode(slf, progress=False))
     header.update(n_texels=int(n_texels), atlas_shape=list(atlas))
-    sections = {k: v[:0] for k, v in sections.items() if k not in ("U", "V")} | {k: sections[k] for k in ("U", "V")}
+    bases = ("U", "V", "basis_step", "shared_dct")         # per exemplar, not per texel: kept
+    # (coef_zz is (C, total): emptied along its second axis)
+    sections = {k: v[:, :0] if k == "coef_zz" else v[:0] for k, v in sections.items() if k not in bases} \
+        | {k: sections[k] for k in bases if k in sections}
     sections["mask"] = np.zeros((n_texels + 7) // 8, np.uint8)
     return container.pack(header, sections)
 
