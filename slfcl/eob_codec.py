@@ -1,15 +1,18 @@
 """EOBCodec: clustered exemplar orthonormal bases (CEOB), the flagship codec.
 
 Encoding: K-means clusters (:mod:`slfcl.cluster`), per cluster trained exemplar bases
-(:mod:`slfcl.eob`) plus one shared DCT exemplar, then greedy codes within the tolerance and their
-quantisation (:func:`slfcl.coding.code_and_quantise`); the training is cached
-(:mod:`slfcl.cache`) so the rate search reuses it. Decoding: :func:`slfcl.kernels.reconstruct`.
+(:mod:`slfcl.eob`) plus one shared DCT exemplar; then :class:`slfcl.rd.ObjectCoder` quantises the
+bases, allocates coefficients (one rate-distortion criterion for the object, or a threshold per
+HRDF; never below an HRDF's noise energy, :mod:`slfcl.noise`), prunes exemplars that do not pay
+for their bytes and quantises the values; the training is cached (:mod:`slfcl.cache`) so the rate
+search reuses it. Decoding: :func:`slfcl.kernels.reconstruct`.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from . import cluster, coding, container, eob, kernels, reference
+from . import cluster, coding, container, eob, kernels, rd, reference
+from . import noise as noise_mod
 from .cache import cached, data_key
 from .codecs import Codec, Shader, register_codec
 from .container import FormatError
@@ -18,19 +21,42 @@ from .layout import (Timer, as_slf, assemble, check_choice, check_number, check_
 from .slf import SurfaceLightField
 
 
+def _int_or_auto(text):
+    return text if text == "auto" else int(text)
+
+
+_int_or_auto.__name__ = "int"      # argparse: "invalid int value" ("auto" is the one word taken)
+
+AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays (tools/bench_codec.py)
+
+
 @register_codec
 class EOBCodec(Codec):
     """Clustered exemplar orthonormal bases (CEOB; Miandji, Kronander and Unger).
 
-    n_clusters      K-means clusters, each with its own exemplar set
-    n_exemplars     exemplar pairs (U_a, V_a) per cluster (fewer where a cluster has fewer HRDFs)
+    n_clusters      K-means clusters, each with its own exemplar set: an upper bound, or "auto"
+    n_exemplars     exemplar pairs (U_a, V_a) per cluster, an upper bound (fewer where a cluster
+                    has fewer HRDFs, or where an exemplar does not pay for its bytes), or "auto"
     train_sparsity  T, coefficients per HRDF during training
-    tolerance       coding threshold: |H - H^| <= tolerance * |H| (relative) or <= tolerance (absolute)
-    threshold       "relative" or "absolute"
+    tolerance       the rate knob: "rd": |H - H^| <= tolerance |H| over the whole object; per HRDF
+                    |H_i - H^_i| <= tolerance |H_i| ("relative") or <= tolerance ("absolute")
+    threshold       "rd" (one rate-distortion criterion for all HRDFs, see slfcl.rd), "relative"
+                    or "absolute" (one threshold per HRDF)
+    noise           "off"; "variance": never code an HRDF below its noise energy (the SLF's
+                    variance, when it has one); "estimate": the same with the noise estimated from
+                    the data (slfcl.noise); "auto": the variance if present, else the estimate.
+                    Off by default, measured: on `slfcl demo --quick` (8x8 directions, 8 spp) the
+                    noise floor costs 2.8 dB of image PSNR at equal bytes (rendering already
+                    averages noise over texels; a floor per HRDF also removes signal)
+    noise_scale     multiplies the noise energy (1: the discrepancy principle)
+    weight          "rd" only: "tonemap" weighs each HRDF's error by how much it shows after the
+                    sRGB tone map (dark texels more), "none" by radiance alone
+    prune           drop exemplars whose bytes exceed the coefficient bytes they save
     train_fraction  share of each cluster drawn (proportional to |H|) to train on, in (0, 1]
     max_iter, tol   training stops after max_iter iterations or a relative energy drop below tol
     feature         K-means feature space ("shape", "log", "raw"; see slfcl.cluster)
-    basis_dtype     storage of the bases, "float16" (coding uses the stored bases) or "float32"
+    basis_dtype     storage of the bases: "auto" (integers at the step the tolerance needs,
+                    entropy-coded), "float16" or "float32"; coding uses the stored values
     random_state    seed: the same input and seed give identical bytes
     """
 
@@ -38,34 +64,55 @@ class EOBCodec(Codec):
     shader = Shader(files=("footprint.cl", "eob_shade.cl", "shade.cl"), kernel="shade", tables=("records", "coefs", "U", "V"),
                     refs=("U", "coefs", None, None), bound="MAXK", twin=reference.shade_eob)
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
-    _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "train_fraction",
-               "max_iter", "tol", "feature", "basis_dtype", "random_state")
-    choices = {"threshold": coding.THRESHOLDS, "feature": cluster.FEATURES, "basis_dtype": ("float16", "float32")}
+    _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_scale",
+               "weight", "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
+    choices = {"threshold": rd.ALLOCATIONS, "noise": noise_mod.NOISE_MODES, "weight": rd.WEIGHTS, "feature": cluster.FEATURES,
+               "basis_dtype": ("auto", "float16", "float32")}
+    option_types = {"n_clusters": _int_or_auto, "n_exemplars": _int_or_auto}   # for slfcl.cli.options
 
-    def __init__(self, n_clusters=16, n_exemplars=8, train_sparsity=16, tolerance=0.05, threshold="relative",
-                 train_fraction=0.3, max_iter=20, tol=1e-3, feature="shape", basis_dtype="float16", random_state=0):
-        check_number("n_clusters", n_clusters, 1, 65535, integer=True)
-        check_number("n_exemplars", n_exemplars, 1, 65535, integer=True)
-        if n_clusters * n_exemplars > 65535:
-            raise ValueError(f"n_clusters * n_exemplars = {n_clusters * n_exemplars} exceeds 65535")
+    def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.05, threshold="rd",
+                 noise="off", noise_scale=1.0, weight="none", prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
+                 feature="shape", basis_dtype="auto", random_state=0):
+        # "auto" or a number (the command line gives numbers as text)
+        n_clusters, n_exemplars = (int(v) if isinstance(v, str) and v.isdigit() else v for v in (n_clusters, n_exemplars))
+        if n_clusters != "auto":
+            check_number("n_clusters", n_clusters, 1, 65535, integer=True)
+        if n_exemplars != "auto":
+            check_number("n_exemplars", n_exemplars, 1, 65535, integer=True)
+        k = AUTO_CLUSTERS if n_clusters == "auto" else n_clusters
+        x = AUTO_EXEMPLARS if n_exemplars == "auto" else n_exemplars
+        if k * x > 65535:
+            raise ValueError(f"n_clusters * n_exemplars = {k * x} exceeds 65535")
         check_number("train_sparsity", train_sparsity, 1, integer=True)
         check_number("tolerance", tolerance, 0.0)
         check_choice("threshold", threshold, self.choices["threshold"])
+        check_choice("noise", noise, self.choices["noise"])
+        check_number("noise_scale", noise_scale, 0.0)
+        check_choice("weight", weight, self.choices["weight"])
+        if not isinstance(prune, bool):
+            raise TypeError(f"prune must be True or False, got {prune!r}")
         check_number("train_fraction", train_fraction, 0.0, 1.0, lo_open=True)
         check_number("max_iter", max_iter, 0, integer=True)
         check_number("tol", tol, 0.0)
         check_choice("feature", feature, self.choices["feature"])
         check_choice("basis_dtype", basis_dtype, self.choices["basis_dtype"])
         check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
-        self.n_clusters, self.n_exemplars, self.train_sparsity = int(n_clusters), int(n_exemplars), int(train_sparsity)
+        self.n_clusters = n_clusters if n_clusters == "auto" else int(n_clusters)
+        self.n_exemplars = n_exemplars if n_exemplars == "auto" else int(n_exemplars)
+        self.train_sparsity = int(train_sparsity)
         self.tolerance, self.threshold, self.train_fraction = float(tolerance), threshold, float(train_fraction)
+        self.noise, self.noise_scale, self.weight, self.prune = noise, float(noise_scale), weight, prune
         self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
         self.basis_dtype, self.random_state = basis_dtype, int(random_state)
 
+    def _sizes(self):
+        return (AUTO_CLUSTERS if self.n_clusters == "auto" else self.n_clusters,
+                AUTO_EXEMPLARS if self.n_exemplars == "auto" else self.n_exemplars)
+
     def rate_bounds(self, slf) -> tuple[float, float]:
-        """The tolerance range slfcl.rate searches: relative, 1e-4 .. 2 (2: nothing is stored);
-        absolute (radiance units), up to the largest HRDF norm, where nothing is stored."""
-        if self.threshold == "relative":
+        """The tolerance range slfcl.rate searches: rd and relative, 1e-4 .. 2 (2: nothing is
+        stored); absolute (radiance units), up to the largest HRDF norm, where nothing is stored."""
+        if self.threshold != "absolute":
             return 1e-4, 2.0
         slf = as_slf(slf)
         H = slf.radiance[slf.mask].astype(np.float64)
@@ -76,8 +123,10 @@ class EOBCodec(Codec):
     def _train(self, H, energy, device, progress, timer):
         """K-means, training sample and per-cluster EOB training (cached by :meth:`encode`)."""
         from tqdm.auto import tqdm
+
+        n_clusters, n_exemplars = self._sizes()
         rng = np.random.default_rng(self.random_state)
-        labels = cluster.kmeans(cluster.features(H, self.feature), self.n_clusters, self.random_state)
+        labels = cluster.kmeans(cluster.features(H, self.feature), n_clusters, self.random_state)
         timer.lap("cluster")
         norms = np.sqrt(energy)
         sample = cluster.training_sample(norms, labels, self.train_fraction, rng)
@@ -88,10 +137,11 @@ class EOBCodec(Codec):
             part = sample[labels[sample] == c]
             # With relative thresholds every HRDF's coefficient count weighs the same whatever its
             # brightness: train on unit-norm HRDFs so the energy counts shape, not intensity
-            # (measured: 5 % fewer coefficients at equal SNR on the synthetic scene).
-            Ht = H[part] if self.threshold == "absolute" else \
-                (H[part] / norms[part][:, None, None, None]).astype(np.float32)
-            res = eob.train_cluster(Ht, self.n_exemplars, self.train_sparsity, self.max_iter, self.tol,
+            # (measured: 5 % fewer coefficients at equal SNR on the synthetic scene). Also for
+            # "rd", though it weighs errors by energy: 2 % fewer bytes at 38 dB than training
+            # on the raw HRDFs (glossy_slf 64x64, 16 x 8 exemplars).
+            Ht = (H[part] / norms[part][:, None, None, None]).astype(np.float32) if self._unit_training() else H[part]
+            res = eob.train_cluster(Ht, n_exemplars, self.train_sparsity, self.max_iter, self.tol,
                                     rng, device, on_iteration=lambda it, E: bar.set_postfix(iter=it, energy=f"{E:.3g}"))
             cluster_exemplars.append(tuple(range(len(Us), len(Us) + len(res.U))))
             Us += list(res.U)
@@ -100,6 +150,21 @@ class EOBCodec(Codec):
                              "reseeded": res.reseeded, "reverted": res.reverted})
         return labels, tuple(Us), tuple(Vs), tuple(cluster_exemplars), tuple(energies)
 
+    def _unit_training(self):
+        return self.threshold != "absolute"
+
+    def _noise_floor(self, slf, oc):
+        """(noise energy per valid HRDF times noise_scale, or None; where it came from)."""
+        noise = noise_mod
+        mode = self.noise
+        have = slf.variance is not None
+        if mode == "off" or (mode == "variance" and not have):
+            return None, "off" if mode == "off" else "off (no variance)"
+        if have and mode in ("variance", "auto"):
+            return self.noise_scale * noise.from_variance(slf.variance[slf.mask]), "variance"
+        c = oc.cand
+        return self.noise_scale * noise.estimate(c.rel, c.pair_hrdf, c.energy, oc.H.shape[3], oc.labels), "estimated"
+
     def encode(self, slf, device=None, progress=None) -> bytes:
         slf = as_slf(slf)
         n, m1, m2, nc = slf.radiance.shape
@@ -107,49 +172,62 @@ class EOBCodec(Codec):
             raise ValueError(f"train_sparsity = {self.train_sparsity} exceeds the m1*m2 = {m1 * m2} coefficients of an HRDF")
         timer = Timer()
         H = np.ascontiguousarray(slf.radiance[slf.mask])          # a copy: the caller's array is never touched
-        energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))   # as coding.thresholds2 sums it
+        energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
         # Training depends on neither the tolerance nor the rate: the rate search reuses it.
-        key = ("eob-train", data_key(H), self.n_clusters, self.n_exemplars, self.train_sparsity, self.train_fraction,
-               self.max_iter, self.tol, self.feature, self.threshold == "absolute", self.random_state)
+        key = ("eob-train", data_key(H), self._sizes(), self.train_sparsity, self.train_fraction,
+               self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
         (labels, Us, Vs, cluster_exemplars, energies), warm = cached(
             key, lambda: self._train(H, energy, device, progress, timer))
         Us, Vs, cluster_exemplars = list(Us), list(Vs), [list(e) for e in cluster_exemplars]
         n_found = len(cluster_exemplars)
         # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis
         # pair is the constant, so a flat (diffuse) HRDF costs exactly one coefficient whatever
-        # the clustering and training made of it, and smooth HRDFs get a good basis too. Like
-        # any exemplar it is stored only if some HRDF uses it.
+        # the clustering and training made of it, and smooth HRDFs get a good basis too. The
+        # decoder computes it: the file only says whether some HRDF uses it.
         shared = len(Us)
         Us.append(eob.dct_basis(m1))
         Vs.append(eob.dct_basis(m2))
         cluster_exemplars = [ex + [shared] for ex in cluster_exemplars]
         timer.lap("train")
-        store = np.float16 if self.basis_dtype == "float16" else np.float32
-        U = np.array(Us, store).reshape(-1, m1, m1)
-        V = np.array(Vs, store).reshape(-1, m2, m2)
-        codes, qval, step = coding.code_and_quantise(H, labels, U, V, cluster_exemplars, self.tolerance,
-                                                     self.threshold, runtime=device)
-        timer.lap("code")
-        # Keep only exemplars some HRDF uses, renumbered in order.
-        count = codes.count
-        used = np.unique(codes.exemplar[count > 0])
-        remap = np.zeros(max(len(U), 1), np.int64)
-        remap[used] = np.arange(used.size)
-        header, sections = geometry_parts(slf)
+
+        oc = rd.ObjectCoder(H, labels, Us, Vs, cluster_exemplars, shared, self.threshold, self.tolerance,
+                            self.basis_dtype, weight=rd.tonemap_weight(H) if self.weight == "tonemap" else None)
+        floor2, noise_from = self._noise_floor(slf, oc)
+        oc.set_floor(floor2)
+        timer.lap("project")
+        header, geo = geometry_parts(slf)
         header["codec"] = self.get_config()
-        sections.update({
-            "U": U[used], "V": V[used],
-            "exemplar": np.where(count > 0, remap[codes.exemplar], 0).astype(np.uint16),
-            "count": count.astype(np.uint32),
-            "step": step,
-            "coef_idx": codes.idx.astype(np.uint16),
-            "coef_val": qval,
-        })
-        data = container.pack(header, sections)
-        timer.lap("pack")
-        self.stats_ = {"seconds": timer.seconds, "cached_training": warm, "clusters": n_found, "exemplars_trained": len(U) - 1,
-                       "dct_exemplar_used": bool(np.any(codes.exemplar[count > 0] == shared)),
-                       "exemplars_stored": int(used.size), "mean_count": float(count.mean()) if n else 0.0,
+
+        def pack(alloc):
+            c, qval, step = oc.finish(alloc)
+            sections = dict(geo)
+            sections.update(rd.file_sections(oc, c, qval, step, n_found))
+            return container.pack(header, sections), c, sections
+
+        alloc = oc.allocate()
+        data, codes, sections = pack(alloc)
+        live_n, pruned = len(Us), False
+        if self.prune:
+            # What one coefficient costs in this file, measured: the price exemplars compete with.
+            coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "step", "count")
+                                       if k in sections})
+            live = oc.prune(alloc, max(len(coef), 1) / max(int(codes.count.sum()), 1))
+            if not live.all():
+                alloc2 = oc.allocate(live)
+                data2, codes2, sections2 = pack(alloc2)
+                # Pruning is a prediction from estimated bytes: never keep a larger file.
+                if len(data2) < len(data):
+                    data, codes, sections, alloc, live_n, pruned = data2, codes2, sections2, alloc2, int(live.sum()), True
+        timer.lap("code")
+        count = codes.count
+        self.stats_ = {"seconds": timer.seconds, "cached_training": warm, "clusters": n_found,
+                       "exemplars_trained": len(Us) - 1,
+                       "dct_exemplar_used": "shared_dct" in sections,
+                       "exemplars_stored": int(sections["U"].shape[0]), "pruned": pruned,
+                       "mean_count": float(count.mean()) if n else 0.0,
+                       "noise": noise_from, "noise_limited": float(np.mean(alloc.noise_limited)) if count.size else 0.0,
+                       "residual2": codes.residual, "noise2": floor2,
+                       "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
                        "training": list(energies), "bytes": len(data), "raw_bytes": slf.nbytes}
         return data
 
@@ -161,11 +239,8 @@ class EOBCodec(Codec):
         geo = geometry_from(header, sections, per_texel="count")
         n, m1, m2, c = geo["shape"]
         nv = int(geo["mask"].sum())
-        U = section(sections, "U", sections.get("U", np.zeros(0, np.float16)).dtype, (-1, m1, m1))
-        if U.dtype not in (np.float16, np.float32):
-            raise FormatError(f"section 'U' has dtype {U.dtype}")
+        U, V = rd.read_bases(sections, m1, m2, section, FormatError)
         E = U.shape[0]
-        V = section(sections, "V", U.dtype, (E, m2, m2))
         exemplar = section(sections, "exemplar", np.uint16, (nv,))
         count = section(sections, "count", np.uint32, (nv,))
         step = section(sections, "step", np.int16, (nv,))
@@ -177,7 +252,7 @@ class EOBCodec(Codec):
         offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
         total = int(offset[-1])
         idx = section(sections, "coef_idx", np.uint16, (total,))
-        qval = section(sections, "coef_val", np.int16, (total, c))
+        qval = rd.read_values(sections, total, c, section, FormatError)
         if total and int(idx.max()) >= m1 * m2:
             raise FormatError(f"a coefficient index {int(idx.max())} is out of range for {m1}x{m2} directions")
         if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)):

@@ -27,6 +27,15 @@ def _docs(cls) -> dict:
     return out
 
 
+def _boolean(text):
+    t = str(text).lower()
+    if t in ("1", "true", "yes", "on"):
+        return True
+    if t in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"expected true or false, got {text!r}")
+
+
 def add_codec_options(parser, cls, title=None) -> None:
     """An option group of ``cls``'s parameters (dest: the parameter's name)."""
     docs = _docs(cls)
@@ -35,6 +44,8 @@ def add_codec_options(parser, cls, title=None) -> None:
         flags = [ALIASES[p.name]] if p.name in ALIASES else []
         flags.append("--" + p.name.replace("_", "-"))
         kind = type(p.default) if p.default is not inspect.Parameter.empty and p.default is not None else str
+        kind = _boolean if kind is bool else kind     # bool("false") is True
+        kind = getattr(cls, "option_types", {}).get(p.name, kind)
         g.add_argument(*flags, dest=p.name, type=kind, default=p.default, choices=cls.choices.get(p.name),
                        help=f"{docs.get(p.name, p.name)} (default {p.default!r})".replace("%", "%%"))
 
