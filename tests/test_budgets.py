@@ -25,11 +25,6 @@ CODECS = {"cpca": lambda: CPCACodec(),
           "ksvd": lambda: KSVDCodec(n_atoms=64, ksvd_iter=1),
           "eob": lambda: slfcl.EOBCodec()}
 
-# EOB's dictionary does not yet pay for itself: its 16 clusters x 8 exemplar pairs alone outweigh
-# the smallest budgets (the EOB codec's own work is to fix that; then these pass and must be un-marked).
-EOB_SHORT = pytest.mark.xfail(strict=True, reason="EOB's exemplars are stored whatever the budget: "
-                              "its smallest file is larger than this budget")
-EOB_UNREACHED = {50, 100, 200}
 # SH has no dictionary to shrink: at order 0 a texel keeps 3 float16 coefficients, more than
 # 200:1 of an 8 x 8 x 3 HRDF (3.8 bytes); the search must say so (on 16 x 16 x 3 it reaches 200:1).
 DOCUMENTED_ERROR = {("sh", 200)}
@@ -39,8 +34,7 @@ def cases():
     out = []
     for name in CODECS:             # codec-major, so each codec's learning is cached across its budgets
         for r in RATIOS:
-            marks = [EOB_SHORT] if name == "eob" and r in EOB_UNREACHED else []
-            out.append(pytest.param(name, r, marks=marks, id=f"{name}-{r}"))
+            out.append(pytest.param(name, r, id=f"{name}-{r}"))
     return out
 
 
