@@ -909,7 +909,7 @@ def fuzz_forged(cases: int, seed: int = 0, time_limit_per_case: float = 1.0, bat
                    str(time_limit_per_case), str(mem_cap_mb)]
             log = open(Path(tmp, f"child{lo}.err"), "w+b")      # a file: a chatty child never blocks on it
             p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log)
-            st = {"hi": hi, "current": None, "last": time.perf_counter(), "buf": "", "log": log}
+            st = {"hi": hi, "current": None, "next": lo, "last": time.perf_counter(), "buf": "", "log": log}
             running[p] = st
             sel.register(p.stdout, selectors.EVENT_READ, p)
 
@@ -935,7 +935,14 @@ def fuzz_forged(cases: int, seed: int = 0, time_limit_per_case: float = 1.0, bat
             st["log"].close()
             running.pop(p)
             nxt = None if st["current"] is None else st["current"] + 1
-            if hung:
+            if hung and st["current"] is None:
+                # Silent between cases (starting up, or after a case it reported): no case to
+                # blame, so the rest of the batch goes to a fresh child; silent before its first
+                # case means the child cannot start at all.
+                if st.get("seen") is None:
+                    raise RuntimeError(f"a fuzzing child said nothing for {5 * hang_seconds} s before its first case: {err}")
+                nxt = st["next"]
+            elif hung:
                 fail(st["current"], "hangs", f"no answer for {hang_seconds} s")
             elif p.returncode != 0:
                 why = f"signal {-p.returncode}" if p.returncode < 0 else f"exit {p.returncode}"
@@ -966,7 +973,7 @@ def fuzz_forged(cases: int, seed: int = 0, time_limit_per_case: float = 1.0, bat
                     if "start" in rec:
                         st["current"] = rec["start"]
                         continue
-                    st["current"], st["seen"] = None, True
+                    st["current"], st["seen"], st["next"] = None, True, rec["case"] + 1
                     for k in rec["add"]:
                         counts[k] += 1
                     if "kind" in rec:
@@ -977,7 +984,9 @@ def fuzz_forged(cases: int, seed: int = 0, time_limit_per_case: float = 1.0, bat
                               f"{counts['hangs']} hangs", flush=True)
             now = time.perf_counter()
             for p, st in list(running.items()):
-                if st["current"] is not None and now - st["last"] > hang_seconds:
+                # A case gets hang_seconds; a child between cases (imports, kernel builds on a
+                # loaded machine) five times that, so no stuck child can stall the run.
+                if now - st["last"] > (hang_seconds if st["current"] is not None else 5 * hang_seconds):
                     finish(p, st, hung=True)
     counts.update(cases=cases, seconds=time.perf_counter() - t_start, failures=failures, files=len(corpus))
     return counts
