@@ -46,7 +46,8 @@ from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check
                       geometry_parts, section)
 from . import kernels
 from .float16 import quantise16
-from .quant import LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, solve_budget, steps_section, unzigzag, zigzag
+from .quant import (LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, rd_start, solve_budget, steps_section,
+                    unzigzag, zigzag)
 from .reference import shade_cpca
 
 ALLOCATIONS = ("rd", "greedy", "uniform")
@@ -112,6 +113,16 @@ def allocate(pcas, sizes, n_components, allocation, D) -> np.ndarray:
     # Eigenvalues fall within a cluster, so the best `total` pairs are prefixes of each cluster.
     pick = np.lexsort((rank, owner, -gain))[:total]
     return np.bincount(owner[pick], minlength=K)
+
+
+def nearest_cluster(X, pcas, q) -> np.ndarray:
+    """Per row of X the cluster whose mean and first q[k] components reconstruct it best:
+    |x - mu|^2 - |P^T (x - mu)|^2 (float64)."""
+    err = np.empty((len(X), len(pcas)))
+    for k, (mu, P, _) in enumerate(pcas):
+        Y = X - mu
+        err[:, k] = np.sum(Y * Y, axis=1) - np.sum((Y @ P[:q[k]].T) ** 2, axis=1)
+    return np.argmin(err, axis=1)
 
 
 @register_codec
@@ -210,12 +221,8 @@ class CPCACodec(Codec):
             q = allocate(pcas, sizes, self.n_components, self.allocation, D) if nv else np.zeros(0, np.int64)
             if it == self.iterations:
                 break
-            # Reconstruction error of every HRDF by every cluster: |x - mu|^2 - |P^T (x - mu)|^2 (float64).
-            err = np.empty((nv, len(pcas)))
-            for k, (mu, P, _) in enumerate(pcas):
-                Y = X - mu
-                err[:, k] = np.sum(Y * Y, axis=1) - np.sum((Y @ P[:q[k]].T) ** 2, axis=1)
-            new = np.argmin(err, axis=1)
+            # Reassign every HRDF to the cluster that reconstructs it best.
+            new = nearest_cluster(X, pcas, q)
             moved.append(int(np.count_nonzero(new != labels)))
             if moved[-1] == 0:
                 break
@@ -305,14 +312,8 @@ class CPCACodec(Codec):
     def _encode_rd(self, slf) -> bytes:
         n, m1, m2, nc = slf.radiance.shape
         D = m1 * m2 * nc
-        timer = Timer()
-        Hv = slf.radiance[slf.mask]
-        X = Hv.reshape(len(Hv), D).astype(np.float64)
+        Hv, X, header, sections, budget, timer = rd_start(self, slf)
         nv = len(X)
-        header, sections = geometry_parts(slf)
-        header["codec"] = self.get_config()
-        overhead = len(container.pack(header, sections)) + 8 * 80        # header, table, frames
-        budget = max(self.bits * nv * D - 8.0 * overhead, 0.0)
         peak = float(np.max(np.abs(X))) if X.size else 0.0
         if nv:
             structures = self._structures(X, data_key(Hv))
@@ -326,11 +327,7 @@ class CPCACodec(Codec):
             _, labels, pcas, sizes, step, q = best
             moved = []
             for _ in range(self.iterations):
-                errs = np.empty((nv, len(pcas)))
-                for k, (mu, P, _) in enumerate(pcas):
-                    Y = X - mu
-                    errs[:, k] = np.sum(Y * Y, axis=1) - np.sum((Y @ P[:q[k]].T) ** 2, axis=1)
-                new = np.argmin(errs, axis=1)
+                new = nearest_cluster(X, pcas, q)
                 moved.append(int(np.count_nonzero(new != labels)))
                 if moved[-1] == 0:
                     break

@@ -42,7 +42,8 @@ from ..container import FormatError
 from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
 from . import kernels
 from .float16 import quantise16
-from .quant import LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, solve_budget, steps_section, unzigzag, zigzag
+from .quant import (LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, rd_start, solve_budget, steps_section,
+                    unzigzag, zigzag)
 
 MAX_TRAIN = 20000
 THRESHOLDS = ("rd", "relative", "absolute")      # coding.THRESHOLDS and the rate-distortion plan
@@ -261,14 +262,8 @@ class KSVDCodec(Codec):
     def _encode_rd(self, slf) -> bytes:
         n, m1, m2, nc = slf.radiance.shape
         D = m1 * m2 * nc
-        timer = Timer()
-        Hv = slf.radiance[slf.mask]
-        X = Hv.reshape(len(Hv), D).astype(np.float64)
+        Hv, X, header, sections, budget, timer = rd_start(self, slf)
         nv = len(X)
-        header, sections = geometry_parts(slf)
-        header["codec"] = self.get_config()
-        overhead = len(container.pack(header, sections)) + 8 * 80
-        budget = max(self.bits * nv * D - 8.0 * overhead, 0.0)
         lit = np.linalg.norm(X, axis=1) > 0
         if lit.any():
             Dict, paths = self._dictionary(X, data_key(Hv))
