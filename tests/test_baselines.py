@@ -122,7 +122,7 @@ CODECS = [
 SNR_FLOORS = [14.0, 10.0, 13.0, 12.0, 19.0, 19.0]
 
 
-@pytest.mark.parametrize("make,floor", zip(CODECS, SNR_FLOORS))
+@pytest.mark.parametrize("make,floor", list(zip(CODECS, SNR_FLOORS)))
 def test_round_trip(runtime, slf, make, floor):
     codec = make()
     before = slf.radiance.copy()
