@@ -47,7 +47,7 @@ from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check
 from . import kernels
 from .float16 import quantise16
 from .quant import (LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, rd_start, solve_budget, steps_section,
-                    unzigzag, zigzag)
+                    unzigzag, v1_config, zigzag)
 from .reference import shade_cpca
 
 ALLOCATIONS = ("rd", "greedy", "uniform")
@@ -184,11 +184,7 @@ class CPCACodec(Codec):
 
     def get_config(self) -> dict:
         cfg = super().get_config()
-        if self.allocation != "rd":                 # the v1 modes: their configs read back as older files hold them
-            for k, v in self._added.items():
-                if cfg[k] == v:
-                    del cfg[k]
-        return cfg
+        return cfg if self.allocation == "rd" else v1_config(cfg, self._added)
 
     def rate_bounds(self, slf) -> tuple[float, float]:
         slf = as_slf(slf)

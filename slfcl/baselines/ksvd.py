@@ -43,7 +43,7 @@ from ..layout import Timer, as_slf, assemble, check_choice, check_number, geomet
 from . import kernels
 from .float16 import quantise16
 from .quant import (LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, rd_start, solve_budget, steps_section,
-                    unzigzag, zigzag)
+                    unzigzag, v1_config, zigzag)
 
 MAX_TRAIN = 20000
 THRESHOLDS = ("rd", "relative", "absolute")      # coding.THRESHOLDS and the rate-distortion plan
@@ -178,11 +178,7 @@ class KSVDCodec(Codec):
 
     def get_config(self) -> dict:
         cfg = super().get_config()
-        if self.threshold != "rd":                 # the v1 modes: their configs read back as older files hold them
-            for k, v in self._added.items():
-                if cfg[k] == v:
-                    del cfg[k]
-        return cfg
+        return cfg if self.threshold == "rd" else v1_config(cfg, self._added)
 
     def rate_bounds(self, slf) -> tuple[float, float]:
         return self.rate_knob[1:3]

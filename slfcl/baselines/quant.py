@@ -136,3 +136,9 @@ def rd_start(codec, slf) -> tuple:
     overhead = len(container.pack(header, sections)) + 8 * 80        # header, table, frames
     budget = max(codec.bits * len(X) * D - 8.0 * overhead, 0.0)
     return Hv, X, header, sections, budget, timer
+
+
+def v1_config(cfg: dict, added: dict) -> dict:
+    """A v1-mode config as older files hold it: the parameters the rd layouts added (``added``:
+    name -> default) are left out where they sit at their defaults."""
+    return {k: v for k, v in cfg.items() if not (k in added and v == added[k])}
