@@ -1,0 +1,217 @@
+"""Streaming EOB encode from a chunked SLF on disk: the chunked source round-trips, the file is a
+valid EOB file at the codec's tolerance whatever the chunk size, the same bytes in this process
+and on a 2-process LocalCluster, reads stay within a chunk, bad input is refused clearly.
+
+Small synthetic SLFs of awkward (prime) sizes, 8x8 directions, a small codec: seconds."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from slfcl import codecs, rd, stream
+from slfcl.container import FormatError
+from slfcl.eob_codec import EOBCodec
+from slfcl.layout import geometry_parts
+from slfcl.slf import SurfaceLightField
+from slfcl.synthetic import glossy_slf
+
+SMALL = dict(n_clusters=4, n_exemplars=3, train_sparsity=6, max_iter=4)
+
+
+def _scene(rng, rows=29, cols=31, m=8, shuffle=True):
+    """A glossy SLF with invalid texels and, optionally, texels stored out of atlas order."""
+    s = glossy_slf(rows, cols, m, m, seed=int(rng.integers(1 << 30)), invalid_fraction=0.1)
+    if not shuffle:
+        return s
+    order = rng.permutation(s.n_texels)
+    return SurfaceLightField(s.radiance[order], s.texels[order], s.atlas_shape, s.mask[order], s.mapping, "obj")
+
+
+@pytest.fixture()
+def source(rng, tmp_path):
+    slf = _scene(rng)
+    return slf, stream.write_chunked(tmp_path / "slf.slfd", slf, block_texels=101)
+
+
+def _rel_error(slf, back):
+    H = slf.radiance[slf.mask].astype(np.float64)
+    D = back.radiance[slf.mask].astype(np.float64) - H
+    return float(np.sqrt(np.sum(D ** 2) / np.sum(H ** 2)))
+
+
+def test_chunked_source_round_trips(rng, tmp_path, source):
+    slf, path = source
+    back = stream.read_chunked(path)
+    assert np.array_equal(back.radiance, slf.radiance) and np.array_equal(back.mask, slf.mask)
+    assert np.array_equal(back.texels, slf.texels) and back.atlas_shape == slf.atlas_shape
+    assert (back.mapping, back.name) == (slf.mapping, slf.name)
+    src = stream.ChunkedSLF(path)
+    rows = np.sort(rng.choice(slf.n_texels, 37, replace=False))
+    assert np.array_equal(src.read_rows(rows), slf.radiance[rows])
+    assert np.array_equal(src.read(13, 200), slf.radiance[13:200])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["slf.slfd"]      # no temporary left
+
+
+def test_writer_leaves_nothing_on_error(tmp_path):
+    target = tmp_path / "x.slfd"
+    with pytest.raises(RuntimeError, match="boom"):
+        with stream.ChunkedWriter(target, 10, (4, 4), 3) as w:
+            w.write(np.zeros((4, 4, 4, 3), np.float32))
+            raise RuntimeError("boom")
+    w = stream.ChunkedWriter(target, 10, (4, 4), 3)
+    with pytest.raises(ValueError, match="float32"):
+        w.write(np.zeros((4, 4, 4, 3)))                          # float64
+    with pytest.raises(ValueError, match="runs past"):
+        w.write(np.zeros((11, 4, 4, 3), np.float32))
+    w.write(np.zeros((3, 4, 4, 3), np.float32))
+    with pytest.raises(ValueError, match="3 of 10 texels"):
+        w.close()
+    assert list(tmp_path.iterdir()) == []
+    stream.write_chunked(target, glossy_slf(2, 5, 4, 4))
+    with pytest.raises(FileExistsError):
+        stream.ChunkedWriter(target, 10, (4, 4), 3)
+
+
+def test_damaged_sources_are_refused(tmp_path, source):
+    _, path = source
+    with pytest.raises(FormatError, match="not a folder"):
+        stream.ChunkedSLF(tmp_path / "nothing")
+    info = json.loads((path / "info.json").read_text())
+    (path / "info.json").write_text(json.dumps({**info, "atlas_shape": [0, 3]}))
+    with pytest.raises(FormatError, match="atlas_shape"):
+        stream.ChunkedSLF(path)
+    (path / "info.json").write_text(json.dumps(info))
+    with open(path / "radiance.npy", "r+b") as f:
+        f.truncate(os.path.getsize(path / "radiance.npy") - 4)
+    with pytest.raises(FormatError, match="radiance.npy holds"):
+        stream.ChunkedSLF(path)
+    np.save(path / "radiance.npy", np.zeros((3, 8, 8, 3)))     # float64
+    with pytest.raises(FormatError, match="radiance.npy is float64"):
+        stream.ChunkedSLF(path)
+    np.save(path / "radiance.npy", np.zeros((3, 8, 8, 3), np.float32))
+    with pytest.raises(FormatError, match="mask.npy has .* rows"):
+        stream.ChunkedSLF(path)
+    (path / "mask.npy").unlink()
+    with pytest.raises(FormatError, match="mask.npy is missing"):
+        stream.ChunkedSLF(path)
+
+
+def test_rd_file_is_valid_at_the_tolerance_whatever_the_chunk(runtime, source):
+    slf, path = source
+    codec = EOBCodec(**SMALL, tolerance=0.05)
+    reference = codec.encode(slf, progress=False)
+    sizes = {}
+    for chunk in (97, 1000, 5000):                                # many chunks .. one
+        data = stream.encode_chunked(path, codec, chunk_texels=chunk, progress=False)
+        assert codec.stats_["chunks"] == -(-slf.n_texels // chunk)
+        back = codecs.decode(data)
+        assert np.array_equal(back.mask, slf.mask) and np.array_equal(back.texels[slf.mask], slf.texels[slf.mask])
+        assert back.atlas_shape == slf.atlas_shape and back.name == slf.name
+        err = _rel_error(slf, back)
+        # The promise, and the budget spent (a threshold far too cautious would also "meet" it).
+        assert 0.8 * 0.05 <= err <= 0.05, (chunk, err)
+        assert np.all(back.radiance[~slf.mask] == 0)
+        sizes[chunk] = len(data)
+    # No pruning and sampled training: a little larger than the in-memory encoder, not much.
+    assert max(sizes.values()) <= 1.25 * len(reference), (sizes, len(reference))
+
+
+def test_header_and_geometry_are_the_in_memory_encoders(runtime, rng, tmp_path):
+    from slfcl import container
+    for shuffle in (False, True):
+        slf = _scene(rng, 11, 13, shuffle=shuffle)
+        path = stream.write_chunked(tmp_path / f"s{shuffle}.slfd", slf)
+        codec = EOBCodec(**SMALL)
+        h1, s1 = container.unpack(stream.encode_chunked(path, codec, chunk_texels=29, progress=False))
+        h2, s2 = container.unpack(codec.encode(slf, progress=False))
+        assert h1 == h2
+        geo_h, geo_s = geometry_parts(slf)
+        assert set(geo_s) <= set(s1) and all(np.array_equal(s1[k], v) for k, v in geo_s.items())
+        assert list(s1) == list(s2)                                # the same sections, in order
+
+
+@pytest.mark.parametrize("threshold", ["relative", "absolute"])
+def test_per_hrdf_thresholds_keep_their_promise(runtime, source, threshold):
+    slf, path = source
+    H = slf.radiance[slf.mask].astype(np.float64)
+    norm = np.sqrt(np.sum(H ** 2, axis=(1, 2, 3)))
+    tol = 0.05 if threshold == "relative" else 0.05 * float(np.median(norm))
+    # float32 bases: the promise per texel, |H - H^| <= tol (|H|), up to float32 rounding
+    # (quantised bases budget a share for their non-orthonormality; see test_codec).
+    codec = EOBCodec(**SMALL, tolerance=tol, threshold=threshold, basis_dtype="float32")
+    back = codecs.decode(stream.encode_chunked(path, codec, chunk_texels=89, progress=False))
+    per = np.sqrt(np.sum((back.radiance[slf.mask] - H) ** 2, axis=(1, 2, 3)))
+    bound = tol * (norm if threshold == "relative" else 1.0)
+    assert np.all(per <= bound + 1e-5 * norm), np.max(per - bound)
+    assert np.max(per / np.maximum(bound, 1e-30)) >= 0.5          # and the budget is used
+
+
+def test_bases_are_prepared_as_the_object_coder_does(rng):
+    m = 5
+    trained = [{"U": np.linalg.qr(rng.normal(size=(2, m, m)))[0], "V": np.linalg.qr(rng.normal(size=(2, m, m)))[0]},
+               {"U": np.linalg.qr(rng.normal(size=(1, m, m)))[0], "V": np.linalg.qr(rng.normal(size=(1, m, m)))[0]}]
+    H = rng.random((7, m, m, 3)).astype(np.float32)
+    labels = np.array([0, 1, 0, 1, 1, 0, 0])
+    for kw in ({}, {"threshold": "absolute", "tolerance": 0.3}, {"basis_dtype": "float16"}):
+        codec = EOBCodec(**kw)
+        b = stream._bases(trained, m, m, codec, float(np.max(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))))
+        Us = [u for t in trained for u in t["U"]] + [None]
+        Vs = [v for t in trained for v in t["V"]] + [None]
+        from slfcl.eob import dct_basis
+        Us[-1], Vs[-1] = dct_basis(m), dct_basis(m)
+        oc = rd.ObjectCoder(H, labels, Us, Vs, b["cluster_exemplars"], b["shared"], codec.threshold, codec.tolerance,
+                            codec.basis_dtype)
+        assert np.array_equal(oc.U, b["U"]) and np.array_equal(oc.V, b["V"]), kw
+        assert (oc.basis_exp is None) == (b["basis_exp"] is None) and oc.basis_share == b["basis_share"]
+        if oc.basis_exp is not None:
+            assert np.array_equal(oc.basis_exp, b["basis_exp"])
+
+
+def test_reads_stay_within_a_chunk(runtime, monkeypatch, source):
+    slf, path = source
+    seen = []
+    real_read, real_rows = stream.ChunkedSLF.read, stream.ChunkedSLF.read_rows
+    monkeypatch.setattr(stream.ChunkedSLF, "read", lambda self, a, b: seen.append(b - a) or real_read(self, a, b))
+    monkeypatch.setattr(stream.ChunkedSLF, "read_rows", lambda self, r: seen.append(len(r)) or real_rows(self, r))
+    stream.encode_chunked(path, EOBCodec(**SMALL), chunk_texels=61, progress=False, kmeans_sample=500, max_train=50)
+    assert seen and max(seen) <= 61, max(seen)
+
+
+def test_bad_input_is_refused(runtime, tmp_path, source):
+    slf, path = source
+    with pytest.raises(TypeError, match="EOBCodec"):
+        stream.encode_chunked(path, "eob")
+    with pytest.raises(ValueError, match="noise must be 'off'"):
+        stream.encode_chunked(path, EOBCodec(noise="estimate"))
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="chunk_texels"):
+            stream.encode_chunked(path, EOBCodec(), chunk_texels=bad)
+    with pytest.raises(ValueError, match="workers must be an integer"):
+        stream.encode_chunked(path, EOBCodec(), workers=0)
+    with pytest.raises(ValueError, match="train_sparsity = 65"):
+        stream.encode_chunked(path, EOBCodec(train_sparsity=65))
+    for value, what in ((np.nan, "NaN"), (-1.0, "negative")):
+        r = slf.radiance.copy()
+        i = int(np.flatnonzero(slf.mask)[-3])
+        r[i, 2, 5, 1] = value
+        with stream.ChunkedWriter(tmp_path / f"bad-{what}.slfd", slf.n_texels, (8, 8), 3, slf.atlas_shape) as w:
+            w.write(r, slf.mask, slf.texels)
+        with pytest.raises(ValueError, match=f"radiance is {what} at texel {i} .*direction \\(2, 5\\), channel 1"):
+            stream.encode_chunked(tmp_path / f"bad-{what}.slfd", EOBCodec(**SMALL), chunk_texels=100, progress=False)
+
+
+def test_local_cluster_gives_the_in_process_bytes(runtime, rng, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    slf = _scene(rng, 23, 19)
+    path = stream.write_chunked(tmp_path / "s.slfd", slf)
+    runs = [(EOBCodec(**SMALL), 53), (EOBCodec(**SMALL, threshold="relative", weight="tonemap"), 200)]
+    here = [stream.encode_chunked(path, c, chunk_texels=k, progress=False) for c, k in runs]
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
+            distributed.Client(cl, set_as_default=False) as client:
+        there = [stream.encode_chunked(path, c, chunk_texels=k, progress=False, client=client) for c, k in runs]
+        pids = set(client.run(os.getpid).values())
+    assert len(pids) == 2
+    assert here == there
+    assert here[0] != stream.encode_chunked(path, EOBCodec(**{**SMALL, "random_state": 1}), chunk_texels=53,
+                                            progress=False)
