@@ -128,7 +128,8 @@ def test_header_and_geometry_are_the_in_memory_encoders(runtime, rng, tmp_path):
         assert h1 == h2
         geo_h, geo_s = geometry_parts(slf)
         assert set(geo_s) <= set(s1) and all(np.array_equal(s1[k], v) for k, v in geo_s.items())
-        assert list(s1) == list(s2)                                # the same sections, in order
+        # The same sections, in order ("shared_dct" only where some HRDF chose the DCT pair).
+        assert [k for k in s1 if k != "shared_dct"] == [k for k in s2 if k != "shared_dct"]
 
 
 @pytest.mark.parametrize("threshold", ["relative", "absolute"])
