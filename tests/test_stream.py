@@ -216,3 +216,22 @@ def test_local_cluster_gives_the_in_process_bytes(runtime, rng, tmp_path):
     assert here == there
     assert here[0] != stream.encode_chunked(path, EOBCodec(**{**SMALL, "random_state": 1}), chunk_texels=53,
                                             progress=False)
+
+
+def test_cli_streaming_encode(runtime, tmp_path, source, capsys):
+    from slfcl.cli import main
+    slf, path = source
+    fast = ["-q", "--clusters", "2", "--exemplars", "2", "--sparsity", "4", "--max-iter", "2"]
+    np.save(tmp_path / "r.npy", slf.radiance[slf.mask])
+    assert main(["encode", str(path), "-o", str(tmp_path / "a.slfc"), "--chunk-texels", "211"] + fast) == 0
+    assert main(["encode", str(tmp_path / "r.npy"), "-o", str(tmp_path / "b.slfc"), "--chunk-texels", "97"] + fast) == 0
+    assert "streaming, 9 chunks" in capsys.readouterr().out
+    back = codecs.decode((tmp_path / "a.slfc").read_bytes())
+    assert np.array_equal(back.mask, slf.mask) and _rel_error(slf, back) <= 0.05
+    assert codecs.decode((tmp_path / "b.slfc").read_bytes()).n_texels == slf.n_valid
+    before = sorted(p.name for p in tmp_path.iterdir())       # the chunked copy is gone
+    assert before == ["a.slfc", "b.slfc", "r.npy", "slf.slfd"]
+    for bad, words in ((["--workers", "0"], "workers must be an integer"), (["--chunk-texels", "0"], "chunk_texels")):
+        assert main(["encode", str(tmp_path / "r.npy"), "-o", str(tmp_path / "c.slfc")] + bad + fast) == 2
+        assert words in capsys.readouterr().err
+        assert sorted(p.name for p in tmp_path.iterdir()) == before

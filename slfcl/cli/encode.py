@@ -8,14 +8,56 @@ from .common import load_slfs, one_slf
 from .options import add_codec_options, codec_from_args
 
 
+def _streaming(args) -> bool:
+    """The streaming encoder (slfcl.stream) for a chunked SLF folder, or when asked for."""
+    import os
+    return os.path.isdir(args.input) or any(getattr(args, k) is not None
+                                            for k in ("chunk_texels", "workers", "scheduler"))
+
+
+def _encode_streaming(args, codec) -> dict:
+    """{name: (bytes, the encode's stats)} through chunked SLFs: the input's own folder, or a chunked copy
+    of each object in a temporary folder beside the output (where cluster workers sharing that
+    file system read it), removed afterwards."""
+    import os
+    import tempfile
+
+    from .. import stream
+    kw = dict(chunk_texels=stream.CHUNK_TEXELS if args.chunk_texels is None else args.chunk_texels, workers=args.workers,
+              scheduler=args.scheduler, progress=not args.quiet)
+    from ..capture import remote
+    remote.check_target(args.workers, args.scheduler, None)   # before any file is written
+    if os.path.isdir(args.input):
+        src = stream.ChunkedSLF(args.input)
+        data = stream.encode_chunked(src, codec, **kw)
+        return {src.name or "object": (data, codec.stats_)}
+    slfs = {args.object: one_slf(args.input, args.object)} if args.object else load_slfs(args.input)
+    out = {}
+    with tempfile.TemporaryDirectory(prefix=".slfcl-chunks-", dir=os.path.dirname(os.path.abspath(args.output))) as d:
+        for i, (name, slf) in enumerate(slfs.items()):
+            path = stream.write_chunked(os.path.join(d, f"{i}.slfd"), slf)
+            out[name] = (stream.encode_chunked(path, codec, **kw), codec.stats_)
+    return out
+
+
 def cmd_encode(args) -> int:
     """One object: a .slfc file; several (and no --object): a scene file holding each."""
     from .. import container
     from ..scene import pack_scene
-    slfs = {args.object: one_slf(args.input, args.object)} if args.object else load_slfs(args.input)
     codec = codec_from_args(EOBCodec, args)
     parts, raw = {}, 0
     t = time.perf_counter()
+    if _streaming(args):
+        done = _encode_streaming(args, codec)
+        slfs = {}
+    else:
+        done = {}
+        slfs = {args.object: one_slf(args.input, args.object)} if args.object else load_slfs(args.input)
+    for name, (data, st) in done.items():
+        parts[name] = data
+        raw += st["raw_bytes"]
+        print(f"  {name}: {len(data)} bytes, ratio {st['raw_bytes'] / len(data):.1f}:1, "
+              f"{st['mean_count']:.2f} coefficients per texel (streaming, {st['chunks']} chunks)")
     for name, slf in slfs.items():
         parts[name] = codec.encode(slf, progress=not args.quiet)
         raw += slf.nbytes
@@ -30,11 +72,17 @@ def cmd_encode(args) -> int:
 
 
 def register(sub) -> None:
-    e = sub.add_parser("encode", help="compress an SLF file (.exr, .npz, .npy) into a .slfc file "
-                                      "(a scene file when it holds several objects)")
+    e = sub.add_parser("encode", help="compress an SLF file (.exr, .npz, .npy) or a chunked SLF folder "
+                                      "(slfcl.stream) into a .slfc file (a scene file when it holds several objects)")
     e.add_argument("input")
     e.add_argument("-o", "--output", required=True)
     e.add_argument("--object", help="encode only this object of a multi-object SLF file")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    s = e.add_argument_group("streaming encode (slfcl.stream; always for a chunked SLF folder)")
+    s.add_argument("--chunk-texels", type=int, default=None,
+                   help="texels read and coded per task: memory follows it, not the SLF (default 8192)")
+    s.add_argument("--workers", type=int, default=None, help="run the tasks on a local Dask cluster of N processes")
+    s.add_argument("--scheduler", default=None, help="run the tasks on the Dask cluster at ADDRESS (tcp://host:8786); "
+                   "its workers must read the input at the same path")
     add_codec_options(e, EOBCodec)
     e.set_defaults(func=cmd_encode)
