@@ -459,7 +459,9 @@ class _Runner:
         self.client, self.progress = client, progress
 
     def scatter(self, value):
-        return value if self.client is None else self.client.scatter(value, broadcast=True)
+        # In a list: a dict would be scattered item by item under its own keys ("U", ...),
+        # shared with any other encode on the same cluster.
+        return value if self.client is None else self.client.scatter([value], broadcast=True, hash=False)[0]
 
     def map(self, fn, calls, desc, unit):
         from tqdm.auto import tqdm
