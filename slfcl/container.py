@@ -22,7 +22,7 @@ from collections.abc import Mapping
 import numpy as np
 import zstandard
 
-__all__ = ["FormatError", "FORMAT_VERSION", "pack", "unpack", "save", "load", "describe"]
+__all__ = ["FormatError", "FORMAT_VERSION", "Pieces", "pack", "unpack", "save", "load", "describe"]
 
 
 class FormatError(ValueError):
@@ -134,8 +134,58 @@ def _unshuffle(buf: bytes, itemsize: int) -> np.ndarray:
     return np.ascontiguousarray(np.frombuffer(buf, np.uint8).reshape(itemsize, -1).T).reshape(-1)
 
 
+class Pieces:
+    """A section given in pieces: arrays (or callables returning them) whose elements, piece after
+    piece in C order, are the section's. ``pack`` compresses them as one zstd stream, a piece at a
+    time, so the whole raw section is never in memory (unless it is stored uncompressed); the file
+    is an ordinary .slfc file."""
+
+    def __init__(self, dtype, shape, pieces):
+        self.dtype, self.shape, self.pieces = np.dtype(dtype), tuple(int(d) for d in shape), list(pieces)
+
+    def arrays(self):
+        for p in self.pieces:
+            a = np.ascontiguousarray(p() if callable(p) else p)
+            if a.dtype != self.dtype:
+                raise TypeError(f"a piece is {a.dtype}, the section {self.dtype}")
+            yield a.reshape(-1)
+
+
+def _encode_pieces(name: str, sec: Pieces, mode: str, cctx) -> tuple[int, int, tuple, int, bytes]:
+    code = _DTYPE_CODE.get((sec.dtype.kind, sec.dtype.itemsize))
+    if code is None or sec.dtype.kind == "b" or sec.dtype.byteorder == ">":
+        raise TypeError(f"section {name!r}: pieces of dtype {sec.dtype} cannot be stored")
+    size = sec.dtype.itemsize
+    raw_len = math.prod(sec.shape) * size
+
+    def stream(planes):
+        c, out, n = cctx.compressobj(size=raw_len), [], 0
+        for b in planes:
+            n += len(b)
+            out.append(c.compress(b))
+        if n != raw_len:
+            raise ValueError(f"section {name!r}: pieces hold {n // size} elements, shape {sec.shape} needs {raw_len // size}")
+        return b"".join(out + [c.flush()])
+
+    best = None
+    if mode != "none" and raw_len > 0:
+        best = stream(a.tobytes() for a in sec.arrays()), ZSTD
+        if size > 1:   # byte planes, as _shuffle makes them, one plane after another
+            sh = stream(a.view(np.uint8).reshape(-1, size)[:, k].tobytes() for k in range(size) for a in sec.arrays())
+            if len(sh) < len(best[0]):
+                best = sh, ZSTD_SHUFFLE
+    if best is not None and (mode == "zstd" or len(best[0]) < raw_len) and raw_len <= MAX_ZSTD_RATIO * len(best[0]):
+        return code, best[1], sec.shape, raw_len, best[0]
+    raw = b"".join(a.tobytes() for a in sec.arrays())
+    if len(raw) != raw_len:
+        raise ValueError(f"section {name!r}: pieces hold {len(raw) // size} elements, shape {sec.shape} needs {raw_len // size}")
+    return code, NONE, sec.shape, raw_len, raw
+
+
 def _encode_section(name: str, arr, mode: str, cctx) -> tuple[int, int, tuple, int, bytes]:
     """-> (dtype code, compression code, shape, raw length, stored bytes)."""
+    if isinstance(arr, Pieces):
+        return _encode_pieces(name, arr, mode, cctx)
     if isinstance(arr, np.generic):   # numpy scalars come back as 0-d arrays
         arr = np.asarray(arr)
     if not isinstance(arr, np.ndarray):

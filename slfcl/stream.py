@@ -59,6 +59,8 @@ MAX_TRAIN = 4096
 BINS_PER_OCTAVE = 64       # rd threshold resolution: 1.1 % in coefficient energy
 LOG2_LO, LOG2_HI = -1100, 1100   # float64 energies of float32 data live well inside
 N_BINS = (LOG2_HI - LOG2_LO) * BINS_PER_OCTAVE
+# Sections with one entry per coefficient, and the axis along which chunks follow each other.
+PER_COEFFICIENT = {"coef_idx": 0, "coef_zz": 1, "coef_val": 0}
 
 
 # The on-disk source -----------------------------------------------------------------------------
@@ -382,11 +384,11 @@ def _rd_pick(cand, a, b_pick, n):
     else:
         t = _edge(b_pick)
         ap = a[cand.pair_hrdf]
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):   # t may be inf (nothing kept): inf * 0
             rt = np.where(ap > 0, t / ap, np.inf)
-        k = np.sum(cand.rel > rt[:, None], axis=1)
-        D = ap * cand.tail[rows, k]
-        cost, tie = D + np.where(k > 0, t * k, 0.0), D
+            k = np.sum(cand.rel > rt[:, None], axis=1)
+            D = ap * cand.tail[rows, k]
+            cost, tie = D + np.where(k > 0, t * k, 0.0), D
     order = np.lexsort((rows, tie, cost, cand.pair_hrdf))
     first = np.ones(order.size, bool)
     first[1:] = cand.pair_hrdf[order][1:] != cand.pair_hrdf[order][:-1]
@@ -446,8 +448,13 @@ def code_task(path, a_, b_, labels, bases, p):
             noise2 = (1.0 - bases["basis_share"]) * thr2 - c.residual
         noise2 = np.minimum(np.where(np.isnan(noise2), np.inf, np.maximum(noise2, 0.0)), energy)
         qval, step = coding.quantise(c.val, c.offset, noise2)
+        # The chunk's per-coefficient sections as the file stores them (rd.file_sections owns the
+        # layout); the exemplar numbering needs every chunk, so the driver makes that section.
+        coder = SimpleNamespace(U=bases["U"], V=bases["V"], shared=bases["shared"], basis_exp=bases["basis_exp"],
+                                basis_dtype=p["basis_dtype"])
+        sec = rd.file_sections(coder, c, qval, step, 0)
         return {"exemplar": c.exemplar.astype(np.int32), "count": c.count.astype(np.uint32), "step": step,
-                "idx": c.idx, "qval": qval, "residual": math.fsum(c.residual)}
+                "coefs": {k: sec[k] for k in PER_COEFFICIENT if k in sec}, "residual": math.fsum(c.residual)}
 
 
 # The driver --------------------------------------------------------------------------------------
@@ -463,14 +470,16 @@ class _Runner:
         # shared with any other encode on the same cluster.
         return value if self.client is None else self.client.scatter([value], broadcast=True, hash=False)[0]
 
-    def map(self, fn, calls, desc, unit):
+    def map(self, fn, calls, desc, unit, keep=None):
+        """``keep(i, result)``, when given, is what is stored of each result (as it arrives)."""
         from tqdm.auto import tqdm
+        keep = keep or (lambda i, r: r)
         bar = tqdm(total=len(calls), desc=desc, unit=unit, disable=None if self.progress is None else not self.progress)
         out = [None] * len(calls)
         try:
             if self.client is None:
                 for i, args in enumerate(calls):
-                    out[i] = fn(*args)
+                    out[i] = keep(i, fn(*args))
                     bar.update()
                 return out
             import distributed
@@ -483,10 +492,11 @@ class _Runner:
             for fut in distributed.as_completed(list(futures), loop=self.client.loop):
                 i = futures[fut]
                 try:
-                    out[i] = fut.result()
+                    res = fut.result()
                 except Exception as e:
                     raise RuntimeError(f"encode task {desc} {i} failed on the cluster: {type(e).__name__}: {e}") from e
                 fut.release()
+                out[i] = keep(i, res)
                 bar.update()
             return out
         finally:
@@ -670,30 +680,55 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
             total = int(counts[b_final:].sum())
         p.update(b_pick=b_pick, b_final=b_final, total=total, target=target)
         done("rd threshold")
-    coded = run.map(code_task, [(path, a, b, chunk_labels[i], bases_f, p) for i, (a, b) in enumerate(chunks)],
-                    "code", "chunk")
-    done("code")
-
-    count = np.concatenate([c["count"] for c in coded])
-    offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
-    codes = coding.Codes(np.concatenate([c["exemplar"] for c in coded]).astype(np.int64), offset,
-                         np.concatenate([c["idx"] for c in coded]), None, None)
-    step = np.concatenate([c["step"] for c in coded])
-    qval = np.concatenate([c["qval"] for c in coded])
-    residual = math.fsum(c["residual"] for c in coded)
-    del coded
-    coder = SimpleNamespace(U=bases["U"], V=bases["V"], shared=bases["shared"], basis_exp=bases["basis_exp"],
-                            basis_dtype=codec.basis_dtype)
-    header = {"n_texels": n, "m1": m1, "m2": m2, "channels": nc, "mapping": src.mapping,
-              "atlas_shape": list(src.atlas_shape), "name": src.name, "slfcl_version": __version__,
-              "codec": codec.get_config()}
-    sections = {}
-    if nv < n:
-        sections["mask"] = np.packbits(mask)
-    if texels_valid is not None:
-        sections["texels"] = texels_valid
-    sections.update(rd.file_sections(coder, codes, qval, step, n_found))
-    data = container.pack(header, sections)
+    p["basis_dtype"] = codec.basis_dtype
+    with tempfile.TemporaryDirectory(prefix="slfcl-encode-") as spill:
+        def keep(i, res):
+            # Each chunk's coefficients go to disk as they arrive: the file is then packed from
+            # them piece by piece, so they are never all in memory.
+            for k, v in res.pop("coefs").items():
+                np.save(os.path.join(spill, f"{k}-{i}.npy"), v)
+                res[k] = v.shape
+            return res
+        coded = run.map(code_task, [(path, a, b, chunk_labels[i], bases_f, p) for i, (a, b) in enumerate(chunks)],
+                        "code", "chunk", keep)
+        done("code")
+        count = np.concatenate([c["count"] for c in coded])
+        offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
+        codes = coding.Codes(np.concatenate([c["exemplar"] for c in coded]).astype(np.int64), offset,
+                             np.zeros(0, np.uint16), None, None)
+        step = np.concatenate([c["step"] for c in coded])
+        residual = math.fsum(c["residual"] for c in coded)
+        coder = SimpleNamespace(U=bases["U"], V=bases["V"], shared=bases["shared"], basis_exp=bases["basis_exp"],
+                                basis_dtype=codec.basis_dtype)
+        header = {"n_texels": n, "m1": m1, "m2": m2, "channels": nc, "mapping": src.mapping,
+                  "atlas_shape": list(src.atlas_shape), "name": src.name, "slfcl_version": __version__,
+                  "codec": codec.get_config()}
+        sections = {}
+        if nv < n:
+            sections["mask"] = np.packbits(mask)
+        if texels_valid is not None:
+            sections["texels"] = texels_valid
+        # The per-texel sections (and the bases) from every chunk's codes; the per-coefficient ones
+        # (here empty) replaced by the chunks' pieces on disk.
+        sections.update(rd.file_sections(coder, codes, np.zeros((0, nc), np.int16), step, n_found))
+        for k, axis in PER_COEFFICIENT.items():
+            if k not in sections:
+                continue
+            if any(k not in c for c in coded):
+                raise RuntimeError(f"section {k!r} is missing from a chunk's codes")
+            shape = list(sections[k].shape)
+            shape[axis] = sum(c[k][axis] for c in coded)
+            files = [os.path.join(spill, f"{k}-{i}.npy") for i in range(len(chunks))]
+            if axis == 0:
+                pieces = [lambda f=f: np.load(f) for f in files]
+            else:                                   # planar (C, total): channel by channel
+                pieces = [lambda f=f, ch=ch: np.load(f)[ch] for ch in range(shape[0]) for f in files]
+            sections[k] = container.Pieces(sections[k].dtype, shape, pieces)
+        missing = set(sections) - set(PER_COEFFICIENT) - {"mask", "texels", "U", "V", "basis_step", "shared_dct",
+                                                           "exemplar", "count", "step"}
+        if missing:   # a section this encoder does not know how to gather from chunks
+            raise RuntimeError(f"streaming encode cannot assemble section(s) {sorted(missing)}")
+        data = container.pack(header, sections)
     done("pack")
     codec.stats_ = {"seconds": seconds, "total_s": time.perf_counter() - t0, "streaming": True,
                     "chunks": len(chunks), "chunk_texels": chunk_texels, "clusters": n_found,

@@ -109,12 +109,21 @@ def test_rd_file_is_valid_at_the_tolerance_whatever_the_chunk(runtime, source):
         assert np.array_equal(back.mask, slf.mask) and np.array_equal(back.texels[slf.mask], slf.texels[slf.mask])
         assert back.atlas_shape == slf.atlas_shape and back.name == slf.name
         err = _rel_error(slf, back)
-        # The promise, and the budget spent (a threshold far too cautious would also "meet" it).
-        assert 0.8 * 0.05 <= err <= 0.05, (chunk, err)
+        # The promise, and the budget spent (a threshold far too cautious would also "meet" it);
+        # quantised bases' rounding is budgeted on average (rd.BASIS_SHARE), hence 3 % slack.
+        assert 0.8 * 0.05 <= err <= 1.03 * 0.05, (chunk, err)
         assert np.all(back.radiance[~slf.mask] == 0)
         sizes[chunk] = len(data)
     # No pruning and sampled training: a little larger than the in-memory encoder, not much.
     assert max(sizes.values()) <= 1.25 * len(reference), (sizes, len(reference))
+    # float32 bases budget no rounding: the promise holds to float32 decoding.
+    exact = EOBCodec(**SMALL, tolerance=0.05, basis_dtype="float32")
+    assert _rel_error(slf, codecs.decode(stream.encode_chunked(path, exact, chunk_texels=97, progress=False))) \
+        <= 0.05 * (1 + 1e-4)
+    # A tolerance the empty code meets stores no coefficient.
+    loose = EOBCodec(**SMALL, tolerance=1.5)
+    data = stream.encode_chunked(path, loose, chunk_texels=300, progress=False)
+    assert loose.stats_["mean_count"] == 0 and not np.any(codecs.decode(data).radiance)
 
 
 def test_header_and_geometry_are_the_in_memory_encoders(runtime, rng, tmp_path):
@@ -227,7 +236,8 @@ def test_cli_streaming_encode(runtime, tmp_path, source, capsys):
     assert main(["encode", str(tmp_path / "r.npy"), "-o", str(tmp_path / "b.slfc"), "--chunk-texels", "97"] + fast) == 0
     assert "streaming, 9 chunks" in capsys.readouterr().out
     back = codecs.decode((tmp_path / "a.slfc").read_bytes())
-    assert np.array_equal(back.mask, slf.mask) and _rel_error(slf, back) <= 0.05
+    assert np.array_equal(back.mask, slf.mask)
+    assert _rel_error(slf, back) <= 1.03 * 0.05, _rel_error(slf, back)
     assert codecs.decode((tmp_path / "b.slfc").read_bytes()).n_texels == slf.n_valid
     before = sorted(p.name for p in tmp_path.iterdir())       # the chunked copy is gone
     assert before == ["a.slfc", "b.slfc", "r.npy", "slf.slfd"]
