@@ -245,3 +245,23 @@ def test_cli_streaming_encode(runtime, tmp_path, source, capsys):
         assert main(["encode", str(tmp_path / "r.npy"), "-o", str(tmp_path / "c.slfc")] + bad + fast) == 2
         assert words in capsys.readouterr().err
         assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_sections_packed_from_pieces_read_back_whole(rng):
+    from slfcl import container
+    n = int(rng.integers(200_000, 300_000))            # several zstd blocks
+    for dt in (np.uint16, np.int16, np.float32, np.uint8):
+        a = rng.integers(0, 40, (3, n)).astype(dt)
+        cuts = np.sort(rng.choice(np.arange(1, n), 6, replace=False))
+        pieces = [lambda c=c, p=p: p[c] for c in range(3) for p in np.split(a, cuts, axis=1)]
+        for mode in ("auto", "zstd", "none"):
+            data = container.pack({"k": 1}, {"x": container.Pieces(dt, a.shape, pieces), "y": a[0]}, compress=mode)
+            h, s = container.unpack(data)
+            assert np.array_equal(s["x"], a) and s["x"].dtype == dt and np.array_equal(s["y"], a[0]), (dt, mode)
+            whole = container.pack({"k": 1}, {"x": a, "y": a[0]}, compress=mode)
+            assert container.describe(data)["sections"][0]["compression"] == \
+                container.describe(whole)["sections"][0]["compression"]
+    with pytest.raises(ValueError, match="pieces hold 5 elements, shape"):
+        container.pack({}, {"x": container.Pieces(np.int16, (6,), [np.zeros(5, np.int16)])})
+    with pytest.raises(TypeError, match="a piece is int32"):
+        container.pack({}, {"x": container.Pieces(np.int16, (6,), [np.zeros(6, np.int32)])})
