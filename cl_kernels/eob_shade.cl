@@ -15,8 +15,10 @@
     __global const int4 *records,       /* (n_texels,) exemplar, first coefficient, count, - */ \
     __global const float4 *coefs,       /* (n_coefs,) values (NC of 3 lanes), index r | c << 16 */ \
     __global const float *U,            /* (n_exemplars, M1, M1) */ \
-    __global const float *V             /* (n_exemplars, M2, M2) */
-#define SHADE_TABLE_ARGS records, coefs, U, V
+    __global const float *V,            /* (n_exemplars, M2, M2) */ \
+    __global const float4 *transfer     /* (n_objects,) 1/g, e^g, e, g of each object's coded values */
+#define SHADE_TABLE_ARGS records, coefs, U, V, transfer
+#define SHADE_FINISH 1
 
 inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
 {
@@ -39,4 +41,22 @@ inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, flo
         s2 = fma(g, cf.z, s2);
     }
     *a0 = s0; *a1 = s1; *a2 = s2;
+}
+
+/* The pixel's coded value y, interpolated over texels and directions, back to radiance:
+ * H = (max(y, 0) + e^g)^(1/g) - e (slfcl.transfer); g = 1 (linear files): y itself. */
+inline float transfer_back(float y, float4 t)
+{
+    return fmax(pow(fmax(y, 0.0f) + t.y, t.x) - t.z, 0.0f);
+}
+
+inline __attribute__((always_inline)) void shade_finish(float *a0, float *a1, float *a2, int o, SHADE_TABLES)
+{
+    const float4 t = transfer[o];
+    if (t.w == 1.0f) return;
+    *a0 = transfer_back(*a0, t);
+#if NC == 3
+    *a1 = transfer_back(*a1, t);
+    *a2 = transfer_back(*a2, t);
+#endif
 }

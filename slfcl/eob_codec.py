@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import cluster, coding, container, eob, kernels, rd, reference
+from . import cluster, coding, container, eob, kernels, rd, reference, transfer
 from . import noise as noise_mod
 from .cache import cached, data_key
 from .codecs import Codec, Shader, register_codec
@@ -42,13 +42,20 @@ class EOBCodec(Codec):
                     |H_i - H^_i| <= tolerance |H_i| ("relative") or <= tolerance ("absolute")
     threshold       "rd" (one rate-distortion criterion for all HRDFs, see slfcl.rd), "relative"
                     or "absolute" (one threshold per HRDF)
-    noise           "off"; "variance": never code an HRDF below its noise energy (the SLF's
-                    variance, when it has one); "estimate": the same with the noise estimated from
-                    the data (slfcl.noise); "auto": the variance if present, else the estimate.
-                    Off by default, measured: on `slfcl demo --quick` (8x8 directions, 8 spp) the
-                    noise floor costs 2.8 dB of image PSNR at equal bytes (rendering already
-                    averages noise over texels; a floor per HRDF also removes signal)
-    noise_scale     multiplies the noise energy (1: the discrepancy principle)
+    noise           where the Monte-Carlo noise comes from: "variance" (the SLF's per-cell
+                    variance, recorded at capture), "estimate" (estimated from the data, white,
+                    slfcl.noise), "auto" (the variance if present, else the estimate), or "off".
+                    With noise, each (cluster, exemplar) codes only the coefficient positions its
+                    members hold more than noise_kappa times their noise in (slfcl.rd: the noise
+                    support), so the coder leaves out what is noise
+    noise_kappa     the noise support's factor (2: break-even; larger leaves out more; 0: no support)
+    noise_floor     also never code an HRDF below its own noise energy (the discrepancy principle;
+                    measured: -2.8 dB image PSNR at equal bytes on `slfcl demo --quick`, a floor per
+                    HRDF removes signal too), off by default
+    noise_scale     multiplies the noise energy
+    gamma           the transfer coded in (slfcl.transfer): y = (H + e)^gamma - e^gamma, so errors go
+                    where a tone-mapped image shows them; 1: linear radiance. The tolerance and the
+                    absolute threshold are in coded units
     weight          "rd" only: "tonemap" weighs each HRDF's error by how much it shows after the
                     sRGB tone map (dark texels more), "none" by radiance alone
     prune           drop exemplars whose bytes exceed the coefficient bytes they save
@@ -61,17 +68,19 @@ class EOBCodec(Codec):
     """
 
     codec_id = "eob"
-    shader = Shader(files=("footprint.cl", "eob_shade.cl", "shade.cl"), kernel="shade", tables=("records", "coefs", "U", "V"),
+    shader = Shader(files=("footprint.cl", "eob_shade.cl", "shade.cl"), kernel="shade",
+                    tables=("records", "coefs", "U", "V", "transfer"),
                     refs=("U", "coefs", None, None), bound="MAXK", twin=reference.shade_eob)
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
-    _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_scale",
-               "weight", "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
+    _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_kappa",
+               "noise_floor", "noise_scale", "gamma", "weight", "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
     choices = {"threshold": rd.ALLOCATIONS, "noise": noise_mod.NOISE_MODES, "weight": rd.WEIGHTS, "feature": cluster.FEATURES,
                "basis_dtype": ("auto", "float16", "float32")}
     option_types = {"n_clusters": _int_or_auto, "n_exemplars": _int_or_auto}   # for slfcl.cli.options
 
     def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.05, threshold="rd",
-                 noise="off", noise_scale=1.0, weight="none", prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
+                 noise="auto", noise_kappa=rd.SUPPORT_KAPPA, noise_floor=False, noise_scale=1.0, gamma=0.5,
+                 weight="none", prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
                  feature="shape", basis_dtype="auto", random_state=0):
         # "auto" or a number (the command line gives numbers as text)
         n_clusters, n_exemplars = (int(v) if isinstance(v, str) and v.isdigit() else v for v in (n_clusters, n_exemplars))
@@ -87,7 +96,11 @@ class EOBCodec(Codec):
         check_number("tolerance", tolerance, 0.0)
         check_choice("threshold", threshold, self.choices["threshold"])
         check_choice("noise", noise, self.choices["noise"])
+        check_number("noise_kappa", noise_kappa, 0.0)
+        if not isinstance(noise_floor, bool):
+            raise TypeError(f"noise_floor must be True or False, got {noise_floor!r}")
         check_number("noise_scale", noise_scale, 0.0)
+        self.gamma = transfer.check_gamma(gamma)
         check_choice("weight", weight, self.choices["weight"])
         if not isinstance(prune, bool):
             raise TypeError(f"prune must be True or False, got {prune!r}")
@@ -102,6 +115,7 @@ class EOBCodec(Codec):
         self.train_sparsity = int(train_sparsity)
         self.tolerance, self.threshold, self.train_fraction = float(tolerance), threshold, float(train_fraction)
         self.noise, self.noise_scale, self.weight, self.prune = noise, float(noise_scale), weight, prune
+        self.noise_kappa, self.noise_floor = float(noise_kappa), noise_floor
         self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
         self.basis_dtype, self.random_state = basis_dtype, int(random_state)
 
@@ -153,17 +167,19 @@ class EOBCodec(Codec):
     def _unit_training(self):
         return self.threshold != "absolute"
 
-    def _noise_floor(self, slf, oc):
-        """(noise energy per valid HRDF times noise_scale, or None; where it came from)."""
-        noise = noise_mod
+    def _noise(self, slf, oc, H_lin, offset):
+        """(noise for the support: ("cells", variance) or ("white", energies), or None; noise
+        energy per valid HRDF; where it came from), all times noise_scale."""
         mode = self.noise
         have = slf.variance is not None
         if mode == "off" or (mode == "variance" and not have):
-            return None, "off" if mode == "off" else "off (no variance)"
+            return None, None, "off" if mode == "off" else "off (no variance)"
         if have and mode in ("variance", "auto"):
-            return self.noise_scale * noise.from_variance(slf.variance[slf.mask]), "variance"
+            var = self.noise_scale * transfer.variance(slf.variance[slf.mask], H_lin, self.gamma, offset)
+            return ("cells", var), noise_mod.from_variance(var), "variance"
         c = oc.cand
-        return self.noise_scale * noise.estimate(c.rel, c.pair_hrdf, c.energy, oc.H.shape[3], oc.labels), "estimated"
+        N = self.noise_scale * noise_mod.estimate(c.rel, c.pair_hrdf, c.energy, oc.H.shape[3], oc.labels)
+        return ("white", N), N, "estimated"
 
     def encode(self, slf, device=None, progress=None) -> bytes:
         slf = as_slf(slf)
@@ -171,7 +187,9 @@ class EOBCodec(Codec):
         if self.train_sparsity > m1 * m2:
             raise ValueError(f"train_sparsity = {self.train_sparsity} exceeds the m1*m2 = {m1 * m2} coefficients of an HRDF")
         timer = Timer()
-        H = np.ascontiguousarray(slf.radiance[slf.mask])          # a copy: the caller's array is never touched
+        H_lin = slf.radiance[slf.mask]                            # a copy: the caller's array is never touched
+        offset = transfer.offset_for(H_lin) if self.gamma < 1 else 0.0
+        H = np.ascontiguousarray(transfer.forward(H_lin, self.gamma, offset), np.float32)
         energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
         # Training depends on neither the tolerance nor the rate: the rate search reuses it.
         key = ("eob-train", data_key(H), self._sizes(), self.train_sparsity, self.train_fraction,
@@ -190,13 +208,23 @@ class EOBCodec(Codec):
         cluster_exemplars = [ex + [shared] for ex in cluster_exemplars]
         timer.lap("train")
 
-        oc = rd.ObjectCoder(H, labels, Us, Vs, cluster_exemplars, shared, self.threshold, self.tolerance,
-                            self.basis_dtype, weight=rd.tonemap_weight(H) if self.weight == "tonemap" else None)
-        floor2, noise_from = self._noise_floor(slf, oc)
+        weight = rd.tonemap_weight(H) if self.weight == "tonemap" else None
+
+        def coder(tolerance):
+            return rd.ObjectCoder(H, labels, Us, Vs, cluster_exemplars, shared, self.threshold, tolerance,
+                                  self.basis_dtype, weight=weight)
+        oc = coder(self.tolerance)
+        noise, noise2, noise_from = self._noise(slf, oc, H_lin, offset)
+        tolerance = self.tolerance
+        if noise is not None and self.noise_kappa > 0:
+            oc.restrict(noise, self.noise_kappa)
+        floor2 = noise2 if self.noise_floor else None
         oc.set_floor(floor2)
         timer.lap("project")
         header, geo = geometry_parts(slf)
         header["codec"] = self.get_config()
+        if self.gamma < 1:
+            header["transfer"] = transfer.to_header(self.gamma, offset)
 
         def pack(alloc):
             c, qval, step = oc.finish(alloc)
@@ -226,7 +254,9 @@ class EOBCodec(Codec):
                        "exemplars_stored": int(sections["U"].shape[0]), "pruned": pruned,
                        "mean_count": float(count.mean()) if n else 0.0,
                        "noise": noise_from, "noise_limited": float(np.mean(alloc.noise_limited)) if count.size else 0.0,
-                       "residual2": codes.residual, "noise2": floor2,
+                       "residual2": codes.residual, "noise2": noise2,
+                       "noise_support": None if oc.cand.support is None else float(oc.cand.support.mean()),
+                       "tolerance_used": tolerance,
                        "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
                        "training": list(energies), "bytes": len(data), "raw_bytes": slf.nbytes}
         return data
@@ -267,18 +297,17 @@ class EOBCodec(Codec):
             raise FormatError(f"section 'step': exponent {int(e[i])} of valid texel {i} is outside "
                               f"[{lo}, {hi}] (float32's range)")
         return {"geometry": geo, "U": U.astype(np.float32), "V": V.astype(np.float32),
+                "transfer": transfer.from_header(header, FormatError),
                 "exemplar": np.where(live, exemplar, 0).astype(np.int64), "offset": offset, "idx": idx,
                 "val": coding.dequantise(qval, step, offset)}
 
     @classmethod
-    def shading_tables(cls, header, sections) -> dict:
-        """What shade_eob reads of one file: per valid texel an int4 record (exemplar, first
-        coefficient, count, 0); per coefficient one float4 (its values, the packed index
-        r | c << 16 in the last lane: one load per coefficient); the bases U, V."""
-        t = cls.read_codes(header, sections)
-        m2, nc = t["geometry"]["shape"][2:]
+    def _check_bound(cls, t) -> None:
+        """Refuse codes whose radiance could leave float32 (the decoder and the renderer alike):
+        |y(x, y)| <= sum_t |U[x, r_t]| |v_t| |V[y, c_t]| <= max|U_e| max|V_e| sum_t |v_t| per
+        channel, taken back through the transfer."""
+        nc = t["geometry"]["shape"][3]
         count = np.diff(t["offset"])
-        # |H(x, y)| <= sum_t |U[x, r_t]| |v_t| |V[y, c_t]| <= max|U_e| max|V_e| sum_t |v_t| per channel.
         nv = len(t["exemplar"])
         owner = np.repeat(np.arange(nv), count)
         absval = np.abs(t["val"].astype(np.float64)).reshape(len(owner), nc)
@@ -289,18 +318,40 @@ class EOBCodec(Codec):
         live = count > 0
         bound = np.zeros(nv)
         bound[live] = peak_u[t["exemplar"][live]] * peak_v[t["exemplar"][live]] * total[live].max(axis=1)
-        check_shadeable(t["geometry"], bound)
+        gamma, offset = t["transfer"]
+        with np.errstate(over="ignore"):
+            check_shadeable(t["geometry"], transfer.inverse(bound, gamma, offset))
+
+    @classmethod
+    def shading_tables(cls, header, sections) -> dict:
+        """What shade_eob reads of one file: per valid texel an int4 record (exemplar, first
+        coefficient, count, 0); per coefficient one float4 (its values, the packed index
+        r | c << 16 in the last lane: one load per coefficient); the bases U, V; per object its
+        transfer back (1/g, e^g, e, g)."""
+        t = cls.read_codes(header, sections)
+        m2, nc = t["geometry"]["shape"][2:]
+        count = np.diff(t["offset"])
+        cls._check_bound(t)
+        gamma, offset = t["transfer"]
         records = np.stack([t["exemplar"], t["offset"][:-1], count, np.zeros_like(count)], axis=1)
         coefs = np.zeros((len(t["idx"]), 4), np.float32)
         coefs[:, :nc] = t["val"]
         r, c = np.divmod(t["idx"].astype(np.int64), m2)
         coefs[:, 3] = (r | (c << 16)).astype(np.uint32).view(np.float32)
-        return {"geometry": t["geometry"], "records": records, "coefs": coefs, "U": t["U"], "V": t["V"]}
+        # What the kernel takes the pixel back with: 1/g, e^g, e, g (g = 1: nothing to do).
+        back = np.array([[1.0 / gamma, offset ** gamma, offset, gamma]], np.float32)
+        return {"geometry": t["geometry"], "records": records, "coefs": coefs, "U": t["U"], "V": t["V"],
+                "transfer": back}
 
     @classmethod
     def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:
         t = cls.read_codes(header, sections)
         m1, m2 = t["geometry"]["shape"][1:3]
+        if t["transfer"][0] < 1:
+            cls._check_bound(t)
         H = kernels.reconstruct(t["U"], t["V"], t["exemplar"], t["offset"], t["idx"], t["val"], m1, m2,
                                 runtime=device)
+        gamma, offset = t["transfer"]
+        if gamma < 1:
+            H = transfer.inverse(H, gamma, offset).astype(np.float32)
         return assemble(t["geometry"], H)

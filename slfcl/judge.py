@@ -20,9 +20,12 @@ object of the scene to the same ratio), and measures per (codec, ratio):
   a warm-up); codecs with a shader (EOB, CPCA) are shaded from their codes by
   :class:`slfcl.render.Renderer`, the others from their decoded SLF by the raw shader
   (``shader = "raw*"``);
-- **status**: "ok", or "budget not reached: nearest ..." when the codec's knob cannot get within
-  ``rel_tol`` of the target (the figures are then those of the nearest file, and the row takes no
-  part in the comparisons), or "failed: ..." (one row; the run goes on).
+- **status**: "ok"; "ok, under budget ..." when a codec's largest file is smaller than the target
+  (EOB with a noise support leaves out what is noise and may need fewer bytes than the budget: it
+  competes with what it has, which is at most the budget); "budget not reached: nearest ..." when
+  the codec's knob cannot get within ``rel_tol`` above the target (the figures are then those of
+  the nearest file, and the row takes no part in the comparisons), or "failed: ..." (one row; the
+  run goes on).
 
 The uncompressed rows (``codec = "input"``, and ``"noisy input"`` when the input was denoised) are
 rendered the same way. :func:`summary` then gives ``eob_minus_best_other_db`` per ratio (EOB's
@@ -46,7 +49,9 @@ COMPARE_RATIOS = (10, 20, 50, 100)      # the goal is stated at 20, 50 and 100:1
 # Per built-in scene, the objects judged: the teapot rooms' walls are large diffuse quads that
 # would double the reference capture's time and say little the floor does not.
 SCENE_OBJECTS = {"spheres": None, "teapot": ("teapot", "floor"), "teapot-glossy": ("teapot", "floor")}
-DEFAULTS = dict(texels=16, angular=(8, 8), spp=32, ref_spp=1024, seed=0, ref_seed=1)
+# 16 x 16 directions: the capture's default (slfcl capture, slfcl demo); at 8 x 8 the baselines'
+# dictionaries (one 192-value vector per component or atom) cost a quarter of what they do here.
+DEFAULTS = dict(texels=16, angular=(16, 16), spp=32, ref_spp=1024, seed=0, ref_seed=1)
 COLUMNS = ("codec", "ratio_target", "bytes", "ratio", "image_psnr_db", "snr_conv_db", "snr_input_db",
            "encode_s", "shade_ms", "shader", "settings", "status")
 
@@ -271,14 +276,16 @@ def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol,
     from .rate import encode_to_size, rate_knob
     row = {"codec": cname, "ratio_target": ratio, "status": "ok"}
     try:
-        files, decoded, enc_s, short, notes, settings, configs = {}, {}, 0.0, [], [], [], {}
+        files, decoded, enc_s, short, under, notes, settings, configs = {}, {}, 0.0, [], [], [], [], {}
         for k, s in given.items():
             target = max(1, int(round(s.nbytes / ratio)))
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)      # judged below from the size itself
                 data, used, _ = encode_to_size(codec, s, target, rel_tol=rel_tol, device=device)
-            if abs(len(data) / target - 1) > rel_tol:
+            if len(data) / target - 1 > rel_tol:
                 short.append(f"{k} {len(data)} B for {target} B ({100 * (len(data) / target - 1):+.0f} %)")
+            elif len(data) / target - 1 < -rel_tol:
+                under.append(f"{k} {len(data)} B for {target} B ({100 * (len(data) / target - 1):+.0f} %)")
             cache.clear()                                  # a cold encode: learning included
             t = time.perf_counter()
             fresh = used.encode(s, device=device, progress=False)
@@ -299,6 +306,8 @@ def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol,
                    snr_input_db=slf_snr(given, decoded), settings="; ".join(settings), config=configs)
         if short:
             row["status"] = "budget not reached: nearest " + ", ".join(short)
+        elif under:
+            row["status"] = "ok, under budget (needs no more): " + ", ".join(under)
         if notes:
             row["status"] += "; " + " ".join(notes)
     except Exception as e:          # one failure is one row: the rest of the run still comes out

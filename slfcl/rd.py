@@ -19,6 +19,22 @@ A noise floor (``floor2_i``, the noise energy of HRDF i, see :mod:`slfcl.noise`)
 count at the fewest coefficients whose dropped energy is within its floor: coefficients beyond are
 what the noise explains (the discrepancy principle), and coding them would code noise.
 
+A noise support (``noise`` given to :func:`candidates`) is the denoising half: per cluster and
+candidate exemplar, a coefficient position stays available only where the cluster's members
+together hold more energy there than ``kappa`` times the noise they hold there,
+sum_i (e_ij - kappa N_ij) > 0 (N_ij: the Monte-Carlo noise energy of coefficient j of HRDF i, the
+per-cell variance projected on the squared basis pair; or white noise of the HRDF's noise
+energy). Keeping a position for every member saves its signal, sum (e - N), and keeps its noise,
+sum N: worth it where sum (e - 2N) > 0, so kappa = 2 is the break-even and larger kappa leaves
+out more of what is mostly noise. With a noise support the allocation counts distortion against the truth rather than against the
+noisy input: a kept coefficient is worth e - 2N (the signal it saves, e - N, less the noise it
+keeps, N), what is never kept costs its signal only, so an exemplar is not preferred for keeping
+noise, and a tolerance no file can reach (all the worth kept) gives the largest denoised file
+instead of coding the noise. One HRDF cannot tell a noisy coefficient from a signal one;
+the members of a cluster, which share their shape, can: the test is what a shared dictionary
+(CPCA's components, K-SVD's atoms) does implicitly, and it leaves the format unchanged (the file
+holds the coefficients kept; only the encoder knows why).
+
 Exemplar pruning (:func:`prune`): an exemplar stays only while what it saves (the rise of its
 members' costs if they moved to their next-best exemplar of the cluster) exceeds its own bytes.
 """
@@ -52,6 +68,9 @@ class Candidates:
     rel: np.ndarray          # (P, mm) float32: energies / |H_i|^2, descending
     tail: np.ndarray         # (P, mm + 1) float32: tail[k] = sum_{j >= k} rel[j] (dropped if k kept)
     energy: np.ndarray       # (n,) float64 |H_i|^2
+    pair_slot: np.ndarray | None = None   # (P,) row of ``support`` the pair codes within
+    support: np.ndarray | None = None     # (slots, mm) bool: positions a pair may keep (None: all)
+    usable: np.ndarray | None = None      # (P,) nonzero in-support energies (None: mm)
 
     def first(self, n):
         """(n,) index of each HRDF's first pair (HRDFs without candidates: -1)."""
@@ -60,13 +79,31 @@ class Candidates:
         return out
 
 
-def candidates(H, labels, U, V, cluster_exemplars) -> Candidates:
-    """Project every lit HRDF on every exemplar of its cluster."""
+SUPPORT_KAPPA = 3.0   # noise support: a position stays where the members' energy > kappa x their noise
+
+
+def _noise_energy(noise, U, V, ph, pe, mm):
+    """(P, mm) float64 channel-summed noise energy of every coefficient of pairs (ph, pe):
+    ``noise`` ("cells", (n, m1, m2, C) variance): the variance projected on the squared basis
+    pair (independent cells); ("white", (n,) noise energies): spread evenly (orthonormal bases
+    keep white noise white)."""
+    kind, val = noise
+    if kind == "white":
+        return np.repeat((np.asarray(val, np.float64)[ph] / mm)[:, None], mm, axis=1)
+    N = _project(val, np.asarray(U, np.float64) ** 2, np.asarray(V, np.float64) ** 2, ph, pe)
+    return N.sum(axis=2)
+
+
+def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAPPA) -> Candidates:
+    """Project every lit HRDF on every exemplar of its cluster; with ``noise`` ("cells", variance)
+    or ("white", per-HRDF noise energy), restrict each (cluster, exemplar) to its noise support
+    (see the module)."""
     H = np.asarray(H)
     n, m1, m2, nc = H.shape
     mm = m1 * m2
     energy = np.sum(np.asarray(H, np.float64) ** 2, axis=(1, 2, 3))
-    ph, pe = [], []
+    ph, pe, ps = [], [], []
+    width = max((len(ex) for ex in cluster_exemplars), default=0)
     for c, ex in enumerate(cluster_exemplars):
         members = np.flatnonzero((labels == c) & (energy > 0))
         if members.size == 0:
@@ -75,30 +112,58 @@ def candidates(H, labels, U, V, cluster_exemplars) -> Candidates:
             raise RuntimeError(f"cluster {c} has light but no exemplars")  # training guarantees one
         ph.append(np.repeat(members, len(ex)))
         pe.append(np.tile(np.asarray(ex, np.int64), members.size))
-    ph = np.concatenate(ph) if ph else np.zeros(0, np.int64)
-    pe = np.concatenate(pe) if pe else np.zeros(0, np.int64)
+        ps.append(np.tile(c * width + np.arange(len(ex), dtype=np.int64), members.size))
+    ph, pe, ps = (np.concatenate(a) if a else np.zeros(0, np.int64) for a in (ph, pe, ps))
     order = np.argsort(ph, kind="stable")
-    ph, pe = ph[order], pe[order]
+    ph, pe, ps = ph[order], pe[order], ps[order]
     P = ph.size
     rel = np.empty((P, mm), np.float32)
     tail = np.empty((P, mm + 1), np.float32)
     step = max(1, CHUNK_BYTES // (mm * nc * 8 * 3))
+    support = usable = None
+    if noise is not None:
+        # First pass: the members' energy and noise per (cluster, exemplar) and position.
+        acc = np.zeros((len(cluster_exemplars) * width, mm))
+        for s in range(0, P, step):
+            sl = slice(s, min(P, s + step))
+            S = _project(H, U, V, ph[sl], pe[sl])
+            e = np.sum(S * S, axis=2)
+            np.add.at(acc, ps[sl], e - float(kappa) * _noise_energy(noise, U, V, ph[sl], pe[sl], mm))
+            rel[sl] = e / energy[ph[sl]][:, None]
+        support = acc > 0
+        usable = np.zeros(P, np.int64)
+        kind, val = noise
+        noise_total = np.asarray(val, np.float64) if kind == "white" else np.sum(np.asarray(val, np.float64), axis=(1, 2, 3))
     for s in range(0, P, step):
         sl = slice(s, min(P, s + step))
-        S = _project(H, U, V, ph[sl], pe[sl])
-        e = np.sum(S * S, axis=2) / energy[ph[sl]][:, None]
+        if support is None:
+            S = _project(H, U, V, ph[sl], pe[sl])
+            e = np.sum(S * S, axis=2) / energy[ph[sl]][:, None]
+            out = 0.0
+        else:
+            # Against the truth, not the noisy input: keeping a coefficient saves its signal
+            # (e - N) and keeps its noise N, so it is worth e - 2N (N: the HRDF's noise per
+            # coefficient, N_i / mm, as good as white in the coded domain); the dropped share
+            # is what the signal loses, 1 - N_i/|H_i|^2 - the kept worth.
+            share = noise_total[ph[sl]] / energy[ph[sl]]
+            e = rel[sl].astype(np.float64) - 2.0 * (share / mm)[:, None]
+            e = np.where(~support[ps[sl]] | (e <= 0), 0.0, e)
+            usable[sl] = np.sum(e > 0, axis=1)
+            out = np.maximum(1.0 - share - np.sum(e, axis=1), 0.0)
         e = -np.sort(-e, axis=1)
         rel[sl] = e
         # Summed from the small end (all positive terms, no cancellation), in float64.
-        t = np.cumsum(e[:, ::-1], axis=1)[:, ::-1]
+        t = np.cumsum(e[:, ::-1], axis=1)[:, ::-1] + np.asarray(out)[..., None]
         tail[sl, :mm] = t
-        tail[sl, mm] = 0.0
-    return Candidates(ph, pe, rel, tail, energy)
+        tail[sl, mm] = out
+    return Candidates(ph, pe, rel, tail, energy, ps if support is not None else None, support, usable)
 
 
-def _count_within(tail, frac):
-    """Per pair, the fewest coefficients whose dropped share is <= frac (per pair)."""
-    return np.sum(tail[:, :-1] > frac[:, None], axis=1)
+def _count_within(tail, frac, usable=None):
+    """Per pair, the fewest coefficients whose dropped share is <= frac (per pair); at most the
+    pair's usable ones (beyond, a noise support's floor: more would store zeros)."""
+    k = np.sum(tail[:, :-1] > frac[:, None], axis=1)
+    return k if usable is None else np.minimum(k, usable)
 
 
 def _pick(cand, cost, tiebreak, n):
@@ -129,7 +194,7 @@ def per_hrdf(cand: Candidates, thr2, floor2=None, live=None) -> Allocation:
     budget = np.asarray(thr2, np.float64)
     if floor2 is not None:
         budget = np.maximum(budget, floor2)
-    k = _count_within(cand.tail, budget[cand.pair_hrdf] / e)
+    k = _count_within(cand.tail, budget[cand.pair_hrdf] / e, cand.usable)
     rows = np.arange(cand.pair_hrdf.size)
     res = cand.tail[rows, k].astype(np.float64)
     cost = k.astype(np.float64) + (0 if live is None else np.where(live[cand.pair_ex], 0, np.inf))
@@ -145,9 +210,19 @@ def _finish(cand, best, k, threshold, floor2, n):
     dropped[ok] = cand.energy[ok] * cand.tail[best[ok], count[ok]]
     limited = np.zeros(n, bool)
     if floor2 is not None:
-        kf = _count_within(cand.tail[best[ok]], floor2[ok] / np.maximum(cand.energy[ok], 1e-300))
+        kf = _count_within(cand.tail[best[ok]], floor2[ok] / np.maximum(cand.energy[ok], 1e-300),
+                           None if cand.usable is None else cand.usable[best[ok]])
         limited[ok] = count[ok] >= kf
     return Allocation(best, count, dropped, threshold, limited)
+
+
+def _kcap(cand, floor2):
+    """Per pair, the most coefficients it may keep: its usable ones, and no more than its noise
+    floor needs."""
+    if floor2 is None:
+        return np.full(cand.pair_hrdf.size, cand.rel.shape[1]) if cand.usable is None else cand.usable
+    return _count_within(cand.tail, floor2[cand.pair_hrdf] / np.maximum(cand.energy[cand.pair_hrdf], 1e-300),
+                         cand.usable)
 
 
 def _rd_counts(cand, t, weight, kcap):
@@ -187,10 +262,7 @@ def rate_distortion(cand: Candidates, target, weight=None, floor2=None, live=Non
     weight = np.ones(n) if weight is None else np.asarray(weight, np.float64)
     mm = cand.rel.shape[1]
     rows = np.arange(cand.pair_hrdf.size)
-    if floor2 is None:
-        kcap = np.full(rows.size, mm)
-    else:
-        kcap = _count_within(cand.tail, floor2[cand.pair_hrdf] / np.maximum(cand.energy[cand.pair_hrdf], 1e-300))
+    kcap = _kcap(cand, floor2)
     dead = np.zeros(rows.size) if live is None else np.where(live[cand.pair_ex], 0.0, np.inf)
     # Start from the exemplar that compacts each HRDF best at a quarter of its coefficients.
     q = max(1, mm // 16)
@@ -199,7 +271,7 @@ def rate_distortion(cand: Candidates, target, weight=None, floor2=None, live=Non
     seen = set()
     # The threshold meets the target as if there were no floors; the floors then only cap counts,
     # so a noise floor never makes the file larger (nor spends the bytes it saves elsewhere).
-    free = np.full(rows.size, mm)
+    free = _kcap(cand, None)
     for _ in range(rounds):
         t = _threshold_for(cand, best, weight, free, target)
         k, D, J = _rd_counts(cand, t, weight, kcap)
@@ -221,12 +293,9 @@ def pair_costs(cand: Candidates, alloc_kind, *, thr2=None, t=None, weight=None, 
     if alloc_kind == "per-hrdf":
         e = np.maximum(cand.energy[cand.pair_hrdf], 1e-300)
         budget = np.asarray(thr2, np.float64) if floor2 is None else np.maximum(thr2, floor2)
-        return _count_within(cand.tail, budget[cand.pair_hrdf] / e).astype(np.float64)
+        return _count_within(cand.tail, budget[cand.pair_hrdf] / e, cand.usable).astype(np.float64)
     weight = np.ones(n) if weight is None else weight
-    mm = cand.rel.shape[1]
-    kcap = np.full(cand.pair_hrdf.size, mm) if floor2 is None else _count_within(
-        cand.tail, floor2[cand.pair_hrdf] / np.maximum(cand.energy[cand.pair_hrdf], 1e-300))
-    return _rd_counts(cand, t, weight, kcap)[2]
+    return _rd_counts(cand, t, weight, _kcap(cand, floor2))[2]
 
 
 def prune(cand: Candidates, cost, price, n_exemplars, keep=()):
@@ -290,7 +359,11 @@ def codes(H, U, V, cand: Candidates, alloc: Allocation) -> Codes:
         hs = live[s:s + step]
         S = _project(H, U, V, hs, exemplar[hs])
         e = np.sum(S * S, axis=2)
-        order = np.lexsort((np.broadcast_to(np.arange(mm), e.shape), -e), axis=1)
+        if cand.support is not None:      # outside its noise support a pair keeps nothing
+            e_pick = np.where(cand.support[cand.pair_slot[alloc.pair[hs]]], e, -1.0)
+        else:
+            e_pick = e
+        order = np.lexsort((np.broadcast_to(np.arange(mm), e.shape), -e_pick), axis=1)
         for r, h in enumerate(hs):
             k = count[h]
             sel = np.sort(order[r, :k])
@@ -368,6 +441,11 @@ class ObjectCoder:
         self.floor2 = None if floor2 is None else np.asarray(floor2, np.float64)
         self.drop_floor = None if self.floor2 is None else (1.0 - QUANT_SHARE) * self.floor2
 
+    def restrict(self, noise, kappa=SUPPORT_KAPPA):
+        """Candidates again, each (cluster, exemplar) within its noise support (see the module):
+        ``noise`` ("cells", per-cell variance of the valid HRDFs) or ("white", noise energy per HRDF)."""
+        self.cand = candidates(self.H, self.labels, self.U, self.V, self.cluster_exemplars, noise, kappa)
+
     def allocate(self, live=None) -> Allocation:
         if self.allocation == "rd":
             if self.drop_target >= float(np.sum(self.weight * self.energy)):
@@ -403,12 +481,28 @@ class ObjectCoder:
                          for p in parts)
         return out
 
+    def _least_kept_worth(self, alloc) -> float:
+        """The smallest weighted worth among the coefficients the allocation keeps (0 if none)."""
+        ok = (alloc.pair >= 0) & (alloc.count > 0)
+        if not ok.any():
+            return 0.0
+        last = self.cand.rel[alloc.pair[ok], alloc.count[ok] - 1].astype(np.float64)
+        return float(np.min(last * (self.weight * self.energy)[ok]))
+
     def prune(self, alloc, bytes_per_coef):
         """Live exemplars after pruning those whose bytes exceed the coefficient bytes they save."""
         price_bytes = self.exemplar_bytes()
         cost = self.costs(alloc)
         if self.allocation == "rd":
-            price = alloc.threshold * price_bytes / bytes_per_coef if np.isfinite(alloc.threshold) else price_bytes
+            t = alloc.threshold
+            if t <= 0:
+                # The target is out of reach (every coefficient of positive worth kept, as with a
+                # noise support below its limit): lambda = 0 would make bytes free and keep every
+                # exemplar. Price them at the least worth a kept coefficient has: an exemplar
+                # must save what the cheapest coefficient it costs would save (measured: a
+                # 256-texel plane 27.6 kB with 23 exemplars at tolerance 1e-4, 2.4 kB without).
+                t = self._least_kept_worth(alloc)
+            price = t * price_bytes / bytes_per_coef if np.isfinite(t) else price_bytes
         else:
             price = price_bytes / bytes_per_coef
         return prune(self.cand, cost, price, len(self.U), keep=(self.shared,))

@@ -96,9 +96,10 @@ def direction_cells(d, m1, m2):
     return (np.clip(i, 0, m1 - 1), np.clip(i + 1, 0, m1 - 1), np.clip(j, 0, m2 - 1), np.clip(j + 1, 0, m2 - 1)), fa, fb
 
 
-def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V):
+def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, transfer=None):
     """Twin of shade.cl's shade_eob: (P, C) radiance. records (n, 4): exemplar, first, count, -;
-    coefs (total, 4): values, then the index r | c << 16 as the bits of the last lane."""
+    coefs (total, 4): values, then the index r | c << 16 as the bits of the last lane; transfer
+    (n_objects, 4): 1/g, e^g, e, g per object (None: linear), applied to the interpolated pixel."""
     m1, m2, C = shape
     obj = np.asarray(obj)
     U = np.asarray(U, np.float64)
@@ -122,6 +123,14 @@ def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V):
             vv = (1 - fb[px]) * V[aa, j0[px], c] + fb[px] * V[aa, j1[px], c]
             out[px] += (w[px, k] * uu * vv)[:, None] * val[ct]
     out[obj < 0] = 0
+    if transfer is not None:
+        from .transfer import inverse
+        t = np.asarray(transfer, np.float64)
+        for o in np.unique(obj[obj >= 0]):
+            g = float(np.float32(t[o, 3]))
+            if g != 1.0:
+                m = obj == o
+                out[m] = inverse(out[m], g, float(t[o, 2]))
     return np.maximum(out, 0.0)
 
 

@@ -160,6 +160,7 @@ def test_greedy_choice_is_the_fewest_coefficients(runtime, rng):
 
 
 def test_absolute_threshold(runtime, slf):
+    # In radiance units for linear files (gamma = 1); with a transfer the threshold is in coded units.
     H = slf.radiance[slf.mask]
     t = coding.thresholds2(H, 0.5, "absolute")
     assert np.all(t == 0.25)
@@ -168,7 +169,7 @@ def test_absolute_threshold(runtime, slf):
     # stored bases (float16: a few 2^-11 off orthonormal, measured up to 1e-5 |H| over 0.05;
     # float32: F32 rounding).
     for basis, slack in (("float16", 2.0 ** -13), ("float32", 1e-5)):
-        data = small_codec(tolerance=0.05, threshold="absolute", basis_dtype=basis).encode(slf, progress=False)
+        data = small_codec(tolerance=0.05, threshold="absolute", basis_dtype=basis, gamma=1.0).encode(slf, progress=False)
         back = slfcl.decode(data).radiance[slf.mask]
         per = np.sqrt(np.sum((back.astype(np.float64) - H) ** 2, axis=(1, 2, 3)))
         worst = int(np.argmax(per - slack * norm))

@@ -55,7 +55,8 @@ def test_residual_matches_the_stored_noise_energy_per_hrdf(runtime):
     # 16x16 directions: lobes compact in few coefficients, noise spread over 256 (on 8x8 the
     # discrepancy principle removes as much signal as noise: measured -0.8 dB at 10 % noise).
     clean, slf = noisy_slf(0.1, m=16)
-    c = slfcl.EOBCodec(n_clusters=2, n_exemplars=4, train_sparsity=6, max_iter=4, tolerance=1e-4, noise="variance")
+    c = slfcl.EOBCodec(n_clusters=2, n_exemplars=4, train_sparsity=6, max_iter=4, tolerance=1e-4, noise="variance",
+                      noise_floor=True, noise_kappa=0)
     back = slfcl.decode(c.encode(slf, device=runtime, progress=False), device=runtime)
     assert c.stats_["noise"] == "variance" and c.stats_["noise_limited"] > 0.95
     N = noise.from_variance(slf.variance)

@@ -144,7 +144,8 @@ def test_size_falls_monotonically_with_the_rate_knob(runtime, small):
     assert (name, decreasing) == ("tolerance", True) and slfcl.EOBCodec.rate_knob[0] == "tolerance"
     sizes, snrs = [], []
     for tol in np.geomspace(0.003, 0.5, 9):
-        c = slfcl.EOBCodec(n_clusters=4, n_exemplars=4, train_sparsity=6, max_iter=4, tolerance=float(tol))
+        # Linear (gamma = 1): the tolerance is the relative error of what is coded.
+        c = slfcl.EOBCodec(n_clusters=4, n_exemplars=4, train_sparsity=6, max_iter=4, tolerance=float(tol), gamma=1.0)
         data = c.encode(small, device=runtime, progress=False)
         sizes.append(len(data))
         snrs.append(metrics.snr_db(small.radiance[small.mask], slfcl.decode(data).radiance[small.mask]))

@@ -40,14 +40,42 @@ def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w, random
 
 
 def test_eob_shading_is_bilinear_of_the_decoded_hrdf(runtime, rng, scene_objects, random_gbuffer):
-    """Separable interpolation of U and V rows equals bilinear interpolation of the decoded HRDF."""
-    codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2)
+    """Separable interpolation of U and V rows equals bilinear interpolation of the decoded HRDF
+    (linear files, gamma = 1)."""
+    codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2, gamma=1.0)
     enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
     dec = {k: slfcl.decode(v) for k, v in enc.items()}
     gb = random_gbuffer(rng, 29, 31, list(scene_objects))
     a = Renderer(enc, device=runtime).render(gb)
     b = Renderer(dec, device=runtime).render(gb)
     assert rel(a, b) <= 1e-5
+
+
+def test_eob_shading_takes_the_interpolated_coded_value_back(runtime, rng, scene_objects, random_gbuffer):
+    """With a transfer (gamma < 1) the pixel is the transfer back of the bilinear interpolation of
+    the decoded coded values y (which may dip below 0), each object with its own offset."""
+    from slfcl import container, kernels, reference, transfer
+    codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2, gamma=0.5)
+    enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
+    gb = random_gbuffer(rng, 29, 31, list(scene_objects))
+    a = Renderer(enc, device=runtime).render(gb)
+    want = np.zeros(a.shape)
+    for o, (k, data) in enumerate(enc.items()):
+        header, sections = container.unpack(data)
+        t = slfcl.EOBCodec.read_codes(header, sections)
+        g, e = t["transfer"]
+        assert g == 0.5 and e > 0
+        m1, m2 = t["geometry"]["shape"][1:3]
+        y = kernels.reconstruct(t["U"], t["V"], t["exemplar"], t["offset"], t["idx"], t["val"], m1, m2)
+        assert np.array_equal(t["geometry"]["mask"], scene_objects[k].mask)
+        r = Renderer({k: scene_objects[k]}, device=runtime)             # its atlas: texel -> valid index
+        sel = gb.object_index == gb.objects.index(k)
+        d = gb.view_dir.reshape(-1, 3)
+        lin = reference.shade_raw(np.where(sel.ravel(), 0, -1), gb.uv.reshape(-1, 2), d, r.objects, r.atlas,
+                                  (m1, m2, 3), radiance=y)
+        want[sel] = transfer.inverse(lin, g, e).reshape(a.shape)[sel]
+    assert np.any(a > 0)
+    assert rel(a, want) <= 1e-5, rel(a, want)
 
 
 def test_direction_lookup_hits_cell_centres(runtime):
@@ -114,7 +142,7 @@ def test_forged_codes_are_refused_by_the_decoder_and_the_renderer_alike(runtime,
     (FormatError, before anything is shaded) -- never inf or NaN pixels."""
     from slfcl.coding import step_exponent_max
     data = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2,   # float bases: forged below
-                          basis_dtype="float16").encode(scene_objects["small"], progress=False)
+                          basis_dtype="float16", gamma=1.0).encode(scene_objects["small"], progress=False)
     header, sec = container.unpack(data)
     live = int(np.argmax(sec["count"] > 0))
     first = int(np.sum(sec["count"][:live]))
@@ -145,6 +173,22 @@ def test_forged_codes_are_refused_by_the_decoder_and_the_renderer_alike(runtime,
     assert np.all(np.isfinite(slfcl.decode(ok).radiance))
     img = Renderer({"o": ok}, device=runtime).render(gb)
     assert np.all(np.isfinite(img)) and img.max() > 1e30
+    # Through a transfer (gamma < 1) that value leaves float32: refused by both; so are forged
+    # transfer entries.
+    t = {"gamma": 0.5, "offset": 0.01}
+    cases = [(forged(dict(header, transfer=t), step=edge, coef_val=val), "float32"),
+             (forged(dict(header, transfer={"gamma": 0.05, "offset": 0.01})), "gamma"),
+             (forged(dict(header, transfer={"gamma": 0.5, "offset": -1.0})), "offset"),
+             (forged(dict(header, transfer={"gamma": 0.5})), "transfer"),
+             (forged(dict(header, transfer={"gamma": "x", "offset": 1.0})), "gamma")]
+    for bad, what in cases:
+        with pytest.raises(slfcl.FormatError, match=what):
+            slfcl.decode(bad)
+        with pytest.raises(slfcl.FormatError, match=what):
+            Renderer({"o": bad}, device=runtime)
+    fine = forged(dict(header, transfer=t))
+    assert np.all(np.isfinite(slfcl.decode(fine).radiance))
+    assert np.all(np.isfinite(Renderer({"o": fine}, device=runtime).render(gb)))
 
 
 def test_missing_object_warns_and_shades_black(runtime, scene_objects):
