@@ -51,7 +51,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from . import cluster, coding, container, eob, rd
+from . import cluster, coding, container, eob, rd, transfer
 from ._version import __version__
 from .container import FormatError
 from .hemisphere import MAPPINGS
@@ -309,6 +309,12 @@ def _features(h, kind, log_scale):
     return cluster.features(h, kind)
 
 
+def _coded(H_lin, tr):
+    """HRDFs in the codec's transfer (slfcl.transfer), float32 as EOBCodec.encode codes them."""
+    gamma, offset = tr
+    return H_lin if gamma == 1.0 else np.ascontiguousarray(transfer.forward(H_lin, gamma, offset), np.float32)
+
+
 def _nearest(F, centres):
     """Index of the nearest centre (first on ties), float64."""
     if len(centres) == 1:
@@ -318,8 +324,8 @@ def _nearest(F, centres):
     return np.argmin(d, axis=1)
 
 
-def scan_task(path, a, b, centres, kind, log_scale, weight):
-    """Checks, energies, raw labels, layout facts and weighted energy of texels [a, b)."""
+def check_task(path, a, b):
+    """Checks and layout facts of texels [a, b), and the sum of their valid radiance."""
     with _one_thread():
         src = ChunkedSLF(path)
         H = src.read(a, b)
@@ -339,17 +345,25 @@ def scan_task(path, a, b, centres, kind, log_scale, weight):
                 i, p, q, ch = np.unravel_index(int(np.argmax(m)), m.shape)
                 raise ValueError(f"radiance is {what} at texel {int(index[i])} (atlas row/col {tuple(texels[index[i] - a])}), "
                                  f"direction ({p}, {q}), channel {ch}: {Hv[i, p, q, ch]!r}")
+        return {"default_texels": bool(default), "texels": texels[mask].astype(np.int32),
+                "sum": math.fsum(Hv.sum(axis=(1, 2, 3), dtype=np.float64)), "values": int(Hv.size)}
+
+
+def scan_task(path, a, b, tr, centres, kind, log_scale, weight):
+    """Energies, raw labels (nearest centre) and weighted energy of the valid texels of [a, b)."""
+    with _one_thread():
+        src = ChunkedSLF(path)
+        Hv = _coded(src.read(a, b)[src.mask()[a:b]], tr)
         energy = np.sum(Hv.astype(np.float64) ** 2, axis=(1, 2, 3))
         labels = _nearest(_features(Hv, kind, log_scale), centres).astype(np.int32) if len(Hv) else np.zeros(0, np.int32)
         w = rd.tonemap_weight(Hv) if weight == "tonemap" else np.ones(len(Hv))
-        return {"energy": energy, "labels": labels, "default_texels": bool(default),
-                "texels": texels[mask].astype(np.int32), "weighted": math.fsum(w * energy)}
+        return {"energy": energy, "labels": labels, "weighted": math.fsum(w * energy)}
 
 
-def train_task(path, rows, unit, n_exemplars, sparsity, max_iter, tol, seed):
+def train_task(path, rows, tr, unit, n_exemplars, sparsity, max_iter, tol, seed):
     """Exemplars of one cluster from its training HRDFs (texel rows of the source)."""
     with _one_thread():
-        H = ChunkedSLF(path).read_rows(rows)
+        H = _coded(ChunkedSLF(path).read_rows(rows), tr)
         if unit:
             norms = np.sqrt(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))
             H = (H / norms[:, None, None, None]).astype(np.float32)
@@ -360,7 +374,7 @@ def train_task(path, rows, unit, n_exemplars, sparsity, max_iter, tol, seed):
 
 def _chunk_candidates(path, a, b, labels, bases):
     src = ChunkedSLF(path)
-    H = src.read(a, b)[src.mask()[a:b]]
+    H = _coded(src.read(a, b)[src.mask()[a:b]], bases["transfer"])
     cand = rd.candidates(H, labels, bases["U"], bases["V"], bases["cluster_exemplars"])
     return H, cand
 
@@ -513,8 +527,10 @@ def _check(codec, chunk_texels, kmeans_sample, max_train, rd_rounds):
     from .layout import check_number
     if not isinstance(codec, EOBCodec):
         raise TypeError(f"codec must be an EOBCodec, got {type(codec).__name__}")
-    if codec.noise != "off":
-        raise ValueError(f"streaming encode codes no noise floor: codec noise must be 'off', got {codec.noise!r}")
+    if codec.noise not in ("off", "auto"):
+        raise ValueError(f"streaming encode has no noise support (a chunked SLF holds no variance, and the "
+                         f"estimate needs the whole object): codec noise must be 'off' or 'auto' (read as "
+                         f"'off'), got {codec.noise!r}")
     check_number("chunk_texels", chunk_texels, 1, integer=True)
     check_number("kmeans_sample", kmeans_sample, 1, integer=True)
     check_number("max_train", max_train, 1, integer=True)
@@ -545,14 +561,14 @@ def encode_chunked(source, codec=None, chunk_texels: int = CHUNK_TEXELS, workers
         return _encode(src, codec, c, progress, chunk_texels, kmeans_sample, max_train, rd_rounds, t0)
 
 
-def _kmeans(src, valid_rows, codec, n_clusters, kmeans_sample, chunk_texels):
+def _kmeans(src, valid_rows, codec, n_clusters, kmeans_sample, chunk_texels, tr):
     """(centres (k, m1*m2) float64, log feature scale) from a uniform sample of valid texels."""
     from sklearn.cluster import KMeans
     rng = np.random.default_rng([codec.random_state, 0x4B4D])
     nv = valid_rows.size
     pick = np.sort(rng.choice(nv, size=min(kmeans_sample, nv), replace=False))
     rows = valid_rows[pick]
-    parts = [src.read_rows(rows[s:s + chunk_texels]) for s in range(0, rows.size, chunk_texels)]
+    parts = [_coded(src.read_rows(rows[s:s + chunk_texels]), tr) for s in range(0, rows.size, chunk_texels)]
     log_scale = 1.0
     if codec.feature == "log":
         pos = np.concatenate([p.sum(axis=3, dtype=np.float64).ravel() for p in parts])
@@ -623,15 +639,21 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
     if nv == 0:
         raise ValueError(f"{src.path} has no valid texel to encode")
     chunks = [(a, min(n, a + chunk_texels)) for a in range(0, n, chunk_texels)]
-    centres, log_scale = _kmeans(src, valid_rows, codec, n_clusters, kmeans_sample, chunk_texels)
+    checks = run.map(check_task, [(path, a, b) for a, b in chunks], "check", "chunk")
+    default_texels = all(c["default_texels"] for c in checks)
+    texels_valid = None if default_texels else np.concatenate([c["texels"] for c in checks])
+    # The transfer's offset from the object's mean radiance, as EOBCodec.encode takes it.
+    mean = math.fsum(c["sum"] for c in checks) / max(sum(c["values"] for c in checks), 1)
+    del checks
+    tr = (codec.gamma, transfer.offset_for(np.array([mean])) if codec.gamma < 1 else 0.0)
+    done("check")
+    centres, log_scale = _kmeans(src, valid_rows, codec, n_clusters, kmeans_sample, chunk_texels, tr)
     done("kmeans")
 
-    scans = run.map(scan_task, [(path, a, b, centres, codec.feature, log_scale, codec.weight) for a, b in chunks],
+    scans = run.map(scan_task, [(path, a, b, tr, centres, codec.feature, log_scale, codec.weight) for a, b in chunks],
                     "scan", "chunk")
     energy = np.concatenate([s["energy"] for s in scans])
     raw = np.concatenate([s["labels"] for s in scans])
-    default_texels = all(s["default_texels"] for s in scans)
-    texels_valid = None if default_texels else np.concatenate([s["texels"] for s in scans])
     weighted = math.fsum(s["weighted"] for s in scans)
     chunk_valid = [len(s["labels"]) for s in scans]
     del scans
@@ -655,13 +677,14 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
             pick = np.sort(rng.choice(lit, size=k, replace=False, p=pw))
         else:
             pick = np.zeros(0, np.int64)
-        calls.append((path, valid_rows[pick], codec.threshold != "absolute", n_exemplars, codec.train_sparsity,
+        calls.append((path, valid_rows[pick], tr, codec.threshold != "absolute", n_exemplars, codec.train_sparsity,
                       codec.max_iter, codec.tol, [codec.random_state, 0xE0, c]))
     trained = run.map(train_task, calls, "train EOB", "cluster")
     del norms
     done("train")
 
     bases = _bases(trained, m1, m2, codec, float(energy.max(initial=0.0)))
+    bases["transfer"] = tr
     bases_f = run.scatter(bases)
     offs = np.concatenate([[0], np.cumsum(chunk_valid)])
     chunk_labels = [labels[offs[i]:offs[i + 1]] for i in range(len(chunks))]
@@ -707,7 +730,9 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
                                 basis_dtype=codec.basis_dtype)
         header = {"n_texels": n, "m1": m1, "m2": m2, "channels": nc, "mapping": src.mapping,
                   "atlas_shape": list(src.atlas_shape), "name": src.name, "slfcl_version": __version__,
-                  "codec": codec.get_config()}
+                  "codec": {**codec.get_config(), "noise": "off"}}   # what was done ("auto" reads as off)
+        if codec.gamma < 1:
+            header["transfer"] = transfer.to_header(*tr)
         sections = {}
         if nv < n:
             sections["mask"] = np.packbits(mask)

@@ -16,7 +16,7 @@ from slfcl.layout import geometry_parts
 from slfcl.slf import SurfaceLightField
 from slfcl.synthetic import glossy_slf
 
-SMALL = dict(n_clusters=4, n_exemplars=3, train_sparsity=6, max_iter=4)
+SMALL = dict(n_clusters=4, n_exemplars=3, train_sparsity=6, max_iter=4, noise="off")
 
 
 def _scene(rng, rows=29, cols=31, m=8, shuffle=True):
@@ -34,10 +34,17 @@ def source(rng, tmp_path):
     return slf, stream.write_chunked(tmp_path / "slf.slfd", slf, block_texels=101)
 
 
-def _rel_error(slf, back):
-    H = slf.radiance[slf.mask].astype(np.float64)
-    D = back.radiance[slf.mask].astype(np.float64) - H
-    return float(np.sqrt(np.sum(D ** 2) / np.sum(H ** 2)))
+def _coded(slf, data, back=None):
+    """(original, decoded) valid HRDFs in the file's transfer: where the tolerance applies."""
+    from slfcl import container, transfer
+    g, e = transfer.from_header(container.unpack(data)[0], FormatError)
+    back = codecs.decode(data) if back is None else back
+    return (transfer.forward(slf.radiance[slf.mask], g, e), transfer.forward(back.radiance[slf.mask], g, e))
+
+
+def _rel_error(slf, data):
+    y, y_hat = _coded(slf, data)
+    return float(np.sqrt(np.sum((y_hat - y) ** 2) / np.sum(y ** 2)))
 
 
 def test_chunked_source_round_trips(rng, tmp_path, source):
@@ -108,7 +115,7 @@ def test_rd_file_is_valid_at_the_tolerance_whatever_the_chunk(runtime, source):
         back = codecs.decode(data)
         assert np.array_equal(back.mask, slf.mask) and np.array_equal(back.texels[slf.mask], slf.texels[slf.mask])
         assert back.atlas_shape == slf.atlas_shape and back.name == slf.name
-        err = _rel_error(slf, back)
+        err = _rel_error(slf, data)
         # The promise, and the budget spent (a threshold far too cautious would also "meet" it);
         # quantised bases' rounding is budgeted on average (rd.BASIS_SHARE), hence 3 % slack.
         assert 0.8 * 0.05 <= err <= 1.03 * 0.05, (chunk, err)
@@ -118,12 +125,12 @@ def test_rd_file_is_valid_at_the_tolerance_whatever_the_chunk(runtime, source):
     assert max(sizes.values()) <= 1.25 * len(reference), (sizes, len(reference))
     # float32 bases budget no rounding: the promise holds to float32 decoding.
     exact = EOBCodec(**SMALL, tolerance=0.05, basis_dtype="float32")
-    assert _rel_error(slf, codecs.decode(stream.encode_chunked(path, exact, chunk_texels=97, progress=False))) \
-        <= 0.05 * (1 + 1e-4)
+    assert _rel_error(slf, stream.encode_chunked(path, exact, chunk_texels=97, progress=False)) <= 0.05 * (1 + 1e-4)
     # A tolerance the empty code meets stores no coefficient.
     loose = EOBCodec(**SMALL, tolerance=1.5)
     data = stream.encode_chunked(path, loose, chunk_texels=300, progress=False)
-    assert loose.stats_["mean_count"] == 0 and not np.any(codecs.decode(data).radiance)
+    assert loose.stats_["mean_count"] == 0
+    assert np.max(codecs.decode(data).radiance) <= 1e-9 * np.max(slf.radiance)   # 0, up to the transfer's rounding
 
 
 def test_header_and_geometry_are_the_in_memory_encoders(runtime, rng, tmp_path):
@@ -134,6 +141,9 @@ def test_header_and_geometry_are_the_in_memory_encoders(runtime, rng, tmp_path):
         codec = EOBCodec(**SMALL)
         h1, s1 = container.unpack(stream.encode_chunked(path, codec, chunk_texels=29, progress=False))
         h2, s2 = container.unpack(codec.encode(slf, progress=False))
+        # The transfer's offset: the mean radiance summed by chunks, equal up to rounding.
+        t1, t2 = h1.pop("transfer"), h2.pop("transfer")
+        assert t1["gamma"] == t2["gamma"] == 0.5 and t1["offset"] == pytest.approx(t2["offset"], rel=1e-12)
         assert h1 == h2
         geo_h, geo_s = geometry_parts(slf)
         assert set(geo_s) <= set(s1) and all(np.array_equal(s1[k], v) for k, v in geo_s.items())
@@ -144,17 +154,18 @@ def test_header_and_geometry_are_the_in_memory_encoders(runtime, rng, tmp_path):
 @pytest.mark.parametrize("threshold", ["relative", "absolute"])
 def test_per_hrdf_thresholds_keep_their_promise(runtime, source, threshold):
     slf, path = source
-    H = slf.radiance[slf.mask].astype(np.float64)
-    norm = np.sqrt(np.sum(H ** 2, axis=(1, 2, 3)))
-    tol = 0.05 if threshold == "relative" else 0.05 * float(np.median(norm))
-    # float32 bases: the promise per texel, |H - H^| <= tol (|H|), up to float32 rounding
-    # (quantised bases budget a share for their non-orthonormality; see test_codec).
-    codec = EOBCodec(**SMALL, tolerance=tol, threshold=threshold, basis_dtype="float32")
-    back = codecs.decode(stream.encode_chunked(path, codec, chunk_texels=89, progress=False))
-    per = np.sqrt(np.sum((back.radiance[slf.mask] - H) ** 2, axis=(1, 2, 3)))
-    bound = tol * (norm if threshold == "relative" else 1.0)
-    assert np.all(per <= bound + 1e-5 * norm), np.max(per - bound)
-    assert np.max(per / np.maximum(bound, 1e-30)) >= 0.5          # and the budget is used
+    for gamma in (1.0, 0.5):
+        y = np.asarray(_coded(slf, EOBCodec(**SMALL, gamma=gamma).encode(slf, progress=False), slf)[0])
+        norm = np.sqrt(np.sum(y ** 2, axis=(1, 2, 3)))
+        tol = 0.05 if threshold == "relative" else 0.05 * float(np.median(norm))
+        # float32 bases: the promise per texel, |y - y^| <= tol (|y|) in coded units, up to float32
+        # rounding (quantised bases budget a share for their non-orthonormality; see test_codec).
+        codec = EOBCodec(**SMALL, tolerance=tol, threshold=threshold, basis_dtype="float32", gamma=gamma)
+        y, y_hat = _coded(slf, stream.encode_chunked(path, codec, chunk_texels=89, progress=False))
+        per = np.sqrt(np.sum((y_hat - y) ** 2, axis=(1, 2, 3)))
+        bound = tol * (norm if threshold == "relative" else 1.0)
+        assert np.all(per <= bound + 1e-5 * norm), (gamma, np.max(per - bound))
+        assert np.max(per / np.maximum(bound, 1e-30)) >= 0.5          # and the budget is used
 
 
 def test_bases_are_prepared_as_the_object_coder_does(rng):
@@ -192,7 +203,7 @@ def test_bad_input_is_refused(runtime, tmp_path, source):
     slf, path = source
     with pytest.raises(TypeError, match="EOBCodec"):
         stream.encode_chunked(path, "eob")
-    with pytest.raises(ValueError, match="noise must be 'off'"):
+    with pytest.raises(ValueError, match="noise must be 'off' or 'auto'"):
         stream.encode_chunked(path, EOBCodec(noise="estimate"))
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="chunk_texels"):
@@ -237,7 +248,7 @@ def test_cli_streaming_encode(runtime, tmp_path, source, capsys):
     assert "streaming, 9 chunks" in capsys.readouterr().out
     back = codecs.decode((tmp_path / "a.slfc").read_bytes())
     assert np.array_equal(back.mask, slf.mask)
-    assert _rel_error(slf, back) <= 1.03 * 0.05, _rel_error(slf, back)
+    assert _rel_error(slf, (tmp_path / "a.slfc").read_bytes()) <= 1.03 * 0.05
     assert codecs.decode((tmp_path / "b.slfc").read_bytes()).n_texels == slf.n_valid
     before = sorted(p.name for p in tmp_path.iterdir())       # the chunked copy is gone
     assert before == ["a.slfc", "b.slfc", "r.npy", "slf.slfd"]
