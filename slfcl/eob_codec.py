@@ -1,11 +1,14 @@
 """EOBCodec: clustered exemplar orthonormal bases (CEOB), the flagship codec.
 
-Encoding: K-means clusters (:mod:`slfcl.cluster`), per cluster trained exemplar bases
-(:mod:`slfcl.eob`) plus one shared DCT exemplar; then :class:`slfcl.rd.ObjectCoder` quantises the
-bases, allocates coefficients (one rate-distortion criterion for the object, or a threshold per
-HRDF; never below an HRDF's noise energy, :mod:`slfcl.noise`), prunes exemplars that do not pay
-for their bytes and quantises the values; the training is cached (:mod:`slfcl.cache`) so the rate
-search reuses it. Decoding: :func:`slfcl.kernels.reconstruct`.
+Encoding: the radiance through a transfer (:mod:`slfcl.transfer`, y = (H + e)^(1/2) - e^(1/2) by
+default, so errors go where a tone-mapped image shows them); K-means clusters
+(:mod:`slfcl.cluster`), per cluster trained exemplar bases (:mod:`slfcl.eob`) plus one shared DCT
+exemplar; then :class:`slfcl.rd.ObjectCoder` quantises the bases, restricts each (cluster,
+exemplar) to its noise support when the SLF records its Monte-Carlo variance (:mod:`slfcl.rd`:
+what the members hold less of than their noise is left out), allocates coefficients (one
+rate-distortion criterion for the object, or a threshold per HRDF), prunes exemplars that do not
+pay for their bytes and quantises the values; the training is cached (:mod:`slfcl.cache`) so the
+rate search reuses it. Decoding: :func:`slfcl.kernels.reconstruct`, then the transfer back.
 """
 from __future__ import annotations
 
@@ -38,8 +41,10 @@ class EOBCodec(Codec):
     n_exemplars     exemplar pairs (U_a, V_a) per cluster, an upper bound (fewer where a cluster
                     has fewer HRDFs, or where an exemplar does not pay for its bytes), or "auto"
     train_sparsity  T, coefficients per HRDF during training
-    tolerance       the rate knob: "rd": |H - H^| <= tolerance |H| over the whole object; per HRDF
-                    |H_i - H^_i| <= tolerance |H_i| ("relative") or <= tolerance ("absolute")
+    tolerance       the rate knob: "rd": |y - y^| <= tolerance |y| over the whole object; per HRDF
+                    |y_i - y^_i| <= tolerance |y_i| ("relative") or <= tolerance ("absolute"), y the
+                    coded values (radiance through the transfer); default 0.025, about 5 % of the
+                    radiance at gamma 1/2 (a square root halves relative errors)
     threshold       "rd" (one rate-distortion criterion for all HRDFs, see slfcl.rd), "relative"
                     or "absolute" (one threshold per HRDF)
     noise           where the Monte-Carlo noise comes from: "variance" (the SLF's per-cell
@@ -47,7 +52,8 @@ class EOBCodec(Codec):
                     slfcl.noise), "auto" (the variance if present, else the estimate), or "off".
                     With noise, each (cluster, exemplar) codes only the coefficient positions its
                     members hold more than noise_kappa times their noise in (slfcl.rd: the noise
-                    support), so the coder leaves out what is noise
+                    support), so the coder leaves out what is noise. Default "variance": a
+                    capture's own variance is used, an SLF without one is coded as it is
     noise_kappa     the noise support's factor (2: break-even; larger leaves out more; 0: no support)
     noise_floor     also never code an HRDF below its own noise energy (the discrepancy principle;
                     measured: -2.8 dB image PSNR at equal bytes on `slfcl demo --quick`, a floor per
@@ -78,8 +84,8 @@ class EOBCodec(Codec):
                "basis_dtype": ("auto", "float16", "float32")}
     option_types = {"n_clusters": _int_or_auto, "n_exemplars": _int_or_auto}   # for slfcl.cli.options
 
-    def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.05, threshold="rd",
-                 noise="auto", noise_kappa=rd.SUPPORT_KAPPA, noise_floor=False, noise_scale=1.0, gamma=0.5,
+    def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.025, threshold="rd",
+                 noise="variance", noise_kappa=rd.SUPPORT_KAPPA, noise_floor=False, noise_scale=1.0, gamma=0.5,
                  weight="none", prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
                  feature="shape", basis_dtype="auto", random_state=0):
         # "auto" or a number (the command line gives numbers as text)

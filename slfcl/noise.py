@@ -1,5 +1,9 @@
 """The noise energy of each HRDF: what a coder may leave out because the noise explains it.
 
+EOB uses it two ways: the noise support (:mod:`slfcl.rd`, on by default where the SLF records its
+variance: positions of a cluster's exemplar whose members hold less energy than noise are left
+out) and, optionally, a floor per HRDF (``noise_floor``, the discrepancy principle below).
+
 A Monte-Carlo capture's HRDF is the converged one plus noise; coding it below its noise energy
 N_i = E|noise_i|^2 spends bytes on the noise (and keeps it in the decoded SLF). The discrepancy
 principle stops at a residual of N_i instead: what is left out is what the noise explains.

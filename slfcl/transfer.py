@@ -51,8 +51,8 @@ def inverse(y, gamma: float, offset: float) -> np.ndarray:
     """H = (max(y, 0) + e^g)^(1/g) - e, at least 0 (float64)."""
     y = np.asarray(y, np.float64)
     if gamma == 1.0:
-        return y.copy()
-    return np.maximum((np.maximum(y, 0.0) + offset ** gamma) ** (1.0 / gamma) - offset, 0.0)
+        return np.maximum(y, 0.0)
+    return np.where(y > 0, np.maximum((np.maximum(y, 0.0) + offset ** gamma) ** (1.0 / gamma) - offset, 0.0), 0.0)
 
 
 def variance(var, H, gamma: float, offset: float) -> np.ndarray:

@@ -211,3 +211,70 @@ def test_version1_files_read_to_the_same_tables_bit_for_bit():
         offset = np.concatenate([[0], np.cumsum(sec["count"], dtype=np.int64)])
         assert np.array_equal(t["val"], coding.dequantise(sec["coef_val"], sec["step"], offset))
         assert np.array_equal(t["idx"], sec["coef_idx"])
+
+
+@pytest.mark.parametrize("kind", ["cells", "white"])
+def test_noise_support_matches_its_definition(case, rng, kind):
+    """Per (cluster, exemplar), a position stays where the members' energy exceeds kappa times
+    their noise there (numpy float64 projections); outside it nothing is usable, and the worth
+    of what stays is e - 2 N_i / mm against the truth."""
+    H, labels, U, V, ce, _ = case
+    n, m1, m2, C = H.shape
+    mm = m1 * m2
+    var = (rng.uniform(0.2, 1.0, H.shape) * 0.05 * H.astype(np.float64).mean()) ** 2
+    noise = ("cells", var) if kind == "cells" else ("white", var.sum(axis=(1, 2, 3)))
+    kappa = 2.5
+    cand = rd.candidates(H, labels, U, V, ce, noise, kappa)
+    H64 = H.astype(np.float64)
+    E = np.sum(H64 ** 2, axis=(1, 2, 3))
+    Ntot = var.sum(axis=(1, 2, 3))
+    for c, ex in enumerate(ce):
+        members = np.flatnonzero((labels == c) & (E > 0))
+        for j, a in enumerate(ex):
+            S = np.einsum("xr,nxyc,ys->nrsc", U[a], H64[members], V[a])
+            if kind == "cells":
+                N = np.einsum("xr,nxyc,ys->nrsc", U[a] ** 2, var[members], V[a] ** 2).sum(-1)
+            else:
+                N = np.repeat((Ntot[members] / mm)[:, None, None], m1, 1).repeat(m2, 2)
+            want = np.sum((S ** 2).sum(-1) - kappa * N, axis=0).ravel() > 0
+            row = cand.support[c * max(map(len, ce)) + j]
+            assert np.array_equal(row, want), (c, a)
+            for i, h in enumerate(members[:5]):
+                p = np.flatnonzero((cand.pair_hrdf == h) & (cand.pair_ex == a))[0]
+                worth = ((S[i] ** 2).sum(-1).ravel() - 2 * Ntot[h] / mm) / E[h]
+                worth = np.sort(np.where(want & (worth > 0), worth, 0))[::-1]
+                assert np.allclose(cand.rel[p], worth, rtol=1e-5, atol=1e-7)
+                assert cand.usable[p] == np.sum(worth > 0)
+    # What an allocation keeps lies in the support of each HRDF's chosen pair.
+    alloc = rd.rate_distortion(cand, 1e-6 * float(np.sum(E)))
+    codes = rd.codes(H, U, V, cand, alloc)
+    assert codes.count.sum() > 0
+    for h in np.flatnonzero(codes.count > 0):
+        row = cand.support[cand.pair_slot[alloc.pair[h]]]
+        assert np.all(row[codes.idx[codes.offset[h]:codes.offset[h + 1]]])
+        assert codes.count[h] <= cand.usable[alloc.pair[h]]
+
+
+def test_noise_aware_files_keep_only_supported_coefficients_and_shrink_with_the_knob(runtime):
+    """EOB with a noise support: sizes never grow as the tolerance grows (also below the
+    reachable limit, where exemplars are priced at the least worth kept), and the decode is
+    nearer the clean SLF than the noisy input is."""
+    import slfcl
+    from slfcl import container, metrics
+    from test_noise_aware import noisy_slf
+    clean, slf = noisy_slf(0.1, m=8)
+    sizes = []
+    for tol in (1e-4, 1e-3, 0.01, 0.03, 0.1, 0.3):
+        c = slfcl.EOBCodec(n_clusters=2, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=tol, noise="variance")
+        data = c.encode(slf, device=runtime, progress=False)
+        sizes.append(len(data))
+        assert c.stats_["noise"] == "variance" and 0 < c.stats_["noise_support"] < 1
+    assert all(b <= a for a, b in zip(sizes, sizes[1:])), sizes
+    assert sizes[0] < 3 * sizes[2], sizes              # no dictionary bought to keep noise
+    back = slfcl.decode(data, device=runtime)
+    header, sections = container.unpack(data)
+    assert metrics.snr_db(clean.radiance, slfcl.decode(
+        slfcl.EOBCodec(n_clusters=2, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=1e-3,
+                       noise="variance").encode(slf, device=runtime, progress=False)).radiance) \
+        > metrics.snr_db(clean.radiance, slf.radiance)
+    assert back.radiance.shape == slf.radiance.shape and header["codec"]["noise"] == "variance"

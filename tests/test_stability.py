@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import slfcl
-from slfcl import container, eob, kernels, reference
+from slfcl import container, eob, kernels, reference, transfer
 from slfcl.coding import STEP_DENOM, thresholds2
 from slfcl.hemisphere import directions
 from slfcl.synthetic import glossy_slf
@@ -64,9 +64,13 @@ def check(slf, runtime, **kw):
     assert np.all(R[~slf.mask] == 0)
     H = slf.radiance[slf.mask].astype(np.float64)
     Hd = R[slf.mask].astype(np.float64)
-    _, sec = container.unpack(data)
-    err = np.sqrt(np.sum((Hd - H) ** 2, axis=(1, 2, 3)))
-    bound = promised_error(H, sec, c.tolerance, c.threshold)
+    header, sec = container.unpack(data)
+    # The promise holds for what is coded: y = (H + e)^g - e^g (linear when the file has no
+    # transfer); the decode's clamp at 0 only brings y^ nearer to y >= 0.
+    g, e = transfer.from_header(header, container.FormatError)
+    Hy, Hdy = transfer.forward(H, g, e), transfer.forward(Hd, g, e)
+    err = np.sqrt(np.sum((Hdy - Hy) ** 2, axis=(1, 2, 3)))
+    bound = promised_error(Hy, sec, c.tolerance, c.threshold)
     worst = int(np.argmax(err - bound)) if err.size else 0
     assert np.all(err <= bound), f"texel {worst}: error {err[worst]:.4g} > bound {bound[worst]:.4g}"
     for k, t in enumerate(c.stats_["training"]):
@@ -75,8 +79,8 @@ def check(slf, runtime, **kw):
     U, V = sec["U"].astype(np.float64), sec["V"].astype(np.float64)
     for B in list(U) + list(V):
         assert np.max(np.abs(B.T @ B - np.eye(len(B)))) < 1e-6
-    twins(slf.radiance[slf.mask], sec, c, runtime)
-    norm = np.sqrt(np.sum(H ** 2, axis=(1, 2, 3)))
+    twins(Hy.astype(np.float32), sec, c, runtime)
+    norm = np.sqrt(np.sum(Hy ** 2, axis=(1, 2, 3)))
     lit = norm > 0
     ratio = float(np.max(err[lit] / bound[lit])) if lit.any() else 0.0
     print(f"max err/|H| {np.max(err[lit] / norm[lit]) if lit.any() else 0.0:.3g}, max err/bound {ratio:.3g}, "
@@ -157,10 +161,11 @@ def test_radiance_spanning_1e_6_to_1e7(runtime, rng):
 
 def test_values_above_float16_range(runtime, rng):
     H = glossy(rng) / 50.0 * 3e6           # peaks far above 65504, float16's largest value
-    c, sec, Hd, _, _ = check(slf_of(H), runtime, tolerance=0.01)
+    # Linear (gamma = 1): coded values above float16's range too (a transfer would bring them under).
+    c, sec, Hd, _, _ = check(slf_of(H), runtime, tolerance=0.01, gamma=1.0)
     assert Hd.max() > 65504
     # float16 bases stay in range too (|entries| <= 1); their own rounding adds ~1e-3 relative.
-    data = codec(tolerance=0.01, basis_dtype="float16").encode(slf_of(H), device=runtime, progress=False)
+    data = codec(tolerance=0.01, basis_dtype="float16", gamma=1.0).encode(slf_of(H), device=runtime, progress=False)
     back = slfcl.decode(data, device=runtime).radiance.astype(np.float64)
     assert np.all(np.isfinite(back))
     lit = H.max(axis=(1, 2, 3)) > 0
@@ -237,7 +242,8 @@ def test_rank_one_hrdfs(runtime, rng):
     check(slf_of(H), runtime, tolerance=0.02)
     # One lobe shape at many brightnesses: the bases learn it, one coefficient each.
     H1 = np.outer(a[0], b[0])[None, :, :, None] * rng.uniform(0.1, 10, (n, 1, 1, 1))
-    c, sec, *_ = check(slf_of(H1), runtime, tolerance=1e-3, n_clusters=1)
+    # Linear (gamma = 1): a power transfer of a rank-one lobe is not rank one.
+    c, sec, *_ = check(slf_of(H1), runtime, tolerance=1e-3, n_clusters=1, gamma=1.0)
     assert np.all(sec["count"] == 1)
 
 
@@ -278,7 +284,8 @@ def test_tolerance_extremes(runtime, rng, tolerance):
     if tolerance >= 1:                      # the empty code meets the promise: nothing stored
         assert sec["count"].sum() == 0 and np.all(Hd == 0)
     else:   # lossless to the value precision: half a step of 2^(1/8) |peak| / 32767 per stored value
-        norm = np.sqrt(np.sum(H ** 2, axis=(1, 2, 3)))
+        y = transfer.forward(H, c.gamma, transfer.offset_for(H))         # what is coded (every texel valid)
+        norm = np.sqrt(np.sum(y ** 2, axis=(1, 2, 3)))
         per_value = 0.5 * 2 ** (1 / STEP_DENOM) / 32767
         assert np.all(err <= per_value * np.sqrt(sec["count"] * H.shape[3]) * norm + F32_SLACK * norm)
 
