@@ -34,8 +34,9 @@ label, then exemplar, count and step: about 60 bytes a texel at the peak) and th
 
 What differs from :meth:`EOBCodec.encode` (the same file format, a different encoder): K-means
 sees a sample, training at most ``max_train`` HRDFs per cluster, the rd threshold is a bin edge,
-and exemplar pruning (which needs every candidate of the object at once) is not done; noise floors
-("variance", "estimate") are refused.
+and exemplar pruning (which needs every candidate of the object at once) is not done. A chunked
+SLF holds no variance, so noise="variance" (the default) leaves nothing out, as for any SLF without
+one; the noise estimate ("estimate", "auto") is refused.
 """
 from __future__ import annotations
 
@@ -527,10 +528,11 @@ def _check(codec, chunk_texels, kmeans_sample, max_train, rd_rounds):
     from .layout import check_number
     if not isinstance(codec, EOBCodec):
         raise TypeError(f"codec must be an EOBCodec, got {type(codec).__name__}")
-    if codec.noise not in ("off", "auto"):
-        raise ValueError(f"streaming encode has no noise support (a chunked SLF holds no variance, and the "
-                         f"estimate needs the whole object): codec noise must be 'off' or 'auto' (read as "
-                         f"'off'), got {codec.noise!r}")
+    if codec.noise not in ("off", "variance"):
+        # A chunked SLF holds no variance: "variance" codes it as it is, as EOBCodec.encode codes an
+        # SLF without one; the estimate ("estimate", "auto") needs every candidate of the object.
+        raise ValueError(f"streaming encode has no noise estimate: codec noise must be 'variance' (a chunked SLF "
+                         f"has none, so nothing is left out) or 'off', got {codec.noise!r}")
     check_number("chunk_texels", chunk_texels, 1, integer=True)
     check_number("kmeans_sample", kmeans_sample, 1, integer=True)
     check_number("max_train", max_train, 1, integer=True)
@@ -730,7 +732,7 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
                                 basis_dtype=codec.basis_dtype)
         header = {"n_texels": n, "m1": m1, "m2": m2, "channels": nc, "mapping": src.mapping,
                   "atlas_shape": list(src.atlas_shape), "name": src.name, "slfcl_version": __version__,
-                  "codec": {**codec.get_config(), "noise": "off"}}   # what was done ("auto" reads as off)
+                  "codec": codec.get_config()}
         if codec.gamma < 1:
             header["transfer"] = transfer.to_header(*tr)
         sections = {}

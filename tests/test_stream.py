@@ -16,7 +16,7 @@ from slfcl.layout import geometry_parts
 from slfcl.slf import SurfaceLightField
 from slfcl.synthetic import glossy_slf
 
-SMALL = dict(n_clusters=4, n_exemplars=3, train_sparsity=6, max_iter=4, noise="off")
+SMALL = dict(n_clusters=4, n_exemplars=3, train_sparsity=6, max_iter=4)
 
 
 def _scene(rng, rows=29, cols=31, m=8, shuffle=True):
@@ -203,8 +203,9 @@ def test_bad_input_is_refused(runtime, tmp_path, source):
     slf, path = source
     with pytest.raises(TypeError, match="EOBCodec"):
         stream.encode_chunked(path, "eob")
-    with pytest.raises(ValueError, match="noise must be 'off' or 'auto'"):
-        stream.encode_chunked(path, EOBCodec(noise="estimate"))
+    for noise in ("estimate", "auto"):
+        with pytest.raises(ValueError, match="noise must be 'variance' .* or 'off', got"):
+            stream.encode_chunked(path, EOBCodec(noise=noise))
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="chunk_texels"):
             stream.encode_chunked(path, EOBCodec(), chunk_texels=bad)
@@ -248,7 +249,7 @@ def test_cli_streaming_encode(runtime, tmp_path, source, capsys):
     assert "streaming, 9 chunks" in capsys.readouterr().out
     back = codecs.decode((tmp_path / "a.slfc").read_bytes())
     assert np.array_equal(back.mask, slf.mask)
-    assert _rel_error(slf, (tmp_path / "a.slfc").read_bytes()) <= 1.03 * 0.05
+    assert _rel_error(slf, (tmp_path / "a.slfc").read_bytes()) <= 1.03 * EOBCodec().tolerance
     assert codecs.decode((tmp_path / "b.slfc").read_bytes()).n_texels == slf.n_valid
     before = sorted(p.name for p in tmp_path.iterdir())       # the chunked copy is gone
     assert before == ["a.slfc", "b.slfc", "r.npy", "slf.slfd"]
