@@ -13,9 +13,11 @@ and float32 radiance barely compresses, so Zarr's codecs would buy little. Reads
 
 Passes (chunks are fixed ranges of ``chunk_texels`` texels; results are combined in chunk order):
 
+0. check (task per chunk): values and atlas layout checked, the valid radiance summed (its mean
+   sets the transfer's offset, :mod:`slfcl.transfer`; every later read codes through it);
 1. K-means on a deterministic uniform sample of at most ``kmeans_sample`` valid texels (this
    process, one thread: the fit is then the same on every run);
-2. scan (task per chunk): values checked, energies, labels (nearest centre), atlas layout;
+2. scan (task per chunk): energies, labels (nearest centre), weighted energy;
 3. training (task per cluster): a sample of at most ``max_train`` HRDFs per cluster (proportional
    to |H|, as :func:`slfcl.cluster.training_sample`), read from disk by the task itself;
 4. ``threshold="rd"``: the one rate-distortion threshold of the object, found from a histogram of
