@@ -8,8 +8,9 @@ display transfer does, so the coder's error goes where images see it. g = 1/2 is
 variance-stabilising transform of Monte-Carlo (Poisson-like) noise, whose variance grows with the
 radiance: in the coded domain the noise is nearly uniform across cells, which is what the noise
 support's test (:mod:`slfcl.rd`) and the white-noise estimate (:mod:`slfcl.noise`) assume.
-Measured (tools/bench_images.py's spheres, 16x16 directions, 100:1, noise support on): the
-sphere's tone-mapped PSNR against the converged SLF 29.98 dB linear, 34.95 dB at g = 1/2.
+Measured (tools/bench_images.py's captures of builtin:spheres, 16x16 directions, 32 spp, 100:1,
+noise support on): the sphere's tone-mapped PSNR against the converged SLF 29.98 dB linear,
+34.46 dB at g = 1/2 (no support: 28.17 and 32.82).
 
 The offset e = OFFSET_REL x the object's mean radiance keeps the slope finite at 0 (and the
 variance's first-order transfer, var_y = var (dy/dH)^2, finite) and makes the transfer scale
