@@ -18,7 +18,24 @@
     __global const float *V,            /* (n_exemplars, M2, M2) */ \
     __global const float4 *transfer     /* (n_objects,) 1/g, e^g, e, g of each object's coded values */
 #define SHADE_TABLE_ARGS records, coefs, U, V, transfer
-#define SHADE_FINISH 1
+
+/* A texel coded through a transfer (slfcl.transfer, g < 1): y at the four direction cells around
+ * the view (one pass over the coefficients, four products each), each taken back to radiance,
+ * H = (max(y, 0) + e^g)^(1/g) - e, then interpolated bilinearly: the bilinear interpolation of the
+ * decoded HRDF, as for linear files (interpolating y and taking the pixel back would darken
+ * contrasty HRDFs: the inverse transfer is convex; measured 35.6 against 42.1 dB image PSNR on
+ * builtin:teapot-glossy's floor at 20:1). */
+inline float transfer_back(float y, float4 t)
+{
+    return fmax(pow(fmax(y, 0.0f) + t.y, t.x) - t.z, 0.0f);
+}
+
+inline float corners_back(float y00, float y01, float y10, float y11, float fa, float fb, float4 t)
+{
+    const float h00 = transfer_back(y00, t), h01 = transfer_back(y01, t);
+    const float h10 = transfer_back(y10, t), h11 = transfer_back(y11, t);
+    return (1.0f - fa) * ((1.0f - fb) * h00 + fb * h01) + fa * ((1.0f - fb) * h10 + fb * h11);
+}
 
 inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
 {
@@ -29,34 +46,38 @@ inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, flo
     __global const float *U1 = U + ex * M1 * M1 + px->i1 * M1;
     __global const float *V0 = V + ex * M2 * M2 + px->j0 * M2;
     __global const float *V1 = V + ex * M2 * M2 + px->j1 * M2;
-    float s0 = *a0, s1 = *a1, s2 = *a2;        /* scalar loop-carried accumulators */
+    const float4 tr = transfer[px->o];
+    if (tr.w == 1.0f) {                         /* linear: separable interpolation, one product */
+        float s0 = *a0, s1 = *a1, s2 = *a2;     /* scalar loop-carried accumulators */
+        for (int t = first; t < end; ++t) {
+            const float4 cf = coefs[t];
+            const uint rc = as_uint(cf.w);
+            const int r = rc & 0xFFFFu, c = rc >> 16;
+            const float ur = U0[r] + fa * (U1[r] - U0[r]), vc = V0[c] + fb * (V1[c] - V0[c]);
+            const float g = w * ur * vc;
+            s0 = fma(g, cf.x, s0);
+            s1 = fma(g, cf.y, s1);
+            s2 = fma(g, cf.z, s2);
+        }
+        *a0 = s0; *a1 = s1; *a2 = s2;
+        return;
+    }
+    float y000 = 0.0f, y010 = 0.0f, y100 = 0.0f, y110 = 0.0f;   /* y[corner][channel] */
+    float y001 = 0.0f, y011 = 0.0f, y101 = 0.0f, y111 = 0.0f;
+    float y002 = 0.0f, y012 = 0.0f, y102 = 0.0f, y112 = 0.0f;
     for (int t = first; t < end; ++t) {
         const float4 cf = coefs[t];
         const uint rc = as_uint(cf.w);
         const int r = rc & 0xFFFFu, c = rc >> 16;
-        const float ur = U0[r] + fa * (U1[r] - U0[r]), vc = V0[c] + fb * (V1[c] - V0[c]);
-        const float g = w * ur * vc;
-        s0 = fma(g, cf.x, s0);
-        s1 = fma(g, cf.y, s1);
-        s2 = fma(g, cf.z, s2);
+        const float u0 = U0[r], u1 = U1[r], v0 = V0[c], v1 = V1[c];
+        const float p00 = u0 * v0, p01 = u0 * v1, p10 = u1 * v0, p11 = u1 * v1;
+        y000 = fma(p00, cf.x, y000); y010 = fma(p01, cf.x, y010); y100 = fma(p10, cf.x, y100); y110 = fma(p11, cf.x, y110);
+        y001 = fma(p00, cf.y, y001); y011 = fma(p01, cf.y, y011); y101 = fma(p10, cf.y, y101); y111 = fma(p11, cf.y, y111);
+        y002 = fma(p00, cf.z, y002); y012 = fma(p01, cf.z, y012); y102 = fma(p10, cf.z, y102); y112 = fma(p11, cf.z, y112);
     }
-    *a0 = s0; *a1 = s1; *a2 = s2;
-}
-
-/* The pixel's coded value y, interpolated over texels and directions, back to radiance:
- * H = (max(y, 0) + e^g)^(1/g) - e (slfcl.transfer); g = 1 (linear files): y itself. */
-inline float transfer_back(float y, float4 t)
-{
-    return fmax(pow(fmax(y, 0.0f) + t.y, t.x) - t.z, 0.0f);
-}
-
-inline __attribute__((always_inline)) void shade_finish(float *a0, float *a1, float *a2, int o, SHADE_TABLES)
-{
-    const float4 t = transfer[o];
-    if (t.w == 1.0f) return;
-    *a0 = transfer_back(*a0, t);
+    *a0 += w * corners_back(y000, y010, y100, y110, fa, fb, tr);
 #if NC == 3
-    *a1 = transfer_back(*a1, t);
-    *a2 = transfer_back(*a2, t);
+    *a1 += w * corners_back(y001, y011, y101, y111, fa, fb, tr);
+    *a2 += w * corners_back(y002, y012, y102, y112, fa, fb, tr);
 #endif
 }

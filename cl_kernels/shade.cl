@@ -2,8 +2,7 @@
  * footprint.cl (the pixel's texels and direction cells; its header says the steps) + one codec's
  * texel file, which defines SHADE_TABLES (its table parameters), SHADE_TABLE_ARGS (their names)
  * and shade_texel (what one texel of weight w adds at the pixel's directions):
- * eob_shade.cl, raw_shade.cl, cpca_shade.cl; optionally SHADE_FINISH and shade_finish (what it
- * does to the normalised pixel: EOB's transfer back to radiance).
+ * eob_shade.cl, raw_shade.cl, cpca_shade.cl.
  *
  * Memory layout, for cache-friendly reads: the G-buffer as three arrays of one type each (object
  * index, uv, direction), read once per pixel, coalesced; then the objects (rows, cols, first atlas
@@ -34,13 +33,5 @@ __kernel void shade(
             shade_texel(&a0, &a1, &a2, tex, w, &px, SHADE_TABLE_ARGS);
         }
     }
-#ifdef SHADE_FINISH
-    /* A codec whose values are coded through a transfer takes the normalised pixel back. */
-    if (wsum > 0.0f) {
-        const float s = 1.0f / wsum;
-        a0 *= s; a1 *= s; a2 *= s; wsum = 1.0f;
-        shade_finish(&a0, &a1, &a2, px.o, SHADE_TABLE_ARGS);
-    }
-#endif
     store(out, p, a0, a1, a2, wsum);
 }

@@ -99,7 +99,10 @@ def direction_cells(d, m1, m2):
 def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, transfer=None):
     """Twin of shade.cl's shade_eob: (P, C) radiance. records (n, 4): exemplar, first, count, -;
     coefs (total, 4): values, then the index r | c << 16 as the bits of the last lane; transfer
-    (n_objects, 4): 1/g, e^g, e, g per object (None: linear), applied to the interpolated pixel."""
+    (n_objects, 4): 1/g, e^g, e, g per object (None: linear). A linear texel interpolates U and V
+    rows (separable); a texel with g < 1 takes its coded value y at the four direction cells back
+    to radiance, then interpolates (the bilinear interpolation of the decoded HRDF)."""
+    from .transfer import inverse
     m1, m2, C = shape
     obj = np.asarray(obj)
     U = np.asarray(U, np.float64)
@@ -108,6 +111,7 @@ def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, tr
     val = coefs[:, :C].astype(np.float64)
     rc = coefs[:, 3].view(np.uint32).astype(np.int64)
     rows, cols = rc & 0xFFFF, rc >> 16
+    t = None if transfer is None else np.asarray(transfer, np.float64)
     out = np.zeros((len(obj), C))
     tex, w = footprint(objects, atlas, obj, uv)
     (i0, i1, j0, j1), fa, fb = direction_cells(view_dir, m1, m2)
@@ -115,22 +119,22 @@ def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, tr
         live = np.flatnonzero(tex[:, k] >= 0)
         rec = np.asarray(records)[tex[live, k]]
         a, first, count = rec[:, 0], rec[:, 1], rec[:, 2]
-        for t in range(int(count.max()) if live.size else 0):
-            m = t < count
-            px, aa, ct = live[m], a[m], first[m] + t
+        y = np.zeros((live.size, 4, C))          # coded value at cells (i0 j0), (i0 j1), (i1 j0), (i1 j1)
+        for n in range(int(count.max()) if live.size else 0):
+            m = n < count
+            px, aa, ct = live[m], a[m], first[m] + n
             r, c = rows[ct], cols[ct]
-            uu = (1 - fa[px]) * U[aa, i0[px], r] + fa[px] * U[aa, i1[px], r]
-            vv = (1 - fb[px]) * V[aa, j0[px], c] + fb[px] * V[aa, j1[px], c]
-            out[px] += (w[px, k] * uu * vv)[:, None] * val[ct]
+            for q, (ii, jj) in enumerate(((i0, j0), (i0, j1), (i1, j0), (i1, j1))):
+                y[m, q] += (U[aa, ii[px], r] * V[aa, jj[px], c])[:, None] * val[ct]
+        g = np.ones(live.size) if t is None else np.float32(t[obj[live], 3]).astype(np.float64)
+        curved = g != 1.0
+        for o in np.unique(obj[live][curved]):
+            sel = curved & (obj[live] == o)
+            y[sel] = inverse(y[sel], float(np.float32(t[o, 3])), float(t[o, 2]))
+        A, B = fa[live][:, None], fb[live][:, None]
+        h = (1 - A) * ((1 - B) * y[:, 0] + B * y[:, 1]) + A * ((1 - B) * y[:, 2] + B * y[:, 3])
+        out[live] += w[live, k][:, None] * h
     out[obj < 0] = 0
-    if transfer is not None:
-        from .transfer import inverse
-        t = np.asarray(transfer, np.float64)
-        for o in np.unique(obj[obj >= 0]):
-            g = float(np.float32(t[o, 3]))
-            if g != 1.0:
-                m = obj == o
-                out[m] = inverse(out[m], g, float(t[o, 2]))
     return np.maximum(out, 0.0)
 
 

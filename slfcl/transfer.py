@@ -45,7 +45,8 @@ def forward(H, gamma: float, offset: float) -> np.ndarray:
     H = np.asarray(H, np.float64)
     if gamma == 1.0:
         return H.copy()
-    return (H + offset) ** gamma - offset ** gamma
+    # At least 0 (H >= 0): numpy's vector power and the scalar one may differ in the last bit.
+    return np.maximum((H + offset) ** gamma - offset ** gamma, 0.0)
 
 
 def inverse(y, gamma: float, offset: float) -> np.ndarray:

@@ -23,9 +23,9 @@ def scene_objects():
     return {"big": a, "small": b}
 
 
-@pytest.mark.parametrize("h,w", [(37, 53), (1, 1), (61, 7)])
-def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w, random_gbuffer):
-    codec = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=5, max_iter=3)
+@pytest.mark.parametrize("h,w,gamma", [(37, 53, 0.5), (1, 1, 0.5), (61, 7, 0.5), (37, 53, 1.0)])
+def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w, random_gbuffer, gamma):
+    codec = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=5, max_iter=3, gamma=gamma)
     enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
     gb = random_gbuffer(rng, h, w, list(scene_objects))
     for objs in (enc, scene_objects):
@@ -39,43 +39,19 @@ def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w, random
         assert r.timing["kernel_ms"] > 0 and r.timing["wall_ms"] >= r.timing["kernel_ms"]
 
 
-def test_eob_shading_is_bilinear_of_the_decoded_hrdf(runtime, rng, scene_objects, random_gbuffer):
-    """Separable interpolation of U and V rows equals bilinear interpolation of the decoded HRDF
-    (linear files, gamma = 1)."""
-    codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2, gamma=1.0)
+@pytest.mark.parametrize("gamma", [1.0, 0.5])
+def test_eob_shading_is_bilinear_of_the_decoded_hrdf(runtime, rng, scene_objects, random_gbuffer, gamma):
+    """Linear files: separable interpolation of U and V rows equals bilinear interpolation of the
+    decoded HRDF. With a transfer (gamma < 1) each direction cell's coded value is taken back
+    before interpolating, which equals it too (the decoder takes every cell back the same way)."""
+    codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2, gamma=gamma)
     enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
     dec = {k: slfcl.decode(v) for k, v in enc.items()}
     gb = random_gbuffer(rng, 29, 31, list(scene_objects))
     a = Renderer(enc, device=runtime).render(gb)
     b = Renderer(dec, device=runtime).render(gb)
-    assert rel(a, b) <= 1e-5
-
-
-def test_eob_shading_takes_the_interpolated_coded_value_back(runtime, rng, scene_objects, random_gbuffer):
-    """With a transfer (gamma < 1) the pixel is the transfer back of the bilinear interpolation of
-    the decoded coded values y (which may dip below 0), each object with its own offset."""
-    from slfcl import container, kernels, reference, transfer
-    codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2, gamma=0.5)
-    enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
-    gb = random_gbuffer(rng, 29, 31, list(scene_objects))
-    a = Renderer(enc, device=runtime).render(gb)
-    want = np.zeros(a.shape)
-    for o, (k, data) in enumerate(enc.items()):
-        header, sections = container.unpack(data)
-        t = slfcl.EOBCodec.read_codes(header, sections)
-        g, e = t["transfer"]
-        assert g == 0.5 and e > 0
-        m1, m2 = t["geometry"]["shape"][1:3]
-        y = kernels.reconstruct(t["U"], t["V"], t["exemplar"], t["offset"], t["idx"], t["val"], m1, m2)
-        assert np.array_equal(t["geometry"]["mask"], scene_objects[k].mask)
-        r = Renderer({k: scene_objects[k]}, device=runtime)             # its atlas: texel -> valid index
-        sel = gb.object_index == gb.objects.index(k)
-        d = gb.view_dir.reshape(-1, 3)
-        lin = reference.shade_raw(np.where(sel.ravel(), 0, -1), gb.uv.reshape(-1, 2), d, r.objects, r.atlas,
-                                  (m1, m2, 3), radiance=y)
-        want[sel] = transfer.inverse(lin, g, e).reshape(a.shape)[sel]
     assert np.any(a > 0)
-    assert rel(a, want) <= 1e-5, rel(a, want)
+    assert rel(a, b) <= 1e-5, rel(a, b)
 
 
 def test_direction_lookup_hits_cell_centres(runtime):
