@@ -168,3 +168,25 @@ def test_budgets_objects_and_bad_arguments(inputs, tmp_path):
         report.run_report(slfs, tmp_path, reference=np.zeros((2, 2, 3)))
     with pytest.raises(ValueError, match="codec 'eob'"):
         report.run_report(slfs, tmp_path, params={"eob": {"max_iter": -1}})
+
+
+@pytest.mark.parametrize("lo,hi", [(0.21, 0.93), (0.004, 0.02), (3e3, 2e6), (1.2, 1.9)])
+def test_log_axes_have_labels_that_do_not_overlap(lo, hi):
+    """The plots' log x axes: at least two tick labels inside the range, none overlapping (before,
+    a range under a decade labelled every minor tick: "2x10^-1 3x10^-1 ..." over each other)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from slfcl.report.plots import log_x
+    fig, ax = plt.subplots(figsize=(4.5, 4.2))            # the width of one error-vs-time panel
+    ax.plot(np.geomspace(lo, hi, 5), np.arange(5), "o")
+    log_x(ax)
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    x0, x1 = ax.get_xlim()
+    boxes = sorted((t.get_window_extent(r) for t in ax.xaxis.get_majorticklabels() + ax.xaxis.get_minorticklabels()
+                    if t.get_text() and t.get_visible() and x0 <= t.get_position()[0] <= x1), key=lambda b: b.x0)
+    plt.close(fig)
+    assert len(boxes) >= 2, (lo, hi, len(boxes))
+    assert all(a.x1 < b.x0 for a, b in zip(boxes, boxes[1:])), [(b.x0, b.x1) for b in boxes]

@@ -20,7 +20,7 @@ from ..rate import encode_to_size, rate_knob
 from ..render import Renderer
 
 CODEC_NAMES = ("eob", "cpca", "sh", "ksvd")
-DEFAULT_BUDGETS = ("30", "60")
+DEFAULT_BUDGETS = ("10", "20", "30", "60", "100")   # five points: curves a user can judge
 DEFAULT_ITERATIONS = (0, 1, 2, 4, 8)
 SYNTHETIC_VIEW = (360, 640)          # (H, W) of the timing view when no G-buffer is given
 COLUMNS = ("codec", "settings", "budget", "target_bytes", "bytes", "ratio", "snr_db", "image_psnr_db",

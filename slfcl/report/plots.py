@@ -75,6 +75,22 @@ def _ok(rows):
     return [r for r in rows if r["status"].startswith("ok") and r.get("snr_db") is not None]
 
 
+def log_x(ax) -> None:
+    """A log x axis whose labels stay readable: majors in plain numbers ("0.2", "5000") at 1, 2
+    and 5 per decade on a range under two decades, at each power of ten on a wider one, and no
+    labels on minor ticks (matplotlib labels them on ranges under a decade, which printed
+    "2x10^-1 3x10^-1 ..." over each other). Call it after plotting (it reads the data range)."""
+    import math
+
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+    ax.set_xscale("log")
+    lo, hi = ax.get_xlim()
+    narrow = lo > 0 and math.log10(hi / lo) < 2
+    ax.xaxis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0) if narrow else (1.0,), numticks=8))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+
+
 def plot_rate_distortion(rows, out: Path, title: str) -> Path:
     plt = _plt()
     ok = _ok(rows)
@@ -86,10 +102,12 @@ def plot_rate_distortion(rows, out: Path, title: str) -> Path:
         axes[0, 0].plot(x, [r["snr_db"] for r in rs], "o-", color=COLOURS.get(cname), label=cname)
         if with_img:
             axes[0, 1].plot(x, [r.get("image_psnr_db") for r in rs], "o-", color=COLOURS.get(cname), label=cname)
-    axes[0, 0].set(xscale="log", xlabel="file bytes", ylabel="SNR of the radiance (dB)", title="rate-distortion")
+    axes[0, 0].set(xlabel="file bytes", ylabel="SNR of the radiance (dB)", title="rate-distortion")
+    log_x(axes[0, 0])
     if with_img:
-        axes[0, 1].set(xscale="log", xlabel="file bytes", ylabel="image PSNR vs reference (dB)",
+        axes[0, 1].set(xlabel="file bytes", ylabel="image PSNR vs reference (dB)",
                        title="rendered view (sRGB, peak 1)")
+        log_x(axes[0, 1])
     for ax in axes.ravel():
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
@@ -115,7 +133,8 @@ def plot_error_vs_time(rows, out: Path, title: str, raw_row=None) -> Path:
                 ax.annotate(r["budget"], (r[key], r["snr_db"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
         if key == "shade_ms" and raw_row is not None:
             ax.axvline(raw_row["shade_ms"], color="k", ls=":", label="uncompressed (raw shader)")
-        ax.set(xscale="log", xlabel=label, ylabel="SNR (dB)")
+        ax.set(xlabel=label, ylabel="SNR (dB)")
+        log_x(ax)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle("error against run time — " + title, fontsize=9)
