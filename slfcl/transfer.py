@@ -8,8 +8,9 @@ display transfer does, so the coder's error goes where images see it. g = 1/2 is
 variance-stabilising transform of Monte-Carlo (Poisson-like) noise, whose variance grows with the
 radiance: in the coded domain the noise is nearly uniform across cells, which is what the noise
 support's test (:mod:`slfcl.rd`) and the white-noise estimate (:mod:`slfcl.noise`) assume.
-Measured (tools/bench_images.py's spheres, 16x16 directions, 100:1, noise support on): the
-sphere's tone-mapped PSNR against the converged SLF 29.98 dB linear, 34.95 dB at g = 1/2.
+Measured (tools/bench_images.py's captures of builtin:spheres, 16x16 directions, 32 spp, 100:1,
+noise support on): the sphere's tone-mapped PSNR against the converged SLF 29.98 dB linear,
+34.46 dB at g = 1/2 (no support: 28.17 and 32.82).
 
 The offset e = OFFSET_REL x the object's mean radiance keeps the slope finite at 0 (and the
 variance's first-order transfer, var_y = var (dy/dH)^2, finite) and makes the transfer scale
@@ -44,7 +45,8 @@ def forward(H, gamma: float, offset: float) -> np.ndarray:
     H = np.asarray(H, np.float64)
     if gamma == 1.0:
         return H.copy()
-    return (H + offset) ** gamma - offset ** gamma
+    # At least 0 (H >= 0): numpy's vector power and the scalar one may differ in the last bit.
+    return np.maximum((H + offset) ** gamma - offset ** gamma, 0.0)
 
 
 def inverse(y, gamma: float, offset: float) -> np.ndarray:
