@@ -23,7 +23,7 @@ def scene_objects():
     return {"big": a, "small": b}
 
 
-@pytest.mark.parametrize("h,w,gamma", [(37, 53, 0.5), (1, 1, 0.5), (61, 7, 0.5), (37, 53, 1.0)])
+@pytest.mark.parametrize("h,w,gamma", [(37, 53, 0.5), (1, 1, 0.5), (61, 7, 0.5), (37, 53, 1.0), (29, 31, 0.3)])
 def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w, random_gbuffer, gamma):
     codec = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=5, max_iter=3, gamma=gamma)
     enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
