@@ -173,9 +173,10 @@ class EOBCodec(Codec):
     def _unit_training(self):
         return self.threshold != "absolute"
 
-    def _noise(self, slf, oc, H_lin, offset):
-        """(noise for the support: ("cells", variance) or ("white", energies), or None; noise
-        energy per valid HRDF; where it came from), all times noise_scale."""
+    def _recorded_noise(self, slf, H_lin, offset):
+        """(noise for the support: ("cells", variance) or None; noise energy per valid HRDF or
+        None; where it came from: "variance", "off", "off (no variance)" or "to estimate"), all
+        times noise_scale."""
         mode = self.noise
         have = slf.variance is not None
         if mode == "off" or (mode == "variance" and not have):
@@ -183,9 +184,7 @@ class EOBCodec(Codec):
         if have and mode in ("variance", "auto"):
             var = self.noise_scale * transfer.variance(slf.variance[slf.mask], H_lin, self.gamma, offset)
             return ("cells", var), noise_mod.from_variance(var), "variance"
-        c = oc.cand
-        N = self.noise_scale * noise_mod.estimate(c.rel, c.pair_hrdf, c.energy, oc.H.shape[3], oc.labels)
-        return ("white", N), N, "estimated"
+        return None, None, "to estimate"
 
     def encode(self, slf, device=None, progress=None) -> bytes:
         slf = as_slf(slf)
@@ -214,16 +213,17 @@ class EOBCodec(Codec):
         cluster_exemplars = [ex + [shared] for ex in cluster_exemplars]
         timer.lap("train")
 
-        weight = rd.tonemap_weight(H) if self.weight == "tonemap" else None
-
-        def coder(tolerance):
-            return rd.ObjectCoder(H, labels, Us, Vs, cluster_exemplars, shared, self.threshold, tolerance,
-                                  self.basis_dtype, weight=weight)
-        oc = coder(self.tolerance)
-        noise, noise2, noise_from = self._noise(slf, oc, H_lin, offset)
-        tolerance = self.tolerance
-        if noise is not None and self.noise_kappa > 0:
-            oc.restrict(noise, self.noise_kappa)
+        support = self.noise_kappa > 0
+        noise, noise2, noise_from = self._recorded_noise(slf, H_lin, offset)
+        oc = rd.ObjectCoder(H, labels, Us, Vs, cluster_exemplars, shared, self.threshold, self.tolerance,
+                            self.basis_dtype, weight=rd.tonemap_weight(H) if self.weight == "tonemap" else None,
+                            noise=noise if support else None, kappa=self.noise_kappa)
+        if noise_from == "to estimate":        # from the candidates' smallest coefficients, then the support
+            c = oc.cand
+            noise2 = self.noise_scale * noise_mod.estimate(c.rel, c.pair_hrdf, c.energy, oc.H.shape[3], oc.labels)
+            noise, noise_from = ("white", noise2), "estimated"
+            if support:
+                oc.restrict(noise, self.noise_kappa)
         floor2 = noise2 if self.noise_floor else None
         oc.set_floor(floor2)
         timer.lap("project")
@@ -262,7 +262,6 @@ class EOBCodec(Codec):
                        "noise": noise_from, "noise_limited": float(np.mean(alloc.noise_limited)) if count.size else 0.0,
                        "residual2": codes.residual, "noise2": noise2,
                        "noise_support": None if oc.cand.support is None else float(oc.cand.support.mean()),
-                       "tolerance_used": tolerance,
                        "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
                        "training": list(energies), "bytes": len(data), "raw_bytes": slf.nbytes}
         return data
@@ -353,11 +352,11 @@ class EOBCodec(Codec):
     def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:
         t = cls.read_codes(header, sections)
         m1, m2 = t["geometry"]["shape"][1:3]
-        if t["transfer"][0] < 1:
+        gamma, offset = t["transfer"]
+        if gamma < 1:
             cls._check_bound(t)
         H = kernels.reconstruct(t["U"], t["V"], t["exemplar"], t["offset"], t["idx"], t["val"], m1, m2,
                                 runtime=device)
-        gamma, offset = t["transfer"]
         if gamma < 1:
             H = transfer.inverse(H, gamma, offset).astype(np.float32)
         return assemble(t["geometry"], H)

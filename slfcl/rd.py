@@ -380,6 +380,33 @@ BASIS_SHARE = 0.05   # share for the bases' rounding (quantised bases only)
 ALLOCATIONS = ("rd", "relative", "absolute")
 
 
+def prepare_bases(Us, Vs, shared, m1, m2, basis_dtype, tolerance, allocation, max_energy):
+    """The exemplar pairs at the precision the file stores them (the coder projects with exactly
+    these values): "auto" integers at the step BASIS_SHARE of the error budget allows ("absolute":
+    relative to the largest HRDF energy ``max_energy``), or float16/float32; the shared DCT pair
+    in float32, as the decoder computes it. -> (U, V float32, step exponents or None, the
+    budget share the rounding takes)."""
+    from .eob import dct_basis
+    E = len(Us)
+    if basis_dtype == "auto":
+        rel2 = BASIS_SHARE * float(tolerance) ** 2
+        if allocation == "absolute":
+            rel2 /= max(max_energy, 1e-300)
+        basis_exp = np.full(E, coding.basis_exponent(rel2, m1, m2), np.int16)
+        U = coding.dequantise_bases(coding.quantise_bases(np.array(Us), basis_exp), basis_exp)
+        V = coding.dequantise_bases(coding.quantise_bases(np.array(Vs), basis_exp), basis_exp)
+        share = BASIS_SHARE
+    else:
+        store = np.float16 if basis_dtype == "float16" else np.float32
+        U = np.array(Us).astype(store).astype(np.float32)
+        V = np.array(Vs).astype(store).astype(np.float32)
+        basis_exp, share = None, 0.0
+    # The shared DCT pair is not stored: the decoder computes it, in float32 as here.
+    U[shared] = dct_basis(m1).astype(np.float32)
+    V[shared] = dct_basis(m2).astype(np.float32)
+    return U, V, basis_exp, share
+
+
 class ObjectCoder:
     """Codes one object's HRDFs with its trained exemplars (``Us``, ``Vs``: lists of float64
     orthonormal matrices; ``cluster_exemplars[c]`` their indices for cluster c, the last entry of
@@ -388,11 +415,12 @@ class ObjectCoder:
     ``allocation``: "rd" (tolerance = the object's relative error |H - H^| / |H| over all its
     HRDFs, weighted by ``weight``), "relative" or "absolute" (per HRDF, see coding.thresholds2).
     ``floor2``: per HRDF noise energy (times the user's scale) below which nothing is coded.
+    ``noise``, ``kappa``: the noise support, when the noise is known before the candidates
+    (else :meth:`restrict` after them).
     """
 
     def __init__(self, H, labels, Us, Vs, cluster_exemplars, shared, allocation, tolerance,
-                 basis_dtype="auto", floor2=None, weight=None):
-        from . import coding
+                 basis_dtype="auto", floor2=None, weight=None, noise=None, kappa=SUPPORT_KAPPA):
         self.H = np.ascontiguousarray(H, np.float32)
         n, m1, m2, nc = self.H.shape
         self.labels, self.shared, self.allocation = labels, int(shared), allocation
@@ -400,29 +428,10 @@ class ObjectCoder:
         self.energy = np.sum(self.H.astype(np.float64) ** 2, axis=(1, 2, 3))
         self.weight = np.ones(n) if weight is None else np.asarray(weight, np.float64)
         self.cluster_exemplars = cluster_exemplars
-        E = len(Us)
-        if basis_dtype == "auto":
-            bs = BASIS_SHARE
-            if allocation == "absolute":
-                rel2 = bs * self.tolerance ** 2 / max(float(self.energy.max(initial=0.0)), 1e-300)
-            else:
-                rel2 = bs * self.tolerance ** 2
-            e = coding.basis_exponent(rel2, m1, m2)
-            self.basis_exp = np.full(E, e, np.int16)
-            U = coding.dequantise_bases(coding.quantise_bases(np.array(Us), self.basis_exp), self.basis_exp)
-            V = coding.dequantise_bases(coding.quantise_bases(np.array(Vs), self.basis_exp), self.basis_exp)
-            self.basis_share = bs
-        else:
-            store = np.float16 if basis_dtype == "float16" else np.float32
-            U = np.array(Us).astype(store).astype(np.float32)
-            V = np.array(Vs).astype(store).astype(np.float32)
-            self.basis_exp, self.basis_share = None, 0.0
-        # The shared DCT pair is not stored: the decoder computes it, in float32 as here.
-        from .eob import dct_basis
-        U[self.shared] = dct_basis(m1).astype(np.float32)
-        V[self.shared] = dct_basis(m2).astype(np.float32)
+        U, V, self.basis_exp, self.basis_share = prepare_bases(
+            Us, Vs, self.shared, m1, m2, basis_dtype, self.tolerance, allocation, float(self.energy.max(initial=0.0)))
         self.U, self.V = U, V
-        self.cand = candidates(self.H, labels, U, V, cluster_exemplars)
+        self.cand = candidates(self.H, labels, U, V, cluster_exemplars, noise, kappa)
         drop = 1.0 - QUANT_SHARE - self.basis_share
         self.set_floor(floor2)
         if allocation == "rd":
@@ -500,7 +509,7 @@ class ObjectCoder:
                 # noise support below its limit): lambda = 0 would make bytes free and keep every
                 # exemplar. Price them at the least worth a kept coefficient has: an exemplar
                 # must save what the cheapest coefficient it costs would save (measured: a
-                # 256-texel plane 27.6 kB with 23 exemplars at tolerance 1e-4, 2.4 kB without).
+                # 256-texel plane at tolerance 1e-4 kept 23 exemplars, 27.6 kB; priced, 8, 13.5 kB).
                 t = self._least_kept_worth(alloc)
             price = t * price_bytes / bytes_per_coef if np.isfinite(t) else price_bytes
         else:

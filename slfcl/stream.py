@@ -150,14 +150,18 @@ class ChunkedSLF:
             raise ValueError(f"texel range [{a}, {b}) is outside the {self.n_texels} texels of {self.path}")
         out = np.empty((b - a,) + self.shape[1:], np.float32)
         with open(self.path / "radiance.npy", "rb", buffering=0) as f:
-            f.seek(self._offset + a * self._row_bytes)
-            view, done = memoryview(out).cast("B"), 0
-            while done < len(view):
-                k = f.readinto(view[done:])
-                if not k:
-                    raise FormatError(f"chunked SLF: radiance.npy ends before texel {b} ({self.path})")
-                done += k
+            self._read_into(f, a, out, f"before texel {b}")
         return out
+
+    def _read_into(self, f, first: int, out: np.ndarray, where: str) -> None:
+        """Fill ``out`` with the radiance of texels first, first + 1, ... (readinto, no mapping)."""
+        f.seek(self._offset + first * self._row_bytes)
+        view, done = memoryview(out).cast("B"), 0
+        while done < len(view):
+            k = f.readinto(view[done:])
+            if not k:
+                raise FormatError(f"chunked SLF: radiance.npy ends {where} ({self.path})")
+            done += k
 
     def read_rows(self, rows: np.ndarray) -> np.ndarray:
         """Radiance of the given texels (sorted, increasing), runs of neighbours read at once."""
@@ -172,13 +176,7 @@ class ChunkedSLF:
         ends = np.concatenate([cut, [rows.size]])
         with open(self.path / "radiance.npy", "rb", buffering=0) as f:
             for s, e in zip(starts, ends):
-                f.seek(self._offset + int(rows[s]) * self._row_bytes)
-                view, done = memoryview(out[s:e]).cast("B"), 0
-                while done < len(view):
-                    k = f.readinto(view[done:])
-                    if not k:
-                        raise FormatError(f"chunked SLF: radiance.npy ends early ({self.path})")
-                    done += k
+                self._read_into(f, int(rows[s]), out[s:e], "early")
         return out
 
     def __repr__(self):
@@ -593,8 +591,8 @@ def _kmeans(src, valid_rows, codec, n_clusters, kmeans_sample, chunk_texels, tr)
 
 
 def _bases(trained, m1, m2, codec, max_energy):
-    """Every cluster's exemplars plus the shared DCT pair, at the stored precision, as
-    rd.ObjectCoder prepares them (the same policy: tests compare the two)."""
+    """Every cluster's exemplars plus the shared DCT pair, at the stored precision
+    (rd.prepare_bases, as rd.ObjectCoder prepares them)."""
     Us, Vs, cluster_exemplars = [], [], []
     for res in trained:
         cluster_exemplars.append(list(range(len(Us), len(Us) + len(res["U"]))))
@@ -604,22 +602,8 @@ def _bases(trained, m1, m2, codec, max_energy):
     Us.append(eob.dct_basis(m1))
     Vs.append(eob.dct_basis(m2))
     cluster_exemplars = [ex + [shared] for ex in cluster_exemplars]
-    E = len(Us)
-    if codec.basis_dtype == "auto":
-        bs = rd.BASIS_SHARE
-        rel2 = bs * codec.tolerance ** 2
-        if codec.threshold == "absolute":
-            rel2 /= max(max_energy, 1e-300)
-        basis_exp = np.full(E, coding.basis_exponent(rel2, m1, m2), np.int16)
-        U = coding.dequantise_bases(coding.quantise_bases(np.array(Us), basis_exp), basis_exp)
-        V = coding.dequantise_bases(coding.quantise_bases(np.array(Vs), basis_exp), basis_exp)
-    else:
-        store = np.float16 if codec.basis_dtype == "float16" else np.float32
-        U = np.array(Us).astype(store).astype(np.float32)
-        V = np.array(Vs).astype(store).astype(np.float32)
-        basis_exp, bs = None, 0.0
-    U[shared] = eob.dct_basis(m1).astype(np.float32)
-    V[shared] = eob.dct_basis(m2).astype(np.float32)
+    U, V, basis_exp, bs = rd.prepare_bases(Us, Vs, shared, m1, m2, codec.basis_dtype, codec.tolerance,
+                                           codec.threshold, max_energy)
     return {"U": U, "V": V, "cluster_exemplars": cluster_exemplars, "shared": shared, "basis_exp": basis_exp,
             "basis_share": bs}
 
