@@ -28,8 +28,10 @@
 inline float transfer_back(float y, float4 t)
 {
     const float x = fmax(y, 0.0f) + t.y;
-    /* g = 1/2 (the default): a square, not a pow (with pow the demo shaded at 1.3 fps, 23.7 without, PoCL) */
-    return fmax((t.x == 2.0f ? x * x : pow(x, t.x)) - t.z, 0.0f);
+    /* g = 1/3 (the default) and 1/2: products, not a pow (with pow the demo shaded at 1.3 fps,
+     * 23.7 with a product, PoCL) */
+    const float h = t.x == 3.0f ? x * x * x : t.x == 2.0f ? x * x : pow(x, t.x);
+    return fmax(h - t.z, 0.0f);
 }
 
 inline float corners_back(float y00, float y01, float y10, float y11, float fa, float fb, float4 t)

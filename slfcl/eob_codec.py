@@ -1,6 +1,6 @@
 """EOBCodec: clustered exemplar orthonormal bases (CEOB), the flagship codec.
 
-Encoding: the radiance through a transfer (:mod:`slfcl.transfer`, y = (H + e)^(1/2) - e^(1/2) by
+Encoding: the radiance through a transfer (:mod:`slfcl.transfer`, y = (H + e)^(1/3) - e^(1/3) by
 default, so errors go where a tone-mapped image shows them); K-means clusters
 (:mod:`slfcl.cluster`), per cluster trained exemplar bases (:mod:`slfcl.eob`) plus one shared DCT
 exemplar; then :class:`slfcl.rd.ObjectCoder` quantises the bases, restricts each (cluster,
@@ -43,8 +43,8 @@ class EOBCodec(Codec):
     train_sparsity  T, coefficients per HRDF during training
     tolerance       the rate knob: "rd": |y - y^| <= tolerance |y| over the whole object; per HRDF
                     |y_i - y^_i| <= tolerance |y_i| ("relative") or <= tolerance ("absolute"), y the
-                    coded values (radiance through the transfer); default 0.025, about 5 % of the
-                    radiance at gamma 1/2 (a square root halves relative errors)
+                    coded values (radiance through the transfer); default 0.017, about 5 % of the
+                    radiance at gamma 1/3 (a cube root divides relative errors by 3)
     threshold       "rd" (one rate-distortion criterion for all HRDFs, see slfcl.rd), "relative"
                     or "absolute" (one threshold per HRDF)
     noise           where the Monte-Carlo noise comes from: "variance" (the SLF's per-cell
@@ -84,8 +84,8 @@ class EOBCodec(Codec):
                "basis_dtype": ("auto", "float16", "float32")}
     option_types = {"n_clusters": _int_or_auto, "n_exemplars": _int_or_auto}   # for slfcl.cli.options
 
-    def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.025, threshold="rd",
-                 noise="variance", noise_kappa=rd.SUPPORT_KAPPA, noise_floor=False, noise_scale=1.0, gamma=0.5,
+    def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.017, threshold="rd",
+                 noise="variance", noise_kappa=rd.SUPPORT_KAPPA, noise_floor=False, noise_scale=1.0, gamma=1 / 3,
                  weight="none", prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
                  feature="shape", basis_dtype="auto", random_state=0):
         # "auto" or a number (the command line gives numbers as text)

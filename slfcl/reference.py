@@ -130,7 +130,7 @@ def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, tr
         curved = g != 1.0
         for o in np.unique(obj[live][curved]):
             sel = curved & (obj[live] == o)
-            y[sel] = inverse(y[sel], float(np.float32(t[o, 3])), float(t[o, 2]))
+            y[sel] = inverse(y[sel], 1.0 / float(np.float32(t[o, 0])), float(t[o, 2]))   # g from 1/g, as the kernel
         A, B = fa[live][:, None], fb[live][:, None]
         h = (1 - A) * ((1 - B) * y[:, 0] + B * y[:, 1]) + A * ((1 - B) * y[:, 2] + B * y[:, 3])
         out[live] += w[live, k][:, None] * h

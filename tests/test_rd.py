@@ -170,7 +170,8 @@ def test_rd_beats_per_hrdf_thresholds_at_equal_bytes(runtime, small):
 
 
 def test_new_format_sections_and_damage(runtime, small):
-    c = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=0.02)
+    # Linear (gamma = 1): the SNR below is then the tolerance's promise in radiance.
+    c = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=0.02, gamma=1.0)
     data = c.encode(small, device=runtime, progress=False)
     header, sec = container.unpack(data)
     assert sec["U"].dtype == np.uint16 and sec["basis_step"].shape == (sec["U"].shape[0],)

@@ -143,7 +143,7 @@ def test_header_and_geometry_are_the_in_memory_encoders(runtime, rng, tmp_path):
         h2, s2 = container.unpack(codec.encode(slf, progress=False))
         # The transfer's offset: the mean radiance summed by chunks, equal up to rounding.
         t1, t2 = h1.pop("transfer"), h2.pop("transfer")
-        assert t1["gamma"] == t2["gamma"] == 0.5 and t1["offset"] == pytest.approx(t2["offset"], rel=1e-12)
+        assert t1["gamma"] == t2["gamma"] == EOBCodec().gamma and t1["offset"] == pytest.approx(t2["offset"], rel=1e-12)
         assert h1 == h2
         geo_h, geo_s = geometry_parts(slf)
         assert set(geo_s) <= set(s1) and all(np.array_equal(s1[k], v) for k, v in geo_s.items())
