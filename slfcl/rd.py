@@ -79,7 +79,7 @@ class Candidates:
         return out
 
 
-SUPPORT_KAPPA = 3.0   # noise support: a position stays where the members' energy > kappa x their noise
+SUPPORT_KAPPA = 4.0   # noise support: a position stays where the members' energy > kappa x their noise (4: measured with the cube-root transfer, README)
 
 
 def _noise_energy(noise, U, V, ph, pe, mm):
