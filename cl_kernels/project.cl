@@ -4,30 +4,47 @@
  * kept coefficients (coding) instead of only residual and count (training, exemplar choice).
  *
  * One work-item per (HRDF h, exemplar a) pair:
- *  1. load H = ldexp(hrdf[h], shift[h]) (power-of-two scaling to max|H| in [0.5, 1): exact, and
- *     keeps energies of 1e-40 .. 1e38 radiance inside float32 range), channel-major in private
- *     memory so that every inner loop below runs over contiguous directions (vectorisable);
- *  2. S = U_a^T H V_a per channel, one row of S at a time (A_r = U_a[:, r]^T H, S_r = A_r V_a);
+ *  1. H = hrdf[h] * 2^shift[h] (power-of-two scaling to max|H| in [0.5, 1): exact, and keeps
+ *     energies of 1e-40 .. 1e38 radiance inside float32 range), as two multiplications by
+ *     normal powers of two (PoCL's ldexp is a library call per value);
+ *  2. B = H V_a, then S = U_a^T B, per channel, one output row at a time: the NC x M2
+ *     accumulators of a row stay in registers and every inner loop is a broadcast scalar times
+ *     a contiguous row (vectorises); S itself is kept only with WRITE_COEFFS;
  *  3. e_j = sum_c S_j,c^2: one support shared by the channels, selected by channel-summed energy;
  *  4. keep the fewest largest e_j whose dropped energy is <= thr2[h], but at most kmax of them:
- *     bisection over the bit patterns of the energies (31 passes over M1*M2 values, no sort);
- *     ties at the cut are broken by index, lowest first. The passes sum energies as 64-bit
- *     fixed point (2^-40 units; |H|^2 <= M1*M2*NC < 2^18 so nothing overflows): integer sums are
- *     exact and associative, so the compiler may vectorise them;
- *  5. residual = sum of the dropped e_j (sum of positive terms: no cancellation of
- *     |H|^2 - sum kept^2), from the fixed-point sum, or a compensated float sum where that is too
- *     small for 1e-6 relative accuracy; count = number kept; with WRITE_COEFFS the kept
- *     (index r*M2 + c, value per channel) in increasing index order.
+ *     bisection over the bit patterns of the energies (no sort), stopped as soon as the bracket
+ *     holds one key (threshold) or the count above mid is exactly kmax (cap); ties at the cut
+ *     are broken by index, lowest first. Passes sum energies as 64-bit fixed point (2^-40
+ *     units; |H|^2 <= M1*M2*NC < 2^18 so nothing overflows): integer sums are exact and
+ *     associative, so the compiler vectorises them;
+ *  5. residual = sum of the dropped e_j (positive terms: no cancellation of |H|^2 - sum kept^2)
+ *     from one vectorised pass (keys below the cut, plus the dropped ties, which all have the
+ *     cut's energy), or a compensated float sum where that is too small for 1e-6 relative
+ *     accuracy; count = number kept; with WRITE_COEFFS the kept (index r*M2 + c, value per
+ *     channel) in increasing index order.
+ *
+ * Measured (tools/bench_kernels.py, 16384 HRDFs 16x16x3, 8 exemplars, T = 16, 2 cores, PoCL,
+ * old and new kernel timed in one run): 3.5-3.7x faster than the previous kernel (one pass with
+ * ldexp per value, S rows accumulated in memory, full 31-pass bisection, a serial residual pass
+ * with Kahan sums): the row-register projection won ~3x, early-exit bisection ~1.2x, the
+ * vectorised residual pass ~1.5x. Tried and lost: a work-group of M1 x M2 work-items per pair
+ * with H, U^T H and S in local memory (2.7x slower than the old kernel: PoCL's barrier regions).
  */
 
 #define MM (M1 * M2)
 #define FIX_ONE 1099511627776.0f   /* 2^40 */
 
-/* Fixed-point sum of the energies whose key is <= t. */
-inline long dropped_at_or_below(const uint *key, const long *efix, uint t)
+/* One pass: fixed-point sum and number (*n) of the energies whose key is <= t. */
+inline long dropped_le(const uint *key, uint t, int *n)
 {
     long s = 0;
-    for (int j = 0; j < MM; ++j) s += key[j] <= t ? efix[j] : 0;
+    int c = 0;
+    for (int j = 0; j < MM; ++j) {
+        const int le = key[j] <= t;
+        s += le ? (long)(as_float(key[j]) * FIX_ONE) : 0;
+        c += le;
+    }
+    *n = c;
     return s;
 }
 
@@ -64,102 +81,140 @@ __kernel void project(
     __global const float *Hg = hrdf + (size_t)h * MM * NC;
     __global const float *Ua = U + (size_t)a * M1 * M1;
     __global const float *Va = V + (size_t)a * M2 * M2;
+    const float s1 = as_float((uint)(127 + sh / 2) << 23), s2 = as_float((uint)(127 + sh - sh / 2) << 23);
 
-    float H[NC][M1][M2];
-    for (int i = 0; i < M1; ++i)
-        for (int j = 0; j < M2; ++j)
-            for (int c = 0; c < NC; ++c) H[c][i][j] = ldexp(Hg[(i * M2 + j) * NC + c], sh);
-
-    float S[NC][MM];
-    for (int r = 0; r < M1; ++r) {
-        float A[NC][M2];
+    /* B = H V per channel, row by row: accumulators of one row stay in registers. */
+    float B[NC][M1][M2];
+    for (int i = 0; i < M1; ++i) {
+        float acc[NC][M2];
+#pragma unroll
         for (int c = 0; c < NC; ++c)
-            for (int j = 0; j < M2; ++j) A[c][j] = 0.0f;
-        for (int i = 0; i < M1; ++i) {
-            const float u = Ua[i * M1 + r];
-            for (int c = 0; c < NC; ++c)
-                for (int j = 0; j < M2; ++j) A[c][j] = fma(u, H[c][i][j], A[c][j]);
-        }
-        for (int c = 0; c < NC; ++c)
-            for (int q = 0; q < M2; ++q) S[c][r * M2 + q] = 0.0f;
+#pragma unroll
+            for (int q = 0; q < M2; ++q) acc[c][q] = 0.0f;
         for (int j = 0; j < M2; ++j) {
             __global const float *Vj = Va + j * M2;
+#pragma unroll
             for (int c = 0; c < NC; ++c) {
-                const float a = A[c][j];
-                for (int q = 0; q < M2; ++q) S[c][r * M2 + q] = fma(a, Vj[q], S[c][r * M2 + q]);
+                const float hv = Hg[(i * M2 + j) * NC + c] * s1 * s2;
+#pragma unroll
+                for (int q = 0; q < M2; ++q) acc[c][q] = fma(hv, Vj[q], acc[c][q]);
             }
         }
+#pragma unroll
+        for (int c = 0; c < NC; ++c)
+#pragma unroll
+            for (int q = 0; q < M2; ++q) B[c][i][q] = acc[c][q];
     }
-    float e[MM];
+#ifdef WRITE_COEFFS
+    float S[NC][MM];
+#endif
     uint key[MM];
-    long efix[MM];
     long total = 0;
-    for (int j = 0; j < MM; ++j) {
-        float en = 0.0f;
-        for (int c = 0; c < NC; ++c) en = fma(S[c][j], S[c][j], en);
-        e[j] = en;
-        key[j] = energy_key(en);
-        efix[j] = (long)(en * FIX_ONE);
-        total += efix[j];
+    int n_zero = 0;
+    for (int r = 0; r < M1; ++r) {
+        float acc[NC][M2];
+#pragma unroll
+        for (int c = 0; c < NC; ++c)
+#pragma unroll
+            for (int q = 0; q < M2; ++q) acc[c][q] = 0.0f;
+        for (int i = 0; i < M1; ++i) {
+            const float u = Ua[i * M1 + r];
+#pragma unroll
+            for (int c = 0; c < NC; ++c)
+#pragma unroll
+                for (int q = 0; q < M2; ++q) acc[c][q] = fma(u, B[c][i][q], acc[c][q]);
+        }
+#pragma unroll
+        for (int q = 0; q < M2; ++q) {
+            float en = 0.0f;
+#pragma unroll
+            for (int c = 0; c < NC; ++c) en = fma(acc[c][q], acc[c][q], en);
+            key[r * M2 + q] = energy_key(en);
+            total += (long)(en * FIX_ONE);
+            n_zero += en == 0.0f;
+#ifdef WRITE_COEFFS
+#pragma unroll
+            for (int c = 0; c < NC; ++c) S[c][r * M2 + q] = acc[c][q];
+#endif
+        }
     }
 
-    /* Step 4: find the cut key and how many coefficients exactly at the cut are kept. */
     const float budget_f = thr2[h];
     const long budget = budget_f >= 4.0e18f / FIX_ONE ? (long)4e18 : (long)(budget_f * FIX_ONE);
-    uint cut = 0x7F800000u;   /* keep every key above this ... */
-    int keep_ties = 0;        /* ... and this many keys equal to it */
+    uint cut = 0x7F800000u;
+    int keep_ties = 0;
     int kept;
     if (total <= budget) {
-        kept = 0;             /* the empty code is good enough (all-zero HRDFs cost nothing) */
+        kept = 0;
     } else if (budget_f <= 0.0f) {
-        cut = 0u;             /* drop only exact zeros */
+        cut = 0u;
         kept = count_above(key, 0u);
     } else {
-        uint lo = 0u, hi = 0x7F800000u;   /* dropped(lo) <= budget < dropped(hi) */
+        /* dropped(lo) <= budget < dropped(hi); n_lo, n_hi: keys <= lo, <= hi. */
+        uint lo = 0u, hi = 0x7F800000u;
+        long d_lo = 0;             /* zeros' fixed-point energy */
+        int n_lo = n_zero, n_hi = MM;
         while (hi - lo > 1u) {
-            uint mid = lo + (hi - lo) / 2u;
-            if (dropped_at_or_below(key, efix, mid) <= budget) lo = mid; else hi = mid;
+            if (n_hi - n_lo == 1) {   /* one key in (lo, hi]: it is the cut */
+                uint k = hi;
+                for (int j = 0; j < MM; ++j) k = key[j] > lo ? min(k, key[j]) : k;
+                hi = k;
+                break;
+            }
+            const uint mid = lo + (hi - lo) / 2u;
+            int n_mid;
+            const long d = dropped_le(key, mid, &n_mid);
+            if (d <= budget) { lo = mid; d_lo = d; n_lo = n_mid; } else { hi = mid; n_hi = n_mid; }
         }
-        /* Keys equal to hi: drop as many as still fit the budget (never all of them). */
-        const long room = budget - dropped_at_or_below(key, efix, lo);
-        const long v = (long)(as_float(hi) * FIX_ONE);   /* > 0, else dropped(hi) would fit */
-        const int n_eq = count_above(key, lo) - count_above(key, hi);
+        const long room = budget - d_lo;
+        const long v = (long)(as_float(hi) * FIX_ONE);
+        const int n_eq = n_hi - n_lo;
         const int drop = (int)clamp(room / max(v, 1L), 0L, (long)(n_eq - 1));
         cut = hi;
         keep_ties = n_eq - drop;
-        kept = count_above(key, hi) + keep_ties;
+        kept = (MM - n_hi) + keep_ties;
     }
     if (kept > kmax) {
-        uint lo = 0u, hi = 0x7F800000u;   /* count_above(lo) > kmax >= count_above(hi) */
+        uint lo = 0u, hi = 0x7F800000u;
+        int c_hi = 0;
         while (hi - lo > 1u) {
-            uint mid = lo + (hi - lo) / 2u;
-            if (count_above(key, mid) > kmax) lo = mid; else hi = mid;
+            const uint mid = lo + (hi - lo) / 2u;
+            const int c = count_above(key, mid);
+            if (c > kmax) lo = mid; else {
+                hi = mid; c_hi = c;
+                if (c == kmax) break;   /* no key in the rest of (lo, hi]: hi cuts exactly */
+            }
         }
         cut = hi;
-        keep_ties = kmax - count_above(key, hi);
+        keep_ties = kmax - c_hi;
         kept = kmax;
     }
 
-    /* Step 5: one pass emits the kept coefficients and sums the dropped energy. */
-    long res = 0;
+    /* Residual: keys below the cut and the dropped ties at it (all ties have the same energy). */
+    int n_dummy;
+    const float e_cut = cut < 0x7F800000u ? as_float(cut) : 0.0f;   /* no cut: every key is dropped */
+    const long res = dropped_le(key, cut, &n_dummy) - (long)keep_ties * (long)(e_cut * FIX_ONE);
+    float residual_f = (float)res / FIX_ONE;
+    if (res < ((long)MM << 20)) {   /* too few fixed-point units for 1e-6: compensated float sum */
+        float2 acc = (float2)(0.0f, 0.0f);
+        int n_eq = 0;
+        for (int j = 0; j < MM; ++j) {
+            if (key[j] < cut) acc = kahan_add(acc, as_float(key[j]));
+            n_eq += key[j] == cut;
+        }
+        residual_f = kahan_add(acc, (float)(n_eq - keep_ties) * e_cut).x;
+    }
+    residual[p] = residual_f;
+    count[p] = kept;
+#ifdef WRITE_COEFFS
     int ties = 0, t = 0;
     for (int j = 0; j < MM; ++j) {
         int keep = key[j] > cut;
         if (key[j] == cut) { keep = ties < keep_ties; ++ties; }
-        if (!keep) { res += efix[j]; key[j] = 0u; continue; }
-        key[j] = 1u;   /* from here on key marks the kept coefficients */
-#ifdef WRITE_COEFFS
+        if (!keep) continue;
         coef_idx[(size_t)p * kmax + t] = (ushort)j;
         for (int c = 0; c < NC; ++c) coef_val[((size_t)p * kmax + t) * NC + c] = S[c][j];
-#endif
         ++t;
     }
-    float residual_f = (float)res / FIX_ONE;
-    if (res < ((long)MM << 20)) {   /* too few fixed-point units for 1e-6: sum the floats */
-        float2 acc = (float2)(0.0f, 0.0f);
-        for (int j = 0; j < MM; ++j) if (key[j] == 0u) acc = kahan_add(acc, e[j]);
-        residual_f = acc.x;
-    }
-    residual[p] = residual_f;
-    count[p] = t;
+#endif
 }
