@@ -1,16 +1,50 @@
 /* reconstruct.cl — decode whole HRDFs from their sparse codes.
  *
- * Compile-time constants: M1, M2 (directions), NC (channels).
+ * Compile-time constants: M1, M2 (directions), NC (channels), VW (vector width: the widest of
+ * 16, 8, 4, 2, 1 that divides M2).
  *
  * H[x, y, c] = sum_t U_a[x, r_t] * s_t,c * V_a[y, c_t] with (r_t, c_t) = divmod(idx_t, M2).
  * One work-item per output row (h, x): for each coefficient it adds u = U_a[x, r_t] s_t,c times
- * the column c_t of V_a to its M2 x NC private accumulators. The bases come transposed
- * (Vt[a][c][y] = V_a[y][c]) so that column is contiguous and the inner loop over y vectorises;
- * consecutive work-items (rows of one HRDF) share the coefficient list and the bases, which stay
- * in cache because every HRDF of a cluster uses the same ones. Rows are written whole.
+ * the column c_t of V_a to its NC x M2 accumulators, held as explicit floatVW vectors. The bases
+ * come transposed (Vt[a][c][y] = V_a[y][c]) so that column is contiguous (vloadVW); consecutive
+ * work-items (rows of one HRDF) share the coefficient list and the bases, which stay in cache
+ * because every HRDF of a cluster uses the same ones. Rows are written whole.
+ *
+ * Measured (tools/bench_kernels.py sizes: 16384 HRDFs 16x16x3, T = 16, 2 cores, PoCL, old and
+ * new kernel in one run): explicit float16 accumulators 2.9x faster than the implicit loops
+ * (36 -> 12.5 ms), the same loops over private arrays fully unrolled
+ * only 2.0x; two or four rows per work-item lost (1.3x, 1.1x: register pressure). The host
+ * reuses the output buffer (slfcl.cl Runtime.scratch): writing 50 MB into a fresh buffer cost
+ * 19 ms of page faults against 3.6 ms into a reused one.
  */
 
 #define MM (M1 * M2)
+#ifndef VW
+#define VW 1   /* scalar unless the host says a row holds whole vectors */
+#endif
+#if VW == 16
+#define VEC float16
+#define VLOAD vload16
+#define VSTORE vstore16
+#elif VW == 8
+#define VEC float8
+#define VLOAD vload8
+#define VSTORE vstore8
+#elif VW == 4
+#define VEC float4
+#define VLOAD vload4
+#define VSTORE vstore4
+#elif VW == 2
+#define VEC float2
+#define VLOAD vload2
+#define VSTORE vstore2
+#else
+#define VEC float
+#define VLOAD(i, p) ((p)[i])
+#define VSTORE(v, i, p) ((p)[i] = (v))
+#endif
+#define NV (M2 / VW)   /* vectors per row */
+
 
 __kernel void reconstruct(
     __global const float *U,            /* (n_exemplars, M1, M1) */
@@ -29,20 +63,35 @@ __kernel void reconstruct(
     const int a = exemplar[h];
     __global const float *Ux = U + (size_t)a * M1 * M1 + x * M1;
     __global const float *Va = Vt + (size_t)a * M2 * M2;
-    float acc[NC][M2];
+    VEC acc[NC][NV];
+#pragma unroll
     for (int c = 0; c < NC; ++c)
-        for (int y = 0; y < M2; ++y) acc[c][y] = 0.0f;
+#pragma unroll
+        for (int v = 0; v < NV; ++v) acc[c][v] = (VEC)(0.0f);
     const int end = offset[h + 1];
     for (int t = offset[h]; t < end; ++t) {
         const int k = coef_idx[t];
-        const float u = Ux[k / M2];
-        __global const float *col = Va + (k % M2) * M2;
+        const int r = k / M2;
+        const float u = Ux[r];
+        __global const float *col = Va + (k - r * M2) * M2;
+        VEC cv[NV];
+#pragma unroll
+        for (int v = 0; v < NV; ++v) cv[v] = VLOAD(v, col);
+#pragma unroll
         for (int c = 0; c < NC; ++c) {
-            const float w = u * coef_val[(size_t)t * NC + c];
-            for (int y = 0; y < M2; ++y) acc[c][y] = fma(w, col[y], acc[c][y]);
+            const VEC w = (VEC)(u * coef_val[(size_t)t * NC + c]);
+#pragma unroll
+            for (int v = 0; v < NV; ++v) acc[c][v] = fma(w, cv[v], acc[c][v]);
         }
     }
+    float a_[NC][M2];   /* to interleave the channels on the way out */
+#pragma unroll
+    for (int c = 0; c < NC; ++c)
+#pragma unroll
+        for (int v = 0; v < NV; ++v) VSTORE(acc[c][v], v, a_[c]);
     __global float *row = out + gid * M2 * NC;
+#pragma unroll
     for (int y = 0; y < M2; ++y)
-        for (int c = 0; c < NC; ++c) row[y * NC + c] = acc[c][y];
+#pragma unroll
+        for (int c = 0; c < NC; ++c) row[y * NC + c] = a_[c][y];
 }

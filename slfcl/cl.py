@@ -116,6 +116,7 @@ class Runtime:
         self._programs: dict = {}
         self._kernels: dict = {}
         self._lock = threading.Lock()
+        self._scratch: dict = {}   # thread id -> the output buffer its batched launches reuse
         self.builds = 0  # programs compiled so far (tests check laziness and specialisation)
 
     def __repr__(self):
@@ -180,11 +181,22 @@ class Runtime:
         kern = self.kernel(*program)
         per_item = int(np.prod(item_shape, dtype=np.int64))
         for s, e in batches(n, per_item * out.itemsize, per_item):
-            d_out = self.empty((e - s) * per_item * out.itemsize)
+            d_out = self.scratch((e - s) * per_item * out.itemsize)
             self.launch(kern, (e - s) * work_items, *batch_args(s, e), np.int32(e - s), d_out,
                         preferred=preferred, profile=profile)
-            out[s:e] = self.to_host(d_out, (e - s, *item_shape), dtype)
+            self.cl.enqueue_copy(self.queue, out[s:e], d_out)   # blocking: d_out is free again after
         return out
+
+    def scratch(self, nbytes: int):
+        """A device buffer of at least ``nbytes``, reused by this thread's batched launches:
+        writing into a fresh buffer first faults in every page (measured with PoCL: 50 MB took
+        19 ms fresh, 3.6 ms reused); one buffer, grown as needed, holds at most one batch."""
+        key = threading.get_ident()
+        buf = self._scratch.get(key)
+        if buf is None or buf.size < nbytes:
+            self._scratch.pop(key, None)        # release the smaller one first
+            buf = self._scratch[key] = self.empty(nbytes)
+        return buf
 
     def to_device(self, a: np.ndarray):
         a = np.ascontiguousarray(a)

@@ -111,5 +111,11 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None
         ex = np.where(offset[s + 1:e + 1] > offset[s:e], exemplar[s:e], 0)  # empty codes: any exemplar
         return (d_U, d_V, rt.to_device(ex.astype(np.int32)), rt.to_device((offset[s:e + 1] - a).astype(np.int32)),
                 rt.to_device(np.asarray(coef_idx[a:b], np.uint16)), rt.to_device(coef_val[a:b]))
-    return rt.launch_batched((("reconstruct.cl",), "reconstruct", defines(m1, m2, nc)), exemplar.size,
-                             (m1, m2, nc), np.float32, batch, work_items=m1, preferred=16, profile=profile)
+    return rt.launch_batched((("reconstruct.cl",), "reconstruct", defines(m1, m2, nc, VW=vector_width(m2))),
+                             exemplar.size, (m1, m2, nc), np.float32, batch, work_items=m1, preferred=16,
+                             profile=profile)
+
+
+def vector_width(m: int) -> int:
+    """The widest OpenCL vector (16, 8, 4, 2 or 1 floats) that divides a row of m floats."""
+    return next(w for w in (16, 8, 4, 2, 1) if m % w == 0)

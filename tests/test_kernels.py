@@ -131,7 +131,9 @@ def random_codes(rng, n, m1, m2, c, K, kmax):
     return rng.integers(0, K, n), offset, idx, val
 
 
-@pytest.mark.parametrize("n,m1,m2,c,kmax", [(997, 7, 13, 3, 20), (211, 16, 16, 1, 64), (37, 1, 1, 3, 1), (101, 2, 9, 3, 18)])
+# m2 = 16, 12, 8, 6 take the float16/4/8/2 vector paths of reconstruct.cl, 13, 1 and 9 the scalar one.
+@pytest.mark.parametrize("n,m1,m2,c,kmax", [(997, 7, 13, 3, 20), (211, 16, 16, 1, 64), (37, 1, 1, 3, 1), (101, 2, 9, 3, 18),
+                                            (223, 5, 12, 3, 31), (127, 3, 8, 1, 24), (59, 11, 6, 3, 29), (47, 13, 16, 3, 17)])
 def test_reconstruct_matches_twin(runtime, rng, n, m1, m2, c, kmax):
     K = 3
     U, V = random_bases(rng, K, m1), random_bases(rng, K, m2)
@@ -141,6 +143,23 @@ def test_reconstruct_matches_twin(runtime, rng, n, m1, m2, c, kmax):
     assert out.shape == (n, m1, m2, c) and out.dtype == np.float32
     assert rel(out, ref) <= 1e-5
     assert np.all(out[np.diff(offset) == 0] == 0)
+
+
+def test_reconstruct_reuses_its_output_buffer(runtime, rng):
+    """Decodes of different sizes share one device buffer (no page faults per call); a smaller
+    decode after a larger one, and a larger one after it, are each still exact."""
+    from slfcl.cl import Runtime
+    rt = Runtime(runtime.device)
+    shapes = [(307, 7, 16, 3), (17, 3, 5, 1), (401, 7, 16, 3)]
+    bufs = []
+    for n, m1, m2, c in shapes:
+        U, V = random_bases(rng, 2, m1), random_bases(rng, 2, m2)
+        ex, offset, idx, val = random_codes(rng, n, m1, m2, c, 2, 9)
+        out = kernels.reconstruct(U, V, ex, offset, idx, val, m1, m2, runtime=rt)
+        assert rel(out, reference.reconstruct(U, V, ex, offset, idx, val, m1, m2)) <= 1e-5
+        bufs.append(rt.scratch(1))
+    assert bufs[0] is bufs[1]                      # the small decode reused the first buffer
+    assert bufs[2].size >= 401 * 7 * 16 * 3 * 4    # grown for the larger one
 
 
 def test_project_then_reconstruct_is_lossless(runtime, rng):

@@ -30,6 +30,18 @@ def best(f, repeat):
     return min(times), out
 
 
+def best_kernel(f, repeat):
+    """(best wall seconds, best kernel seconds, output) over ``repeat`` calls of f(profile)."""
+    walls, kerns = [], []
+    for _ in range(repeat):
+        prof = {}
+        t = time.perf_counter()
+        out = f(prof)
+        walls.append(time.perf_counter() - t)
+        kerns.append(prof["kernel_s"])
+    return min(walls), min(kerns), out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=16384)
@@ -52,13 +64,8 @@ def main():
     print(f"data: {n} HRDFs of {m}x{m}x{C}, {K} exemplars, T = {a.T}: {n * K} projections")
 
     kernels.project(H[:64], U, V, ph[:64 * K] % 64, pe[:64 * K], kmax=a.T, runtime=rt)   # build outside timing
-    prof = {}
-
-    def run_kernel():
-        prof.clear()
-        return kernels.project(H, U, V, ph, pe, kmax=a.T, runtime=rt, profile=prof)
-    t_wall, _ = best(run_kernel, a.repeat)
-    t_kern = prof["kernel_s"]
+    t_wall, t_kern, _ = best_kernel(
+        lambda prof: kernels.project(H, U, V, ph, pe, kmax=a.T, runtime=rt, profile=prof), a.repeat)
 
     def numpy_gemm():   # S[a] = U_a^T H V_a for all HRDFs and channels: two GEMMs per exemplar
         Ht = np.ascontiguousarray(H.transpose(1, 0, 3, 2)).reshape(m, -1)      # (i, n c j)
@@ -83,13 +90,8 @@ def main():
     val = rng.normal(size=(offset[-1], C)).astype(np.float32)
     ex = rng.integers(0, K, n)
     kernels.reconstruct(U, V, ex[:8], offset[:9], idx, val, m, m, runtime=rt)
-    rprof = {}
-
-    def run_rec():
-        rprof.clear()
-        return kernels.reconstruct(U, V, ex, offset, idx, val, m, m, runtime=rt, profile=rprof)
-    t_rwall, out = best(run_rec, a.repeat)
-    t_rkern = rprof["kernel_s"]
+    t_rwall, t_rkern, out = best_kernel(
+        lambda prof: kernels.reconstruct(U, V, ex, offset, idx, val, m, m, runtime=rt, profile=prof), a.repeat)
     src = np.ones_like(out)
     dst = np.empty_like(out)
     t_copy, _ = best(lambda: np.copyto(dst, src), a.repeat + 2)
