@@ -1,7 +1,8 @@
 /* project.cl — project HRDFs onto exemplar bases and select their largest coefficients.
  *
- * Compile-time constants: M1, M2 (directions), NC (channels); WRITE_COEFFS to also emit the
- * kept coefficients (coding) instead of only residual and count (training, exemplar choice).
+ * Compile-time constants: M1, M2 (directions), NC (channels); KW (the widest of 16, 8, 4, 2, 1
+ * dividing M1*M2); WRITE_COEFFS to also emit the kept coefficients (coding) instead of only
+ * residual and count (training, exemplar choice).
  *
  * One work-item per (HRDF h, exemplar a) pair:
  *  1. H = hrdf[h] * 2^shift[h] (power-of-two scaling to max|H| in [0.5, 1): exact, and keeps
@@ -27,14 +28,66 @@
  * old and new kernel timed in one run): 3.5-3.7x faster than the previous kernel (one pass with
  * ldexp per value, S rows accumulated in memory, full 31-pass bisection, a serial residual pass
  * with Kahan sums): the row-register projection won ~3x, early-exit bisection ~1.2x, the
- * vectorised residual pass ~1.5x. Tried and lost: a work-group of M1 x M2 work-items per pair
- * with H, U^T H and S in local memory (2.7x slower than the old kernel: PoCL's barrier regions).
+ * vectorised residual pass ~1.5x; then the selection passes as explicit KW-wide vectors another
+ * 1.13x (cap) / 1.14x (threshold). Tried and lost: a work-group of M1 x M2 work-items per pair
+ * with H, U^T H and S in local memory (2.7x slower than the old kernel: PoCL's barrier regions);
+ * the projection's accumulators as explicit vectors (1.03x, within noise); fixed-point energies
+ * stored once instead of converted per pass (0.97x); a tighter first bracket for the threshold
+ * bisection, key(budget / MM) (1.00x). With random bases about 40 % of the time is selection
+ * (about 11 passes with the cap, 13 with a threshold, measured).
  */
 
 #define MM (M1 * M2)
 #define FIX_ONE 1099511627776.0f   /* 2^40 */
 
-/* One pass: fixed-point sum and number (*n) of the energies whose key is <= t. */
+/* The selection passes run over KW keys at a time as explicit vectors (KW: the widest of 16, 8,
+ * 4, 2, 1 dividing MM); a vector comparison gives -1 where true. */
+#ifndef KW
+#define KW 1
+#endif
+#if KW == 16
+#define KUVEC uint16
+#define KIVEC int16
+#define KFVEC float16
+#define KLVEC long16
+#define KLOAD vload16
+#define AS_KFVEC as_float16
+#define CONVERT_KLVEC convert_long16
+#define CONVERT_KLVEC_RTZ convert_long16_rtz
+#define KSTORE vstore16
+#elif KW == 8
+#define KUVEC uint8
+#define KIVEC int8
+#define KFVEC float8
+#define KLVEC long8
+#define KLOAD vload8
+#define AS_KFVEC as_float8
+#define CONVERT_KLVEC convert_long8
+#define CONVERT_KLVEC_RTZ convert_long8_rtz
+#define KSTORE vstore8
+#elif KW == 4
+#define KUVEC uint4
+#define KIVEC int4
+#define KFVEC float4
+#define KLVEC long4
+#define KLOAD vload4
+#define AS_KFVEC as_float4
+#define CONVERT_KLVEC convert_long4
+#define CONVERT_KLVEC_RTZ convert_long4_rtz
+#define KSTORE vstore4
+#elif KW == 2
+#define KUVEC uint2
+#define KIVEC int2
+#define KFVEC float2
+#define KLVEC long2
+#define KLOAD vload2
+#define AS_KFVEC as_float2
+#define CONVERT_KLVEC convert_long2
+#define CONVERT_KLVEC_RTZ convert_long2_rtz
+#define KSTORE vstore2
+#endif
+
+#if KW == 1
 inline long dropped_le(const uint *key, uint t, int *n)
 {
     long s = 0;
@@ -54,6 +107,39 @@ inline int count_above(const uint *key, uint t)
     for (int j = 0; j < MM; ++j) c += key[j] > t;
     return c;
 }
+#else
+inline long dropped_le(const uint *key, uint t, int *n)
+{
+    KLVEC s = (KLVEC)(0);
+    KIVEC c = (KIVEC)(0);
+    for (int j = 0; j < MM / KW; ++j) {
+        const KUVEC k = KLOAD(j, key);
+        const KIVEC le = k <= (KUVEC)(t);          /* -1 where true */
+        s += CONVERT_KLVEC_RTZ(AS_KFVEC(k) * FIX_ONE) & CONVERT_KLVEC(le);
+        c -= le;
+    }
+    long sl[KW];
+    int cl[KW];
+    KSTORE(s, 0, sl);   /* vstore: no alignment assumed */
+    KSTORE(c, 0, cl);
+    long ss = 0;
+    int cc = 0;
+    for (int i = 0; i < KW; ++i) { ss += sl[i]; cc += cl[i]; }
+    *n = cc;
+    return ss;
+}
+
+inline int count_above(const uint *key, uint t)
+{
+    KIVEC c = (KIVEC)(0);
+    for (int j = 0; j < MM / KW; ++j) c -= KLOAD(j, key) > (KUVEC)(t);
+    int cl[KW];
+    KSTORE(c, 0, cl);
+    int cc = 0;
+    for (int i = 0; i < KW; ++i) cc += cl[i];
+    return cc;
+}
+#endif
 
 __kernel void project(
     __global const float *hrdf,          /* (n_hrdf, M1, M2, NC) */

@@ -58,7 +58,8 @@ def project(hrdf, U, V, pair_hrdf, pair_exemplar, thr2=None, kmax=None, coeffs=F
     if P == 0:
         return (residual, count, idx, val) if coeffs else (residual, count)
 
-    kern = rt.kernel(("project.cl",), "project", defines(m1, m2, nc, **({"WRITE_COEFFS": 1} if coeffs else {})))
+    kern = rt.kernel(("project.cl",), "project",
+                     defines(m1, m2, nc, KW=vector_width(mm), **({"WRITE_COEFFS": 1} if coeffs else {})))
     d_U = rt.to_device(np.asarray(U, np.float32))
     d_V = rt.to_device(np.asarray(V, np.float32))
     order = np.argsort(pair_hrdf, kind="stable")

@@ -22,13 +22,15 @@ def rel(a, b):
     return np.linalg.norm(np.asarray(a, np.float64) - b) / max(np.linalg.norm(b), 1e-300)
 
 
-CASES = [  # n, m1, m2, C, T
+CASES = [  # n, m1, m2, C, T; m1 * m2 = 91, 256, 10, 40 take the scalar, 16-, 2- and 8-wide selection passes
     (997, 7, 13, 1, 1),
     (997, 7, 13, 3, 5),
     (331, 7, 13, 3, 91),
     (257, 16, 16, 3, 16),
     (61, 1, 1, 1, 1),
     (113, 5, 2, 3, 3),
+    (103, 8, 5, 3, 7),
+    (89, 4, 12, 1, 48),
 ]
 
 
@@ -182,8 +184,8 @@ def test_specialisations_are_distinct_programs_and_lazy(runtime, rng):
     U5, V3 = random_bases(rng, 1, 5), random_bases(rng, 1, 3)
     a = glossy_hrdfs(rng, 4, 3, 5, 1)
     b = glossy_hrdfs(rng, 4, 5, 3, 1)
-    key_a = (("project.cl",), (("M1", 3), ("M2", 5), ("NC", 1)))
-    key_b = (("project.cl",), (("M1", 5), ("M2", 3), ("NC", 1)))
+    key_a = (("project.cl",), (("KW", 1), ("M1", 3), ("M2", 5), ("NC", 1)))
+    key_b = (("project.cl",), (("KW", 1), ("M1", 5), ("M2", 3), ("NC", 1)))
     from slfcl.cl import Runtime
     runtime = Runtime(runtime.device)       # a fresh one: what earlier tests (or seeds) built does not count
     assert key_a not in runtime._programs and key_b not in runtime._programs  # nothing built ahead

@@ -1,11 +1,13 @@
 #!/usr/bin/env python
 """Kernel throughput against numpy on the same data, measured in one run.
 
-projection_vs_blas     numpy's fastest batched projection (two large float32 GEMMs per exemplar,
-                       layout change included) time / project.cl time (which also selects the
-                       top T and sums residuals); > 1 means the kernel is faster
-reconstruct_vs_memcpy  time of a numpy copy of the decoded output's size (the memory floor) /
-                       reconstruct.cl time; 1 would be decoding at memory speed
+projection_vs_blas     numpy's fastest batched projection (the best of: two large float32 GEMMs
+                       per exemplar, the stacked matmul, the stacked matmul over cache-sized
+                       blocks; layout change included) time / project.cl time (which also
+                       selects the top T and sums residuals); > 1 means the kernel is faster
+reconstruct_vs_memcpy  time of the faster copy of the decoded output's size (numpy, or an OpenCL
+                       float4 copy kernel on every core; the memory floor) / reconstruct.cl time;
+                       1 would be decoding at memory speed
 
 Kernel times are OpenCL profiling-event times; *_wall_ms include transfers. Best of --repeat.
 Usage: python tools/bench_kernels.py [--n 16384] [--m 16] [--channels 3] [--exemplars 8] [--T 16]
@@ -78,9 +80,20 @@ def main():
     def numpy_batched():  # the plain stacked form, for comparison
         Hc = np.ascontiguousarray(H.transpose(0, 3, 1, 2))                   # (n, c, i, j)
         return [U[k].T @ Hc @ V[k] for k in range(K)]
+
+    def numpy_chunked(chunk=256):  # the stacked form over cache-sized blocks of HRDFs
+        Hc = np.ascontiguousarray(H.transpose(0, 3, 1, 2))
+        out = np.empty((K, n, C, m, m), np.float32)
+        UT = np.ascontiguousarray(U.transpose(0, 2, 1))
+        for s in range(0, n, chunk):
+            blk = Hc[s:s + chunk]
+            for k in range(K):
+                np.matmul(UT[k] @ blk, V[k], out=out[k, s:s + chunk])
+        return out
     t_gemm, S = best(numpy_gemm, a.repeat)
     t_batched, _ = best(numpy_batched, a.repeat)
-    t_blas = min(t_gemm, t_batched)
+    t_chunked, _ = best(numpy_chunked, a.repeat)
+    t_blas = min(t_gemm, t_batched, t_chunked)
     flops = 2.0 * n * K * C * m * m * (m + m)
 
     # Reconstruction: codes with T coefficients per HRDF.
@@ -94,7 +107,21 @@ def main():
         lambda prof: kernels.reconstruct(U, V, ex, offset, idx, val, m, m, runtime=rt, profile=prof), a.repeat)
     src = np.ones_like(out)
     dst = np.empty_like(out)
-    t_copy, _ = best(lambda: np.copyto(dst, src), a.repeat + 2)
+    t_npcopy, _ = best(lambda: np.copyto(dst, src), a.repeat + 2)
+    # The same copy as an OpenCL kernel on every core, between buffers already written once (as
+    # the decoder's reused output buffer is): the memory floor on this device.
+    cl = rt.cl
+    copy = cl.Program(rt.context, "__kernel void copy4(__global const float4 *a, __global float4 *b, int n)"
+                      "{ int i = get_global_id(0); if (i < n) b[i] = a[i]; }").build().copy4
+    n4 = out.size // 4
+    d_src = cl.Buffer(rt.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=src.ravel()[:n4 * 4])
+    d_dst = rt.empty(n4 * 16)
+
+    def cl_copy(prof):
+        rt.launch(copy, n4, d_src, d_dst, np.int32(n4), profile=prof)
+    cl_copy({})
+    _, t_clcopy, _ = best_kernel(cl_copy, a.repeat + 2)
+    t_copy = min(t_npcopy, t_clcopy)
     gbs = 2 * out.nbytes / t_copy / 1e9
 
     print(f"projection_kernel_ms: {t_kern * 1e3:.1f}")
@@ -102,9 +129,11 @@ def main():
     print(f"projection_gflops: {flops / t_kern / 1e9:.1f}")
     print(f"numpy_gemm_ms: {t_gemm * 1e3:.1f}")
     print(f"numpy_batched_matmul_ms: {t_batched * 1e3:.1f}")
+    print(f"numpy_chunked_matmul_ms: {t_chunked * 1e3:.1f}")
     print(f"reconstruct_kernel_ms: {t_rkern * 1e3:.1f}")
     print(f"reconstruct_wall_ms: {t_rwall * 1e3:.1f}")
-    print(f"memcpy_ms: {t_copy * 1e3:.1f} ({out.nbytes / 1e6:.1f} MB, {gbs:.1f} GB/s read+write)")
+    print(f"memcpy_ms: {t_copy * 1e3:.1f} ({out.nbytes / 1e6:.1f} MB, {gbs:.1f} GB/s read+write; "
+          f"numpy {t_npcopy * 1e3:.1f}, OpenCL {t_clcopy * 1e3:.1f})")
     print(f"projection_vs_blas: {t_blas / t_kern:.2f}")
     print(f"reconstruct_vs_memcpy: {t_copy / t_rkern:.2f}")
 
