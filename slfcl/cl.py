@@ -116,7 +116,7 @@ class Runtime:
         self._programs: dict = {}
         self._kernels: dict = {}
         self._lock = threading.Lock()
-        self._scratch: dict = {}   # thread id -> the output buffer its batched launches reuse
+        self._local = threading.local()   # per thread: the output buffer its batched launches reuse
         self.builds = 0  # programs compiled so far (tests check laziness and specialisation)
 
     def __repr__(self):
@@ -191,11 +191,10 @@ class Runtime:
         """A device buffer of at least ``nbytes``, reused by this thread's batched launches:
         writing into a fresh buffer first faults in every page (measured with PoCL: 50 MB took
         19 ms fresh, 3.6 ms reused); one buffer, grown as needed, holds at most one batch."""
-        key = threading.get_ident()
-        buf = self._scratch.get(key)
+        buf = getattr(self._local, "scratch", None)    # thread-local: freed with its thread
         if buf is None or buf.size < nbytes:
-            self._scratch.pop(key, None)        # release the smaller one first
-            buf = self._scratch[key] = self.empty(nbytes)
+            self._local.scratch = None                  # release the smaller one first
+            buf = self._local.scratch = self.empty(nbytes)
         return buf
 
     def to_device(self, a: np.ndarray):

@@ -124,6 +124,37 @@ def test_project_ties_and_zeros(runtime):
     assert cnt[2] == 0 and res[2] == 0.0
 
 
+@pytest.mark.parametrize("m1,m2,c", [(5, 7, 1), (4, 4, 3), (2, 8, 3), (3, 11, 3)])
+def test_project_ties_at_the_cut_match_twin(runtime, rng, m1, m2, c):
+    """Identity bases (S = H exactly) and a few energy levels: many ties at every cut, kept or
+    dropped in part, under a cap, a threshold or both; tiny levels leave residuals only the
+    compensated sum resolves. Indices are compared exactly (ties go to the lowest index)."""
+    n, mm = 211, m1 * m2
+    levels = np.array([2.0, 1.0, 0.5, 1e-4, 0.0], np.float32)
+    mag = levels[rng.integers(0, levels.size, (n, m1, m2))]
+    H = (mag[..., None] * rng.choice([-1.0, 1.0], (n, m1, m2, c))).astype(np.float32)
+    H[::13] = 0.0
+    e = (H.astype(np.float64) ** 2).sum(axis=3).reshape(n, mm)
+    # Budgets half-way between two consecutive tails of the sorted energies, so that no float32
+    # rounding can move a cut; zero budgets too (keep every non-zero coefficient).
+    srt = -np.sort(-e, axis=1)
+    tail = np.concatenate([np.cumsum(srt[:, ::-1], axis=1)[:, ::-1], np.zeros((n, 1))], axis=1)
+    k = rng.integers(1, mm + 1, n)
+    thr2 = 0.5 * (tail[np.arange(n), k] + tail[np.arange(n), k - 1])
+    thr2[::5] = 0.0
+    U, V = np.eye(m1)[None], np.eye(m2)[None]
+    ph, pe = np.arange(n), np.zeros(n, int)
+    for kmax in sorted({1, mm // 3, mm}):
+        for budget in (None, thr2):
+            res, cnt, idx, val = kernels.project(H, U, V, ph, pe, budget, kmax=kmax, coeffs=True, runtime=runtime)
+            rres, rcnt, ridx, rval = reference.project(H, U, V, ph, pe, np.zeros(n) if budget is None else budget, kmax)
+            assert np.array_equal(cnt, rcnt)
+            for p in range(n):
+                assert np.array_equal(idx[p, :cnt[p]], ridx[p]), (kmax, p)
+                assert np.array_equal(val[p, :cnt[p]], rval[p])
+            assert np.all(np.abs(res - rres) <= 1e-6 * rres), kmax   # exact zeros stay exact
+
+
 def random_codes(rng, n, m1, m2, c, K, kmax):
     counts = rng.integers(0, kmax + 1, n)
     counts[::7] = 0
