@@ -18,9 +18,10 @@ against the converged render: 37.70 dB at g = 1/2, 38.65 at g = 1/3.
 The offset e = OFFSET_REL x the object's mean radiance keeps the slope finite at 0 (and the
 variance's first-order transfer, var_y = var (dy/dH)^2, finite) and makes the transfer scale
 free: an SLF scaled by any factor codes the same. Decoding takes y back with
-H = (max(y, 0) + e^g)^(1/g) - e, clamped at 0. The renderer interpolates y over texels and
-directions and takes the pixel back once (interpolation in the coded domain, as GPUs filter
-sRGB-encoded textures in their encoded values before OpenGL 2.1).
+H = (max(y, 0) + e^g)^(1/g) - e, clamped at 0. The renderer takes each texel's four direction
+cells back before interpolating (cl_kernels/eob_shade.cl), so its pixels are the bilinear
+interpolation of the decoded HRDFs, as for a linear file (interpolating y and taking the pixel
+back would darken contrasty HRDFs: Jensen's inequality on a convex curve).
 """
 from __future__ import annotations
 

@@ -155,3 +155,17 @@ def _random_gbuffer(rng, h, w, objects):
 def random_gbuffer():
     """``random_gbuffer(rng, h, w, objects)`` -> a GBuffer of random pixels (see _random_gbuffer)."""
     return _random_gbuffer
+
+
+def _coded(slf, data, back=None):
+    """(original, decoded) valid HRDFs of an EOB file in its transfer (linear without one): the
+    domain where the tolerance's promise applies."""
+    from slfcl import codecs, container, transfer
+    g, e = transfer.from_header(container.unpack(data)[0], container.FormatError)
+    back = codecs.decode(data) if back is None else back
+    return (transfer.forward(slf.radiance[slf.mask], g, e), transfer.forward(back.radiance[slf.mask], g, e))
+
+
+@pytest.fixture(scope="session")
+def coded():
+    return _coded

@@ -18,18 +18,19 @@ def small_codec(**kw):
     return slfcl.EOBCodec(**args)
 
 
-def test_round_trip_snr_rises_as_tolerance_falls(runtime, slf):
-    snrs, sizes = [], []
+def test_round_trip_snr_rises_as_tolerance_falls(runtime, slf, coded):
+    snrs, sizes, promised = [], [], []
     for tol in (0.2, 0.1, 0.05, 0.02):
         data = small_codec(tolerance=tol).encode(slf, progress=False)
         back = slfcl.decode(data)
         assert back.radiance.shape == slf.radiance.shape
         assert np.array_equal(back.mask, slf.mask) and np.array_equal(back.texels, slf.texels)
-        snrs.append(metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]))
+        snrs.append(metrics.snr_db(*coded(slf, data, back)))   # in the coded domain, where the tolerance applies
         sizes.append(len(data))
     assert all(b > a for a, b in zip(snrs, snrs[1:])), snrs
     assert all(b > a for a, b in zip(sizes, sizes[1:])), sizes
-    assert snrs[2] > 20.0
+    # "rd": |y - y^| <= tolerance |y| over the object: SNR >= -20 log10(tolerance).
+    assert all(s >= -20 * np.log10(t) - 1e-3 for s, t in zip(snrs, (0.2, 0.1, 0.05, 0.02))), snrs
 
 
 def test_tolerance_zero_is_lossless_to_float16(runtime, slf):
@@ -135,11 +136,11 @@ def test_training_sample_is_proportional_and_skips_black(rng):
     assert list(s) == [2]
 
 
-def test_tiny_clusters_and_more_clusters_than_texels(runtime, rng):
-    H = glossy_slf(rows=1, cols=5, m1=4, m2=4, seed=1, black_fraction=0).radiance
+def test_tiny_clusters_and_more_clusters_than_texels(runtime, rng, coded):
+    slf = slfcl.SurfaceLightField(glossy_slf(rows=1, cols=5, m1=4, m2=4, seed=1, black_fraction=0).radiance)
     codec = slfcl.EOBCodec(n_clusters=16, n_exemplars=8, train_sparsity=4, tolerance=0.01, max_iter=4)
-    back = slfcl.decode(codec.encode(slfcl.SurfaceLightField(H), progress=False))
-    assert metrics.snr_db(H, back.radiance) > 35
+    data = codec.encode(slf, progress=False)
+    assert metrics.snr_db(*coded(slf, data)) >= 40 - 1e-3       # the tolerance's promise, -20 log10(0.01)
     assert codec.stats_["clusters"] <= 5 and codec.stats_["exemplars_trained"] <= 5
 
 

@@ -86,9 +86,15 @@ def test_every_codec_within_two_percent_on_the_builtin_scene(runtime, mitsuba_ex
     from slfcl.capture import capture_slf, load_scene
     slf = capture_slf(load_scene("builtin:spheres", texels=16), objects=["sphere"], angular=(8, 8), spp=4,
                       progress=False)["sphere"]
-    codecs = {"eob": eob(), "cpca": CPCACodec(n_clusters=16), "sh": SHCodec(order=1),
-              "ksvd": KSVDCodec(n_atoms=32, sparsity=4)}
+    # EOB without its noise support: with it, the capture's 4-spp noise caps EOB's largest file
+    # below this budget (checked after the loop), which is not what this test is about.
+    codecs = {"eob": slfcl.EOBCodec(n_clusters=4, n_exemplars=4, train_sparsity=8, max_iter=5, noise="off"),
+              "cpca": CPCACodec(n_clusters=16), "sh": SHCodec(order=1), "ksvd": KSVDCodec(n_atoms=32, sparsity=4)}
     target = slf.nbytes // 15
     for name, codec in codecs.items():
         data, used, trials = rate.encode_to_size(codec, slf, target, rel_tol=0.02)
         assert abs(len(data) / target - 1) <= 0.02, (name, [t["bytes"] for t in trials])
+    # With the support the largest file is the denoised one: under the budget, said in a warning.
+    with pytest.warns(RuntimeWarning, match=r"the largest file it makes is \d+ bytes"):
+        data, used, trials = rate.encode_to_size(eob(), slf, target, rel_tol=0.02)
+    assert len(data) < target and len(data) == max(t["bytes"] for t in trials)

@@ -15,6 +15,7 @@ from slfcl.eob_codec import EOBCodec
 from slfcl.layout import geometry_parts
 from slfcl.slf import SurfaceLightField
 from slfcl.synthetic import glossy_slf
+from conftest import _coded   # the file's coded domain, shared with the other codec tests
 
 SMALL = dict(n_clusters=4, n_exemplars=3, train_sparsity=6, max_iter=4)
 
@@ -32,14 +33,6 @@ def _scene(rng, rows=29, cols=31, m=8, shuffle=True):
 def source(rng, tmp_path):
     slf = _scene(rng)
     return slf, stream.write_chunked(tmp_path / "slf.slfd", slf, block_texels=101)
-
-
-def _coded(slf, data, back=None):
-    """(original, decoded) valid HRDFs in the file's transfer: where the tolerance applies."""
-    from slfcl import container, transfer
-    g, e = transfer.from_header(container.unpack(data)[0], FormatError)
-    back = codecs.decode(data) if back is None else back
-    return (transfer.forward(slf.radiance[slf.mask], g, e), transfer.forward(back.radiance[slf.mask], g, e))
 
 
 def _rel_error(slf, data):
