@@ -31,13 +31,22 @@ def _int_or_auto(text):
 _int_or_auto.__name__ = "int"      # argparse: "invalid int value" ("auto" is the one word taken)
 
 AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays (tools/bench_codec.py)
+# "auto" clusters: K-means with 16, 8, 4, 2, 1 clusters, largest first, while the file gets better
+# (EOBCodec.encode). Why not always 16: a
+# cluster restricts its members to its own exemplars, and on a small object their bytes do not
+# pay (tools/bench_images.py, builtin:teapot-glossy's 256-texel floor at 50:1: 16 clusters
+# 33.28 dB image PSNR against the converged SLF, 1 cluster 35.51, CPCA 34.30).
+AUTO_CLUSTER_STEPS = (16, 8, 4, 2, 1)
 
 
 @register_codec
 class EOBCodec(Codec):
     """Clustered exemplar orthonormal bases (CEOB; Miandji, Kronander and Unger).
 
-    n_clusters      K-means clusters, each with its own exemplar set: an upper bound, or "auto"
+    n_clusters      K-means clusters, each with its own exemplar set: a number (an upper bound), or
+                    "auto": 16, 8, 4, 2, 1 clusters tried in turn while the file gets better (at
+                    the tolerance, the least floor + lambda * bytes; see encode), the best kept:
+                    a small object cannot pay for many dictionaries
     n_exemplars     exemplar pairs (U_a, V_a) per cluster, an upper bound (fewer where a cluster
                     has fewer HRDFs, or where an exemplar does not pay for its bytes), or "auto"
     train_sparsity  T, coefficients per HRDF during training
@@ -140,11 +149,17 @@ class EOBCodec(Codec):
         top = top if top > 0 else 1.0
         return 1e-7 * top, 1.01 * top
 
-    def _train(self, H, energy, device, progress, timer):
+    def _cluster_choices(self, n_lit: int) -> tuple[int, ...]:
+        """The cluster counts :meth:`encode` tries, in order."""
+        if self.n_clusters != "auto":
+            return (self.n_clusters,)
+        return tuple(k for k in AUTO_CLUSTER_STEPS if k <= max(n_lit, 1)) or (1,)
+
+    def _train(self, H, energy, n_clusters, device, progress, timer):
         """K-means, training sample and per-cluster EOB training (cached by :meth:`encode`)."""
         from tqdm.auto import tqdm
 
-        n_clusters, n_exemplars = self._sizes()
+        n_exemplars = self._sizes()[1]
         rng = np.random.default_rng(self.random_state)
         labels = cluster.kmeans(cluster.features(H, self.feature), n_clusters, self.random_state)
         timer.lap("cluster")
@@ -196,11 +211,34 @@ class EOBCodec(Codec):
         offset = transfer.offset_for(H_lin) if self.gamma < 1 else 0.0
         H = np.ascontiguousarray(transfer.forward(H_lin, self.gamma, offset), np.float32)
         energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
+        noise = self._recorded_noise(slf, H_lin, offset)
+        header, geo = geometry_parts(slf)
+        header["codec"] = self.get_config()
+        if self.gamma < 1:
+            header["transfer"] = transfer.to_header(self.gamma, offset)
+        best, tried, lam = None, {}, None
+        for k in self._cluster_choices(int(np.count_nonzero(energy))):
+            data, stats = self._encode_with(k, H, energy, noise, header, geo, m1, m2, device, progress, timer)
+            # Each choice meets the tolerance on top of its own floor (what its noise support
+            # leaves out, slfcl.rd): compared by the Lagrangian floor + lambda * bytes, lambda
+            # the first choice's price of a byte (without a support: the smaller file).
+            lam = stats["lambda"] if lam is None else lam
+            cost = stats["floor"] + lam * len(data) if self.threshold == "rd" else float(len(data))
+            tried[k] = len(data)
+            if best is not None and cost >= best[2]:
+                break                     # costs fall, then rise, with fewer clusters: past the least
+            best = data, stats, cost
+        data, self.stats_, _ = best
+        self.stats_.update({"seconds": timer.seconds, "clusters_tried": tried, "raw_bytes": slf.nbytes})
+        return data
+
+    def _encode_with(self, n_clusters, H, energy, recorded_noise, header, geo, m1, m2, device, progress, timer):
+        """(file, stats) with this many K-means clusters at most."""
         # Training depends on neither the tolerance nor the rate: the rate search reuses it.
-        key = ("eob-train", data_key(H), self._sizes(), self.train_sparsity, self.train_fraction,
+        key = ("eob-train", data_key(H), (n_clusters, self._sizes()[1]), self.train_sparsity, self.train_fraction,
                self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
         (labels, Us, Vs, cluster_exemplars, energies), warm = cached(
-            key, lambda: self._train(H, energy, device, progress, timer))
+            key, lambda: self._train(H, energy, n_clusters, device, progress, timer))
         Us, Vs, cluster_exemplars = list(Us), list(Vs), [list(e) for e in cluster_exemplars]
         n_found = len(cluster_exemplars)
         # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis
@@ -214,7 +252,7 @@ class EOBCodec(Codec):
         timer.lap("train")
 
         support = self.noise_kappa > 0
-        noise, noise2, noise_from = self._recorded_noise(slf, H_lin, offset)
+        noise, noise2, noise_from = recorded_noise
         oc = rd.ObjectCoder(H, labels, Us, Vs, cluster_exemplars, shared, self.threshold, self.tolerance,
                             self.basis_dtype, weight=rd.tonemap_weight(H) if self.weight == "tonemap" else None,
                             noise=noise if support else None, kappa=self.noise_kappa)
@@ -227,10 +265,6 @@ class EOBCodec(Codec):
         floor2 = noise2 if self.noise_floor else None
         oc.set_floor(floor2)
         timer.lap("project")
-        header, geo = geometry_parts(slf)
-        header["codec"] = self.get_config()
-        if self.gamma < 1:
-            header["transfer"] = transfer.to_header(self.gamma, offset)
 
         def pack(alloc):
             c, qval, step = oc.finish(alloc)
@@ -240,31 +274,33 @@ class EOBCodec(Codec):
 
         alloc = oc.allocate()
         data, codes, sections = pack(alloc)
-        live_n, pruned = len(Us), False
+        # What one coefficient costs in this file, measured: the price exemplars compete with.
+        coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "step", "count")
+                                   if k in sections})
+        byte_per_coef = max(len(coef), 1) / max(int(codes.count.sum()), 1)
+        pruned, used = False, None
         if self.prune:
-            # What one coefficient costs in this file, measured: the price exemplars compete with.
-            coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "step", "count")
-                                       if k in sections})
-            live = oc.prune(alloc, max(len(coef), 1) / max(int(codes.count.sum()), 1))
+            live = oc.prune(alloc, byte_per_coef)
             if not live.all():
                 alloc2 = oc.allocate(live)
                 data2, codes2, sections2 = pack(alloc2)
                 # Pruning is a prediction from estimated bytes: never keep a larger file.
                 if len(data2) < len(data):
-                    data, codes, sections, alloc, live_n, pruned = data2, codes2, sections2, alloc2, int(live.sum()), True
+                    data, codes, sections, alloc, pruned, used = data2, codes2, sections2, alloc2, True, live
         timer.lap("code")
         count = codes.count
-        self.stats_ = {"seconds": timer.seconds, "cached_training": warm, "clusters": n_found,
-                       "exemplars_trained": len(Us) - 1,
-                       "dct_exemplar_used": "shared_dct" in sections,
-                       "exemplars_stored": int(sections["U"].shape[0]), "pruned": pruned,
-                       "mean_count": float(count.mean()) if n else 0.0,
-                       "noise": noise_from, "noise_limited": float(np.mean(alloc.noise_limited)) if count.size else 0.0,
-                       "residual2": codes.residual, "noise2": noise2,
-                       "noise_support": None if oc.cand.support is None else float(oc.cand.support.mean()),
-                       "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
-                       "training": list(energies), "bytes": len(data), "raw_bytes": slf.nbytes}
-        return data
+        stats = {"cached_training": warm, "clusters": n_found, "exemplars_trained": len(Us) - 1,
+                 "dct_exemplar_used": "shared_dct" in sections,
+                 "exemplars_stored": int(sections["U"].shape[0]), "pruned": pruned,
+                 "mean_count": float(count.mean()) if count.size else 0.0,
+                 "noise": noise_from, "noise_limited": float(np.mean(alloc.noise_limited)) if count.size else 0.0,
+                 "residual2": codes.residual, "noise2": noise2,
+                 "noise_support": None if oc.cand.support is None else float(oc.cand.support.mean()),
+                 "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
+                 "training": list(energies), "bytes": len(data),
+                 "floor": rd.support_floor(oc.cand, oc.weight, used),
+                 "lambda": alloc.threshold / byte_per_coef if 0 < alloc.threshold < np.inf else 0.0}
+        return data, stats
 
     @classmethod
     def read_codes(cls, header, sections) -> dict:

@@ -29,8 +29,12 @@ sum N: worth it where sum (e - 2N) > 0, so kappa = 2 is the break-even and large
 out more of what is mostly noise. With a noise support the allocation counts distortion against the truth rather than against the
 noisy input: a kept coefficient is worth e - 2N (the signal it saves, e - N, less the noise it
 keeps, N), what is never kept costs its signal only, so an exemplar is not preferred for keeping
-noise, and a tolerance no file can reach (all the worth kept) gives the largest denoised file
-instead of coding the noise. One HRDF cannot tell a noisy coefficient from a signal one;
+noise. What no allocation can keep (out of the support, or of no positive worth) is the object's
+floor (:func:`support_floor`); the tolerance is the error allowed on top of it, so every
+tolerance is reachable, the file shrinks steadily as the tolerance grows (before: a target under
+a floor that moved with the bases' rounding step gave the largest file, and the size jumped by
+up to 35 % between neighbouring tolerances, which the rate search could not land on), and 0
+gives the largest denoised file instead of coding the noise. One HRDF cannot tell a noisy coefficient from a signal one;
 the members of a cluster, which share their shape, can: the test is what a shared dictionary
 (CPCA's components, K-SVD's atoms) does implicitly, and it leaves the format unchanged (the file
 holds the coefficients kept; only the encoder knows why).
@@ -256,6 +260,22 @@ def _threshold_for(cand, best, weight, kcap, target):
     return float(vals[i - 1]) if i > 0 else 0.0
 
 
+def support_floor(cand: Candidates, weight=None, live=None) -> float:
+    """The weighted energy no allocation can keep: per HRDF, over its (live) pairs, the least of
+    what lies out of the noise support or has no positive worth; 0 without a support."""
+    if cand.support is None or cand.pair_hrdf.size == 0:
+        return 0.0
+    n = cand.energy.size
+    weight = np.ones(n) if weight is None else np.asarray(weight, np.float64)
+    rows = np.arange(cand.pair_hrdf.size)
+    f = (weight * cand.energy)[cand.pair_hrdf] * cand.tail[rows, _kcap(cand, None)].astype(np.float64)
+    if live is not None:
+        f = np.where(live[cand.pair_ex], f, np.inf)
+    least = np.full(n, np.inf)
+    np.minimum.at(least, cand.pair_hrdf, f)
+    return float(np.sum(least[np.isfinite(least)]))
+
+
 def rate_distortion(cand: Candidates, target, weight=None, floor2=None, live=None, rounds=4) -> Allocation:
     """Global Lagrangian allocation meeting sum_i w_i dropped_i <= ``target`` (weighted energy)."""
     n = cand.energy.size
@@ -460,8 +480,9 @@ class ObjectCoder:
             if self.drop_target >= float(np.sum(self.weight * self.energy)):
                 live = None   # the empty code fits: nothing stored
                 a = rate_distortion(self.cand, np.inf, self.weight, self.drop_floor, live)
-            else:
-                a = rate_distortion(self.cand, self.drop_target, self.weight, self.drop_floor, live)
+            else:   # the tolerance on top of what the noise support leaves out (see the module)
+                a = rate_distortion(self.cand, self.drop_target + support_floor(self.cand, self.weight, live),
+                                    self.weight, self.drop_floor, live)
         else:
             a = per_hrdf(self.cand, self.drop2, self.drop_floor, live)
         return a
