@@ -279,3 +279,63 @@ def test_noise_aware_files_keep_only_supported_coefficients_and_shrink_with_the_
                        noise="variance").encode(slf, device=runtime, progress=False)).radiance) \
         > metrics.snr_db(clean.radiance, slf.radiance)
     assert back.radiance.shape == slf.radiance.shape and header["codec"]["noise"] == "variance"
+
+
+def test_support_floor_is_what_no_allocation_keeps(case, rng):
+    """The floor (slfcl.rd.support_floor): per HRDF, over its live pairs, the least of what lies
+    out of the noise support or has no positive worth, 1 - N_i/|H_i|^2 - sum of its worths (times
+    |H_i|^2 and the weight); the rd allocation meets the tolerance on top of it, so every
+    tolerance is reachable, and keeps the allocation's threshold positive."""
+    H, labels, U, V, ce, _ = case
+    var = (rng.uniform(0.2, 1.0, H.shape) * 0.08 * H.astype(np.float64).mean()) ** 2
+    cand = rd.candidates(H, labels, U, V, ce, ("cells", var), 3.0)
+    E = cand.energy
+    share = var.sum(axis=(1, 2, 3)) / np.where(E > 0, E, 1)
+    w = rng.uniform(0.5, 2.0, E.size)
+    live = np.ones(U.shape[0], bool)
+    live[int(rng.integers(0, U.shape[0] - 1))] = False     # one trained exemplar pruned
+    for lv in (None, live):
+        want = 0.0
+        for i in np.flatnonzero(E > 0):
+            ps = [p for p in np.flatnonzero(cand.pair_hrdf == i) if lv is None or lv[cand.pair_ex[p]]]
+            if ps:
+                want += w[i] * E[i] * min(max(1.0 - share[i] - float(np.sum(cand.rel[p].astype(np.float64))), 0.0)
+                                          for p in ps)
+        assert rd.support_floor(cand, w, lv) == pytest.approx(want, rel=1e-5)
+    floor = rd.support_floor(cand, w)
+    assert floor > 0 and rd.support_floor(rd.candidates(H, labels, U, V, ce), w) == 0.0   # no support: none
+    for extra in (1e-6, 1e-3, 1e-2):
+        target = floor + extra * float(np.sum(w * E))
+        a = rd.rate_distortion(cand, target, w)
+        assert 0 < a.threshold < np.inf
+        assert np.sum(w * a.dropped) <= target * (1 + 1e-6)
+
+
+def test_auto_clusters_take_the_least_lagrangian_cost(runtime, rng):
+    """EOB's "auto" clusters: 16, 8, 4, ... tried while floor + lambda * bytes falls (lambda of the
+    first, floor what its noise support leaves out); the file is the chosen count's, section for
+    section (the header says "auto")."""
+    import slfcl
+    from slfcl import container
+    from test_noise_aware import noisy_slf
+    _, slf = noisy_slf(0.1, m=8)                    # 221 texels: 16, 8, 4 and 2 clusters tried
+    kw = dict(n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=0.01)
+    auto = slfcl.EOBCodec(**kw)
+    data = auto.encode(slf, device=runtime, progress=False)
+    tried = auto.stats_["clusters_tried"]           # cluster count -> bytes of its file
+    ks = list(tried)
+    assert ks == [k for k in (16, 8, 4, 2, 1) if k in tried] and ks[0] == 16 and len(ks) >= 3
+    runs = {}
+    for k in ks:
+        c = slfcl.EOBCodec(n_clusters=k, **kw)
+        runs[k] = (container.unpack(c.encode(slf, device=runtime, progress=False))[1], c.stats_)
+    lam = runs[16][1]["lambda"]
+    assert lam > 0 and all(st["floor"] > 0 for _, st in runs.values())
+    cost = [runs[k][1]["floor"] + lam * tried[k] for k in ks]
+    # Falling up to the chosen one, then (unless every count was tried) one rise that stops it.
+    j = int(np.argmin(cost))
+    assert all(b < a for a, b in zip(cost[:j], cost[1:j + 1]))
+    assert j == len(ks) - 1 or (j == len(ks) - 2 and cost[-1] >= cost[j])
+    assert auto.stats_["clusters"] == runs[ks[j]][1]["clusters"]
+    got, want = container.unpack(data)[1], runs[ks[j]][0]
+    assert set(got) == set(want) and all(np.array_equal(got[n], want[n]) for n in got)
