@@ -36,7 +36,9 @@ label, then exemplar, count and step: about 60 bytes a texel at the peak) and th
 
 What differs from :meth:`EOBCodec.encode` (the same file format, a different encoder): K-means
 sees a sample, training at most ``max_train`` HRDFs per cluster, the rd threshold is a bin edge,
-and exemplar pruning (which needs every candidate of the object at once) is not done. A chunked
+and exemplar pruning (which needs every candidate of the object at once) is not done, nor is the
+choice of the cluster count (``n_clusters="auto"`` takes its upper bound, 16: choosing would take
+the passes once per count; a large object, which is what streams, gains least from fewer). A chunked
 SLF holds no variance, so noise="variance" (the default) leaves nothing out, as for any SLF without
 one; the noise estimate ("estimate", "auto") is refused.
 """
