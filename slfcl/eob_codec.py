@@ -31,7 +31,7 @@ def _int_or_auto(text):
 _int_or_auto.__name__ = "int"      # argparse: "invalid int value" ("auto" is the one word taken)
 
 AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays (tools/bench_codec.py)
-# "auto" clusters: K-means with 16, 8, 4, 2, 1 clusters, largest first, while the file gets better
+# "auto" clusters: K-means with 16, 8, 4, 2 and 1 clusters, the smallest file at the tolerance
 # (EOBCodec.encode). Why not always 16: a
 # cluster restricts its members to its own exemplars, and on a small object their bytes do not
 # pay (tools/bench_images.py, builtin:teapot-glossy's 256-texel floor at 50:1: 16 clusters
@@ -44,9 +44,8 @@ class EOBCodec(Codec):
     """Clustered exemplar orthonormal bases (CEOB; Miandji, Kronander and Unger).
 
     n_clusters      K-means clusters, each with its own exemplar set: a number (an upper bound), or
-                    "auto": 16, 8, 4, 2, 1 clusters tried in turn while the file gets better (at
-                    the tolerance, the least floor + lambda * bytes; see encode), the best kept:
-                    a small object cannot pay for many dictionaries
+                    "auto": 16, 8, 4, 2 and 1 clusters each coded at the tolerance, the smallest
+                    file kept (a small object cannot pay for many dictionaries)
     n_exemplars     exemplar pairs (U_a, V_a) per cluster, an upper bound (fewer where a cluster
                     has fewer HRDFs, or where an exemplar does not pay for its bytes), or "auto"
     train_sparsity  T, coefficients per HRDF during training
@@ -216,19 +215,18 @@ class EOBCodec(Codec):
         header["codec"] = self.get_config()
         if self.gamma < 1:
             header["transfer"] = transfer.to_header(self.gamma, offset)
-        best, tried, lam = None, {}, None
+        best, tried = None, {}
         for k in self._cluster_choices(int(np.count_nonzero(energy))):
             data, stats = self._encode_with(k, H, energy, noise, header, geo, m1, m2, device, progress, timer)
-            # Each choice meets the tolerance on top of its own floor (what its noise support
-            # leaves out, slfcl.rd): compared by the Lagrangian floor + lambda * bytes, lambda
-            # the first choice's price of a byte (without a support: the smaller file).
-            lam = stats["lambda"] if lam is None else lam
-            cost = stats["floor"] + lam * len(data) if self.threshold == "rd" else float(len(data))
             tried[k] = len(data)
-            if best is not None and cost >= best[2]:
-                break                     # costs fall, then rise, with fewer clusters: past the least
-            best = data, stats, cost
-        data, self.stats_, _ = best
+            # Every count meets the tolerance (on top of its own floor, slfcl.rd): the smallest
+            # file wins (ties: more clusters). All are tried: each count's size falls steadily
+            # with the tolerance, so their least does too, which the rate search relies on
+            # (stopping at the first rise, or weighing the floors in, made it jump: measured,
+            # the rate search then missed budgets by 4-10 %).
+            if best is None or len(data) < len(best[0]):
+                best = data, stats
+        data, self.stats_ = best
         self.stats_.update({"seconds": timer.seconds, "clusters_tried": tried, "raw_bytes": slf.nbytes})
         return data
 
@@ -298,8 +296,7 @@ class EOBCodec(Codec):
                  "noise_support": None if oc.cand.support is None else float(oc.cand.support.mean()),
                  "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
                  "training": list(energies), "bytes": len(data),
-                 "floor": rd.support_floor(oc.cand, oc.weight, used),
-                 "lambda": alloc.threshold / byte_per_coef if 0 < alloc.threshold < np.inf else 0.0}
+                 "floor": rd.support_floor(oc.cand, oc.weight, used)}
         return data, stats
 
     @classmethod

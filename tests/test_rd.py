@@ -311,31 +311,25 @@ def test_support_floor_is_what_no_allocation_keeps(case, rng):
         assert np.sum(w * a.dropped) <= target * (1 + 1e-6)
 
 
-def test_auto_clusters_take_the_least_lagrangian_cost(runtime, rng):
-    """EOB's "auto" clusters: 16, 8, 4, ... tried while floor + lambda * bytes falls (lambda of the
-    first, floor what its noise support leaves out); the file is the chosen count's, section for
-    section (the header says "auto")."""
+def test_auto_clusters_take_the_smallest_file(runtime, rng):
+    """EOB's "auto" clusters: 16, 8, 4, 2 and 1 each coded at the tolerance, the smallest file kept
+    (ties: more clusters), section for section the chosen count's (the header says "auto"); and,
+    as the rate search needs, sizes that never grow with the tolerance."""
     import slfcl
     from slfcl import container
     from test_noise_aware import noisy_slf
-    _, slf = noisy_slf(0.1, m=8)                    # 221 texels: 16, 8, 4 and 2 clusters tried
-    kw = dict(n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=0.01)
-    auto = slfcl.EOBCodec(**kw)
+    _, slf = noisy_slf(0.1, m=8)
+    kw = dict(n_exemplars=3, train_sparsity=6, max_iter=3)
+    auto = slfcl.EOBCodec(tolerance=0.01, **kw)
     data = auto.encode(slf, device=runtime, progress=False)
     tried = auto.stats_["clusters_tried"]           # cluster count -> bytes of its file
-    ks = list(tried)
-    assert ks == [k for k in (16, 8, 4, 2, 1) if k in tried] and ks[0] == 16 and len(ks) >= 3
-    runs = {}
-    for k in ks:
-        c = slfcl.EOBCodec(n_clusters=k, **kw)
-        runs[k] = (container.unpack(c.encode(slf, device=runtime, progress=False))[1], c.stats_)
-    lam = runs[16][1]["lambda"]
-    assert lam > 0 and all(st["floor"] > 0 for _, st in runs.values())
-    cost = [runs[k][1]["floor"] + lam * tried[k] for k in ks]
-    # Falling up to the chosen one, then (unless every count was tried) one rise that stops it.
-    j = int(np.argmin(cost))
-    assert all(b < a for a, b in zip(cost[:j], cost[1:j + 1]))
-    assert j == len(ks) - 1 or (j == len(ks) - 2 and cost[-1] >= cost[j])
-    assert auto.stats_["clusters"] == runs[ks[j]][1]["clusters"]
-    got, want = container.unpack(data)[1], runs[ks[j]][0]
+    assert list(tried) == [16, 8, 4, 2, 1]
+    runs = {k: slfcl.EOBCodec(n_clusters=k, tolerance=0.01, **kw).encode(slf, device=runtime, progress=False)
+            for k in tried}
+    k = min(tried, key=lambda k: (tried[k], -k))
+    assert len(set(tried.values())) > 1 and len(data) == tried[k]
+    got, want = container.unpack(data)[1], container.unpack(runs[k])[1]
     assert set(got) == set(want) and all(np.array_equal(got[n], want[n]) for n in got)
+    sizes = [len(slfcl.EOBCodec(tolerance=t, **kw).encode(slf, device=runtime, progress=False))
+             for t in (0.003, 0.006, 0.01, 0.02, 0.04, 0.08)]
+    assert all(b <= a for a, b in zip(sizes, sizes[1:])), sizes
