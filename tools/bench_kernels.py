@@ -10,6 +10,9 @@ reconstruct_vs_memcpy  time of the faster copy of the decoded output's size (num
                        1 would be decoding at memory speed
 
 Kernel times are OpenCL profiling-event times; *_wall_ms include transfers. Best of --repeat.
+Fair by construction: the same data and float32 work on both sides, builds and first calls
+outside the timing, and every output written into memory that was written before (numpy's
+buffers are allocated once; the decoder reuses its device output buffer).
 Usage: python tools/bench_kernels.py [--n 16384] [--m 16] [--channels 3] [--exemplars 8] [--T 16]
 """
 import argparse
@@ -69,31 +72,47 @@ def main():
     t_wall, t_kern, _ = best_kernel(
         lambda prof: kernels.project(H, U, V, ph, pe, kmax=a.T, runtime=rt, profile=prof), a.repeat)
 
+    # Every numpy output and intermediate is allocated (and written) once, outside the timing:
+    # the timed calls pay for arithmetic and memory traffic, not for first-touch page faults.
+    Ht = np.empty((m, n, C, m), np.float32)                                  # (i, n c j)
+    Hc = np.empty((n, C, m, m), np.float32)                                  # (n, c, i, j)
+    S_out = np.ones((K, n, C, m, m), np.float32)
+    A_tmp = np.ones((m, n * C * m), np.float32)
+    B_tmp = np.ones((n, C, m, m), np.float32)
+    UT = np.ascontiguousarray(U.transpose(0, 2, 1))
+
     def numpy_gemm():   # S[a] = U_a^T H V_a for all HRDFs and channels: two GEMMs per exemplar
-        Ht = np.ascontiguousarray(H.transpose(1, 0, 3, 2)).reshape(m, -1)      # (i, n c j)
-        out = np.empty((K, m, n, C, m), np.float32)
+        np.copyto(Ht, H.transpose(1, 0, 3, 2))
         for k in range(K):
-            A = (U[k].T @ Ht).reshape(-1, m)                                  # (p n c, j)
-            np.matmul(A, V[k], out=out[k].reshape(-1, m))
-        return out
+            np.matmul(UT[k], Ht.reshape(m, -1), out=A_tmp)                   # (p, n c j)
+            np.matmul(A_tmp.reshape(-1, m), V[k], out=S_out[k].reshape(-1, m))
+        return S_out
 
     def numpy_batched():  # the plain stacked form, for comparison
-        Hc = np.ascontiguousarray(H.transpose(0, 3, 1, 2))                   # (n, c, i, j)
-        return [U[k].T @ Hc @ V[k] for k in range(K)]
+        np.copyto(Hc, H.transpose(0, 3, 1, 2))
+        for k in range(K):
+            np.matmul(np.matmul(UT[k], Hc, out=B_tmp), V[k], out=S_out[k])
+        return S_out
 
     def numpy_chunked(chunk=256):  # the stacked form over cache-sized blocks of HRDFs
-        Hc = np.ascontiguousarray(H.transpose(0, 3, 1, 2))
-        out = np.empty((K, n, C, m, m), np.float32)
-        UT = np.ascontiguousarray(U.transpose(0, 2, 1))
+        np.copyto(Hc, H.transpose(0, 3, 1, 2))
         for s in range(0, n, chunk):
             blk = Hc[s:s + chunk]
             for k in range(K):
-                np.matmul(UT[k] @ blk, V[k], out=out[k, s:s + chunk])
-        return out
+                np.matmul(np.matmul(UT[k], blk, out=B_tmp[:len(blk)]), V[k], out=S_out[k, s:s + chunk])
+        return S_out
     t_gemm, S = best(numpy_gemm, a.repeat)
     t_batched, _ = best(numpy_batched, a.repeat)
     t_chunked, _ = best(numpy_chunked, a.repeat)
     t_blas = min(t_gemm, t_batched, t_chunked)
+    # Same work: the top-T residuals of numpy's projections (chunked layout, run last) are the
+    # kernel's, for the first HRDFs.
+    few = 64
+    e = (S_out[:, :few].astype(np.float64) ** 2).sum(axis=2).reshape(K, few, -1)      # (K, few, m*m)
+    res_np = np.sort(e, axis=2)[:, :, :-a.T].sum(axis=2).T.ravel()                   # pairs h*K + k
+    res_cl, _ = kernels.project(H[:few], U, V, ph[:few * K], pe[:few * K], kmax=a.T, runtime=rt)
+    if not np.allclose(res_cl, res_np, rtol=1e-4, atol=1e-12):
+        raise SystemExit("bench_kernels: numpy's projections disagree with project.cl's")
     flops = 2.0 * n * K * C * m * m * (m + m)
 
     # Reconstruction: codes with T coefficients per HRDF.
