@@ -234,7 +234,7 @@ __kernel void project(
         kept = 0;
     } else if (budget_f <= 0.0f) {
         cut = 0u;
-        kept = count_above(key, 0u);
+        kept = MM - n_zero;   /* = count_above(key, 0), counted with the energies */
     } else {
         /* dropped(lo) <= budget < dropped(hi); n_lo, n_hi: keys <= lo, <= hi. */
         uint lo = 0u, hi = 0x7F800000u;
