@@ -215,23 +215,33 @@ class EOBCodec(Codec):
         header["codec"] = self.get_config()
         if self.gamma < 1:
             header["transfer"] = transfer.to_header(self.gamma, offset)
-        best, tried = None, {}
-        for k in self._cluster_choices(int(np.count_nonzero(energy))):
-            data, stats = self._encode_with(k, H, energy, noise, header, geo, m1, m2, device, progress, timer)
-            tried[k] = len(data)
-            # Every count meets the tolerance (on top of its own floor, slfcl.rd): the smallest
-            # file wins (ties: more clusters). All are tried: each count's size falls steadily
-            # with the tolerance, so their least does too, which the rate search relies on
-            # (stopping at the first rise, or weighing the floors in, made it jump: measured,
-            # the rate search then missed budgets by 4-10 %).
-            if best is None or len(data) < len(best[0]):
-                best = data, stats
+        # Each count's coder first, then one target for all: the tolerance on top of the least of
+        # their floors (what a noise support leaves out, slfcl.rd), so every file that meets it
+        # has the same estimated error and the smallest wins (ties: more clusters); a count
+        # whose own floor lies above the target cannot compete. Each count's size falls steadily
+        # with the tolerance, and so does their least, which the rate search relies on (measured:
+        # targets on each count's own floor favoured the counts that leave out most, -1.3 dB on
+        # builtin:teapot-glossy at 100:1; stopping at the first rise let sizes jump).
+        coders = [self._coder(k, H, energy, noise, m1, m2, device, progress, timer)
+                  for k in self._cluster_choices(int(np.count_nonzero(energy)))]
+        base = min(rd.support_floor(c["oc"].cand, c["oc"].weight) for c in coders) if len(coders) > 1 else None
+        results = []
+        for coder in coders:
+            coder["oc"].base_floor = base
+            results.append(self._encode_with(coder, header, geo, timer))
+        tried = {coder["k"]: len(data) for coder, (data, _) in zip(coders, results)}
+        floors = {coder["k"]: st["floor"] for coder, (_, st) in zip(coders, results)}
+        met_k = [coder["k"] for coder, (_, st) in zip(coders, results) if st["reached"]]
+        met = [r for r in results if r[1]["reached"]]
+        # None meets a tolerance of 0 (all the worth kept): the file of the least floor.
+        best = min(met, key=lambda r: len(r[0])) if met else min(results, key=lambda r: r[1]["floor"])
         data, self.stats_ = best
-        self.stats_.update({"seconds": timer.seconds, "clusters_tried": tried, "raw_bytes": slf.nbytes})
+        self.stats_.update({"seconds": timer.seconds, "clusters_tried": tried, "clusters_met": met_k,
+                            "floors": floors, "raw_bytes": slf.nbytes})
         return data
 
-    def _encode_with(self, n_clusters, H, energy, recorded_noise, header, geo, m1, m2, device, progress, timer):
-        """(file, stats) with this many K-means clusters at most."""
+    def _coder(self, n_clusters, H, energy, recorded_noise, m1, m2, device, progress, timer) -> dict:
+        """Training (cached) and the rd.ObjectCoder of this many K-means clusters at most."""
         # Training depends on neither the tolerance nor the rate: the rate search reuses it.
         key = ("eob-train", data_key(H), (n_clusters, self._sizes()[1]), self.train_sparsity, self.train_fraction,
                self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
@@ -260,9 +270,14 @@ class EOBCodec(Codec):
             noise, noise_from = ("white", noise2), "estimated"
             if support:
                 oc.restrict(noise, self.noise_kappa)
-        floor2 = noise2 if self.noise_floor else None
-        oc.set_floor(floor2)
+        oc.set_floor(noise2 if self.noise_floor else None)
         timer.lap("project")
+        return {"k": n_clusters, "oc": oc, "n_found": n_found, "trained": len(Us) - 1, "energies": energies,
+                "warm": warm, "noise_from": noise_from, "noise2": noise2}
+
+    def _encode_with(self, coder, header, geo, timer):
+        """(file, stats) of one coder (see :meth:`_coder`)."""
+        oc, n_found = coder["oc"], coder["n_found"]
 
         def pack(alloc):
             c, qval, step = oc.finish(alloc)
@@ -287,7 +302,8 @@ class EOBCodec(Codec):
                     data, codes, sections, alloc, pruned, used = data2, codes2, sections2, alloc2, True, live
         timer.lap("code")
         count = codes.count
-        stats = {"cached_training": warm, "clusters": n_found, "exemplars_trained": len(Us) - 1,
+        noise_from, noise2 = coder["noise_from"], coder["noise2"]
+        stats = {"cached_training": coder["warm"], "clusters": n_found, "exemplars_trained": coder["trained"],
                  "dct_exemplar_used": "shared_dct" in sections,
                  "exemplars_stored": int(sections["U"].shape[0]), "pruned": pruned,
                  "mean_count": float(count.mean()) if count.size else 0.0,
@@ -295,8 +311,9 @@ class EOBCodec(Codec):
                  "residual2": codes.residual, "noise2": noise2,
                  "noise_support": None if oc.cand.support is None else float(oc.cand.support.mean()),
                  "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
-                 "training": list(energies), "bytes": len(data),
-                 "floor": rd.support_floor(oc.cand, oc.weight, used)}
+                 "training": list(coder["energies"]), "bytes": len(data),
+                 "floor": rd.support_floor(oc.cand, oc.weight, used),
+                 "reached": self.threshold != "rd" or bool(alloc.threshold > 0)}
         return data, stats
 
     @classmethod

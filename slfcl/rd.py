@@ -452,6 +452,9 @@ class ObjectCoder:
             Us, Vs, self.shared, m1, m2, basis_dtype, self.tolerance, allocation, float(self.energy.max(initial=0.0)))
         self.U, self.V = U, V
         self.cand = candidates(self.H, labels, U, V, cluster_exemplars, noise, kappa)
+        # The floor "rd" meets the tolerance on top of: None, this coder's own (support_floor);
+        # a number, one shared by coders that compete at the same error (EOB's cluster counts).
+        self.base_floor = None
         drop = 1.0 - QUANT_SHARE - self.basis_share
         self.set_floor(floor2)
         if allocation == "rd":
@@ -481,8 +484,8 @@ class ObjectCoder:
                 live = None   # the empty code fits: nothing stored
                 a = rate_distortion(self.cand, np.inf, self.weight, self.drop_floor, live)
             else:   # the tolerance on top of what the noise support leaves out (see the module)
-                a = rate_distortion(self.cand, self.drop_target + support_floor(self.cand, self.weight, live),
-                                    self.weight, self.drop_floor, live)
+                base = support_floor(self.cand, self.weight, live) if self.base_floor is None else self.base_floor
+                a = rate_distortion(self.cand, self.drop_target + base, self.weight, self.drop_floor, live)
         else:
             a = per_hrdf(self.cand, self.drop2, self.drop_floor, live)
         return a

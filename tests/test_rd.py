@@ -312,9 +312,10 @@ def test_support_floor_is_what_no_allocation_keeps(case, rng):
 
 
 def test_auto_clusters_take_the_smallest_file(runtime, rng):
-    """EOB's "auto" clusters: 16, 8, 4, 2 and 1 each coded at the tolerance, the smallest file kept
-    (ties: more clusters), section for section the chosen count's (the header says "auto"); and,
-    as the rate search needs, sizes that never grow with the tolerance."""
+    """EOB's "auto" clusters: 16, 8, 4, 2 and 1 coded to one target, the tolerance on top of the
+    least of their noise floors; of those that meet it the smallest file is kept; the count of the
+    least floor always meets it, and its file is then the one a fixed count makes, section for
+    section; sizes never grow with the tolerance (what the rate search needs)."""
     import slfcl
     from slfcl import container
     from test_noise_aware import noisy_slf
@@ -322,14 +323,22 @@ def test_auto_clusters_take_the_smallest_file(runtime, rng):
     kw = dict(n_exemplars=3, train_sparsity=6, max_iter=3)
     auto = slfcl.EOBCodec(tolerance=0.01, **kw)
     data = auto.encode(slf, device=runtime, progress=False)
-    tried = auto.stats_["clusters_tried"]           # cluster count -> bytes of its file
-    assert list(tried) == [16, 8, 4, 2, 1]
-    runs = {k: slfcl.EOBCodec(n_clusters=k, tolerance=0.01, **kw).encode(slf, device=runtime, progress=False)
-            for k in tried}
-    k = min(tried, key=lambda k: (tried[k], -k))
-    assert len(set(tried.values())) > 1 and len(data) == tried[k]
-    got, want = container.unpack(data)[1], container.unpack(runs[k])[1]
-    assert set(got) == set(want) and all(np.array_equal(got[n], want[n]) for n in got)
+    st = auto.stats_
+    tried, met, floors = st["clusters_tried"], st["clusters_met"], st["floors"]   # count -> bytes, floor
+    assert list(tried) == [16, 8, 4, 2, 1] and len(set(tried.values())) > 1
+    least = min(floors, key=floors.get)
+    assert least in met and len(data) == min(tried[k] for k in met)
+    k = min(met, key=lambda k: (tried[k], -k))
+    assert st["clusters"] <= k
+    fixed = {q: slfcl.EOBCodec(n_clusters=q, tolerance=0.01, **kw).encode(slf, device=runtime, progress=False)
+             for q in (least, k)}
+    # The least floor's coder has the same target alone: the same sections.
+    f = container.unpack(fixed[least])[1]
+    if k == least:
+        got = container.unpack(data)[1]
+        assert set(got) == set(f) and all(np.array_equal(got[n], f[n]) for n in got)
+    else:     # another count met the tighter shared target with fewer bytes than the least floor's
+        assert tried[k] < tried[least] and floors[k] > floors[least]
     sizes = [len(slfcl.EOBCodec(tolerance=t, **kw).encode(slf, device=runtime, progress=False))
              for t in (0.003, 0.006, 0.01, 0.02, 0.04, 0.08)]
     assert all(b <= a for a, b in zip(sizes, sizes[1:])), sizes
