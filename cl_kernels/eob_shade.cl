@@ -41,10 +41,13 @@ inline float corners_back(float y00, float y01, float y10, float y11, float fa, 
     return (1.0f - fa) * ((1.0f - fb) * h00 + fb * h01) + fa * ((1.0f - fb) * h10 + fb * h11);
 }
 
-inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
+/* The first min(count, cap) coefficients of texel tex (stored in order of significance: a prefix is
+ * a coarser code, the level of detail) at the pixel's directions, weight w, added to a0..a2. */
+inline __attribute__((always_inline)) void shade_texel_capped(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px,
+                                                              int cap, SHADE_TABLES)
 {
     const int4 rec = records[tex];
-    const int ex = rec.x, first = rec.y, end = rec.y + min(rec.z, MAXK);
+    const int ex = rec.x, first = rec.y, end = rec.y + min(min(rec.z, MAXK), cap);
     const float fa = px->fa, fb = px->fb;
     __global const float *U0 = U + ex * M1 * M1 + px->i0 * M1;
     __global const float *U1 = U + ex * M1 * M1 + px->i1 * M1;
@@ -66,22 +69,25 @@ inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, flo
         *a0 = s0; *a1 = s1; *a2 = s2;
         return;
     }
-    float y000 = 0.0f, y010 = 0.0f, y100 = 0.0f, y110 = 0.0f;   /* y[corner][channel] */
-    float y001 = 0.0f, y011 = 0.0f, y101 = 0.0f, y111 = 0.0f;
-    float y002 = 0.0f, y012 = 0.0f, y102 = 0.0f, y112 = 0.0f;
+    float4 y0 = 0.0f, y1 = 0.0f, y2 = 0.0f;     /* y at the corners (00, 01, 10, 11), per channel */
     for (int t = first; t < end; ++t) {
         const float4 cf = coefs[t];
         const uint rc = as_uint(cf.w);
         const int r = rc & 0xFFFFu, c = rc >> 16;
         const float u0 = U0[r], u1 = U1[r], v0 = V0[c], v1 = V1[c];
-        const float p00 = u0 * v0, p01 = u0 * v1, p10 = u1 * v0, p11 = u1 * v1;
-        y000 = fma(p00, cf.x, y000); y010 = fma(p01, cf.x, y010); y100 = fma(p10, cf.x, y100); y110 = fma(p11, cf.x, y110);
-        y001 = fma(p00, cf.y, y001); y011 = fma(p01, cf.y, y011); y101 = fma(p10, cf.y, y101); y111 = fma(p11, cf.y, y111);
-        y002 = fma(p00, cf.z, y002); y012 = fma(p01, cf.z, y012); y102 = fma(p10, cf.z, y102); y112 = fma(p11, cf.z, y112);
+        const float4 p = (float4)(u0, u0, u1, u1) * (float4)(v0, v1, v0, v1);
+        y0 = fma(p, (float4)cf.x, y0);
+        y1 = fma(p, (float4)cf.y, y1);
+        y2 = fma(p, (float4)cf.z, y2);
     }
-    *a0 += w * corners_back(y000, y010, y100, y110, fa, fb, tr);
+    *a0 += w * corners_back(y0.x, y0.y, y0.z, y0.w, fa, fb, tr);
 #if NC == 3
-    *a1 += w * corners_back(y001, y011, y101, y111, fa, fb, tr);
-    *a2 += w * corners_back(y002, y012, y102, y112, fa, fb, tr);
+    *a1 += w * corners_back(y1.x, y1.y, y1.z, y1.w, fa, fb, tr);
+    *a2 += w * corners_back(y2.x, y2.y, y2.z, y2.w, fa, fb, tr);
 #endif
+}
+
+inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
+{
+    shade_texel_capped(a0, a1, a2, tex, w, px, MAXK, SHADE_TABLE_ARGS);
 }

@@ -327,6 +327,15 @@ class EOBCodec(Codec):
         with np.errstate(over="ignore"):
             check_shadeable(t["geometry"], transfer.inverse(bound, gamma, offset))
 
+    @staticmethod
+    def significance_order(val, offset) -> np.ndarray:
+        """The permutation that sorts each texel's coefficients (rows offset[h]:offset[h + 1] of val)
+        by channel-summed energy, largest first, ties by position (stable)."""
+        val = np.asarray(val, np.float64)
+        e = np.sum(val * val, axis=1) if val.ndim == 2 else val * val
+        owner = np.repeat(np.arange(len(offset) - 1), np.diff(offset))
+        return np.lexsort((np.arange(len(e)), -e, owner))
+
     @classmethod
     def shading_tables(cls, header, sections) -> dict:
         """What shade_eob reads of one file: per valid texel an int4 record (exemplar, first
@@ -339,9 +348,12 @@ class EOBCodec(Codec):
         cls._check_bound(t)
         gamma, offset = t["transfer"]
         records = np.stack([t["exemplar"], t["offset"][:-1], count, np.zeros_like(count)], axis=1)
+        # Each texel's coefficients in order of significance (stored energy, largest first; ties
+        # by index): a prefix is the best coarser code of that length (the level of detail).
+        order = cls.significance_order(t["val"], t["offset"])
         coefs = np.zeros((len(t["idx"]), 4), np.float32)
-        coefs[:, :nc] = t["val"]
-        r, c = np.divmod(t["idx"].astype(np.int64), m2)
+        coefs[:, :nc] = t["val"][order]
+        r, c = np.divmod(t["idx"][order].astype(np.int64), m2)
         coefs[:, 3] = (r | (c << 16)).astype(np.uint32).view(np.float32)
         # What the kernel takes the pixel back with: 1/g, e^g, e, g (g = 1: nothing to do).
         back = np.array([[1.0 / gamma, offset ** gamma, offset, gamma]], np.float32)

@@ -96,12 +96,13 @@ def direction_cells(d, m1, m2):
     return (np.clip(i, 0, m1 - 1), np.clip(i + 1, 0, m1 - 1), np.clip(j, 0, m2 - 1), np.clip(j + 1, 0, m2 - 1)), fa, fb
 
 
-def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, transfer=None):
+def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, transfer=None, cap=None):
     """Twin of shade.cl's shade_eob: (P, C) radiance. records (n, 4): exemplar, first, count, -;
     coefs (total, 4): values, then the index r | c << 16 as the bits of the last lane; transfer
     (n_objects, 4): 1/g, e^g, e, g per object (None: linear). A linear texel interpolates U and V
     rows (separable); a texel with g < 1 takes its coded value y at the four direction cells back
-    to radiance, then interpolates (the bilinear interpolation of the decoded HRDF)."""
+    to radiance, then interpolates (the bilinear interpolation of the decoded HRDF). ``cap``: only
+    the first min(count, cap) coefficients of each texel (the level of detail)."""
     from .transfer import inverse
     m1, m2, C = shape
     obj = np.asarray(obj)
@@ -119,6 +120,8 @@ def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, tr
         live = np.flatnonzero(tex[:, k] >= 0)
         rec = np.asarray(records)[tex[live, k]]
         a, first, count = rec[:, 0], rec[:, 1], rec[:, 2]
+        if cap is not None:
+            count = np.minimum(count, cap)
         y = np.zeros((live.size, 4, C))          # coded value at cells (i0 j0), (i0 j1), (i1 j0), (i1 j1)
         for n in range(int(count.max()) if live.size else 0):
             m = n < count

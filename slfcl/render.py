@@ -8,6 +8,12 @@ declares (:class:`slfcl.codecs.Shader`: EOB's ``shade_eob``, CPCA's ``shade_cpca
 uncompressed SLF by ``shade_raw``, the same interpolation on raw radiance, so image error splits
 into capture/interpolation error and codec error. Every shader shares footprint.cl's texel and
 direction lookup. The scene's tables are built once and kept on the device.
+
+EOB files are shaded through a per-frame cache of decoded direction cells (eob_cells.cl: each
+texel's cells that the frame looks at decoded once, then interpolated per pixel), with the same
+output as the single-pass shader (``cell_cache=False``). ``render(gb, lod=N)`` shades from the
+first N coefficients of each texel (stored in order of significance: a coarser code, see
+:func:`lod_error_bound`).
 """
 from __future__ import annotations
 
@@ -105,7 +111,8 @@ class Renderer:
     codec_id   if given, the codec every object must hold (a check for callers comparing one codec)
     """
 
-    def __init__(self, objects: dict, device=None, codec_id: str | None = None):
+    def __init__(self, objects: dict, device=None, codec_id: str | None = None, cell_cache: bool = True,
+                 need_stride: int = 4, margin: int = 1):
         if not objects:
             raise ValueError("the renderer needs at least one object")
         if len({isinstance(v, SurfaceLightField) for v in objects.values()}) != 1:
@@ -132,6 +139,19 @@ class Renderer:
             defines[self.shader.bound] = max(int(records[:, 2].max()) if len(records) else 0, 1)
         self.kernel = self.rt.kernel(self.shader.files, self.shader.kernel, defines)
         self._device_tables = [self.rt.to_device(a) for a in (self.objects, self.atlas, *self.tables.values())]
+        self.maxk = defines.get(self.shader.bound, 0) if self.shader.bound else 0
+        # The cell cache (eob_cells.cl) is EOB's: the single-pass shader's files plus its passes.
+        self.cell_cache = bool(cell_cache) and "eob_shade.cl" in self.shader.files
+        for k, v in (("need_stride", need_stride), ("margin", margin)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if k == "need_stride" else 0):
+                raise ValueError(f"{k} must be an int >= {1 if k == 'need_stride' else 0}, not {v!r}")
+        self.need_stride, self.margin = int(need_stride), int(margin)
+        if self.cell_cache:
+            files = ("footprint.cl", "eob_shade.cl", "eob_cells.cl")
+            self._cells = {k: self.rt.kernel(files, k, defines) for k in ("eob_need", "eob_decode_cells", "eob_shade_cells",
+                                                                      "eob_shade_missed")}
+            per_object = [len(t["records"]) for t in parts]
+            self._texel_object = self.rt.to_device(np.repeat(np.arange(len(parts), dtype=np.int32), per_object))
         self.timing: dict = {}
 
     def pixel_arrays(self, gb: GBuffer):
@@ -148,23 +168,84 @@ class Renderer:
         d[:, :3] = gb.view_dir.reshape(-1, 3)
         return obj, uv, d
 
-    def render(self, gb: GBuffer) -> np.ndarray:
-        """(H, W, C) float32 radiance of the G-buffer's view."""
+    def _cap(self, lod) -> int:
+        if lod is None:
+            return max(self.maxk, 1)
+        if self.shader.bound is None:
+            raise ValueError(f"lod: {self.codec_id!r} objects have no coefficient lists to cap")
+        if isinstance(lod, bool) or not isinstance(lod, (int, np.integer)):
+            raise TypeError(f"lod must be an int (coefficients per texel), not {type(lod).__name__}")
+        if lod < 0:
+            raise ValueError(f"lod must be >= 0 coefficients per texel, not {lod}")
+        return int(min(lod, max(self.maxk, 1)))
+
+    def render(self, gb: GBuffer, lod: int | None = None) -> np.ndarray:
+        """(H, W, C) float32 radiance of the G-buffer's view; ``lod``: at most that many
+        coefficients per texel (EOB), None for all."""
         t0 = time.perf_counter()
+        cap = self._cap(lod)
         obj, uv, d = self.pixel_arrays(gb)
         rt = self.rt
         n = obj.size
         d_out = rt.empty(n * self.channels * 4)
-        ev = rt.launch(self.kernel, n, rt.to_device(obj), rt.to_device(uv), rt.to_device(d),
-                       *self._device_tables, np.int32(n), d_out)
+        pix = [rt.to_device(obj), rt.to_device(uv), rt.to_device(d)]
+        if self.cell_cache:
+            events = self._render_cells(pix, gb.shape, cap, d_out)
+        else:
+            if cap < max(self.maxk, 1):
+                raise ValueError("lod needs the cell-cache shader (cell_cache=True)")
+            events = {"shade": rt.launch(self.kernel, n, *pix, *self._device_tables, np.int32(n), d_out)}
         img = rt.to_host(d_out, (*gb.shape, self.channels), np.float32)
-        self.timing = {"kernel_ms": 1e-6 * (ev.profile.end - ev.profile.start),
-                       "wall_ms": 1e3 * (time.perf_counter() - t0)}
+        ms = {k: 1e-6 * (ev.profile.end - ev.profile.start) for k, ev in events.items()}
+        self.timing = {"kernel_ms": sum(ms.values()), "wall_ms": 1e3 * (time.perf_counter() - t0), "passes_ms": ms}
         return img
 
-    def reference(self, gb: GBuffer) -> np.ndarray:
+    def _render_cells(self, pix, shape, cap, d_out) -> dict:
+        """The three launches of eob_cells.cl (its header says the steps) -> their events."""
+        rt, cl = self.rt, self.rt.cl
+        h, w = shape
+        n, s = h * w, self.need_stride
+        records = self.tables["records"]
+        nt = len(records)
+        need = rt.empty(nt * 16)
+        ev = {"fill": cl.enqueue_fill_buffer(rt.queue, need, np.array([self.m1, -1, self.m2, -1], np.int32), 0,
+                                             max(nt, 1) * 16)}
+        ev["need"] = rt.launch(self._cells["eob_need"], -(-h // s) * -(-w // s), *pix, *self._device_tables[:2],
+                               np.int32(w), np.int32(h), np.int32(s), need)
+        win = rt.to_host(need, (nt, 4), np.int32).astype(np.int64)
+        live = np.flatnonzero(win[:, 1] >= win[:, 0]).astype(np.int32)
+        # A margin of cells catches the pixels between the samples (the rest fall back, exactly).
+        win[:, 0::2] = np.maximum(win[:, 0::2] - self.margin, 0)
+        win[:, 1] = np.minimum(win[:, 1] + self.margin, self.m1 - 1)
+        win[:, 3] = np.minimum(win[:, 3] + self.margin, self.m2 - 1)
+        ni = win[live, 1] - win[live, 0] + 1
+        nj = win[live, 3] - win[live, 2] + 1
+        cells = ni * nj
+        first = np.concatenate([[0], np.cumsum(cells)])
+        if first[-1] * self.channels >= 2 ** 31:
+            raise ValueError("the frame's cell cache exceeds 2^31 values: render it in parts")
+        rec = np.full((nt, 4), -1, np.int32)
+        rec[live] = np.stack([first[:-1], win[live, 0], win[live, 2], ni | (nj << 16)], axis=1)
+        d_rec = rt.to_device(rec)
+        cache = rt.empty(int(first[-1]) * self.channels * 4)
+        tables = self._device_tables[2:]
+        if live.size:
+            ev["decode"] = rt.launch(self._cells["eob_decode_cells"], live.size, rt.to_device(live), np.int32(live.size),
+                                     d_rec, self._texel_object, *tables, np.int32(cap), cache)
+        missed = rt.empty(n)
+        ev["shade"] = rt.launch(self._cells["eob_shade_cells"], n, *pix, *self._device_tables[:2], d_rec, cache,
+                                np.int32(n), d_out, missed)
+        redo = np.flatnonzero(rt.to_host(missed, (n,), np.uint8)).astype(np.int32)
+        if redo.size:
+            ev["missed"] = rt.launch(self._cells["eob_shade_missed"], redo.size, *pix, *self._device_tables[:2],
+                                     *tables, np.int32(cap), rt.to_device(redo), np.int32(redo.size), d_out)
+        self.cache_stats = {"cells": int(first[-1]), "texels": int(live.size), "missed_pixels": int(redo.size)}
+        return ev
+
+    def reference(self, gb: GBuffer, lod: int | None = None) -> np.ndarray:
         """The float64 numpy twin of :meth:`render` (slow; for tests and checks)."""
         obj, uv, d = self.pixel_arrays(gb)
+        extra = {} if lod is None else {"cap": self._cap(lod)}
         out = self.shader.twin(obj, uv, d[:, :3], self.objects, self.atlas, (self.m1, self.m2, self.channels),
-                               **self.tables)
+                               **self.tables, **extra)
         return out.reshape(*gb.shape, self.channels)

@@ -4,10 +4,14 @@
 shade_ms        shade_eob kernel time per frame (OpenCL profiling events, best of --repeat)
 floor_ms        gbuffer_copy kernel: reads the same G-buffer, writes the same frame (memory floor)
 shade_vs_floor  floor_ms / shade_ms (1 = shading as fast as just moving the pixels)
+shade_vs_raw    shade_ms / shade_raw_ms (the uncompressed-SLF shader on the same view; goal <= 1)
 mpix_per_s      megapixels shaded per second;  fps = 1000 / shade_ms
 Also the uncompressed-SLF shader (shade_raw) on the same view, for comparison.
 
-Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr | --synthetic] [--repeat 5]
+Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr [--slf slfs.exr] | --synthetic]
+                                    [--repeat 5] [--save PREFIX]
+--slf adds the uncompressed SLFs of the scene file (for shade_raw_ms); --save writes what a default
+run captured and coded (PREFIX.slfc, PREFIX.gbuffer.exr, PREFIX.slf.exr) so later runs can skip it.
 --synthetic shades the synthetic glossy SLF (64 x 64 texels, 16 x 16 x 3, default EOBCodec) on a
 1280x720 view of its atlas (no renderer needed).
 Without files it captures builtin:teapot at 16x16 directions, 16 spp (a minute), encodes it with
@@ -34,6 +38,8 @@ def main():
     ap.add_argument("--gbuffer")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--synthetic", action="store_true")
+    ap.add_argument("--slf")
+    ap.add_argument("--save")
     a = ap.parse_args()
     slfs = None
     if a.synthetic:
@@ -51,6 +57,8 @@ def main():
     elif a.scene_file and a.gbuffer:
         parts = unpack_scene(container.load(a.scene_file))
         gb = io.load_gbuffer(a.gbuffer)
+        if a.slf:
+            slfs = io.load_slfs(a.slf)
     else:
         import slfcl
         from slfcl.capture import capture_gbuffer, capture_slf, load_scene, orbit_cameras
@@ -62,6 +70,11 @@ def main():
         parts = {k: slfcl.EOBCodec().encode(v, progress=False) for k, v in slfs.items()}
         print(f"encode_s: {time.perf_counter() - t:.1f}")
         gb = capture_gbuffer(scene, orbit_cameras(scene, n=1, width=1280, height=720)[0], objects=list(slfs))
+        if a.save:
+            from slfcl.scene import pack_scene
+            container.save(a.save + ".slfc", pack_scene(parts))
+            io.save_gbuffer(a.save + ".gbuffer.exr", gb)
+            io.save_slfs(a.save + ".slf.exr", slfs)
     eob = Renderer(parts)
     print(f"device: {eob.rt.device.name}")
     print(f"view: {gb.shape[1]}x{gb.shape[0]}, {gb.coverage * 100:.0f} % of pixels on objects")
@@ -82,14 +95,16 @@ def main():
     floor = min(floor_once() for _ in range(a.repeat))
     shade = kernel_ms(eob, gb, a.repeat)
     wall = eob.timing["wall_ms"]
-    if slfs is not None:
-        print(f"shade_raw_ms: {kernel_ms(Renderer(slfs), gb, a.repeat):.2f}")
+    raw = kernel_ms(Renderer(slfs), gb, a.repeat) if slfs is not None else None
     print(f"shade_wall_ms: {wall:.2f}")
     print(f"floor_ms: {floor:.3f}")
     print(f"fps: {1e3 / shade:.1f}")
     print(f"shade_ms: {shade:.2f}")
     print(f"shade_vs_floor: {floor / shade:.3f}")
     print(f"mpix_per_s: {n / shade / 1e3:.1f}")
+    if raw is not None:
+        print(f"shade_raw_ms: {raw:.2f}")
+        print(f"shade_vs_raw: {shade / raw:.2f}")
 
 
 if __name__ == "__main__":
