@@ -13,7 +13,7 @@
  *     radiance (transfer_back; a linear file keeps y), into the cache;
  *  3. eob_shade_cells, per pixel: the bilinear interpolation of the cached cells, texels weighted
  *     and renormalised as every shader does (footprint.cl): the raw-SLF shader's work. A texel
- *     whose cells are not all cached (the samples of step 1 missed them) marks its pixel;
+ *     whose cells are not all cached (the samples of step 1 missed them) marks its pixel (-1);
  *  4. eob_shade_missed, per marked pixel: shaded from the coefficients (shade_texel_capped, the
  *     single-pass shader's work), so the sampling and the margin decide the speed only.
  * Per cell the sum runs in the order of the single-pass shader and with the same products, so the
@@ -91,8 +91,7 @@ __kernel void eob_shade_cells(
     __global const int4 *cache_rec,
     __global const float *cache,
     const int n_pix,
-    __global float *out,                /* (P, NC) */
-    __global uchar *missed)             /* (P,) 1: a texel's cells were not cached, out[p] to be redone */
+    __global float *out)                /* (P, NC); -1 in channel 0: a texel's cells were not cached */
 {
     const int p = get_global_id(0);
     if (p >= n_pix) return;
@@ -126,7 +125,7 @@ __kernel void eob_shade_cells(
         }
     }
     store(out, p, a0, a1, a2, wsum);
-    missed[p] = (uchar)miss;
+    if (miss) out[p * NC] = -1.0f;      /* radiance is >= 0: the mark cannot be a value */
 }
 
 /* The pixels eob_shade_cells missed, shaded from the coefficients (the single-pass shader's work). */
@@ -137,7 +136,7 @@ __kernel void eob_shade_missed(
     const int cap,
     __global const int *list,           /* (n_list,) pixel indices */
     const int n_list,
-    __global float *out)
+    __global float *out)                /* (n_list, NC) */
 {
     const int g = get_global_id(0);
     if (g >= n_list) return;
@@ -150,5 +149,5 @@ __kernel void eob_shade_missed(
         wsum += as_float(tw.y);
         shade_texel_capped(&a0, &a1, &a2, tw.x, as_float(tw.y), &px, cap, SHADE_TABLE_ARGS);
     }
-    store(out, p, a0, a1, a2, wsum);
+    store(out, g, a0, a1, a2, wsum);
 }

@@ -190,18 +190,19 @@ class Renderer:
         d_out = rt.empty(n * self.channels * 4)
         pix = [rt.to_device(obj), rt.to_device(uv), rt.to_device(d)]
         if self.cell_cache:
-            events = self._render_cells(pix, gb.shape, cap, d_out)
+            events, img = self._render_cells(pix, gb.shape, cap, d_out)
+            img = img.reshape(*gb.shape, self.channels)
         else:
             if cap < max(self.maxk, 1):
                 raise ValueError("lod needs the cell-cache shader (cell_cache=True)")
             events = {"shade": rt.launch(self.kernel, n, *pix, *self._device_tables, np.int32(n), d_out)}
-        img = rt.to_host(d_out, (*gb.shape, self.channels), np.float32)
+            img = rt.to_host(d_out, (*gb.shape, self.channels), np.float32)
         ms = {k: 1e-6 * (ev.profile.end - ev.profile.start) for k, ev in events.items()}
         self.timing = {"kernel_ms": sum(ms.values()), "wall_ms": 1e3 * (time.perf_counter() - t0), "passes_ms": ms}
         return img
 
-    def _render_cells(self, pix, shape, cap, d_out) -> dict:
-        """The three launches of eob_cells.cl (its header says the steps) -> their events."""
+    def _render_cells(self, pix, shape, cap, d_out) -> tuple[dict, np.ndarray]:
+        """The launches of eob_cells.cl (its header says the steps) -> their events, (P, C) radiance."""
         rt, cl = self.rt, self.rt.cl
         h, w = shape
         n, s = h * w, self.need_stride
@@ -232,15 +233,36 @@ class Renderer:
         if live.size:
             ev["decode"] = rt.launch(self._cells["eob_decode_cells"], live.size, rt.to_device(live), np.int32(live.size),
                                      d_rec, self._texel_object, *tables, np.int32(cap), cache)
-        missed = rt.empty(n)
         ev["shade"] = rt.launch(self._cells["eob_shade_cells"], n, *pix, *self._device_tables[:2], d_rec, cache,
-                                np.int32(n), d_out, missed)
-        redo = np.flatnonzero(rt.to_host(missed, (n,), np.uint8)).astype(np.int32)
+                                np.int32(n), d_out)
+        img = rt.to_host(d_out, (n, self.channels), np.float32)
+        redo = np.flatnonzero(img[:, 0] < 0).astype(np.int32)      # marked: shade from the coefficients
         if redo.size:
+            d_redo = rt.empty(redo.size * self.channels * 4)
             ev["missed"] = rt.launch(self._cells["eob_shade_missed"], redo.size, *pix, *self._device_tables[:2],
-                                     *tables, np.int32(cap), rt.to_device(redo), np.int32(redo.size), d_out)
+                                     *tables, np.int32(cap), rt.to_device(redo), np.int32(redo.size), d_redo)
+            img[redo] = rt.to_host(d_redo, (redo.size, self.channels), np.float32)
+        self._last_cache = (d_rec, cache)
         self.cache_stats = {"cells": int(first[-1]), "texels": int(live.size), "missed_pixels": int(redo.size)}
-        return ev
+        return ev, img
+
+    def lod_error_bound(self, lod: int) -> np.ndarray:
+        """(n_texels,) bound on what capping each texel at ``lod`` coefficients changes in its
+        coded HRDF Y = U S V^T (the transfer's domain; radiance for linear files), in Frobenius
+        norm over its directions and channels: ||Y - Y_lod|| <= ||U||_2 ||V||_2 sqrt(sum of the
+        dropped coefficients' energies), from the stored values alone (||U||_2 = 1 for an
+        orthonormal exemplar; a rounded one is measured). Every direction cell, and so every
+        pixel's coded value, moves by at most that much."""
+        cap = self._cap(lod)
+        rec = self.tables["records"].astype(np.int64)
+        vals = self.tables["coefs"][:, :self.channels].astype(np.float64)
+        e = np.sum(vals * vals, axis=1)
+        owner = np.repeat(np.arange(len(rec)), rec[:, 2])
+        rank = np.arange(len(e)) - np.repeat(rec[:, 1], rec[:, 2])
+        dropped = np.bincount(owner, np.where(rank >= cap, e, 0.0), minlength=len(rec))
+        norm_u = np.array([np.linalg.norm(u.astype(np.float64), 2) for u in self.tables["U"]] or [0.0])
+        norm_v = np.array([np.linalg.norm(v.astype(np.float64), 2) for v in self.tables["V"]] or [0.0])
+        return norm_u[rec[:, 0]] * norm_v[rec[:, 0]] * np.sqrt(dropped) if len(rec) else np.zeros(0)
 
     def reference(self, gb: GBuffer, lod: int | None = None) -> np.ndarray:
         """The float64 numpy twin of :meth:`render` (slow; for tests and checks)."""

@@ -1,7 +1,11 @@
 #!/usr/bin/env python
 """Shading speed at 1280x720 on the built-in teapot scene, measured in one run.
 
-shade_ms        shade_eob kernel time per frame (OpenCL profiling events, best of --repeat)
+shade_ms        EOB shading kernel time per frame (OpenCL profiling events, best of --repeat): the
+                cell-cache shader's launches together (slfcl.render, eob_cells.cl)
+shade_wall_ms   the same frame's wall time, host steps and transfers included
+single_pass_ms  the single-pass EOB shader (shade.cl + eob_shade.cl) on the same view; cells_speedup
+                = single_pass_ms / shade_ms
 floor_ms        gbuffer_copy kernel: reads the same G-buffer, writes the same frame (memory floor)
 shade_vs_floor  floor_ms / shade_ms (1 = shading as fast as just moving the pixels)
 shade_vs_raw    shade_ms / shade_raw_ms (the uncompressed-SLF shader on the same view; goal <= 1)
@@ -95,8 +99,13 @@ def main():
     floor = min(floor_once() for _ in range(a.repeat))
     shade = kernel_ms(eob, gb, a.repeat)
     wall = eob.timing["wall_ms"]
+    passes = eob.timing["passes_ms"]
+    single = kernel_ms(Renderer(parts, cell_cache=False), gb, a.repeat)
     raw = kernel_ms(Renderer(slfs), gb, a.repeat) if slfs is not None else None
     print(f"shade_wall_ms: {wall:.2f}")
+    print("passes_ms: " + ", ".join(f"{k} {v:.2f}" for k, v in passes.items()) + f"  ({eob.cache_stats})")
+    print(f"single_pass_ms: {single:.2f}")
+    print(f"cells_speedup: {single / shade:.2f}")
     print(f"floor_ms: {floor:.3f}")
     print(f"fps: {1e3 / shade:.1f}")
     print(f"shade_ms: {shade:.2f}")
