@@ -162,3 +162,21 @@ def test_lod_argument_checks(runtime, objects):
         Renderer(enc, device=runtime, need_stride=0)
     with pytest.raises(ValueError, match="lod"):
         Renderer(objects, device=runtime).render(gb, lod=2)          # raw SLFs have nothing to cap
+
+
+def test_cli_render_lod(runtime, rng, objects, tmp_path, capsys):
+    from slfcl import io
+    from slfcl.cli import main
+    from slfcl.scene import pack_scene
+    enc = encoded(objects, 1 / 3)
+    container.save(tmp_path / "scene.slfc", pack_scene(enc))
+    gb = smooth_gbuffer(rng, 19, 23, list(objects))
+    io.save_gbuffer(tmp_path / "view.exr", gb)
+    r = Renderer(enc, device=runtime)
+    for lod in (1, 2):
+        assert main(["render", str(tmp_path / "scene.slfc"), "--gbuffer", str(tmp_path / "view.exr"),
+                     "-o", str(tmp_path / f"lod{lod}.exr"), "--lod", str(lod)]) == 0
+        assert f"lod {lod}:" in capsys.readouterr().out
+        frame = io.load_frame(tmp_path / f"lod{lod}.exr")
+        assert close(frame, r.render(io.load_gbuffer(tmp_path / "view.exr"), lod=lod))
+    assert not np.allclose(io.load_frame(tmp_path / "lod1.exr"), io.load_frame(tmp_path / "lod2.exr"))

@@ -5,8 +5,13 @@ eob_minus_cpca_db   SNR(EOB) - SNR(CPCA) in dB at equal file bytes (each codec's
                     to within 2 % of the budget), averaged over the budgets; likewise
 eob_minus_sh_db     ... against per-texel spherical harmonics, and
 eob_minus_ksvd_db   ... against the learned sparse dictionary (K-SVD)
-eob_vs_cpca_fps     EOB shading fps / CPCA shading fps (shade_eob vs shade_cpca kernel time, best of
-                    --repeat, on the same G-buffer), averaged over the budgets
+eob_vs_cpca_fps     EOB shading fps / CPCA shading fps (EOB's cell-cache shader vs shade_cpca kernel
+                    time, best of --repeat, on the same G-buffer), averaged over the budgets;
+eob_single_vs_cpca_fps  the same with EOB's single-pass shader (shade.cl + eob_shade.cl): the codecs'
+                    per-pixel cost alike (the cell cache would serve CPCA as well)
+eob_minus_cpca_image_db  image PSNR(EOB) - PSNR(CPCA) on that view, each against the uncompressed
+                    SLF's render by the raw-SLF shader (tone-mapped sRGB, peak 1, object pixels),
+                    averaged over the budgets: a speed win that costs quality shows here
 SNR: 10 log10(sum ref^2 / sum err^2) over the radiance of the valid texels (slfcl.metrics).
 Codecs as in `slfcl report` (slfcl.report.default_codec: class defaults, K-SVD 64 atoms) but for the
 rate knob; BLAS at one thread while encoding (slfcl.report.blas_threads).
@@ -58,11 +63,15 @@ def main():
     print(f"view: {view.shape[1]}x{view.shape[0]} {'G-buffer' if gb is not None else 'synthetic over the atlas'}, "
           f"raw-SLF shader {extras['raw']['shade_ms']:.2f} ms")
     print(f"{'codec':<6} {'budget':>8} {'bytes':>9} {'ratio':>6} {'SNR dB':>7} {'enc s':>7} {'dec s':>7} "
-          f"{'shade ms':>8} shader  settings / status")
+          f"{'shade ms':>8} {'1-pass':>7} {'img dB':>7} shader  settings / status")
+
+    def num(v, f):
+        return f"{v:{f}}" if isinstance(v, (int, float)) else f"{'-':>{f.split('.')[0]}}"
     for r in rows:
         if r["status"].startswith("ok"):
             print(f"{r['codec']:<6} {r['budget']:>8} {r['bytes']:>9} {r['ratio']:>6.1f} {r['snr_db']:>7.2f} "
-                  f"{r['encode_s']:>7.2f} {r['decode_s']:>7.3f} {r['shade_ms']:>8.2f} {r['shader']:<6}  {r['settings']}"
+                  f"{r['encode_s']:>7.2f} {r['decode_s']:>7.3f} {r['shade_ms']:>8.2f} "
+                  f"{num(r.get('single_pass_ms'), '7.2f')} {num(r.get('psnr_vs_raw_db'), '7.2f')} {r['shader']:<6}  {r['settings']}"
                   + ("" if r["status"] == "ok" else f"  [{r['status']}]"))
         else:
             print(f"{r['codec']:<6} {r['budget']:>8}  {r['status']}")
@@ -74,6 +83,12 @@ def main():
         figures[f"eob_minus_{other}_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
     fps = [by[("cpca", b)]["shade_ms"] / by[("eob", b)]["shade_ms"] for b in labels if ("eob", b) in by and ("cpca", b) in by]
     figures["eob_vs_cpca_fps"] = float(np.mean(fps)) if len(fps) == len(labels) else float("nan")
+    fps1 = [by[("cpca", b)]["shade_ms"] / by[("eob", b)]["single_pass_ms"] for b in labels
+            if ("eob", b) in by and ("cpca", b) in by and "single_pass_ms" in by[("eob", b)]]
+    figures["eob_single_vs_cpca_fps"] = float(np.mean(fps1)) if len(fps1) == len(labels) else float("nan")
+    d = [by[("eob", b)]["psnr_vs_raw_db"] - by[("cpca", b)]["psnr_vs_raw_db"] for b in labels
+         if ("eob", b) in by and ("cpca", b) in by and by[("eob", b)].get("psnr_vs_raw_db") is not None]
+    figures["eob_minus_cpca_image_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
     print(f"total_s: {time.perf_counter() - t_all:.1f}")
     for k, v in figures.items():
         print(f"{k}: {v:.2f}")

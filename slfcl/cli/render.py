@@ -30,6 +30,10 @@ def cmd_render(args) -> int:
                 raise ValueError(f"{f}: object {name!r} is given twice")
             objects[name] = data
     renderer = Renderer(objects)
+    if args.lod is not None:
+        bound = renderer.lod_error_bound(args.lod)      # raises for files with nothing to cap
+        print(f"lod {args.lod}: at most {args.lod} coefficients per texel; coded-HRDF error bound per texel "
+              f"(Frobenius) mean {bound.mean() if bound.size else 0.0:.4g}, max {bound.max(initial=0.0):.4g}")
     out = Path(args.output)
     if out.suffix.lower() not in (".exr", ".png"):
         raise ValueError(f"{out}: render writes .exr (with a .png beside it)")
@@ -37,8 +41,8 @@ def cmd_render(args) -> int:
     gbs = [io.load_gbuffer(p) for p in views]
     frames, kernel_ms, wall_ms = [], [], []
     for k, gb in enumerate(gbs):
-        renderer.render(gb)                 # a first run per view size pays the driver's set-up
-        img = renderer.render(gb)
+        renderer.render(gb, lod=args.lod)   # a first run per view size pays the driver's set-up
+        img = renderer.render(gb, lod=args.lod)
         frames.append(img if img.shape[2] == 3 else np.repeat(img, 3, axis=2))
         kernel_ms.append(renderer.timing["kernel_ms"])
         wall_ms.append(renderer.timing["wall_ms"])
@@ -58,4 +62,7 @@ def register(sub) -> None:
     p.add_argument("--orbit", type=int, default=None, help="render GBUFFER_000.exr ... of `slfcl gbuffer --orbit N`")
     p.add_argument("-o", "--output", required=True, help="frame .exr (a tone-mapped .png is written beside it)")
     p.add_argument("--exposure", type=float, default=1.0, help="exposure of the .png (default 1)")
+    p.add_argument("--lod", type=int, default=None, metavar="N",
+                   help="level of detail: shade at most N coefficients per texel, the most significant "
+                        "(EOB files; default all)")
     p.set_defaults(func=cmd_render)

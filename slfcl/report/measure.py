@@ -207,6 +207,8 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             else:
                 renderer, row["shader"] = Renderer({name: back}, device=device), "raw*"
             img, row["shade_ms"] = _shade(renderer, view, repeat)
+            if getattr(renderer, "cell_cache", False):    # the single-pass shader too, for comparisons
+                row["single_pass_ms"] = _shade(Renderer({name: data}, device=device, cell_cache=False), view, repeat)[1]
             if real_view:
                 row["psnr_vs_raw_db"] = _psnr(raw_img, img, fg)
                 if reference is not None:
