@@ -42,7 +42,7 @@ def smooth_gbuffer(rng, h, w, objects):
     th = rng.uniform(0.2, 1.2) * (x / w) + 0.1
     ph = rng.uniform(0, 2 * np.pi) + 0.6 * (y / h)
     d = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1)
-    obj = np.where(x < w // 2, 0, 1)
+    obj = np.where(x < w // 2, 0, len(objects) - 1)
     obj[rng.random((h, w)) < 0.05] = -1
     return GBuffer(obj, uv, d, objects)
 
@@ -180,3 +180,32 @@ def test_cli_render_lod(runtime, rng, objects, tmp_path, capsys):
         frame = io.load_frame(tmp_path / f"lod{lod}.exr")
         assert close(frame, r.render(io.load_gbuffer(tmp_path / "view.exr"), lod=lod))
     assert not np.allclose(io.load_frame(tmp_path / "lod1.exr"), io.load_frame(tmp_path / "lod2.exr"))
+
+
+def test_report_writes_the_lod_curve(runtime, rng, objects, tmp_path):
+    """slfcl report's lod.csv: caps 1, 2, 4, ... then all; at all, the EOB row's own image; the
+    image PSNR of each cap re-derived from the file the row's config encodes."""
+    import csv
+    import json
+    from slfcl.metrics import psnr_db, tonemap
+    from slfcl.report import run_report
+    slf = objects["big"]
+    gb = smooth_gbuffer(rng, 31, 37, ["synthetic"])
+    res = run_report(slf, tmp_path, gbuffer=gb, codecs="eob", budgets="6", iterations=(), progress=False, repeat=1,
+                     params={"eob": {"n_clusters": 3, "n_exemplars": 3, "train_sparsity": 6, "max_iter": 2}})
+    assert not res["failures"], res["failures"]
+    assert (tmp_path / "lod.png").read_bytes()[:4] == b"\x89PNG"
+    with open(tmp_path / "lod.csv") as f:
+        pts = list(csv.DictReader(f))
+    row = res["rows"][0]
+    caps = [int(p["lod"]) for p in pts]
+    assert len(caps) >= 2 and caps[:-1] == [1 << k for k in range(len(caps) - 1)] and caps[-1] > caps[-2]
+    assert float(pts[-1]["psnr_vs_raw_db"]) == pytest.approx(row["psnr_vs_raw_db"], abs=1e-9)
+    data = slfcl.get_codec(row["config"]).encode(slf, progress=False)
+    r = Renderer({"synthetic": data}, device=runtime)
+    raw = Renderer({"synthetic": slf}, device=runtime).render(gb)
+    fg = gb.object_index == 0
+    for p in pts:
+        img = r.render(gb, lod=int(p["lod"]))
+        assert float(p["psnr_vs_raw_db"]) == pytest.approx(psnr_db(tonemap(raw)[fg], tonemap(img)[fg]), abs=1e-6)
+    assert json.loads((tmp_path / "report.json").read_text())["rows"][1]["lod"]

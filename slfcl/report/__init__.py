@@ -24,7 +24,8 @@ bytes), ``error_vs_time.png`` (SNR against encode, decode and shade time), ``eob
 (EOB training energy per iteration, and SNR and bytes against encode seconds for max_iter = 0, 1,
 2, 4, 8, ... at the first budget's tolerance, ``tol`` = 0 so each further iteration really runs),
 and with a view ``crops_<budget>.png`` (the same crop of the rendered view per codec at equal
-bytes). Each codec and budget runs in its own try: a failure is one row (status) and one line on
+bytes) and ``lod.csv``, ``lod.png`` (EOB's level of detail: frame time and image PSNR vs raw when
+each texel is shaded from at most N = 1, 2, 4, ... of its coefficients, the most significant). Each codec and budget runs in its own try: a failure is one row (status) and one line on
 stderr, and everything else still comes out.
 """
 from __future__ import annotations
@@ -40,7 +41,7 @@ from .measure import (CODEC_NAMES, COLUMNS, DEFAULT_BUDGETS, DEFAULT_ITERATIONS,
                       atlas_view, blas_threads, budget_label, choose_object, default_codec, eob_sweep, measure_codecs,
                       parse_budget)
 from .plots import (plot_crops, plot_eob_iterations, plot_error_vs_time, plot_rate_distortion, save_figure,
-                    write_tables, write_text)
+                    write_lod, write_tables, write_text)
 
 __all__ = ["run_report", "measure_codecs", "eob_sweep", "default_codec", "parse_budget", "budget_label",
            "choose_object", "atlas_view", "blas_threads", "write_tables", "save_figure", "write_text", "CODEC_NAMES",
@@ -155,9 +156,11 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
         for label, imgs in extras["images"].items():
             plots.append((f"crops_{label}", lambda label=label, imgs=imgs: plot_crops(
                 label, imgs, extras["raw_image"], ref, extras["fg"], rows, out)))
+    plots.append(("lod", lambda: write_lod(rows, out, title)))
     for what, make in plots:
         try:
-            files.append(make())
+            made = make()
+            files.extend(made if isinstance(made, list) else [made])
         except Exception as e:
             failures.append(f"plot {what}: {type(e).__name__}: {e}")
             print(f"slfcl report: plot {what} failed: {e}", file=sys.stderr)

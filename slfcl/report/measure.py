@@ -137,6 +137,34 @@ def _shade(renderer, gb, repeat):
     return img, best
 
 
+def lod_caps(maxk: int) -> list:
+    """The caps of the level-of-detail curve: 1, 2, 4, ... below the largest count, then all."""
+    caps = [1 << k for k in range(max(int(maxk), 1).bit_length()) if (1 << k) < maxk]
+    return caps + [max(int(maxk), 1)]
+
+
+def lod_curve(renderer, gb, raw_img, fg, repeat) -> list:
+    """Frame time and image PSNR (against the uncompressed SLF's render) of each cap of
+    :func:`lod_caps` on one view: [{"lod", "shade_ms", "psnr_vs_raw_db", "bound_mean"}]."""
+    out = []
+    for cap in lod_caps(renderer.maxk):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)     # other objects of the view shade black
+            out.append(_lod_point(renderer, gb, raw_img, fg, repeat, cap))
+    return out
+
+
+def _lod_point(renderer, gb, raw_img, fg, repeat, cap) -> dict:
+    renderer.render(gb, lod=cap)                   # warm-up
+    best, img = math.inf, None
+    for _ in range(max(1, repeat)):
+        img = renderer.render(gb, lod=cap)
+        best = min(best, renderer.timing["kernel_ms"])
+    bound = renderer.lod_error_bound(cap)
+    return {"lod": cap, "shade_ms": best, "psnr_vs_raw_db": _psnr(raw_img, img, fg),
+            "bound_mean": float(bound.mean()) if bound.size else 0.0}
+
+
 def _psnr(ref_img, img, fg):
     a, b = tonemap(ref_img), tonemap(img)
     if a.shape[-1] != b.shape[-1]:
@@ -209,6 +237,8 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             img, row["shade_ms"] = _shade(renderer, view, repeat)
             if getattr(renderer, "cell_cache", False):    # the single-pass shader too, for comparisons
                 row["single_pass_ms"] = _shade(Renderer({name: data}, device=device, cell_cache=False), view, repeat)[1]
+                if real_view:
+                    row["lod"] = lod_curve(renderer, view, raw_img, fg, repeat)
             if real_view:
                 row["psnr_vs_raw_db"] = _psnr(raw_img, img, fg)
                 if reference is not None:

@@ -222,3 +222,34 @@ def plot_crops(label, images: dict, raw_img, reference, fg, rows, out: Path) -> 
     p = out / f"crops_{label}.png"
     save_figure(fig, p, dpi=120)
     return p
+
+
+def write_lod(rows, out: Path, title: str) -> list[Path]:
+    """The level-of-detail curve of the rows that carry one (EOB with a view): lod.csv and
+    lod.png (frame time against image PSNR vs raw, one line per budget, points labelled by the cap)."""
+    have = [r for r in _ok(rows) if r.get("lod")]
+    if not have:
+        return []
+    csv_path = out / "lod.csv"
+    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(("codec", "budget", "lod", "shade_ms", "psnr_vs_raw_db", "bound_mean"))
+        for r in have:
+            for p in r["lod"]:
+                w.writerow((r["codec"], r["budget"], p["lod"], p["shade_ms"], p["psnr_vs_raw_db"], p["bound_mean"]))
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for r in have:
+        xs, ys = [p["shade_ms"] for p in r["lod"]], [p["psnr_vs_raw_db"] for p in r["lod"]]
+        ax.plot(xs, ys, "o-", label=f"{r['codec']} @ {r['budget']}")
+        for p in r["lod"]:
+            ax.annotate(str(p["lod"]), (p["shade_ms"], p["psnr_vs_raw_db"]), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")
+    ax.set(xlabel="shade ms / frame (kernel)", ylabel="image PSNR vs raw (dB)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("level of detail: at most N coefficients per texel — " + title, fontsize=8)
+    fig.tight_layout()
+    png = out / "lod.png"
+    save_figure(fig, png, dpi=110)
+    return [csv_path, png]
