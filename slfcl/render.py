@@ -225,7 +225,7 @@ class Renderer:
         first = np.concatenate([[0], np.cumsum(cells)])
         if first[-1] * self.channels >= 2 ** 31:
             raise ValueError("the frame's cell cache exceeds 2^31 values: render it in parts")
-        rec = np.full((nt, 4), -1, np.int32)
+        rec = np.tile(np.array([-1, 0, 0, 1 | 1 << 16], np.int32), (nt, 1))    # not cached: a 1x1 window, marked
         rec[live] = np.stack([first[:-1], win[live, 0], win[live, 2], ni | (nj << 16)], axis=1)
         d_rec = rt.to_device(rec)
         cache = rt.empty(int(first[-1]) * self.channels * 4)
@@ -233,8 +233,11 @@ class Renderer:
         if live.size:
             ev["decode"] = rt.launch(self._cells["eob_decode_cells"], live.size, rt.to_device(live), np.int32(live.size),
                                      d_rec, self._texel_object, *tables, np.int32(cap), cache)
-        ev["shade"] = rt.launch(self._cells["eob_shade_cells"], n, *pix, *self._device_tables[:2], d_rec, cache,
-                                np.int32(n), d_out)
+        at = np.tile(np.array([-2, 0, 0, 1 | 1 << 16], np.int32), (len(self.atlas), 1))     # off the charts
+        on = self.atlas >= 0
+        at[on] = rec[self.atlas[on]]
+        ev["shade"] = rt.launch(self._cells["eob_shade_cells"], n, *pix, self._device_tables[0], rt.to_device(at),
+                                cache, np.int32(n), d_out)
         img = rt.to_host(d_out, (n, self.channels), np.float32)
         redo = np.flatnonzero(img[:, 0] < 0).astype(np.int32)      # marked: shade from the coefficients
         if redo.size:
@@ -242,7 +245,7 @@ class Renderer:
             ev["missed"] = rt.launch(self._cells["eob_shade_missed"], redo.size, *pix, *self._device_tables[:2],
                                      *tables, np.int32(cap), rt.to_device(redo), np.int32(redo.size), d_redo)
             img[redo] = rt.to_host(d_redo, (redo.size, self.channels), np.float32)
-        self._last_cache = (d_rec, cache)
+        self._last_cache = (d_rec, cache, rec)
         self.cache_stats = {"cells": int(first[-1]), "texels": int(live.size), "missed_pixels": int(redo.size)}
         return ev, img
 
