@@ -21,6 +21,13 @@
  * two agree to float rounding of the final interpolation.
  */
 
+/* A cached cell: its NC values, for three channels padded to one aligned 16-byte load */
+#if NC == 3
+typedef float4 cell_t;
+#else
+typedef float cell_t;
+#endif
+
 __kernel void eob_need(
     __global const int *pix_object, __global const float2 *pix_uv, __global const float4 *pix_dir,
     __global const int4 *objects, __global const int *atlas,
@@ -52,7 +59,7 @@ __kernel void eob_decode_cells(
     __global const int *texel_object,   /* (n_texels,) object slot (its transfer) */
     SHADE_TABLES,
     const int cap,
-    __global float *cache)              /* (cells, NC) */
+    __global cell_t *cache)             /* (cells,) */
 {
     const int g = get_global_id(0);
     if (g >= n_live) return;
@@ -75,12 +82,12 @@ __kernel void eob_decode_cells(
                 y1 = fma(pr, cf.y, y1);
                 y2 = fma(pr, cf.z, y2);
             }
-            __global float *out = cache + (cr.x + a * nj + b) * NC;
             const int lin = tr.w == 1.0f;
-            out[0] = lin ? y0 : transfer_back(y0, tr);
 #if NC == 3
-            out[1] = lin ? y1 : transfer_back(y1, tr);
-            out[2] = lin ? y2 : transfer_back(y2, tr);
+            cache[cr.x + a * nj + b] = lin ? (float4)(y0, y1, y2, 0.0f)
+                : (float4)(transfer_back(y0, tr), transfer_back(y1, tr), transfer_back(y2, tr), 0.0f);
+#else
+            cache[cr.x + a * nj + b] = lin ? y0 : transfer_back(y0, tr);
 #endif
         }
     }
@@ -91,7 +98,7 @@ __kernel void eob_shade_cells(
     __global const int4 *objects,
     __global const int4 *cache_at,      /* per atlas entry: its texel's cache_rec; first cell -2 off the
                                            charts, -1 for a texel without cached cells */
-    __global const float *cache,
+    __global const cell_t *cache,
     const int n_pix,
     __global float *out)                /* (P, NC); -1 in channel 0: a texel's cells were not cached */
 {
@@ -121,15 +128,16 @@ __kernel void eob_shade_cells(
                 miss = 1;                   /* no loop here: a loop would keep PoCL from vectorising */
                 continue;
             }
-            __global const float *H = cache + cr.x * NC;
-            const int c00 = (i0 * nj + j0) * NC, c01 = (i0 * nj + j1) * NC;
-            const int c10 = (i1 * nj + j0) * NC, c11 = (i1 * nj + j1) * NC;
-            const float w00 = (1.0f - px.fa) * (1.0f - px.fb), w01 = (1.0f - px.fa) * px.fb;
-            const float w10 = px.fa * (1.0f - px.fb), w11 = px.fa * px.fb;
-            a0 = fma(w, w00 * H[c00] + w01 * H[c01] + w10 * H[c10] + w11 * H[c11], a0);
+            __global const cell_t *H = cache + cr.x;
+            const int c00 = i0 * nj + j0, c01 = i0 * nj + j1, c10 = i1 * nj + j0, c11 = i1 * nj + j1;
+            const cell_t h = (1.0f - px.fa) * ((1.0f - px.fb) * H[c00] + px.fb * H[c01])
+                           + px.fa * ((1.0f - px.fb) * H[c10] + px.fb * H[c11]);
 #if NC == 3
-            a1 = fma(w, w00 * H[c00 + 1] + w01 * H[c01 + 1] + w10 * H[c10 + 1] + w11 * H[c11 + 1], a1);
-            a2 = fma(w, w00 * H[c00 + 2] + w01 * H[c01 + 2] + w10 * H[c10 + 2] + w11 * H[c11 + 2], a2);
+            a0 = fma(w, h.x, a0);
+            a1 = fma(w, h.y, a1);
+            a2 = fma(w, h.z, a2);
+#else
+            a0 = fma(w, h, a0);
 #endif
         }
     }

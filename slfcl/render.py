@@ -223,12 +223,13 @@ class Renderer:
         nj = win[live, 3] - win[live, 2] + 1
         cells = ni * nj
         first = np.concatenate([[0], np.cumsum(cells)])
-        if first[-1] * self.channels >= 2 ** 31:
+        cell = 4 if self.channels == 3 else 1         # eob_cells.cl's cell_t: three channels padded to four
+        if first[-1] * cell >= 2 ** 31:
             raise ValueError("the frame's cell cache exceeds 2^31 values: render it in parts")
         rec = np.tile(np.array([-1, 0, 0, 1 | 1 << 16], np.int32), (nt, 1))    # not cached: a 1x1 window, marked
         rec[live] = np.stack([first[:-1], win[live, 0], win[live, 2], ni | (nj << 16)], axis=1)
         d_rec = rt.to_device(rec)
-        cache = rt.empty(int(first[-1]) * self.channels * 4)
+        cache = rt.empty(int(first[-1]) * cell * 4)
         tables = self._device_tables[2:]
         if live.size:
             ev["decode"] = rt.launch(self._cells["eob_decode_cells"], live.size, rt.to_device(live), np.int32(live.size),

@@ -209,3 +209,16 @@ def test_report_writes_the_lod_curve(runtime, rng, objects, tmp_path):
         img = r.render(gb, lod=int(p["lod"]))
         assert float(p["psnr_vs_raw_db"]) == pytest.approx(psnr_db(tonemap(raw)[fg], tonemap(img)[fg]), abs=1e-6)
     assert json.loads((tmp_path / "report.json").read_text())["rows"][1]["lod"]
+
+
+@pytest.mark.parametrize("gamma", [1.0, 0.5])
+def test_one_channel_cell_cache_and_lod(runtime, rng, gamma):
+    """C = 1 builds its own cell type (eob_cells.cl): the same checks against the twin."""
+    objs = {"grey": glossy_slf(11, 13, 5, 7, channels=1, seed=5, invalid_fraction=0.2)}
+    enc = encoded(objs, gamma)
+    r = Renderer(enc, device=runtime, need_stride=2)
+    gb = smooth_gbuffer(rng, 43, 47, ["grey"])
+    for cap in (1, None):
+        img = r.render(gb, lod=cap)
+        assert img.shape == (43, 47, 1) and close(img, r.reference(gb, lod=cap)), cap
+    assert r.cache_stats["missed_pixels"] < 0.2 * gb.object_index.size
