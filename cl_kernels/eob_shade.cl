@@ -1,14 +1,29 @@
 /* eob_shade.cl — what one texel of an EOB-coded light field adds (program: footprint.cl, this
- * file, shade.cl). Compile-time constant MAXK: the scene's largest coefficient count, a bound
- * against damaged tables.
+ * file, shade.cl: the single-pass shader; eob_cells.cl, the renderer's default, shades through a
+ * per-frame cache of decoded cells and uses shade_texel_capped for the pixels it misses).
+ * Compile-time constant MAXK: the scene's largest coefficient count, a bound against damaged tables.
  *
  * The direction interpolation is separable, H(xi) = sum_t s_t * lerp(U[i0, r_t], U[i1, r_t])
  * * lerp(V[j0, c_t], V[j1, c_t]), the exact bilinear interpolation of the decoded HRDF at no extra
  * cost per coefficient. Per texel one int4 record (exemplar, first coefficient, count, -); per
  * coefficient one 16-byte float4 (values of up to three channels, and the packed index
- * r | c << 16 in the last lane), so a coefficient is one load. Neighbouring pixels hit the same or
+ * r | c << 16 in the last lane), so a coefficient is one load. A texel's coefficients are stored
+ * in order of significance (largest energy first, slfcl.eob_codec shading_tables), so the first
+ * `cap` of them are the level of detail's coarser code. Neighbouring pixels hit the same or
  * neighbouring texels, whose coefficients lie together, and the exemplars of a cluster, shared by
  * many texels, stay in cache.
+ *
+ * What was measured here (1280x720 demo view, 14.3 coefficients per texel, PoCL on 2 shared
+ * cores, best of 5 within one run; tools/bench_render.py):
+ *  - the four corners' sums per channel as one float4 (below) instead of twelve scalars: 704 ->
+ *    472 ms, 1.49x, bit for bit the same image: kept;
+ *  - bases stored transposed and padded so the two rows of a lookup are one float2 (two loads
+ *    less per coefficient): 430 -> 425 ms, within the noise: not kept;
+ *  - per-frame cache of decoded direction cells (eob_cells.cl): each visible texel's cells decoded
+ *    once (the demo: 1610 texels, 45 000 cells, 2 ms), the rest is the raw-SLF shader's per-pixel
+ *    work; 2.2x faster than this single pass in the same run, about the raw-SLF shader's time:
+ *    the renderer's default. With it the coefficient loop is ~1 % of a frame, so a compact
+ *    (int16) layout or tiling in local memory would save memory, not frame time: not tried.
  */
 
 #define SHADE_TABLES \

@@ -206,9 +206,10 @@ class Renderer:
         rt, cl = self.rt, self.rt.cl
         h, w = shape
         n, s = h * w, self.need_stride
-        records = self.tables["records"]
-        nt = len(records)
-        need = rt.empty(nt * 16)
+        nt = len(self.tables["records"])
+        if n == 0:
+            return {}, np.zeros((0, self.channels), np.float32)
+        need = rt.empty(max(nt, 1) * 16)
         ev = {"fill": cl.enqueue_fill_buffer(rt.queue, need, np.array([self.m1, -1, self.m2, -1], np.int32), 0,
                                              max(nt, 1) * 16)}
         ev["need"] = rt.launch(self._cells["eob_need"], -(-h // s) * -(-w // s), *pix, *self._device_tables[:2],
@@ -246,7 +247,6 @@ class Renderer:
             ev["missed"] = rt.launch(self._cells["eob_shade_missed"], redo.size, *pix, *self._device_tables[:2],
                                      *tables, np.int32(cap), rt.to_device(redo), np.int32(redo.size), d_redo)
             img[redo] = rt.to_host(d_redo, (redo.size, self.channels), np.float32)
-        self._last_cache = (d_rec, cache, rec)
         self.cache_stats = {"cells": int(first[-1]), "texels": int(live.size), "missed_pixels": int(redo.size)}
         return ev, img
 

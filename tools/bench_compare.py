@@ -17,7 +17,7 @@ Codecs as in `slfcl report` (slfcl.report.default_codec: class defaults, K-SVD 6
 rate knob; BLAS at one thread while encoding (slfcl.report.blas_threads).
 
 Usage: python tools/bench_compare.py [--slf FILE [--object NAME] [--gbuffer VIEW.exr]]
-                                     [--budgets 20,40] [--repeat 5]
+                                     [--budgets 20,40] [--repeat 5] [--codecs eob,cpca,sh,ksvd]
 Without --slf it captures builtin:teapot (its teapot object) at 32 texels, 16x16 directions,
 --spp samples per direction (default 8; about a minute) and a 640x480 G-buffer of its first orbit
 view; with --slf and no --gbuffer, the shading speed is timed on a synthetic view over the atlas.
@@ -39,6 +39,7 @@ def main():
     ap.add_argument("--budgets", default="20,40", help="two (or more) compression ratios or byte sizes")
     ap.add_argument("--spp", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--codecs", default=",".join(CODEC_NAMES), help="the codecs compared (default all)")
     a = ap.parse_args()
     t_all = time.perf_counter()
     gb = None
@@ -57,7 +58,7 @@ def main():
         gb = capture_gbuffer(scene, orbit_cameras(scene, n=1, width=640, height=480)[0], objects=["teapot"])
     print(f"slf: {slf}, raw {slf.nbytes} B")
     budgets = [parse_budget(b) for b in a.budgets.split(",")]
-    codecs = {c: default_codec(c) for c in CODEC_NAMES}
+    codecs = {c: default_codec(c) for c in a.codecs.split(",")}
     rows, extras = measure_codecs(slf, name, codecs, budgets, gb=gb, repeat=a.repeat, progress=False, keep_images=False)
     view = extras["gb"]
     print(f"view: {view.shape[1]}x{view.shape[0]} {'G-buffer' if gb is not None else 'synthetic over the atlas'}, "
