@@ -222,3 +222,21 @@ def test_one_channel_cell_cache_and_lod(runtime, rng, gamma):
         img = r.render(gb, lod=cap)
         assert img.shape == (43, 47, 1) and close(img, r.reference(gb, lod=cap)), cap
     assert r.cache_stats["missed_pixels"] < 0.2 * gb.object_index.size
+
+
+def test_coefficients_are_stored_in_order_of_significance(runtime, objects):
+    """Within each texel of the shading tables: energies non-increasing, and the same multiset of
+    (index, values) as the file holds."""
+    enc = encoded(objects, 0.5)
+    r = Renderer(enc, device=runtime)
+    rec, coefs = r.tables["records"].astype(np.int64), r.tables["coefs"]
+    e = np.sum(coefs[:, :3].astype(np.float64) ** 2, axis=1)
+    starts = np.concatenate([np.arange(f, f + c - 1) for f, c in rec[:, 1:3] if c > 1] or [np.zeros(0, np.int64)])
+    assert starts.size > 0                              # pairs (t, t + 1) within one texel
+    assert np.all(e[starts] >= e[starts + 1])
+    t = EOBCodec.read_codes(*container.unpack(enc[r.names[0]]))
+    n = len(t["idx"])
+    m2 = t["geometry"]["shape"][2]
+    rc = coefs[:n, 3].view(np.uint32).astype(np.int64)
+    stored = sorted(zip((rc & 0xFFFF) * m2 + (rc >> 16), map(tuple, coefs[:n, :3].tolist())))
+    assert stored == sorted(zip(t["idx"].astype(np.int64), map(tuple, t["val"].astype(np.float32).tolist())))
