@@ -6,7 +6,8 @@ eob_minus_cpca_db   SNR(EOB) - SNR(CPCA) in dB at equal file bytes (each codec's
 eob_minus_sh_db     ... against per-texel spherical harmonics, and
 eob_minus_ksvd_db   ... against the learned sparse dictionary (K-SVD)
 eob_vs_cpca_fps     EOB shading fps / CPCA shading fps (EOB's cell-cache shader vs shade_cpca kernel
-                    time, best of --repeat, on the same G-buffer), averaged over the budgets;
+                    time, best of --repeat launches interleaved with each other, on the same view),
+                    averaged over the budgets;
 eob_single_vs_cpca_fps  the same with EOB's single-pass shader (shade.cl + eob_shade.cl): the codecs'
                     per-pixel cost alike (the cell cache would serve CPCA as well)
 eob_minus_cpca_image_db  image PSNR(EOB) - PSNR(CPCA) on that view, each against the uncompressed
@@ -24,11 +25,28 @@ view; with --slf and no --gbuffer, the shading speed is timed on a synthetic vie
 """
 import argparse
 import time
+import warnings
 
 import numpy as np
 
+import slfcl
 from slfcl import io
+from slfcl.render import Renderer
 from slfcl.report import CODEC_NAMES, budget_label, choose_object, default_codec, measure_codecs, parse_budget
+
+
+def interleaved_ms(renderers: dict, gb, repeat) -> dict:
+    """Best kernel ms of each renderer, launches interleaved round by round."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)      # other objects of the view shade black
+        best = {k: float("inf") for k in renderers}
+        for r in renderers.values():
+            r.render(gb)
+        for _ in range(max(1, repeat)):
+            for k, r in renderers.items():
+                r.render(gb)
+                best[k] = min(best[k], r.timing["kernel_ms"])
+    return best
 
 
 def main():
@@ -82,10 +100,24 @@ def main():
     for other in ("cpca", "sh", "ksvd"):
         d = [by[("eob", b)]["snr_db"] - by[(other, b)]["snr_db"] for b in labels if ("eob", b) in by and (other, b) in by]
         figures[f"eob_minus_{other}_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
-    fps = [by[("cpca", b)]["shade_ms"] / by[("eob", b)]["shade_ms"] for b in labels if ("eob", b) in by and ("cpca", b) in by]
+    # The speed ratios from launches interleaved round by round (the table's times were taken one
+    # codec after the other, while the machine's load changed): each file re-encoded from its
+    # row's config (the same bytes: the codecs are deterministic, checked).
+    fps, fps1 = [], []
+    for b in labels:
+        if ("eob", b) not in by or ("cpca", b) not in by:
+            continue
+        files = {c: slfcl.get_codec(by[(c, b)]["config"]).encode(slf, progress=False) for c in ("eob", "cpca")}
+        for c, data in files.items():
+            if len(data) != by[(c, b)]["bytes"]:
+                raise SystemExit(f"{c} at {b}: re-encoding gave {len(data)} bytes, not {by[(c, b)]['bytes']}")
+        rs = {"eob": Renderer({name: files["eob"]}), "single": Renderer({name: files["eob"]}, cell_cache=False),
+              "cpca": Renderer({name: files["cpca"]})}
+        ms = interleaved_ms(rs, view, a.repeat)
+        print(f"interleaved at {b}: " + ", ".join(f"{k} {v:.2f} ms" for k, v in ms.items()))
+        fps.append(ms["cpca"] / ms["eob"])
+        fps1.append(ms["cpca"] / ms["single"])
     figures["eob_vs_cpca_fps"] = float(np.mean(fps)) if len(fps) == len(labels) else float("nan")
-    fps1 = [by[("cpca", b)]["shade_ms"] / by[("eob", b)]["single_pass_ms"] for b in labels
-            if ("eob", b) in by and ("cpca", b) in by and "single_pass_ms" in by[("eob", b)]]
     figures["eob_single_vs_cpca_fps"] = float(np.mean(fps1)) if len(fps1) == len(labels) else float("nan")
     d = [by[("eob", b)]["psnr_vs_raw_db"] - by[("cpca", b)]["psnr_vs_raw_db"] for b in labels
          if ("eob", b) in by and ("cpca", b) in by and by[("eob", b)].get("psnr_vs_raw_db") is not None]

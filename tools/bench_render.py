@@ -31,9 +31,17 @@ from slfcl.render import Renderer
 from slfcl.scene import unpack_scene
 
 
-def kernel_ms(renderer, gb, repeat):
-    renderer.render(gb)
-    return min((renderer.render(gb), renderer.timing["kernel_ms"])[1] for _ in range(repeat))
+def kernel_ms(renderers: dict, gb, repeat) -> dict:
+    """Best kernel ms of each renderer, the launches interleaved round by round (the machine's
+    load then weighs on all of them alike: the ratios are what this tool reports)."""
+    best = {k: float("inf") for k in renderers}
+    for r in renderers.values():
+        r.render(gb)                                  # warm-up
+    for _ in range(repeat):
+        for k, r in renderers.items():
+            r.render(gb)
+            best[k] = min(best[k], r.timing["kernel_ms"])
+    return best
 
 
 def main():
@@ -97,11 +105,15 @@ def main():
         return 1e-6 * (ev.profile.end - ev.profile.start)
     floor_once()
     floor = min(floor_once() for _ in range(a.repeat))
-    shade = kernel_ms(eob, gb, a.repeat)
+    rs = {"eob": eob, "single": Renderer(parts, cell_cache=False)}
+    if slfs is not None:
+        rs["raw"] = Renderer(slfs)
+    ms = kernel_ms(rs, gb, a.repeat)
+    eob.render(gb)
+    shade, single = ms["eob"], ms["single"]
     wall = eob.timing["wall_ms"]
     passes = eob.timing["passes_ms"]
-    single = kernel_ms(Renderer(parts, cell_cache=False), gb, a.repeat)
-    raw = kernel_ms(Renderer(slfs), gb, a.repeat) if slfs is not None else None
+    raw = ms.get("raw")
     print(f"shade_wall_ms: {wall:.2f}")
     print("passes_ms: " + ", ".join(f"{k} {v:.2f}" for k, v in passes.items()) + f"  ({eob.cache_stats})")
     print(f"single_pass_ms: {single:.2f}")
