@@ -138,6 +138,7 @@ class Renderer:
             records = self.tables["records"]
             defines[self.shader.bound] = max(int(records[:, 2].max()) if len(records) else 0, 1)
         self.kernel = self.rt.kernel(self.shader.files, self.shader.kernel, defines)
+        self._defines = defines
         self._device_tables = [self.rt.to_device(a) for a in (self.objects, self.atlas, *self.tables.values())]
         self.maxk = defines.get(self.shader.bound, 0) if self.shader.bound else 0
         # The cell cache (eob_cells.cl) is EOB's: the single-pass shader's files plus its passes.
@@ -193,9 +194,10 @@ class Renderer:
             events, img = self._render_cells(pix, gb.shape, cap, d_out)
             img = img.reshape(*gb.shape, self.channels)
         else:
-            if cap < max(self.maxk, 1):
-                raise ValueError("lod needs the cell-cache shader (cell_cache=True)")
-            events = {"shade": rt.launch(self.kernel, n, *pix, *self._device_tables, np.int32(n), d_out)}
+            kernel = self.kernel
+            if cap < self.maxk:       # the single pass takes the cap as its bound (one build per cap)
+                kernel = rt.kernel(self.shader.files, self.shader.kernel, {**self._defines, self.shader.bound: cap})
+            events = {"shade": rt.launch(kernel, n, *pix, *self._device_tables, np.int32(n), d_out)}
             img = rt.to_host(d_out, (*gb.shape, self.channels), np.float32)
         ms = {k: 1e-6 * (ev.profile.end - ev.profile.start) for k, ev in events.items()}
         self.timing = {"kernel_ms": sum(ms.values()), "wall_ms": 1e3 * (time.perf_counter() - t0), "passes_ms": ms}

@@ -116,9 +116,10 @@ def test_cell_cache_is_used_and_equals_single_pass(runtime, rng, objects):
             assert st["missed_pixels"] == 0, st
         assert st["missed_pixels"] < 0.2 * fg, st           # most pixels come from the cache
         assert 0 < st["texels"] <= len(r.tables["records"])
-    # The single-pass shader has no cap.
-    with pytest.raises(ValueError, match="lod needs the cell-cache"):
-        single.render(gb, lod=1)
+    # The single-pass shader takes the cap as its compile-time bound: the same prefix.
+    for cap in (0, 2):
+        assert close(single.render(gb, lod=cap), single.reference(gb, lod=cap)), cap
+    assert rel(single.render(gb, lod=2), r.render(gb, lod=2)) <= 1e-5
 
 
 def test_lod_error_bound_holds(runtime, rng, objects):

@@ -143,14 +143,19 @@ def lod_caps(maxk: int) -> list:
     return caps + [max(int(maxk), 1)]
 
 
-def lod_curve(renderer, gb, raw_img, fg, repeat) -> list:
+def lod_curve(renderer, gb, raw_img, fg, repeat, single=None) -> list:
     """Frame time and image PSNR (against the uncompressed SLF's render) of each cap of
-    :func:`lod_caps` on one view: [{"lod", "shade_ms", "psnr_vs_raw_db", "bound_mean"}]."""
+    :func:`lod_caps` on one view: [{"lod", "shade_ms", "psnr_vs_raw_db", "bound_mean",
+    "single_pass_ms"}] (the last with ``single``, the same file's single-pass renderer, whose time
+    follows the coefficient count; the cell cache's hardly does)."""
     out = []
     for cap in lod_caps(renderer.maxk):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)     # other objects of the view shade black
-            out.append(_lod_point(renderer, gb, raw_img, fg, repeat, cap))
+            pt = _lod_point(renderer, gb, raw_img, fg, repeat, cap)
+            if single is not None:
+                pt["single_pass_ms"] = _lod_point(single, gb, raw_img, fg, repeat, cap)["shade_ms"]
+            out.append(pt)
     return out
 
 
@@ -236,9 +241,10 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
                 renderer, row["shader"] = Renderer({name: back}, device=device), "raw*"
             img, row["shade_ms"] = _shade(renderer, view, repeat)
             if getattr(renderer, "cell_cache", False):    # the single-pass shader too, for comparisons
-                row["single_pass_ms"] = _shade(Renderer({name: data}, device=device, cell_cache=False), view, repeat)[1]
+                single = Renderer({name: data}, device=device, cell_cache=False)
+                row["single_pass_ms"] = _shade(single, view, repeat)[1]
                 if real_view:
-                    row["lod"] = lod_curve(renderer, view, raw_img, fg, repeat)
+                    row["lod"] = lod_curve(renderer, view, raw_img, fg, repeat, single)
             if real_view:
                 row["psnr_vs_raw_db"] = _psnr(raw_img, img, fg)
                 if reference is not None:

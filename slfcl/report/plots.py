@@ -233,15 +233,19 @@ def write_lod(rows, out: Path, title: str) -> list[Path]:
     csv_path = out / "lod.csv"
     with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(("codec", "budget", "lod", "shade_ms", "psnr_vs_raw_db", "bound_mean"))
+        w.writerow(("codec", "budget", "lod", "shade_ms", "single_pass_ms", "psnr_vs_raw_db", "bound_mean"))
         for r in have:
             for p in r["lod"]:
-                w.writerow((r["codec"], r["budget"], p["lod"], p["shade_ms"], p["psnr_vs_raw_db"], p["bound_mean"]))
+                w.writerow((r["codec"], r["budget"], p["lod"], p["shade_ms"], p.get("single_pass_ms", ""),
+                            p["psnr_vs_raw_db"], p["bound_mean"]))
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     for r in have:
         xs, ys = [p["shade_ms"] for p in r["lod"]], [p["psnr_vs_raw_db"] for p in r["lod"]]
-        ax.plot(xs, ys, "o-", label=f"{r['codec']} @ {r['budget']}")
+        line, = ax.plot(xs, ys, "o-", label=f"{r['codec']} @ {r['budget']} (cell cache)")
+        if all("single_pass_ms" in p for p in r["lod"]):
+            ax.plot([p["single_pass_ms"] for p in r["lod"]], ys, "s--", color=line.get_color(), alpha=0.6,
+                    label=f"{r['codec']} @ {r['budget']} (single pass)")
         for p in r["lod"]:
             ax.annotate(str(p["lod"]), (p["shade_ms"], p["psnr_vs_raw_db"]), fontsize=7, xytext=(3, 3),
                         textcoords="offset points")
