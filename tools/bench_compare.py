@@ -12,7 +12,9 @@ eob_single_vs_cpca_fps  the same with EOB's single-pass shader (shade.cl + eob_s
                     per-pixel cost alike (the cell cache would serve CPCA as well)
 eob_minus_cpca_image_db  image PSNR(EOB) - PSNR(CPCA) on that view, each against the uncompressed
                     SLF's render by the raw-SLF shader (tone-mapped sRGB, peak 1, object pixels),
-                    averaged over the budgets: a speed win that costs quality shows here
+                    averaged over the budgets: a speed win that costs quality shows here;
+eob_minus_cpca_converged_db  (with --converged SPP) the same against a converged capture's render
+                    (independent samples): what the scene looks like, not the noisy capture
 SNR: 10 log10(sum ref^2 / sum err^2) over the radiance of the valid texels (slfcl.metrics).
 Codecs as in `slfcl report` (slfcl.report.default_codec: class defaults, K-SVD 64 atoms) but for the
 rate knob; BLAS at one thread while encoding (slfcl.report.blas_threads).
@@ -58,9 +60,12 @@ def main():
     ap.add_argument("--spp", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--codecs", default=",".join(CODEC_NAMES), help="the codecs compared (default all)")
+    ap.add_argument("--converged", type=int, default=0, metavar="SPP",
+                    help="also capture the scene at SPP samples (another seed; minutes) and give each codec's "
+                         "image PSNR against that converged SLF's render (the 'conv dB' column)")
     a = ap.parse_args()
     t_all = time.perf_counter()
-    gb = None
+    gb = reference = None
     if a.slf:
         name, slf = choose_object(io.load_slfs(a.slf), a.object)
         if a.gbuffer:
@@ -74,15 +79,23 @@ def main():
         name, slf = "teapot", slfs["teapot"]
         print(f"capture_s: {time.perf_counter() - t:.1f} (builtin:teapot, 32 texels, 16x16 directions, {a.spp} spp)")
         gb = capture_gbuffer(scene, orbit_cameras(scene, n=1, width=640, height=480)[0], objects=["teapot"])
+        if a.converged:
+            t = time.perf_counter()
+            conv = capture_slf(scene, angular=(16, 16), spp=a.converged, seed=1, progress=False)["teapot"]
+            print(f"converged_capture_s: {time.perf_counter() - t:.1f} ({a.converged} spp, seed 1)")
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                reference = Renderer({name: conv}).render(gb)
     print(f"slf: {slf}, raw {slf.nbytes} B")
     budgets = [parse_budget(b) for b in a.budgets.split(",")]
     codecs = {c: default_codec(c) for c in a.codecs.split(",")}
-    rows, extras = measure_codecs(slf, name, codecs, budgets, gb=gb, repeat=a.repeat, progress=False, keep_images=False)
+    rows, extras = measure_codecs(slf, name, codecs, budgets, gb=gb, reference=reference, repeat=a.repeat,
+                                  progress=False, keep_images=False)
     view = extras["gb"]
     print(f"view: {view.shape[1]}x{view.shape[0]} {'G-buffer' if gb is not None else 'synthetic over the atlas'}, "
           f"raw-SLF shader {extras['raw']['shade_ms']:.2f} ms")
     print(f"{'codec':<6} {'budget':>8} {'bytes':>9} {'ratio':>6} {'SNR dB':>7} {'enc s':>7} {'dec s':>7} "
-          f"{'shade ms':>8} {'1-pass':>7} {'img dB':>7} shader  settings / status")
+          f"{'shade ms':>8} {'1-pass':>7} {'img dB':>7} {'conv dB':>7} shader  settings / status")
 
     def num(v, f):
         return f"{v:{f}}" if isinstance(v, (int, float)) else f"{'-':>{f.split('.')[0]}}"
@@ -90,7 +103,8 @@ def main():
         if r["status"].startswith("ok"):
             print(f"{r['codec']:<6} {r['budget']:>8} {r['bytes']:>9} {r['ratio']:>6.1f} {r['snr_db']:>7.2f} "
                   f"{r['encode_s']:>7.2f} {r['decode_s']:>7.3f} {r['shade_ms']:>8.2f} "
-                  f"{num(r.get('single_pass_ms'), '7.2f')} {num(r.get('psnr_vs_raw_db'), '7.2f')} {r['shader']:<6}  {r['settings']}"
+                  f"{num(r.get('single_pass_ms'), '7.2f')} {num(r.get('psnr_vs_raw_db'), '7.2f')} "
+                  f"{num(r.get('image_psnr_db'), '7.2f')} {r['shader']:<6}  {r['settings']}"
                   + ("" if r["status"] == "ok" else f"  [{r['status']}]"))
         else:
             print(f"{r['codec']:<6} {r['budget']:>8}  {r['status']}")
@@ -122,6 +136,10 @@ def main():
     d = [by[("eob", b)]["psnr_vs_raw_db"] - by[("cpca", b)]["psnr_vs_raw_db"] for b in labels
          if ("eob", b) in by and ("cpca", b) in by and by[("eob", b)].get("psnr_vs_raw_db") is not None]
     figures["eob_minus_cpca_image_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
+    if reference is not None:
+        d = [by[("eob", b)]["image_psnr_db"] - by[("cpca", b)]["image_psnr_db"] for b in labels
+             if ("eob", b) in by and ("cpca", b) in by]
+        figures["eob_minus_cpca_converged_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
     print(f"total_s: {time.perf_counter() - t_all:.1f}")
     for k, v in figures.items():
         print(f"{k}: {v:.2f}")
