@@ -1,8 +1,8 @@
 /* eob_cells.cl — EOB shading through a per-frame cache of decoded direction cells (program:
  * footprint.cl, eob_shade.cl, this file). A texel covers many pixels of a frame (the demo at
- * 1280x720: about a hundred) and they all see it from nearly the same direction, so the
- * single-pass shader (shade.cl + eob_shade.cl) sums the same coefficients for the same direction
- * cells again and again. Three launches instead:
+ * 1280x720: 1610 visible texels, about 570 pixels each) and they all see it from nearly the same
+ * direction, so the single-pass shader (shade.cl + eob_shade.cl) sums the same coefficients for
+ * the same direction cells again and again. Four launches instead:
  *  1. eob_need, per sampled pixel (every stride-th of every stride-th row): the direction cells
  *     (i0..i1, j0..j1) of each of its texels, merged per texel into a window
  *     [i_lo, i_hi] x [j_lo, j_hi] by atomic min / max;
@@ -17,8 +17,15 @@
  *     whose cells are not all cached (the samples of step 1 missed them) marks its pixel (-1);
  *  4. eob_shade_missed, per marked pixel: shaded from the coefficients (shade_texel_capped, the
  *     single-pass shader's work), so the sampling and the margin decide the speed only.
- * Per cell the sum runs in the order of the single-pass shader and with the same products, so the
- * two agree to float rounding of the final interpolation.
+ * Per cell the sum runs in the order of the single-pass shader, with the same products, and the
+ * interpolation is its corners_back's: the demo's image is the single-pass one bit for bit.
+ *
+ * Measured on the demo view (PoCL, 2 shared cores; tools/bench_render.py, launches interleaved):
+ * need 7-24 ms, decode 2 ms (45 000 cells), shade about the raw-SLF shader's time, missed 1 ms
+ * (1001 pixels); 2.5-3x faster than the single pass. Sampling every 8th pixel: need 2 ms but
+ * 7547 missed pixels (texels no sample saw), the same total: stride 4, margin 1 kept. Reading the
+ * cache records by atlas entry in step 3 (not atlas, then record: one dependent load less) made
+ * it about 1.2x faster; padding cells to float4, no measurable change (kept: one load a cell).
  */
 
 /* A cached cell: its NC values, for three channels padded to one aligned 16-byte load */
