@@ -73,11 +73,8 @@ def shade_decoded(r, gb, codes):
     """The raw-SLF shader's twin on the decoded codes, over the renderer's own geometry."""
     obj, uv, d = r.pixel_arrays(gb)
     H = np.concatenate([codes[k][1] for k in r.names])
-    return reference.shade_raw(obj, uv, d[:, :3], r.objects, r.atlas, (r.m1, r.m2, r.channels), H).reshape(img_shape(r, gb))
-
-
-def img_shape(r, gb):
-    return (*gb.shape, r.channels)
+    out = reference.shade_raw(obj, uv, d[:, :3], r.objects, r.atlas, (r.m1, r.m2, r.channels), H)
+    return out.reshape(*gb.shape, r.channels)
 
 
 @pytest.mark.parametrize("h,w,gamma", [(37, 53, 1 / 3), (29, 31, 1.0), (1, 1, 0.5), (41, 7, 0.5)])
