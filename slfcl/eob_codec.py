@@ -31,7 +31,7 @@ def _int_or_auto(text):
 _int_or_auto.__name__ = "int"      # argparse: "invalid int value" ("auto" is the one word taken)
 
 AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays (tools/bench_codec.py)
-# "auto" clusters: K-means with 16, 8, 4, 2, 1 clusters, largest first, while the file gets better
+# "auto" clusters: K-means with 16, 8, 4, 2 and 1 clusters, the smallest file at the tolerance
 # (EOBCodec.encode). Why not always 16: a
 # cluster restricts its members to its own exemplars, and on a small object their bytes do not
 # pay (tools/bench_images.py, builtin:teapot-glossy's 256-texel floor at 50:1: 16 clusters
@@ -44,9 +44,8 @@ class EOBCodec(Codec):
     """Clustered exemplar orthonormal bases (CEOB; Miandji, Kronander and Unger).
 
     n_clusters      K-means clusters, each with its own exemplar set: a number (an upper bound), or
-                    "auto": 16, 8, 4, 2, 1 clusters tried in turn while the file gets better (at
-                    the tolerance, the least floor + lambda * bytes; see encode), the best kept:
-                    a small object cannot pay for many dictionaries
+                    "auto": 16, 8, 4, 2 and 1 clusters each coded at the tolerance, the smallest
+                    file kept (a small object cannot pay for many dictionaries)
     n_exemplars     exemplar pairs (U_a, V_a) per cluster, an upper bound (fewer where a cluster
                     has fewer HRDFs, or where an exemplar does not pay for its bytes), or "auto"
     train_sparsity  T, coefficients per HRDF during training
@@ -216,24 +215,33 @@ class EOBCodec(Codec):
         header["codec"] = self.get_config()
         if self.gamma < 1:
             header["transfer"] = transfer.to_header(self.gamma, offset)
-        best, tried, lam = None, {}, None
-        for k in self._cluster_choices(int(np.count_nonzero(energy))):
-            data, stats = self._encode_with(k, H, energy, noise, header, geo, m1, m2, device, progress, timer)
-            # Each choice meets the tolerance on top of its own floor (what its noise support
-            # leaves out, slfcl.rd): compared by the Lagrangian floor + lambda * bytes, lambda
-            # the first choice's price of a byte (without a support: the smaller file).
-            lam = stats["lambda"] if lam is None else lam
-            cost = stats["floor"] + lam * len(data) if self.threshold == "rd" else float(len(data))
-            tried[k] = len(data)
-            if best is not None and cost >= best[2]:
-                break                     # costs fall, then rise, with fewer clusters: past the least
-            best = data, stats, cost
-        data, self.stats_, _ = best
-        self.stats_.update({"seconds": timer.seconds, "clusters_tried": tried, "raw_bytes": slf.nbytes})
+        # Each count's coder first, then one target for all: the tolerance on top of the least of
+        # their floors (what a noise support leaves out, slfcl.rd), so every file that meets it
+        # has the same estimated error and the smallest wins (ties: more clusters); a count
+        # whose own floor lies above the target cannot compete. Each count's size falls steadily
+        # with the tolerance, and so does their least, which the rate search relies on (measured:
+        # targets on each count's own floor favoured the counts that leave out most, -1.3 dB on
+        # builtin:teapot-glossy at 100:1; stopping at the first rise let sizes jump).
+        coders = [self._coder(k, H, energy, noise, m1, m2, device, progress, timer)
+                  for k in self._cluster_choices(int(np.count_nonzero(energy)))]
+        base = min(rd.support_floor(c["oc"].cand, c["oc"].weight) for c in coders) if len(coders) > 1 else None
+        results = []
+        for coder in coders:
+            coder["oc"].base_floor = base
+            results.append(self._encode_with(coder, header, geo, timer))
+        tried = {coder["k"]: len(data) for coder, (data, _) in zip(coders, results)}
+        floors = {coder["k"]: st["floor"] for coder, (_, st) in zip(coders, results)}
+        met_k = [coder["k"] for coder, (_, st) in zip(coders, results) if st["reached"]]
+        met = [r for r in results if r[1]["reached"]]
+        # None meets a tolerance of 0 (all the worth kept): the file of the least floor.
+        best = min(met, key=lambda r: len(r[0])) if met else min(results, key=lambda r: r[1]["floor"])
+        data, self.stats_ = best
+        self.stats_.update({"seconds": timer.seconds, "clusters_tried": tried, "clusters_met": met_k,
+                            "floors": floors, "raw_bytes": slf.nbytes})
         return data
 
-    def _encode_with(self, n_clusters, H, energy, recorded_noise, header, geo, m1, m2, device, progress, timer):
-        """(file, stats) with this many K-means clusters at most."""
+    def _coder(self, n_clusters, H, energy, recorded_noise, m1, m2, device, progress, timer) -> dict:
+        """Training (cached) and the rd.ObjectCoder of this many K-means clusters at most."""
         # Training depends on neither the tolerance nor the rate: the rate search reuses it.
         key = ("eob-train", data_key(H), (n_clusters, self._sizes()[1]), self.train_sparsity, self.train_fraction,
                self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
@@ -262,9 +270,14 @@ class EOBCodec(Codec):
             noise, noise_from = ("white", noise2), "estimated"
             if support:
                 oc.restrict(noise, self.noise_kappa)
-        floor2 = noise2 if self.noise_floor else None
-        oc.set_floor(floor2)
+        oc.set_floor(noise2 if self.noise_floor else None)
         timer.lap("project")
+        return {"k": n_clusters, "oc": oc, "n_found": n_found, "trained": len(Us) - 1, "energies": energies,
+                "warm": warm, "noise_from": noise_from, "noise2": noise2}
+
+    def _encode_with(self, coder, header, geo, timer):
+        """(file, stats) of one coder (see :meth:`_coder`)."""
+        oc, n_found = coder["oc"], coder["n_found"]
 
         def pack(alloc):
             c, qval, step = oc.finish(alloc)
@@ -289,7 +302,8 @@ class EOBCodec(Codec):
                     data, codes, sections, alloc, pruned, used = data2, codes2, sections2, alloc2, True, live
         timer.lap("code")
         count = codes.count
-        stats = {"cached_training": warm, "clusters": n_found, "exemplars_trained": len(Us) - 1,
+        noise_from, noise2 = coder["noise_from"], coder["noise2"]
+        stats = {"cached_training": coder["warm"], "clusters": n_found, "exemplars_trained": coder["trained"],
                  "dct_exemplar_used": "shared_dct" in sections,
                  "exemplars_stored": int(sections["U"].shape[0]), "pruned": pruned,
                  "mean_count": float(count.mean()) if count.size else 0.0,
@@ -297,9 +311,9 @@ class EOBCodec(Codec):
                  "residual2": codes.residual, "noise2": noise2,
                  "noise_support": None if oc.cand.support is None else float(oc.cand.support.mean()),
                  "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
-                 "training": list(energies), "bytes": len(data),
+                 "training": list(coder["energies"]), "bytes": len(data),
                  "floor": rd.support_floor(oc.cand, oc.weight, used),
-                 "lambda": alloc.threshold / byte_per_coef if 0 < alloc.threshold < np.inf else 0.0}
+                 "reached": self.threshold != "rd" or bool(alloc.threshold > 0)}
         return data, stats
 
     @classmethod
