@@ -5,25 +5,50 @@ eob_minus_cpca_db   SNR(EOB) - SNR(CPCA) in dB at equal file bytes (each codec's
                     to within 2 % of the budget), averaged over the budgets; likewise
 eob_minus_sh_db     ... against per-texel spherical harmonics, and
 eob_minus_ksvd_db   ... against the learned sparse dictionary (K-SVD)
-eob_vs_cpca_fps     EOB shading fps / CPCA shading fps (shade_eob vs shade_cpca kernel time, best of
-                    --repeat, on the same G-buffer), averaged over the budgets
+eob_vs_cpca_fps     EOB shading fps / CPCA shading fps (EOB's cell-cache shader vs shade_cpca kernel
+                    time, best of --repeat launches interleaved with each other, on the same view),
+                    averaged over the budgets;
+eob_single_vs_cpca_fps  the same with EOB's single-pass shader (shade.cl + eob_shade.cl): the codecs'
+                    per-pixel cost alike (the cell cache would serve CPCA as well)
+eob_minus_cpca_image_db  image PSNR(EOB) - PSNR(CPCA) on that view, each against the uncompressed
+                    SLF's render by the raw-SLF shader (tone-mapped sRGB, peak 1, object pixels),
+                    averaged over the budgets: a speed win that costs quality shows here;
+eob_minus_cpca_converged_db  (with --converged SPP) the same against a converged capture's render
+                    (independent samples): what the scene looks like, not the noisy capture
 SNR: 10 log10(sum ref^2 / sum err^2) over the radiance of the valid texels (slfcl.metrics).
 Codecs as in `slfcl report` (slfcl.report.default_codec: class defaults, K-SVD 64 atoms) but for the
 rate knob; BLAS at one thread while encoding (slfcl.report.blas_threads).
 
 Usage: python tools/bench_compare.py [--slf FILE [--object NAME] [--gbuffer VIEW.exr]]
-                                     [--budgets 20,40] [--repeat 5]
+                                     [--budgets 20,40] [--repeat 5] [--codecs eob,cpca,sh,ksvd]
 Without --slf it captures builtin:teapot (its teapot object) at 32 texels, 16x16 directions,
 --spp samples per direction (default 8; about a minute) and a 640x480 G-buffer of its first orbit
 view; with --slf and no --gbuffer, the shading speed is timed on a synthetic view over the atlas.
 """
 import argparse
 import time
+import warnings
 
 import numpy as np
 
+import slfcl
 from slfcl import io
+from slfcl.render import Renderer
 from slfcl.report import CODEC_NAMES, budget_label, choose_object, default_codec, measure_codecs, parse_budget
+
+
+def interleaved_ms(renderers: dict, gb, repeat) -> dict:
+    """Best kernel ms of each renderer, launches interleaved round by round."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)      # other objects of the view shade black
+        best = {k: float("inf") for k in renderers}
+        for r in renderers.values():
+            r.render(gb)
+        for _ in range(max(1, repeat)):
+            for k, r in renderers.items():
+                r.render(gb)
+                best[k] = min(best[k], r.timing["kernel_ms"])
+    return best
 
 
 def main():
@@ -34,9 +59,13 @@ def main():
     ap.add_argument("--budgets", default="20,40", help="two (or more) compression ratios or byte sizes")
     ap.add_argument("--spp", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--codecs", default=",".join(CODEC_NAMES), help="the codecs compared (default all)")
+    ap.add_argument("--converged", type=int, default=0, metavar="SPP",
+                    help="also capture the scene at SPP samples (another seed; minutes) and give each codec's "
+                         "image PSNR against that converged SLF's render (the 'conv dB' column)")
     a = ap.parse_args()
     t_all = time.perf_counter()
-    gb = None
+    gb = reference = None
     if a.slf:
         name, slf = choose_object(io.load_slfs(a.slf), a.object)
         if a.gbuffer:
@@ -50,19 +79,32 @@ def main():
         name, slf = "teapot", slfs["teapot"]
         print(f"capture_s: {time.perf_counter() - t:.1f} (builtin:teapot, 32 texels, 16x16 directions, {a.spp} spp)")
         gb = capture_gbuffer(scene, orbit_cameras(scene, n=1, width=640, height=480)[0], objects=["teapot"])
+        if a.converged:
+            t = time.perf_counter()
+            conv = capture_slf(scene, angular=(16, 16), spp=a.converged, seed=1, progress=False)["teapot"]
+            print(f"converged_capture_s: {time.perf_counter() - t:.1f} ({a.converged} spp, seed 1)")
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                reference = Renderer({name: conv}).render(gb)
     print(f"slf: {slf}, raw {slf.nbytes} B")
     budgets = [parse_budget(b) for b in a.budgets.split(",")]
-    codecs = {c: default_codec(c) for c in CODEC_NAMES}
-    rows, extras = measure_codecs(slf, name, codecs, budgets, gb=gb, repeat=a.repeat, progress=False, keep_images=False)
+    codecs = {c: default_codec(c) for c in a.codecs.split(",")}
+    rows, extras = measure_codecs(slf, name, codecs, budgets, gb=gb, reference=reference, repeat=a.repeat,
+                                  progress=False, keep_images=False)
     view = extras["gb"]
     print(f"view: {view.shape[1]}x{view.shape[0]} {'G-buffer' if gb is not None else 'synthetic over the atlas'}, "
           f"raw-SLF shader {extras['raw']['shade_ms']:.2f} ms")
     print(f"{'codec':<6} {'budget':>8} {'bytes':>9} {'ratio':>6} {'SNR dB':>7} {'enc s':>7} {'dec s':>7} "
-          f"{'shade ms':>8} shader  settings / status")
+          f"{'shade ms':>8} {'1-pass':>7} {'img dB':>7} {'conv dB':>7} shader  settings / status")
+
+    def num(v, f):
+        return f"{v:{f}}" if isinstance(v, (int, float)) else f"{'-':>{f.split('.')[0]}}"
     for r in rows:
         if r["status"].startswith("ok"):
             print(f"{r['codec']:<6} {r['budget']:>8} {r['bytes']:>9} {r['ratio']:>6.1f} {r['snr_db']:>7.2f} "
-                  f"{r['encode_s']:>7.2f} {r['decode_s']:>7.3f} {r['shade_ms']:>8.2f} {r['shader']:<6}  {r['settings']}"
+                  f"{r['encode_s']:>7.2f} {r['decode_s']:>7.3f} {r['shade_ms']:>8.2f} "
+                  f"{num(r.get('single_pass_ms'), '7.2f')} {num(r.get('psnr_vs_raw_db'), '7.2f')} "
+                  f"{num(r.get('image_psnr_db'), '7.2f')} {r['shader']:<6}  {r['settings']}"
                   + ("" if r["status"] == "ok" else f"  [{r['status']}]"))
         else:
             print(f"{r['codec']:<6} {r['budget']:>8}  {r['status']}")
@@ -72,8 +114,32 @@ def main():
     for other in ("cpca", "sh", "ksvd"):
         d = [by[("eob", b)]["snr_db"] - by[(other, b)]["snr_db"] for b in labels if ("eob", b) in by and (other, b) in by]
         figures[f"eob_minus_{other}_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
-    fps = [by[("cpca", b)]["shade_ms"] / by[("eob", b)]["shade_ms"] for b in labels if ("eob", b) in by and ("cpca", b) in by]
+    # The speed ratios from launches interleaved round by round (the table's times were taken one
+    # codec after the other, while the machine's load changed): each file re-encoded from its
+    # row's config (the same bytes: the codecs are deterministic, checked).
+    fps, fps1 = [], []
+    for b in labels:
+        if ("eob", b) not in by or ("cpca", b) not in by:
+            continue
+        files = {c: slfcl.get_codec(by[(c, b)]["config"]).encode(slf, progress=False) for c in ("eob", "cpca")}
+        for c, data in files.items():
+            if len(data) != by[(c, b)]["bytes"]:
+                raise SystemExit(f"{c} at {b}: re-encoding gave {len(data)} bytes, not {by[(c, b)]['bytes']}")
+        rs = {"eob": Renderer({name: files["eob"]}), "single": Renderer({name: files["eob"]}, cell_cache=False),
+              "cpca": Renderer({name: files["cpca"]})}
+        ms = interleaved_ms(rs, view, a.repeat)
+        print(f"interleaved at {b}: " + ", ".join(f"{k} {v:.2f} ms" for k, v in ms.items()))
+        fps.append(ms["cpca"] / ms["eob"])
+        fps1.append(ms["cpca"] / ms["single"])
     figures["eob_vs_cpca_fps"] = float(np.mean(fps)) if len(fps) == len(labels) else float("nan")
+    figures["eob_single_vs_cpca_fps"] = float(np.mean(fps1)) if len(fps1) == len(labels) else float("nan")
+    d = [by[("eob", b)]["psnr_vs_raw_db"] - by[("cpca", b)]["psnr_vs_raw_db"] for b in labels
+         if ("eob", b) in by and ("cpca", b) in by and by[("eob", b)].get("psnr_vs_raw_db") is not None]
+    figures["eob_minus_cpca_image_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
+    if reference is not None:
+        d = [by[("eob", b)]["image_psnr_db"] - by[("cpca", b)]["image_psnr_db"] for b in labels
+             if ("eob", b) in by and ("cpca", b) in by]
+        figures["eob_minus_cpca_converged_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
     print(f"total_s: {time.perf_counter() - t_all:.1f}")
     for k, v in figures.items():
         print(f"{k}: {v:.2f}")
