@@ -161,7 +161,8 @@ def check_choice(name, value, choices):
 
 def check_number(name, value, lo=None, hi=None, integer=False, lo_open=False):
     ok = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.integer, np.floating))
-    if not ok or isinstance(value, bool) or not np.isfinite(value) \
+    # float(): a Python int beyond int64 is no ufunc input (TypeError) and may overflow a float.
+    if not ok or isinstance(value, bool) or not np.isfinite(float(value) if abs(value) < 1e300 else np.inf) \
             or (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi):
         rng = f"{'(' if lo_open else '['}{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
         raise ValueError(f"{name} must be {'an integer' if integer else 'a number'} in {rng}, got {value!r}")
