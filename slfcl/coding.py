@@ -201,3 +201,90 @@ def zigzag(q: np.ndarray) -> np.ndarray:
 def unzigzag(z: np.ndarray) -> np.ndarray:
     z = np.asarray(z, np.int32)
     return ((z >> 1) ^ -(z & 1)).astype(np.int16)
+
+
+# Position-major coefficients (the default layout) ------------------------------------------------
+#
+# Stored texel by texel, the values of one HRDF follow each other: a mix of every position's
+# magnitudes, which zstd's per-block statistics see as one wide distribution. Stored position by
+# position instead (all texels' coefficient at position j, then j + 1, ...), texels grouped by
+# exemplar within a position, neighbouring texels' values at the same position follow each other:
+# their differences are small, and the positions each texel keeps become one bit-plane per position.
+# Measured (tools/bench_codec.py --snr 38, 16 384 HRDFs): values 549 -> 264 kB, indices 70 -> 43 kB.
+
+def exemplar_rank(exemplar: np.ndarray) -> np.ndarray:
+    """(nv,) int64: each texel's place when the texels are ordered by exemplar (stable: by texel
+    within an exemplar)."""
+    order = np.argsort(np.asarray(exemplar), kind="stable")
+    rank = np.empty(order.size, np.int64)
+    rank[order] = np.arange(order.size)
+    return rank
+
+
+def pack_map(idx: np.ndarray, owner: np.ndarray, rank: np.ndarray, mm: int) -> np.ndarray:
+    """uint8 (mm, ceil(nv / 8)): row j holds, bit-packed (np.packbits order: the first texel in the
+    high bit), one bit per texel in exemplar order (``rank``), set where the texel keeps position j."""
+    nv = rank.size
+    out = np.zeros((mm, (nv + 7) // 8), np.uint8)
+    r = rank[np.asarray(owner, np.int64)]
+    np.bitwise_or.at(out, (np.asarray(idx, np.int64), r >> 3), (128 >> (r & 7)).astype(np.uint8))
+    return out
+
+
+def stream_order(idx: np.ndarray, owner: np.ndarray, rank: np.ndarray) -> np.ndarray:
+    """Permutation of the coefficients (texel-major) into the stream: position, then exemplar
+    order (``rank`` of the owner)."""
+    return np.lexsort((rank[np.asarray(owner, np.int64)], np.asarray(idx, np.int64)))
+
+
+def delta_runs(q: np.ndarray, new_run: np.ndarray) -> np.ndarray:
+    """uint16 zigzag of each value minus the one before it in its run (the first of a run as it
+    is), along the last axis, with int16 wrap-around: exact for every int16."""
+    x = np.asarray(q, np.int32)
+    d = x.copy()
+    d[..., 1:] -= np.where(new_run[1:], 0, x[..., :-1])
+    return zigzag(d.astype(np.int16))
+
+
+def undelta_runs(z: np.ndarray, new_run: np.ndarray) -> np.ndarray:
+    """int16 values back from :func:`delta_runs` (a cumulative sum within runs, mod 2^16)."""
+    d = unzigzag(z).astype(np.int64)
+    cs = np.cumsum(d, axis=-1)
+    if cs.shape[-1] == 0:
+        return cs.astype(np.int16)
+    start = np.maximum.accumulate(np.where(new_run, np.arange(new_run.size), 0))
+    return (cs - cs[..., start] + d[..., start]).astype(np.int16)
+
+
+def pack_coefficients(idx, qval, count, exemplar, mm):
+    """-> (``coef_map`` uint8 (mm, ceil(nv / 8)), ``coef_dz`` uint16 (C, total)) of texel-major
+    coefficients: positions as bit-planes (:func:`pack_map`); values channel-planar in stream order
+    (:func:`stream_order`), each minus the previous one of the same position and exemplar
+    (:func:`delta_runs`)."""
+    count = np.asarray(count, np.int64)
+    owner = np.repeat(np.arange(count.size), count)
+    rank = exemplar_rank(exemplar)
+    o = stream_order(idx, owner, rank)
+    pos, ex = np.asarray(idx, np.int64)[o], np.asarray(exemplar, np.int64)[owner[o]]
+    new_run = np.ones(o.size, bool)
+    new_run[1:] = (pos[1:] != pos[:-1]) | (ex[1:] != ex[:-1])
+    q = np.asarray(qval, np.int16)
+    q = q.reshape(o.size, q.shape[-1] if q.ndim == 2 else 1)
+    return pack_map(idx, owner, rank, mm), np.ascontiguousarray(delta_runs(q[o].T, new_run))
+
+
+def unpack_coefficients(bitmap, dz, exemplar):
+    """Texel-major (count (nv,), idx uint16 (total,), values int16 (total, C)) back from
+    :func:`pack_coefficients` (shapes checked by the caller)."""
+    nv = len(exemplar)
+    bits = np.unpackbits(bitmap, axis=1, count=nv)
+    pos, r = np.nonzero(bits)                       # position-major, exemplar order within: the stream
+    order = np.argsort(np.asarray(exemplar), kind="stable")
+    texel = order[r]
+    ex = np.asarray(exemplar, np.int64)[texel]
+    new_run = np.ones(pos.size, bool)
+    new_run[1:] = (pos[1:] != pos[:-1]) | (ex[1:] != ex[:-1])
+    x = undelta_runs(dz, new_run)                   # (C, total) in stream order
+    back = np.lexsort((pos, texel))                 # texel-major, positions increasing
+    count = np.bincount(texel, minlength=nv)
+    return count, pos[back].astype(np.uint16), np.ascontiguousarray(x[:, back].T)

@@ -243,7 +243,7 @@ class EOBCodec(Codec):
         live_n, pruned = len(Us), False
         if self.prune:
             # What one coefficient costs in this file, measured: the price exemplars compete with.
-            coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "step", "count")
+            coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "coef_map", "coef_dz", "step", "count")
                                        if k in sections})
             live = oc.prune(alloc, max(len(coef), 1) / max(int(codes.count.sum()), 1))
             if not live.all():
@@ -286,8 +286,7 @@ class EOBCodec(Codec):
             raise FormatError(f"a texel names exemplar {int(exemplar[live].max())} of {E}")
         offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
         total = int(offset[-1])
-        idx = section(sections, "coef_idx", np.uint16, (total,))
-        qval = rd.read_values(sections, total, c, section, FormatError)
+        idx, qval = rd.read_coefficients(sections, count, exemplar, m1 * m2, c, section, FormatError)
         if total and int(idx.max()) >= m1 * m2:
             raise FormatError(f"a coefficient index {int(idx.max())} is out of range for {m1}x{m2} directions")
         if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)):

@@ -536,10 +536,12 @@ class ObjectCoder:
         return c, qval, step
 
 
-def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int) -> dict:
+def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int, coefficients: bool = True) -> dict:
     """The EOB sections of a coded object: stored exemplars renumbered in order, bases as int16
     with ``basis_step`` (then the shared DCT pair, when used, is not stored: the optional section
-    ``shared_dct`` says that exemplar index E, one past the stored ones, names it) or as floats."""
+    ``shared_dct`` says that exemplar index E, one past the stored ones, names it) or as floats.
+    ``coefficients=False``: the position-major sections are None, for a caller that assembles
+    them (slfcl.stream)."""
     from . import coding
     count = c.count
     used = np.unique(c.exemplar[count > 0])
@@ -564,15 +566,14 @@ def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int) -> 
         out["basis_step"] = coder.basis_exp[stored].astype(np.int16)
     if dct_used:
         out["shared_dct"] = np.ones(1, np.uint8)
-    out.update({
-        "exemplar": np.where(count > 0, remap[c.exemplar], 0).astype(np.uint16),
-        "count": count.astype(np.uint32),
-        "step": step,
-        "coef_idx": c.idx.astype(np.uint16),
-    })
-    if implicit:   # the new layout: values zigzag-coded, one channel after the other
-        out["coef_zz"] = np.ascontiguousarray(coding.zigzag(qval).T)
+    exemplar = np.where(count > 0, remap[c.exemplar], 0).astype(np.uint16)
+    out.update({"exemplar": exemplar, "count": count.astype(np.uint32), "step": step})
+    if implicit:   # the new layout: position-major bit-planes and run deltas (coding.pack_coefficients)
+        m1, m2 = coder.U.shape[1], coder.V.shape[1]
+        out["coef_map"], out["coef_dz"] = coding.pack_coefficients(c.idx, qval, count, exemplar, m1 * m2) \
+            if coefficients else (None, None)
     else:
+        out["coef_idx"] = c.idx.astype(np.uint16)
         out["coef_val"] = qval
     return out
 
@@ -610,15 +611,37 @@ def read_bases(sections: dict, m1: int, m2: int, section, FormatError):
     return U, V
 
 
-def read_values(sections: dict, total: int, c: int, section, FormatError) -> np.ndarray:
-    """int16 (total, C) quantised values: ``coef_val`` (format v1, interleaved) or ``coef_zz``
-    (uint16 zigzag, planar (C, total)), never both."""
+def read_coefficients(sections: dict, count, exemplar, mm: int, c: int, section, FormatError):
+    """Texel-major (uint16 packed indices (total,), int16 values (total, C)) of an EOB file, in any
+    of its layouts: ``coef_idx`` with ``coef_val`` (format v1, interleaved) or ``coef_zz`` (uint16
+    zigzag, planar (C, total)); or ``coef_map`` with ``coef_dz`` (position-major, see
+    :func:`slfcl.coding.pack_coefficients`), whose bit-planes must agree with ``count``."""
     from . import coding
+    total = int(np.sum(count, dtype=np.int64))
+    if "coef_map" in sections:
+        extra = [k for k in ("coef_idx", "coef_val", "coef_zz") if k in sections]
+        if extra:
+            raise FormatError(f"section 'coef_map' together with {extra}: a file holds one coefficient layout")
+        nv = len(count)
+        bitmap = section(sections, "coef_map", np.uint8, (mm, (nv + 7) // 8))
+        if nv % 8 and np.any(bitmap[:, -1] & np.uint8((1 << (8 - nv % 8)) - 1)):
+            raise FormatError(f"section 'coef_map' has bits set past the {nv} valid texels")
+        dz = section(sections, "coef_dz", np.uint16, (c, total))
+        got, idx, qval = coding.unpack_coefficients(bitmap, dz, exemplar)
+        bad = np.flatnonzero(got != count)
+        if bad.size:
+            i = int(bad[0])
+            raise FormatError(f"section 'coef_map' holds {int(got[i])} coefficients of valid texel {i}, "
+                              f"section 'count' {int(count[i])}")
+        return idx, qval
+    if "coef_dz" in sections:
+        raise FormatError("section 'coef_dz' without 'coef_map'")
+    idx = section(sections, "coef_idx", np.uint16, (total,))
     if "coef_zz" in sections:
         if "coef_val" in sections:
             raise FormatError("sections 'coef_val' and 'coef_zz' both present")
-        return coding.unzigzag(section(sections, "coef_zz", np.uint16, (c, total))).T
-    return section(sections, "coef_val", np.int16, (total, c))
+        return idx, coding.unzigzag(section(sections, "coef_zz", np.uint16, (c, total))).T
+    return idx, section(sections, "coef_val", np.int16, (total, c))
 
 
 WEIGHTS = ("none", "tonemap")

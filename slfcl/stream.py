@@ -472,9 +472,71 @@ def code_task(path, a_, b_, labels, bases, p):
         # layout); the exemplar numbering needs every chunk, so the driver makes that section.
         coder = SimpleNamespace(U=bases["U"], V=bases["V"], shared=bases["shared"], basis_exp=bases["basis_exp"],
                                 basis_dtype=p["basis_dtype"])
-        sec = rd.file_sections(coder, c, qval, step, 0)
+        if coder.basis_exp is not None:
+            # Position-major layout (coding.pack_coefficients): the chunk's coefficients by
+            # position, then exemplar (the global index orders as the stored one), then texel;
+            # the driver merges the chunks position by position.
+            owner = np.repeat(np.arange(n), c.count)
+            order = np.lexsort((c.exemplar[owner], c.idx.astype(np.int64)))
+            bounds = np.searchsorted(c.idx[order], np.arange(bases["U"].shape[1] * bases["V"].shape[1] + 1))
+            coefs = {"pos_owner": owner[order].astype(np.int32),
+                     "pos_val": np.ascontiguousarray(qval.reshape(owner.size, H.shape[3])[order].T),
+                     "pos_bounds": bounds.astype(np.int64)}
+        else:
+            sec = rd.file_sections(coder, c, qval, step, 0)
+            coefs = {k: sec[k] for k in PER_COEFFICIENT if k in sec}
         return {"exemplar": c.exemplar.astype(np.int32), "count": c.count.astype(np.uint32), "step": step,
-                "coefs": {k: sec[k] for k in PER_COEFFICIENT if k in sec}, "residual": math.fsum(c.residual)}
+                "coefs": coefs, "residual": math.fsum(c.residual)}
+
+
+def _position_major_pieces(spill, coded, exemplar, mm, nc):
+    """``coef_map`` and ``coef_dz`` (coding.pack_coefficients) as pieces, one per position (and
+    channel): each merges the chunks' coefficients at that position, read from the spilled files
+    with positioned reads, so no more than one position's coefficients are in memory."""
+    rank = coding.exemplar_rank(exemplar)
+    exemplar = np.asarray(exemplar, np.int64)
+    base = np.concatenate([[0], np.cumsum([len(c["count"]) for c in coded])])
+    nv = int(base[-1])
+    bounds = [np.load(os.path.join(spill, f"pos_bounds-{i}.npy")) for i in range(len(coded))]
+    lengths = [int(b[-1]) for b in bounds]
+
+    def read(name, i, start, stop, dtype, row=0, rows=1):
+        # Row ``row`` of a (rows, length) array saved with np.save: elements [start, stop).
+        path = os.path.join(spill, f"{name}-{i}.npy")
+        with open(path, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            (np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0)(f)
+            head = f.tell()
+        item = np.dtype(dtype).itemsize
+        return np.fromfile(path, dtype, stop - start, offset=head + item * (row * lengths[i] + start))
+
+    def at(p):
+        """Global owners of position p's coefficients, in stream order, and the order applied."""
+        own = np.concatenate([read("pos_owner", i, int(b[p]), int(b[p + 1]), np.int32).astype(np.int64) + base[i]
+                              for i, b in enumerate(bounds)])
+        order = np.argsort(rank[own], kind="stable")
+        return own[order], order
+
+    def row(p):
+        own, _ = at(p)
+        out = np.zeros((nv + 7) // 8, np.uint8)
+        r = rank[own]
+        np.bitwise_or.at(out, r >> 3, (128 >> (r & 7)).astype(np.uint8))
+        return out
+
+    def values(ch, p):
+        own, order = at(p)
+        q = np.concatenate([read("pos_val", i, int(b[p]), int(b[p + 1]), np.int16, ch, nc)
+                            for i, b in enumerate(bounds)])[order]
+        ex = exemplar[own]
+        new_run = np.ones(own.size, bool)
+        new_run[1:] = ex[1:] != ex[:-1]
+        return coding.delta_runs(q, new_run)
+
+    total = sum(lengths)
+    return {"coef_map": container.Pieces(np.uint8, (mm, (nv + 7) // 8), [lambda p=p: row(p) for p in range(mm)]),
+            "coef_dz": container.Pieces(np.uint16, (nc, total),
+                                        [lambda ch=ch, p=p: values(ch, p) for ch in range(nc) for p in range(mm)])}
 
 
 # The driver --------------------------------------------------------------------------------------
@@ -728,7 +790,9 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
             sections["texels"] = texels_valid
         # The per-texel sections (and the bases) from every chunk's codes; the per-coefficient ones
         # (here empty) replaced by the chunks' pieces on disk.
-        sections.update(rd.file_sections(coder, codes, np.zeros((0, nc), np.int16), step, n_found))
+        sections.update(rd.file_sections(coder, codes, np.zeros((0, nc), np.int16), step, n_found, coefficients=False))
+        if "coef_map" in sections:
+            sections.update(_position_major_pieces(spill, coded, sections["exemplar"], m1 * m2, nc))
         for k, axis in PER_COEFFICIENT.items():
             if k not in sections:
                 continue
@@ -743,7 +807,7 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
                 pieces = [lambda f=f, ch=ch: np.load(f)[ch] for ch in range(shape[0]) for f in files]
             sections[k] = container.Pieces(sections[k].dtype, shape, pieces)
         missing = set(sections) - set(PER_COEFFICIENT) - {"mask", "texels", "U", "V", "basis_step", "shared_dct",
-                                                           "exemplar", "count", "step"}
+                                                           "exemplar", "count", "step", "coef_map", "coef_dz"}
         if missing:   # a section this encoder does not know how to gather from chunks
             raise RuntimeError(f"streaming encode cannot assemble section(s) {sorted(missing)}")
         data = container.pack(header, sections)

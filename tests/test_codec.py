@@ -70,7 +70,10 @@ def test_what_the_file_holds(runtime, slf):
     H = slf.radiance[slf.mask]
     zero = ~H.reshape(nv, -1).any(axis=1)
     assert zero.any() and np.all(sec["count"][zero] == 0)
-    assert sec["coef_idx"].size == sec["count"].sum()
+    # Position-major coefficients: one bit-plane per position, the values planar (coding.pack_coefficients).
+    m = slf.radiance.shape[1] * slf.radiance.shape[2]
+    assert sec["coef_map"].shape == (m, (nv + 7) // 8) and sec["coef_dz"].shape == (3, sec["count"].sum())
+    assert "coef_idx" not in sec and "coef_zz" not in sec
     assert header["codec"] == codec.get_config()
     assert "texels" not in sec                     # the atlas in row-major order needs no coordinates
 

@@ -175,7 +175,7 @@ def test_new_format_sections_and_damage(runtime, small):
     data = c.encode(small, device=runtime, progress=False)
     header, sec = container.unpack(data)
     assert sec["U"].dtype == np.uint16 and sec["basis_step"].shape == (sec["U"].shape[0],)
-    assert "coef_val" not in sec and sec["coef_zz"].shape == (3, sec["coef_idx"].size)
+    assert "coef_val" not in sec and sec["coef_dz"].shape == (3, sec["count"].sum())
     back = slfcl.decode(data)
     # Old readers' layout, float16 bases, decodes through the same reader.
     c16 = slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=0.02, basis_dtype="float16")
@@ -183,7 +183,7 @@ def test_new_format_sections_and_damage(runtime, small):
     assert sec16["U"].dtype == np.float16 and "basis_step" not in sec16
     # Bad basis steps and flags are format errors naming the section.
     for name, bad in (("basis_step", lambda a: a + 200), ("shared_dct", lambda a: a + 1), ("basis_step", lambda a: a[:-1]),
-                      ("coef_zz", lambda a: a[:, :-1])):
+                      ("coef_dz", lambda a: a[:, :-1]), ("coef_map", lambda a: a[:-1])):
         if name not in sec:
             continue
         s2 = dict(sec)
