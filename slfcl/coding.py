@@ -256,11 +256,33 @@ def undelta_runs(z: np.ndarray, new_run: np.ndarray) -> np.ndarray:
     return (cs - cs[..., start] + d[..., start]).astype(np.int16)
 
 
+def _entropy_bits(z: np.ndarray, seg: np.ndarray, n_seg: int) -> np.ndarray:
+    """(rows, n_seg) order-0 entropy in bits of each row's values within each segment."""
+    out = np.zeros((z.shape[0], n_seg))
+    for r in range(z.shape[0]):
+        key, cnt = np.unique(seg * 65536 + z[r].astype(np.int64), return_counts=True)
+        owner = key >> 16
+        size = np.bincount(owner, cnt, minlength=n_seg)
+        out[r] = np.bincount(owner, cnt * np.log2(size[owner] / cnt), minlength=n_seg)
+    return out
+
+
+def choose_deltas(q: np.ndarray, new_run: np.ndarray, seg: np.ndarray, n_seg: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per row (channel) and segment (position) of the stream, the run deltas where their order-0
+    entropy is lower than that of the values themselves (smooth neighbours: deltas are small;
+    noise: a difference of two noisy values is noisier than either). -> (uint8 (rows, n_seg) flags,
+    the uint16 stream)."""
+    raw, dz = zigzag(q), delta_runs(q, new_run)
+    flags = (_entropy_bits(dz, seg, n_seg) < _entropy_bits(raw, seg, n_seg)).astype(np.uint8)
+    return flags, np.where(flags[:, seg].astype(bool), dz, raw)
+
+
 def pack_coefficients(idx, qval, count, exemplar, mm):
-    """-> (``coef_map`` uint8 (mm, ceil(nv / 8)), ``coef_dz`` uint16 (C, total)) of texel-major
-    coefficients: positions as bit-planes (:func:`pack_map`); values channel-planar in stream order
-    (:func:`stream_order`), each minus the previous one of the same position and exemplar
-    (:func:`delta_runs`)."""
+    """-> (``coef_map`` uint8 (mm, ceil(nv / 8)), ``coef_delta`` uint8 (C, mm), ``coef_dz`` uint16
+    (C, total)) of texel-major coefficients: positions as bit-planes (:func:`pack_map`); values
+    channel-planar in stream order (:func:`stream_order`), zigzag-coded, in the (channel, position)
+    streams ``coef_delta`` flags each minus the previous one of the same position and exemplar
+    (:func:`delta_runs`, :func:`choose_deltas`)."""
     count = np.asarray(count, np.int64)
     owner = np.repeat(np.arange(count.size), count)
     rank = exemplar_rank(exemplar)
@@ -270,12 +292,13 @@ def pack_coefficients(idx, qval, count, exemplar, mm):
     new_run[1:] = (pos[1:] != pos[:-1]) | (ex[1:] != ex[:-1])
     q = np.asarray(qval, np.int16)
     q = q.reshape(o.size, q.shape[-1] if q.ndim == 2 else 1)
-    return pack_map(idx, owner, rank, mm), np.ascontiguousarray(delta_runs(q[o].T, new_run))
+    flags, dz = choose_deltas(q[o].T, new_run, pos, mm)
+    return pack_map(idx, owner, rank, mm), flags, np.ascontiguousarray(dz)
 
 
-def unpack_coefficients(bitmap, dz, exemplar):
+def unpack_coefficients(bitmap, flags, dz, exemplar):
     """Texel-major (count (nv,), idx uint16 (total,), values int16 (total, C)) back from
-    :func:`pack_coefficients` (shapes checked by the caller)."""
+    :func:`pack_coefficients` (shapes and flags checked by the caller)."""
     nv = len(exemplar)
     bits = np.unpackbits(bitmap, axis=1, count=nv)
     pos, r = np.nonzero(bits)                       # position-major, exemplar order within: the stream
@@ -284,7 +307,7 @@ def unpack_coefficients(bitmap, dz, exemplar):
     ex = np.asarray(exemplar, np.int64)[texel]
     new_run = np.ones(pos.size, bool)
     new_run[1:] = (pos[1:] != pos[:-1]) | (ex[1:] != ex[:-1])
-    x = undelta_runs(dz, new_run)                   # (C, total) in stream order
+    x = np.where(np.asarray(flags, bool)[:, pos], undelta_runs(dz, new_run), unzigzag(dz))   # (C, total), stream order
     back = np.lexsort((pos, texel))                 # texel-major, positions increasing
     count = np.bincount(texel, minlength=nv)
     return count, pos[back].astype(np.uint16), np.ascontiguousarray(x[:, back].T)

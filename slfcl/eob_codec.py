@@ -243,7 +243,7 @@ class EOBCodec(Codec):
         live_n, pruned = len(Us), False
         if self.prune:
             # What one coefficient costs in this file, measured: the price exemplars compete with.
-            coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "coef_map", "coef_dz", "step", "count")
+            coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "coef_map", "coef_delta", "coef_dz", "step", "count")
                                        if k in sections})
             live = oc.prune(alloc, max(len(coef), 1) / max(int(codes.count.sum()), 1))
             if not live.all():

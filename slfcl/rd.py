@@ -570,8 +570,8 @@ def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int, coe
     out.update({"exemplar": exemplar, "count": count.astype(np.uint32), "step": step})
     if implicit:   # the new layout: position-major bit-planes and run deltas (coding.pack_coefficients)
         m1, m2 = coder.U.shape[1], coder.V.shape[1]
-        out["coef_map"], out["coef_dz"] = coding.pack_coefficients(c.idx, qval, count, exemplar, m1 * m2) \
-            if coefficients else (None, None)
+        out["coef_map"], out["coef_delta"], out["coef_dz"] = \
+            coding.pack_coefficients(c.idx, qval, count, exemplar, m1 * m2) if coefficients else (None, None, None)
     else:
         out["coef_idx"] = c.idx.astype(np.uint16)
         out["coef_val"] = qval
@@ -614,7 +614,7 @@ def read_bases(sections: dict, m1: int, m2: int, section, FormatError):
 def read_coefficients(sections: dict, count, exemplar, mm: int, c: int, section, FormatError):
     """Texel-major (uint16 packed indices (total,), int16 values (total, C)) of an EOB file, in any
     of its layouts: ``coef_idx`` with ``coef_val`` (format v1, interleaved) or ``coef_zz`` (uint16
-    zigzag, planar (C, total)); or ``coef_map`` with ``coef_dz`` (position-major, see
+    zigzag, planar (C, total)); or ``coef_map``, ``coef_delta`` and ``coef_dz`` (position-major, see
     :func:`slfcl.coding.pack_coefficients`), whose bit-planes must agree with ``count``."""
     from . import coding
     total = int(np.sum(count, dtype=np.int64))
@@ -626,16 +626,20 @@ def read_coefficients(sections: dict, count, exemplar, mm: int, c: int, section,
         bitmap = section(sections, "coef_map", np.uint8, (mm, (nv + 7) // 8))
         if nv % 8 and np.any(bitmap[:, -1] & np.uint8((1 << (8 - nv % 8)) - 1)):
             raise FormatError(f"section 'coef_map' has bits set past the {nv} valid texels")
+        flags = section(sections, "coef_delta", np.uint8, (c, mm))
+        if np.any(flags > 1):
+            raise FormatError("section 'coef_delta' holds a value other than 0 and 1")
         dz = section(sections, "coef_dz", np.uint16, (c, total))
-        got, idx, qval = coding.unpack_coefficients(bitmap, dz, exemplar)
+        got, idx, qval = coding.unpack_coefficients(bitmap, flags, dz, exemplar)
         bad = np.flatnonzero(got != count)
         if bad.size:
             i = int(bad[0])
             raise FormatError(f"section 'coef_map' holds {int(got[i])} coefficients of valid texel {i}, "
                               f"section 'count' {int(count[i])}")
         return idx, qval
-    if "coef_dz" in sections:
-        raise FormatError("section 'coef_dz' without 'coef_map'")
+    for k in ("coef_dz", "coef_delta"):
+        if k in sections:
+            raise FormatError(f"section {k!r} without 'coef_map'")
     idx = section(sections, "coef_idx", np.uint16, (total,))
     if "coef_zz" in sections:
         if "coef_val" in sections:

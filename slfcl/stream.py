@@ -490,8 +490,8 @@ def code_task(path, a_, b_, labels, bases, p):
 
 
 def _position_major_pieces(spill, coded, exemplar, mm, nc):
-    """``coef_map`` and ``coef_dz`` (coding.pack_coefficients) as pieces, one per position (and
-    channel): each merges the chunks' coefficients at that position, read from the spilled files
+    """``coef_map``, ``coef_delta`` and ``coef_dz`` (coding.pack_coefficients), the first and last
+    as pieces, one per position (and channel): each merges the chunks' coefficients at that position, read from the spilled files
     with positioned reads, so no more than one position's coefficients are in memory."""
     rank = coding.exemplar_rank(exemplar)
     exemplar = np.asarray(exemplar, np.int64)
@@ -525,18 +525,22 @@ def _position_major_pieces(spill, coded, exemplar, mm, nc):
         return out
 
     def values(ch, p):
+        """(delta flag, uint16 stream) of channel ch at position p (coding.choose_deltas)."""
         own, order = at(p)
         q = np.concatenate([read("pos_val", i, int(b[p]), int(b[p + 1]), np.int16, ch, nc)
                             for i, b in enumerate(bounds)])[order]
         ex = exemplar[own]
         new_run = np.ones(own.size, bool)
         new_run[1:] = ex[1:] != ex[:-1]
-        return coding.delta_runs(q, new_run)
+        flag, z = coding.choose_deltas(q[None], new_run, np.zeros(own.size, np.int64), 1)
+        return int(flag[0, 0]), z[0]
 
+    flags = np.array([[values(ch, p)[0] for p in range(mm)] for ch in range(nc)], np.uint8)
     total = sum(lengths)
     return {"coef_map": container.Pieces(np.uint8, (mm, (nv + 7) // 8), [lambda p=p: row(p) for p in range(mm)]),
+            "coef_delta": flags,
             "coef_dz": container.Pieces(np.uint16, (nc, total),
-                                        [lambda ch=ch, p=p: values(ch, p) for ch in range(nc) for p in range(mm)])}
+                                        [lambda ch=ch, p=p: values(ch, p)[1] for ch in range(nc) for p in range(mm)])}
 
 
 # The driver --------------------------------------------------------------------------------------
@@ -807,7 +811,7 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
                 pieces = [lambda f=f, ch=ch: np.load(f)[ch] for ch in range(shape[0]) for f in files]
             sections[k] = container.Pieces(sections[k].dtype, shape, pieces)
         missing = set(sections) - set(PER_COEFFICIENT) - {"mask", "texels", "U", "V", "basis_step", "shared_dct",
-                                                           "exemplar", "count", "step", "coef_map", "coef_dz"}
+                                                           "exemplar", "count", "step", "coef_map", "coef_delta", "coef_dz"}
         if missing:   # a section this encoder does not know how to gather from chunks
             raise RuntimeError(f"streaming encode cannot assemble section(s) {sorted(missing)}")
         data = container.pack(header, sections)

@@ -18,7 +18,7 @@ def forged_all_invalid(n_texels, atlas, m=16):
     slf = glossy_slf(rows=4, cols=4, m1=m, m2=m)
     header, sections = container.unpack(slfcl.EOBCodec(n_clusters=1, n_exemplars=1, max_iter=0).encode(slf, progress=False))
     header.update(n_texels=int(n_texels), atlas_shape=list(atlas))
-    bases = ("U", "V", "basis_step", "shared_dct")         # per exemplar, not per texel: kept
+    bases = ("U", "V", "basis_step", "shared_dct", "coef_delta")   # per exemplar or position, not per texel: kept
     # (coef_zz and coef_dz are (C, total), coef_map (m1 m2, texels / 8): emptied along their second axis)
     sections = {k: v[:, :0] if k in ("coef_zz", "coef_dz", "coef_map") else v[:0] for k, v in sections.items() if k not in bases} \
         | {k: sections[k] for k in bases if k in sections}
