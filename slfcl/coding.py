@@ -296,18 +296,26 @@ def pack_coefficients(idx, qval, count, exemplar, mm):
     return pack_map(idx, owner, rank, mm), flags, np.ascontiguousarray(dz)
 
 
-def unpack_coefficients(bitmap, flags, dz, exemplar):
-    """Texel-major (count (nv,), idx uint16 (total,), values int16 (total, C)) back from
-    :func:`pack_coefficients` (shapes and flags checked by the caller)."""
-    nv = len(exemplar)
-    bits = np.unpackbits(bitmap, axis=1, count=nv)
+def map_positions(bitmap, exemplar) -> tuple[np.ndarray, np.ndarray]:
+    """(position, texel) of every coefficient a ``coef_map`` holds, in stream order."""
+    bits = np.unpackbits(bitmap, axis=1, count=len(exemplar))
     pos, r = np.nonzero(bits)                       # position-major, exemplar order within: the stream
-    order = np.argsort(np.asarray(exemplar), kind="stable")
-    texel = order[r]
+    return pos, np.argsort(np.asarray(exemplar), kind="stable")[r]
+
+
+def unpack_values(pos, texel, flags, dz, exemplar):
+    """Texel-major (idx uint16 (total,), values int16 (total, C)) from :func:`map_positions` and
+    the value stream."""
     ex = np.asarray(exemplar, np.int64)[texel]
     new_run = np.ones(pos.size, bool)
     new_run[1:] = (pos[1:] != pos[:-1]) | (ex[1:] != ex[:-1])
     x = np.where(np.asarray(flags, bool)[:, pos], undelta_runs(dz, new_run), unzigzag(dz))   # (C, total), stream order
     back = np.lexsort((pos, texel))                 # texel-major, positions increasing
-    count = np.bincount(texel, minlength=nv)
-    return count, pos[back].astype(np.uint16), np.ascontiguousarray(x[:, back].T)
+    return pos[back].astype(np.uint16), np.ascontiguousarray(x[:, back].T)
+
+
+def unpack_coefficients(bitmap, flags, dz, exemplar):
+    """Texel-major (count (nv,), idx uint16 (total,), values int16 (total, C)) back from
+    :func:`pack_coefficients` (shapes, flags and counts checked by the caller: slfcl.rd.read_coefficients)."""
+    pos, texel = map_positions(bitmap, exemplar)
+    return (np.bincount(texel, minlength=len(exemplar)),) + unpack_values(pos, texel, flags, dz, exemplar)

@@ -626,17 +626,18 @@ def read_coefficients(sections: dict, count, exemplar, mm: int, c: int, section,
         bitmap = section(sections, "coef_map", np.uint8, (mm, (nv + 7) // 8))
         if nv % 8 and np.any(bitmap[:, -1] & np.uint8((1 << (8 - nv % 8)) - 1)):
             raise FormatError(f"section 'coef_map' has bits set past the {nv} valid texels")
-        flags = section(sections, "coef_delta", np.uint8, (c, mm))
-        if np.any(flags > 1):
-            raise FormatError("section 'coef_delta' holds a value other than 0 and 1")
-        dz = section(sections, "coef_dz", np.uint16, (c, total))
-        got, idx, qval = coding.unpack_coefficients(bitmap, flags, dz, exemplar)
+        pos, texel = coding.map_positions(bitmap, exemplar)
+        got = np.bincount(texel, minlength=nv)
         bad = np.flatnonzero(got != count)
         if bad.size:
             i = int(bad[0])
             raise FormatError(f"section 'coef_map' holds {int(got[i])} coefficients of valid texel {i}, "
                               f"section 'count' {int(count[i])}")
-        return idx, qval
+        flags = section(sections, "coef_delta", np.uint8, (c, mm))
+        if np.any(flags > 1):
+            raise FormatError("section 'coef_delta' holds a value other than 0 and 1")
+        dz = section(sections, "coef_dz", np.uint16, (c, total))
+        return coding.unpack_values(pos, texel, flags, dz, exemplar)
     for k in ("coef_dz", "coef_delta"):
         if k in sections:
             raise FormatError(f"section {k!r} without 'coef_map'")

@@ -1,0 +1,154 @@
+"""EOB's position-major coefficient layout (coef_map, coef_delta, coef_dz; slfcl.coding.pack_coefficients):
+exact round trips, files that decode as the texel-major layout did, damage refused, the older
+layout still read, and the streaming encoder writing the same sections."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import slfcl
+from slfcl import coding, container, rd, stream
+from slfcl.layout import section
+from slfcl.synthetic import glossy_slf
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures" / "coef_zz"
+SMALL = dict(n_clusters=3, n_exemplars=3, train_sparsity=4, max_iter=2)
+
+
+def _random_codes(rng, nv, mm, nc, smooth):
+    count = rng.integers(0, mm + 1, nv)
+    count[rng.random(nv) < 0.2] = 0
+    idx = [np.sort(rng.choice(mm, k, replace=False)) for k in count]
+    idx = np.concatenate(idx).astype(np.uint16) if count.sum() else np.zeros(0, np.uint16)
+    exemplar = rng.integers(0, 4, nv).astype(np.uint16)
+    total = int(count.sum())
+    if smooth:      # neighbours alike: the run deltas are small
+        q = (1000 + np.cumsum(rng.integers(-2, 3, (total, nc)), axis=0)).astype(np.int16)
+    else:           # the whole int16 range, extremes included
+        q = rng.integers(-32768, 32768, (total, nc)).astype(np.int16)
+        q[rng.random(total) < 0.1] = -32768
+        q[rng.random(total) < 0.1] = 32767
+    return count, idx, exemplar, q
+
+
+@pytest.mark.parametrize("nv,mm,nc", [(1, 1, 1), (13, 7, 3), (97, 31, 3), (211, 61, 1), (0, 5, 3), (8, 3, 3)])
+def test_pack_round_trips_exactly(rng, nv, mm, nc):
+    for smooth in (False, True):
+        count, idx, exemplar, q = _random_codes(rng, nv, mm, nc, smooth)
+        bitmap, flags, dz = coding.pack_coefficients(idx, q, count, exemplar, mm)
+        assert bitmap.shape == (mm, (nv + 7) // 8) and flags.shape == (nc, mm) and dz.shape == (nc, count.sum())
+        back_count, back_idx, back_q = coding.unpack_coefficients(bitmap, flags, dz, exemplar)
+        assert np.array_equal(back_count, count) and np.array_equal(back_idx, idx) and np.array_equal(back_q, q)
+        assert back_idx.dtype == np.uint16 and back_q.dtype == np.int16
+
+
+def test_deltas_are_chosen_per_stream_and_wrap(rng):
+    # Position 0 smooth along the stream, position 1 white noise: deltas for 0 only.
+    n = 997
+    q = np.stack([np.cumsum(rng.integers(-1, 2, n)) + 3000, rng.integers(-3000, 3000, n)]).astype(np.int16)
+    seg = np.repeat([0, 1], n)
+    new_run = np.zeros(2 * n, bool)
+    new_run[[0, n]] = True
+    flags, z = coding.choose_deltas(q.reshape(1, -1), new_run, seg, 2)
+    assert flags.tolist() == [[1, 0]]
+    assert np.array_equal(z[0, n:], coding.zigzag(q[1]))
+    # int16 wrap-around: every difference of two extremes comes back.
+    x = np.array([[-32768, 32767, -32768, 0, 32767, 32767, -1]], np.int16)
+    runs = np.array([True, False, False, False, True, False, False])
+    assert np.array_equal(coding.undelta_runs(coding.delta_runs(x, runs), runs), x)
+
+
+def _old_layout(data):
+    """The same codes in the texel-major layout (coef_idx + coef_zz) slfcl wrote before."""
+    header, sec = container.unpack(data)
+    t = slfcl.EOBCodec.read_codes(header, sec)
+    nc = sec["coef_dz"].shape[0]
+    _, q = rd.read_coefficients(sec, sec["count"], sec["exemplar"], sec["coef_map"].shape[0], nc, section,
+                                slfcl.FormatError)
+    old = {k: v for k, v in sec.items() if k not in ("coef_map", "coef_delta", "coef_dz")}
+    old.update(coef_idx=t["idx"], coef_zz=np.ascontiguousarray(coding.zigzag(q).T))
+    return container.pack(header, old)
+
+
+def _scenes(rng):
+    out = []
+    for seed in (1, 2):
+        g = glossy_slf(rows=16, cols=15, m1=8, m2=8, seed=seed, invalid_fraction=0.1, black_fraction=0.1)
+        noisy = np.maximum(g.radiance * (1 + 0.3 * rng.standard_normal(g.radiance.shape)), 0).astype(np.float32)
+        out += [g, slfcl.SurfaceLightField(noisy, mask=g.mask)]
+    return out
+
+
+def test_files_decode_as_the_texel_major_layout_and_are_smaller(runtime, rng):
+    for slf in _scenes(rng):
+        for tol in (0.003, 0.02, 0.1):
+            data = slfcl.EOBCodec(**SMALL, tolerance=tol).encode(slf, device=runtime, progress=False)
+            old = _old_layout(data)
+            new_back = slfcl.decode(data, device=runtime).radiance
+            assert np.array_equal(new_back, slfcl.decode(old, device=runtime).radiance)
+            # The coefficient sections only (the rest is shared): never larger than texel-major.
+            sizes = {s["name"]: s["stored_bytes"] for f in (data, old) for s in container.describe(f)["sections"]}
+            new_b = sizes["coef_map"] + sizes["coef_delta"] + sizes["coef_dz"]
+            assert new_b <= sizes["coef_idx"] + sizes["coef_zz"], (tol, sizes)
+            assert len(data) < len(old)
+
+
+def _damaged(sec):
+    nv = sec["count"].size
+    live = int(np.flatnonzero(sec["count"])[0])
+    rank = coding.exemplar_rank(sec["exemplar"])[live]
+    j = int(np.flatnonzero((sec["coef_map"][:, rank >> 3] >> (7 - (rank & 7))) & 1)[0])   # a position it keeps
+    flip = sec["coef_map"].copy()
+    flip[j, rank >> 3] ^= np.uint8(128 >> (rank & 7))           # texel `live` loses a coefficient
+    pad = sec["coef_map"].copy()
+    pad[0, -1] |= np.uint8(1)                                  # a bit past the last texel
+    assert nv % 8, "the padding case needs a texel count that is not a multiple of 8"
+    two = sec["coef_delta"].copy()
+    two[0, 0] = 2
+    return [({"coef_map": flip}, f"coef_map.*valid texel {live}"), ({"coef_map": pad}, "past the"),
+            ({"coef_map": sec["coef_map"][:-1]}, "coef_map"), ({"coef_map": sec["coef_map"].astype(np.uint16)}, "coef_map"),
+            ({"coef_delta": two}, "coef_delta"), ({"coef_delta": sec["coef_delta"][:, :-1]}, "coef_delta"),
+            ({"coef_dz": sec["coef_dz"][:, :-1]}, "coef_dz"), ({"coef_dz": sec["coef_dz"].astype(np.int16)}, "coef_dz"),
+            ({"coef_idx": np.zeros(sec["count"].sum(), np.uint16)}, "one coefficient layout"),
+            ({"coef_map": None}, "without 'coef_map'"), ({"coef_delta": None}, "coef_delta.* missing"),
+            ({"coef_dz": None}, "coef_dz.* missing")]
+
+
+def test_damaged_sections_are_refused_by_the_decoder_and_the_renderer(runtime):
+    from slfcl.render import Renderer
+    slf = glossy_slf(rows=5, cols=7, m1=6, m2=5, seed=3, black_fraction=0.1)       # 35 texels
+    header, sec = container.unpack(slfcl.EOBCodec(**SMALL).encode(slf, device=runtime, progress=False))
+    for change, what in _damaged(sec):
+        bad = {k: v for k, v in {**sec, **change}.items() if v is not None}
+        data = container.pack(header, bad)
+        with pytest.raises(slfcl.FormatError, match=what):
+            slfcl.decode(data, device=runtime)
+        with pytest.raises(slfcl.FormatError, match=what):
+            Renderer({"o": data}, device=runtime)
+
+
+@pytest.mark.parametrize("name", ["eob0_slf0", "eob0_slf1"])
+def test_texel_major_files_still_decode(runtime, name):
+    """Files of the texel-major quantised layout (written by slfcl before the position-major one)."""
+    data = container.load(FIXTURES / f"{name}.slfc")
+    _, sec = container.unpack(data)
+    assert "coef_zz" in sec and "coef_idx" in sec and "coef_map" not in sec
+    back = slfcl.decode(data, device=runtime).radiance
+    expect = np.load(FIXTURES / f"{name}.npy")
+    assert back.shape == expect.shape
+    assert np.linalg.norm(back.astype(np.float64) - expect) <= 1e-5 * max(np.linalg.norm(expect), 1e-30)
+
+
+def test_streaming_writes_the_sections_of_its_own_codes(runtime, rng, tmp_path):
+    for k, slf in enumerate(_scenes(rng)[:2]):
+        path = stream.write_chunked(tmp_path / f"s{k}.slfd", slf)
+        codec = slfcl.EOBCodec(**SMALL, tolerance=0.02)
+        files = [stream.encode_chunked(path, codec, chunk_texels=ch, progress=False) for ch in (29, 97, 1000)]
+        assert files[0] == files[1] == files[2]           # the chunking changes nothing
+        header, sec = container.unpack(files[0])
+        t = slfcl.EOBCodec.read_codes(header, sec)
+        _, q = rd.read_coefficients(sec, sec["count"], sec["exemplar"], 64, 3, section, slfcl.FormatError)
+        bitmap, flags, dz = coding.pack_coefficients(t["idx"], q, sec["count"], sec["exemplar"], 64)
+        assert np.array_equal(bitmap, sec["coef_map"]) and np.array_equal(flags, sec["coef_delta"])
+        assert np.array_equal(dz, sec["coef_dz"])
+        assert flags.any() or k == 1
