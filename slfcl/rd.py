@@ -536,10 +536,23 @@ class ObjectCoder:
         return c, qval, step
 
 
-def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int, coefficients: bool = True) -> dict:
+def used_columns(c: Codes, n_exemplars: int, m1: int, m2: int) -> tuple[np.ndarray, np.ndarray]:
+    """(E, m1), (E, m2) bool: the columns of each exemplar's U and V some coefficient uses."""
+    owner = np.repeat(c.exemplar, c.count)
+    r, col = np.divmod(np.asarray(c.idx, np.int64), m2)
+    used_u, used_v = np.zeros((n_exemplars, m1), bool), np.zeros((n_exemplars, m2), bool)
+    used_u[owner, r] = True
+    used_v[owner, col] = True
+    return used_u, used_v
+
+
+def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int, coefficients: bool = True,
+                  columns=None) -> dict:
     """The EOB sections of a coded object: stored exemplars renumbered in order, bases as int16
     with ``basis_step`` (then the shared DCT pair, when used, is not stored: the optional section
     ``shared_dct`` says that exemplar index E, one past the stored ones, names it) or as floats.
+    Quantised bases store 0 in the columns no coefficient uses (:func:`used_columns`, or
+    ``columns`` where the caller has them): the decoder never reads them, and zstd packs zeros.
     ``coefficients=False``: the position-major sections are None, for a caller that assembles
     them (slfcl.stream)."""
     from . import coding
@@ -556,8 +569,11 @@ def file_sections(coder: ObjectCoder, c: Codes, qval, step, n_clusters: int, coe
         remap[coder.shared] = stored.size
     if coder.basis_exp is not None:
         e = coder.basis_exp[stored]
-        U = coding.zigzag(coding.quantise_bases(coder.U[stored].astype(np.float64), e))
-        V = coding.zigzag(coding.quantise_bases(coder.V[stored].astype(np.float64), e))
+        m1, m2 = coder.U.shape[1], coder.V.shape[1]
+        used_u, used_v = used_columns(c, len(coder.U), m1, m2) if columns is None else columns
+        # Measured (tools/bench_codec.py --snr 38): a third of the columns unused, U + V 65 -> 50 kB.
+        U = coding.zigzag(np.where(used_u[stored][:, None, :], coding.quantise_bases(coder.U[stored].astype(np.float64), e), 0))
+        V = coding.zigzag(np.where(used_v[stored][:, None, :], coding.quantise_bases(coder.V[stored].astype(np.float64), e), 0))
     else:
         dt = np.float16 if coder.basis_dtype == "float16" else np.float32
         U, V = coder.U[stored].astype(dt), coder.V[stored].astype(dt)

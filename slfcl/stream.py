@@ -485,8 +485,11 @@ def code_task(path, a_, b_, labels, bases, p):
         else:
             sec = rd.file_sections(coder, c, qval, step, 0)
             coefs = {k: sec[k] for k in PER_COEFFICIENT if k in sec}
-        return {"exemplar": c.exemplar.astype(np.int32), "count": c.count.astype(np.uint32), "step": step,
-                "coefs": coefs, "residual": math.fsum(c.residual)}
+        out = {"exemplar": c.exemplar.astype(np.int32), "count": c.count.astype(np.uint32), "step": step,
+               "coefs": coefs, "residual": math.fsum(c.residual)}
+        if coder.basis_exp is not None:     # which basis columns the chunk uses (rd.file_sections stores only those)
+            out["columns"] = rd.used_columns(c, len(bases["U"]), bases["U"].shape[1], bases["V"].shape[1])
+        return out
 
 
 def _position_major_pieces(spill, coded, exemplar, mm, nc):
@@ -794,7 +797,11 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
             sections["texels"] = texels_valid
         # The per-texel sections (and the bases) from every chunk's codes; the per-coefficient ones
         # (here empty) replaced by the chunks' pieces on disk.
-        sections.update(rd.file_sections(coder, codes, np.zeros((0, nc), np.int16), step, n_found, coefficients=False))
+        columns = None
+        if bases["basis_exp"] is not None:
+            columns = tuple(np.logical_or.reduce([c["columns"][k] for c in coded]) for k in (0, 1))
+        sections.update(rd.file_sections(coder, codes, np.zeros((0, nc), np.int16), step, n_found, coefficients=False,
+                                         columns=columns))
         if "coef_map" in sections:
             sections.update(_position_major_pieces(spill, coded, sections["exemplar"], m1 * m2, nc))
         for k, axis in PER_COEFFICIENT.items():

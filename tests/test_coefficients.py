@@ -152,3 +152,25 @@ def test_streaming_writes_the_sections_of_its_own_codes(runtime, rng, tmp_path):
         assert np.array_equal(bitmap, sec["coef_map"]) and np.array_equal(flags, sec["coef_delta"])
         assert np.array_equal(dz, sec["coef_dz"])
         assert flags.any() or k == 1
+
+
+def test_unused_basis_columns_are_stored_as_zeros_and_never_read(runtime, rng):
+    slf = _scenes(rng)[0]
+    data = slfcl.EOBCodec(**SMALL, tolerance=0.05).encode(slf, device=runtime, progress=False)
+    header, sec = container.unpack(data)
+    t = slfcl.EOBCodec.read_codes(header, sec)
+    m2 = t["V"].shape[1]
+    r, c = np.divmod(t["idx"].astype(np.int64), m2)
+    owner = np.repeat(t["exemplar"], np.diff(t["offset"]))
+    E = sec["U"].shape[0]
+    for name, col in (("U", r), ("V", c)):
+        used = np.zeros((E + 1, sec[name].shape[2]), bool)
+        used[owner, col] = True
+        used = used[:E]
+        assert (~used).any() and used.any()
+        assert np.all(sec[name][np.broadcast_to(~used[:, None, :], sec[name].shape)] == 0)
+        # Any content there decodes the same: the decoder never reads an unused column.
+        junk = dict(sec)
+        junk[name] = np.where(used[:, None, :], sec[name], rng.integers(0, 3000, sec[name].shape)).astype(np.uint16)
+        assert np.array_equal(slfcl.decode(container.pack(header, junk), device=runtime).radiance,
+                              slfcl.decode(data, device=runtime).radiance)
