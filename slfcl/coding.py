@@ -98,6 +98,7 @@ def code_and_quantise(hrdf, labels, U, V, cluster_exemplars, tolerance, threshol
 # strongly correlated, so the opponent values are small and cost few bits; being orthonormal it
 # leaves the error energy, hence the tolerance's promise, unchanged.
 OPPONENT = np.array([[1, 1, 1], [1, 0, -1], [1, -2, 1]], np.float64) / np.sqrt([[3], [2], [6]])
+DEAD_ZONE = 0.0        # values within 0.5 + DEAD_ZONE of a step round toward zero (0: nearest)
 STEP_DENOM = 8          # steps are 2^(e / 8): an exponent e per HRDF, steps at most 9 % off target
 INT_MAX = 32767
 
@@ -134,7 +135,8 @@ def quantise(val: np.ndarray, offset: np.ndarray, noise2: np.ndarray) -> tuple[n
     for _ in range(1 + 2 * INT_MAX):
         rows = todo[owner]
         step = np.exp2(e / STEP_DENOM)
-        q[rows] = np.rint(w[rows] / step[owner[rows]][:, None])
+        x = w[rows] / step[owner[rows]][:, None]
+        q[rows] = np.rint(x) if DEAD_ZONE == 0 else np.sign(x) * np.floor(np.abs(x) + (0.5 - DEAD_ZONE))
         noise = np.bincount(owner[rows], np.sum((q[rows] * step[owner[rows]][:, None] - w[rows]) ** 2, axis=1),
                             minlength=n)
         todo = todo & (noise > noise2) & (e > e_min)

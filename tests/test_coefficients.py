@@ -174,3 +174,17 @@ def test_unused_basis_columns_are_stored_as_zeros_and_never_read(runtime, rng):
         junk[name] = np.where(used[:, None, :], sec[name], rng.integers(0, 3000, sec[name].shape)).astype(np.uint16)
         assert np.array_equal(slfcl.decode(container.pack(header, junk), device=runtime).radiance,
                               slfcl.decode(data, device=runtime).radiance)
+
+
+def test_fuzzed_files_of_both_layouts_decode_or_are_refused(runtime, rng):
+    """Mutated files of the position-major layout and the texel-major fixtures (tools/fuzz_container.py,
+    content mutations included): the original decode or FormatError, never another exception."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import fuzz_container as fuzzmod
+    files = [slfcl.EOBCodec(**SMALL).encode(s, device=runtime, progress=False) for s in fuzzmod.codec_slfs(1)]
+    assert all("coef_map" in container.unpack(f)[1] for f in files)
+    files += [container.load(f) for f in sorted(FIXTURES.glob("*.slfc"))]
+    r = fuzzmod.fuzz(files, cases=600, seed=int(rng.integers(1 << 31)), time_limit_per_case=1.0, decode=True)
+    assert r["crashes"] == 0 and r["hangs"] == 0, r["failures"]
+    assert r["decode_rejected"] > 200 and r["decode_identical"] + r["decode_forged"] > 0
