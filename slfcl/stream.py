@@ -27,9 +27,11 @@ Passes (chunks are fixed ranges of ``chunk_texels`` texels; results are combined
    later one by least D + t k at the previous threshold). "relative" and "absolute" need no such
    pass: their thresholds are per HRDF;
 5. coding (task per chunk): counts, coefficients and quantised values, as :class:`slfcl.rd.ObjectCoder`
-   would give them, and the chunk's per-coefficient sections (:func:`slfcl.rd.file_sections`),
-   which this process spills to a temporary folder as they arrive; ``container.pack`` then
-   compresses each such section piece by piece (:class:`slfcl.container.Pieces`).
+   would give them, and the chunk's per-coefficient sections (:func:`slfcl.rd.file_sections`;
+   for the position-major layout the chunk's coefficients sorted by position), which this process
+   spills to a temporary folder as they arrive; ``container.pack`` then compresses each such
+   section piece by piece (:class:`slfcl.container.Pieces`; position-major: one piece per
+   position, merged from every chunk's spill with positioned reads).
 
 What stays proportional to N in this process: a few arrays of one value per texel (mask, energy,
 label, then exemplar, count and step: about 60 bytes a texel at the peak) and the file itself.
