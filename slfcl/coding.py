@@ -98,6 +98,7 @@ def code_and_quantise(hrdf, labels, U, V, cluster_exemplars, tolerance, threshol
 # strongly correlated, so the opponent values are small and cost few bits; being orthonormal it
 # leaves the error energy, hence the tolerance's promise, unchanged.
 OPPONENT = np.array([[1, 1, 1], [1, 0, -1], [1, -2, 1]], np.float64) / np.sqrt([[3], [2], [6]])
+DEAD_ZONE = 0.0        # values within 0.5 + DEAD_ZONE of a step round toward zero (0: nearest)
 STEP_DENOM = 8          # steps are 2^(e / 8): an exponent e per HRDF, steps at most 9 % off target
 INT_MAX = 32767
 
@@ -134,7 +135,8 @@ def quantise(val: np.ndarray, offset: np.ndarray, noise2: np.ndarray) -> tuple[n
     for _ in range(1 + 2 * INT_MAX):
         rows = todo[owner]
         step = np.exp2(e / STEP_DENOM)
-        q[rows] = np.rint(w[rows] / step[owner[rows]][:, None])
+        x = w[rows] / step[owner[rows]][:, None]
+        q[rows] = np.rint(x) if DEAD_ZONE == 0 else np.sign(x) * np.floor(np.abs(x) + (0.5 - DEAD_ZONE))
         noise = np.bincount(owner[rows], np.sum((q[rows] * step[owner[rows]][:, None] - w[rows]) ** 2, axis=1),
                             minlength=n)
         todo = todo & (noise > noise2) & (e > e_min)
@@ -201,3 +203,121 @@ def zigzag(q: np.ndarray) -> np.ndarray:
 def unzigzag(z: np.ndarray) -> np.ndarray:
     z = np.asarray(z, np.int32)
     return ((z >> 1) ^ -(z & 1)).astype(np.int16)
+
+
+# Position-major coefficients (the default layout) ------------------------------------------------
+#
+# Stored texel by texel, the values of one HRDF follow each other: a mix of every position's
+# magnitudes, which zstd's per-block statistics see as one wide distribution. Stored position by
+# position instead (all texels' coefficient at position j, then j + 1, ...), texels grouped by
+# exemplar within a position, neighbouring texels' values at the same position follow each other:
+# their differences are small, and the positions each texel keeps become one bit-plane per position.
+# Measured (tools/bench_codec.py --snr 38, 16 384 HRDFs): values 549 -> 264 kB, indices 70 -> 43 kB.
+
+def exemplar_rank(exemplar: np.ndarray) -> np.ndarray:
+    """(nv,) int64: each texel's place when the texels are ordered by exemplar (stable: by texel
+    within an exemplar)."""
+    order = np.argsort(np.asarray(exemplar), kind="stable")
+    rank = np.empty(order.size, np.int64)
+    rank[order] = np.arange(order.size)
+    return rank
+
+
+def pack_map(idx: np.ndarray, owner: np.ndarray, rank: np.ndarray, mm: int) -> np.ndarray:
+    """uint8 (mm, ceil(nv / 8)): row j holds, bit-packed (np.packbits order: the first texel in the
+    high bit), one bit per texel in exemplar order (``rank``), set where the texel keeps position j."""
+    nv = rank.size
+    out = np.zeros((mm, (nv + 7) // 8), np.uint8)
+    r = rank[np.asarray(owner, np.int64)]
+    np.bitwise_or.at(out, (np.asarray(idx, np.int64), r >> 3), (128 >> (r & 7)).astype(np.uint8))
+    return out
+
+
+def stream_order(idx: np.ndarray, owner: np.ndarray, rank: np.ndarray) -> np.ndarray:
+    """Permutation of the coefficients (texel-major) into the stream: position, then exemplar
+    order (``rank`` of the owner)."""
+    return np.lexsort((rank[np.asarray(owner, np.int64)], np.asarray(idx, np.int64)))
+
+
+def delta_runs(q: np.ndarray, new_run: np.ndarray) -> np.ndarray:
+    """uint16 zigzag of each value minus the one before it in its run (the first of a run as it
+    is), along the last axis, with int16 wrap-around: exact for every int16."""
+    x = np.asarray(q, np.int32)
+    d = x.copy()
+    d[..., 1:] -= np.where(new_run[1:], 0, x[..., :-1])
+    return zigzag(d.astype(np.int16))
+
+
+def undelta_runs(z: np.ndarray, new_run: np.ndarray) -> np.ndarray:
+    """int16 values back from :func:`delta_runs` (a cumulative sum within runs, mod 2^16)."""
+    d = unzigzag(z).astype(np.int64)
+    cs = np.cumsum(d, axis=-1)
+    if cs.shape[-1] == 0:
+        return cs.astype(np.int16)
+    start = np.maximum.accumulate(np.where(new_run, np.arange(new_run.size), 0))
+    return (cs - cs[..., start] + d[..., start]).astype(np.int16)
+
+
+def _entropy_bits(z: np.ndarray, seg: np.ndarray, n_seg: int) -> np.ndarray:
+    """(rows, n_seg) order-0 entropy in bits of each row's values within each segment."""
+    out = np.zeros((z.shape[0], n_seg))
+    for r in range(z.shape[0]):
+        key, cnt = np.unique(seg * 65536 + z[r].astype(np.int64), return_counts=True)
+        owner = key >> 16
+        size = np.bincount(owner, cnt, minlength=n_seg)
+        out[r] = np.bincount(owner, cnt * np.log2(size[owner] / cnt), minlength=n_seg)
+    return out
+
+
+def choose_deltas(q: np.ndarray, new_run: np.ndarray, seg: np.ndarray, n_seg: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per row (channel) and segment (position) of the stream, the run deltas where their order-0
+    entropy is lower than that of the values themselves (smooth neighbours: deltas are small;
+    noise: a difference of two noisy values is noisier than either). -> (uint8 (rows, n_seg) flags,
+    the uint16 stream)."""
+    raw, dz = zigzag(q), delta_runs(q, new_run)
+    flags = (_entropy_bits(dz, seg, n_seg) < _entropy_bits(raw, seg, n_seg)).astype(np.uint8)
+    return flags, np.where(flags[:, seg].astype(bool), dz, raw)
+
+
+def pack_coefficients(idx, qval, count, exemplar, mm):
+    """-> (``coef_map`` uint8 (mm, ceil(nv / 8)), ``coef_delta`` uint8 (C, mm), ``coef_dz`` uint16
+    (C, total)) of texel-major coefficients: positions as bit-planes (:func:`pack_map`); values
+    channel-planar in stream order (:func:`stream_order`), zigzag-coded, in the (channel, position)
+    streams ``coef_delta`` flags each minus the previous one of the same position and exemplar
+    (:func:`delta_runs`, :func:`choose_deltas`)."""
+    count = np.asarray(count, np.int64)
+    owner = np.repeat(np.arange(count.size), count)
+    rank = exemplar_rank(exemplar)
+    o = stream_order(idx, owner, rank)
+    pos, ex = np.asarray(idx, np.int64)[o], np.asarray(exemplar, np.int64)[owner[o]]
+    new_run = np.ones(o.size, bool)
+    new_run[1:] = (pos[1:] != pos[:-1]) | (ex[1:] != ex[:-1])
+    q = np.asarray(qval, np.int16)
+    q = q.reshape(o.size, q.shape[-1] if q.ndim == 2 else 1)
+    flags, dz = choose_deltas(q[o].T, new_run, pos, mm)
+    return pack_map(idx, owner, rank, mm), flags, np.ascontiguousarray(dz)
+
+
+def map_positions(bitmap, exemplar) -> tuple[np.ndarray, np.ndarray]:
+    """(position, texel) of every coefficient a ``coef_map`` holds, in stream order."""
+    bits = np.unpackbits(bitmap, axis=1, count=len(exemplar))
+    pos, r = np.nonzero(bits)                       # position-major, exemplar order within: the stream
+    return pos, np.argsort(np.asarray(exemplar), kind="stable")[r]
+
+
+def unpack_values(pos, texel, flags, dz, exemplar):
+    """Texel-major (idx uint16 (total,), values int16 (total, C)) from :func:`map_positions` and
+    the value stream."""
+    ex = np.asarray(exemplar, np.int64)[texel]
+    new_run = np.ones(pos.size, bool)
+    new_run[1:] = (pos[1:] != pos[:-1]) | (ex[1:] != ex[:-1])
+    x = np.where(np.asarray(flags, bool)[:, pos], undelta_runs(dz, new_run), unzigzag(dz))   # (C, total), stream order
+    back = np.lexsort((pos, texel))                 # texel-major, positions increasing
+    return pos[back].astype(np.uint16), np.ascontiguousarray(x[:, back].T)
+
+
+def unpack_coefficients(bitmap, flags, dz, exemplar):
+    """Texel-major (count (nv,), idx uint16 (total,), values int16 (total, C)) back from
+    :func:`pack_coefficients` (shapes, flags and counts checked by the caller: slfcl.rd.read_coefficients)."""
+    pos, texel = map_positions(bitmap, exemplar)
+    return (np.bincount(texel, minlength=len(exemplar)),) + unpack_values(pos, texel, flags, dz, exemplar)
