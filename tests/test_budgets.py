@@ -1,6 +1,8 @@
 """Every codec reaches every budget from 5:1 to 200:1 through slfcl.rate.encode_to_size (within
 2 %, or the documented error), the baselines' dictionaries pay for themselves, and their
 rate-distortion ("rd") layouts decode as they render."""
+import re
+
 import numpy as np
 import pytest
 
@@ -28,6 +30,9 @@ CODECS = {"cpca": lambda: CPCACodec(),
 # SH has no dictionary to shrink: at order 0 a texel keeps 3 float16 coefficients, more than
 # 200:1 of an 8 x 8 x 3 HRDF (3.8 bytes); the search must say so (on 16 x 16 x 3 it reaches 200:1).
 DOCUMENTED_ERROR = {("sh", 200)}
+# EOB's largest file (the tolerance at the end of its range: 80 dB in the coded domain) is
+# smaller than 5:1 of this smooth object: the search must say so, naming that file.
+DOCUMENTED_LARGEST = {("eob", 5)}
 
 
 def cases():
@@ -46,6 +51,17 @@ def test_every_budget_within_two_percent(runtime, slf, name, ratio):
             rate.encode_to_size(CODECS[name](), slf, target, rel_tol=0.02, strict=True)
         smallest = len(SHCodec(order=0).encode(slf))
         assert f"smallest file it makes is {smallest} bytes" in str(e.value) and smallest > 1.02 * target
+        return
+    if (name, ratio) in DOCUMENTED_LARGEST:
+        with pytest.raises(ValueError, match=r"largest file it makes is \d+ bytes") as e:
+            rate.encode_to_size(CODECS[name](), slf, target, rel_tol=0.02, strict=True)
+        lo = slfcl.EOBCodec().rate_bounds(slf)[0]
+        largest = slfcl.EOBCodec(tolerance=lo).encode(slf)
+        said = int(re.search(r"largest file it makes is (\d+) bytes", str(e.value)).group(1))
+        # The search stops near the end of the range: within 1 % of the file at its very end.
+        assert said < 0.98 * target and abs(len(largest) - said) <= 0.01 * said, (said, len(largest))
+        back = slfcl.decode(largest)
+        assert metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]) > 50
         return
     data, used, trials = rate.encode_to_size(CODECS[name](), slf, target, rel_tol=0.02, strict=True)
     assert abs(len(data) / target - 1) <= 0.02, [t["bytes"] for t in trials]
