@@ -287,13 +287,12 @@ class EOBCodec(Codec):
 
         alloc = oc.allocate()
         data, codes, sections = pack(alloc)
-        # What one coefficient costs in this file, measured: the price exemplars compete with.
-        coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "coef_map", "coef_delta",
-                                                            "coef_dz", "step", "count") if k in sections})
-        byte_per_coef = max(len(coef), 1) / max(int(codes.count.sum()), 1)
         pruned, used = False, None
         if self.prune:
-            live = oc.prune(alloc, byte_per_coef)
+            # What one coefficient costs in this file, measured: the price exemplars compete with.
+            coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "coef_map",
+                                                                "coef_delta", "coef_dz", "step", "count") if k in sections})
+            live = oc.prune(alloc, max(len(coef), 1) / max(int(codes.count.sum()), 1))
             if not live.all():
                 alloc2 = oc.allocate(live)
                 data2, codes2, sections2 = pack(alloc2)
