@@ -32,7 +32,7 @@ inline float3 slfcl_square_to_hemisphere(float2 u)
 
 /* atan(z) for |z| <= 1 (Cephes' atanf: one range reduction, a degree-9 odd polynomial, about one
  * float ulp): the inverse map needs no atan2, whose library call was the shader's costliest step. */
-inline float slfcl_atan_unit(float z)
+inline __attribute__((always_inline)) float slfcl_atan_unit(float z)
 {
     const float a = fabs(z);
     const int big = a > 0.41421356237f;                       /* tan(pi / 8) */
@@ -44,31 +44,38 @@ inline float slfcl_atan_unit(float z)
     return copysign(y, z);
 }
 
-inline float2 slfcl_disk_to_square(float2 p)
+/* Direction (x, y, z) (z >= 0 expected; below-horizon directions fold onto the horizon) -> the
+ * square [0,1]^2 (*u, *v), written in scalars only: the per-pixel shaders call it, and PoCL
+ * vectorises a kernel across work-items only while no value in it has a vector type (a float2
+ * or float3 stops its loop vectoriser, and so does a pair of isomorphic scalar operations that
+ * LLVM's SLP pass fuses into one: hence |py| as a select below, not a second fabs). */
+inline __attribute__((always_inline)) void slfcl_hemisphere_to_square_xyz(float x, float y, float z, float *u, float *v)
 {
-    const int q02 = fabs(p.x) > fabs(p.y);
-    const float r_sign = q02 ? p.x : p.y;
-    const float r = copysign(length(p), r_sign);
+    const float n = sqrt(x * x + y * y + z * z);
+    const float inv = n > 0.0f ? 1.0f / n : 1.0f;
+    const float wx = x * inv, wy = y * inv, wz = clamp(z * inv, 0.0f, 1.0f);
+    /* onto the unit hemisphere (a folded direction keeps its azimuth), then the disk */
+    const float lxy = sqrt(wx * wx + wy * wy);
+    const float scale = lxy > 0.0f ? sqrt(fmax(1.0f - wz * wz, 0.0f)) / lxy / sqrt(wz + 1.0f) : 0.0f;
+    const float px = wx * scale, py = wy * scale;
+    /* the disk -> the square (Shirley-Chiu concentric map, inverted); t = 4/pi * the angle
+       within the quadrant's octant pair, both ratios in [-1, 1] */
+    const float ay = py < 0.0f ? -py : py;
+    const int q02 = fabs(px) > ay;
+    const float r_sign = q02 ? px : py;
+    const float r = copysign(sqrt(px * px + py * py), r_sign);
     const float sgn = r_sign < 0.0f ? -1.0f : 1.0f;
-    /* t = 4/pi * (the angle within the quadrant's octant pair); both ratios lie in [-1, 1]. */
-    const float num = q02 ? p.y * sgn : p.x * sgn, den = q02 ? p.x * sgn : p.y * sgn;
-    const float t = (den > 0.0f ? 4.0f / SLFCL_PI * slfcl_atan_unit(num / den) : 0.0f) * r;
-    const float a = q02 ? r : t, b = q02 ? t : r;
-    return (float2)((a + 1.0f) * 0.5f, (b + 1.0f) * 0.5f);
+    const float num = (q02 ? py : px) * sgn, den = (q02 ? px : py) * sgn;
+    const float t = den > 0.0f ? 4.0f / SLFCL_PI * slfcl_atan_unit(num / den) * r : 0.0f;
+    *u = clamp(((q02 ? r : t) + 1.0f) * 0.5f, 0.0f, 1.0f);
+    *v = clamp(((q02 ? t : r) + 1.0f) * 0.5f, 0.0f, 1.0f);
 }
 
-/* Direction (z >= 0 expected; below-horizon directions fold onto the horizon) -> [0,1]^2. */
 inline float2 slfcl_hemisphere_to_square(float3 w)
 {
-    float n = length(w);
-    if (n > 0.0f) w /= n;
-    float z = clamp(w.z, 0.0f, 1.0f);
-    float2 xy = w.xy;
-    float lxy = length(xy);
-    float target = sqrt(fmax(1.0f - z * z, 0.0f));
-    xy = (lxy > 0.0f) ? xy * (target / lxy) : (float2)(0.0f, 0.0f);
-    float2 u = slfcl_disk_to_square(xy / sqrt(z + 1.0f));
-    return clamp(u, 0.0f, 1.0f);
+    float u, v;
+    slfcl_hemisphere_to_square_xyz(w.x, w.y, w.z, &u, &v);
+    return (float2)(u, v);
 }
 
 /* Kahan summation: s.x is the running sum, s.y the lost low-order part. */

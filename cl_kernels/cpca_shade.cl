@@ -28,7 +28,8 @@
 inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
 {
     const float w00 = px->w00, w01 = px->w01, w10 = px->w10, w11 = px->w11;
-    const int c00 = px->c00, c01 = px->c01, c10 = px->c10, c11 = px->c11;
+    if (tex < 0) return;                        /* no texel: this shader runs scalar anyway (footprint.cl) */
+    const int c00 = px->c00 * NC, c01 = px->c01 * NC, c10 = px->c10 * NC, c11 = px->c11 * NC;
     const int4 rec = records[tex];
     const int q = min(rec.z, MAXQ);
     __global const float *mu = means + rec.x * CPCA_D;

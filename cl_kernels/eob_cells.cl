@@ -11,44 +11,40 @@
  *  2. eob_decode_cells, per texel with a window: each cell's coded value
  *     y = sum_t U[i, r_t] s_t V[j, c_t] over the first min(count, cap) coefficients, taken back to
  *     radiance (transfer_back; a linear file keeps y), into the cache;
- *  (host: each atlas entry gets its texel's cache record, cache_at)
+ *  (host: each atlas entry gets its texel's cache record: at_first, at_i, at_j, at_n)
  *  3. eob_shade_cells, per pixel: the bilinear interpolation of the cached cells, texels weighted
  *     and renormalised as every shader does (footprint.cl): the raw-SLF shader's work. A texel
  *     whose cells are not all cached (the samples of step 1 missed them) marks its pixel (-1);
  *  4. eob_shade_missed, per marked pixel: shaded from the coefficients (shade_texel_capped, the
  *     single-pass shader's work), so the sampling and the margin decide the speed only.
- * Per cell the sum runs in the order of the single-pass shader, with the same products, and the
- * interpolation is its corners_back's: the demo's image is the single-pass one bit for bit.
+ * Per cell the sum runs in the order of the single-pass shader, with the same products; the
+ * interpolation differs from its corners_back by float rounding only (footprint.cl's bilerp).
+ * A texel's window is cached as NC planes of its cells, so no two channels of a cell are
+ * neighbours in memory (footprint.cl's note on the vectoriser).
  *
- * Measured on the demo view (PoCL, 2 shared cores; tools/bench_render.py, launches interleaved):
- * need 7-24 ms, decode 2 ms (45 000 cells), shade about the raw-SLF shader's time, missed 1 ms
- * (1001 pixels); 2.5-3x faster than the single pass. Sampling every 8th pixel: need 2 ms but
- * 7547 missed pixels (texels no sample saw), the same total: stride 4, margin 1 kept. Reading the
- * cache records by atlas entry in step 3 (not atlas, then record: one dependent load less) made
- * it about 1.2x faster; padding cells to float4, no measurable change (kept: one load a cell).
+ * Measured on the demo view at 1280x720 (PoCL, 2 cores at load < 1; tools/bench_render.py,
+ * launches interleaved): need 3 ms, decode 1 ms (45 000 cells), shade 15 ms (the raw-SLF
+ * shader 14 ms: the same per-pixel work plus the window lookups), missed 0.4 ms (1001 pixels);
+ * about 20 ms in all, 7x faster than the single pass. Before the per-pixel passes were
+ * vectorised (scalar loads of float2 / float4 records and cells): shade 43-60 ms. Sampling
+ * every 8th pixel: need 1 ms but 7547 missed pixels (texels no sample saw), the same total
+ * within noise; every 6th, the same: stride 4, margin 1 kept. Reading the cache records by atlas
+ * entry in step 3 (not atlas, then record: one dependent load less) made it about 1.2x faster.
  */
 
-/* A cached cell: its NC values, for three channels padded to one aligned 16-byte load */
-#if NC == 3
-typedef float4 cell_t;
-#else
-typedef float cell_t;
-#endif
-
 __kernel void eob_need(
-    __global const int *pix_object, __global const float2 *pix_uv, __global const float4 *pix_dir,
-    __global const int4 *objects, __global const int *atlas,
+    GBUFFER,                            /* footprint.cl */
     const int width, const int height, const int stride,   /* every stride-th pixel of every stride-th row */
     __global int *need)                 /* (n_texels, 4): i_lo, i_hi, j_lo, j_hi; (M1, -1, M2, -1) before */
 {
     const int g = get_global_id(0), cols = (width + stride - 1) / stride;
     const int x = (g % cols) * stride, y = (g / cols) * stride;
     if (y >= height) return;
-    const int p = y * width + x;
-    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, p);
+    const pixel_t px = pixel_prologue(pix_object, pix, width * height, y * width + x);
     if (px.o < 0) return;
     for (int k = 0; k < 4; ++k) {
-        const int tex = texel2(objects, atlas, px.o, px.uv, k).x;
+        float w;
+        const int tex = texel_k(objects, n_objects, atlas, &px, k, &w);
         if (tex < 0) continue;
         volatile __global int *q = need + 4 * tex;
         /* the bounds only shrink (min) or grow (max): a stale read can only skip a no-op */
@@ -62,11 +58,11 @@ __kernel void eob_need(
 __kernel void eob_decode_cells(
     __global const int *live,           /* (n_live,) texels with a window */
     const int n_live,
-    __global const int4 *cache_rec,     /* (n_texels,) first cell, i_lo, j_lo, ni | nj << 16 */
+    __global const int4 *cache_rec,     /* (n_texels,) first value, i_lo, j_lo, ni | nj << 16 */
     __global const int *texel_object,   /* (n_texels,) object slot (its transfer) */
     SHADE_TABLES,
     const int cap,
-    __global cell_t *cache)             /* (cells,) */
+    __global float *cache)              /* per texel NC planes of ni x nj cells, one texel after the other */
 {
     const int g = get_global_id(0);
     if (g >= n_live) return;
@@ -76,6 +72,8 @@ __kernel void eob_decode_cells(
     const int4 rec = records[tex];
     const int ex = rec.x, first = rec.y, end = rec.y + min(min(rec.z, MAXK), cap);
     const float4 tr = transfer[texel_object[tex]];
+    const int lin = tr.w == 1.0f;
+    __global float *H = cache + cr.x;
     for (int a = 0; a < ni; ++a) {
         __global const float *Ui = U + ex * M1 * M1 + (cr.y + a) * M1;
         for (int b = 0; b < nj; ++b) {
@@ -89,89 +87,85 @@ __kernel void eob_decode_cells(
                 y1 = fma(pr, cf.y, y1);
                 y2 = fma(pr, cf.z, y2);
             }
-            const int lin = tr.w == 1.0f;
+            const int c = a * nj + b;
+            H[c] = lin ? y0 : transfer_back(y0, tr);
 #if NC == 3
-            cache[cr.x + a * nj + b] = lin ? (float4)(y0, y1, y2, 0.0f)
-                : (float4)(transfer_back(y0, tr), transfer_back(y1, tr), transfer_back(y2, tr), 0.0f);
-#else
-            cache[cr.x + a * nj + b] = lin ? y0 : transfer_back(y0, tr);
+            H[ni * nj + c] = lin ? y1 : transfer_back(y1, tr);
+            H[2 * ni * nj + c] = lin ? y2 : transfer_back(y2, tr);
 #endif
         }
     }
 }
 
+/* Branch-free scalar code throughout (footprint.cl's note): a pixel's four texels are read whether
+ * valid or not (entry 0, value 0 stand in) and masked by selects, so PoCL vectorises it (demo view:
+ * 15.3 ms, the raw-SLF shader 14.0; the window's bounds packed in one int instead of three, no
+ * measurable change). */
 __kernel void eob_shade_cells(
-    __global const int *pix_object, __global const float2 *pix_uv, __global const float4 *pix_dir,
-    __global const int4 *objects,
-    __global const int4 *cache_at,      /* per atlas entry: its texel's cache_rec; first cell -2 off the
-                                           charts, -1 for a texel without cached cells */
-    __global const cell_t *cache,
+    GBUFFER,                            /* footprint.cl (atlas: unused, the cache records replace it) */
+    __global const int *at_first,       /* per atlas entry: its texel's first cached value; -2 off the */
+    __global const int *at_i,           /*   charts, -1 for a texel without cached cells; the window's */
+    __global const int *at_j,           /*   first cells i_lo, j_lo and its size ni | nj << 16 */
+    __global const int *at_n,
+    __global const float *cache,
     const int n_pix,
-    __global float *out)                /* (P, NC); -1 in channel 0: a texel's cells were not cached */
+    __global float *out)                /* (NC, P); -1 in channel 0: a texel's cells were not cached */
 {
     const int p = get_global_id(0);
     if (p >= n_pix) return;
     float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
     int miss = 0;
-    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, p);
-    if (px.o >= 0) {
-        /* footprint.cl's texel2, reading the cache records by atlas entry (one dependent load
-           less than atlas, then record: measured 1.2x faster than through texel2) */
-        const int4 ob = objects[px.o];
-        const float tx = px.uv.x * ob.y - 0.5f, ty = px.uv.y * ob.x - 0.5f;
-        const float fx0 = floor(tx), fy0 = floor(ty);
-        const float fx = tx - fx0, fy = ty - fy0;
-        for (int k = 0; k < 4; ++k) {
-            const int dx = k & 1, dy = k >> 1;
-            const int x = (int)fx0 + dx, y = (int)fy0 + dy;
-            const float w = (dx ? fx : 1.0f - fx) * (dy ? fy : 1.0f - fy);
-            if (w <= 0.0f || x < 0 || y < 0 || x >= ob.y || y >= ob.x) continue;
-            const int4 cr = cache_at[ob.z + y * ob.y + x];
-            if (cr.x == -2) continue;
-            wsum += w;
-            const int ni = cr.w & 0xFFFF, nj = cr.w >> 16;
-            const int i0 = px.i0 - cr.y, i1 = px.i1 - cr.y, j0 = px.j0 - cr.z, j1 = px.j1 - cr.z;
-            if (cr.x < 0 || i0 < 0 || j0 < 0 || i1 >= ni || j1 >= nj) {
-                miss = 1;                   /* no loop here: a loop would keep PoCL from vectorising */
-                continue;
-            }
-            __global const cell_t *H = cache + cr.x;
-            const int c00 = i0 * nj + j0, c01 = i0 * nj + j1, c10 = i1 * nj + j0, c11 = i1 * nj + j1;
-            const cell_t h = (1.0f - px.fa) * ((1.0f - px.fb) * H[c00] + px.fb * H[c01])
-                           + px.fa * ((1.0f - px.fb) * H[c10] + px.fb * H[c11]);
+    const pixel_t px = pixel_prologue(pix_object, pix, n_pix, p);
+#pragma unroll                          /* an inner loop would keep the work-item loop from vectorising */
+    for (int k = 0; k < 4; ++k) {
+        float w;
+        const int e_raw = atlas_entry(objects, n_objects, &px, k, &w);
+        const int e = e_raw < 0 ? 0 : e_raw;
+        const int first = at_first[e];
+        const int valid = e_raw >= 0 && first != -2;
+        const int ci = at_i[e], cj = at_j[e], cn = at_n[e];
+        const int ni = cn & 0xFFFF, nj = cn >> 16;
+        const int i0 = px.i0 - ci, i1 = px.i1 - ci, j0 = px.j0 - cj, j1 = px.j1 - cj;
+        const int hit = first >= 0 && i0 >= 0 && j0 >= 0 && i1 < ni && j1 < nj;
+        miss |= valid && !hit;
+        const int use = valid && hit;
+        const int base = use ? first : 0, r0 = use ? i0 * nj : 0, r1 = use ? i1 * nj : 0;
+        const int s0 = use ? j0 : 0, s1 = use ? j1 : 0, plane = use ? ni * nj : 0;
+        wsum += valid ? w : 0.0f;
+        __global const float *H = cache + base;
+        const float h0 = bilerp(0, H[r0 + s0], H[r0 + s1], H[r1 + s0], H[r1 + s1], &px);
+        a0 = use ? fma(w, h0, a0) : a0;
 #if NC == 3
-            a0 = fma(w, h.x, a0);
-            a1 = fma(w, h.y, a1);
-            a2 = fma(w, h.z, a2);
-#else
-            a0 = fma(w, h, a0);
+        __global const float *G = H + plane, *B = H + 2 * plane;
+        const float h1 = bilerp(1, G[r0 + s0], G[r0 + s1], G[r1 + s0], G[r1 + s1], &px);
+        const float h2 = bilerp(2, B[r0 + s0], B[r0 + s1], B[r1 + s0], B[r1 + s1], &px);
+        a1 = use ? fma(w, h1, a1) : a1;
+        a2 = use ? fma(w, h2, a2) : a2;
 #endif
-        }
     }
-    store(out, p, a0, a1, a2, wsum);
-    if (miss) out[p * NC] = -1.0f;      /* radiance is >= 0: the mark cannot be a value */
+    store(out, p, n_pix, a0, a1, a2, wsum);
+    if (miss) out[p] = -1.0f;           /* radiance is >= 0: the mark cannot be a value */
 }
 
 /* The pixels eob_shade_cells missed, shaded from the coefficients (the single-pass shader's work). */
 __kernel void eob_shade_missed(
-    __global const int *pix_object, __global const float2 *pix_uv, __global const float4 *pix_dir,
-    __global const int4 *objects, __global const int *atlas,
+    GBUFFER,                            /* footprint.cl */
     SHADE_TABLES,
     const int cap,
+    const int n_pix,
     __global const int *list,           /* (n_list,) pixel indices */
     const int n_list,
-    __global float *out)                /* (n_list, NC) */
+    __global float *out)                /* (NC, n_list) */
 {
     const int g = get_global_id(0);
     if (g >= n_list) return;
-    const int p = list[g];
     float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
-    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, p);
+    const pixel_t px = pixel_prologue(pix_object, pix, n_pix, list[g]);
     for (int k = 0; k < 4; ++k) {
-        const int2 tw = texel2(objects, atlas, px.o, px.uv, k);
-        if (tw.x < 0) continue;
-        wsum += as_float(tw.y);
-        shade_texel_capped(&a0, &a1, &a2, tw.x, as_float(tw.y), &px, cap, SHADE_TABLE_ARGS);
+        float w;
+        const int tex = texel_k(objects, n_objects, atlas, &px, k, &w);
+        wsum += w;
+        shade_texel_capped(&a0, &a1, &a2, tex, w, &px, cap, SHADE_TABLE_ARGS);
     }
-    store(out, g, a0, a1, a2, wsum);
+    store(out, g, n_list, a0, a1, a2, wsum);
 }

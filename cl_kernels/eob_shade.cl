@@ -61,6 +61,7 @@ inline float corners_back(float y00, float y01, float y10, float y11, float fa, 
 inline __attribute__((always_inline)) void shade_texel_capped(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px,
                                                               int cap, SHADE_TABLES)
 {
+    if (tex < 0) return;                        /* no texel: this shader runs scalar anyway (footprint.cl) */
     const int4 rec = records[tex];
     const int ex = rec.x, first = rec.y, end = rec.y + min(min(rec.z, MAXK), cap);
     const float fa = px->fa, fb = px->fb;

@@ -8,7 +8,7 @@
  *  2. texels: the four atlas texels around uv (texel (row, col) is centred at uv = ((col + .5) /
  *     cols, (row + .5) / rows)), bilinear weights renormalised over the valid ones only, so
  *     nothing bleeds from off-chart texels and chart seams do not show; the atlas image maps a
- *     texel to its record in O(1) (texel2);
+ *     texel to its record in O(1) (texel_k);
  *  3. directions: d -> (xi1, xi2) in the square (common.cl), bilinear between the cell centres
  *     ((i + .5) / M1, (j + .5) / M2), clamped at the square's edges (pixel_prologue);
  *  4. what each valid texel contributes at those directions: the codec's shade_texel;
@@ -16,80 +16,124 @@
  *
  * PoCL's default work-group code vectorises across work-items only while the kernel keeps to
  * plain scalar code: loop-carried accumulators are scalars (not vectors or private arrays) and
- * indices are int (a size_t index in the final stores alone measured 20x slower). So the helpers
- * return small values or structs of scalars, shade_texel adds to the kernel's scalar accumulators
- * (always inlined, so they stay scalars: left to the inliner, CPCA's shade_texel stayed a call and
- * shaded 1.4x slower), and the host keeps every array of a launch below 2^31 elements.
+ * indices are int (a size_t index in the final stores alone measured 20x slower). LLVM 15's loop
+ * vectoriser cannot widen a value of vector type either ("instruction return type cannot be
+ * vectorized"): one float2 load of uv, one float4 of a direction or an int4 record, a length()
+ * of a float2, and the whole kernel ran scalar. So the G-buffer, the objects and every table the
+ * per-pixel passes read come in planes of one scalar type (the host transposes them), the
+ * direction map is written in scalars (common.cl), the lookups are branch-free selects, the
+ * helpers return scalars or structs of scalars, shade_texel adds to the kernel's scalar
+ * accumulators (always inlined, so they stay scalars: left to the inliner, CPCA's shade_texel
+ * stayed a call and shaded 1.4x slower), and the host keeps every array of a launch below 2^31
+ * elements. Measured on the demo view at 1280x720 (tools/bench_render.py): the cell shader's
+ * per-pixel pass went from 43-60 ms to about 15, the raw-SLF shader likewise; the single-pass
+ * shaders (EOB, CPCA) loop over each texel's coefficients, an inner loop of varying length that
+ * the vectoriser does not take: they run scalar, as before.
  */
 
-/* Neighbour k (0..3) of the 2 x 2 texels around uv in object o: (its record, or -1 where it is
- * outside the atlas, off the charts or of zero weight; the bits of its bilinear weight). */
-inline int2 texel2(__global const int4 *objects, __global const int *atlas, int o, float2 uv, int k)
-{
-    const int4 ob = objects[o];            /* rows, cols, first atlas entry */
-    const float tx = uv.x * ob.y - 0.5f, ty = uv.y * ob.x - 0.5f;
-    const float fx0 = floor(tx), fy0 = floor(ty);
-    const float fx = tx - fx0, fy = ty - fy0;
-    const int dx = k & 1, dy = k >> 1;
-    const int x = (int)fx0 + dx, y = (int)fy0 + dy;
-    const float w = (dx ? fx : 1.0f - fx) * (dy ? fy : 1.0f - fy);
-    if (w <= 0.0f || x < 0 || y < 0 || x >= ob.y || y >= ob.x) return (int2)(-1, 0);
-    return (int2)(atlas[ob.z + y * ob.y + x], as_int(w));
-}
+/* The G-buffer and the scene's geometry as every shading kernel takes them, in planes of one scalar
+ * type each (see the note on PoCL's vectoriser above):
+ *   pix_object (P,) object slot, -1 background;  pix (5, P) u, v, then the view direction x, y, z;
+ *   objects (3, n_objects) rows, cols, first atlas entry;  atlas: the concatenated atlas images
+ *   (texel record or -1; the host appends one -1, so index 0 is always readable). */
+#define GBUFFER \
+    __global const int *pix_object, __global const float *pix, \
+    __global const int *objects, const int n_objects, __global const int *atlas
+#define GBUFFER_ARGS pix_object, pix, objects, n_objects, atlas
 
-/* The direction d in cell units of the square: (xi1 * M1 - 0.5, xi2 * M2 - 0.5). Its floor
- * gives the cells of the bilinear lookup, the rest their weights. The map runs once per pixel. */
-inline float2 direction_cell_coords(float3 d)
-{
-    const float2 sq = slfcl_hemisphere_to_square(d);
-    return (float2)(sq.x * M1 - 0.5f, sq.y * M2 - 0.5f);
-}
-
-/* Cell indices (i0, i1, j0, j1) around cell coordinates ab, clamped at the square's edges. */
-inline int4 direction_cells(float2 ab)
-{
-    const int i = (int)floor(ab.x), j = (int)floor(ab.y);
-    return (int4)(clamp(i, 0, M1 - 1), clamp(i + 1, 0, M1 - 1), clamp(j, 0, M2 - 1), clamp(j + 1, 0, M2 - 1));
-}
-
-/* What every shader needs of a pixel: its object slot (-1: the background, then nothing else is
- * set), uv, and the four direction cells around its view direction (i0|i1, j0|j1), the fractions
- * between them, their bilinear weights and their offsets in an HRDF of (M1, M2, NC) values. */
+/* What every shader needs of a pixel: its object slot (-1: the background; the rest is computed
+ * anyway, branch-free, and its texels come out invalid), uv, and the four direction cells around
+ * its view direction (i0|i1, j0|j1), the fractions between them, their bilinear weights and cell
+ * numbers i * M2 + j in an HRDF of M1 x M2 cells. */
 typedef struct {
     int o;
-    float2 uv;
+    float u, v;
     int i0, i1, j0, j1;
     float fa, fb;
     float w00, w01, w10, w11;       /* cells (i0 j0), (i0 j1), (i1 j0), (i1 j1) */
     int c00, c01, c10, c11;
 } pixel_t;
 
-inline __attribute__((always_inline)) pixel_t pixel_prologue(__global const int *pix_object, __global const float2 *pix_uv,
-                              __global const float4 *pix_dir, int p)
+inline __attribute__((always_inline)) pixel_t pixel_prologue(__global const int *pix_object, __global const float *pix,
+                                                             int n_pix, int p)
 {
     pixel_t px;
     px.o = pix_object[p];
-    if (px.o < 0) return px;
-    px.uv = pix_uv[p];
-    const float2 ab = direction_cell_coords(pix_dir[p].xyz);
-    const int4 cell = direction_cells(ab);
-    px.i0 = cell.s0; px.i1 = cell.s1; px.j0 = cell.s2; px.j1 = cell.s3;
-    px.fa = ab.x - floor(ab.x);
-    px.fb = ab.y - floor(ab.y);
+    px.u = pix[p];
+    px.v = pix[n_pix + p];
+    float su, sv;
+    slfcl_hemisphere_to_square_xyz(pix[2 * n_pix + p], pix[3 * n_pix + p], pix[4 * n_pix + p], &su, &sv);
+    /* cell coordinates (xi1 * M1 - 0.5, xi2 * M2 - 0.5): their floor gives the cells, clamped at
+       the square's edges, the rest the weights */
+    const float a = su * M1 - 0.5f, b = sv * M2 - 0.5f;
+    const float fla = floor(a), flb = floor(b);
+    const int i = (int)fla, j = (int)flb;
+    px.i0 = clamp(i, 0, M1 - 1); px.i1 = clamp(i + 1, 0, M1 - 1);
+    px.j0 = clamp(j, 0, M2 - 1); px.j1 = clamp(j + 1, 0, M2 - 1);
+    px.fa = a - fla;
+    px.fb = b - flb;
     px.w00 = (1 - px.fa) * (1 - px.fb); px.w01 = (1 - px.fa) * px.fb;
     px.w10 = px.fa * (1 - px.fb); px.w11 = px.fa * px.fb;
-    px.c00 = (px.i0 * M2 + px.j0) * NC; px.c01 = (px.i0 * M2 + px.j1) * NC;
-    px.c10 = (px.i1 * M2 + px.j0) * NC; px.c11 = (px.i1 * M2 + px.j1) * NC;
+    px.c00 = px.i0 * M2 + px.j0; px.c01 = px.i0 * M2 + px.j1;
+    px.c10 = px.i1 * M2 + px.j0; px.c11 = px.i1 * M2 + px.j1;
     return px;
 }
 
-/* The pixel's radiance: the accumulated sums renormalised over the valid texels, clamped at 0. */
-inline void store(__global float *out, int p, float a0, float a1, float a2, float wsum)
+/* Texel k (0..3) of the 2 x 2 around the pixel's uv: its atlas entry, or -1 where it is outside
+ * the atlas or of zero weight (or the pixel is background); *w its bilinear weight. Branch-free:
+ * an invalid neighbour reads entry 0 and is masked. */
+inline __attribute__((always_inline)) int atlas_entry(__global const int *objects, int n_objects, const pixel_t *px,
+                                                      int k, float *w)
+{
+    const int o = px->o < 0 ? 0 : px->o;
+    const int rows = objects[o], cols = objects[n_objects + o], base = objects[2 * n_objects + o];
+    const float tx = px->u * cols - 0.5f, ty = px->v * rows - 0.5f;
+    const float fx0 = floor(tx), fy0 = floor(ty);
+    const float fx = tx - fx0, fy = ty - fy0;
+    const int dx = k & 1, dy = k >> 1;
+    const int x = (int)fx0 + dx, y = (int)fy0 + dy;
+    const float wk = (dx ? fx : 1.0f - fx) * (dy ? fy : 1.0f - fy);
+    const int inside = px->o >= 0 && wk > 0.0f && x >= 0 && y >= 0 && x < cols && y < rows;
+    *w = inside ? wk : 0.0f;
+    return inside ? base + y * cols + x : -1;
+}
+
+/* Texel k's record (-1: none, or off the charts) and *w its weight (0 where -1). */
+inline __attribute__((always_inline)) int texel_k(__global const int *objects, int n_objects, __global const int *atlas,
+                                                  const pixel_t *px, int k, float *w)
+{
+    const int e = atlas_entry(objects, n_objects, px, k, w);
+    const int rec = atlas[e < 0 ? 0 : e];
+    const int tex = e < 0 ? -1 : rec;
+    *w = tex < 0 ? 0.0f : *w;
+    return tex;
+}
+
+/* The bilinear interpolation of one channel's values at the four cells, in form F (0, 1, 2) of
+ * three algebraically equal forms: a shader interpolates channel c in form c. Three identical
+ * expression trees would be fused by LLVM's SLP pass into 2-wide vectors before PoCL builds its
+ * work-item loop, and that loop then is not vectorised (measured on the cell shader: 3x slower);
+ * the forms differ by float rounding only. */
+inline __attribute__((always_inline)) float bilerp(int F, float x00, float x01, float x10, float x11, const pixel_t *px)
+{
+    const float fa = px->fa, fb = px->fb;
+    if (F == 0) return (1.0f - fa) * ((1.0f - fb) * x00 + fb * x01) + fa * ((1.0f - fb) * x10 + fb * x11);
+    if (F == 1) {
+        const float y0 = x00 + fb * (x01 - x00), y1 = x10 + fb * (x11 - x10);
+        return y0 + fa * (y1 - y0);
+    }
+    return px->w00 * x00 + px->w01 * x01 + px->w10 * x10 + px->w11 * x11;
+}
+
+/* The pixel's radiance into out (NC planes of `stride` values): the accumulated sums renormalised
+ * over the valid texels, clamped at 0. */
+inline __attribute__((always_inline)) void store(__global float *out, int p, int stride, float a0, float a1, float a2,
+                                                 float wsum)
 {
     const float s = wsum > 0.0f ? 1.0f / wsum : 0.0f;
-    out[p * NC] = fmax(a0 * s, 0.0f);
+    out[p] = fmax(a0 * s, 0.0f);
 #if NC == 3
-    out[p * NC + 1] = fmax(a1 * s, 0.0f);
-    out[p * NC + 2] = fmax(a2 * s, 0.0f);
+    out[stride + p] = fmax(a1 * s, 0.0f);
+    out[2 * stride + p] = fmax(a2 * s, 0.0f);
 #endif
 }

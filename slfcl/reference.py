@@ -58,7 +58,7 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2):
 # Shading (shade.cl) ------------------------------------------------------------------------
 
 def footprint(objects, atlas, obj, uv):
-    """Twin of footprint.cl's texel2 over k = 0..3: (P, 4) texel records (-1 unused) and weights summing to 1
+    """Twin of footprint.cl's texel_k over k = 0..3: (P, 4) texel records (-1 unused) and weights summing to 1
     over the valid texels of each pixel's 2 x 2 neighbourhood (zero where none is valid)."""
     objects = np.asarray(objects)
     P = len(obj)
@@ -142,10 +142,11 @@ def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, tr
 
 
 def shade_raw(obj, uv, view_dir, objects, atlas, shape, radiance):
-    """Twin of shade.cl's shade_raw: the same interpolation on uncompressed (n, m1, m2, C) HRDFs."""
+    """Twin of shade.cl's shade_raw: the same interpolation on uncompressed HRDFs, each texel's
+    channels as planes (n, C, m1, m2), as the shader reads them."""
     obj = np.asarray(obj)
     m1, m2, C = shape
-    R = np.asarray(radiance, np.float64).reshape(-1, m1, m2, C)
+    R = np.asarray(radiance, np.float64).reshape(-1, C, m1, m2).transpose(0, 2, 3, 1)
     out = np.zeros((len(obj), C))
     tex, w = footprint(objects, atlas, obj, uv)
     (i0, i1, j0, j1), fa, fb = direction_cells(view_dir, m1, m2)

@@ -49,13 +49,16 @@ def scene_geometry(names, geometries) -> tuple[np.ndarray, np.ndarray, tuple]:
         obj_rows.append((rows, cols, atlas_base, 0))
         atlas_base += rows * cols
         rec_base += nv
-    if atlas_base >= 2 ** 31:
+    if atlas_base >= 2 ** 31 - 1:
         raise ValueError("the scene's atlases exceed 2^31 texels: render it in parts")
+    # one -1 more: the branch-free shaders read entry 0 for an invalid neighbour (footprint.cl)
+    atlases.append(np.full(1, -1))
     return np.array(obj_rows, np.int32).reshape(-1, 4), np.concatenate(atlases).astype(np.int32), shape
 
 
 class RawSLF:
-    """The shader of uncompressed light fields: shade_raw reads the valid texels' radiance."""
+    """The shader of uncompressed light fields: shade_raw reads the valid texels' radiance, each
+    texel's channels as planes (n, C, m1, m2; raw_shade.cl says why)."""
     codec_id = "raw"
     shader = Shader(files=("footprint.cl", "raw_shade.cl", "shade.cl"), kernel="shade", tables=("radiance",),
                     twin=reference.shade_raw)
@@ -63,7 +66,8 @@ class RawSLF:
     @staticmethod
     def shading_tables(slf: SurfaceLightField) -> dict:
         geo = {"texels": slf.texels, "mask": slf.mask, "atlas_shape": slf.atlas_shape, "shape": slf.radiance.shape}
-        return {"geometry": geo, "radiance": np.ascontiguousarray(slf.radiance[slf.mask], np.float32)}
+        rad = slf.radiance[slf.mask].transpose(0, 3, 1, 2)
+        return {"geometry": geo, "radiance": np.ascontiguousarray(rad, np.float32)}
 
 
 def shading_tables(name, obj) -> tuple[type, dict]:
@@ -93,6 +97,8 @@ def concatenate_tables(shader: Shader, parts: list) -> dict:
         for k in shader.tables:
             bases[k] += len(t[k])
     tables = {k: np.concatenate(v) for k, v in joined.items()}
+    # Branch-free shaders read row 0 as a stand-in for an invalid texel (masked): keep one row.
+    tables = {k: a if len(a) else np.zeros((1, *a.shape[1:]), a.dtype) for k, a in tables.items()}
     # The shaders index with int (footprint.cl): every table must stay below 2^31 elements.
     for k, a in tables.items():
         if a.size >= 2 ** 31:
@@ -139,7 +145,10 @@ class Renderer:
             defines[self.shader.bound] = max(int(records[:, 2].max()) if len(records) else 0, 1)
         self.kernel = self.rt.kernel(self.shader.files, self.shader.kernel, defines)
         self._defines = defines
-        self._device_tables = [self.rt.to_device(a) for a in (self.objects, self.atlas, *self.tables.values())]
+        # footprint.cl's GBUFFER after the pixels: the objects in planes (rows, cols, first entry), the atlas
+        self._geometry = [self.rt.to_device(np.ascontiguousarray(self.objects[:, :3].T)), np.int32(len(self.objects)),
+                          self.rt.to_device(self.atlas)]
+        self._device_tables = [self.rt.to_device(a) for a in self.tables.values()]
         self.maxk = defines.get(self.shader.bound, 0) if self.shader.bound else 0
         # The cell cache (eob_cells.cl) is EOB's: the single-pass shader's files plus its passes.
         self.cell_cache = bool(cell_cache) and "eob_shade.cl" in self.shader.files
@@ -156,7 +165,7 @@ class Renderer:
         self.timing: dict = {}
 
     def pixel_arrays(self, gb: GBuffer):
-        """The G-buffer as the kernel reads it: object slots (by name), uv, directions (float4)."""
+        """The G-buffer by pixel, as the twins read it: object slots (by name), uv, directions (float4)."""
         slot = np.full(len(gb.objects) + 1, -1, np.int32)
         missing = [o for o in gb.objects if o not in self.names]
         if missing:
@@ -168,6 +177,13 @@ class Renderer:
         d = np.zeros((obj.size, 4), np.float32)
         d[:, :3] = gb.view_dir.reshape(-1, 3)
         return obj, uv, d
+
+    def _pixels(self, gb: GBuffer) -> list:
+        """The G-buffer on the device as the kernels read it (footprint.cl's GBUFFER): object
+        slots, then planes u, v, x, y, z; then the scene's geometry."""
+        obj, uv, d = self.pixel_arrays(gb)
+        planes = np.concatenate([uv.T, d[:, :3].T]).astype(np.float32)
+        return [self.rt.to_device(obj), self.rt.to_device(planes), *self._geometry]
 
     def _cap(self, lod) -> int:
         if lod is None:
@@ -185,20 +201,19 @@ class Renderer:
         coefficients per texel (EOB), None for all."""
         t0 = time.perf_counter()
         cap = self._cap(lod)
-        obj, uv, d = self.pixel_arrays(gb)
         rt = self.rt
-        n = obj.size
-        d_out = rt.empty(n * self.channels * 4)
-        pix = [rt.to_device(obj), rt.to_device(uv), rt.to_device(d)]
+        n = int(np.prod(gb.shape))
+        d_out = rt.empty(max(n, 1) * self.channels * 4)
+        pix = self._pixels(gb)
         if self.cell_cache:
             events, img = self._render_cells(pix, gb.shape, cap, d_out)
-            img = img.reshape(*gb.shape, self.channels)
         else:
             kernel = self.kernel
             if cap < self.maxk:       # the single pass takes the cap as its bound (one build per cap)
                 kernel = rt.kernel(self.shader.files, self.shader.kernel, {**self._defines, self.shader.bound: cap})
-            events = {"shade": rt.launch(kernel, n, *pix, *self._device_tables, np.int32(n), d_out)}
-            img = rt.to_host(d_out, (*gb.shape, self.channels), np.float32)
+            events = {"shade": rt.launch(kernel, n, *pix, *self._device_tables, np.int32(n), d_out)} if n else {}
+            img = rt.to_host(d_out, (self.channels, n), np.float32).T     # the kernels write channel planes
+        img = np.ascontiguousarray(img).reshape(*gb.shape, self.channels)
         ms = {k: 1e-6 * (ev.profile.end - ev.profile.start) for k, ev in events.items()}
         self.timing = {"kernel_ms": sum(ms.values()), "wall_ms": 1e3 * (time.perf_counter() - t0), "passes_ms": ms}
         return img
@@ -208,13 +223,14 @@ class Renderer:
         rt, cl = self.rt, self.rt.cl
         h, w = shape
         n, s = h * w, self.need_stride
+        nc = self.channels
         nt = len(self.tables["records"])
         if n == 0:
-            return {}, np.zeros((0, self.channels), np.float32)
+            return {}, np.zeros((0, nc), np.float32)
         need = rt.empty(max(nt, 1) * 16)
         ev = {"fill": cl.enqueue_fill_buffer(rt.queue, need, np.array([self.m1, -1, self.m2, -1], np.int32), 0,
                                              max(nt, 1) * 16)}
-        ev["need"] = rt.launch(self._cells["eob_need"], -(-h // s) * -(-w // s), *pix, *self._device_tables[:2],
+        ev["need"] = rt.launch(self._cells["eob_need"], -(-h // s) * -(-w // s), *pix,
                                np.int32(w), np.int32(h), np.int32(s), need)
         win = rt.to_host(need, (nt, 4), np.int32).astype(np.int64)
         live = np.flatnonzero(win[:, 1] >= win[:, 0]).astype(np.int32)
@@ -225,31 +241,30 @@ class Renderer:
         ni = win[live, 1] - win[live, 0] + 1
         nj = win[live, 3] - win[live, 2] + 1
         cells = ni * nj
-        first = np.concatenate([[0], np.cumsum(cells)])
-        cell = 4 if self.channels == 3 else 1         # eob_cells.cl's cell_t: three channels padded to four
-        if first[-1] * cell >= 2 ** 31:
+        # each texel's window as NC planes of cells, one texel after the other
+        first = np.concatenate([[0], np.cumsum(cells * nc)])
+        if first[-1] >= 2 ** 31:
             raise ValueError("the frame's cell cache exceeds 2^31 values: render it in parts")
         rec = np.tile(np.array([-1, 0, 0, 1 | 1 << 16], np.int32), (nt, 1))    # not cached: a 1x1 window, marked
         rec[live] = np.stack([first[:-1], win[live, 0], win[live, 2], ni | (nj << 16)], axis=1)
-        d_rec = rt.to_device(rec)
-        cache = rt.empty(int(first[-1]) * cell * 4)
-        tables = self._device_tables[2:]
+        cache = rt.empty(max(int(first[-1]), 1) * 4)        # value 0 stands in for an unused texel
+        tables = self._device_tables
         if live.size:
             ev["decode"] = rt.launch(self._cells["eob_decode_cells"], live.size, rt.to_device(live), np.int32(live.size),
-                                     d_rec, self._texel_object, *tables, np.int32(cap), cache)
+                                     rt.to_device(rec), self._texel_object, *tables, np.int32(cap), cache)
         at = np.tile(np.array([-2, 0, 0, 1 | 1 << 16], np.int32), (len(self.atlas), 1))     # off the charts
         on = self.atlas >= 0
         at[on] = rec[self.atlas[on]]
-        ev["shade"] = rt.launch(self._cells["eob_shade_cells"], n, *pix, self._device_tables[0], rt.to_device(at),
+        ev["shade"] = rt.launch(self._cells["eob_shade_cells"], n, *pix, *(rt.to_device(c) for c in at.T),
                                 cache, np.int32(n), d_out)
-        img = rt.to_host(d_out, (n, self.channels), np.float32)
+        img = rt.to_host(d_out, (nc, n), np.float32).T
         redo = np.flatnonzero(img[:, 0] < 0).astype(np.int32)      # marked: shade from the coefficients
         if redo.size:
-            d_redo = rt.empty(redo.size * self.channels * 4)
-            ev["missed"] = rt.launch(self._cells["eob_shade_missed"], redo.size, *pix, *self._device_tables[:2],
-                                     *tables, np.int32(cap), rt.to_device(redo), np.int32(redo.size), d_redo)
-            img[redo] = rt.to_host(d_redo, (redo.size, self.channels), np.float32)
-        self.cache_stats = {"cells": int(first[-1]), "texels": int(live.size), "missed_pixels": int(redo.size)}
+            d_redo = rt.empty(redo.size * nc * 4)
+            ev["missed"] = rt.launch(self._cells["eob_shade_missed"], redo.size, *pix, *tables, np.int32(cap),
+                                     np.int32(n), rt.to_device(redo), np.int32(redo.size), d_redo)
+            img[redo] = rt.to_host(d_redo, (nc, redo.size), np.float32).T
+        self.cache_stats = {"cells": int(cells.sum()), "texels": int(live.size), "missed_pixels": int(redo.size)}
         return ev, img
 
     def lod_error_bound(self, lod: int) -> np.ndarray:

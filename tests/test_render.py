@@ -223,3 +223,38 @@ def test_a_file_without_coefficients_shades_black(runtime, rng, random_gbuffer):
     assert not slfcl.decode(data).radiance.any()
     img = Renderer({"o": data}, device=runtime).render(random_gbuffer(rng, 13, 17, ["o"]))
     assert img.shape == (13, 17, 3) and not img.any()
+
+
+@pytest.mark.parametrize("channels", [3, 1])
+def test_stand_in_texel_never_leaks(runtime, rng, random_gbuffer, channels):
+    """The per-pixel passes are branch-free: an invalid neighbour (off the charts, outside the atlas,
+    the background) reads atlas entry 0, texel 0 or cache value 0 and masks it. Texel 0 here is 1e7
+    times brighter than the rest and an object has no valid texel at all: neither may show."""
+    a = glossy_slf(11, 13, 5, 7, channels=channels, seed=4, invalid_fraction=0.4)
+    a.radiance[:] = np.minimum(a.radiance, 1.0)
+    first = int(np.flatnonzero(a.mask)[0])
+    a.radiance[first] = 1e7                              # record 0 of the scene
+    empty = glossy_slf(3, 4, 5, 7, channels=channels, seed=5)
+    empty.mask[:] = False
+    empty.name = "empty"
+    objs = {"a": a, "empty": empty}
+    gb = random_gbuffer(rng, 41, 43, list(objs))
+    r = Renderer(objs, device=runtime)
+    img, ref = r.render(gb), r.reference(gb)
+    assert np.all(img[gb.object_index == 1] == 0)          # the object without texels shades black
+    # pixels whose 2 x 2 texels do not include texel 0 stay at the scale of the rest
+    from slfcl import reference
+    obj, uv, _ = r.pixel_arrays(gb)
+    tex, _ = reference.footprint(r.objects, r.atlas, obj, uv)
+    away = ~np.any(tex == 0, axis=1).reshape(gb.shape)
+    assert away.sum() > 100 and img[away].max() <= 1.0 + 1e-5
+    assert np.linalg.norm(img - ref) <= 1e-5 * np.linalg.norm(ref)
+    enc = {"a": slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2).encode(a, progress=False)}
+    gb1 = GBuffer(gb.object_index.clip(max=0), gb.uv, gb.view_dir, ["a"])
+    for cells in (True, False):
+        e = Renderer(enc, device=runtime, cell_cache=cells)
+        img, ref = e.render(gb1), e.reference(gb1)
+        tex, _ = reference.footprint(e.objects, e.atlas, *e.pixel_arrays(gb1)[:2])
+        away = ~np.any(tex == 0, axis=1).reshape(gb1.shape)
+        assert np.linalg.norm(img - ref) <= 1e-5 * np.linalg.norm(ref), cells
+        assert np.abs(img[away] - ref[away]).max() <= 1e-4 * max(np.abs(ref[away]).max(), 1.0), cells

@@ -94,9 +94,8 @@ def main():
     print(f"coefficients_per_texel: {counts.mean():.2f} (max {counts.max()})")
     rt = eob.rt
     copy = rt.kernel(("bench.cl",), "gbuffer_copy", {"NC": eob.channels})
-    obj, uv, d = eob.pixel_arrays(gb)
-    n = obj.size
-    bufs = [rt.to_device(obj), rt.to_device(uv), rt.to_device(d)]
+    n = int(np.prod(gb.shape))
+    bufs = eob._pixels(gb)[:2]          # object slots, planes u, v, x, y, z: what every shader reads
     out = rt.empty(n * eob.channels * 4)
 
     def floor_once():
