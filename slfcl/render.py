@@ -164,15 +164,20 @@ class Renderer:
             self._texel_object = self.rt.to_device(np.repeat(np.arange(len(parts), dtype=np.int32), per_object))
         self.timing: dict = {}
 
-    def pixel_arrays(self, gb: GBuffer):
-        """The G-buffer by pixel, as the twins read it: object slots (by name), uv, directions (float4)."""
+    def _slots(self, gb: GBuffer) -> np.ndarray:
+        """(P,) int32 object slot of each pixel (by name), -1 for the background and for objects
+        without a light field here (warned about)."""
         slot = np.full(len(gb.objects) + 1, -1, np.int32)
         missing = [o for o in gb.objects if o not in self.names]
         if missing:
-            warnings.warn(f"objects {missing} of the G-buffer have no light field here: shaded black", stacklevel=3)
+            warnings.warn(f"objects {missing} of the G-buffer have no light field here: shaded black", stacklevel=4)
         for i, o in enumerate(gb.objects):
             slot[i] = self.names.index(o) if o in self.names else -1
-        obj = slot[gb.object_index.ravel()]          # index -1 picks the last entry: -1
+        return slot[gb.object_index.ravel()]          # index -1 picks the last entry: -1
+
+    def pixel_arrays(self, gb: GBuffer):
+        """The G-buffer by pixel, as the twins read it: object slots (by name), uv, directions (float4)."""
+        obj = self._slots(gb)
         uv = np.ascontiguousarray(gb.uv.reshape(-1, 2), np.float32)
         d = np.zeros((obj.size, 4), np.float32)
         d[:, :3] = gb.view_dir.reshape(-1, 3)
@@ -181,8 +186,10 @@ class Renderer:
     def _pixels(self, gb: GBuffer) -> list:
         """The G-buffer on the device as the kernels read it (footprint.cl's GBUFFER): object
         slots, then planes u, v, x, y, z; then the scene's geometry."""
-        obj, uv, d = self.pixel_arrays(gb)
-        planes = np.concatenate([uv.T, d[:, :3].T]).astype(np.float32)
+        obj = self._slots(gb)
+        planes = np.empty((5, obj.size), np.float32)
+        planes[0:2] = gb.uv.reshape(-1, 2).T
+        planes[2:5] = gb.view_dir.reshape(-1, 3).T
         return [self.rt.to_device(obj), self.rt.to_device(planes), *self._geometry]
 
     def _cap(self, lod) -> int:
