@@ -3,8 +3,8 @@
  * 1280x720: 1610 visible texels, about 570 pixels each) and they all see it from nearly the same
  * direction, so the single-pass shader (shade.cl + eob_shade.cl) sums the same coefficients for
  * the same direction cells again and again. Four launches instead:
- *  1. eob_need, per sampled pixel (every stride-th of every stride-th row): the direction cells
- *     (i0..i1, j0..j1) of each of its texels, merged per texel into a window
+ *  1. eob_sample, per sampled pixel (every stride-th of every stride-th row): its texels and
+ *     direction cells (i0..i1, j0..j1); eob_need merges them per texel into a window
  *     [i_lo, i_hi] x [j_lo, j_hi] by atomic min / max;
  *  (host: the windows widened by a margin of cells, counted and placed one after the other:
  *     cache_rec per texel)
@@ -32,26 +32,46 @@
  * entry in step 3 (not atlas, then record: one dependent load less) made it about 1.2x faster.
  */
 
-__kernel void eob_need(
+/* Step 1 in two launches: eob_sample, vectorised (footprint.cl's note), writes what each sampled
+ * pixel needs in planes; eob_need merges it by atomics (which do not vectorise). One launch doing
+ * both ran scalar: 3.4-4.4 ms on the demo view, these two together 1.5-2. */
+__kernel void eob_sample(
     GBUFFER,                            /* footprint.cl */
     const int width, const int height, const int stride,   /* every stride-th pixel of every stride-th row */
-    __global int *need)                 /* (n_texels, 4): i_lo, i_hi, j_lo, j_hi; (M1, -1, M2, -1) before */
+    const int n_samples,                /* ceil(height / stride) * ceil(width / stride) */
+    __global uint *sampled)             /* (6, n_samples): texel k = 0..3 (or -1), i0 | i1 << 16, j0 | j1 << 16 */
 {
     const int g = get_global_id(0), cols = (width + stride - 1) / stride;
+    if (g >= n_samples) return;
     const int x = (g % cols) * stride, y = (g / cols) * stride;
-    if (y >= height) return;
     const pixel_t px = pixel_prologue(pix_object, pix, width * height, y * width + x);
-    if (px.o < 0) return;
+#pragma unroll
     for (int k = 0; k < 4; ++k) {
         float w;
-        const int tex = texel_k(objects, n_objects, atlas, &px, k, &w);
+        sampled[k * n_samples + g] = (uint)texel_k(objects, n_objects, atlas, &px, k, &w);
+    }
+    sampled[4 * n_samples + g] = (uint)px.i0 | (uint)px.i1 << 16;      /* M1, M2 <= 65536 */
+    sampled[5 * n_samples + g] = (uint)px.j0 | (uint)px.j1 << 16;
+}
+
+__kernel void eob_need(
+    __global const uint *sampled,       /* eob_sample's planes */
+    const int n_samples,
+    __global int *need)                 /* (n_texels, 4): i_lo, i_hi, j_lo, j_hi; (M1, -1, M2, -1) before */
+{
+    const int g = get_global_id(0);
+    if (g >= n_samples) return;
+    const uint ci = sampled[4 * n_samples + g], cj = sampled[5 * n_samples + g];
+    const int i0 = ci & 0xFFFFu, i1 = ci >> 16, j0 = cj & 0xFFFFu, j1 = cj >> 16;
+    for (int k = 0; k < 4; ++k) {
+        const int tex = (int)sampled[k * n_samples + g];
         if (tex < 0) continue;
         volatile __global int *q = need + 4 * tex;
         /* the bounds only shrink (min) or grow (max): a stale read can only skip a no-op */
-        if (q[0] > px.i0) atomic_min(q, px.i0);
-        if (q[1] < px.i1) atomic_max(q + 1, px.i1);
-        if (q[2] > px.j0) atomic_min(q + 2, px.j0);
-        if (q[3] < px.j1) atomic_max(q + 3, px.j1);
+        if (q[0] > i0) atomic_min(q, i0);
+        if (q[1] < i1) atomic_max(q + 1, i1);
+        if (q[2] > j0) atomic_min(q + 2, j0);
+        if (q[3] < j1) atomic_max(q + 3, j1);
     }
 }
 

@@ -158,8 +158,8 @@ class Renderer:
         self.need_stride, self.margin = int(need_stride), int(margin)
         if self.cell_cache:
             files = ("footprint.cl", "eob_shade.cl", "eob_cells.cl")
-            self._cells = {k: self.rt.kernel(files, k, defines) for k in ("eob_need", "eob_decode_cells", "eob_shade_cells",
-                                                                      "eob_shade_missed")}
+            self._cells = {k: self.rt.kernel(files, k, defines) for k in (
+                "eob_sample", "eob_need", "eob_decode_cells", "eob_shade_cells", "eob_shade_missed")}
             per_object = [len(t["records"]) for t in parts]
             self._texel_object = self.rt.to_device(np.repeat(np.arange(len(parts), dtype=np.int32), per_object))
         self.timing: dict = {}
@@ -237,8 +237,11 @@ class Renderer:
         need = rt.empty(max(nt, 1) * 16)
         ev = {"fill": cl.enqueue_fill_buffer(rt.queue, need, np.array([self.m1, -1, self.m2, -1], np.int32), 0,
                                              max(nt, 1) * 16)}
-        ev["need"] = rt.launch(self._cells["eob_need"], -(-h // s) * -(-w // s), *pix,
-                               np.int32(w), np.int32(h), np.int32(s), need)
+        ns = -(-h // s) * -(-w // s)
+        sampled = rt.empty(6 * ns * 4)
+        ev["sample"] = rt.launch(self._cells["eob_sample"], ns, *pix, np.int32(w), np.int32(h), np.int32(s),
+                                 np.int32(ns), sampled)
+        ev["need"] = rt.launch(self._cells["eob_need"], ns, sampled, np.int32(ns), need)
         win = rt.to_host(need, (nt, 4), np.int32).astype(np.int64)
         live = np.flatnonzero(win[:, 1] >= win[:, 0]).astype(np.int32)
         # A margin of cells catches the pixels between the samples (the rest fall back, exactly).
