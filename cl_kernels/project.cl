@@ -172,11 +172,7 @@ __kernel void project(
     /* B = H V per channel, row by row: accumulators of one row stay in registers. */
     float B[NC][M1][M2];
     for (int i = 0; i < M1; ++i) {
-        float acc[NC][M2];
-#pragma unroll
-        for (int c = 0; c < NC; ++c)
-#pragma unroll
-            for (int q = 0; q < M2; ++q) acc[c][q] = 0.0f;
+        float acc[NC][M2] = {{0.0f}};      /* one output row's accumulators, in registers */
         for (int j = 0; j < M2; ++j) {
             __global const float *Vj = Va + j * M2;
 #pragma unroll
@@ -198,11 +194,7 @@ __kernel void project(
     long total = 0;
     int n_zero = 0;
     for (int r = 0; r < M1; ++r) {
-        float acc[NC][M2];
-#pragma unroll
-        for (int c = 0; c < NC; ++c)
-#pragma unroll
-            for (int q = 0; q < M2; ++q) acc[c][q] = 0.0f;
+        float acc[NC][M2] = {{0.0f}};      /* one output row's accumulators, in registers */
         for (int i = 0; i < M1; ++i) {
             const float u = Ua[i * M1 + r];
 #pragma unroll
