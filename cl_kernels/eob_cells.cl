@@ -23,9 +23,9 @@
  * neighbours in memory (footprint.cl's note on the vectoriser).
  *
  * Measured on the demo view at 1280x720 (PoCL, 2 cores at load < 1; tools/bench_render.py,
- * launches interleaved): need 3 ms, decode 1 ms (45 000 cells), shade 15 ms (the raw-SLF
- * shader 14 ms: the same per-pixel work plus the window lookups), missed 0.4 ms (1001 pixels);
- * about 20 ms in all, 7x faster than the single pass. Before the per-pixel passes were
+ * launches interleaved): sample + need 1.2-1.5 ms, decode 1-1.7 ms (45 000 cells), shade 18-20 ms
+ * (the raw-SLF shader 16-19 ms: the same per-pixel work plus the window lookups), missed 0.4 ms
+ * (1001 pixels); 20-23 ms in all, 7x faster than the single pass. Before the per-pixel passes were
  * vectorised (scalar loads of float2 / float4 records and cells): shade 43-60 ms. Sampling
  * every 8th pixel: need 1 ms but 7547 missed pixels (texels no sample saw), the same total
  * within noise; every 6th, the same: stride 4, margin 1 kept. Reading the cache records by atlas
