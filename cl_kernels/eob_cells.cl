@@ -44,7 +44,7 @@ __kernel void eob_sample(
     const int g = get_global_id(0), cols = (width + stride - 1) / stride;
     if (g >= n_samples) return;
     const int x = (g % cols) * stride, y = (g / cols) * stride;
-    const pixel_t px = pixel_prologue(pix_object, pix, width * height, y * width + x);
+    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, y * width + x);
 #pragma unroll
     for (int k = 0; k < 4; ++k) {
         float w;
@@ -135,7 +135,7 @@ __kernel void eob_shade_cells(
     if (p >= n_pix) return;
     float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
     int miss = 0;
-    const pixel_t px = pixel_prologue(pix_object, pix, n_pix, p);
+    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, p);
 #pragma unroll                          /* an inner loop would keep the work-item loop from vectorising */
     for (int k = 0; k < 4; ++k) {
         float w;
@@ -180,7 +180,7 @@ __kernel void eob_shade_missed(
     const int g = get_global_id(0);
     if (g >= n_list) return;
     float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
-    const pixel_t px = pixel_prologue(pix_object, pix, n_pix, list[g]);
+    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, list[g]);
     for (int k = 0; k < 4; ++k) {
         float w;
         const int tex = texel_k(objects, n_objects, atlas, &px, k, &w);

@@ -20,7 +20,9 @@
  * vectoriser cannot widen a value of vector type either ("instruction return type cannot be
  * vectorized"): one float2 load of uv, one float4 of a direction or an int4 record, a length()
  * of a float2, and the whole kernel ran scalar. So the G-buffer, the objects and every table the
- * per-pixel passes read come in planes of one scalar type (the host transposes them), the
+ * per-pixel passes read are arrays of one scalar type, read as scalars (tables in planes: the host
+ * transposes them once; the frame is written in channel planes too, interleaved stores measured
+ * 1.5-2 ms slower per 1280x720 frame, while interleaved G-buffer loads cost nothing), the
  * direction map is written in scalars (common.cl), the lookups are branch-free selects, the
  * helpers return scalars or structs of scalars, shade_texel adds to the kernel's scalar
  * accumulators (always inlined, so they stay scalars: left to the inliner, CPCA's shade_texel
@@ -31,15 +33,17 @@
  * the vectoriser does not take: they run scalar, as before.
  */
 
-/* The G-buffer and the scene's geometry as every shading kernel takes them, in planes of one scalar
+/* The G-buffer and the scene's geometry as every shading kernel takes them, in arrays of one scalar
  * type each (see the note on PoCL's vectoriser above):
- *   pix_object (P,) object slot, -1 background;  pix (5, P) u, v, then the view direction x, y, z;
+ *   pix_object (P,) object slot, -1 background;  pix_uv (P, 2) u, v;  pix_dir (P, 3) the view
+ *   direction x, y, z: the GBuffer's own arrays, uploaded as they are (read as scalars at strides 2
+ *   and 3, which vectorise: the host's transposition into planes cost 9 ms of a 1280x720 frame);
  *   objects (3, n_objects) rows, cols, first atlas entry;  atlas: the concatenated atlas images
  *   (texel record or -1; the host appends one -1, so index 0 is always readable). */
 #define GBUFFER \
-    __global const int *pix_object, __global const float *pix, \
+    __global const int *pix_object, __global const float *pix_uv, __global const float *pix_dir, \
     __global const int *objects, const int n_objects, __global const int *atlas
-#define GBUFFER_ARGS pix_object, pix, objects, n_objects, atlas
+#define GBUFFER_ARGS pix_object, pix_uv, pix_dir, objects, n_objects, atlas
 
 /* What every shader needs of a pixel: its object slot (-1: the background; the rest is computed
  * anyway, branch-free, and its texels come out invalid), uv, and the four direction cells around
@@ -54,15 +58,15 @@ typedef struct {
     int c00, c01, c10, c11;
 } pixel_t;
 
-inline __attribute__((always_inline)) pixel_t pixel_prologue(__global const int *pix_object, __global const float *pix,
-                                                             int n_pix, int p)
+inline __attribute__((always_inline)) pixel_t pixel_prologue(__global const int *pix_object, __global const float *pix_uv,
+                                                             __global const float *pix_dir, int p)
 {
     pixel_t px;
     px.o = pix_object[p];
-    px.u = pix[p];
-    px.v = pix[n_pix + p];
+    px.u = pix_uv[2 * p];
+    px.v = pix_uv[2 * p + 1];
     float su, sv;
-    slfcl_hemisphere_to_square_xyz(pix[2 * n_pix + p], pix[3 * n_pix + p], pix[4 * n_pix + p], &su, &sv);
+    slfcl_hemisphere_to_square_xyz(pix_dir[3 * p], pix_dir[3 * p + 1], pix_dir[3 * p + 2], &su, &sv);
     /* cell coordinates (xi1 * M1 - 0.5, xi2 * M2 - 0.5): their floor gives the cells, clamped at
        the square's edges, the rest the weights */
     const float a = su * M1 - 0.5f, b = sv * M2 - 0.5f;

@@ -4,8 +4,8 @@
  * and shade_texel (what one texel of record tex and weight w adds at the pixel's directions;
  * tex < 0 adds nothing): eob_shade.cl, raw_shade.cl, cpca_shade.cl.
  *
- * Memory layout, for cache-friendly reads: the G-buffer in planes of one type each (object index,
- * then u, v and the direction's x, y, z), read once per pixel, coalesced; then the objects (rows,
+ * Memory layout, for cache-friendly reads: the G-buffer as the GBuffer holds it (object index, uv
+ * pairs, direction triples), read once per pixel, coalesced; then the objects (rows,
  * cols, first atlas entry) and the concatenated atlas images (texel record or -1), then the
  * codec's tables. The frame is written in NC planes of n_pix values.
  */
@@ -19,7 +19,7 @@ __kernel void shade(
     const int p = get_global_id(0);
     if (p >= n_pix) return;
     float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
-    const pixel_t px = pixel_prologue(pix_object, pix, n_pix, p);
+    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, p);
 #pragma unroll                          /* an inner loop would keep the work-item loop from vectorising */
     for (int k = 0; k < 4; ++k) {
         float w;

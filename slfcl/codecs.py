@@ -61,8 +61,8 @@ class Shader:
     """How :class:`slfcl.render.Renderer` shades a codec's files straight from their codes.
 
     files    the program's .cl files (after common.cl), each file after those it uses
-    kernel   (pix_object, pix, objects, n_objects, atlas, *tables, n_pix, out) -> (NC, P) radiance
-             (footprint.cl's GBUFFER: the G-buffer and the objects in planes)
+    kernel   (pix_object, pix_uv, pix_dir, objects, n_objects, atlas, *tables, n_pix, out) -> (NC, P)
+             radiance (footprint.cl's GBUFFER: the G-buffer's arrays, the objects in planes)
     tables   the names of the tables it reads, in argument order: keys of ``shading_tables``
     refs     per column of the ``records`` table (one int4 per valid texel): the table whose rows
              it counts, shifted when the objects of a scene are concatenated, or None

@@ -17,6 +17,7 @@ first N coefficients of each texel (stored in order of significance: a coarser c
 """
 from __future__ import annotations
 
+import threading
 import time
 import warnings
 
@@ -163,6 +164,35 @@ class Renderer:
             per_object = [len(t["records"]) for t in parts]
             self._texel_object = self.rt.to_device(np.repeat(np.arange(len(parts), dtype=np.int32), per_object))
         self.timing: dict = {}
+        self._frame_buffers: dict = {}
+        self._lock = threading.Lock()
+
+    def _buffer(self, key: str, nbytes: int):
+        """The device buffer ``key`` of at least ``nbytes``, kept for the next frames: a fresh
+        allocation per frame is first touched page by page (measured on the demo view at 1280x720:
+        about 20 ms of a frame's wall time, more when renderers take turns)."""
+        buf = self._frame_buffers.get(key)
+        if buf is None or buf.size < nbytes:
+            buf = self._frame_buffers[key] = self.rt.empty(nbytes)
+        return buf
+
+    def _upload(self, key: str, a: np.ndarray):
+        """``a`` copied into the kept device buffer ``key`` (blocking: ``a`` may be a temporary)."""
+        a = np.ascontiguousarray(a)
+        buf = self._buffer(key, a.nbytes)
+        if a.nbytes:
+            self.rt.cl.enqueue_copy(self.rt.queue, buf, a)
+        return buf
+
+    def _download(self, key: str, buf, shape, dtype) -> np.ndarray:
+        """``buf`` read into a kept host array ``key`` (the same first-touch cost on this side):
+        overwritten by the next frame, so callers copy what they return."""
+        a = self._frame_buffers.get("host " + key)
+        if a is None or a.shape != tuple(shape) or a.dtype != dtype:
+            a = self._frame_buffers["host " + key] = np.empty(shape, dtype)
+        if a.nbytes:
+            self.rt.cl.enqueue_copy(self.rt.queue, a, buf)
+        return a
 
     def _slots(self, gb: GBuffer) -> np.ndarray:
         """(P,) int32 object slot of each pixel (by name), -1 for the background and for objects
@@ -173,6 +203,8 @@ class Renderer:
             warnings.warn(f"objects {missing} of the G-buffer have no light field here: shaded black", stacklevel=4)
         for i, o in enumerate(gb.objects):
             slot[i] = self.names.index(o) if o in self.names else -1
+        if np.array_equal(slot[:-1], np.arange(len(gb.objects))):
+            return gb.object_index.ravel()            # the G-buffer's indices are the slots (int32)
         return slot[gb.object_index.ravel()]          # index -1 picks the last entry: -1
 
     def pixel_arrays(self, gb: GBuffer):
@@ -185,12 +217,9 @@ class Renderer:
 
     def _pixels(self, gb: GBuffer) -> list:
         """The G-buffer on the device as the kernels read it (footprint.cl's GBUFFER): object
-        slots, then planes u, v, x, y, z; then the scene's geometry."""
-        obj = self._slots(gb)
-        planes = np.empty((5, obj.size), np.float32)
-        planes[0:2] = gb.uv.reshape(-1, 2).T
-        planes[2:5] = gb.view_dir.reshape(-1, 3).T
-        return [self.rt.to_device(obj), self.rt.to_device(planes), *self._geometry]
+        slots, uv and view directions as the GBuffer holds them; then the scene's geometry."""
+        return [self._upload("pix_object", self._slots(gb)), self._upload("pix_uv", gb.uv),
+                self._upload("pix_dir", gb.view_dir), *self._geometry]
 
     def _cap(self, lod) -> int:
         if lod is None:
@@ -205,12 +234,17 @@ class Renderer:
 
     def render(self, gb: GBuffer, lod: int | None = None) -> np.ndarray:
         """(H, W, C) float32 radiance of the G-buffer's view; ``lod``: at most that many
-        coefficients per texel (EOB), None for all."""
+        coefficients per texel (EOB), None for all. One frame at a time (the frame's device
+        buffers are kept for the next: calls from several threads wait for each other)."""
+        with self._lock:
+            return self._render(gb, lod)
+
+    def _render(self, gb: GBuffer, lod) -> np.ndarray:
         t0 = time.perf_counter()
         cap = self._cap(lod)
         rt = self.rt
         n = int(np.prod(gb.shape))
-        d_out = rt.empty(max(n, 1) * self.channels * 4)
+        d_out = self._buffer("out", n * self.channels * 4)
         pix = self._pixels(gb)
         if self.cell_cache:
             events, img = self._render_cells(pix, gb.shape, cap, d_out)
@@ -219,8 +253,8 @@ class Renderer:
             if cap < self.maxk:       # the single pass takes the cap as its bound (one build per cap)
                 kernel = rt.kernel(self.shader.files, self.shader.kernel, {**self._defines, self.shader.bound: cap})
             events = {"shade": rt.launch(kernel, n, *pix, *self._device_tables, np.int32(n), d_out)} if n else {}
-            img = rt.to_host(d_out, (self.channels, n), np.float32).T     # the kernels write channel planes
-        img = np.ascontiguousarray(img).reshape(*gb.shape, self.channels)
+            img = np.stack(self._download("out", d_out, (self.channels, n), np.float32), axis=-1)  # channel planes
+        img = img.reshape(*gb.shape, self.channels)
         ms = {k: 1e-6 * (ev.profile.end - ev.profile.start) for k, ev in events.items()}
         self.timing = {"kernel_ms": sum(ms.values()), "wall_ms": 1e3 * (time.perf_counter() - t0), "passes_ms": ms}
         return img
@@ -234,11 +268,11 @@ class Renderer:
         nt = len(self.tables["records"])
         if n == 0:
             return {}, np.zeros((0, nc), np.float32)
-        need = rt.empty(max(nt, 1) * 16)
+        need = self._buffer("need", max(nt, 1) * 16)
         ev = {"fill": cl.enqueue_fill_buffer(rt.queue, need, np.array([self.m1, -1, self.m2, -1], np.int32), 0,
                                              max(nt, 1) * 16)}
         ns = -(-h // s) * -(-w // s)
-        sampled = rt.empty(6 * ns * 4)
+        sampled = self._buffer("sampled", 6 * ns * 4)
         ev["sample"] = rt.launch(self._cells["eob_sample"], ns, *pix, np.int32(w), np.int32(h), np.int32(s),
                                  np.int32(ns), sampled)
         ev["need"] = rt.launch(self._cells["eob_need"], ns, sampled, np.int32(ns), need)
@@ -257,22 +291,22 @@ class Renderer:
             raise ValueError("the frame's cell cache exceeds 2^31 values: render it in parts")
         rec = np.tile(np.array([-1, 0, 0, 1 | 1 << 16], np.int32), (nt, 1))    # not cached: a 1x1 window, marked
         rec[live] = np.stack([first[:-1], win[live, 0], win[live, 2], ni | (nj << 16)], axis=1)
-        cache = rt.empty(max(int(first[-1]), 1) * 4)        # value 0 stands in for an unused texel
+        cache = self._buffer("cache", int(first[-1]) * 4)    # an unused texel reads value 0 of it, masked
         tables = self._device_tables
         if live.size:
-            ev["decode"] = rt.launch(self._cells["eob_decode_cells"], live.size, rt.to_device(live), np.int32(live.size),
-                                     rt.to_device(rec), self._texel_object, *tables, np.int32(cap), cache)
+            ev["decode"] = rt.launch(self._cells["eob_decode_cells"], live.size, self._upload("live", live), np.int32(live.size),
+                                     self._upload("cache_rec", rec), self._texel_object, *tables, np.int32(cap), cache)
         at = np.tile(np.array([-2, 0, 0, 1 | 1 << 16], np.int32), (len(self.atlas), 1))     # off the charts
         on = self.atlas >= 0
         at[on] = rec[self.atlas[on]]
-        ev["shade"] = rt.launch(self._cells["eob_shade_cells"], n, *pix, *(rt.to_device(c) for c in at.T),
+        ev["shade"] = rt.launch(self._cells["eob_shade_cells"], n, *pix, *(self._upload(f"at{k}", c) for k, c in enumerate(at.T)),
                                 cache, np.int32(n), d_out)
-        img = rt.to_host(d_out, (nc, n), np.float32).T
+        img = np.stack(self._download("out", d_out, (nc, n), np.float32), axis=-1)   # (2x a transpose's speed)
         redo = np.flatnonzero(img[:, 0] < 0).astype(np.int32)      # marked: shade from the coefficients
         if redo.size:
-            d_redo = rt.empty(redo.size * nc * 4)
+            d_redo = self._buffer("redo_out", redo.size * nc * 4)
             ev["missed"] = rt.launch(self._cells["eob_shade_missed"], redo.size, *pix, *tables, np.int32(cap),
-                                     np.int32(n), rt.to_device(redo), np.int32(redo.size), d_redo)
+                                     np.int32(n), self._upload("redo", redo), np.int32(redo.size), d_redo)
             img[redo] = rt.to_host(d_redo, (nc, redo.size), np.float32).T
         self.cache_stats = {"cells": int(cells.sum()), "texels": int(live.size), "missed_pixels": int(redo.size)}
         return ev, img

@@ -167,6 +167,34 @@ def test_forged_codes_are_refused_by_the_decoder_and_the_renderer_alike(runtime,
     assert np.all(np.isfinite(Renderer({"o": fine}, device=runtime).render(gb)))
 
 
+def test_object_slots_follow_names_not_gbuffer_order(runtime, rng, scene_objects, random_gbuffer):
+    """The G-buffer's object indices are mapped to the renderer's objects by name: listing them in
+    another order (the renderer's slow path) shades the same image as the renderer's own order
+    (its fast path, where the indices are the slots)."""
+    r = Renderer(scene_objects, device=runtime)
+    gb = random_gbuffer(rng, 23, 41, list(scene_objects))
+    names = list(scene_objects)[::-1]
+    lut = np.array([names.index(o) for o in gb.objects] + [-1])
+    swapped = GBuffer(lut[gb.object_index], gb.uv, gb.view_dir, names)
+    a, b = r.render(gb), r.render(swapped)
+    assert np.any(a > 0) and np.array_equal(a, b)
+    assert np.linalg.norm(b - r.reference(swapped)) <= 1e-5 * np.linalg.norm(r.reference(gb))
+
+
+@pytest.mark.parametrize("cell_cache", [True, False])
+def test_kept_frame_buffers_carry_nothing_between_frames(runtime, rng, scene_objects, random_gbuffer, cell_cache):
+    """A Renderer keeps its frame buffers (G-buffer, cell cache, output) from one frame to the next:
+    frames of other sizes and caps in between change no image (bit for bit a fresh renderer's)."""
+    codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2)
+    enc = {k: codec.encode(v, progress=False) for k, v in scene_objects.items()}
+    views = [(random_gbuffer(rng, 3, 5, list(enc)), 1), (random_gbuffer(rng, 41, 59, list(enc)), None),
+             (random_gbuffer(rng, 17, 13, list(enc)), None)]
+    r = Renderer(enc, device=runtime, cell_cache=cell_cache)
+    for gb, lod in views + views[::-1]:
+        fresh = Renderer(enc, device=runtime, cell_cache=cell_cache).render(gb, lod=lod)
+        assert np.array_equal(r.render(gb, lod=lod), fresh)
+
+
 def test_missing_object_warns_and_shades_black(runtime, scene_objects):
     gb = GBuffer(np.zeros((2, 2), int), np.full((2, 2, 2), 0.5), np.tile([0, 0, 1.0], (2, 2, 1)), ["ghost"])
     with pytest.warns(UserWarning, match="ghost"):

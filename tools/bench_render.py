@@ -3,12 +3,17 @@
 
 shade_ms        EOB shading kernel time per frame (OpenCL profiling events, best of --repeat): the
                 cell-cache shader's launches together (slfcl.render, eob_cells.cl)
-shade_wall_ms   the same frame's wall time, host steps and transfers included
+shade_wall_ms   shade_ms + host_ms, the median over --repeat frames of each frame's wall time less
+                its kernel time (uploads, the host's steps between the launches, the read-back)
 single_pass_ms  the single-pass EOB shader (shade.cl + eob_shade.cl) on the same view; cells_speedup
                 = single_pass_ms / shade_ms
 floor_ms        gbuffer_copy kernel: reads the same G-buffer, writes the same frame (memory floor)
 shade_vs_floor  floor_ms / shade_ms (1 = shading as fast as just moving the pixels)
-shade_vs_raw    shade_ms / shade_raw_ms (the uncompressed-SLF shader on the same view; goal <= 1)
+shade_vs_raw    shade_ms / shade_raw_ms (the uncompressed-SLF shader on the same view; goal <= 1);
+                pass_vs_raw: the cache's per-pixel pass alone / shade_raw_ms, and cache_passes_ms the
+                cache's other passes (sample, need, decode, missed), both of one frame: shade_vs_raw
+                is about pass_vs_raw + cache_passes_ms / shade_raw_ms, and the per-pixel pass does
+                the raw shader's interpolation (footprint.cl) plus a window lookup per texel
 mpix_per_s      megapixels shaded per second;  fps = 1000 / shade_ms
 Also the uncompressed-SLF shader (shade_raw) on the same view, for comparison.
 
@@ -31,17 +36,19 @@ from slfcl.render import Renderer
 from slfcl.scene import unpack_scene
 
 
-def kernel_ms(renderers: dict, gb, repeat) -> dict:
-    """Best kernel ms of each renderer, the launches interleaved round by round (the machine's
-    load then weighs on all of them alike: the ratios are what this tool reports)."""
+def kernel_ms(renderers: dict, gb, repeat) -> tuple[dict, dict]:
+    """Best kernel ms and median host ms (wall - kernel) of each renderer, the launches interleaved round by round
+    (the machine's load then weighs on all of them alike: the ratios are what this tool reports)."""
     best = {k: float("inf") for k in renderers}
+    walls = {k: [] for k in renderers}
     for r in renderers.values():
         r.render(gb)                                  # warm-up
     for _ in range(repeat):
         for k, r in renderers.items():
             r.render(gb)
             best[k] = min(best[k], r.timing["kernel_ms"])
-    return best
+            walls[k].append(r.timing["wall_ms"] - r.timing["kernel_ms"])
+    return best, {k: float(np.median(v)) for k, v in walls.items()}
 
 
 def main():
@@ -95,7 +102,7 @@ def main():
     rt = eob.rt
     copy = rt.kernel(("bench.cl",), "gbuffer_copy", {"NC": eob.channels})
     n = int(np.prod(gb.shape))
-    bufs = eob._pixels(gb)[:2]          # object slots, planes u, v, x, y, z: what every shader reads
+    bufs = eob._pixels(gb)[:3]          # object slots, uv, view directions: what every shader reads
     out = rt.empty(n * eob.channels * 4)
 
     def floor_once():
@@ -107,13 +114,14 @@ def main():
     rs = {"eob": eob, "single": Renderer(parts, cell_cache=False)}
     if slfs is not None:
         rs["raw"] = Renderer(slfs)
-    ms = kernel_ms(rs, gb, a.repeat)
+    ms, host = kernel_ms(rs, gb, a.repeat)
     eob.render(gb)
     shade, single = ms["eob"], ms["single"]
-    wall = eob.timing["wall_ms"]
+    wall = shade + host["eob"]
     passes = eob.timing["passes_ms"]
     raw = ms.get("raw")
     print(f"shade_wall_ms: {wall:.2f}")
+    print(f"host_ms: {host['eob']:.2f}")
     print("passes_ms: " + ", ".join(f"{k} {v:.2f}" for k, v in passes.items()) + f"  ({eob.cache_stats})")
     print(f"single_pass_ms: {single:.2f}")
     print(f"cells_speedup: {single / shade:.2f}")
@@ -125,6 +133,9 @@ def main():
     if raw is not None:
         print(f"shade_raw_ms: {raw:.2f}")
         print(f"shade_vs_raw: {shade / raw:.2f}")
+        others = sum(v for k, v in passes.items() if k != "shade")
+        print(f"pass_vs_raw: {passes['shade'] / raw:.2f}")
+        print(f"cache_passes_ms: {others:.2f}")
 
 
 if __name__ == "__main__":
