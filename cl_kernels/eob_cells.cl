@@ -30,6 +30,11 @@
  * every 8th pixel: need 1 ms but 7547 missed pixels (texels no sample saw), the same total
  * within noise; every 6th, the same: stride 4, margin 1 kept. Reading the cache records by atlas
  * entry in step 3 (not atlas, then record: one dependent load less) made it about 1.2x faster.
+ * Step 2 as one work-group per texel, its cells across the work-items and a barrier in the
+ * coefficient loop (a uniform trip count: PoCL then vectorises across the cells): 2.3-5.2 ms
+ * against 1.4 for a work-item per texel (groups of 16-64 for 28 cells a texel): not kept. Cell
+ * pairs (H(i, j), H(i, j + 1)) cached as one 64-bit value, half the gathered elements per pixel:
+ * the work-item loop then vectorises 4 wide instead of 8, 26-29 ms against 23: not kept.
  */
 
 /* Step 1 in two launches: eob_sample, vectorised (footprint.cl's note), writes what each sampled

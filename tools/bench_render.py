@@ -17,12 +17,13 @@ shade_vs_raw    shade_ms / shade_raw_ms (the uncompressed-SLF shader on the same
 mpix_per_s      megapixels shaded per second;  fps = 1000 / shade_ms
 Also the uncompressed-SLF shader (shade_raw) on the same view, for comparison.
 
-Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr [--slf slfs.exr] | --synthetic]
+Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr [--slf slfs.exr] | --synthetic [--texels N]]
                                     [--repeat 5] [--save PREFIX]
 --slf adds the uncompressed SLFs of the scene file (for shade_raw_ms); --save writes what a default
 run captured and coded (PREFIX.slfc, PREFIX.gbuffer.exr, PREFIX.slf.exr) so later runs can skip it.
---synthetic shades the synthetic glossy SLF (64 x 64 texels, 16 x 16 x 3, default EOBCodec) on a
-1280x720 view of its atlas (no renderer needed).
+--synthetic shades the synthetic glossy SLF (--texels N: N x N texels, 64 by default; 16 x 16 x 3,
+default EOBCodec) on a 1280x720 view of its atlas (no renderer needed); a large N makes a raw SLF
+that no cache of the machine holds (N = 256: 201 MB).
 Without files it captures builtin:teapot at 16x16 directions, 16 spp (a minute), encodes it with
 the default EOBCodec and makes a 1280x720 G-buffer of its first orbit view.
 """
@@ -57,6 +58,7 @@ def main():
     ap.add_argument("--gbuffer")
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--synthetic", action="store_true")
+    ap.add_argument("--texels", type=int, default=64, help="--synthetic: an atlas of N x N texels (default 64)")
     ap.add_argument("--slf")
     ap.add_argument("--save")
     a = ap.parse_args()
@@ -65,7 +67,9 @@ def main():
         import slfcl
         from slfcl.gbuffer import GBuffer
         from slfcl.synthetic import glossy_slf
-        slfs = {"synthetic": glossy_slf(64, 64, 16, 16)}
+        if a.texels < 1:
+            ap.error(f"--texels must be >= 1, not {a.texels}")
+        slfs = {"synthetic": glossy_slf(a.texels, a.texels, 16, 16)}
         parts = {"synthetic": slfcl.EOBCodec().encode(slfs["synthetic"], progress=False)}
         h, w = 720, 1280
         y, x = np.mgrid[0:h, 0:w]
