@@ -34,7 +34,9 @@
  * coefficient loop (a uniform trip count: PoCL then vectorises across the cells): 2.3-5.2 ms
  * against 1.4 for a work-item per texel (groups of 16-64 for 28 cells a texel): not kept. Cell
  * pairs (H(i, j), H(i, j + 1)) cached as one 64-bit value, half the gathered elements per pixel:
- * the work-item loop then vectorises 4 wide instead of 8, 26-29 ms against 23: not kept.
+ * the work-item loop then vectorises 4 wide instead of 8, 26-29 ms against 23: not kept; the
+ * same pairs of all channels as one float8 per row, the pixel in scalar code with vector loads
+ * (no gathers): 62 ms against 20: not kept.
  */
 
 /* Step 1 in two launches: eob_sample, vectorised (footprint.cl's note), writes what each sampled

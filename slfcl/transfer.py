@@ -25,6 +25,8 @@ back would darken contrasty HRDFs: Jensen's inequality on a convex curve).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 GAMMA_MIN = 0.1
@@ -33,7 +35,7 @@ OFFSET_REL = 0.01
 
 def check_gamma(gamma) -> float:
     if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.integer, np.floating)) \
-            or not np.isfinite(gamma) or not GAMMA_MIN <= gamma <= 1.0:
+            or not GAMMA_MIN <= gamma <= 1.0:      # a NaN fails the range too; no ufunc (a huge int)
         raise ValueError(f"gamma must be a number in [{GAMMA_MIN}, 1] (1: linear), got {gamma!r}")
     return float(gamma)
 
@@ -82,7 +84,8 @@ def from_header(header: dict, FormatError) -> tuple[float, float]:
         raise FormatError(f"header 'transfer' must be {{'gamma': g, 'offset': e}}, got {t!r}")
     g, e = t["gamma"], t["offset"]
     for name, v in (("gamma", g), ("offset", e)):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+        # abs() first: a Python int beyond int64 is no ufunc input, and beyond 1e308 no float
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (abs(v) < 1e300 and math.isfinite(v)):
             raise FormatError(f"header 'transfer': {name} {v!r} is not a finite number")
     if not GAMMA_MIN <= g <= 1.0:
         raise FormatError(f"header 'transfer': gamma {g} is outside [{GAMMA_MIN}, 1]")

@@ -27,12 +27,20 @@ def test_forward_inverse_round_trip_and_slope(rng, g):
 
 
 def test_bad_gamma_is_refused():
-    for g in (0.0, 0.05, 1.5, float("nan"), "0.5", True):
+    # 2**70 and 10**400: Python ints no ufunc takes and no float holds
+    for g in (0.0, 0.05, 1.5, float("nan"), float("inf"), "0.5", True, 2 ** 70, 10 ** 400):
         with pytest.raises(ValueError, match="gamma"):
             slfcl.EOBCodec(gamma=g)
     assert transfer.from_header({}, FormatError) == (1.0, 0.0)
     with pytest.raises(FormatError, match="offset"):
         transfer.from_header({"transfer": {"gamma": 0.5, "offset": 0.0}}, FormatError)
+    # A forged header (found by tools/fuzz_container.py: gamma 2**70 escaped as TypeError).
+    for name in ("gamma", "offset"):
+        for v in (2 ** 70 if name == "gamma" else 2 ** 120, -(2 ** 70), 10 ** 400, float("nan"), float("inf"),
+                  None, "1", [0.5], True):
+            t = {"gamma": 0.5, "offset": 0.1, name: v}
+            with pytest.raises(FormatError, match=name):
+                transfer.from_header({"transfer": t}, FormatError)
 
 
 def test_a_scaled_light_field_codes_the_same(runtime):
