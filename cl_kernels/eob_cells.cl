@@ -10,7 +10,7 @@
  *     cache_rec per texel)
  *  2. eob_decode_cells, per texel with a window: each cell's coded value
  *     y = sum_t U[i, r_t] s_t V[j, c_t] over the first min(count, cap) coefficients, taken back to
- *     radiance (transfer_back; a linear file keeps y), into the cache;
+ *     radiance (transfer_back; a linear file keeps y), into the cache (a window row at a time);
  *  (host: each atlas entry gets its texel's cache record: at_first, at_i, at_j, at_n)
  *  3. eob_shade_cells, per pixel: the bilinear interpolation of the cached cells, texels weighted
  *     and renormalised as every shader does (footprint.cl): the raw-SLF shader's work. A texel
@@ -82,12 +82,24 @@ __kernel void eob_need(
     }
 }
 
+/* Step 2, per texel with a window, row by row: one pass over the coefficients per window row i,
+ * each coefficient's products with the row's cells as one vector, U[i, r] times the run of V's
+ * column c over the window's columns (Vt holds V transposed: that run lies together), so a
+ * coefficient costs two loads and three vector FMAs per row, not two loads and three FMAs per
+ * cell. The same products in the same order as per cell: bit for bit the same cache (checked on
+ * the demo view). Demo view: 1.4-1.5 -> 0.49 ms (45 000 cells; 5 columns a window on average,
+ * the vector 16 wide). A work-item per texel, scalar code with vector types: PoCL does not
+ * vectorise across texels here (loops of varying length), the vector types do it within one. */
 __kernel void eob_decode_cells(
     __global const int *live,           /* (n_live,) texels with a window */
     const int n_live,
     __global const int4 *cache_rec,     /* (n_texels,) first value, i_lo, j_lo, ni | nj << 16 */
     __global const int *texel_object,   /* (n_texels,) object slot (its transfer) */
-    SHADE_TABLES,
+    __global const int4 *records,       /* eob_shade.cl's tables, but V transposed: */
+    __global const float4 *coefs,
+    __global const float *U,
+    __global const float *Vt,           /* (n_exemplars, M2, M2) Vt[e, c, j] = V[e, j, c], then 16 values */
+    __global const float4 *transfer,    /*   of padding: a vector load past the last row stays inside */
     const int cap,
     __global float *cache)              /* per texel NC planes of ni x nj cells, one texel after the other */
 {
@@ -101,25 +113,32 @@ __kernel void eob_decode_cells(
     const float4 tr = transfer[texel_object[tex]];
     const int lin = tr.w == 1.0f;
     __global float *H = cache + cr.x;
-    for (int a = 0; a < ni; ++a) {
-        __global const float *Ui = U + ex * M1 * M1 + (cr.y + a) * M1;
-        for (int b = 0; b < nj; ++b) {
-            __global const float *Vj = V + ex * M2 * M2 + (cr.z + b) * M2;
-            float y0 = 0.0f, y1 = 0.0f, y2 = 0.0f;
+    for (int j0 = cr.z; j0 < cr.z + nj; j0 += 16) {          /* the window's columns, 16 at a time */
+        const int b0 = j0 - cr.z, nb = min(16, nj - b0);
+        for (int a = 0; a < ni; ++a) {
+            __global const float *Ui = U + ex * M1 * M1 + (cr.y + a) * M1;
+            float16 y0 = 0.0f, y1 = 0.0f, y2 = 0.0f;
             for (int t = first; t < end; ++t) {
                 const float4 cf = coefs[t];
                 const uint rc = as_uint(cf.w);
-                const float pr = Ui[rc & 0xFFFFu] * Vj[rc >> 16];
-                y0 = fma(pr, cf.x, y0);
-                y1 = fma(pr, cf.y, y1);
-                y2 = fma(pr, cf.z, y2);
+                /* lanes past the window read the next row (or the padding): computed, never stored */
+                const float16 pr = Ui[rc & 0xFFFFu] * vload16(0, Vt + (ex * M2 + (int)(rc >> 16)) * M2 + j0);
+                y0 = fma(pr, (float16)cf.x, y0);
+                y1 = fma(pr, (float16)cf.y, y1);
+                y2 = fma(pr, (float16)cf.z, y2);
             }
-            const int c = a * nj + b;
-            H[c] = lin ? y0 : transfer_back(y0, tr);
+            float h0[16], h1[16], h2[16];
+            vstore16(y0, 0, h0);
+            vstore16(y1, 0, h1);
+            vstore16(y2, 0, h2);
+            for (int b = 0; b < nb; ++b) {
+                const int c = a * nj + b0 + b;
+                H[c] = lin ? h0[b] : transfer_back(h0[b], tr);
 #if NC == 3
-            H[ni * nj + c] = lin ? y1 : transfer_back(y1, tr);
-            H[2 * ni * nj + c] = lin ? y2 : transfer_back(y2, tr);
+                H[ni * nj + c] = lin ? h1[b] : transfer_back(h1[b], tr);
+                H[2 * ni * nj + c] = lin ? h2[b] : transfer_back(h2[b], tr);
 #endif
+            }
         }
     }
 }

@@ -163,6 +163,12 @@ class Renderer:
                 "eob_sample", "eob_need", "eob_decode_cells", "eob_shade_cells", "eob_shade_missed")}
             per_object = [len(t["records"]) for t in parts]
             self._texel_object = self.rt.to_device(np.repeat(np.arange(len(parts), dtype=np.int32), per_object))
+            # eob_decode_cells reads V transposed (a run of a column's values is one vector load),
+            # with 16 values of padding after the last row
+            vt = np.ascontiguousarray(self.tables["V"].transpose(0, 2, 1), np.float32).ravel()
+            dev = dict(zip(self.tables, self._device_tables))
+            dev["V"] = self.rt.to_device(np.concatenate([vt, np.zeros(16, np.float32)]))
+            self._decode_tables = [dev[k] for k in ("records", "coefs", "U", "V", "transfer")]
         self.timing: dict = {}
         self._frame_buffers: dict = {}
         self._lock = threading.Lock()
@@ -295,7 +301,8 @@ class Renderer:
         tables = self._device_tables
         if live.size:
             ev["decode"] = rt.launch(self._cells["eob_decode_cells"], live.size, self._upload("live", live), np.int32(live.size),
-                                     self._upload("cache_rec", rec), self._texel_object, *tables, np.int32(cap), cache)
+                                     self._upload("cache_rec", rec), self._texel_object, *self._decode_tables, np.int32(cap),
+                                     cache)
         at = np.tile(np.array([-2, 0, 0, 1 | 1 << 16], np.int32), (len(self.atlas), 1))     # off the charts
         on = self.atlas >= 0
         at[on] = rec[self.atlas[on]]

@@ -119,6 +119,23 @@ def test_cell_cache_is_used_and_equals_single_pass(runtime, rng, objects):
     assert rel(single.render(gb, lod=2), r.render(gb, lod=2)) <= 1e-5
 
 
+@pytest.mark.parametrize("m1,m2", [(5, 21), (6, 16), (3, 2), (2, 1)])
+def test_cell_decode_over_any_column_count(runtime, rng, random_gbuffer, m1, m2):
+    """eob_decode_cells takes a window's columns 16 at a time from V transposed: windows wider
+    than 16 (two runs, the second short), exactly 16, and two or one column give the single
+    pass's image and the twin's; random directions make the windows as wide as the HRDF."""
+    slf = glossy_slf(6, 7, m1, m2, seed=5, invalid_fraction=0.2)
+    codec = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=min(4, m1 * m2), max_iter=2, gamma=1 / 3)
+    enc = {"o": codec.encode(slf, progress=False)}
+    gb = random_gbuffer(rng, 23, 29, ["o"])
+    r = Renderer(enc, device=runtime, need_stride=1)
+    single = Renderer(enc, device=runtime, cell_cache=False)
+    for lod in (None, 1):
+        a, ref = r.render(gb, lod=lod), r.reference(gb, lod=lod)
+        assert r.cache_stats["missed_pixels"] == 0           # every pixel from the decoded cells
+        assert close(a, ref) and rel(a, single.render(gb, lod=lod)) <= 1e-5, (lod, rel(a, ref))
+
+
 def test_lod_error_bound_holds(runtime, rng, objects):
     """Coded-domain bound per texel against the decoded truncated codes, and per pixel for a
     linear file (coded domain = radiance): each pixel moves by at most its texels' bound."""
