@@ -23,7 +23,8 @@
  * neighbours in memory (footprint.cl's note on the vectoriser).
  *
  * Measured on the demo view at 1280x720 (PoCL, 2 cores at load < 1; tools/bench_render.py,
- * launches interleaved): sample + need 1.2-1.5 ms, decode 1-1.7 ms (45 000 cells), shade 18-20 ms
+ * launches interleaved): sample + need 1.2-1.5 ms, decode 1-1.7 ms (45 000 cells; 0.5-0.8 since
+ * it decodes a window row at a time), shade 18-20 ms
  * (the raw-SLF shader 16-19 ms: the same per-pixel work plus the window lookups), missed 0.4 ms
  * (1001 pixels); 20-23 ms in all, 7x faster than the single pass. Before the per-pixel passes were
  * vectorised (scalar loads of float2 / float4 records and cells): shade 43-60 ms. Sampling

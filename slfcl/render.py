@@ -7,7 +7,8 @@ transfers, in milliseconds. A file is shaded straight from its codes by the shad
 declares (:class:`slfcl.codecs.Shader`: EOB's ``shade_eob``, CPCA's ``shade_cpca``); an
 uncompressed SLF by ``shade_raw``, the same interpolation on raw radiance, so image error splits
 into capture/interpolation error and codec error. Every shader shares footprint.cl's texel and
-direction lookup. The scene's tables are built once and kept on the device.
+direction lookup. The scene's tables are built once and kept on the device, and so are a frame's
+buffers, for the next frame.
 
 EOB files are shaded through a per-frame cache of decoded direction cells (eob_cells.cl: each
 texel's cells that the frame looks at decoded once, then interpolated per pixel), with the same

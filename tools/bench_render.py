@@ -20,7 +20,8 @@ Also the uncompressed-SLF shader (shade_raw) on the same view, for comparison.
 Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr [--slf slfs.exr] | --synthetic [--texels N]]
                                     [--repeat 5] [--save PREFIX]
 --slf adds the uncompressed SLFs of the scene file (for shade_raw_ms); --save writes what a default
-run captured and coded (PREFIX.slfc, PREFIX.gbuffer.exr, PREFIX.slf.exr) so later runs can skip it.
+or --synthetic run made and coded (PREFIX.slfc, PREFIX.gbuffer.exr, PREFIX.slf.exr) so later runs
+can skip it.
 --synthetic shades the synthetic glossy SLF (--texels N: N x N texels, 64 by default; 16 x 16 x 3,
 default EOBCodec) on a 1280x720 view of its atlas (no renderer needed); a large N makes a raw SLF
 that no cache of the machine holds (N = 256: 201 MB).
@@ -37,19 +38,22 @@ from slfcl.render import Renderer
 from slfcl.scene import unpack_scene
 
 
-def kernel_ms(renderers: dict, gb, repeat) -> tuple[dict, dict]:
-    """Best kernel ms and median host ms (wall - kernel) of each renderer, the launches interleaved round by round
-    (the machine's load then weighs on all of them alike: the ratios are what this tool reports)."""
+def kernel_ms(renderers: dict, gb, repeat) -> tuple[dict, dict, dict]:
+    """Per renderer: the best frame's kernel ms and its passes, and the median host ms (wall -
+    kernel) over the frames; the launches interleaved round by round (the machine's load then
+    weighs on all of them alike: the ratios are what this tool reports)."""
     best = {k: float("inf") for k in renderers}
+    passes = {}
     walls = {k: [] for k in renderers}
     for r in renderers.values():
         r.render(gb)                                  # warm-up
     for _ in range(repeat):
         for k, r in renderers.items():
             r.render(gb)
-            best[k] = min(best[k], r.timing["kernel_ms"])
+            if r.timing["kernel_ms"] < best[k]:
+                best[k], passes[k] = r.timing["kernel_ms"], dict(r.timing["passes_ms"])
             walls[k].append(r.timing["wall_ms"] - r.timing["kernel_ms"])
-    return best, {k: float(np.median(v)) for k, v in walls.items()}
+    return best, passes, {k: float(np.median(v)) for k, v in walls.items()}
 
 
 def main():
@@ -93,11 +97,11 @@ def main():
         parts = {k: slfcl.EOBCodec().encode(v, progress=False) for k, v in slfs.items()}
         print(f"encode_s: {time.perf_counter() - t:.1f}")
         gb = capture_gbuffer(scene, orbit_cameras(scene, n=1, width=1280, height=720)[0], objects=list(slfs))
-        if a.save:
-            from slfcl.scene import pack_scene
-            container.save(a.save + ".slfc", pack_scene(parts))
-            io.save_gbuffer(a.save + ".gbuffer.exr", gb)
-            io.save_slfs(a.save + ".slf.exr", slfs)
+    if a.save and not a.scene_file:
+        from slfcl.scene import pack_scene
+        container.save(a.save + ".slfc", pack_scene(parts))
+        io.save_gbuffer(a.save + ".gbuffer.exr", gb)
+        io.save_slfs(a.save + ".slf.exr", slfs)
     eob = Renderer(parts)
     print(f"device: {eob.rt.device.name}")
     print(f"view: {gb.shape[1]}x{gb.shape[0]}, {gb.coverage * 100:.0f} % of pixels on objects")
@@ -118,11 +122,10 @@ def main():
     rs = {"eob": eob, "single": Renderer(parts, cell_cache=False)}
     if slfs is not None:
         rs["raw"] = Renderer(slfs)
-    ms, host = kernel_ms(rs, gb, a.repeat)
-    eob.render(gb)
+    ms, best_passes, host = kernel_ms(rs, gb, a.repeat)
     shade, single = ms["eob"], ms["single"]
     wall = shade + host["eob"]
-    passes = eob.timing["passes_ms"]
+    passes = best_passes["eob"]                       # the best frame's (shade_ms is their sum)
     raw = ms.get("raw")
     print(f"shade_wall_ms: {wall:.2f}")
     print(f"host_ms: {host['eob']:.2f}")
