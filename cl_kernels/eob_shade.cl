@@ -22,8 +22,9 @@
  *  - per-frame cache of decoded direction cells (eob_cells.cl): each visible texel's cells decoded
  *    once (the demo: 1610 texels, 45 000 cells, 2 ms), the rest is the raw-SLF shader's per-pixel
  *    work; 2.2x faster than this single pass in the same run when both ran scalar, 7x since its
- *    per-pixel passes vectorise (eob_cells.cl): the renderer's default. With it the coefficient loop is ~1 % of a frame, so a compact
- *    (int16) layout or tiling in local memory would save memory, not frame time: not tried.
+ *    per-pixel passes vectorise (eob_cells.cl): the renderer's default. With it the coefficient
+ *    loop is ~1 % of a frame, so a compact (int16) layout or tiling in local memory would save
+ *    memory, not frame time: not tried.
  */
 
 #define SHADE_TABLES \

@@ -215,12 +215,9 @@ class Renderer:
         return slot[gb.object_index.ravel()]          # index -1 picks the last entry: -1
 
     def pixel_arrays(self, gb: GBuffer):
-        """The G-buffer by pixel, as the twins read it: object slots (by name), uv, directions (float4)."""
-        obj = self._slots(gb)
-        uv = np.ascontiguousarray(gb.uv.reshape(-1, 2), np.float32)
-        d = np.zeros((obj.size, 4), np.float32)
-        d[:, :3] = gb.view_dir.reshape(-1, 3)
-        return obj, uv, d
+        """The G-buffer by pixel, as the twins read it: object slots (by name), uv (P, 2), view
+        directions (P, 3)."""
+        return self._slots(gb), gb.uv.reshape(-1, 2), gb.view_dir.reshape(-1, 3)
 
     def _pixels(self, gb: GBuffer) -> list:
         """The G-buffer on the device as the kernels read it (footprint.cl's GBUFFER): object
@@ -341,6 +338,6 @@ class Renderer:
         """The float64 numpy twin of :meth:`render` (slow; for tests and checks)."""
         obj, uv, d = self.pixel_arrays(gb)
         extra = {} if lod is None else {"cap": self._cap(lod)}
-        out = self.shader.twin(obj, uv, d[:, :3], self.objects, self.atlas, (self.m1, self.m2, self.channels),
+        out = self.shader.twin(obj, uv, d, self.objects, self.atlas, (self.m1, self.m2, self.channels),
                                **self.tables, **extra)
         return out.reshape(*gb.shape, self.channels)

@@ -73,7 +73,7 @@ def shade_decoded(r, gb, codes):
     """The raw-SLF shader's twin on the decoded codes, over the renderer's own geometry."""
     obj, uv, d = r.pixel_arrays(gb)
     H = np.concatenate([codes[k][1] for k in r.names]).transpose(0, 3, 1, 2)    # the shader's channel planes
-    out = reference.shade_raw(obj, uv, d[:, :3], r.objects, r.atlas, (r.m1, r.m2, r.channels), H)
+    out = reference.shade_raw(obj, uv, d, r.objects, r.atlas, (r.m1, r.m2, r.channels), H)
     return out.reshape(*gb.shape, r.channels)
 
 
