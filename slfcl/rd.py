@@ -238,7 +238,7 @@ def _rd_counts(cand, t, weight, kcap):
     k = np.minimum(np.sum(cand.rel > rt[:, None], axis=1), kcap)
     rows = np.arange(k.size)
     D = a * cand.tail[rows, k]
-    return k, D, D + np.where(k > 0, t * k, 0.0)
+    return k, D, D + np.where(k > 0, t * np.maximum(k, 1), 0.0)   # no inf * 0
 
 
 def _threshold_for(cand, best, weight, kcap, target):

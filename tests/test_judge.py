@@ -1,6 +1,9 @@
-"""slfcl.judge: codecs at equal bytes judged against a converged reference. One run on a small
-synthetic scene (two objects, a noisy input and its clean "converged" twin), its figures
-recomputed independently (the float64 shading twin, numpy metrics), and the summary's rules."""
+"""slfcl.judge: codecs at equal bytes judged against a converged reference. Runs on a small
+synthetic scene (two objects, a noisy input and its clean "converged" twin): every codec's row
+re-derived independently (the row's config encodes the row's given input again to the row's
+bytes; the float64 shading twin and numpy metrics give its figures), with and without a
+(deterministic, substituted) denoiser; the summary's rules; the captured pair's seeds and sample
+counts (Mitsuba, a tiny scene)."""
 import math
 
 import numpy as np
@@ -8,7 +11,7 @@ import pytest
 
 from slfcl import SurfaceLightField, decode, get_codec
 from slfcl.gbuffer import GBuffer
-from slfcl.judge import common_texels, judge, summary, table
+from slfcl.judge import CODECS, common_texels, judge, scene_pair, summary, table
 from slfcl.render import Renderer
 from slfcl.synthetic import glossy_slf
 
@@ -44,6 +47,14 @@ def result(scene):
     return judge(noisy, clean, gb, codecs=("sh", "cpca"), ratios=(10, 1000), progress=False, repeat=1)
 
 
+# The float32 kernels against the float64 twin: image PSNRs agree to 4e-7 dB (measured here);
+# 2 % of the noisy input mixed into the reference moves one by 0.005 dB.
+PSNR_TOL = 1e-4
+# Small settings of every codec, so that a judge run of all four takes seconds.
+SMALL = {"eob": dict(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2),
+         "cpca": dict(n_clusters=2), "ksvd": dict(n_atoms=12)}
+
+
 def _psnr_numpy(a, b, fg):
     def srgb(x):
         x = np.clip(x.astype(np.float64), 0, 1)
@@ -61,12 +72,12 @@ def test_image_psnr_and_snr_recomputed_independently(scene, result):
     fg = gb.object_index >= 0
     ref_img = Renderer(clean).reference(gb)
     img = Renderer(back).reference(gb)
-    assert row["image_psnr_db"] == pytest.approx(_psnr_numpy(ref_img, img, fg), abs=0.05)
+    assert row["image_psnr_db"] == pytest.approx(_psnr_numpy(ref_img, img, fg), abs=PSNR_TOL)
     a = np.concatenate([clean[k].radiance[clean[k].mask].astype(np.float64).ravel() for k in clean])
     b = np.concatenate([back[k].radiance[clean[k].mask].astype(np.float64).ravel() for k in clean])
     assert row["snr_conv_db"] == pytest.approx(10 * math.log10((a * a).sum() / ((a - b) ** 2).sum()), abs=1e-6)
     raw = next(r for r in result["rows"] if r["codec"] == "input")
-    assert raw["image_psnr_db"] == pytest.approx(_psnr_numpy(ref_img, Renderer(noisy).reference(gb), fg), abs=0.05)
+    assert raw["image_psnr_db"] == pytest.approx(_psnr_numpy(ref_img, Renderer(noisy).reference(gb), fg), abs=PSNR_TOL)
     assert raw["bytes"] == sum(s.nbytes for s in noisy.values()) and raw["snr_input_db"] == math.inf
 
 
@@ -126,3 +137,90 @@ def test_common_texels_and_bad_input(scene):
         judge(noisy, clean, _view(["a", "c"]), codecs=("sh",), ratios=(10,), progress=False)
     with pytest.raises(ValueError, match="ratios"):
         judge(noisy, clean, gb, codecs=("sh",), ratios=(0.5,), progress=False)
+
+
+def _snr_numpy(ref, test):
+    a = np.concatenate([ref[k].radiance[ref[k].mask].astype(np.float64).ravel() for k in ref])
+    b = np.concatenate([test[k].radiance[ref[k].mask].astype(np.float64).ravel() for k in ref])
+    return 10 * math.log10((a * a).sum() / ((a - b) ** 2).sum())
+
+
+def _rederive(rows, given, clean, gb):
+    """Every codec row from its config alone: the row's given input encoded again gives the row's
+    bytes; its decode and its image (the float64 twin; EOB and CPCA shaded from their codes) give
+    the row's SNRs and image PSNR."""
+    fg = gb.object_index >= 0
+    ref_img = Renderer(clean).reference(gb)
+    seen = set()
+    for row in rows:
+        if row["codec"] in ("input", "noisy input"):
+            continue
+        assert row["status"].startswith("ok"), (row["codec"], row["status"])
+        files = {k: get_codec(row["config"][k]).encode(given[k], progress=False) for k in given}
+        assert row["bytes"] == sum(len(f) for f in files.values()), row["codec"]
+        assert row["ratio"] == pytest.approx(sum(s.nbytes for s in given.values()) / row["bytes"], rel=1e-12)
+        back = {k: decode(f) for k, f in files.items()}
+        assert row["snr_input_db"] == pytest.approx(_snr_numpy(given, back), abs=1e-6), row["codec"]
+        assert row["snr_conv_db"] == pytest.approx(_snr_numpy(clean, back), abs=1e-6), row["codec"]
+        shaded = files if row["shader"] != "raw*" else back
+        assert (row["shader"] == "raw*") == (row["codec"] in ("sh", "ksvd")), row["shader"]
+        img = Renderer(shaded).reference(gb)
+        assert row["image_psnr_db"] == pytest.approx(_psnr_numpy(ref_img, img, fg), abs=PSNR_TOL), row["codec"]
+        seen.add(row["codec"])
+    assert seen == set(CODECS)
+
+
+def test_every_codec_row_is_re_derived_from_its_config_and_the_given_input(scene):
+    """EOB included: a judge that gave one codec other data (the converged SLFs, say) than the
+    others would give rows no encode of the input reproduces."""
+    noisy, clean, gb = scene
+    res = judge(noisy, clean, gb, codecs=CODECS, params=SMALL, ratios=(10,), progress=False, repeat=1)
+    assert [r["codec"] for r in res["rows"]] == ["input", *CODECS]
+    _rederive(res["rows"], noisy, clean, gb)
+    raw = res["rows"][0]
+    assert raw["snr_conv_db"] == pytest.approx(_snr_numpy(clean, noisy), abs=1e-6)
+
+
+def _smoothed(slf, progress=True, **opts):
+    """A deterministic stand-in for the denoiser: each HRDF half-way to its mean over directions."""
+    r = slf.radiance.astype(np.float64)
+    return slf.with_radiance((0.5 * r + 0.5 * r.mean(axis=(1, 2), keepdims=True)).astype(np.float32))
+
+
+def test_with_denoising_every_codec_gets_the_denoised_input(scene, monkeypatch):
+    import slfcl.denoise
+    noisy, clean, gb = scene
+    monkeypatch.setattr(slfcl.denoise, "denoise_slf", _smoothed)
+    res = judge(noisy, clean, gb, codecs=CODECS, params=SMALL, ratios=(10,), denoise=True, progress=False, repeat=1)
+    rows = res["rows"]
+    assert [r["codec"] for r in rows] == ["noisy input", "input", *CODECS] and res["denoise_s"] >= 0
+    den = {k: _smoothed(s) for k, s in noisy.items()}
+    _rederive(rows, den, clean, gb)
+    assert rows[0]["snr_conv_db"] == pytest.approx(_snr_numpy(clean, noisy), abs=1e-6)
+    assert rows[1]["snr_conv_db"] == pytest.approx(_snr_numpy(clean, den), abs=1e-6)
+    assert rows[1]["bytes"] == rows[0]["bytes"] and rows[1]["settings"].startswith("denoised")
+    # The stand-in does change the data: the check above could not pass with the raw input.
+    assert abs(rows[1]["snr_conv_db"] - rows[0]["snr_conv_db"]) > 0.5
+
+
+def test_the_converged_capture_has_its_own_seed_and_samples(mitsuba_extra, tmp_path):
+    """scene_pair: the input at (spp, seed), the reference at (ref_spp, ref_seed), each the very
+    capture those settings give, and read back from the cache unchanged."""
+    from slfcl.capture import capture_slf, load_scene
+    kw = dict(texels=4, angular=(2, 2), spp=2, ref_spp=6, seed=3, ref_seed=5, objects=["sphere"], progress=False)
+    pair = scene_pair("builtin:spheres", tmp_path, **kw)
+    assert pair["settings"]["seed"] == 3 and pair["settings"]["ref_seed"] == 5
+    sc = load_scene("builtin:spheres", texels=4, objects=["sphere"])
+    for which, spp, seed in (("input", 2, 3), ("converged", 6, 5)):
+        s = pair[which]["sphere"]
+        assert (s.meta["spp"], s.meta["seed"]) == (spp, seed), which
+        direct = capture_slf(sc, objects=["sphere"], angular=(2, 2), spp=spp, seed=seed, progress=False)["sphere"]
+        assert np.array_equal(s.radiance, direct.radiance) and np.array_equal(s.mask, direct.mask), which
+    assert not np.array_equal(pair["input"]["sphere"].radiance, pair["converged"]["sphere"].radiance)
+    again = scene_pair("builtin:spheres", tmp_path, **kw)
+    for which in ("input", "converged"):
+        assert np.array_equal(again[which]["sphere"].radiance, pair[which]["sphere"].radiance)
+    with pytest.raises(ValueError, match="independent"):
+        scene_pair("builtin:spheres", tmp_path, **{**kw, "ref_seed": 3})
+    with pytest.raises(ValueError, match="more samples"):
+        scene_pair("builtin:spheres", tmp_path, **{**kw, "ref_spp": 2})

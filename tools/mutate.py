@@ -1,0 +1,160 @@
+#!/usr/bin/env python
+"""Plant listed bugs one at a time and check that the tests named for each catch it.
+
+Each mutation of :data:`MUTATIONS` is (name, file, exact old text, new text, tests): the old text
+must occur exactly once in the file (else the list is stale and the run stops). The tree is
+copied once to a temporary folder (the tracked and untracked-but-not-ignored files); each
+mutation is planted in the copy, its tests run there with ``pytest -x -q`` (the copy first on
+the import path), and the file is restored from the original bytes before the next one. The
+working tree itself is never written, so it stays clean whatever happens (Ctrl-C included); the
+copy is removed at the end.
+
+    python tools/mutate.py [--list] [--only NAME ...] [--no-baseline] [--timeout S]
+
+First (unless --no-baseline) the union of the named tests runs on the unchanged copy: they must
+pass, or a "caught" would mean nothing. Then one line per mutation: caught / MISSED, seconds,
+the tests run and the first failure pytest reported; at the end the totals. Exit status 1 if
+any mutation was missed (or the baseline failed). Grow the list with each new module: a bug a
+tired hand could write, and the test that must catch it.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def M(name, file, old, new, *tests):
+    return {"name": name, "file": file, "old": old, "new": new, "tests": list(tests)}
+
+
+T_JUDGE = "tests/test_judge.py"
+MUTATIONS = [
+    # 1. judge(): what each codec is given, and the reference's independent capture.
+    M("judge: EOB encodes the converged capture", "slfcl/judge.py",
+      "rows.append(_codec_row(cname, instances[cname], ratio, given, converged,",
+      "rows.append(_codec_row(cname, instances[cname], ratio, converged if cname == 'eob' else given, converged,",
+      f"{T_JUDGE}::test_every_codec_row_is_re_derived_from_its_config_and_the_given_input"),
+    M("judge: the baselines get the raw input, EOB the denoised", "slfcl/judge.py",
+      "rows.append(_codec_row(cname, instances[cname], ratio, given, converged,",
+      "rows.append(_codec_row(cname, instances[cname], ratio, given if cname == 'eob' else inputs, converged,",
+      f"{T_JUDGE}::test_with_denoising_every_codec_gets_the_denoised_input"),
+    M("judge: the converged capture taken with the input's seed", "slfcl/judge.py",
+      "conv = cached_capture(scene, cache_dir, texels, angular, ref_spp, ref_seed, objects, progress)",
+      "conv = cached_capture(scene, cache_dir, texels, angular, ref_spp, seed, objects, progress)",
+      f"{T_JUDGE}::test_the_converged_capture_has_its_own_seed_and_samples"),
+    M("judge: the converged capture at the input's spp", "slfcl/judge.py",
+      "conv = cached_capture(scene, cache_dir, texels, angular, ref_spp, ref_seed, objects, progress)",
+      "conv = cached_capture(scene, cache_dir, texels, angular, spp, ref_seed, objects, progress)",
+      f"{T_JUDGE}::test_the_converged_capture_has_its_own_seed_and_samples"),
+    # 10a. a reference image rendered from the noisy input: 0.1-0.2 dB, within a loose tolerance.
+    M("judge: the reference image rendered from the input", "slfcl/judge.py",
+      "conv_img, _ = shade(Renderer(converged, device=device), gbuffer, repeat)",
+      "conv_img, _ = shade(Renderer({k: converged[k].with_radiance(0.98 * converged[k].radiance + 0.02 * inputs[k].radiance) for k in converged}, device=device), gbuffer, repeat)",
+      f"{T_JUDGE}::test_image_psnr_and_snr_recomputed_independently"),
+    M("judge: SNR vs input against the converged SLF", "slfcl/judge.py",
+      "snr_input_db=slf_snr(given, decoded), settings",
+      "snr_input_db=slf_snr(converged, decoded), settings",
+      f"{T_JUDGE}::test_every_codec_row_is_re_derived_from_its_config_and_the_given_input"),
+    M("judge: summary compares with the best other's worst", "slfcl/judge.py",
+      "best = max(others, key=lambda r: r[\"image_psnr_db\"])",
+      "best = min(others, key=lambda r: r[\"image_psnr_db\"])",
+      f"{T_JUDGE}::test_summary_compares_eob_with_the_best_other_within_budget"),
+    M("judge: common_texels keeps a texel valid in one capture only", "slfcl/judge.py",
+      "both = a.mask & b.mask", "both = a.mask | b.mask",
+      f"{T_JUDGE}::test_common_texels_and_bad_input"),
+]
+
+
+def _tree_files() -> list[str]:
+    out = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                         capture_output=True, check=True).stdout.decode()
+    return [f for f in out.split("\0") if f and (ROOT / f).is_file()]
+
+
+def _copy_tree(dst: Path):
+    for f in _tree_files():
+        (dst / f).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / f, dst / f)
+
+
+def _run_tests(copy: Path, tests, timeout) -> tuple[int, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(copy) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("POCL_CACHE_DIR", str(ROOT / ".pocl-cache"))      # kernels are not mutated: reuse the builds
+    env["PYTHONDONTWRITEBYTECODE"] = "1"
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--no-header", *tests]
+    try:
+        p = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return -1, f"timed out after {timeout} s"
+    lines = (p.stdout + p.stderr).splitlines()
+    failed = next((ln for ln in lines if ln.startswith(("FAILED", "ERROR"))), None)
+    why = next((ln for ln in lines if ln.startswith("E ")), None)
+    first = " | ".join(ln.strip()[:240] for ln in (failed, why) if ln) or (lines[-1] if lines else "")
+    return p.returncode, first
+
+
+def _check(copy: Path, m) -> str:
+    text = (copy / m["file"]).read_text()
+    n = text.count(m["old"])
+    if n != 1:
+        raise SystemExit(f"mutate: {m['name']!r}: its old text occurs {n} times in {m['file']} (the list is stale)")
+    return text
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--list", action="store_true", help="print the mutations and their tests, run nothing")
+    ap.add_argument("--only", nargs="*", default=None, metavar="TEXT", help="mutations whose name contains TEXT")
+    ap.add_argument("--no-baseline", action="store_true", help="skip running the named tests on the unchanged tree")
+    ap.add_argument("--timeout", type=float, default=900, help="seconds per pytest run (a timeout counts as caught)")
+    a = ap.parse_args(argv)
+    muts = [m for m in MUTATIONS if a.only is None or any(s in m["name"] for s in a.only)]
+    if a.list:
+        for i, m in enumerate(muts, 1):
+            print(f"{i:2d}. {m['name']} ({m['file']}): {' '.join(m['tests'])}")
+        return 0
+    t_all = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="slfcl-mutate-") as tmp:
+        copy = Path(tmp)
+        _copy_tree(copy)
+        for m in muts:
+            _check(copy, m)
+        if not a.no_baseline:
+            tests = sorted({t for m in muts for t in m["tests"]})
+            t = time.perf_counter()
+            rc, first = _run_tests(copy, tests, a.timeout * 2)
+            print(f"baseline: {len(tests)} tests on the unchanged tree: {'pass' if rc == 0 else 'FAIL'} "
+                  f"({time.perf_counter() - t:.0f} s){'' if rc == 0 else ': ' + first}", flush=True)
+            if rc != 0:
+                return 1
+        caught = missed = 0
+        for i, m in enumerate(muts, 1):
+            path = copy / m["file"]
+            original = path.read_bytes()
+            text = _check(copy, m)
+            path.write_text(text.replace(m["old"], m["new"]))
+            t = time.perf_counter()
+            try:
+                rc, first = _run_tests(copy, m["tests"], a.timeout)
+            finally:
+                path.write_bytes(original)
+            ok = rc != 0
+            caught += ok
+            missed += not ok
+            print(f"{i:2d}. {'caught' if ok else 'MISSED'} ({time.perf_counter() - t:.0f} s) {m['name']}\n"
+                  f"    ran: {' '.join(m['tests'])}\n    {first if ok else 'all passed'}", flush=True)
+    print(f"mutations: {len(muts)}, caught {caught}, missed {missed} ({time.perf_counter() - t_all:.0f} s)")
+    return 1 if missed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
