@@ -27,8 +27,8 @@ def _view(names, h=37, w=41):
     return GBuffer(obj, uv, d, list(names))
 
 
-@pytest.fixture(scope="module")
-def scene():
+def noisy_pair():
+    """({object: noisy SLF}, {object: clean SLF}): two small glossy objects, Gaussian noise."""
     clean = {"a": glossy_slf(11, 13, 4, 4, seed=1, highlight=5.0, invalid_fraction=0.1),
              "b": glossy_slf(7, 9, 4, 4, seed=2, highlight=5.0)}
     rng = np.random.default_rng(3)
@@ -38,6 +38,12 @@ def scene():
         r = np.maximum(s.radiance + rng.normal(0, 0.2 * s.radiance[s.mask].std(), s.radiance.shape), 0)
         r[~s.mask] = 0
         noisy[k] = s.with_radiance(r.astype(np.float32))
+    return noisy, clean
+
+
+@pytest.fixture(scope="module")
+def scene():
+    noisy, clean = noisy_pair()
     return noisy, clean, _view(list(clean))
 
 

@@ -37,7 +37,7 @@ def _log(r):
           f"{judge.fmt(r.get('image_psnr_db'))} dB, {r['status'][:90]}", file=sys.stderr, flush=True)
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenes", default="spheres,teapot,teapot-glossy", help="built-in scenes (comma-separated)")
     ap.add_argument("--codecs", default=",".join(judge.CODECS))
@@ -57,7 +57,7 @@ def main():
     ap.add_argument("--cache", default=".bench_cache", help="folder of the cached captures")
     ap.add_argument("--json", help="write every row and summary here")
     ap.add_argument("-q", "--quiet", action="store_true")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     angular = tuple(int(x) for x in a.angular.lower().split("x"))
     ratios = [float(r) if "." in r else int(r) for r in a.ratios.split(",") if r.strip()]
     codecs = [c.strip() for c in a.codecs.split(",") if c.strip()]

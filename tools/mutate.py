@@ -70,6 +70,17 @@ MUTATIONS = [
     M("judge: common_texels keeps a texel valid in one capture only", "slfcl/judge.py",
       "both = a.mask & b.mask", "both = a.mask | b.mask",
       f"{T_JUDGE}::test_common_texels_and_bad_input"),
+    # 2. tools/bench_images.py: what it hands judge, and what it prints.
+    M("bench_images: input and converged swapped", "tools/bench_images.py",
+      "res = judge.judge(inp, pair[\"converged\"], pair[\"gbuffer\"]",
+      "res = judge.judge(pair[\"converged\"], inp, pair[\"gbuffer\"]",
+      "tests/test_tools.py::test_bench_images_prints_what_judge_computes"),
+    M("bench_images: --denoise ignored in --both", "tools/bench_images.py",
+      "modes = [False, True] if a.both else [a.denoise]", "modes = [False, False] if a.both else [a.denoise]",
+      "tests/test_tools.py::test_bench_images_prints_what_judge_computes"),
+    M("bench_images: the summary figures rounded to 0.1 dB", "tools/bench_images.py",
+      "print(f\"{k}: {judge.fmt(v)}\"", "print(f\"{k}: {judge.fmt(v, 1)}\"",
+      "tests/test_tools.py::test_bench_images_prints_what_judge_computes"),
 ]
 
 

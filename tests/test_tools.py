@@ -1,0 +1,86 @@
+"""The tools whose figures the README quotes, run end to end on small data: what they print is
+what the library computes when called directly.
+
+tools/bench_images.py: its scene pair replaced by the small synthetic pair of test_judge (a noisy
+input and its clean twin), the report's codecs at small settings, the denoiser by a deterministic
+stand-in; every printed table cell and summary figure (raw and denoised) equals slfcl.judge's
+own, run here on the same data, and the JSON it writes holds the same rows."""
+import importlib.util
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slfcl import judge
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _tool(name):
+    spec = importlib.util.spec_from_file_location(f"tool_{name}", ROOT / "tools" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _tables(text):
+    """{section title: (table rows as cell lists, {summary key: printed value})} of the tool's output."""
+    out = {}
+    for part in re.split(r"^### ", text, flags=re.M)[1:]:
+        title, _, body = part.partition("\n")
+        rows = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in body.splitlines()
+                if ln.startswith("| ") and not ln.startswith("| codec")]
+        summ = dict(re.findall(r"^(eob\w*@?\d*|best_other@\d+): (\S+)", body, flags=re.M))
+        out[title.strip()] = (rows, summ)
+    return out
+
+
+@pytest.fixture
+def small_world(monkeypatch):
+    from slfcl.report import measure
+    import slfcl.denoise
+    from test_judge import SMALL, _smoothed, _view, noisy_pair
+    noisy, clean = noisy_pair()
+    gb = _view(list(clean))
+    calls = []
+
+    def pair(scene, cache_dir, **kw):
+        calls.append((scene, kw))
+        return {"input": noisy, "converged": clean, "gbuffer": gb,
+                "settings": dict(scene=scene, seed=0, ref_seed=1, **kw)}
+
+    monkeypatch.setattr(judge, "scene_pair", pair)
+    monkeypatch.setattr(measure, "REPORT_DEFAULTS", SMALL)
+    monkeypatch.setattr(slfcl.denoise, "denoise_slf", _smoothed)
+    return noisy, clean, gb, calls
+
+
+def test_bench_images_prints_what_judge_computes(small_world, capsys, tmp_path):
+    noisy, clean, gb, calls = small_world
+    tool = _tool("bench_images")
+    out_json = tmp_path / "out.json"
+    assert tool.main(["--scenes", "spheres", "--ratios", "20", "--both", "--repeat", "1", "-q",
+                      "--spp", "4", "--ref-spp", "64", "--cache", str(tmp_path), "--json", str(out_json)]) == 0
+    text = capsys.readouterr().out
+    assert [c[0] for c in calls] == ["builtin:spheres"] and calls[0][1]["spp"] == 4 and calls[0][1]["ref_spp"] == 64
+    printed = _tables(text)
+    assert list(printed) == ["builtin:spheres, raw input", "builtin:spheres, denoised input (OIDN RTLightmap)"]
+    saved = json.loads(out_json.read_text())
+    for title, dn in zip(printed, (False, True)):
+        want = judge.judge(noisy, clean, gb, codecs=judge.CODECS, ratios=(20,), denoise=dn, repeat=1, progress=False)
+        rows, summ = printed[title]
+        assert len(rows) == len(want["rows"]) == (1 + dn) + len(judge.CODECS)
+        for got, w in zip(rows, want["rows"]):
+            # codec, ratio, bytes, real ratio, image PSNR, SNR vs conv, SNR vs input (not the timings), shader, status
+            expect = [w["codec"], f"{w['ratio_target']}:1", judge.fmt(w["bytes"]), judge.fmt(w["ratio"], 1),
+                      judge.fmt(w["image_psnr_db"]), judge.fmt(w["snr_conv_db"]), judge.fmt(w["snr_input_db"])]
+            assert got[:7] == expect, (title, got, expect)
+            assert got[9] == w["shader"] and got[10] == w["status"].replace("|", "/"), (got, w["status"])
+        figures = {k: judge.fmt(v) for k, v in want["summary"].items() if k != "why"}
+        assert summ == figures and "eob_minus_best_other_db@20" in summ, (summ, figures)
+        rec = saved[f"builtin:spheres {'denoised' if dn else 'raw'}"]
+        assert [(r["codec"], r["bytes"]) for r in rec["rows"]] == [(r["codec"], r["bytes"]) for r in want["rows"]]
+        assert np.allclose([r["image_psnr_db"] for r in rec["rows"]], [r["image_psnr_db"] for r in want["rows"]],
+                           rtol=0, atol=1e-9)
