@@ -61,7 +61,7 @@ def test_bench_images_prints_what_judge_computes(small_world, capsys, tmp_path):
     noisy, clean, gb, calls = small_world
     tool = _tool("bench_images")
     out_json = tmp_path / "out.json"
-    assert tool.main(["--scenes", "spheres", "--ratios", "20", "--both", "--repeat", "1", "-q",
+    assert tool.main(["--scenes", "spheres", "--ratios", "10", "--both", "--repeat", "1", "-q",
                       "--spp", "4", "--ref-spp", "64", "--cache", str(tmp_path), "--json", str(out_json)]) == 0
     text = capsys.readouterr().out
     assert [c[0] for c in calls] == ["builtin:spheres"] and calls[0][1]["spp"] == 4 and calls[0][1]["ref_spp"] == 64
@@ -69,7 +69,7 @@ def test_bench_images_prints_what_judge_computes(small_world, capsys, tmp_path):
     assert list(printed) == ["builtin:spheres, raw input", "builtin:spheres, denoised input (OIDN RTLightmap)"]
     saved = json.loads(out_json.read_text())
     for title, dn in zip(printed, (False, True)):
-        want = judge.judge(noisy, clean, gb, codecs=judge.CODECS, ratios=(20,), denoise=dn, repeat=1, progress=False)
+        want = judge.judge(noisy, clean, gb, codecs=judge.CODECS, ratios=(10,), denoise=dn, repeat=1, progress=False)
         rows, summ = printed[title]
         assert len(rows) == len(want["rows"]) == (1 + dn) + len(judge.CODECS)
         for got, w in zip(rows, want["rows"]):
@@ -79,7 +79,7 @@ def test_bench_images_prints_what_judge_computes(small_world, capsys, tmp_path):
             assert got[:7] == expect, (title, got, expect)
             assert got[9] == w["shader"] and got[10] == w["status"].replace("|", "/"), (got, w["status"])
         figures = {k: judge.fmt(v) for k, v in want["summary"].items() if k != "why"}
-        assert summ == figures and "eob_minus_best_other_db@20" in summ, (summ, figures)
+        assert summ == figures and summ["eob_minus_best_other_db@10"] not in ("-", None), (summ, figures)
         rec = saved[f"builtin:spheres {'denoised' if dn else 'raw'}"]
         assert [(r["codec"], r["bytes"]) for r in rec["rows"]] == [(r["codec"], r["bytes"]) for r in want["rows"]]
         assert np.allclose([r["image_psnr_db"] for r in rec["rows"]], [r["image_psnr_db"] for r in want["rows"]],
