@@ -100,12 +100,15 @@ def _damaged(sec):
     j = int(np.flatnonzero((sec["coef_map"][:, rank >> 3] >> (7 - (rank & 7))) & 1)[0])   # a position it keeps
     flip = sec["coef_map"].copy()
     flip[j, rank >> 3] ^= np.uint8(128 >> (rank & 7))           # texel `live` loses a coefficient
-    pad = sec["coef_map"].copy()
-    pad[0, -1] |= np.uint8(1)                                  # a bit past the last texel
-    assert nv % 8, "the padding case needs a texel count that is not a multiple of 8"
+    assert nv % 8, "the padding cases need a texel count that is not a multiple of 8"
+    pads = []
+    for b in range(8 - nv % 8):                                 # every bit past the last texel, in turn
+        pad = sec["coef_map"].copy()
+        pad[(3 * b) % pad.shape[0], -1] |= np.uint8(1 << b)
+        pads.append(({"coef_map": pad}, "past the"))
     two = sec["coef_delta"].copy()
     two[0, 0] = 2
-    return [({"coef_map": flip}, f"coef_map.*valid texel {live}"), ({"coef_map": pad}, "past the"),
+    return pads + [({"coef_map": flip}, f"coef_map.*valid texel {live}"),
             ({"coef_map": sec["coef_map"][:-1]}, "coef_map"), ({"coef_map": sec["coef_map"].astype(np.uint16)}, "coef_map"),
             ({"coef_delta": two}, "coef_delta"), ({"coef_delta": sec["coef_delta"][:, :-1]}, "coef_delta"),
             ({"coef_dz": sec["coef_dz"][:, :-1]}, "coef_dz"), ({"coef_dz": sec["coef_dz"].astype(np.int16)}, "coef_dz"),

@@ -131,6 +131,16 @@ def test_clamp_sigma_keeps_values_within_k_standard_errors_and_helps_on_glossy_l
     dev = np.abs(clamped.radiance[m] - noisy.radiance[m])
     assert (dev <= k * sd * (1 + 1e-5) + 1e-6).all()
     assert (np.abs(plain.radiance[m] - noisy.radiance[m]) > k * sd).any()   # the clamp had work to do
+    # Its definition: the filter's output clipped to [x - k sd, x + k sd] of the capture x (in
+    # float64, then float32), the rest of the SLF as the plain filter leaves it.
+    x, sd64 = noisy.radiance[m].astype(np.float64), np.sqrt(noisy.variance[m].astype(np.float64))
+    want = np.clip(plain.radiance[m].astype(np.float64), x - k * sd64, x + k * sd64).astype(np.float32)
+    assert np.array_equal(clamped.radiance[m], want)
+    assert np.array_equal(clamped.radiance[~m], plain.radiance[~m]) and np.array_equal(clamped.mask, plain.mask)
+    # Between 1 and k standard errors the filter's values stay: a share of them, so a clamp at
+    # the wrong multiple could not pass the check above.
+    between = (np.abs(plain.radiance[m] - x) > sd64) & (np.abs(plain.radiance[m] - x) < k * sd64)
+    assert between.mean() > 0.05, between.mean()
     assert snr(clean, clamped) >= snr(clean, plain) + 0.5
 
 

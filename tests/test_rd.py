@@ -100,6 +100,18 @@ def test_prune_removes_exemplars_that_do_not_pay(case):
     live = rd.prune(cand, cost, price, len(U), keep=(4,))
     total = lambda lv: rd.per_hrdf(cand, coding.thresholds2(H, 0.1), live=lv).count.sum() + price[lv].sum() - price[4]
     assert total(live) <= total(np.ones(len(U), bool))
+    # And no exemplar that stays could go with a gain: each saves at least its price.
+    bites = 0
+    for p in (1.0, 2.0, 3.0, 5.0, 8.0):
+        price = np.full(len(U), p)
+        live = rd.prune(cand, cost, price, len(U), keep=(4,))
+        for a in np.flatnonzero(live):
+            if a != 4:
+                without = live.copy()
+                without[a] = False
+                assert total(without) >= total(live), (p, a)
+        bites += 0 < live.sum() - 1 < len(U) - 1       # some but not all trained exemplars pruned
+    assert bites >= 2, bites
 
 
 @pytest.mark.parametrize("m1,m2", [(5, 7), (13, 3)])
@@ -151,9 +163,11 @@ def test_size_falls_monotonically_with_the_rate_knob(runtime, small):
         snrs.append(metrics.snr_db(small.radiance[small.mask], slfcl.decode(data).radiance[small.mask]))
     assert all(b <= a for a, b in zip(sizes, sizes[1:])), sizes
     assert all(b <= a + 0.05 for a, b in zip(snrs, snrs[1:])), snrs
-    # "rd": tolerance is the object's relative error; the SNR is about -20 log10(tolerance).
+    # "rd": tolerance is the object's relative error; the SNR is -20 log10(tolerance) and not
+    # much more (measured 0.01-0.34 dB above it: what the values' rounding leaves unspent);
+    # a coder that overspends (half the error budget: +3 dB) fails here.
     for tol, snr in zip(np.geomspace(0.003, 0.5, 9)[:6], snrs[:6]):
-        assert -20 * np.log10(tol) - 0.5 <= snr <= -20 * np.log10(tol) + 4, (tol, snr)
+        assert -20 * np.log10(tol) - 0.05 <= snr <= -20 * np.log10(tol) + 0.6, (tol, snr)
 
 
 def test_rd_beats_per_hrdf_thresholds_at_equal_bytes(runtime, small):
@@ -222,7 +236,9 @@ def test_noise_support_matches_its_definition(case, rng, kind):
     H, labels, U, V, ce, _ = case
     n, m1, m2, C = H.shape
     mm = m1 * m2
-    var = (rng.uniform(0.2, 1.0, H.shape) * 0.05 * H.astype(np.float64).mean()) ** 2
+    # Noise of about half the mean: the support then leaves out about a quarter of the positions
+    # (at 0.05 x the mean it keeps them all and the checks below could not fail).
+    var = (rng.uniform(0.2, 1.0, H.shape) * 0.5 * H.astype(np.float64).mean()) ** 2
     noise = ("cells", var) if kind == "cells" else ("white", var.sum(axis=(1, 2, 3)))
     kappa = 2.5
     cand = rd.candidates(H, labels, U, V, ce, noise, kappa)
@@ -246,14 +262,25 @@ def test_noise_support_matches_its_definition(case, rng, kind):
                 worth = np.sort(np.where(want & (worth > 0), worth, 0))[::-1]
                 assert np.allclose(cand.rel[p], worth, rtol=1e-5, atol=1e-7)
                 assert cand.usable[p] == np.sum(worth > 0)
-    # What an allocation keeps lies in the support of each HRDF's chosen pair.
+    assert 0.1 < 1 - cand.support.mean() < 0.6, cand.support.mean()     # the support leaves out a share
+    # What an allocation keeps lies in the support of each HRDF's chosen pair, and is its largest
+    # coefficients there (float64 projections); for many HRDFs their largest overall are not.
     alloc = rd.rate_distortion(cand, 1e-6 * float(np.sum(E)))
     codes = rd.codes(H, U, V, cand, alloc)
     assert codes.count.sum() > 0
+    bites = 0
     for h in np.flatnonzero(codes.count > 0):
-        row = cand.support[cand.pair_slot[alloc.pair[h]]]
-        assert np.all(row[codes.idx[codes.offset[h]:codes.offset[h + 1]]])
-        assert codes.count[h] <= cand.usable[alloc.pair[h]]
+        p = alloc.pair[h]
+        row = cand.support[cand.pair_slot[p]]
+        kept = codes.idx[codes.offset[h]:codes.offset[h + 1]]
+        assert np.all(row[kept])
+        assert codes.count[h] <= cand.usable[p]
+        a = cand.pair_ex[p]
+        e = (np.einsum("xr,xyc,ys->rsc", U[a], H64[h], V[a]) ** 2).sum(-1).ravel()
+        k = int(codes.count[h])
+        assert np.array_equal(np.sort(kept), np.sort(np.argsort(-np.where(row, e, -1), kind="stable")[:k])), h
+        bites += not np.all(row[np.argsort(-e, kind="stable")[:k]])
+    assert bites >= 3, bites
 
 
 def test_noise_aware_files_keep_only_supported_coefficients_and_shrink_with_the_knob(runtime):
@@ -292,9 +319,12 @@ def test_support_floor_is_what_no_allocation_keeps(case, rng):
     E = cand.energy
     share = var.sum(axis=(1, 2, 3)) / np.where(E > 0, E, 1)
     w = rng.uniform(0.5, 2.0, E.size)
-    live = np.ones(U.shape[0], bool)
-    live[int(rng.integers(0, U.shape[0] - 1))] = False     # one trained exemplar pruned
-    for lv in (None, live):
+    lives = []
+    for a in range(U.shape[0]):                             # every exemplar pruned in turn (the DCT too)
+        lives.append(np.ones(U.shape[0], bool))
+        lives[-1][a] = False
+    rises = 0
+    for lv in [None] + lives:
         want = 0.0
         for i in np.flatnonzero(E > 0):
             ps = [p for p in np.flatnonzero(cand.pair_hrdf == i) if lv is None or lv[cand.pair_ex[p]]]
@@ -302,6 +332,8 @@ def test_support_floor_is_what_no_allocation_keeps(case, rng):
                 want += w[i] * E[i] * min(max(1.0 - share[i] - float(np.sum(cand.rel[p].astype(np.float64))), 0.0)
                                           for p in ps)
         assert rd.support_floor(cand, w, lv) == pytest.approx(want, rel=1e-5)
+        rises += lv is not None and rd.support_floor(cand, w, lv) > rd.support_floor(cand, w) * (1 + 1e-4)
+    assert rises >= 2, rises                       # pruning someone's least-floor exemplar raises the floor
     floor = rd.support_floor(cand, w)
     assert floor > 0 and rd.support_floor(rd.candidates(H, labels, U, V, ce), w) == 0.0   # no support: none
     for extra in (1e-6, 1e-3, 1e-2):
@@ -342,3 +374,48 @@ def test_auto_clusters_take_the_smallest_file(runtime, rng):
     sizes = [len(slfcl.EOBCodec(tolerance=t, **kw).encode(slf, device=runtime, progress=False))
              for t in (0.003, 0.006, 0.01, 0.02, 0.04, 0.08)]
     assert all(b <= a for a, b in zip(sizes, sizes[1:])), sizes
+
+
+def test_auto_clusters_at_a_tolerance_only_the_least_floor_meets(runtime):
+    """Just above the least floor (a tolerance of 1e-4 on top of it), every other count's own
+    floor lies above the shared target: only the least floor's count meets it, and its file is
+    the one that count alone makes."""
+    import slfcl
+    from slfcl import container
+    from test_noise_aware import noisy_slf
+    _, slf = noisy_slf(0.1, m=8)
+    kw = dict(n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=1e-4)
+    auto = slfcl.EOBCodec(**kw)
+    data = auto.encode(slf, device=runtime, progress=False)
+    floors = auto.stats_["floors"]
+    least = min(floors, key=floors.get)
+    # The premise: every other floor lies clearly above the least (more than the 1e-8 relative
+    # error the tolerance adds on top of it).
+    assert all(f > floors[least] * (1 + 1e-3) for k, f in floors.items() if k != least), floors
+    assert auto.stats_["clusters_met"] == [least], (auto.stats_["clusters_met"], floors)
+    fixed = slfcl.EOBCodec(n_clusters=least, **kw).encode(slf, device=runtime, progress=False)
+    got, want = container.unpack(data)[1], container.unpack(fixed)[1]
+    assert set(got) == set(want) and all(np.array_equal(got[n], want[n]) for n in got)
+
+
+def test_support_kappa_is_the_documented_default_and_leaves_out_more_as_it_grows(case, rng):
+    """SUPPORT_KAPPA (a measured default the README quotes) is what the codec and the candidates
+    use unless told; the larger kappa, the fewer positions the support keeps and the larger the
+    floor (kappa = 2 is the break-even of keeping a position, see slfcl.rd)."""
+    import re
+    from pathlib import Path
+    import slfcl
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    quoted = re.search(r"`noise_kappa` = (\d+(?:\.\d+)?)", readme)
+    assert quoted and rd.SUPPORT_KAPPA == float(quoted.group(1)) == 4.0
+    assert slfcl.EOBCodec().noise_kappa == rd.SUPPORT_KAPPA
+    H, labels, U, V, ce, _ = case
+    var = (rng.uniform(0.2, 1.0, H.shape) * 0.5 * H.astype(np.float64).mean()) ** 2
+    noise = ("cells", var)
+    default = rd.candidates(H, labels, U, V, ce, noise)
+    at = {k: rd.candidates(H, labels, U, V, ce, noise, k) for k in (1.0, 2.0, 4.0, 8.0)}
+    assert np.array_equal(default.support, at[4.0].support) and np.array_equal(default.rel, at[4.0].rel)
+    kept = [at[k].support.mean() for k in sorted(at)]
+    floors = [rd.support_floor(at[k]) for k in sorted(at)]
+    assert all(b < a for a, b in zip(kept, kept[1:])), kept
+    assert all(b > a for a, b in zip(floors, floors[1:])), floors

@@ -36,6 +36,7 @@ def M(name, file, old, new, *tests):
 
 
 T_JUDGE = "tests/test_judge.py"
+T_RD = "tests/test_rd.py"
 MUTATIONS = [
     # 1. judge(): what each codec is given, and the reference's independent capture.
     M("judge: EOB encodes the converged capture", "slfcl/judge.py",
@@ -81,6 +82,59 @@ MUTATIONS = [
     M("bench_images: the summary figures rounded to 0.1 dB", "tools/bench_images.py",
       "print(f\"{k}: {judge.fmt(v)}\"", "print(f\"{k}: {judge.fmt(v, 1)}\"",
       "tests/test_tools.py::test_bench_images_prints_what_judge_computes"),
+    # 3. the noise support when codes() picks the coefficients.
+    M("rd.codes: the noise support ignored when picking", "slfcl/rd.py",
+      "e_pick = np.where(cand.support[cand.pair_slot[alloc.pair[hs]]], e, -1.0)", "e_pick = e",
+      f"{T_RD}::test_noise_support_matches_its_definition"),
+    # 4. the floor over the live exemplars only.
+    M("rd.support_floor: the live exemplars ignored", "slfcl/rd.py",
+      "        f = np.where(live[cand.pair_ex], f, np.inf)\n", "        f = f\n",
+      f"{T_RD}::test_support_floor_is_what_no_allocation_keeps"),
+    # 5. which cluster counts meet the shared target.
+    M("eob: every cluster count counted as meeting the target", "slfcl/eob_codec.py",
+      "bool(alloc.threshold > 0)}", "bool(alloc.threshold >= 0)}",
+      f"{T_RD}::test_auto_clusters_at_a_tolerance_only_the_least_floor_meets"),
+    # 6. the measured default kappa.
+    M("rd: SUPPORT_KAPPA 4 -> 2", "slfcl/rd.py", "SUPPORT_KAPPA = 4.0", "SUPPORT_KAPPA = 2.0",
+      f"{T_RD}::test_support_kappa_is_the_documented_default_and_leaves_out_more_as_it_grows"),
+    M("eob: noise_kappa's default not the measured one", "slfcl/eob_codec.py",
+      "noise_kappa=rd.SUPPORT_KAPPA,", "noise_kappa=3.0,",
+      f"{T_RD}::test_support_kappa_is_the_documented_default_and_leaves_out_more_as_it_grows"),
+    # 7. the denoiser's clamp.
+    M("denoise: the clamp at 1 sigma, not k", "slfcl/denoise.py",
+      "sd = np.sqrt(slf.variance[v].astype(np.float64)) * float(clamp_sigma)",
+      "sd = np.sqrt(slf.variance[v].astype(np.float64)) * 1.0",
+      "tests/test_denoise.py::test_clamp_sigma_keeps_values_within_k_standard_errors_and_helps_on_glossy_lobes"),
+    # 8. the coef_map padding mask.
+    M("rd.read_coefficients: padding mask one bit short", "slfcl/rd.py",
+      "np.uint8((1 << (8 - nv % 8)) - 1)", "np.uint8((1 << (7 - nv % 8)) - 1)",
+      "tests/test_coefficients.py::test_damaged_sections_are_refused_by_the_decoder_and_the_renderer"),
+    # 10b. an encoder that overspends (half the error budget).
+    M("rd: the drop target halved (overspend)", "slfcl/rd.py",
+      "self.drop_target = drop * self.target", "self.drop_target = 0.5 * drop * self.target",
+      f"{T_RD}::test_size_falls_monotonically_with_the_rate_knob"),
+    # Others in rd, noise, denoise, coding.
+    M("rd.candidates: kappa fixed at 2 in the support test", "slfcl/rd.py",
+      "e - float(kappa) * _noise_energy(noise, U, V, ph[sl], pe[sl], mm)",
+      "e - 2.0 * _noise_energy(noise, U, V, ph[sl], pe[sl], mm)",
+      f"{T_RD}::test_noise_support_matches_its_definition"),
+    M("rd.candidates: a kept coefficient worth e - N, not e - 2N", "slfcl/rd.py",
+      "e = rel[sl].astype(np.float64) - 2.0 * (share / mm)[:, None]",
+      "e = rel[sl].astype(np.float64) - 1.0 * (share / mm)[:, None]",
+      f"{T_RD}::test_noise_support_matches_its_definition"),
+    M("rd.prune: an exemplar kept when it saves just its price", "slfcl/rd.py",
+      "net = saving - price", "net = saving - 0.5 * price",
+      f"{T_RD}::test_prune_removes_exemplars_that_do_not_pay"),
+    M("noise.estimate: the quantile counted from the large end", "slfcl/noise.py",
+      "k = min(mm - 1, int(round((1.0 - QUANTILE) * (mm - 1))))", "k = min(mm - 1, int(round(QUANTILE * (mm - 1))))",
+      "tests/test_noise_aware.py::test_estimate_is_near_the_true_noise_and_small_on_clean_data"),
+    M("noise.from_variance: one channel only", "slfcl/noise.py",
+      "return np.sum(np.asarray(variance, np.float64), axis=(1, 2, 3))",
+      "return np.sum(np.asarray(variance, np.float64)[..., 0], axis=(1, 2))",
+      "tests/test_noise_aware.py::test_from_variance_sums_each_hrdf"),
+    M("denoise: invalid texels filled from the wrong neighbour", "slfcl/denoise.py",
+      "return idx[near[0], near[1]], on", "return idx[near[1] % idx.shape[0], near[0] % idx.shape[1]], on",
+      "tests/test_denoise.py::test_fill_indices_point_at_the_nearest_valid_texel"),
 ]
 
 
