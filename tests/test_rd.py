@@ -126,6 +126,9 @@ def test_quantised_bases_round_trip_within_the_step(rng, m1, m2):
         assert np.max(np.abs(back - B)) <= 0.5 * step * (1 + 1e-6) + 1e-7
         if rel2 > 0:
             assert (m1 + m2) * step ** 2 / 12 <= rel2
+            # ... and the coarsest step that does (a finer one buys precision nobody asked for)
+            coarser = 2.0 ** ((e[0] + 1) / coding.STEP_DENOM)
+            assert e[0] == 0 or (m1 + m2) * coarser ** 2 / 12 > rel2, (rel2, e[0])
 
 
 # ------------------------------------------------------------------------------ the codec
