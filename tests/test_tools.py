@@ -1,6 +1,10 @@
 """The tools whose figures the README quotes, run end to end on small data: what they print is
 what the library computes when called directly.
 
+tools/bench_budgets.py: a 6 x 6-texel object; every printed size and SNR ("reach" on the clean
+object, "converged" on its noisy copy against the clean one) equals slfcl.rate's file of the same
+budget, decoded and measured here, the noisy input made as the tool's docstring says.
+
 tools/bench_images.py: its scene pair replaced by the small synthetic pair of test_judge (a noisy
 input and its clean twin), the report's codecs at small settings, the denoiser by a deterministic
 stand-in; every printed table cell and summary figure (raw and denoised) equals slfcl.judge's
@@ -13,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slfcl import judge
+from slfcl import judge, metrics, rate
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -84,3 +88,31 @@ def test_bench_images_prints_what_judge_computes(small_world, capsys, tmp_path):
         assert [(r["codec"], r["bytes"]) for r in rec["rows"]] == [(r["codec"], r["bytes"]) for r in want["rows"]]
         assert np.allclose([r["image_psnr_db"] for r in rec["rows"]], [r["image_psnr_db"] for r in want["rows"]],
                            rtol=0, atol=1e-9)
+
+
+def test_bench_budgets_prints_what_rate_and_metrics_compute(capsys):
+    import slfcl
+    from threadpoolctl import threadpool_limits
+    from slfcl.synthetic import glossy_slf
+    tool = _tool("bench_budgets")
+    tool.main(["--texels", "6", "--codecs", "cpca,sh,ksvd", "--reach", "10", "--ratios", "10", "--noise", "0.1"])
+    text = capsys.readouterr().out
+    clean = glossy_slf(6, 6, 16, 16, seed=0)
+    rms = float(np.sqrt(np.mean(clean.radiance.astype(np.float64) ** 2)))
+    noise = np.random.default_rng(1).normal(0, 0.1 * rms, clean.radiance.shape)
+    noisy = clean.with_radiance(np.maximum(clean.radiance + noise, 0).astype(np.float32))
+    m = clean.mask
+    head = re.search(r"noisy input SNR vs clean (\S+) dB", text)
+    assert head and head.group(1) == f"{metrics.snr_db(clean.radiance[m], noisy.radiance[m]):.2f}"
+    lines = re.findall(r"^(reach|converged) (\w+) +(\d+):1 bytes +(\d+) \( *(\S+) %\) SNR(?:_vs_clean)? +(\S+) dB",
+                       text, flags=re.M)
+    assert [(k, c) for k, c, *_ in lines] == [(k, c) for c in ("cpca", "sh", "ksvd") for k in ("reach", "converged")]
+    with threadpool_limits(1, "blas"):
+        for kind, name, ratio, nbytes, pct, snr in lines:
+            src = clean if kind == "reach" else noisy
+            target = src.nbytes // int(ratio)
+            data, _, _ = rate.encode_to_size(slfcl.get_codec({"id": name}), src, target)
+            back = slfcl.decode(data)
+            assert int(nbytes) == len(data), (kind, name)
+            assert pct == f"{100 * (len(data) / target - 1):+.1f}", (kind, name)
+            assert snr == f"{metrics.snr_db(clean.radiance[m], back.radiance[m]):.2f}", (kind, name)

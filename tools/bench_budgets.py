@@ -45,7 +45,7 @@ def run(codec, slf, ratio, ref):
             "seconds": time.perf_counter() - t, "warning": "; ".join(str(x.message) for x in w)}
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--texels", type=int, default=32)
     ap.add_argument("--noise", type=float, default=0.1)
@@ -53,7 +53,7 @@ def main():
     ap.add_argument("--reach", default="5,10,20,50,100,200")
     ap.add_argument("--ratios", default="10,20,50,100")
     ap.add_argument("--skip-reach", action="store_true")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     clean = glossy_slf(a.texels, a.texels, 16, 16, seed=0)
     rng = np.random.default_rng(1)
     rms = float(np.sqrt(np.mean(clean.radiance.astype(np.float64) ** 2)))

@@ -82,6 +82,12 @@ MUTATIONS = [
     M("bench_images: the summary figures rounded to 0.1 dB", "tools/bench_images.py",
       "print(f\"{k}: {judge.fmt(v)}\"", "print(f\"{k}: {judge.fmt(v, 1)}\"",
       "tests/test_tools.py::test_bench_images_prints_what_judge_computes"),
+    M("bench_budgets: converged SNR against the noisy input", "tools/bench_budgets.py",
+      "r = run(codec, noisy, ratio, clean)", "r = run(codec, noisy, ratio, noisy)",
+      "tests/test_tools.py::test_bench_budgets_prints_what_rate_and_metrics_compute"),
+    M("bench_budgets: the reach measured on the noisy object", "tools/bench_budgets.py",
+      "r = run(codec, clean, ratio, clean)", "r = run(codec, noisy, ratio, clean)",
+      "tests/test_tools.py::test_bench_budgets_prints_what_rate_and_metrics_compute"),
     # 3. the noise support when codes() picks the coefficients.
     M("rd.codes: the noise support ignored when picking", "slfcl/rd.py",
       "e_pick = np.where(cand.support[cand.pair_slot[alloc.pair[hs]]], e, -1.0)", "e_pick = e",
