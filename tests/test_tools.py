@@ -5,6 +5,9 @@ tools/bench_budgets.py: a 6 x 6-texel object; every printed size and SNR ("reach
 object, "converged" on its noisy copy against the clean one) equals slfcl.rate's file of the same
 budget, decoded and measured here, the noisy input made as the tool's docstring says.
 
+tools/bench_codec.py: a 12 x 12-texel scene, at a tolerance and searched to an SNR: its bytes,
+ratio and SNR are those of EOBCodec (and slfcl.rate.encode_to_snr) called directly.
+
 tools/bench_images.py: its scene pair replaced by the small synthetic pair of test_judge (a noisy
 input and its clean twin), the report's codecs at small settings, the denoiser by a deterministic
 stand-in; every printed table cell and summary figure (raw and denoised) equals slfcl.judge's
@@ -116,3 +119,26 @@ def test_bench_budgets_prints_what_rate_and_metrics_compute(capsys):
             assert int(nbytes) == len(data), (kind, name)
             assert pct == f"{100 * (len(data) / target - 1):+.1f}", (kind, name)
             assert snr == f"{metrics.snr_db(clean.radiance[m], back.radiance[m]):.2f}", (kind, name)
+
+
+@pytest.mark.parametrize("mode", [["--tolerance", "0.03"], ["--snr", "30"]])
+def test_bench_codec_prints_what_the_codec_makes(capsys, mode):
+    import slfcl
+    from slfcl.synthetic import glossy_slf
+    tool = _tool("bench_codec")
+    opts = dict(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2)
+    tool.main(["--side", "12", "--m", "8", "--clusters", "2", "--exemplars", "2", "--sparsity", "4", "--max-iter", "2",
+               *mode])
+    got = dict(re.findall(r"^(bytes|ratio|snr_db|tolerance): (\S+)", capsys.readouterr().out, flags=re.M))
+    slf = glossy_slf(12, 12, 8, 8, seed=0)
+    if mode[0] == "--tolerance":
+        codec = slfcl.EOBCodec(tolerance=0.03, **opts)
+        data = codec.encode(slf, progress=False)
+        assert "tolerance" not in got
+    else:
+        data, codec, _ = rate.encode_to_snr(slfcl.EOBCodec(tolerance=0.05, **opts), slf, 30.0, tol_db=0.1)   # the tool's start
+        assert got["tolerance"] == f"{codec.tolerance:.5g}"
+    back = slfcl.decode(data)
+    assert int(got["bytes"]) == len(data)
+    assert got["ratio"] == f"{slf.nbytes / len(data):.1f}"
+    assert got["snr_db"] == f"{metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]):.2f}"

@@ -78,7 +78,7 @@ def entropy_report(data):
             print(f"entropy_basis_{k}: H0 {_h0_bytes(coding.unzigzag(sec[k])):.0f} B, zstd {_zstd_bytes(sec[k])} B")
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--side", type=int, default=128, help="atlas side: side^2 HRDFs (default 128)")
     ap.add_argument("--m", type=int, default=16)
@@ -94,7 +94,7 @@ def main():
     ap.add_argument("--feature", default="shape")
     ap.add_argument("--basis-dtype", default="auto")
     ap.add_argument("--entropy", action="store_true", help="print where the bits go (see above)")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     slf = glossy_slf(a.side, a.side, a.m, a.m, seed=0)
     codec = slfcl.EOBCodec(n_clusters=a.clusters, n_exemplars=a.exemplars, train_sparsity=a.sparsity,
                            tolerance=a.tolerance, threshold=a.threshold, train_fraction=a.train_fraction,

@@ -88,6 +88,13 @@ MUTATIONS = [
     M("bench_budgets: the reach measured on the noisy object", "tools/bench_budgets.py",
       "r = run(codec, clean, ratio, clean)", "r = run(codec, noisy, ratio, clean)",
       "tests/test_tools.py::test_bench_budgets_prints_what_rate_and_metrics_compute"),
+    M("bench_codec: --snr prints the first encode's file", "tools/bench_codec.py",
+      "data, codec, trials = rate.encode_to_snr(codec, slf, a.snr, tol_db=0.1)",
+      "_, codec, trials = rate.encode_to_snr(codec, slf, a.snr, tol_db=0.1)",
+      "tests/test_tools.py::test_bench_codec_prints_what_the_codec_makes"),
+    M("bench_codec: the ratio without the container's header", "tools/bench_codec.py",
+      "print(f\"ratio: {slf.nbytes / len(data):.1f}\")", "print(f\"ratio: {slf.nbytes / (len(data) - 64):.1f}\")",
+      "tests/test_tools.py::test_bench_codec_prints_what_the_codec_makes"),
     # 3. the noise support when codes() picks the coefficients.
     M("rd.codes: the noise support ignored when picking", "slfcl/rd.py",
       "e_pick = np.where(cand.support[cand.pair_slot[alloc.pair[hs]]], e, -1.0)", "e_pick = e",
