@@ -8,6 +8,10 @@ budget, decoded and measured here, the noisy input made as the tool's docstring 
 tools/bench_codec.py: a 12 x 12-texel scene, at a tolerance and searched to an SNR: its bytes,
 ratio and SNR are those of EOBCodec (and slfcl.rate.encode_to_snr) called directly.
 
+tools/bench_variance.py: builtin:spheres at 4 texels, 2 x 2 directions, 2 and 6 spp (Mitsuba):
+its quantiles of real / predicted error are those of two captures made here with independent
+seeds, the prediction their summed variances.
+
 tools/bench_images.py: its scene pair replaced by the small synthetic pair of test_judge (a noisy
 input and its clean twin), the report's codecs at small settings, the denoiser by a deterministic
 stand-in; every printed table cell and summary figure (raw and denoised) equals slfcl.judge's
@@ -142,3 +146,24 @@ def test_bench_codec_prints_what_the_codec_makes(capsys, mode):
     assert int(got["bytes"]) == len(data)
     assert got["ratio"] == f"{slf.nbytes / len(data):.1f}"
     assert got["snr_db"] == f"{metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]):.2f}"
+
+
+def test_bench_variance_prints_what_two_independent_captures_give(mitsuba_extra, capsys):
+    from slfcl.capture import capture_slf, load_scene
+    tool = _tool("bench_variance")
+    tool.main(["--texels", "4", "--angular", "2x2", "--low", "2", "--high", "6"])
+    got = dict(re.findall(r"^(\w+): (.+)$", capsys.readouterr().out, flags=re.M))
+    scene = load_scene("builtin:spheres", texels=4)
+    low = capture_slf(scene, angular=(2, 2), spp=2, seed=1, progress=False)
+    high = capture_slf(scene, angular=(2, 2), spp=6, seed=2, progress=False)
+    assert all(s.meta["seed"] == 1 for s in low.values()) and all(s.meta["seed"] == 2 for s in high.values())
+    assert set(got) == {f"{k}_{f}" for k in low for f in ("texels", "error_over_variance_median",
+                                                           "error_over_variance_q10_q90")}
+    for k in low:
+        m = low[k].mask
+        real = np.sum((low[k].radiance[m].astype(np.float64) - high[k].radiance[m]) ** 2, axis=(1, 2, 3))
+        pred = np.sum(low[k].variance[m].astype(np.float64) + high[k].variance[m], axis=(1, 2, 3))
+        q10, q50, q90 = np.quantile(real / np.maximum(pred, 1e-30), [0.1, 0.5, 0.9])
+        assert got[f"{k}_texels"] == str(int(m.sum()))
+        assert got[f"{k}_error_over_variance_median"] == f"{q50:.3f}"
+        assert got[f"{k}_error_over_variance_q10_q90"] == f"{q10:.3f} {q90:.3f}"

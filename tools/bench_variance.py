@@ -13,14 +13,14 @@ import argparse
 import numpy as np
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="builtin:spheres")
     ap.add_argument("--texels", type=int, default=8)
     ap.add_argument("--angular", default="8x8")
     ap.add_argument("--low", type=int, default=16)
     ap.add_argument("--high", type=int, default=256)
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     from slfcl.capture import capture_slf, load_scene
     from slfcl.capture.trace import _check_angular
     ang = _check_angular(a.angular)
