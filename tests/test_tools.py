@@ -12,6 +12,10 @@ tools/bench_variance.py: builtin:spheres at 4 texels, 2 x 2 directions, 2 and 6 
 its quantiles of real / predicted error are those of two captures made here with independent
 seeds, the prediction their summed variances.
 
+tools/bench_compare.py: a small SLF file and a view of it (the report's codecs at small
+settings): its SNR and image-PSNR differences are those of each codec's file at each budget
+(slfcl.rate) measured here, images by the float64 shading twins.
+
 tools/bench_images.py: its scene pair replaced by the small synthetic pair of test_judge (a noisy
 input and its clean twin), the report's codecs at small settings, the denoiser by a deterministic
 stand-in; every printed table cell and summary figure (raw and denoised) equals slfcl.judge's
@@ -167,3 +171,41 @@ def test_bench_variance_prints_what_two_independent_captures_give(mitsuba_extra,
         assert got[f"{k}_texels"] == str(int(m.sum()))
         assert got[f"{k}_error_over_variance_median"] == f"{q50:.3f}"
         assert got[f"{k}_error_over_variance_q10_q90"] == f"{q10:.3f} {q90:.3f}"
+
+
+def test_bench_compare_prints_what_the_files_give(monkeypatch, capsys, tmp_path):
+    import slfcl
+    from slfcl import io
+    from slfcl.metrics import psnr_db, tonemap
+    from slfcl.render import Renderer
+    from slfcl.report import measure
+    from slfcl.synthetic import glossy_slf
+    from test_judge import SMALL, _view
+    monkeypatch.setattr(measure, "REPORT_DEFAULTS", SMALL)
+    slf = glossy_slf(11, 13, 6, 6, seed=2, highlight=5.0, invalid_fraction=0.1)
+    slf.name = "obj"
+    io.save_slfs(tmp_path / "in.exr", {"obj": slf})
+    gb = _view(["obj", "other"])
+    io.save_gbuffer(tmp_path / "view.exr", gb)
+    tool = _tool("bench_compare")
+    tool.main(["--slf", str(tmp_path / "in.exr"), "--gbuffer", str(tmp_path / "view.exr"), "--budgets", "10,20",
+               "--codecs", "eob,cpca,sh", "--repeat", "1"])
+    got = dict(re.findall(r"^(eob_minus_\w+): (\S+)$", capsys.readouterr().out, flags=re.M))
+    slf = io.load_slfs(tmp_path / "in.exr")["obj"]
+    gb = io.load_gbuffer(tmp_path / "view.exr")
+    fg = gb.object_index == gb.objects.index("obj")
+    raw = Renderer({"obj": slf}).reference(gb)
+    snr, img = {}, {}
+    for c in ("eob", "cpca", "sh"):
+        for ratio in (10, 20):
+            data, _, _ = rate.encode_to_size(measure.default_codec(c), slf, int(round(slf.nbytes / ratio)), rel_tol=0.02)
+            back = slfcl.decode(data)
+            snr[c, ratio] = metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask])
+            shaded = Renderer({"obj": data if c != "sh" else back}).reference(gb)
+            img[c, ratio] = psnr_db(tonemap(raw)[fg], tonemap(shaded)[fg])
+    for other in ("cpca", "sh"):
+        want = np.mean([snr["eob", r] - snr[other, r] for r in (10, 20)])
+        assert got[f"eob_minus_{other}_db"] == f"{want:.2f}", other
+    assert got["eob_minus_ksvd_db"] == "nan"                 # not compared here
+    want = np.mean([img["eob", r] - img["cpca", r] for r in (10, 20)])
+    assert got["eob_minus_cpca_image_db"] == f"{want:.2f}"

@@ -51,7 +51,7 @@ def interleaved_ms(renderers: dict, gb, repeat) -> dict:
     return best
 
 
-def main():
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--slf")
     ap.add_argument("--object")
@@ -63,7 +63,7 @@ def main():
     ap.add_argument("--converged", type=int, default=0, metavar="SPP",
                     help="also capture the scene at SPP samples (another seed; minutes) and give each codec's "
                          "image PSNR against that converged SLF's render (the 'conv dB' column)")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
     t_all = time.perf_counter()
     gb = reference = None
     if a.slf:
