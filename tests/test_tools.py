@@ -173,6 +173,7 @@ def test_bench_variance_prints_what_two_independent_captures_give(mitsuba_extra,
         assert got[f"{k}_error_over_variance_q10_q90"] == f"{q10:.3f} {q90:.3f}"
 
 
+@pytest.mark.filterwarnings("ignore:objects .* have no light field")
 def test_bench_compare_prints_what_the_files_give(monkeypatch, capsys, tmp_path):
     import slfcl
     from slfcl import io
