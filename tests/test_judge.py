@@ -183,6 +183,11 @@ def test_every_codec_row_is_re_derived_from_its_config_and_the_given_input(scene
     res = judge(noisy, clean, gb, codecs=CODECS, params=SMALL, ratios=(10,), progress=False, repeat=1)
     assert [r["codec"] for r in res["rows"]] == ["input", *CODECS]
     _rederive(res["rows"], noisy, clean, gb)
+    # The summary of these real rows (each checked above): EOB minus the best of the others.
+    psnr = {r["codec"]: r["image_psnr_db"] for r in res["rows"]}
+    best = max(("cpca", "sh", "ksvd"), key=psnr.get)
+    assert res["summary"]["best_other@10"] == best
+    assert res["summary"]["eob_minus_best_other_db@10"] == pytest.approx(psnr["eob"] - psnr[best], abs=1e-12)
     raw = res["rows"][0]
     assert raw["snr_conv_db"] == pytest.approx(_snr_numpy(clean, noisy), abs=1e-6)
 
