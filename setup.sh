@@ -6,8 +6,9 @@ set -euo pipefail
 cd "$(dirname "$0")"
 
 # libllvm19: Mitsuba's llvm_ad_rgb variant (PoCL's LLVM 15 crashes Dr.Jit; without it capture falls back
-# to the ~7x slower scalar_rgb).
-APT_PACKAGES="pocl-opencl-icd ocl-icd-libopencl1 clinfo libllvm19"
+# to the ~7x slower scalar_rgb). chromium: the browser `slfcl view`'s tests drive (headless, WebGL2
+# through its software rasteriser where there is no GPU; Playwright launches it, never its own download).
+APT_PACKAGES="pocl-opencl-icd ocl-icd-libopencl1 clinfo libllvm19 chromium"
 missing=""
 for p in $APT_PACKAGES; do dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"; done
 if [ -n "$missing" ]; then

@@ -1,0 +1,115 @@
+"""The viewer's folder: the page (index.html, viewer.js, the GLSL) and its data, ready for any
+static server (``python -m http.server`` in it, then ``index.html``; ``?hud=0`` shows only the
+canvas). Layout:
+
+  index.html viewer.js glsl/*.glsl     the page (package data of slfcl.view, nothing fetched
+                                       from elsewhere)
+  data/view.json                       what the page loads: the panes (one per file), the
+                                       G-buffer, the geometry, the camera
+  data/pane{k}/{table}.bin             pane k's GPU tables (slfcl/view/tables.py)
+  data/gbuffer.bin                     float32 (H, W, 8): u, v, object index, 0, view x, y, z, 0
+  data/geometry.glb                    every mesh (slfcl/view/gltf.py)
+
+The folder is written under a temporary name and renamed: nothing half-written is left.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .._version import __version__
+from ..gbuffer import GBuffer
+from . import tables as gpu_tables
+
+PAGE_FILES = ("index.html", "viewer.js", "gltf.js")
+
+
+def page_files() -> dict:
+    """{relative path: bytes} of the page itself."""
+    root = resources.files("slfcl.view")
+    out = {name: root.joinpath("static", name).read_bytes() for name in PAGE_FILES}
+    for f in root.joinpath("glsl").iterdir():
+        if f.name.endswith(".glsl"):
+            out[f"glsl/{f.name}"] = f.read_bytes()
+    return out
+
+
+def gbuffer_array(gb: GBuffer) -> np.ndarray:
+    """(H, W, 8) float32: u, v, object index (-1 background), 0, view direction x, y, z, 0."""
+    h, w = gb.shape
+    a = np.zeros((h, w, 8), np.float32)
+    a[..., 0:2] = gb.uv
+    a[..., 2] = gb.object_index
+    a[..., 4:7] = gb.view_dir
+    a[gb.object_index < 0] = np.array([0, 0, -1, 0, 0, 0, 0, 0], np.float32)
+    return a
+
+
+def build(panes: list, gbuffer: GBuffer | None = None, glb: bytes | None = None, camera: dict | None = None,
+          title: str = "slfcl view") -> dict:
+    """{relative path: bytes} of the whole folder. ``panes``: [(label, {name: .slfc bytes or
+    SurfaceLightField}, file size in bytes or None)], shown side by side at the same camera."""
+    if not panes:
+        raise ValueError("the viewer needs at least one file")
+    if gbuffer is None and glb is None:
+        raise ValueError("the viewer needs a G-buffer (deferred view) or a scene's geometry (orbit view)")
+    files = page_files()
+    manifest = {"slfcl_version": __version__, "title": title, "panes": [], "gbuffer": None, "geometry": None,
+                "camera": camera}
+    for k, (label, objects, nbytes) in enumerate(panes):
+        desc, arrays = gpu_tables.scene_tables(objects)
+        for name, a in arrays.items():
+            path = f"data/pane{k}/{name}.bin"
+            files[path] = a.astype(a.dtype.newbyteorder("<"), copy=False).tobytes()
+            desc["tables"][name]["file"] = path
+        desc.update(label=str(label), bytes=None if nbytes is None else int(nbytes))
+        manifest["panes"].append(desc)
+    if gbuffer is not None:
+        h, w = gbuffer.shape
+        files["data/gbuffer.bin"] = gbuffer_array(gbuffer).astype("<f4").tobytes()
+        manifest["gbuffer"] = {"file": "data/gbuffer.bin", "width": int(w), "height": int(h),
+                               "objects": list(gbuffer.objects)}
+        if camera is None and gbuffer.camera:
+            manifest["camera"] = {k: gbuffer.camera[k] for k in ("origin", "target", "up", "fov") if k in gbuffer.camera}
+    if glb is not None:
+        files["data/geometry.glb"] = bytes(glb)
+        manifest["geometry"] = "data/geometry.glb"
+    files["data/view.json"] = json.dumps(manifest, indent=1).encode()
+    return files
+
+
+def write_folder(path, files: dict) -> Path:
+    """``files`` written into the folder ``path`` (created, or replaced if it holds an earlier
+    export: its data/view.json), atomically by a rename."""
+    path = Path(path)
+    if path.exists():
+        if not path.is_dir():
+            raise ValueError(f"{path} exists and is not a folder")
+        if any(path.iterdir()) and not (path / "data" / "view.json").is_file():
+            raise ValueError(f"{path} is a folder that holds other files: export into a new or empty folder")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        for rel, data in files.items():
+            p = tmp / rel
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_bytes(data)
+        os.chmod(tmp, 0o755)
+        if path.exists():
+            old = path.with_name(f".{path.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            path.rename(old)
+            tmp.rename(path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path
