@@ -9,10 +9,10 @@ from __future__ import annotations
 import sys
 
 from .._version import __version__
-from . import capture, decode, demo, encode, info, render, report
+from . import capture, decode, demo, encode, info, render, report, view
 from .common import Parser
 
-SUBCOMMANDS = (encode, decode, info, demo, capture, render, report)   # in the order of --help
+SUBCOMMANDS = (encode, decode, info, demo, capture, render, report, view)   # in the order of --help
 
 
 def build_parser() -> Parser:

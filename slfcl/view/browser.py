@@ -53,8 +53,8 @@ def page_error(page) -> str | None:
 
 
 def read_linear(page, pane: int = 0) -> np.ndarray:
-    """(H, W, 4) float32 of pane ``pane``'s last frame: linear radiance, alpha 1 where an object
-    with a light field is seen (0.5 other meshes, 0 background)."""
+    """(H, W, 4) float32 of pane ``pane``'s last frame: linear radiance, and in alpha the object
+    slot seen + 1 (the pane's objects in file order; 0.5 a mesh without a light field, 0 nothing)."""
     err = page_error(page)
     if err:
         raise RuntimeError(f"the viewer shows an error: {err}")

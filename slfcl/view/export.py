@@ -113,3 +113,83 @@ def write_folder(path, files: dict) -> Path:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
+
+
+def check_atlases(panes: list, atlas_shapes: dict, source) -> None:
+    """Each object's atlas in the files must be the one the scene's meshes were given (their uv
+    index it): a scene loaded at another --texels than the capture's lays its charts out otherwise."""
+    from ..render import shading_tables
+    for label, objects, _ in panes:
+        for name, obj in objects.items():
+            if name not in atlas_shapes:
+                raise ValueError(f"{label}: object {name!r} is not a mesh of {source} "
+                                 f"(its meshes: {', '.join(atlas_shapes) or 'none'})")
+            geo = shading_tables(name, obj)[1]["geometry"]
+            have, want = tuple(geo["atlas_shape"]), tuple(atlas_shapes[name])
+            if want is not None and have != want:
+                raise ValueError(f"{label}: object {name!r} was captured on a {have[0]}x{have[1]} atlas, "
+                                 f"{source} gives it {want[0]}x{want[1]}: load the scene with the capture's --texels")
+
+
+def load_geometry(source, texels=None, names=()) -> tuple[dict, dict, dict | None]:
+    """(meshes {name: arrays}, atlas shapes {name: (rows, cols) or None}, the scene camera or None)
+    of a built-in scene, a Mitsuba XML file or a plain .obj / .ply mesh (needs the capture extra)."""
+    from . import gltf
+    from ..capture import DEFAULT_TEXELS, Camera, load_scene
+    from ..capture._mitsuba import mitsuba
+    src = str(source)
+    if src.lower().endswith((".obj", ".ply")):
+        mi = mitsuba()
+        d = gltf.mesh_file_scene(src)
+        stem = next(k for k in d if k != "type")
+        try:
+            shape = mi.load_dict(d[stem])
+        except Exception as e:
+            msg = str(e).strip().splitlines()
+            raise ValueError(f"mesh file {src} could not be loaded: {msg[-1] if msg else type(e).__name__}") from None
+        from ..capture.scenes import mesh_arrays
+        arrays = mesh_arrays(shape)
+        name = names[0] if len(names) == 1 else stem
+        meshes = {name: arrays}
+        gltf.check_uvs(meshes, [name], src)
+        return meshes, {name: None}, None
+    scene = load_scene(source, texels=DEFAULT_TEXELS if texels is None else texels)
+    meshes = gltf.scene_meshes(scene)
+    gltf.check_uvs(meshes, names, src)
+    try:
+        cam = Camera.from_scene(scene).to_dict()
+    except ValueError:
+        cam = None
+    return meshes, {k: scene.atlas_shapes.get(k) for k in meshes}, cam
+
+
+def view_files(inputs: list, scene=None, texels=None, gbuffer=None, camera: dict | None = None) -> dict:
+    """The viewer's folder ({relative path: bytes}) for .slfc files (paths; each a pane: a single
+    object's file or a scene file), a scene (``scene``: its meshes for the orbit view) and/or a
+    G-buffer (a path or a GBuffer: the deferred view)."""
+    from .. import container, io
+    from ..scene import unpack_scene
+    from . import gltf
+    if not inputs:
+        raise ValueError("give at least one .slfc file")
+    if scene is None and gbuffer is None:
+        raise ValueError("give --scene (the orbit view) or --gbuffer (the deferred view), or both")
+    panes = []
+    for f in inputs:
+        data = container.load(f)
+        objects = unpack_scene(data)
+        panes.append((Path(f).name, objects, len(data)))
+    gb = gbuffer if gbuffer is None or isinstance(gbuffer, GBuffer) else io.load_gbuffer(gbuffer)
+    glb = None
+    if scene is not None:
+        names = list(dict.fromkeys(n for _, objs, _ in panes for n in objs))
+        meshes, atlases, scene_cam = load_geometry(scene, texels, names)
+        if len(meshes) == 1 and len(names) == 1 and names[0] not in meshes:
+            meshes = {names[0]: next(iter(meshes.values()))}         # one mesh, one object: a plain mesh file
+            atlases = {names[0]: next(iter(atlases.values()))}
+        check_atlases(panes, atlases, scene)
+        glb = gltf.glb_bytes(meshes)
+        if camera is None and (gb is None or not gb.camera) and scene_cam is not None:
+            camera = {k: scene_cam[k] for k in ("origin", "target", "up", "fov")}
+    title = "slfcl view: " + " | ".join(label for label, _, _ in panes)
+    return build(panes, gbuffer=gb, glb=glb, camera=camera, title=title)

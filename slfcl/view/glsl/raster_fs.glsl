@@ -1,7 +1,7 @@
 /* raster_fs.glsl — the orbit view's fragments: the point's shading frame as Mitsuba's
  * si.sh_frame builds it (n the normalised interpolated normal, s = dp/du made orthogonal to n,
  * t = n x s), the direction to the eye in it, then the same shade_pixel as the deferred mode.
- * Out: linear radiance; alpha 1 on objects with a light field, 0.5 on the other meshes. */
+ * Out: linear radiance; alpha the object slot + 1 (0.5: a mesh without a light field). */
 
 uniform vec3 u_eye;
 uniform int u_slot;                   /* the mesh's object slot, -1: no light field */
@@ -18,5 +18,5 @@ void main()
     vec3 t = cross(n, s);
     vec3 wo = normalize(u_eye - v_position);
     vec3 d = vec3(dot(wo, s), dot(wo, t), dot(wo, n));
-    frag = vec4(shade_pixel(u_slot, v_uv, d), u_slot >= 0 ? 1.0 : 0.5);
+    frag = vec4(shade_pixel(u_slot, v_uv, d), u_slot >= 0 ? float(u_slot + 1) : 0.5);
 }
