@@ -20,6 +20,7 @@ function fail(message) {
   box.textContent = api.error;
   box.hidden = false;
   for (const c of document.querySelectorAll("canvas")) c.hidden = true;
+  document.getElementById("panes").hidden = true;
   console.error("slfcl view:", api.error);
 }
 

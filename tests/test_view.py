@@ -1,0 +1,267 @@
+"""slfcl view in a real headless Chromium (Debian's chromium driven by Playwright; WebGL2 through
+its software rasteriser where there is no GPU): the deferred mode against the OpenCL Renderer on
+the same G-buffer (relative L2), the orbit view against `slfcl render`'s frame of Mitsuba's
+G-buffer from the same camera (image PSNR over object pixels), the exported folder served by
+another server, and the errors a user sees. Never skipped: a missing browser is a failure."""
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import slfcl
+from slfcl import io, metrics
+from slfcl.cli import main
+from slfcl.render import Renderer
+from slfcl.scene import pack_scene
+from slfcl.synthetic import glossy_slf
+from slfcl.view import browser, export
+from slfcl.view.server import ViewServer
+
+EOB = dict(n_clusters=2, n_exemplars=4, train_sparsity=8, tolerance=0.03, max_iter=4, random_state=0)
+
+
+@pytest.fixture(scope="module")
+def chromium():
+    with browser.browser() as b:
+        yield b
+
+
+def _slfs(rng, shapes, m=(8, 8)):
+    """Synthetic SLFs of awkward atlas sizes, a tenth of their texels off the charts."""
+    return {name: glossy_slf(rows=r, cols=c, m1=m[0], m2=m[1], seed=int(rng.integers(1 << 30)), invalid_fraction=0.1)
+            for name, (r, c) in shapes.items()}
+
+
+def _encode(kind, slfs):
+    if kind == "raw":
+        return dict(slfs)
+    codec = {"eob": slfcl.EOBCodec(**EOB), "eob-linear": slfcl.EOBCodec(**EOB, gamma=1.0),
+             "cpca": slfcl.get_codec({"id": "cpca", "n_clusters": 2, "n_components": 3})}[kind]
+    return {k: codec.encode(s) for k, s in slfs.items()}
+
+
+def _rel_l2(out, ref):
+    ref = np.asarray(ref, np.float64)
+    assert np.linalg.norm(ref) > 0
+    return float(np.linalg.norm(np.asarray(out, np.float64) - ref) / np.linalg.norm(ref))
+
+
+def _open(chromium, files, query="", **kw):
+    srv = ViewServer(files).start()
+    try:
+        page = browser.open_view(chromium, srv.url + "index.html" + query, **kw)
+    except BaseException:
+        srv.stop()
+        raise
+    return srv, page
+
+
+@pytest.mark.parametrize("kind", ["eob", "eob-linear", "cpca", "raw"])
+def test_deferred_matches_the_renderer(chromium, rng, random_gbuffer, runtime, kind):
+    """Per pixel of a random G-buffer (texel edges, atlas corners, grazing, below-horizon and pole
+    directions, background, an object the file lacks): the page's frame is the Renderer's within
+    float32 rounding; for EOB and CPCA also at a level of detail."""
+    objects = _encode(kind, _slfs(rng, {"lid": (11, 13), "body": (7, 5)}))
+    gb = random_gbuffer(rng, 23, 37, ["body", "lid", "absent"])
+    renderer = Renderer(objects)
+    with pytest.warns(UserWarning, match="absent"):
+        ref = renderer.render(gb)
+    srv, page = _open(chromium, export.build([("a.slfc", objects, None)], gbuffer=gb), "?hud=0")
+    try:
+        img = browser.read_linear(page)
+        assert img.shape == (23, 37, 4)
+        assert _rel_l2(img[..., :3], ref) < 1e-3
+        # alpha: the pane's object slot + 1 where the G-buffer sees one of its objects
+        slot = np.array([renderer.names.index(o) if o in renderer.names else -1 for o in gb.objects] + [-1])
+        np.testing.assert_array_equal(img[..., 3], slot[gb.object_index] + 1)
+        if kind != "raw":
+            page.evaluate("window.slfcl.setLod(2)")
+            with pytest.warns(UserWarning):
+                ref2 = renderer.render(gb, lod=2)
+            assert _rel_l2(ref2, ref) > 1e-2             # the level of detail changes the frame
+            assert _rel_l2(browser.read_linear(page)[..., :3], ref2) < 1e-3
+    finally:
+        page.close()
+        srv.stop()
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_http(url, timeout=20):
+    t0 = time.time()
+    while True:
+        try:
+            return urllib.request.urlopen(url, timeout=2).read()
+        except OSError:
+            if time.time() - t0 > timeout:
+                raise
+            time.sleep(0.1)
+
+
+def test_export_served_by_another_server(chromium, rng, random_gbuffer, runtime, tmp_path):
+    """`slfcl view --export DIR --gbuffer view.exr`: `python -m http.server` in DIR serves it as it
+    is, and index.html?hud=0 shows only the canvas, at the G-buffer's size, with the deferred frame."""
+    objects = _encode("eob", _slfs(rng, {"obj": (9, 10)}))
+    slfcl.save(tmp_path / "a.slfc", pack_scene(objects))
+    gb = random_gbuffer(rng, 19, 29, ["obj"])
+    io.save_gbuffer(tmp_path / "view.exr", gb)
+    out = tmp_path / "site"
+    assert main(["view", str(tmp_path / "a.slfc"), "--gbuffer", str(tmp_path / "view.exr"), "--export", str(out)]) == 0
+    assert (out / "index.html").is_file() and (out / "data" / "view.json").is_file()
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "http.server", str(port), "--bind", "127.0.0.1"], cwd=out,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_http(f"http://127.0.0.1:{port}/index.html")
+        page = browser.open_view(chromium, f"http://127.0.0.1:{port}/index.html?hud=0")
+        assert browser.page_error(page) is None
+        assert page.evaluate("[...document.querySelectorAll('canvas')].map(c => [c.width, c.height])") == [[29, 19]]
+        box = page.locator("canvas").bounding_box()
+        assert (box["x"], box["y"], box["width"], box["height"]) == (0, 0, 29, 19)
+        assert not page.locator("#hud").is_visible()
+        ref = Renderer(objects).render(gb)
+        assert _rel_l2(browser.read_linear(page)[..., :3], ref) < 1e-3
+        page.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def test_command_serves_the_page(rng, random_gbuffer, tmp_path):
+    """Without --export the command serves the page on 127.0.0.1 until stopped."""
+    objects = _encode("eob", _slfs(rng, {"obj": (6, 7)}))
+    slfcl.save(tmp_path / "a.slfc", pack_scene(objects))
+    io.save_gbuffer(tmp_path / "view.exr", random_gbuffer(rng, 5, 6, ["obj"]))
+    proc = subprocess.Popen([sys.executable, "-c", "import sys; from slfcl.cli import main; sys.exit(main())", "view", str(tmp_path / "a.slfc"), "--gbuffer",
+                             str(tmp_path / "view.exr"), "--port", "0"], stdout=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "serving on http://127.0.0.1:" in line, line
+        url = line.split("serving on ")[1].split()[0]
+        assert b"viewer.js" in _wait_http(url)
+        manifest = json.loads(_wait_http(url.rsplit("/", 1)[0] + "/data/view.json"))
+        assert manifest["gbuffer"]["width"] == 6 and manifest["panes"][0]["codec"] == "eob"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        proc.stdout.close()
+
+
+def test_orbit_view_matches_render(chromium, mitsuba_extra, rng, runtime, tmp_path):
+    """The rasterised view of builtin:spheres (an xatlas-unwrapped sphere with vertex normals, a
+    plane without) from the G-buffer's camera against the Renderer on Mitsuba's G-buffer, EOB and
+    CPCA side by side: >= 40 dB image PSNR over the object pixels; then the orbit camera moves."""
+    from slfcl.capture import Camera, capture_gbuffer, load_scene
+    scene = load_scene("builtin:spheres", texels=12)
+    slfs = _slfs(rng, scene.atlas_shapes)
+    files = {}
+    for kind in ("eob", "cpca"):
+        files[kind] = tmp_path / f"{kind}.slfc"
+        slfcl.save(files[kind], pack_scene(_encode(kind, slfs)))
+    cam = Camera((2.2, -2.6, 1.6), (0, 0, 0.4), (0, 0, 1), 40, 320, 240)
+    gb = capture_gbuffer(scene, cam, objects=list(slfs))
+    site = export.view_files([files["eob"], files["cpca"]], scene="builtin:spheres", texels=12)
+    q = f"?mode=orbit&w=320&h=240&camera={','.join(str(x) for x in (*cam.origin, *cam.target, cam.fov))}"
+    srv, page = _open(chromium, site, q, width=1000, height=500)
+    try:
+        assert browser.page_error(page) is None
+        frames = []
+        for k, kind in enumerate(("eob", "cpca")):
+            ref = Renderer(slfcl.scene.unpack_scene(slfcl.load(files[kind]))).render(gb)
+            img = browser.read_linear(page, k)
+            frames.append(img)
+            slot = np.where(img[..., 3] >= 1, img[..., 3] - 1, -1).astype(int)
+            seen = (gb.object_index >= 0) | (slot >= 0)
+            assert seen.mean() > 0.3
+            # the rasteriser's fixed-point coverage disagrees with ray casting at a few silhouette pixels
+            assert np.mean(slot[seen] != gb.object_index[seen]) < 2e-3
+            psnr = metrics.psnr_db(metrics.tonemap(ref)[seen], metrics.tonemap(img[..., :3])[seen])
+            print(f"{kind}: {psnr:.2f} dB over {seen.sum()} object pixels")
+            assert psnr >= 40
+        labels = page.locator(".label").all_inner_texts()
+        assert len(labels) == 2 and all("fps" in t and "ms" in t for t in labels), labels
+        before = page.evaluate("window.slfcl.camera.origin")
+        page.mouse.move(200, 150)
+        page.mouse.down()
+        page.mouse.move(260, 170, steps=3)
+        page.mouse.up()
+        page.evaluate("window.slfcl.render()")
+        after = page.evaluate("window.slfcl.camera.origin")
+        assert np.linalg.norm(np.subtract(after, before)) > 1e-2
+        assert np.abs(browser.read_linear(page, 0)[..., :3] - frames[0][..., :3]).max() > 1e-2
+    finally:
+        page.close()
+        srv.stop()
+
+
+# ------------------------------------------------------------------------------------- errors
+
+def _cli(argv, capsys):
+    code = main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    return code, err
+
+
+def test_command_errors(rng, random_gbuffer, tmp_path, capsys, mitsuba_extra):
+    """A corrupt file, a mesh without UVs, a scene at the wrong --texels, nothing to show: one line
+    on stderr, exit code 2, no folder written."""
+    objects = _encode("eob", _slfs(rng, {"obj": (6, 7)}))
+    good = tmp_path / "a.slfc"
+    slfcl.save(good, pack_scene(objects))
+    io.save_gbuffer(tmp_path / "view.exr", random_gbuffer(rng, 5, 6, ["obj"]))
+    raw = bytearray(good.read_bytes())
+    raw[len(raw) // 2] ^= 0x5A
+    bad = tmp_path / "bad.slfc"
+    bad.write_bytes(bytes(raw))
+    out = tmp_path / "site"
+    code, err = _cli(["view", bad, "--gbuffer", tmp_path / "view.exr", "--export", out], capsys)
+    assert code == 2 and err.count("\n") == 1 and "slfcl view: error:" in err and "Traceback" not in err
+    assert not out.exists()
+    (tmp_path / "nouv.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    code, err = _cli(["view", good, "--scene", tmp_path / "nouv.obj", "--export", out], capsys)
+    assert code == 2 and "no UVs" in err and err.count("\n") == 1, err
+    assert not out.exists()
+    code, err = _cli(["view", good, "--export", out], capsys)
+    assert code == 2 and "--gbuffer" in err
+    sph = _encode("eob", _slfs(rng, {"sphere": (3, 4)}))
+    slfcl.save(tmp_path / "s.slfc", pack_scene(sph))
+    code, err = _cli(["view", tmp_path / "s.slfc", "--scene", "builtin:spheres", "--texels", "12", "--export", out], capsys)
+    assert code == 2 and "3x4 atlas" in err and "--texels" in err, err
+    code, err = _cli(["view", good, "--scene", "builtin:spheres", "--texels", "12", "--export", out], capsys)
+    assert code == 2 and "'obj'" in err and "sphere" in err, err
+    assert not out.exists()
+
+
+def test_page_errors(chromium, rng, random_gbuffer):
+    """No WebGL2, a damaged table, a mesh without UVs: one clear message on the page, no canvas."""
+    objects = _encode("eob", _slfs(rng, {"obj": (6, 7)}))
+    files = export.build([("a.slfc", objects, None)], gbuffer=random_gbuffer(rng, 5, 6, ["obj"]))
+    no_webgl2 = "HTMLCanvasElement.prototype.getContext = function () { return null; };"
+    cases = [(files, no_webgl2, "no WebGL2")]
+    damaged = dict(files)
+    damaged["data/pane0/coefs.bin"] = files["data/pane0/coefs.bin"][:-16]
+    cases.append((damaged, None, "data/pane0/coefs.bin"))
+    import trimesh
+    glb = trimesh.Scene({"obj": trimesh.creation.box()}).export(file_type="glb")
+    cases.append((export.build([("a.slfc", objects, None)], glb=glb), None, "has no UVs"))
+    for site, init, message in cases:
+        srv, page = _open(chromium, site, init_script=init)
+        try:
+            err = browser.page_error(page)
+            assert err is not None and message in err, err
+            assert page.locator("#error").is_visible() and message in page.locator("#error").inner_text()
+            assert all(not c.is_visible() for c in page.locator("canvas").all())
+        finally:
+            page.close()
+            srv.stop()
