@@ -135,6 +135,12 @@ class Pane {
     return p;
   }
 
+  depthProgram() {                   // the depth pre-pass: the same vertices, no shading
+    if (!this.programs.depth)
+      this.programs.depth = program(this.gl, HEADER + this.glsl["raster_vs.glsl"], HEADER + "out vec4 frag;\nvoid main() { frag = vec4(0.0); }\n", "depth");
+    return this.programs.depth;
+  }
+
   displayProgram() {
     if (!this.programs.display) this.programs.display = program(this.gl, FULLSCREEN_VS, HEADER + this.glsl["display.glsl"], "display");
     return this.programs.display;
@@ -205,21 +211,31 @@ class Pane {
       gl.bindVertexArray(vao);
       const attrs = [["a_position", m.position, 3], ["a_normal", m.normal || new Float32Array(m.count * 3), 3],
                      ["a_dpdu", m.dpdu || new Float32Array(m.count * 3), 3], ["a_uv", m.uv || new Float32Array(m.count * 2), 2]];
-      const p = this.shadingProgram("raster");
-      for (const [name, arr, n] of attrs) {
-        const loc = gl.getAttribLocation(p, name);
-        if (loc < 0) continue;
-        const b = gl.createBuffer();
-        gl.bindBuffer(gl.ARRAY_BUFFER, b);
-        gl.bufferData(gl.ARRAY_BUFFER, arr, gl.STATIC_DRAW);
-        gl.enableVertexAttribArray(loc);
-        gl.vertexAttribPointer(loc, n, gl.FLOAT, false, 0, 0);
-      }
       const ib = gl.createBuffer();
       gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ib);
       gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, m.indices, gl.STATIC_DRAW);
+      const buffers = {};
+      const bind = p => {
+        for (const [name, arr, n] of attrs) {
+          const loc = gl.getAttribLocation(p, name);
+          if (loc < 0) continue;
+          if (!buffers[name]) {
+            buffers[name] = gl.createBuffer();
+            gl.bindBuffer(gl.ARRAY_BUFFER, buffers[name]);
+            gl.bufferData(gl.ARRAY_BUFFER, arr, gl.STATIC_DRAW);
+          }
+          gl.bindBuffer(gl.ARRAY_BUFFER, buffers[name]);
+          gl.enableVertexAttribArray(loc);
+          gl.vertexAttribPointer(loc, n, gl.FLOAT, false, 0, 0);
+        }
+        gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ib);
+      };
+      bind(this.shadingProgram("raster"));
+      const zvao = gl.createVertexArray();
+      gl.bindVertexArray(zvao);
+      bind(this.depthProgram());
       gl.bindVertexArray(null);
-      return {vao, slot, count: m.indices.length, name: m.name};
+      return {vao, zvao, slot, count: m.indices.length, name: m.name};
     });
   }
 
@@ -245,13 +261,23 @@ class Pane {
       gl.uniform1i(gl.getUniformLocation(p, "u_height"), h);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
     } else {
+      // Depth first, then each pixel shaded once (depth EQUAL): hidden surfaces cost no shading.
+      const vp = viewProj(cam, w, h, near, far);
+      gl.enable(gl.DEPTH_TEST);
+      gl.disable(gl.CULL_FACE);
+      const z = this.depthProgram();
+      gl.useProgram(z);
+      gl.uniformMatrix4fv(gl.getUniformLocation(z, "u_viewproj"), false, vp);
+      gl.depthFunc(gl.LESS);
+      gl.colorMask(false, false, false, false);
+      for (const m of this.meshes) { gl.bindVertexArray(m.zvao); gl.drawElements(gl.TRIANGLES, m.count, gl.UNSIGNED_INT, 0); }
+      gl.colorMask(true, true, true, true);
+      gl.depthFunc(gl.EQUAL);
+      gl.depthMask(false);
       const p = this.shadingProgram("raster");
       gl.useProgram(p);
-      gl.enable(gl.DEPTH_TEST);
-      gl.depthFunc(gl.LESS);
-      gl.disable(gl.CULL_FACE);
       this.bindTables(p);
-      gl.uniformMatrix4fv(gl.getUniformLocation(p, "u_viewproj"), false, viewProj(cam, w, h, near, far));
+      gl.uniformMatrix4fv(gl.getUniformLocation(p, "u_viewproj"), false, vp);
       gl.uniform3fv(gl.getUniformLocation(p, "u_eye"), cam.origin);
       const slotLoc = gl.getUniformLocation(p, "u_slot");
       for (const m of this.meshes) {
@@ -259,6 +285,7 @@ class Pane {
         gl.bindVertexArray(m.vao);
         gl.drawElements(gl.TRIANGLES, m.count, gl.UNSIGNED_INT, 0);
       }
+      gl.depthMask(true);
       gl.bindVertexArray(null);
     }
     gl.bindFramebuffer(gl.FRAMEBUFFER, null);
