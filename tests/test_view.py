@@ -19,7 +19,7 @@ import slfcl
 from slfcl import io, metrics
 from slfcl.cli import main
 from slfcl.render import Renderer
-from slfcl.scene import pack_scene
+from slfcl.scene import pack_scene, unpack_scene
 from slfcl.synthetic import glossy_slf
 from slfcl.view import browser, export
 from slfcl.view.server import ViewServer
@@ -178,7 +178,7 @@ def test_orbit_view_matches_render(chromium, mitsuba_extra, rng, runtime, tmp_pa
         assert browser.page_error(page) is None
         frames = []
         for k, kind in enumerate(("eob", "cpca")):
-            ref = Renderer(slfcl.scene.unpack_scene(slfcl.load(files[kind]))).render(gb)
+            ref = Renderer(unpack_scene(slfcl.load(files[kind]))).render(gb)
             img = browser.read_linear(page, k)
             frames.append(img)
             slot = np.where(img[..., 3] >= 1, img[..., 3] - 1, -1).astype(int)
@@ -265,3 +265,46 @@ def test_page_errors(chromium, rng, random_gbuffer):
         finally:
             page.close()
             srv.stop()
+
+
+def test_mesh_file_and_uncompressed_slf(chromium, mitsuba_extra, rng, runtime, tmp_path):
+    """`slfcl view coded.slfc raw.npz --scene tent.obj`: a plain OBJ with UVs (Mitsuba's uv
+    convention, as a capture of it) and an uncompressed SLF file shaded raw, side by side; each
+    pane's orbit view against the Renderer on Mitsuba's G-buffer of the same mesh."""
+    from slfcl.capture import Camera, capture_gbuffer, load_scene
+    from slfcl.view import gltf
+    obj = tmp_path / "tent.obj"
+    obj.write_text("v -1 -1 0\nv 1 -1 0\nv 1 1 0.6\nv -1 1 0.6\nv 0 0 0.9\n"
+                   "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvt 0.45 0.55\n"
+                   "f 1/1 2/2 5/5\nf 2/2 3/3 5/5\nf 3/3 4/4 5/5\nf 4/4 1/1 5/5\n")
+    slfs = {"tent": _slfs(rng, {"tent": (9, 11)})["tent"]}
+    io.save_slfs(tmp_path / "raw.npz", slfs)
+    slfcl.save(tmp_path / "coded.slfc", pack_scene(_encode("eob", slfs)))
+    out = tmp_path / "site"
+    assert main(["view", str(tmp_path / "coded.slfc"), str(tmp_path / "raw.npz"), "--scene", str(obj),
+                 "--export", str(out)]) == 0
+    manifest = json.loads((out / "data" / "view.json").read_text())
+    assert [p["codec"] for p in manifest["panes"]] == ["eob", "raw"] and manifest["geometry"]
+    scene = load_scene(gltf.mesh_file_scene(obj))
+    cam = Camera((0.4, -3.0, 2.5), (0, 0, 0.3), (0, 0, 1), 45, 320, 240)
+    gb = capture_gbuffer(scene, cam, objects=["tent"])
+    files = {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    q = f"?mode=orbit&w=320&h=240&camera={','.join(str(x) for x in (*cam.origin, *cam.target, cam.fov))}"
+    srv, page = _open(chromium, files, q, width=700, height=300)
+    try:
+        for k, objects in enumerate((unpack_scene(slfcl.load(tmp_path / "coded.slfc")), slfs)):
+            ref = Renderer(objects).render(gb)
+            img = browser.read_linear(page, k)
+            seen = (gb.object_index >= 0) | (img[..., 3] >= 1)
+            both = (gb.object_index >= 0) & (img[..., 3] >= 1)
+            assert both.mean() > 0.2
+            # The bright tent on black: the few silhouette pixels the rasteriser's coverage gives
+            # to the other side weigh ~40 dB here, so they are bounded apart and the shading is
+            # judged where both frames see the tent.
+            assert (seen & ~both).sum() / seen.sum() < 1e-3
+            psnr = metrics.psnr_db(metrics.tonemap(ref)[both], metrics.tonemap(img[..., :3])[both])
+            print(f"pane {k}: {psnr:.2f} dB over the {both.sum()} pixels both see ({(seen & ~both).sum()} others)")
+            assert psnr >= 45
+    finally:
+        page.close()
+        srv.stop()

@@ -59,7 +59,8 @@ def cmd_view(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("view", help="shade .slfc files in the browser (WebGL2): orbit view, deferred G-buffer view")
-    p.add_argument("input", nargs="+", help=".slfc files (one object each, or scene files); several show side by side")
+    p.add_argument("input", nargs="+", help=".slfc files (one object each, or scene files; an SLF .exr/.npz shows "
+                                                "uncompressed); several show side by side at one camera")
     p.add_argument("--scene", default=None, help="the meshes: builtin:NAME, a Mitsuba XML file or a .obj/.ply "
                                                  "with the capture's UVs (the orbit view)")
     p.add_argument("--texels", default=None, help="the capture's --texels (the atlas the scene's uv index)")

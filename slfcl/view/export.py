@@ -28,6 +28,7 @@ from ..gbuffer import GBuffer
 from . import tables as gpu_tables
 
 PAGE_FILES = ("index.html", "viewer.js", "gltf.js")
+SLF_SUFFIXES = (".exr", ".npz", ".npy")          # uncompressed SLF files (slfcl.io)
 
 
 def page_files() -> dict:
@@ -124,9 +125,11 @@ def check_atlases(panes: list, atlas_shapes: dict, source) -> None:
             if name not in atlas_shapes:
                 raise ValueError(f"{label}: object {name!r} is not a mesh of {source} "
                                  f"(its meshes: {', '.join(atlas_shapes) or 'none'})")
+            if atlas_shapes[name] is None:            # a plain mesh file: its uv are the atlas, any size
+                continue
             geo = shading_tables(name, obj)[1]["geometry"]
             have, want = tuple(geo["atlas_shape"]), tuple(atlas_shapes[name])
-            if want is not None and have != want:
+            if have != want:
                 raise ValueError(f"{label}: object {name!r} was captured on a {have[0]}x{have[1]} atlas, "
                                  f"{source} gives it {want[0]}x{want[1]}: load the scene with the capture's --texels")
 
@@ -165,7 +168,7 @@ def load_geometry(source, texels=None, names=()) -> tuple[dict, dict, dict | Non
 
 def view_files(inputs: list, scene=None, texels=None, gbuffer=None, camera: dict | None = None) -> dict:
     """The viewer's folder ({relative path: bytes}) for .slfc files (paths; each a pane: a single
-    object's file or a scene file), a scene (``scene``: its meshes for the orbit view) and/or a
+    object's file or a scene file; an uncompressed SLF file, .exr / .npz / .npy, shows raw), a scene (``scene``: its meshes for the orbit view) and/or a
     G-buffer (a path or a GBuffer: the deferred view)."""
     from .. import container, io
     from ..scene import unpack_scene
@@ -176,6 +179,10 @@ def view_files(inputs: list, scene=None, texels=None, gbuffer=None, camera: dict
         raise ValueError("give --scene (the orbit view) or --gbuffer (the deferred view), or both")
     panes = []
     for f in inputs:
+        if str(f).lower().endswith(SLF_SUFFIXES):        # an uncompressed SLF: shaded raw
+            objects = io.load_slfs(f)
+            panes.append((Path(f).name, objects, sum(s.nbytes for s in objects.values())))
+            continue
         data = container.load(f)
         objects = unpack_scene(data)
         panes.append((Path(f).name, objects, len(data)))

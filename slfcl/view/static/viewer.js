@@ -10,7 +10,7 @@
 // window.slfcl is the page's interface for tests and benchmarks (readLinear, render, bench, ...).
 "use strict";
 
-const TEXW = 2048;                    // elements per texture row (WebGL2 guarantees 2048)
+const TEXW_CAP = 8192;                // elements per texture row: the GPU's largest texture side, at most this
 const params = new URLSearchParams(location.search);
 const api = window.slfcl = {ready: false, error: null, panes: [], frameMs: []};
 
@@ -76,9 +76,9 @@ function program(gl, vs, fs, what) {
 
 // A flat table (Int32Array / Float32Array, 1 or 4 components an element) as a texture of TEXW
 // elements a row, read by texelFetch (slfcl/view/tables.py).
-function tableTexture(gl, data, comps, what) {
+function tableTexture(gl, data, comps, what, texw) {
   const n = Math.max(1, data.length / comps);
-  const w = Math.min(TEXW, n), h = Math.ceil(n / TEXW);
+  const w = Math.min(texw, n), h = Math.ceil(n / texw);
   const max = gl.getParameter(gl.MAX_TEXTURE_SIZE);
   if (h > max) throw new Error(`${what}: ${n} elements need a texture of ${w}x${h}, more than this GPU's ${max}`);
   const padded = new data.constructor(w * h * comps);
@@ -108,6 +108,7 @@ class Pane {
     if (!gl) throw new Error("This browser has no WebGL2: the viewer needs it (try a current Chrome, Firefox or Safari, with hardware acceleration or its software rasteriser enabled)");
     if (!gl.getExtension("EXT_color_buffer_float")) throw new Error("This browser's WebGL2 cannot render to float textures (EXT_color_buffer_float): the viewer needs it");
     this.gl = gl;
+    this.texw = Math.min(gl.getParameter(gl.MAX_TEXTURE_SIZE), TEXW_CAP);
     this.glsl = glsl;
     this.textures = {};
     this.programs = {};
@@ -121,9 +122,9 @@ class Pane {
       if (buf.byteLength !== expect)
         throw new Error(`${t.file}: ${buf.byteLength} bytes, the table needs ${expect} (a damaged or partial export)`);
       const arr = t.dtype === "int32" ? new Int32Array(buf) : new Float32Array(buf);
-      this.textures[name] = tableTexture(gl, arr, t.components, `${d.label}: table ${name}`);
+      this.textures[name] = tableTexture(gl, arr, t.components, `${d.label}: table ${name}`, this.texw);
     }
-    this.defines = `#define M1 ${d.m1}\n#define M2 ${d.m2}\n#define NC ${d.nc}\n#define TEXW ${TEXW}\n#define MAXK ${Math.max(d.bound, 1)}\n`;
+    this.defines = `#define M1 ${d.m1}\n#define M2 ${d.m2}\n#define NC ${d.nc}\n#define TEXW ${this.texw}\n#define MAXK ${Math.max(d.bound, 1)}\n`;
   }
 
   shadingProgram(kind) {
