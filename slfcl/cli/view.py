@@ -36,14 +36,13 @@ def cmd_view(args) -> int:
     from ..view.server import ViewServer
     files = export.view_files(args.input, scene=args.scene, texels=_texels(args.texels), gbuffer=args.gbuffer,
                               camera=_camera(args.camera))
-    query = "" if args.gbuffer else "?mode=orbit"
     if args.export:
         out = export.write_folder(args.export, files)
         print(f"wrote {out}/ ({len(files)} files, {sum(len(b) for b in files.values()) / 1e6:.1f} MB): serve it "
-              f"with `python -m http.server -d {out}` and open http://127.0.0.1:8000/index.html{query}")
+              f"with `python -m http.server -d {out}` and open http://127.0.0.1:8000/index.html (?hud=0: the canvas only)")
         return 0
     srv = ViewServer(files, port=args.port).start()
-    url = srv.url + "index.html" + query
+    url = srv.url + "index.html"
     print(f"slfcl view: serving on {url} (Ctrl-C stops)", flush=True)
     if args.open:
         import webbrowser
