@@ -138,6 +138,24 @@ def test_export_served_by_another_server(chromium, rng, random_gbuffer, runtime,
         proc.wait(10)
 
 
+def test_codec_without_shader_shows_decoded(chromium, rng, random_gbuffer, runtime, tmp_path):
+    """A file of a codec without a shader (SH) is decoded and shaded raw, and says so."""
+    slfs = _slfs(rng, {"obj": (7, 6)})
+    sh = {k: slfcl.get_codec({"id": "sh", "order": 3}).encode(s) for k, s in slfs.items()}
+    slfcl.save(tmp_path / "sh.slfc", pack_scene(sh))
+    gb = random_gbuffer(rng, 9, 14, ["obj"])
+    site = export.view_files([tmp_path / "sh.slfc"], gbuffer=gb)
+    manifest = json.loads(site["data/view.json"])
+    assert manifest["panes"][0]["codec"] == "raw" and "(sh, decoded)" in manifest["panes"][0]["label"]
+    ref = Renderer({k: slfcl.decode(b) for k, b in sh.items()}).render(gb)
+    srv, page = _open(chromium, site, "?hud=0")
+    try:
+        assert _rel_l2(browser.read_linear(page)[..., :3], ref) < 1e-3
+    finally:
+        page.close()
+        srv.stop()
+
+
 def test_command_serves_the_page(rng, random_gbuffer, tmp_path):
     """Without --export the command serves the page on 127.0.0.1 until stopped."""
     objects = _encode("eob", _slfs(rng, {"obj": (6, 7)}))

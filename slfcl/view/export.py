@@ -171,6 +171,7 @@ def view_files(inputs: list, scene=None, texels=None, gbuffer=None, camera: dict
     object's file or a scene file; an uncompressed SLF file, .exr / .npz / .npy, shows raw), a scene (``scene``: its meshes for the orbit view) and/or a
     G-buffer (a path or a GBuffer: the deferred view)."""
     from .. import container, io
+    from ..codecs import codec_class, decode
     from ..scene import unpack_scene
     from . import gltf
     if not inputs:
@@ -185,7 +186,13 @@ def view_files(inputs: list, scene=None, texels=None, gbuffer=None, camera: dict
             continue
         data = container.load(f)
         objects = unpack_scene(data)
-        panes.append((Path(f).name, objects, len(data)))
+        label = Path(f).name
+        shaderless = sorted({codec_class(container.unpack(b)[0]).codec_id for b in objects.values()
+                             if codec_class(container.unpack(b)[0]).shader is None})
+        if shaderless:                # SH, K-SVD: no shader of their own; shown decoded, raw
+            objects = {k: decode(b) for k, b in objects.items()}
+            label += f" ({', '.join(shaderless)}, decoded)"
+        panes.append((label, objects, len(data)))
     gb = gbuffer if gbuffer is None or isinstance(gbuffer, GBuffer) else io.load_gbuffer(gbuffer)
     glb = None
     if scene is not None:
