@@ -33,10 +33,10 @@ def chromium():
         yield b
 
 
-def _slfs(rng, shapes, m=(8, 8)):
+def _slfs(rng, shapes, m=(8, 8), channels=3):
     """Synthetic SLFs of awkward atlas sizes, a tenth of their texels off the charts."""
-    return {name: glossy_slf(rows=r, cols=c, m1=m[0], m2=m[1], seed=int(rng.integers(1 << 30)), invalid_fraction=0.1)
-            for name, (r, c) in shapes.items()}
+    return {name: glossy_slf(rows=r, cols=c, m1=m[0], m2=m[1], channels=channels, seed=int(rng.integers(1 << 30)),
+                             invalid_fraction=0.1) for name, (r, c) in shapes.items()}
 
 
 def _encode(kind, slfs):
@@ -63,12 +63,14 @@ def _open(chromium, files, query="", **kw):
     return srv, page
 
 
-@pytest.mark.parametrize("kind", ["eob", "eob-linear", "cpca", "raw"])
+@pytest.mark.parametrize("kind", ["eob", "eob-linear", "cpca", "raw", "eob-gray", "raw-gray"])
 def test_deferred_matches_the_renderer(chromium, rng, random_gbuffer, runtime, kind):
     """Per pixel of a random G-buffer (texel edges, atlas corners, grazing, below-horizon and pole
     directions, background, an object the file lacks): the page's frame is the Renderer's within
     float32 rounding; for EOB and CPCA also at a level of detail."""
-    objects = _encode(kind, _slfs(rng, {"lid": (11, 13), "body": (7, 5)}))
+    gray = kind.endswith("-gray")
+    objects = _encode(kind.removesuffix("-gray"), _slfs(rng, {"lid": (11, 13), "body": (7, 5)}, (7, 9) if gray else (8, 8),
+                                                      channels=1 if gray else 3))
     gb = random_gbuffer(rng, 23, 37, ["body", "lid", "absent"])
     renderer = Renderer(objects)
     with pytest.warns(UserWarning, match="absent"):
@@ -76,17 +78,19 @@ def test_deferred_matches_the_renderer(chromium, rng, random_gbuffer, runtime, k
     srv, page = _open(chromium, export.build([("a.slfc", objects, None)], gbuffer=gb), "?hud=0")
     try:
         img = browser.read_linear(page)
-        assert img.shape == (23, 37, 4)
-        assert _rel_l2(img[..., :3], ref) < 1e-3
+        assert img.shape == (23, 37, 4) and ref.shape[2] == (1 if gray else 3)
+        assert _rel_l2(img[..., :ref.shape[2]], ref) < 1e-3
+        if gray:                                            # one channel shows grey
+            np.testing.assert_array_equal(img[..., 1], img[..., 0])
         # alpha: the pane's object slot + 1 where the G-buffer sees one of its objects
         slot = np.array([renderer.names.index(o) if o in renderer.names else -1 for o in gb.objects] + [-1])
         np.testing.assert_array_equal(img[..., 3], slot[gb.object_index] + 1)
-        if kind != "raw":
+        if not kind.startswith("raw"):
             page.evaluate("window.slfcl.setLod(2)")
             with pytest.warns(UserWarning):
                 ref2 = renderer.render(gb, lod=2)
             assert _rel_l2(ref2, ref) > 1e-2             # the level of detail changes the frame
-            assert _rel_l2(browser.read_linear(page)[..., :3], ref2) < 1e-3
+            assert _rel_l2(browser.read_linear(page)[..., :ref.shape[2]], ref2) < 1e-3
     finally:
         page.close()
         srv.stop()

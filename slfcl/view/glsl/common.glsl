@@ -3,13 +3,14 @@
  * direction cells), line for line, so the page shades what slfcl.render.Renderer shades.
  *
  * The page prepends "#version 300 es", the precisions and the constants M1, M2 (directions), NC
- * (channels), TEXW (elements per texture row), MAXK (the codec's bound on a texel's list).
- * Tables are textures of TEXW elements a row (slfcl/view/tables.py): element i is texel
- * (i % TEXW, i / TEXW), read with texelFetch (no filtering, exact values).
+ * (channels), TEXW = 2^TEXW_SHIFT (elements per texture row), MAXK (the codec's bound on a
+ * texel's list). Tables are textures of TEXW elements a row (slfcl/view/tables.py): element i is
+ * texel (i % TEXW, i / TEXW), as bit operations (integer division measured about 1.5x slower in
+ * SwiftShader), read with texelFetch (no filtering, exact values).
  */
 
 #define SLFCL_PI 3.14159265358979323846
-#define FETCH(tex, i) texelFetch(tex, ivec2((i) % TEXW, (i) / TEXW), 0)
+#define FETCH(tex, i) texelFetch(tex, ivec2((i) & (TEXW - 1), (i) >> TEXW_SHIFT), 0)
 
 uniform highp isampler2D t_objects;   /* per object: rows, cols, first atlas entry, 0 */
 uniform highp isampler2D t_atlas;     /* the concatenated atlas images: texel record or -1 */
@@ -50,6 +51,7 @@ vec2 slfcl_hemisphere_to_square(vec3 d)
 struct Pixel {
     int o;
     vec2 uv;
+    int i, j;                         /* floor of the cell coordinates: -1 .. M - 1 */
     int i0, i1, j0, j1;
     float fa, fb;
 };
@@ -63,6 +65,7 @@ Pixel pixel_prologue(int o, vec2 uv, vec3 d)
     float a = s.x * float(M1) - 0.5, b = s.y * float(M2) - 0.5;
     float fla = floor(a), flb = floor(b);
     int i = int(fla), j = int(flb);
+    px.i = i; px.j = j;
     px.i0 = clamp(i, 0, M1 - 1); px.i1 = clamp(i + 1, 0, M1 - 1);
     px.j0 = clamp(j, 0, M2 - 1); px.j1 = clamp(j + 1, 0, M2 - 1);
     px.fa = a - fla;

@@ -7,8 +7,8 @@
 
 uniform highp isampler2D t_records;   /* per texel: exemplar, first coefficient, count, 0 */
 uniform highp sampler2D t_coefs;      /* per coefficient: values (NC of 3), direction index r * M2 + c */
-uniform highp sampler2D t_U;          /* (n_exemplars, M1, M1) */
-uniform highp sampler2D t_V;          /* (n_exemplars, M2, M2) */
+uniform highp sampler2D t_U;          /* (n_exemplars, M1 columns, M1 + 1 cells): rows clamp(i), clamp(i + 1) */
+uniform highp sampler2D t_V;          /* likewise for V, M2 */
 uniform highp sampler2D t_transfer;   /* per object: 1/g, e^g, e, g */
 
 float transfer_back(float y, vec4 t)
@@ -22,8 +22,7 @@ vec3 shade_texel(int tex, Pixel px)
 {
     ivec4 rec = FETCH(t_records, tex);
     int ex = rec.x, first = rec.y, end = rec.y + min(min(rec.z, MAXK), u_cap);
-    int u0 = ex * M1 * M1 + px.i0 * M1, u1 = ex * M1 * M1 + px.i1 * M1;
-    int v0 = ex * M2 * M2 + px.j0 * M2, v1 = ex * M2 * M2 + px.j1 * M2;
+    int ub = ex * M1 * (M1 + 1) + px.i + 1, vb = ex * M2 * (M2 + 1) + px.j + 1;
     vec4 tr = FETCH(t_transfer, px.o);
     if (tr.w == 1.0) {
         vec3 s = vec3(0.0);
@@ -31,9 +30,8 @@ vec3 shade_texel(int tex, Pixel px)
             vec4 cf = FETCH(t_coefs, t);
             int idx = int(cf.w);
             int r = idx / M2, c = idx - (idx / M2) * M2;
-            float a0 = FETCH(t_U, u0 + r).x, a1 = FETCH(t_U, u1 + r).x;
-            float b0 = FETCH(t_V, v0 + c).x, b1 = FETCH(t_V, v1 + c).x;
-            float ur = a0 + px.fa * (a1 - a0), vc = b0 + px.fb * (b1 - b0);
+            vec2 a = FETCH(t_U, ub + r * (M1 + 1)).xy, b = FETCH(t_V, vb + c * (M2 + 1)).xy;
+            float ur = a.x + px.fa * (a.y - a.x), vc = b.x + px.fb * (b.y - b.x);
             s += (ur * vc) * cf.xyz;
         }
         return s;
@@ -43,9 +41,8 @@ vec3 shade_texel(int tex, Pixel px)
         vec4 cf = FETCH(t_coefs, t);
         int idx = int(cf.w);
         int r = idx / M2, c = idx - (idx / M2) * M2;
-        float a0 = FETCH(t_U, u0 + r).x, a1 = FETCH(t_U, u1 + r).x;
-        float b0 = FETCH(t_V, v0 + c).x, b1 = FETCH(t_V, v1 + c).x;
-        vec4 p = vec4(a0, a0, a1, a1) * vec4(b0, b1, b0, b1);
+        vec2 a = FETCH(t_U, ub + r * (M1 + 1)).xy, b = FETCH(t_V, vb + c * (M2 + 1)).xy;
+        vec4 p = vec4(a.x, a.x, a.y, a.y) * vec4(b.x, b.y, b.x, b.y);
         y0 += p * cf.x;
         y1 += p * cf.y;
         y2 += p * cf.z;

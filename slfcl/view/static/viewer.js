@@ -10,7 +10,7 @@
 // window.slfcl is the page's interface for tests and benchmarks (readLinear, render, bench, ...).
 "use strict";
 
-const TEXW_CAP = 8192;                // elements per texture row: the GPU's largest texture side, at most this
+const TEXW_CAP = 8192;                // elements per texture row: the GPU's largest texture side (a power of two), at most this
 const params = new URLSearchParams(location.search);
 const api = window.slfcl = {ready: false, error: null, panes: [], frameMs: []};
 
@@ -74,7 +74,7 @@ function program(gl, vs, fs, what) {
   return p;
 }
 
-// A flat table (Int32Array / Float32Array, 1 or 4 components an element) as a texture of TEXW
+// A flat table (Int32Array / Float32Array, 1, 2 or 4 components an element) as a texture of TEXW
 // elements a row, read by texelFetch (slfcl/view/tables.py).
 function tableTexture(gl, data, comps, what, texw) {
   const n = Math.max(1, data.length / comps);
@@ -85,7 +85,8 @@ function tableTexture(gl, data, comps, what, texw) {
   padded.set(data);
   const int = data instanceof Int32Array;
   const fmt = comps === 4 ? (int ? [gl.RGBA32I, gl.RGBA_INTEGER] : [gl.RGBA32F, gl.RGBA])
-                          : (int ? [gl.R32I, gl.RED_INTEGER] : [gl.R32F, gl.RED]);
+            : comps === 2 ? (int ? [gl.RG32I, gl.RG_INTEGER] : [gl.RG32F, gl.RG])
+            : (int ? [gl.R32I, gl.RED_INTEGER] : [gl.R32F, gl.RED]);
   const t = gl.createTexture();
   gl.bindTexture(gl.TEXTURE_2D, t);
   gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
@@ -108,7 +109,7 @@ class Pane {
     if (!gl) throw new Error("This browser has no WebGL2: the viewer needs it (try a current Chrome, Firefox or Safari, with hardware acceleration or its software rasteriser enabled)");
     if (!gl.getExtension("EXT_color_buffer_float")) throw new Error("This browser's WebGL2 cannot render to float textures (EXT_color_buffer_float): the viewer needs it");
     this.gl = gl;
-    this.texw = Math.min(gl.getParameter(gl.MAX_TEXTURE_SIZE), TEXW_CAP);
+    this.texw = 1 << Math.floor(Math.log2(Math.min(gl.getParameter(gl.MAX_TEXTURE_SIZE), TEXW_CAP)));   // a power of two
     this.glsl = glsl;
     this.textures = {};
     this.programs = {};
@@ -124,7 +125,7 @@ class Pane {
       const arr = t.dtype === "int32" ? new Int32Array(buf) : new Float32Array(buf);
       this.textures[name] = tableTexture(gl, arr, t.components, `${d.label}: table ${name}`, this.texw);
     }
-    this.defines = `#define M1 ${d.m1}\n#define M2 ${d.m2}\n#define NC ${d.nc}\n#define TEXW ${this.texw}\n#define MAXK ${Math.max(d.bound, 1)}\n`;
+    this.defines = `#define M1 ${d.m1}\n#define M2 ${d.m2}\n#define NC ${d.nc}\n#define TEXW ${this.texw}\n#define TEXW_SHIFT ${Math.round(Math.log2(this.texw))}\n#define MAXK ${Math.max(d.bound, 1)}\n`;
   }
 
   shadingProgram(kind) {
