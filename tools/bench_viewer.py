@@ -4,15 +4,18 @@
 browser_deferred_ms  ms per frame of the page's deferred mode (the WebGL2 fragment shader on the
                      view's G-buffer, then the tone-mapped blit to the canvas), median of --frames
                      frames, each waited for (a 1-pixel read-back) before the next
-browser_orbit_ms     the same for the rasterised orbit view from the G-buffer's camera (the scene's
-                     meshes, each fragment's shading frame rebuilt)
-opencl_kernel_ms     slfcl.render.Renderer's kernel time on the same G-buffer (OpenCL profiling,
-                     median of --frames; its default cell-cache shader), and
+browser_orbit_ms     the same for the orbit view from the G-buffer's camera (the scene's meshes
+                     rasterised into a G-buffer, each fragment's shading frame rebuilt, then shaded)
+Every figure is the median over --frames rounds, each round one frame of each, interleaved.
+opencl_kernel_ms     slfcl.render.Renderer's kernel time on the same G-buffer (OpenCL profiling;
+                     its default cell-cache shader), and
 opencl_wall_ms       its wall time with the host's transfers
 opencl_single_pass_ms  the kernel time of its single-pass shader (shade.cl + eob_shade.cl), the
                      algorithm the page runs (no per-frame cell cache)
 browser_vs_opencl    browser_deferred_ms / opencl_wall_ms
 deferred_rel_l2      ||browser - Renderer|| / ||Renderer|| of the deferred frame (a check)
+orbit_psnr_db        image PSNR of the orbit frame against the Renderer's (sRGB of clip(x, 0, 1),
+                     peak 1, over the pixels either sees an object on)
 
 The browser is Debian's chromium, headless, driven by Playwright: WebGL2 through its software
 rasteriser (SwiftShader) by default, the machine's GPU with --gpu. The scene: builtin:teapot
@@ -32,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import slfcl
-from slfcl import io
+from slfcl import io, metrics
 from slfcl.render import Renderer
 from slfcl.scene import pack_scene, unpack_scene
 from slfcl.view import browser, export, gltf
@@ -87,33 +90,35 @@ def main(argv=None) -> int:
     cam.width, cam.height = w, h
     gb = capture_gbuffer(scene, cam, objects=list(eob))
     renderer = Renderer(eob)
-    renderer.render(gb)
-    kernel, wall = [], []
-    for _ in range(args.frames):
-        ref = renderer.render(gb)
-        kernel.append(renderer.timing["kernel_ms"])
-        wall.append(renderer.timing["wall_ms"])
     single = Renderer(eob, cell_cache=False)
+    ref = renderer.render(gb)
     single.render(gb)
-    single_ms = []
-    for _ in range(args.frames):
-        single.render(gb)
-        single_ms.append(single.timing["kernel_ms"])
     glb = gltf.glb_bytes(gltf.scene_meshes(scene))
     camera = {"origin": list(cam.origin), "target": list(cam.target), "up": list(cam.up), "fov": cam.fov}
     files = export.build([("teapot_eob.slfc", eob, len(eob_data))], gbuffer=gb, glb=glb, camera=camera)
     q = ",".join(str(x) for x in (*cam.origin, *cam.target, cam.fov))
+    kernel, wall, single_ms, deferred, orbit = [], [], [], [], []
     with ViewServer(files) as srv, browser.browser(gpu=args.gpu) as b:
-        page = browser.open_view(b, srv.url + "index.html?hud=0", width=w + 16, height=h + 16, timeout_s=600)
+        page = browser.open_view(b, srv.url + f"index.html?hud=0&w={w}&h={h}", width=w + 16, height=h + 16, timeout_s=600)
         renderer_name = page.evaluate("""(() => { const gl = window.slfcl.panes[0].gl;
             const e = gl.getExtension('WEBGL_debug_renderer_info');
             return e ? gl.getParameter(e.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER); })()""")
         img = browser.read_linear(page)[..., :3]
         rel = float(np.linalg.norm(img - ref) / np.linalg.norm(ref))
-        deferred = page.evaluate(f"window.slfcl.bench({args.frames})")[0]
         page.evaluate("c => window.slfcl.setCamera(c)", camera)
-        page.evaluate("window.slfcl.setMode('orbit')")
-        orbit = page.evaluate(f"window.slfcl.bench({args.frames})")[0]
+        page.evaluate("window.slfcl.setMode('orbit')")            # compiles the orbit passes
+        # Rounds of one frame of each, interleaved, so the machine's load falls on all alike.
+        for _ in range(args.frames):
+            renderer.render(gb)
+            kernel.append(renderer.timing["kernel_ms"])
+            wall.append(renderer.timing["wall_ms"])
+            single.render(gb)
+            single_ms.append(single.timing["kernel_ms"])
+            deferred.append(page.evaluate("window.slfcl.setMode('deferred')")[0])
+            orbit.append(page.evaluate("window.slfcl.setMode('orbit')")[0])
+        frame = browser.read_linear(page)
+        seen = (gb.object_index >= 0) | (frame[..., 3] >= 1)
+        orbit_db = metrics.psnr_db(metrics.tonemap(ref)[seen], metrics.tonemap(frame[..., :3])[seen])
         page.close()
         if args.screenshot:
             side = export.build([("EOB", eob, len(eob_data)), ("CPCA, same bytes", cpca, len(cpca_data))],
@@ -137,6 +142,7 @@ def main(argv=None) -> int:
     print(f"opencl_single_pass_ms {med(single_ms):.1f} (the page's algorithm: no cell cache)")
     print(f"browser_vs_opencl   {med(deferred) / med(wall):.2f}")
     print(f"deferred_rel_l2     {rel:.2e}")
+    print(f"orbit_psnr_db       {orbit_db:.2f} (the orbit frame against the Renderer's, object pixels)")
     return 0
 
 

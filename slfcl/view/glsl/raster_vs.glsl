@@ -10,7 +10,7 @@ out vec3 v_position;
 out vec3 v_normal;
 flat out vec3 v_dpdu;
 out vec2 v_uv;
-invariant gl_Position;            /* the depth pre-pass and the shading pass agree bit for bit */
+invariant gl_Position;
 
 void main()
 {

@@ -128,19 +128,19 @@ class Pane {
     this.defines = `#define M1 ${d.m1}\n#define M2 ${d.m2}\n#define NC ${d.nc}\n#define TEXW ${this.texw}\n#define TEXW_SHIFT ${Math.round(Math.log2(this.texw))}\n#define MAXK ${Math.max(d.bound, 1)}\n`;
   }
 
-  shadingProgram(kind) {
-    if (this.programs[kind]) return this.programs[kind];
-    const g = this.glsl, fs = HEADER + this.defines + g["common.glsl"] + g[this.desc.glsl] + g[kind + "_fs.glsl"];
-    const vs = kind === "raster" ? HEADER + g["raster_vs.glsl"] : FULLSCREEN_VS;
-    const p = program(this.gl, vs, fs, `${this.desc.label} (${kind})`);
-    this.programs[kind] = p;
-    return p;
+  shadingProgram() {                 // the codec's shading of a G-buffer (given or rasterised)
+    if (!this.programs.shade) {
+      const g = this.glsl;
+      this.programs.shade = program(this.gl, FULLSCREEN_VS, HEADER + this.defines + g["common.glsl"] + g[this.desc.glsl] + g["deferred_fs.glsl"],
+                                    `${this.desc.label} (shading)`);
+    }
+    return this.programs.shade;
   }
 
-  depthProgram() {                   // the depth pre-pass: the same vertices, no shading
-    if (!this.programs.depth)
-      this.programs.depth = program(this.gl, HEADER + this.glsl["raster_vs.glsl"], HEADER + "out vec4 frag;\nvoid main() { frag = vec4(0.0); }\n", "depth");
-    return this.programs.depth;
+  rasterProgram() {                  // the orbit view's first pass: the G-buffer of the meshes
+    if (!this.programs.raster)
+      this.programs.raster = program(this.gl, HEADER + this.glsl["raster_vs.glsl"], HEADER + this.glsl["gbuffer_fs.glsl"], "G-buffer pass");
+    return this.programs.raster;
   }
 
   displayProgram() {
@@ -162,23 +162,37 @@ class Pane {
     return unit;
   }
 
-  // The frame buffer: RGBA32F colour (linear radiance, alpha = what the pixel sees) + depth.
+  // The frame buffers: the frame (RGBA32F: linear radiance, alpha = what the pixel sees) and, for
+  // the orbit view, its G-buffer (two RGBA32F targets + depth).
   target(w, h) {
     const gl = this.gl;
     if (this.fb && this.fbW === w && this.fbH === h) return;
-    if (this.fb) { gl.deleteFramebuffer(this.fb); gl.deleteTexture(this.fbTex); gl.deleteRenderbuffer(this.fbDepth); }
-    this.fbTex = gl.createTexture();
-    gl.bindTexture(gl.TEXTURE_2D, this.fbTex);
-    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, w, h, 0, gl.RGBA, gl.FLOAT, null);
-    for (const k of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D, k, gl.NEAREST);
-    this.fbDepth = gl.createRenderbuffer();
-    gl.bindRenderbuffer(gl.RENDERBUFFER, this.fbDepth);
-    gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, w, h);
+    for (const t of this.fbTextures || []) gl.deleteTexture(t);
+    if (this.fb) { gl.deleteFramebuffer(this.fb); gl.deleteFramebuffer(this.gfb); gl.deleteRenderbuffer(this.fbDepth); }
+    const tex = () => {
+      const t = gl.createTexture();
+      gl.bindTexture(gl.TEXTURE_2D, t);
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, w, h, 0, gl.RGBA, gl.FLOAT, null);
+      for (const k of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D, k, gl.NEAREST);
+      return t;
+    };
+    this.fbTex = tex();
     this.fb = gl.createFramebuffer();
     gl.bindFramebuffer(gl.FRAMEBUFFER, this.fb);
     gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, this.fbTex, 0);
-    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, this.fbDepth);
     if (gl.checkFramebufferStatus(gl.FRAMEBUFFER) !== gl.FRAMEBUFFER_COMPLETE) throw new Error("cannot render to an RGBA32F frame buffer here");
+    this.raster = {t0: tex(), t1: tex()};
+    this.fbDepth = gl.createRenderbuffer();
+    gl.bindRenderbuffer(gl.RENDERBUFFER, this.fbDepth);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, w, h);
+    this.gfb = gl.createFramebuffer();
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.gfb);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, this.raster.t0, 0);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT1, gl.TEXTURE_2D, this.raster.t1, 0);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, this.fbDepth);
+    gl.drawBuffers([gl.COLOR_ATTACHMENT0, gl.COLOR_ATTACHMENT1]);
+    if (gl.checkFramebufferStatus(gl.FRAMEBUFFER) !== gl.FRAMEBUFFER_COMPLETE) throw new Error("cannot render a G-buffer to two RGBA32F targets here");
+    this.fbTextures = [this.fbTex, this.raster.t0, this.raster.t1];
     this.fbW = w; this.fbH = h;
   }
 
@@ -232,66 +246,55 @@ class Pane {
         }
         gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ib);
       };
-      bind(this.shadingProgram("raster"));
-      const zvao = gl.createVertexArray();
-      gl.bindVertexArray(zvao);
-      bind(this.depthProgram());
+      bind(this.rasterProgram());
       gl.bindVertexArray(null);
-      return {vao, zvao, slot, count: m.indices.length, name: m.name};
+      return {vao, slot: slot >= 0 ? slot : -2, count: m.indices.length, name: m.name};
     });
   }
 
-  // One frame into the float frame buffer, then tone-mapped onto the canvas.
+  // One frame into the float frame buffer, then tone-mapped onto the canvas. Orbit: the meshes'
+  // G-buffer first (a cheap pass: overdraw costs little), then every pixel shaded once from it.
   draw(mode, cam, w, h, near, far) {
     const gl = this.gl;
     if (this.canvas.width !== w || this.canvas.height !== h) { this.canvas.width = w; this.canvas.height = h; }
     this.target(w, h);
-    gl.bindFramebuffer(gl.FRAMEBUFFER, this.fb);
     gl.viewport(0, 0, w, h);
-    gl.clearColor(0, 0, 0, 0);
-    gl.clearDepth(1);
-    gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
-    if (mode === "deferred") {
-      const p = this.shadingProgram("deferred");
-      gl.useProgram(p);
-      gl.disable(gl.DEPTH_TEST);
-      const unit = this.bindTables(p);
-      gl.activeTexture(gl.TEXTURE0 + unit); gl.bindTexture(gl.TEXTURE_2D, this.gb.t0);
-      gl.uniform1i(gl.getUniformLocation(p, "t_gb0"), unit);
-      gl.activeTexture(gl.TEXTURE0 + unit + 1); gl.bindTexture(gl.TEXTURE_2D, this.gb.t1);
-      gl.uniform1i(gl.getUniformLocation(p, "t_gb1"), unit + 1);
-      gl.uniform1i(gl.getUniformLocation(p, "u_height"), h);
-      gl.drawArrays(gl.TRIANGLES, 0, 3);
-    } else {
-      // Depth first, then each pixel shaded once (depth EQUAL): hidden surfaces cost no shading.
-      const vp = viewProj(cam, w, h, near, far);
+    let gb = this.gb, flip = 1;
+    if (mode !== "deferred") {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, this.gfb);
+      gl.clearBufferfv(gl.COLOR, 0, [0, 0, -1, 0]);
+      gl.clearBufferfv(gl.COLOR, 1, [0, 0, 0, 0]);
+      gl.clearBufferfv(gl.DEPTH, 0, [1]);
       gl.enable(gl.DEPTH_TEST);
-      gl.disable(gl.CULL_FACE);
-      const z = this.depthProgram();
-      gl.useProgram(z);
-      gl.uniformMatrix4fv(gl.getUniformLocation(z, "u_viewproj"), false, vp);
       gl.depthFunc(gl.LESS);
-      gl.colorMask(false, false, false, false);
-      for (const m of this.meshes) { gl.bindVertexArray(m.zvao); gl.drawElements(gl.TRIANGLES, m.count, gl.UNSIGNED_INT, 0); }
-      gl.colorMask(true, true, true, true);
-      gl.depthFunc(gl.EQUAL);
-      gl.depthMask(false);
-      const p = this.shadingProgram("raster");
-      gl.useProgram(p);
-      this.bindTables(p);
-      gl.uniformMatrix4fv(gl.getUniformLocation(p, "u_viewproj"), false, vp);
-      gl.uniform3fv(gl.getUniformLocation(p, "u_eye"), cam.origin);
-      const slotLoc = gl.getUniformLocation(p, "u_slot");
+      gl.disable(gl.CULL_FACE);
+      const r = this.rasterProgram();
+      gl.useProgram(r);
+      gl.uniformMatrix4fv(gl.getUniformLocation(r, "u_viewproj"), false, viewProj(cam, w, h, near, far));
+      gl.uniform3fv(gl.getUniformLocation(r, "u_eye"), cam.origin);
+      const slotLoc = gl.getUniformLocation(r, "u_slot");
       for (const m of this.meshes) {
         gl.uniform1i(slotLoc, m.slot);
         gl.bindVertexArray(m.vao);
         gl.drawElements(gl.TRIANGLES, m.count, gl.UNSIGNED_INT, 0);
       }
-      gl.depthMask(true);
       gl.bindVertexArray(null);
+      gl.disable(gl.DEPTH_TEST);
+      gb = this.raster;
+      flip = 0;
     }
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.fb);
+    const p = this.shadingProgram();
+    gl.useProgram(p);
+    const unit = this.bindTables(p);
+    gl.activeTexture(gl.TEXTURE0 + unit); gl.bindTexture(gl.TEXTURE_2D, gb.t0);
+    gl.uniform1i(gl.getUniformLocation(p, "t_gb0"), unit);
+    gl.activeTexture(gl.TEXTURE0 + unit + 1); gl.bindTexture(gl.TEXTURE_2D, gb.t1);
+    gl.uniform1i(gl.getUniformLocation(p, "t_gb1"), unit + 1);
+    gl.uniform1i(gl.getUniformLocation(p, "u_height"), h);
+    gl.uniform1i(gl.getUniformLocation(p, "u_flip"), flip);
+    gl.drawArrays(gl.TRIANGLES, 0, 3);
     gl.bindFramebuffer(gl.FRAMEBUFFER, null);
-    gl.disable(gl.DEPTH_TEST);
     const d = this.displayProgram();
     gl.useProgram(d);
     gl.activeTexture(gl.TEXTURE0);
@@ -345,7 +348,7 @@ async function main() {
   const manifest = await fetchData("data/view.json", "json");
   if (!manifest.panes || !manifest.panes.length) throw new Error("data/view.json lists no files to show");
   document.title = manifest.title || "slfcl view";
-  const names = ["common.glsl", "deferred_fs.glsl", "raster_vs.glsl", "raster_fs.glsl", "display.glsl",
+  const names = ["common.glsl", "deferred_fs.glsl", "raster_vs.glsl", "gbuffer_fs.glsl", "display.glsl",
                  ...new Set(manifest.panes.map(p => p.glsl))];
   const glsl = {};
   for (const n of names) glsl[n] = await fetchData("glsl/" + n, "text");
