@@ -18,6 +18,7 @@ import pytest
 import slfcl
 from slfcl import io, metrics
 from slfcl.cli import main
+from slfcl.gbuffer import GBuffer
 from slfcl.render import Renderer
 from slfcl.scene import pack_scene, unpack_scene
 from slfcl.synthetic import glossy_slf
@@ -94,6 +95,43 @@ def test_deferred_matches_the_renderer(chromium, rng, random_gbuffer, runtime, k
     finally:
         page.close()
         srv.stop()
+
+
+def test_atlas_preview(chromium, rng, runtime):
+    """mode=atlas: an object's atlas, each pixel its uv's light field towards one direction, is
+    the Renderer's frame of the G-buffer that says so (uv at the pixel centres, one direction)."""
+    objects = _encode("eob", _slfs(rng, {"a": (5, 4), "b": (7, 6)}))
+    d = rng.normal(size=3)
+    d[2] = abs(d[2])
+    d /= np.linalg.norm(d)
+    scale = 4          # even: no pixel centre on a texel centre, where an off-chart texel's weight-0
+                       # neighbours (left out) and weight-1e-8 ones (renormalised to all) part ways
+    srv, page = _open(chromium, export.build([("a.slfc", objects, None)], gbuffer=None, glb=_tiny_glb()),
+                      f"?hud=0&mode=atlas&object=b&scale={scale}&dir={','.join(map(str, d))}")
+    try:
+        img = browser.read_linear(page)
+        h, w = 7 * scale, 6 * scale
+        assert img.shape == (h, w, 4)
+        uv = np.stack(np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h), axis=-1)
+        gb = GBuffer(np.ones((h, w), int), uv, np.tile(d, (h, w, 1)), ["a", "b"])
+        assert _rel_l2(img[..., :3], Renderer(objects).render(gb)) < 1e-3
+        np.testing.assert_array_equal(img[..., 3], 2)
+        page.mouse.move(5, 5)                  # dragging turns the direction: another slice
+        page.mouse.down()
+        page.mouse.move(15, 12, steps=2)
+        page.mouse.up()
+        page.evaluate("window.slfcl.render()")
+        assert np.abs(browser.read_linear(page)[..., :3] - img[..., :3]).max() > 1e-3
+    finally:
+        page.close()
+        srv.stop()
+
+
+def _tiny_glb():
+    import trimesh
+    from slfcl.view import gltf
+    m = trimesh.creation.box()
+    return gltf.glb_bytes({"a": (m.vertices, m.faces, np.zeros((len(m.vertices), 2)), None)})
 
 
 def _free_port():

@@ -1,12 +1,15 @@
 // viewer.js — slfcl's viewer: shades a surface light field per pixel in WebGL2 fragment shaders
-// (the codec's GLSL, the twin of its OpenCL shader), in two modes:
+// (the codec's GLSL, the twin of its OpenCL shader), in three modes:
 //   deferred  a given G-buffer (object, uv, view direction per pixel), the exact comparison with
 //             `slfcl render`; the canvas is the G-buffer's size;
 //   orbit     the scene's meshes rasterised (data/geometry.glb), each fragment's shading frame
 //             rebuilt as the capture's; orbit camera (mouse drag / one finger: orbit, wheel /
-//             pinch: distance, right drag / two fingers: pan).
+//             pinch: distance, right drag / two fingers: pan);
+//   atlas     an object's UV atlas, each texel towards one direction (drag turns it): the SLF's
+//             direction slice.
 // Several files show side by side at one camera. Query: hud=0 (the canvas only), mode=orbit|
-// deferred, w, h (orbit canvas size), camera=ox,oy,oz,tx,ty,tz,fov, lod=N, exposure=X.
+// deferred|atlas, w, h (orbit canvas size), camera=ox,oy,oz,tx,ty,tz,fov, lod=N, exposure=X,
+// object=NAME, dir=x,y,z, scale=N (atlas).
 // window.slfcl is the page's interface for tests and benchmarks (readLinear, render, bench, ...).
 "use strict";
 
@@ -123,6 +126,7 @@ class Pane {
       if (buf.byteLength !== expect)
         throw new Error(`${t.file}: ${buf.byteLength} bytes, the table needs ${expect} (a damaged or partial export)`);
       const arr = t.dtype === "int32" ? new Int32Array(buf) : new Float32Array(buf);
+      if (name === "objects") this.objectRows = arr;        // rows, cols, first entry, 0 per object
       this.textures[name] = tableTexture(gl, arr, t.components, `${d.label}: table ${name}`, this.texw);
     }
     this.defines = `#define M1 ${d.m1}\n#define M2 ${d.m2}\n#define NC ${d.nc}\n#define TEXW ${this.texw}\n#define TEXW_SHIFT ${Math.round(Math.log2(this.texw))}\n#define MAXK ${Math.max(d.bound, 1)}\n`;
@@ -135,6 +139,15 @@ class Pane {
                                     `${this.desc.label} (shading)`);
     }
     return this.programs.shade;
+  }
+
+  atlasProgram() {                   // the atlas preview: one object's atlas towards one direction
+    if (!this.programs.atlas) {
+      const g = this.glsl;
+      this.programs.atlas = program(this.gl, FULLSCREEN_VS, HEADER + this.defines + g["common.glsl"] + g[this.desc.glsl] + g["atlas_fs.glsl"],
+                                    `${this.desc.label} (atlas)`);
+    }
+    return this.programs.atlas;
   }
 
   rasterProgram() {                  // the orbit view's first pass: the G-buffer of the meshes
@@ -259,6 +272,18 @@ class Pane {
     if (this.canvas.width !== w || this.canvas.height !== h) { this.canvas.width = w; this.canvas.height = h; }
     this.target(w, h);
     gl.viewport(0, 0, w, h);
+    if (mode === "atlas") {
+      gl.bindFramebuffer(gl.FRAMEBUFFER, this.fb);
+      const a = this.atlasProgram();
+      gl.useProgram(a);
+      this.bindTables(a);
+      gl.uniform1i(gl.getUniformLocation(a, "u_object"), this.desc.names.indexOf(api.atlas.name));
+      gl.uniform3fv(gl.getUniformLocation(a, "u_dir"), api.atlas.dir);
+      gl.uniform2i(gl.getUniformLocation(a, "u_size"), w, h);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      this.display();
+      return;
+    }
     let gb = this.gb, flip = 1;
     if (mode !== "deferred") {
       gl.bindFramebuffer(gl.FRAMEBUFFER, this.gfb);
@@ -294,6 +319,11 @@ class Pane {
     gl.uniform1i(gl.getUniformLocation(p, "u_height"), h);
     gl.uniform1i(gl.getUniformLocation(p, "u_flip"), flip);
     gl.drawArrays(gl.TRIANGLES, 0, 3);
+    this.display();
+  }
+
+  display() {
+    const gl = this.gl;
     gl.bindFramebuffer(gl.FRAMEBUFFER, null);
     const d = this.displayProgram();
     gl.useProgram(d);
@@ -348,7 +378,7 @@ async function main() {
   const manifest = await fetchData("data/view.json", "json");
   if (!manifest.panes || !manifest.panes.length) throw new Error("data/view.json lists no files to show");
   document.title = manifest.title || "slfcl view";
-  const names = ["common.glsl", "deferred_fs.glsl", "raster_vs.glsl", "gbuffer_fs.glsl", "display.glsl",
+  const names = ["common.glsl", "deferred_fs.glsl", "raster_vs.glsl", "gbuffer_fs.glsl", "atlas_fs.glsl", "display.glsl",
                  ...new Set(manifest.panes.map(p => p.glsl))];
   const glsl = {};
   for (const n of names) glsl[n] = await fetchData("glsl/" + n, "text");
@@ -382,6 +412,12 @@ async function main() {
     bounds = boundsOf(meshes);
   }
   api.mode = params.get("mode") || (gb ? "deferred" : "orbit");
+  if (!["deferred", "orbit", "atlas"].includes(api.mode)) throw new Error(`mode=${api.mode}: the modes are orbit, deferred and atlas`);
+  const names0 = api.panes[0].desc.names, pick = params.get("object");
+  const dir0 = params.has("dir") ? params.get("dir").split(",").map(Number) : [0, 0, 1];
+  if (dir0.length !== 3 || dir0.some(x => !isFinite(x))) throw new Error(`dir=${params.get("dir")}: expected x,y,z`);
+  api.atlas = {name: pick === null ? names0[0] : names0.includes(pick) ? pick : names0[parseInt(pick, 10)], dir: dir0};
+  if (api.atlas.name === undefined) throw new Error(`object=${pick}: the first file holds ${names0.join(", ")}`);
   if (api.mode === "deferred" && !gb) throw new Error("mode=deferred: this view has no G-buffer (slfcl view --gbuffer)");
   if (api.mode === "orbit" && !bounds) throw new Error("mode=orbit: this view has no geometry (slfcl view --scene)");
   let cam = params.has("camera") ? parseCamera(params.get("camera")) : manifest.camera && manifest.camera.origin
@@ -391,6 +427,12 @@ async function main() {
   api.camera = cam;
   const size = () => {
     if (api.mode === "deferred") return [gb.width, gb.height];
+    if (api.mode === "atlas") {         // the atlas (pane 0's object) at an integer scale
+      const k = names0.indexOf(api.atlas.name), rows = api.panes[0].objectRows[4 * k], cols = api.panes[0].objectRows[4 * k + 1];
+      const fit = Math.floor(Math.min((window.innerWidth - 16) / api.panes.length / cols, (window.innerHeight - (hud ? 120 : 8)) / rows));
+      const sc = params.has("scale") ? Math.max(1, parseInt(params.get("scale"), 10)) : Math.max(1, fit);
+      return [cols * sc, rows * sc];
+    }
     const w = params.has("w") ? parseInt(params.get("w"), 10) : Math.max(64, Math.floor((window.innerWidth - 16) / api.panes.length) - 8);
     const h = params.has("h") ? parseInt(params.get("h"), 10) : Math.max(48, window.innerHeight - (hud ? 120 : 8));
     return [w, h];
@@ -422,19 +464,20 @@ async function main() {
   api.setCamera = c => { api.camera = {origin: c.origin, target: c.target, up: c.up || [0, 0, 1], fov: c.fov}; return api.render(); };
   api.setLod = n => { api.lod = n === null ? null : Math.max(0, n | 0); return api.render(); };
   api.setMode = m => { api.mode = m; return api.render(); };
+  api.setAtlas = a => { api.atlas = {name: a.name ?? api.atlas.name, dir: a.dir ?? api.atlas.dir}; return api.render(); };
   api.bench = (frames = 10) => {
     const out = api.panes.map(() => []);
     for (let f = 0; f < frames; ++f) api.render().forEach((ms, k) => out[k].push(ms));
     return out;
   };
-  setupControls(bounds);
+  setupControls(bounds, names0);
   let pending = false;
   api.request = () => { if (!pending) { pending = true; requestAnimationFrame(() => { pending = false; api.render(); }); } };
   api.render();
   api.ready = true;
 }
 
-function setupControls(bounds) {
+function setupControls(bounds, names) {
   const lod = document.getElementById("lod"), lodValue = document.getElementById("lodValue");
   const maxk = Math.max(...api.panes.map(p => p.desc.bound));
   if (maxk > 0) {
@@ -448,10 +491,23 @@ function setupControls(bounds) {
   const mode = document.getElementById("mode");
   mode.value = api.mode;
   for (const o of mode.options) o.disabled = (o.value === "deferred" && !api.panes[0].gb) || (o.value === "orbit" && !bounds);
-  mode.onchange = () => { api.mode = mode.value; api.request(); };
+  mode.onchange = () => { api.mode = mode.value; atlasBox.hidden = api.mode !== "atlas"; api.request(); };
+  const atlasBox = document.getElementById("atlasBox"), obj = document.getElementById("object");
+  for (const n of names) obj.add(new Option(n, n));
+  obj.value = api.atlas.name;
+  obj.onchange = () => { api.atlas.name = obj.value; api.request(); };
+  atlasBox.hidden = api.mode !== "atlas";
   window.addEventListener("resize", () => api.request());
   // Orbit camera: azimuth / elevation about the target (z up), distance, pan.
   const orbit = (dAz, dEl, zoom, pan) => {
+    if (api.mode === "atlas" && !pan) {   // the atlas preview: dragging turns its direction
+      const d = api.atlas.dir, r = Math.hypot(...d) || 1;
+      let az = Math.atan2(d[1], d[0]) - dAz, el = Math.asin(Math.max(-1, Math.min(1, d[2] / r))) + dEl;
+      el = Math.max(0, Math.min(Math.PI / 2, el));
+      api.atlas.dir = [Math.cos(el) * Math.cos(az), Math.cos(el) * Math.sin(az), Math.sin(el)];
+      api.request();
+      return;
+    }
     if (api.mode !== "orbit") return;
     const c = api.camera, v = sub(c.origin, c.target);
     let r = Math.hypot(...v), az = Math.atan2(v[1], v[0]), el = Math.asin(Math.max(-1, Math.min(1, v[2] / r)));
