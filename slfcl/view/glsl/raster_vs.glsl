@@ -10,7 +10,6 @@ out vec3 v_position;
 out vec3 v_normal;
 flat out vec3 v_dpdu;
 out vec2 v_uv;
-invariant gl_Position;
 
 void main()
 {

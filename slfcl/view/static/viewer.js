@@ -240,26 +240,17 @@ class Pane {
       gl.bindVertexArray(vao);
       const attrs = [["a_position", m.position, 3], ["a_normal", m.normal || new Float32Array(m.count * 3), 3],
                      ["a_dpdu", m.dpdu || new Float32Array(m.count * 3), 3], ["a_uv", m.uv || new Float32Array(m.count * 2), 2]];
-      const ib = gl.createBuffer();
-      gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ib);
+      const p = this.rasterProgram();
+      for (const [name, arr, n] of attrs) {
+        const loc = gl.getAttribLocation(p, name);
+        if (loc < 0) continue;
+        gl.bindBuffer(gl.ARRAY_BUFFER, gl.createBuffer());
+        gl.bufferData(gl.ARRAY_BUFFER, arr, gl.STATIC_DRAW);
+        gl.enableVertexAttribArray(loc);
+        gl.vertexAttribPointer(loc, n, gl.FLOAT, false, 0, 0);
+      }
+      gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, gl.createBuffer());
       gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, m.indices, gl.STATIC_DRAW);
-      const buffers = {};
-      const bind = p => {
-        for (const [name, arr, n] of attrs) {
-          const loc = gl.getAttribLocation(p, name);
-          if (loc < 0) continue;
-          if (!buffers[name]) {
-            buffers[name] = gl.createBuffer();
-            gl.bindBuffer(gl.ARRAY_BUFFER, buffers[name]);
-            gl.bufferData(gl.ARRAY_BUFFER, arr, gl.STATIC_DRAW);
-          }
-          gl.bindBuffer(gl.ARRAY_BUFFER, buffers[name]);
-          gl.enableVertexAttribArray(loc);
-          gl.vertexAttribPointer(loc, n, gl.FLOAT, false, 0, 0);
-        }
-        gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ib);
-      };
-      bind(this.rasterProgram());
       gl.bindVertexArray(null);
       return {vao, slot: slot >= 0 ? slot : -2, count: m.indices.length, name: m.name};
     });
