@@ -220,8 +220,9 @@ def test_command_serves_the_page(rng, random_gbuffer, tmp_path):
 
 def test_orbit_view_matches_render(chromium, mitsuba_extra, rng, runtime, tmp_path):
     """The rasterised view of builtin:spheres (an xatlas-unwrapped sphere with vertex normals, a
-    plane without) from the G-buffer's camera against the Renderer on Mitsuba's G-buffer, EOB and
-    CPCA side by side: >= 40 dB image PSNR over the object pixels; then the orbit camera moves."""
+    plane without) from the G-buffer's camera against `slfcl render`'s frame of Mitsuba's
+    G-buffer, EOB and CPCA side by side: >= 40 dB image PSNR over the object pixels; then the
+    orbit camera moves."""
     from slfcl.capture import Camera, capture_gbuffer, load_scene
     scene = load_scene("builtin:spheres", texels=12)
     slfs = _slfs(rng, scene.atlas_shapes)
@@ -237,8 +238,11 @@ def test_orbit_view_matches_render(chromium, mitsuba_extra, rng, runtime, tmp_pa
     try:
         assert browser.page_error(page) is None
         frames = []
+        io.save_gbuffer(tmp_path / "view.exr", gb)
         for k, kind in enumerate(("eob", "cpca")):
-            ref = Renderer(unpack_scene(slfcl.load(files[kind]))).render(gb)
+            assert main(["render", str(files[kind]), "--gbuffer", str(tmp_path / "view.exr"),
+                         "-o", str(tmp_path / f"{kind}_frame.exr")]) == 0
+            ref = io.load_frame(tmp_path / f"{kind}_frame.exr")
             img = browser.read_linear(page, k)
             frames.append(img)
             slot = np.where(img[..., 3] >= 1, img[..., 3] - 1, -1).astype(int)
