@@ -298,6 +298,8 @@ def test_command_errors(rng, random_gbuffer, tmp_path, capsys, mitsuba_extra):
     assert not out.exists()
     code, err = _cli(["view", good, "--export", out], capsys)
     assert code == 2 and "--gbuffer" in err
+    code, err = _cli(["view", good, "--gbuffer", tmp_path / "view.exr", "--camera", "1,2,3", "--export", out], capsys)
+    assert code == 2 and "7 numbers" in err
     sph = _encode("eob", _slfs(rng, {"sphere": (3, 4)}))
     slfcl.save(tmp_path / "s.slfc", pack_scene(sph))
     code, err = _cli(["view", tmp_path / "s.slfc", "--scene", "builtin:spheres", "--texels", "12", "--export", out], capsys)
@@ -346,9 +348,10 @@ def test_mesh_file_and_uncompressed_slf(chromium, mitsuba_extra, rng, runtime, t
     slfcl.save(tmp_path / "coded.slfc", pack_scene(_encode("eob", slfs)))
     out = tmp_path / "site"
     assert main(["view", str(tmp_path / "coded.slfc"), str(tmp_path / "raw.npz"), "--scene", str(obj),
-                 "--export", str(out)]) == 0
+                 "--camera", "0.5,-2,1.5,0,0,0.2,35", "--export", str(out)]) == 0
     manifest = json.loads((out / "data" / "view.json").read_text())
     assert [p["codec"] for p in manifest["panes"]] == ["eob", "raw"] and manifest["geometry"]
+    assert manifest["camera"] == {"origin": [0.5, -2, 1.5], "target": [0, 0, 0.2], "up": [0, 0, 1], "fov": 35}
     scene = load_scene(gltf.mesh_file_scene(obj))
     cam = Camera((0.4, -3.0, 2.5), (0, 0, 0.3), (0, 0, 1), 45, 320, 240)
     gb = capture_gbuffer(scene, cam, objects=["tent"])
