@@ -11,8 +11,10 @@ from contextlib import contextmanager
 
 import numpy as np
 
-ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
-GPU_ARGS = ["--no-sandbox", "--ignore-gpu-blocklist", "--enable-gpu", "--use-angle=vulkan", "--enable-features=Vulkan"]
+# SwiftShader's WebGL2; /dev/shm is often 64 MB in containers, where
+# Chromium's renderer crashes on large frames: --disable-dev-shm-usage keeps its memory in /tmp.
+ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage"]
+GPU_ARGS = ["--no-sandbox", "--disable-dev-shm-usage", "--ignore-gpu-blocklist", "--enable-gpu", "--use-angle=vulkan", "--enable-features=Vulkan"]
 
 
 def chromium_path() -> str:
