@@ -23,7 +23,7 @@ captured at --texels / --angular / --spp (cached in --out), every object EOB-cod
 CPCA at the same bytes per object for --screenshot (EOB | CPCA side by side at one camera).
 
 Usage: python tools/bench_viewer.py [--size 1280x720] [--frames 5] [--texels 16] [--angular 8x8]
-                                    [--spp 16] [--gpu] [--screenshot docs/viewer.png] [--out bench-viewer]
+                                    [--spp 16] [--gpu] [--screenshot docs/viewer.png] [--out .bench_cache/viewer]
 """
 import argparse
 import statistics
@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--gpu", action="store_true", help="ask chromium for the machine's GPU (default: SwiftShader)")
     ap.add_argument("--screenshot", default=None, help="write the side-by-side orbit view (EOB | CPCA) as PNG here")
-    ap.add_argument("--out", default="bench-viewer", help="cache folder for the capture and the coded files")
+    ap.add_argument("--out", default=".bench_cache/viewer", help="cache folder for the capture and the coded files")
     args = ap.parse_args(argv)
     from slfcl.capture import Camera, capture_gbuffer
     out = Path(args.out)
