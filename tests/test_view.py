@@ -310,7 +310,8 @@ def test_command_errors(rng, random_gbuffer, tmp_path, capsys, mitsuba_extra):
 
 
 def test_page_errors(chromium, rng, random_gbuffer):
-    """No WebGL2, a damaged table, a mesh without UVs: one clear message on the page, no canvas."""
+    """No WebGL2, a damaged table, a mesh without UVs, a lost context: one clear message on the
+    page, no canvas."""
     objects = _encode("eob", _slfs(rng, {"obj": (6, 7)}))
     files = export.build([("a.slfc", objects, None)], gbuffer=random_gbuffer(rng, 5, 6, ["obj"]))
     no_webgl2 = "HTMLCanvasElement.prototype.getContext = function () { return null; };"
@@ -321,9 +322,13 @@ def test_page_errors(chromium, rng, random_gbuffer):
     import trimesh
     glb = trimesh.Scene({"obj": trimesh.creation.box()}).export(file_type="glb")
     cases.append((export.build([("a.slfc", objects, None)], glb=glb), None, "has no UVs"))
+    lose = ("const t = setInterval(() => { if (window.slfcl && window.slfcl.ready) { clearInterval(t);"
+            " document.querySelector('canvas').getContext('webgl2').getExtension('WEBGL_lose_context').loseContext(); } }, 50);")
+    cases.append((files, lose, "dropped this page's WebGL2 context"))
     for site, init, message in cases:
         srv, page = _open(chromium, site, init_script=init)
         try:
+            page.wait_for_function("window.slfcl.error !== null", timeout=20000)
             err = browser.page_error(page)
             assert err is not None and message in err, err
             assert page.locator("#error").is_visible() and message in page.locator("#error").inner_text()

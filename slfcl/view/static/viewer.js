@@ -111,6 +111,7 @@ class Pane {
     const gl = canvas.getContext("webgl2", {antialias: false, preserveDrawingBuffer: true});
     if (!gl) throw new Error("This browser has no WebGL2: the viewer needs it (try a current Chrome, Firefox or Safari, with hardware acceleration or its software rasteriser enabled)");
     if (!gl.getExtension("EXT_color_buffer_float")) throw new Error("This browser's WebGL2 cannot render to float textures (EXT_color_buffer_float): the viewer needs it");
+    canvas.addEventListener("webglcontextlost", e => { e.preventDefault(); fail("The browser dropped this page's WebGL2 context (the GPU was reset or ran out of memory): reload the page"); });
     this.gl = gl;
     this.texw = 1 << Math.floor(Math.log2(Math.min(gl.getParameter(gl.MAX_TEXTURE_SIZE), TEXW_CAP)));   // a power of two
     this.glsl = glsl;
