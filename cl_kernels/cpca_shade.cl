@@ -2,6 +2,7 @@
  * fair speed comparison with EOB's; program: footprint.cl, this file, shade.cl, so the texel
  * footprint, the direction lookup and the renormalised store are the same by construction).
  * Compile-time constant MAXQ: the scene's largest component count, a bound against damaged tables.
+ * cpca_cells.cl decodes a texel's cells for the renderer's cell cache (cells.cl).
  *
  * Per texel t (cluster k, weights w_t1..w_tq): the HRDF at each of the four direction cells,
  * H[cell] = mean_k[cell] + sum_j w_tj * component_kj[cell] (one accumulator per cell and channel,
@@ -25,13 +26,16 @@
     __global const float *comps         /* (n_components, CPCA_D) */
 #define SHADE_TABLE_ARGS records, weights, means, comps
 
-inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
+/* The texel's first min(q, cap) components (the level of detail of cells.cl's callers; the
+ * single pass takes the cap as MAXQ). */
+inline __attribute__((always_inline)) void shade_texel_capped(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px,
+                                                              int cap, SHADE_TABLES)
 {
     const float w00 = px->w00, w01 = px->w01, w10 = px->w10, w11 = px->w11;
     if (tex < 0) return;                        /* no texel: this shader runs scalar anyway (footprint.cl) */
     const int c00 = px->c00 * NC, c01 = px->c01 * NC, c10 = px->c10 * NC, c11 = px->c11 * NC;
     const int4 rec = records[tex];
-    const int q = min(rec.z, MAXQ);
+    const int q = min(min(rec.z, MAXQ), cap);
     __global const float *mu = means + rec.x * CPCA_D;
     __global const float *wt = weights + rec.y;
     __global const float *C = comps + rec.w * CPCA_D;
@@ -63,4 +67,9 @@ inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, flo
     *a1 = fma(w, w00 * fmax(g00, 0.0f) + w01 * fmax(g01, 0.0f) + w10 * fmax(g10, 0.0f) + w11 * fmax(g11, 0.0f), *a1);
     *a2 = fma(w, w00 * fmax(b00, 0.0f) + w01 * fmax(b01, 0.0f) + w10 * fmax(b10, 0.0f) + w11 * fmax(b11, 0.0f), *a2);
 #endif
+}
+
+inline __attribute__((always_inline)) void shade_texel(float *a0, float *a1, float *a2, int tex, float w, const pixel_t *px, SHADE_TABLES)
+{
+    shade_texel_capped(a0, a1, a2, tex, w, px, MAXQ, SHADE_TABLE_ARGS);
 }

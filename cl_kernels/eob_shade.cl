@@ -1,6 +1,6 @@
 /* eob_shade.cl — what one texel of an EOB-coded light field adds (program: footprint.cl, this
- * file, shade.cl: the single-pass shader; eob_cells.cl, the renderer's default, shades through a
- * per-frame cache of decoded cells and uses shade_texel_capped for the pixels it misses).
+ * file, shade.cl: the single-pass shader; the renderer's default shades through the
+ * per-frame cache of decoded cells (cells.cl, eob_cells.cl) and uses shade_texel_capped for the pixels it misses).
  * Compile-time constant MAXK: the scene's largest coefficient count, a bound against damaged tables.
  *
  * The direction interpolation is separable, H(xi) = sum_t s_t * lerp(U[i0, r_t], U[i1, r_t])
@@ -19,10 +19,10 @@
  *    472 ms, 1.49x, bit for bit the same image: kept;
  *  - bases stored transposed and padded so the two rows of a lookup are one float2 (two loads
  *    less per coefficient): 430 -> 425 ms, within the noise: not kept;
- *  - per-frame cache of decoded direction cells (eob_cells.cl): each visible texel's cells decoded
+ *  - per-frame cache of decoded direction cells (cells.cl, eob_cells.cl): each visible texel's cells decoded
  *    once (the demo: 1610 texels, 45 000 cells, 2 ms), the rest is the raw-SLF shader's per-pixel
  *    work; 2.2x faster than this single pass in the same run when both ran scalar, 7x since its
- *    per-pixel passes vectorise (eob_cells.cl): the renderer's default. With it the coefficient
+ *    per-pixel passes vectorise (cells.cl): the renderer's default. With it the coefficient
  *    loop is ~1 % of a frame, so a compact (int16) layout or tiling in local memory would save
  *    memory, not frame time: not tried.
  */

@@ -205,6 +205,39 @@ class Runtime:
     def empty(self, nbytes: int):
         return self.cl.Buffer(self.context, self.cl.mem_flags.READ_WRITE, max(int(nbytes), 4))
 
+    @property
+    def shares_host_memory(self) -> bool:
+        """Whether the device works in the host's memory (a CPU device): then :meth:`wrap` hands
+        it the host's arrays themselves."""
+        return bool(self.device.host_unified_memory) and self.device.type & self.cl.device_type.CPU != 0
+
+    def wrap(self, a: np.ndarray, writable: bool = False):
+        """A buffer of the C-contiguous array ``a``: on a device that shares host memory ``a``'s
+        own memory (CL_MEM_USE_HOST_PTR, nothing copied; a writable one is read back with
+        :meth:`finish_wrapped`), else a copy on the device (an empty writable one)."""
+        if not a.flags.c_contiguous:
+            raise ValueError("wrap needs a C-contiguous array")
+        mf = self.cl.mem_flags
+        if a.nbytes == 0:
+            return self.empty(4)
+        if self.shares_host_memory:
+            return self.cl.Buffer(self.context, (mf.READ_WRITE if writable else mf.READ_ONLY) | mf.USE_HOST_PTR,
+                                  hostbuf=a)
+        return self.empty(a.nbytes) if writable else self.to_device(a)
+
+    def finish_wrapped(self, buf, a: np.ndarray) -> np.ndarray:
+        """``a`` holding what the device wrote into ``buf`` (from :meth:`wrap`; blocking): a map and
+        unmap where ``buf`` is ``a``'s memory (OpenCL's rule for USE_HOST_PTR), else a read-back."""
+        if a.nbytes == 0:
+            return a
+        if self.shares_host_memory:
+            mapped, _ = self.cl.enqueue_map_buffer(self.queue, buf, self.cl.map_flags.READ, 0, a.shape, a.dtype)
+            mapped.base.release(self.queue)
+            self.queue.finish()
+        else:
+            self.cl.enqueue_copy(self.queue, a, buf)
+        return a
+
     def to_host(self, buf, shape, dtype) -> np.ndarray:
         out = np.empty(shape, dtype)
         if out.nbytes:

@@ -85,6 +85,8 @@ class EOBCodec(Codec):
     shader = Shader(files=("footprint.cl", "eob_shade.cl", "shade.cl"), kernel="shade",
                     tables=("records", "coefs", "U", "V", "transfer"),
                     refs=("U", "coefs", None, None), bound="MAXK", twin=reference.shade_eob)
+    # The renderer's cell cache (cl_kernels/cells.cl): this codec's decode pass and its arguments
+    cell_decoder = ("eob_cells.cl", "eob_decode_cells")
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
     _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_kappa",
                "noise_floor", "noise_scale", "gamma", "weight", "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
@@ -407,6 +409,14 @@ class EOBCodec(Codec):
         back = np.array([[1.0 / gamma, offset ** gamma, offset, gamma]], np.float32)
         return {"geometry": t["geometry"], "records": records, "coefs": coefs, "U": t["U"], "V": t["V"],
                 "transfer": back}
+
+    @staticmethod
+    def cell_tables(tables: dict, texel_object: np.ndarray) -> list:
+        """eob_decode_cells's tables after the cache records (a name: the renderer's table of that
+        name): each texel's object (its transfer), V transposed (a run of a column's values is one
+        vector load) with 16 values of padding after the last row."""
+        vt = np.ascontiguousarray(tables["V"].transpose(0, 2, 1), np.float32).ravel()
+        return [texel_object, "records", "coefs", "U", np.concatenate([vt, np.zeros(16, np.float32)]), "transfer"]
 
     @classmethod
     def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:

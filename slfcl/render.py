@@ -10,9 +10,12 @@ into capture/interpolation error and codec error. Every shader shares footprint.
 direction lookup. The scene's tables are built once and kept on the device, and so are a frame's
 buffers, for the next frame.
 
-EOB files are shaded through a per-frame cache of decoded direction cells (eob_cells.cl: each
-texel's cells that the frame looks at decoded once, then interpolated per pixel), with the same
-output as the single-pass shader (``cell_cache=False``). ``render(gb, lod=N)`` shades from the
+Files of a codec that provides a decode pass of direction cells (``cell_decoder`` and
+``cell_tables``: EOB and CPCA) are shaded through a per-frame cache of decoded cells (cells.cl:
+each texel's cells that the frame looks at decoded once, then interpolated per pixel, all on the
+device), with the image of the codec's single-pass shader (``cell_cache=False``) up to float
+rounding. Where the device shares host memory (a CPU device) the kernels read the G-buffer's
+arrays and write the returned frame in place. ``render(gb, lod=N)`` shades from the
 first N coefficients of each texel (stored in order of significance: a coarser code, see
 :func:`lod_error_bound`).
 """
@@ -152,24 +155,27 @@ class Renderer:
                           self.rt.to_device(self.atlas)]
         self._device_tables = [self.rt.to_device(a) for a in self.tables.values()]
         self.maxk = defines.get(self.shader.bound, 0) if self.shader.bound else 0
-        # The cell cache (eob_cells.cl) is EOB's: the single-pass shader's files plus its passes.
-        self.cell_cache = bool(cell_cache) and "eob_shade.cl" in self.shader.files
+        # The cell cache (cells.cl) for a codec that provides its decode pass (cell_decoder: the
+        # file and kernel; cell_tables: their tables after the cache records)
+        decoder = getattr(classes[0], "cell_decoder", None)
+        self.cell_cache = bool(cell_cache) and decoder is not None
         for k, v in (("need_stride", need_stride), ("margin", margin)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if k == "need_stride" else 0):
                 raise ValueError(f"{k} must be an int >= {1 if k == 'need_stride' else 0}, not {v!r}")
         self.need_stride, self.margin = int(need_stride), int(margin)
         if self.cell_cache:
-            files = ("footprint.cl", "eob_shade.cl", "eob_cells.cl")
+            files = (*self.shader.files[:-1], "cells.cl", decoder[0])   # the texel file, less shade.cl
             self._cells = {k: self.rt.kernel(files, k, defines) for k in (
-                "eob_sample", "eob_need", "eob_decode_cells", "eob_shade_cells", "eob_shade_missed")}
+                "cells_sample", "cells_need", "cells_place", "cells_atlas", "cells_shade", "cells_finish")}
+            self._cells["decode"] = self.rt.kernel(files, decoder[1], defines)
             per_object = [len(t["records"]) for t in parts]
-            self._texel_object = self.rt.to_device(np.repeat(np.arange(len(parts), dtype=np.int32), per_object))
-            # eob_decode_cells reads V transposed (a run of a column's values is one vector load),
-            # with 16 values of padding after the last row
-            vt = np.ascontiguousarray(self.tables["V"].transpose(0, 2, 1), np.float32).ravel()
+            texel_object = np.repeat(np.arange(len(parts), dtype=np.int32), per_object)
             dev = dict(zip(self.tables, self._device_tables))
-            dev["V"] = self.rt.to_device(np.concatenate([vt, np.zeros(16, np.float32)]))
-            self._decode_tables = [dev[k] for k in ("records", "coefs", "U", "V", "transfer")]
+            self._decode_tables = [dev[a] if isinstance(a, str) else self.rt.to_device(a)
+                                   for a in classes[0].cell_tables(self.tables, texel_object)]
+            nt = max(len(self.tables["records"]), 1)
+            # values the cache holds (grown to what a frame's windows take, for the next frame)
+            self._cache_capacity = min(nt * self.m1 * self.m2 * self.channels, 1 << 22)
         self.timing: dict = {}
         self._frame_buffers: dict = {}
         self._lock = threading.Lock()
@@ -222,6 +228,9 @@ class Renderer:
     def _pixels(self, gb: GBuffer) -> list:
         """The G-buffer on the device as the kernels read it (footprint.cl's GBUFFER): object
         slots, uv and view directions as the GBuffer holds them; then the scene's geometry."""
+        if self.rt.shares_host_memory:      # the device reads the G-buffer's own arrays (no copy)
+            self._frame_arrays = [np.ascontiguousarray(a) for a in (self._slots(gb), gb.uv, gb.view_dir)]  # kept alive
+            return [self.rt.wrap(a) for a in self._frame_arrays] + self._geometry
         return [self._upload("pix_object", self._slots(gb)), self._upload("pix_uv", gb.uv),
                 self._upload("pix_dir", gb.view_dir), *self._geometry]
 
@@ -248,11 +257,11 @@ class Renderer:
         cap = self._cap(lod)
         rt = self.rt
         n = int(np.prod(gb.shape))
-        d_out = self._buffer("out", n * self.channels * 4)
         pix = self._pixels(gb)
         if self.cell_cache:
-            events, img = self._render_cells(pix, gb.shape, cap, d_out)
+            events, img = self._render_cells(pix, gb.shape, cap)
         else:
+            d_out = self._buffer("out", n * self.channels * 4)
             kernel = self.kernel
             if cap < self.maxk:       # the single pass takes the cap as its bound (one build per cap)
                 kernel = rt.kernel(self.shader.files, self.shader.kernel, {**self._defines, self.shader.bound: cap})
@@ -263,57 +272,45 @@ class Renderer:
         self.timing = {"kernel_ms": sum(ms.values()), "wall_ms": 1e3 * (time.perf_counter() - t0), "passes_ms": ms}
         return img
 
-    def _render_cells(self, pix, shape, cap, d_out) -> tuple[dict, np.ndarray]:
-        """The launches of eob_cells.cl (its header says the steps) -> their events, (P, C) radiance."""
+    def _render_cells(self, pix, shape, cap) -> tuple[dict, np.ndarray]:
+        """The launches of cells.cl (its header says the steps), all enqueued at once: the host
+        waits once, for the frame -> their events, (P, C) radiance."""
         rt, cl = self.rt, self.rt.cl
         h, w = shape
         n, s = h * w, self.need_stride
         nc = self.channels
-        nt = len(self.tables["records"])
+        nt = max(len(self.tables["records"]), 1)
+        img = np.empty((n, nc), np.float32)
         if n == 0:
-            return {}, np.zeros((0, nc), np.float32)
-        need = self._buffer("need", max(nt, 1) * 16)
-        ev = {"fill": cl.enqueue_fill_buffer(rt.queue, need, np.array([self.m1, -1, self.m2, -1], np.int32), 0,
-                                             max(nt, 1) * 16)}
+            self.cache_stats = {"cells": 0, "texels": 0, "missed_pixels": 0}
+            return {}, img
+        k = self._cells
+        need = self._buffer("need", nt * 16)
+        ev = {"fill": cl.enqueue_fill_buffer(rt.queue, need, np.array([self.m1, -1, self.m2, -1], np.int32), 0, nt * 16)}
         ns = -(-h // s) * -(-w // s)
         sampled = self._buffer("sampled", 6 * ns * 4)
-        ev["sample"] = rt.launch(self._cells["eob_sample"], ns, *pix, np.int32(w), np.int32(h), np.int32(s),
-                                 np.int32(ns), sampled)
-        ev["need"] = rt.launch(self._cells["eob_need"], ns, sampled, np.int32(ns), need)
-        win = rt.to_host(need, (nt, 4), np.int32).astype(np.int64)
-        live = np.flatnonzero(win[:, 1] >= win[:, 0]).astype(np.int32)
-        # A margin of cells catches the pixels between the samples (the rest fall back, exactly).
-        win[:, 0::2] = np.maximum(win[:, 0::2] - self.margin, 0)
-        win[:, 1] = np.minimum(win[:, 1] + self.margin, self.m1 - 1)
-        win[:, 3] = np.minimum(win[:, 3] + self.margin, self.m2 - 1)
-        ni = win[live, 1] - win[live, 0] + 1
-        nj = win[live, 3] - win[live, 2] + 1
-        cells = ni * nj
-        # each texel's window as NC planes of cells, one texel after the other
-        first = np.concatenate([[0], np.cumsum(cells * nc)])
-        if first[-1] >= 2 ** 31:
-            raise ValueError("the frame's cell cache exceeds 2^31 values: render it in parts")
-        rec = np.tile(np.array([-1, 0, 0, 1 | 1 << 16], np.int32), (nt, 1))    # not cached: a 1x1 window, marked
-        rec[live] = np.stack([first[:-1], win[live, 0], win[live, 2], ni | (nj << 16)], axis=1)
-        cache = self._buffer("cache", int(first[-1]) * 4)    # an unused texel reads value 0 of it, masked
-        tables = self._device_tables
-        if live.size:
-            ev["decode"] = rt.launch(self._cells["eob_decode_cells"], live.size, self._upload("live", live), np.int32(live.size),
-                                     self._upload("cache_rec", rec), self._texel_object, *self._decode_tables, np.int32(cap),
-                                     cache)
-        at = np.tile(np.array([-2, 0, 0, 1 | 1 << 16], np.int32), (len(self.atlas), 1))     # off the charts
-        on = self.atlas >= 0
-        at[on] = rec[self.atlas[on]]
-        ev["shade"] = rt.launch(self._cells["eob_shade_cells"], n, *pix, *(self._upload(f"at{k}", c) for k, c in enumerate(at.T)),
-                                cache, np.int32(n), d_out)
-        img = np.stack(self._download("out", d_out, (nc, n), np.float32), axis=-1)   # (2x a transpose's speed)
-        redo = np.flatnonzero(img[:, 0] < 0).astype(np.int32)      # marked: shade from the coefficients
-        if redo.size:
-            d_redo = self._buffer("redo_out", redo.size * nc * 4)
-            ev["missed"] = rt.launch(self._cells["eob_shade_missed"], redo.size, *pix, *tables, np.int32(cap),
-                                     np.int32(n), self._upload("redo", redo), np.int32(redo.size), d_redo)
-            img[redo] = rt.to_host(d_redo, (nc, redo.size), np.float32).T
-        self.cache_stats = {"cells": int(cells.sum()), "texels": int(live.size), "missed_pixels": int(redo.size)}
+        ev["sample"] = rt.launch(k["cells_sample"], ns, *pix, np.int32(w), np.int32(h), np.int32(s), np.int32(ns), sampled)
+        ev["need"] = rt.launch(k["cells_need"], ns, sampled, np.int32(ns), need)
+        capacity = self._cache_capacity
+        rec, live, counts = self._buffer("cache_rec", nt * 16), self._buffer("live", nt * 4), self._buffer("counts", 16)
+        ev["place"] = rt.launch(k["cells_place"], 1, need, np.int32(len(self.tables["records"])), np.int32(self.margin),
+                                np.int32(capacity), rec, live, counts)
+        cache = self._buffer("cache", capacity * 4)    # an unused texel reads value 0 of it, masked
+        ev["decode"] = rt.launch(k["decode"], nt, live, counts, rec, *self._decode_tables, np.int32(cap), cache)
+        na = len(self.atlas)
+        at = [self._buffer(f"at{i}", na * 4) for i in range(4)]
+        ev["atlas"] = rt.launch(k["cells_atlas"], na, self._geometry[2], np.int32(na), rec, *at)
+        planes = self._buffer("planes", n * nc * 4)
+        ev["shade"] = rt.launch(k["cells_shade"], n, *pix, *at, cache, np.int32(n), planes)
+        d_img = rt.wrap(img, writable=True)
+        ev["finish"] = rt.launch(k["cells_finish"], n, *pix, *self._device_tables, np.int32(cap), np.int32(n), planes,
+                                 counts, d_img)
+        rt.finish_wrapped(d_img, img)
+        c = rt.to_host(counts, 4, np.int32)
+        if c[1] > capacity:           # the windows did not all fit: a larger cache from the next frame on
+            self._cache_capacity = int(c[1])
+        self.cache_stats = {"cells": int(c[2]) // nc, "texels": int(c[0]), "missed_pixels": int(c[3]),
+                            "wanted_cells": int(c[1]) // nc}
         return ev, img
 
     def lod_error_bound(self, lod: int) -> np.ndarray:

@@ -109,7 +109,7 @@ def test_cell_cache_is_used_and_equals_single_pass(runtime, rng, objects):
         st = r.cache_stats
         fg = int((gb.object_index >= 0).sum())
         if stride == 1:
-            # Every pixel's cells were gathered by eob_need: nothing falls back.
+            # Every pixel's cells were gathered by cells_need: nothing falls back.
             assert st["missed_pixels"] == 0, st
         assert st["missed_pixels"] < 0.2 * fg, st           # most pixels come from the cache
         assert 0 < st["texels"] <= len(r.tables["records"])
@@ -228,7 +228,7 @@ def test_report_writes_the_lod_curve(runtime, rng, objects, tmp_path):
 
 @pytest.mark.parametrize("gamma", [1.0, 0.5])
 def test_one_channel_cell_cache_and_lod(runtime, rng, gamma):
-    """C = 1 builds its own cell type (eob_cells.cl): the same checks against the twin."""
+    """C = 1 builds its own cell cache (cells.cl, eob_cells.cl): the same checks against the twin."""
     objs = {"grey": glossy_slf(11, 13, 5, 7, channels=1, seed=5, invalid_fraction=0.2)}
     enc = encoded(objs, gamma)
     r = Renderer(enc, device=runtime, need_stride=2)

@@ -286,3 +286,66 @@ def test_stand_in_texel_never_leaks(runtime, rng, random_gbuffer, channels):
         away = ~np.any(tex == 0, axis=1).reshape(gb1.shape)
         assert np.linalg.norm(img - ref) <= 1e-5 * np.linalg.norm(ref), cells
         assert np.abs(img[away] - ref[away]).max() <= 1e-4 * max(np.abs(ref[away]).max(), 1.0), cells
+
+
+def camera_like_gbuffer(rng, h, w, objects):
+    """uv and the view direction vary slowly across the screen, so every texel is seen by many
+    neighbouring pixels (what the cell cache is for); some background pixels."""
+    y, x = np.mgrid[0:h, 0:w]
+    uv = np.stack([(x + 0.5) / w, (y + 0.5) / h], axis=-1) * 0.98 + 0.01
+    th = rng.uniform(0.2, 1.2) * (x / w) + 0.1
+    ph = rng.uniform(0, 2 * np.pi) + 0.6 * (y / h)
+    d = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1)
+    obj = np.where(x < w // 2, 0, len(objects) - 1)
+    obj[rng.random((h, w)) < 0.05] = -1
+    return GBuffer(obj, uv, d, objects)
+
+
+def cached_codec(name):
+    from slfcl.baselines import CPCACodec
+    if name == "eob":
+        return slfcl.EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=5, max_iter=3, gamma=1 / 3)
+    return CPCACodec(n_clusters=3, n_components=4, allocation="uniform", iterations=1)
+
+
+@pytest.mark.parametrize("codec", ["eob", "cpca"])
+def test_cell_cache_gives_each_codec_its_single_pass_image(runtime, rng, scene_objects, codec):
+    """The cell cache (cells.cl) with each codec's decode pass shades the image of that codec's
+    single-pass shader up to float32 rounding: from the cache, through its fallback (pixels whose
+    cells no sample asked for, texels a full cache left out), and at a level of detail."""
+    c = cached_codec(codec)
+    enc = {k: (c.encode(v, progress=False) if codec == "eob" else c.encode(v)) for k, v in scene_objects.items()}
+    gb = camera_like_gbuffer(rng, 67, 89, list(enc))
+    single = Renderer(enc, device=runtime, cell_cache=False)
+    cached = Renderer(enc, device=runtime)
+    assert cached.cell_cache and not single.cell_cache
+    a, ref = single.render(gb), single.reference(gb)
+    fg = gb.object_index >= 0
+
+    def same(b, lod=None):
+        a_ = a if lod is None else single.render(gb, lod=lod)
+        assert np.all(b[~fg] == 0) and np.any(b > 0)
+        assert rel(b, a_) <= 1e-5, rel(b, a_)
+        assert np.abs(b - a_).max() <= 1e-5 * np.abs(a_).max(), np.abs(b - a_).max()
+    assert rel(a, ref) <= 1e-5
+    same(cached.render(gb))
+    st = cached.cache_stats
+    assert 0 < st["texels"] <= len(cached.tables["records"]) and st["missed_pixels"] < 0.2 * fg.sum(), st
+    sparse = Renderer(enc, device=runtime, need_stride=7, margin=0)     # texels no sample sees: fallback
+    same(sparse.render(gb))
+    assert sparse.cache_stats["missed_pixels"] > 0, sparse.cache_stats
+    full = Renderer(enc, device=runtime, need_stride=1)
+    same(full.render(gb))
+    assert full.cache_stats["missed_pixels"] == 0, full.cache_stats     # every pixel from the cells
+    same(cached.render(gb, lod=1), lod=1)
+    # A cache too small for the frame's windows: the texels left out are shaded from their codes,
+    # the same image; the next frame has a cache of the size the windows took.
+    small = Renderer(enc, device=runtime, need_stride=1)
+    wanted = full.cache_stats["wanted_cells"] * small.channels
+    small._cache_capacity = wanted // 3
+    same(small.render(gb))
+    st = small.cache_stats
+    assert st["cells"] * small.channels <= wanted // 3 and st["missed_pixels"] > 0.2 * fg.sum(), st
+    assert small._cache_capacity == wanted
+    same(small.render(gb))
+    assert small.cache_stats["missed_pixels"] == 0 and small.cache_stats["cells"] == full.cache_stats["cells"]

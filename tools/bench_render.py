@@ -2,7 +2,7 @@
 """Shading speed at 1280x720 on the built-in teapot scene, measured in one run.
 
 shade_ms        EOB shading kernel time per frame (OpenCL profiling events, best of --repeat): the
-                cell-cache shader's launches together (slfcl.render, eob_cells.cl)
+                cell-cache shader's launches together (slfcl.render, cells.cl)
 shade_wall_ms   shade_ms + host_ms, the median over --repeat frames of each frame's wall time less
                 its kernel time (uploads, the host's steps between the launches, the read-back)
 single_pass_ms  the single-pass EOB shader (shade.cl + eob_shade.cl) on the same view; cells_speedup

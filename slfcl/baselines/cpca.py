@@ -147,6 +147,8 @@ class CPCACodec(Codec):
     shader = Shader(files=("footprint.cl", "cpca_shade.cl", "shade.cl"), kernel="shade",
                     tables=("records", "weights", "means", "comps"), refs=("means", "weights", None, "comps"),
                     bound="MAXQ", twin=shade_cpca)
+    # The renderer's cell cache (cl_kernels/cells.cl): this codec's decode pass and its arguments
+    cell_decoder = ("cpca_cells.cl", "cpca_decode_cells")
     _params = ("n_clusters", "n_components", "allocation", "iterations", "random_state", "bits", "prune")
     # Parameters added after format v1: left out of a v1 mode's config at their default, so the
     # config stored in an older file reads back equal to itself.
@@ -463,6 +465,14 @@ class CPCACodec(Codec):
         check_shadeable(geo, bound)
         records = np.stack([cluster, t["w_off"][:-1], w_cnt, first_comp], axis=1).astype(np.int64)
         return {"geometry": geo, "records": records, "weights": w, "means": means, "comps": comps}
+
+    @staticmethod
+    def cell_tables(tables: dict, texel_object: np.ndarray) -> list:
+        """cpca_decode_cells's tables after the cache records (a name: the renderer's table of
+        that name): the means and components each with 16 values of padding (vector loads)."""
+        pad = np.zeros(16, np.float32)
+        return ["records", "weights", np.concatenate([tables["means"].ravel(), pad]),
+                np.concatenate([tables["comps"].ravel(), pad])]
 
     @classmethod
     def decode_parts(cls, header, sections, device=None):

@@ -1,0 +1,50 @@
+/* cpca_cells.cl — CPCA's decode pass of the cell cache (cells.cl; program: footprint.cl,
+ * cpca_shade.cl, cells.cl, this file): each listed texel's window of direction cells decoded as
+ * the single pass decodes a cell, H = mean_k + sum_j w_j component_kj over the first min(q, cap)
+ * components, in the same order with the same FMAs (the same cell values), clamped at 0 per cell
+ * as the decoder clamps.
+ *
+ * A window row's cells lie together in the means and components ((i, j, channel) in C order), so
+ * per row and component one run of nj * NC values is read as float16 vectors and summed lane by
+ * lane (a work-item per texel: PoCL does not vectorise across texels here, loops of varying
+ * length; the vector types do it within one), then scattered to the cache's NC planes. */
+
+__kernel void cpca_decode_cells(
+    __global const int *live,           /* cells_place's list of texels with a cached window, */
+    __global const int *counts,         /*   counts[0] of them */
+    __global const int4 *cache_rec,     /* (n_texels,) first value, i_lo, j_lo, ni | nj << 16 */
+    __global const int4 *records,       /* cpca_shade.cl's tables, means and components each */
+    __global const float *weights,      /*   followed by 16 values of padding: a vector load */
+    __global const float *means,        /*   past the last row stays inside */
+    __global const float *comps,
+    const int cap,
+    __global float *cache)              /* per texel NC planes of ni x nj cells, one texel after the other */
+{
+    const int g = get_global_id(0);
+    if (g >= counts[0]) return;
+    const int tex = live[g];
+    const int4 cr = cache_rec[tex];
+    const int ni = cr.w & 0xFFFF, nj = cr.w >> 16, plane = ni * nj;
+    const int4 rec = records[tex];
+    const int q = min(min(rec.z, MAXQ), cap);
+    __global const float *wt = weights + rec.y;
+    __global float *H = cache + cr.x;
+    const int run = nj * NC;
+    for (int a = 0; a < ni; ++a) {
+        const int row = ((cr.y + a) * M2 + cr.z) * NC;          /* the run's first value in a cell table */
+        __global const float *mu = means + rec.x * CPCA_D + row;
+        __global const float *C = comps + rec.w * CPCA_D + row;
+        for (int o = 0; o < run; o += 16) {
+            float16 h = vload16(0, mu + o);
+            for (int j = 0; j < q; ++j)
+                h = fma((float16)wt[j], vload16(0, C + j * CPCA_D + o), h);
+            float v[16];
+            vstore16(fmax(h, (float16)0.0f), 0, v);
+            const int nb = min(16, run - o);
+            for (int b = 0; b < nb; ++b) {
+                const int cell = (o + b) / NC, ch = (o + b) - cell * NC;
+                H[ch * plane + a * nj + cell] = v[b];
+            }
+        }
+    }
+}
