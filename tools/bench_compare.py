@@ -5,11 +5,12 @@ eob_minus_cpca_db   SNR(EOB) - SNR(CPCA) in dB at equal file bytes (each codec's
                     to within 2 % of the budget), averaged over the budgets; likewise
 eob_minus_sh_db     ... against per-texel spherical harmonics, and
 eob_minus_ksvd_db   ... against the learned sparse dictionary (K-SVD)
-eob_vs_cpca_fps     EOB shading fps / CPCA shading fps (EOB's cell-cache shader vs shade_cpca kernel
-                    time, best of --repeat launches interleaved with each other, on the same view),
-                    averaged over the budgets;
-eob_single_vs_cpca_fps  the same with EOB's single-pass shader (shade.cl + eob_shade.cl): the codecs'
-                    per-pixel cost alike (the cell cache would serve CPCA as well)
+eob_vs_cpca_fps_cached  EOB shading fps / CPCA shading fps, both through the renderer's cell cache
+                    (cells.cl: each codec's decode pass, the per-pixel pass shared), at equal bytes,
+                    best of --repeat frames interleaved with each other on the same view, averaged over
+                    the budgets; kernel time (OpenCL profiling) and, as ..._wall, the frame's wall time;
+eob_vs_cpca_fps_single  the same with each codec's single-pass shader (shade.cl + eob_shade.cl /
+                    cpca_shade.cl); each line also gives each image's PSNR against the raw-SLF render;
 eob_minus_cpca_image_db  image PSNR(EOB) - PSNR(CPCA) on that view, each against the uncompressed
                     SLF's render by the raw-SLF shader (tone-mapped sRGB, peak 1, object pixels),
                     averaged over the budgets: a speed win that costs quality shows here;
@@ -31,24 +32,25 @@ import warnings
 
 import numpy as np
 
-import slfcl
 from slfcl import io
 from slfcl.render import Renderer
 from slfcl.report import CODEC_NAMES, budget_label, choose_object, default_codec, measure_codecs, parse_budget
 
 
-def interleaved_ms(renderers: dict, gb, repeat) -> dict:
-    """Best kernel ms of each renderer, launches interleaved round by round."""
+def interleaved_ms(renderers: dict, gb, repeat) -> tuple[dict, dict, dict]:
+    """Best kernel ms and best wall ms of each renderer, frames interleaved round by round (the
+    machine's load weighs on all alike), and each renderer's image."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)      # other objects of the view shade black
-        best = {k: float("inf") for k in renderers}
-        for r in renderers.values():
-            r.render(gb)
+        kern = {k: float("inf") for k in renderers}
+        wall = dict(kern)
+        images = {k: r.render(gb) for k, r in renderers.items()}    # warm-up (builds, buffers)
         for _ in range(max(1, repeat)):
             for k, r in renderers.items():
                 r.render(gb)
-                best[k] = min(best[k], r.timing["kernel_ms"])
-    return best
+                kern[k] = min(kern[k], r.timing["kernel_ms"])
+                wall[k] = min(wall[k], r.timing["wall_ms"])
+    return kern, wall, images
 
 
 def main():
@@ -114,25 +116,28 @@ def main():
     for other in ("cpca", "sh", "ksvd"):
         d = [by[("eob", b)]["snr_db"] - by[(other, b)]["snr_db"] for b in labels if ("eob", b) in by and (other, b) in by]
         figures[f"eob_minus_{other}_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
-    # The speed ratios from launches interleaved round by round (the table's times were taken one
-    # codec after the other, while the machine's load changed): each file re-encoded from its
-    # row's config (the same bytes: the codecs are deterministic, checked).
-    fps, fps1 = [], []
+    # The speed ratios from frames interleaved round by round (the table's times were taken one
+    # codec after the other, while the machine's load changed), on the rows' own files.
+    from slfcl.report.measure import _psnr
+    ratios = {k: [] for k in ("cached", "cached_wall", "single", "single_wall")}
     for b in labels:
         if ("eob", b) not in by or ("cpca", b) not in by:
             continue
-        files = {c: slfcl.get_codec(by[(c, b)]["config"]).encode(slf, progress=False) for c in ("eob", "cpca")}
-        for c, data in files.items():
-            if len(data) != by[(c, b)]["bytes"]:
-                raise SystemExit(f"{c} at {b}: re-encoding gave {len(data)} bytes, not {by[(c, b)]['bytes']}")
-        rs = {"eob": Renderer({name: files["eob"]}), "single": Renderer({name: files["eob"]}, cell_cache=False),
-              "cpca": Renderer({name: files["cpca"]})}
-        ms = interleaved_ms(rs, view, a.repeat)
-        print(f"interleaved at {b}: " + ", ".join(f"{k} {v:.2f} ms" for k, v in ms.items()))
-        fps.append(ms["cpca"] / ms["eob"])
-        fps1.append(ms["cpca"] / ms["single"])
-    figures["eob_vs_cpca_fps"] = float(np.mean(fps)) if len(fps) == len(labels) else float("nan")
-    figures["eob_single_vs_cpca_fps"] = float(np.mean(fps1)) if len(fps1) == len(labels) else float("nan")
+        files = {c: extras["files"][(c, b)] for c in ("eob", "cpca")}
+        rs = {f"{c}_{m}": Renderer({name: files[c]}, cell_cache=m == "cached") for c in ("eob", "cpca")
+              for m in ("cached", "single")}
+        assert rs["eob_cached"].cell_cache and rs["cpca_cached"].cell_cache
+        kern, wall, images = interleaved_ms(rs, view, a.repeat)
+        psnr = {k: _psnr(extras["raw_image"], img, extras["fg"]) for k, img in images.items()} \
+            if extras.get("raw_image") is not None else {}
+        print(f"interleaved at {b} (eob {len(files['eob'])} B, cpca {len(files['cpca'])} B): " + ", ".join(
+            f"{k} {kern[k]:.2f} ms kernel / {wall[k]:.2f} wall" + (f" / {psnr[k]:.2f} dB" if k in psnr else "")
+            for k in rs))
+        for m in ("cached", "single"):
+            ratios[m].append(kern[f"cpca_{m}"] / kern[f"eob_{m}"])
+            ratios[m + "_wall"].append(wall[f"cpca_{m}"] / wall[f"eob_{m}"])
+    for k, v in ratios.items():
+        figures[f"eob_vs_cpca_fps_{k}"] = float(np.mean(v)) if len(v) == len(labels) else float("nan")
     d = [by[("eob", b)]["psnr_vs_raw_db"] - by[("cpca", b)]["psnr_vs_raw_db"] for b in labels
          if ("eob", b) in by and ("cpca", b) in by and by[("eob", b)].get("psnr_vs_raw_db") is not None]
     figures["eob_minus_cpca_image_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")

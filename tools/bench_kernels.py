@@ -1,21 +1,29 @@
 #!/usr/bin/env python
-"""Kernel throughput against numpy on the same data, measured in one run.
+"""Kernel throughput against numpy doing the same work with the same output, measured in one run.
 
-projection_vs_blas     numpy's fastest batched projection (the best of: two large float32 GEMMs
-                       per exemplar, the stacked matmul, the stacked matmul over cache-sized
-                       blocks; layout change included) time / project.cl time (which also
-                       selects the top T and sums residuals); > 1 means the kernel is faster
+projection_vs_numpy_same_output  numpy's wall time / project.cl's wall time (> 1: the kernel is
+                       faster) for the same output from the same input: per (HRDF, exemplar) pair
+                       the projection S = U^T H V, the channel-summed energies, the top T of them
+                       (np.partition) and the residual (the energy of the rest) and count kept. The
+                       kernel's wall time includes its uploads (H, bases, pairs) and read-backs;
+                       numpy works over cache-sized blocks of HRDFs into buffers allocated once
+                       (the best of two forms: two GEMMs per exemplar and block, or the stacked
+                       matmul), its full S never written. Both sides' residuals are compared.
 reconstruct_vs_memcpy  time of the faster copy of the decoded output's size (numpy, or an OpenCL
                        float4 copy kernel on every core; the memory floor) / reconstruct.cl time;
                        1 would be decoding at memory speed
+blas               numpy's BLAS library, version, threads and the architecture it runs kernels for
+                   (threadpoolctl). OPENBLAS_CORETYPE and OPENBLAS_L2_SIZE are removed from this
+                   tool's environment (it starts itself again without them, printed): they pick
+                   another kernel set or blocking than the BLAS build's own detection, which
+                   decides which numpy form is fastest (measured: 2.0-2.3x slower GEMMs).
 
-Kernel times are OpenCL profiling-event times; *_wall_ms include transfers. Best of --repeat.
-Fair by construction: the same data and float32 work on both sides, builds and first calls
-outside the timing, and every output written into memory that was written before (numpy's
-buffers are allocated once; the decoder reuses its device output buffer).
+Best of --repeat calls each, builds and first calls outside the timing.
 Usage: python tools/bench_kernels.py [--n 16384] [--m 16] [--channels 3] [--exemplars 8] [--T 16]
 """
 import argparse
+import os
+import sys
 import time
 
 import numpy as np
@@ -24,6 +32,26 @@ from scipy.stats import ortho_group
 from slfcl import kernels
 from slfcl.cl import get_runtime
 from slfcl.synthetic import glossy_slf
+
+BLAS_ENV = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
+
+
+def without_blas_env():
+    """Start this tool again without BLAS_ENV (read once, when the BLAS library loads) if set."""
+    found = {k: os.environ[k] for k in BLAS_ENV if k in os.environ}
+    if found and not os.environ.get("SLFCL_BENCH_BLAS_ENV_REMOVED"):
+        env = {k: v for k, v in os.environ.items() if k not in BLAS_ENV}
+        env["SLFCL_BENCH_BLAS_ENV_REMOVED"] = " ".join(f"{k}={v}" for k, v in found.items())
+        sys.stdout.flush()
+        os.execve(sys.executable, [sys.executable, *sys.argv], env)
+
+
+def blas_info() -> str:
+    from threadpoolctl import threadpool_info
+    libs = [f"{d.get('internal_api')} {d.get('version')} ({d.get('filepath', '').rsplit('/', 1)[-1]}), "
+            f"{d.get('num_threads')} threads, architecture {d.get('architecture', '?')}"
+            for d in threadpool_info() if d.get("user_api") == "blas"]
+    return "; ".join(libs) or "none found"
 
 
 def best(f, repeat):
@@ -56,6 +84,7 @@ def main():
     ap.add_argument("--T", type=int, default=16)
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args()
+    without_blas_env()
     rt = get_runtime()
     m, C, K = a.m, a.channels, a.exemplars
     side = int(np.ceil(np.sqrt(a.n)))
@@ -66,53 +95,64 @@ def main():
     V = np.stack([ortho_group.rvs(m, random_state=rng) for _ in range(K)]).astype(np.float32)
     ph, pe = np.repeat(np.arange(n), K), np.tile(np.arange(K), n)
     print(f"device: {rt.device.name}")
+    removed = os.environ.get("SLFCL_BENCH_BLAS_ENV_REMOVED")
+    print(f"blas: {blas_info()}" + (f" (removed from the environment: {removed})" if removed else ""))
     print(f"data: {n} HRDFs of {m}x{m}x{C}, {K} exemplars, T = {a.T}: {n * K} projections")
 
     kernels.project(H[:64], U, V, ph[:64 * K] % 64, pe[:64 * K], kmax=a.T, runtime=rt)   # build outside timing
-    t_wall, t_kern, _ = best_kernel(
+    t_wall, t_kern, (res_cl, cnt_cl) = best_kernel(
         lambda prof: kernels.project(H, U, V, ph, pe, kmax=a.T, runtime=rt, profile=prof), a.repeat)
 
-    # Every numpy output and intermediate is allocated (and written) once, outside the timing:
-    # the timed calls pay for arithmetic and memory traffic, not for first-touch page faults.
-    Ht = np.empty((m, n, C, m), np.float32)                                  # (i, n c j)
-    Hc = np.empty((n, C, m, m), np.float32)                                  # (n, c, i, j)
-    S_out = np.ones((K, n, C, m, m), np.float32)
-    A_tmp = np.ones((m, n * C * m), np.float32)
-    B_tmp = np.ones((n, C, m, m), np.float32)
+    # numpy: the same output (residual and count per pair h * K + k) by blocks of HRDFs; every
+    # buffer allocated (and written) once, outside the timing.
+    blk = 256
+    mm, drop = m * m, m * m - a.T
     UT = np.ascontiguousarray(U.transpose(0, 2, 1))
+    Hc = np.empty((blk, C, m, m), np.float32)                 # a block as (h, c, i, j)
+    Ht = np.empty((m, blk, C, m), np.float32)                 # a block as (i, h c j)
+    A = np.empty((m, blk * C * m), np.float32)
+    B = np.empty((blk, C, m, m), np.float32)
+    S = np.empty((blk, C, m, m), np.float32)
+    E = np.empty((K, blk, mm), np.float32)
+    res_np = np.empty((n, K))
+    cnt_np = np.empty((n, K), np.int32)
 
-    def numpy_gemm():   # S[a] = U_a^T H V_a for all HRDFs and channels: two GEMMs per exemplar
-        np.copyto(Ht, H.transpose(1, 0, 3, 2))
-        for k in range(K):
-            np.matmul(UT[k], Ht.reshape(m, -1), out=A_tmp)                   # (p, n c j)
-            np.matmul(A_tmp.reshape(-1, m), V[k], out=S_out[k].reshape(-1, m))
-        return S_out
+    def select(s, b):         # energies -> top T kept (np.partition), the rest's sum, count kept
+        e = E[:, :b]
+        part = np.partition(e, drop - 1, axis=2) if 0 < drop < mm else e
+        res_np[s:s + b] = part[:, :, :drop].sum(axis=2, dtype=np.float64).T
+        cnt_np[s:s + b] = np.minimum(np.count_nonzero(e, axis=2), a.T).T
 
-    def numpy_batched():  # the plain stacked form, for comparison
-        np.copyto(Hc, H.transpose(0, 3, 1, 2))
-        for k in range(K):
-            np.matmul(np.matmul(UT[k], Hc, out=B_tmp), V[k], out=S_out[k])
-        return S_out
-
-    def numpy_chunked(chunk=256):  # the stacked form over cache-sized blocks of HRDFs
-        np.copyto(Hc, H.transpose(0, 3, 1, 2))
-        for s in range(0, n, chunk):
-            blk = Hc[s:s + chunk]
+    def numpy_gemm():         # per block and exemplar two GEMMs: S = U^T (H V)
+        for s in range(0, n, blk):
+            b = min(blk, n - s)
+            np.copyto(Ht[:, :b], H[s:s + b].transpose(1, 0, 3, 2))
             for k in range(K):
-                np.matmul(np.matmul(UT[k], blk, out=B_tmp[:len(blk)]), V[k], out=S_out[k, s:s + chunk])
-        return S_out
-    t_gemm, S = best(numpy_gemm, a.repeat)
-    t_batched, _ = best(numpy_batched, a.repeat)
-    t_chunked, _ = best(numpy_chunked, a.repeat)
-    t_blas = min(t_gemm, t_batched, t_chunked)
-    # Same work: the top-T residuals of numpy's projections (chunked layout, run last) are the
-    # kernel's, for the first HRDFs.
-    few = 64
-    e = (S_out[:, :few].astype(np.float64) ** 2).sum(axis=2).reshape(K, few, -1)      # (K, few, m*m)
-    res_np = np.sort(e, axis=2)[:, :, :-a.T].sum(axis=2).T.ravel()                   # pairs h*K + k
-    res_cl, _ = kernels.project(H[:few], U, V, ph[:few * K], pe[:few * K], kmax=a.T, runtime=rt)
-    if not np.allclose(res_cl, res_np, rtol=1e-4, atol=1e-12):
-        raise SystemExit("bench_kernels: numpy's projections disagree with project.cl's")
+                np.matmul(UT[k], Ht[:, :b].reshape(m, -1), out=A[:, :b * C * m])                  # (p, h c j)
+                np.matmul(A[:, :b * C * m].reshape(-1, m), V[k], out=S[:b].reshape(-1, m))        # (p h c, q)
+                Sv = S[:b].reshape(m, b, C, mm // m)
+                np.einsum("ihcj,ihcj->hij", Sv, Sv, out=E[k, :b].reshape(b, m, m))
+            select(s, b)
+        return res_np
+
+    def numpy_stacked():      # per block and exemplar the stacked matmul (U^T H) V
+        for s in range(0, n, blk):
+            b = min(blk, n - s)
+            np.copyto(Hc[:b], H[s:s + b].transpose(0, 3, 1, 2))
+            for k in range(K):
+                np.matmul(np.matmul(UT[k], Hc[:b], out=B[:b]), V[k], out=S[:b])
+                np.einsum("hcij,hcij->hij", S[:b], S[:b], out=E[k, :b].reshape(b, m, m))
+            select(s, b)
+        return res_np
+    forms = {}
+    for name, f in (("gemm", numpy_gemm), ("stacked", numpy_stacked)):
+        f()                                                   # first call outside the timing
+        forms[name], _ = best(f, a.repeat)
+        if not (np.allclose(res_np.ravel(), res_cl, rtol=1e-4, atol=1e-9 * float(np.max(res_cl, initial=1.0)))
+                and np.array_equal(cnt_np.ravel(), cnt_cl)):
+            raise SystemExit(f"bench_kernels: numpy's {name} form disagrees with project.cl "
+                             f"(residuals {np.max(np.abs(res_np.ravel() - res_cl)):.3g} apart)")
+    t_numpy = min(forms.values())
     flops = 2.0 * n * K * C * m * m * (m + m)
 
     # Reconstruction: codes with T coefficients per HRDF.
@@ -144,16 +184,15 @@ def main():
     gbs = 2 * out.nbytes / t_copy / 1e9
 
     print(f"projection_kernel_ms: {t_kern * 1e3:.1f}")
-    print(f"projection_wall_ms: {t_wall * 1e3:.1f}")
-    print(f"projection_gflops: {flops / t_kern / 1e9:.1f}")
-    print(f"numpy_gemm_ms: {t_gemm * 1e3:.1f}")
-    print(f"numpy_batched_matmul_ms: {t_batched * 1e3:.1f}")
-    print(f"numpy_chunked_matmul_ms: {t_chunked * 1e3:.1f}")
+    print(f"projection_wall_ms: {t_wall * 1e3:.1f} (uploads and read-backs included)")
+    print(f"projection_gflops: {flops / t_kern / 1e9:.1f} (kernel time)")
+    for k, v in forms.items():
+        print(f"numpy_{k}_ms: {v * 1e3:.1f} (projection, top {a.T} by np.partition, residuals)")
     print(f"reconstruct_kernel_ms: {t_rkern * 1e3:.1f}")
     print(f"reconstruct_wall_ms: {t_rwall * 1e3:.1f}")
     print(f"memcpy_ms: {t_copy * 1e3:.1f} ({out.nbytes / 1e6:.1f} MB, {gbs:.1f} GB/s read+write; "
           f"numpy {t_npcopy * 1e3:.1f}, OpenCL {t_clcopy * 1e3:.1f})")
-    print(f"projection_vs_blas: {t_blas / t_kern:.2f}")
+    print(f"projection_vs_numpy_same_output: {t_numpy / t_wall:.2f}")
     print(f"reconstruct_vs_memcpy: {t_copy / t_rkern:.2f}")
 
 

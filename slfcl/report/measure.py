@@ -201,7 +201,7 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
                "image_psnr_db": _psnr(reference, raw_img, fg) if reference is not None else None,
                "psnr_vs_raw_db": None, "encode_s": None, "decode_s": None, "shade_ms": raw_ms, "shader": "raw",
                "status": "ok"}
-    extras = {"raw": raw_row, "images": {}, "stats": {}, "gb": view, "raw_image": raw_img, "fg": fg}
+    extras = {"raw": raw_row, "images": {}, "stats": {}, "files": {}, "gb": view, "raw_image": raw_img, "fg": fg}
     rows = []
     jobs = [(c, b) for b in budgets for c in codecs]
     bar = tqdm(jobs, desc="report", unit="encode", disable=None if progress else True)
@@ -229,6 +229,7 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             row["settings"] = _settings(used)
             row["bytes"] = len(data)
             row["ratio"] = slf.nbytes / len(data)
+            extras["files"][(cname, label)] = data
             decode(data, device=device)
             t = time.perf_counter()
             back = decode(data, device=device)
@@ -243,7 +244,7 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             if getattr(renderer, "cell_cache", False):    # the single-pass shader too, for comparisons
                 single = Renderer({name: data}, device=device, cell_cache=False)
                 row["single_pass_ms"] = _shade(single, view, repeat)[1]
-                if real_view:
+                if real_view and used.codec_id == "eob":      # the level of detail: EOB's coefficient prefixes
                     row["lod"] = lod_curve(renderer, view, raw_img, fg, repeat, single)
             if real_view:
                 row["psnr_vs_raw_db"] = _psnr(raw_img, img, fg)
