@@ -91,6 +91,55 @@ def _heat(err01: np.ndarray) -> np.ndarray:
         return np.stack([e, e ** 2, e ** 4], axis=-1)
 
 
+MIN_PANEL_WIDTH = 320      # pixels a panel of the side-by-side is shown at, at least (small views upscaled)
+
+
+def side_by_side(path, left: np.ndarray, left_title: str, img: np.ndarray, img_title: str, fg: np.ndarray):
+    """reference | decoded | error, labelled, each panel at least MIN_PANEL_WIDTH pixels wide
+    (nearest-neighbour upscaling of a small view): the error is |left - img| in sRGB (mean over
+    channels) over the object's pixels only (the background, where nothing is decoded, gray), on a
+    colour scale from 0 to the 99th percentile of the object's error."""
+    err = np.abs(left - img).mean(axis=2)
+    top = float(np.quantile(err[fg], 0.99)) if fg.any() else 0.0
+    top = top if top > 0 else 1.0
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:  # pragma: no cover - the report extra brings matplotlib
+        from . import io
+        e = np.where(fg[..., None], _heat(err / top), 0.5)
+        rep = max(1, -(-MIN_PANEL_WIDTH // img.shape[1]))
+        io.save_png(path, np.repeat(np.repeat(np.concatenate([left, img, e], axis=1), rep, 0), rep, 1))
+        return
+    h, w = fg.shape
+    scale = max(1.0, MIN_PANEL_WIDTH / w) * 1.15     # the margins trimmed below take about a tenth
+    dpi = 100
+    pw, ph = w * scale / dpi, h * scale / dpi
+    fig, axes = plt.subplots(1, 4, figsize=(3 * pw + 0.9, ph + 0.5), dpi=dpi,
+                             gridspec_kw={"wspace": 0.03, "width_ratios": [pw, pw, pw, 0.12]})
+    for ax, pic, title in ((axes[0], left, left_title), (axes[1], img, img_title)):
+        ax.imshow(np.clip(pic, 0, 1), interpolation="nearest")
+        ax.set_title(title, fontsize=9)
+    shown = np.ma.masked_where(~fg, err)
+    cmap = plt.get_cmap("inferno").copy()
+    cmap.set_bad((0.5, 0.5, 0.5))
+    im = axes[2].imshow(shown, cmap=cmap, vmin=0, vmax=top, interpolation="nearest")
+    axes[2].set_title("|error| on the object (gray: none)", fontsize=9)
+    for ax in axes[:3]:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    cb = fig.colorbar(im, cax=axes[3])
+    cb.ax.tick_params(labelsize=7)
+    cb.set_label("sRGB error (0..1)", fontsize=8)
+    fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    plt.close(fig)
+
+
+def raw_bytes_of(slfs: dict) -> int:
+    return sum(s.nbytes for s in slfs.values())
+
+
 def run_demo(args) -> int:
     from . import container, io
     from .codecs import decode
@@ -141,8 +190,10 @@ def run_demo(args) -> int:
         if ref is not None:
             psnr_eob.append(psnr_db(tonemap(ref)[fg], tonemap(img)[fg]))
             psnr_raw.append(psnr_db(tonemap(ref)[fg], tonemap(img_raw)[fg]))
-        err = np.abs(left - tonemap(img)).mean(axis=2) * 4.0          # x4: small errors stay visible
-        io.save_png(out / f"side_by_side_{k:03d}.png", np.concatenate([left, tonemap(img), _heat(err)], axis=1))
+        p_img = psnr_eob[-1] if ref is not None else psnr_codec[-1]
+        side_by_side(out / f"side_by_side_{k:03d}.png", left,
+                     "path-traced reference" if ref is not None else "uncompressed SLF",
+                     tonemap(img), f"decoded (EOB, {raw_bytes_of(slfs) / len(scene_bytes):.0f}:1), {p_img:.2f} dB", fg)
 
     print(f"{'object':<14} {'texels':>7} {'bytes':>9} {'ratio':>8} {'SNR dB':>7} {'encode s':>9} {'coef/texel':>10}")
     for r in rows:
@@ -161,7 +212,7 @@ def run_demo(args) -> int:
     }
     with io.atomic_path(out / "figures.json") as tmp:
         Path(tmp).write_text(json.dumps(figures, indent=2) + "\n")
-    print(f"files: {out}/scene.slfc, frame_*.exr/png, side_by_side_*.png (reference | decoded | error x4), figures.json")
+    print(f"files: {out}/scene.slfc, frame_*.exr/png, side_by_side_*.png (reference | decoded | error on the object, labelled), figures.json")
     print("PSNR: sRGB tone-mapped, [0, 1]-clipped, over object pixels; SNR over all radiance values")
     for k, v in figures.items():
         print(f"{k}: {v:.2f}" if isinstance(v, float) else f"{k}: {v}")

@@ -27,6 +27,10 @@ def test_demo_quick_writes_everything_and_reuses_its_cache(runtime, tmp_path, ca
     assert (out / "scene.slfc").is_file() and (out / "frame_000.exr").is_file() and (out / "frame_000.png").is_file()
     side = out / "side_by_side_000.png"
     assert side.is_file() and side.stat().st_size > 1000
+    from matplotlib.image import imread
+    from slfcl.demo import MIN_PANEL_WIDTH
+    h, w = imread(side).shape[:2]                 # three labelled panels of a readable size (96x72 upscaled)
+    assert w >= 3 * 0.9 * MIN_PANEL_WIDTH and h >= 0.9 * MIN_PANEL_WIDTH * 72 / 96, (w, h)
     frame = io.load_frame(out / "frame_000.exr")
     assert frame.shape == (72, 96, 3) and np.all(np.isfinite(frame)) and frame.max() > 0
     # Second run: the capture and the views come from the cache.

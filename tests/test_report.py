@@ -190,3 +190,20 @@ def test_log_axes_have_labels_that_do_not_overlap(lo, hi):
     plt.close(fig)
     assert len(boxes) >= 2, (lo, hi, len(boxes))
     assert all(a.x1 < b.x0 for a, b in zip(boxes, boxes[1:])), [(b.x0, b.x1) for b in boxes]
+
+
+def test_progress_lines_without_a_terminal(inputs, tmp_path, capsys):
+    """Where the progress stream is no terminal (here captured) the report and the EOB sweep
+    print one plain line per step as it starts, and a line when done."""
+    d, big = inputs
+    report.run_report(str(d / "slf.exr"), tmp_path / "p", gbuffer=str(d / "view.exr"), codecs="sh", budgets="8,9kB",
+                      iterations=(), progress=True)
+    tiny = {"n_clusters": 2, "n_exemplars": 2, "train_sparsity": 4}
+    report.eob_sweep(report.default_codec("eob", **tiny), big, (0, 1), progress=True)
+    err = capsys.readouterr().err
+    for line in ("report 1/2: sh @ 8x (elapsed ", "report 2/2: sh @ 9000B", "report: 2 encodes done in ",
+                 "EOB iterations 1/2: max_iter 0", "EOB iterations 2/2: max_iter 1", "EOB iterations: 2 runs done in "):
+        assert line in err, (line, err)
+    report.run_report(str(d / "slf.exr"), tmp_path / "q", gbuffer=str(d / "view.exr"), codecs="sh", budgets="8",
+                      iterations=(), progress=False)
+    assert "report" not in capsys.readouterr().err                  # -q: nothing

@@ -20,6 +20,41 @@ from ..rate import encode_to_size, rate_knob
 from ..render import Renderer
 
 CODEC_NAMES = ("eob", "cpca", "sh", "ksvd")
+
+
+class ProgressLines:
+    """Progress over ``items``: tqdm's bar where the progress stream (stderr) is a terminal, else
+    (a log file, a pipe) one plain line per item as it starts, flushed: ``report 3/20: eob @ 20:1
+    (elapsed 41 s)``, and one when all are done. ``set_postfix_str`` names the item (as tqdm's)."""
+
+    def __init__(self, items, desc: str, unit: str, enabled: bool, stream=None):
+        self.items, self.desc, self.unit, self.enabled = list(items), desc, unit, enabled
+        self.stream = stream if stream is not None else sys.stderr
+        self.bar = None
+        self.label = ""
+        isatty = getattr(self.stream, "isatty", None)
+        if enabled and isatty is not None and isatty():
+            from tqdm.auto import tqdm
+            self.bar = tqdm(self.items, desc=desc, unit=unit, file=self.stream)
+
+    def set_postfix_str(self, text: str):
+        self.label = text
+        if self.bar is not None:
+            self.bar.set_postfix_str(text)
+        elif self.enabled:
+            print(f"{self.desc} {self._i + 1}/{len(self.items)}: {text} (elapsed {time.perf_counter() - self._t0:.0f} s)",
+                  file=self.stream, flush=True)
+
+    def __iter__(self):
+        if self.bar is not None:
+            yield from self.bar
+            return
+        self._t0 = time.perf_counter()
+        for self._i, item in enumerate(self.items):
+            yield item
+        if self.enabled:
+            print(f"{self.desc}: {len(self.items)} {self.unit}s done in {time.perf_counter() - self._t0:.0f} s",
+                  file=self.stream, flush=True)
 DEFAULT_BUDGETS = ("10", "20", "30", "60", "100")   # five points: curves a user can judge
 DEFAULT_ITERATIONS = (0, 1, 2, 4, 8)
 SYNTHETIC_VIEW = (360, 640)          # (H, W) of the timing view when no G-buffer is given
@@ -188,7 +223,6 @@ def measure_codecs(slf, name, codecs: dict, budgets, gb=None, reference=None, de
 
 
 def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat, rel_tol, keep_images):
-    from tqdm.auto import tqdm
     real_view = gb is not None
     view = gb if real_view else atlas_view(slf, name)
     fg = view.object_index == (view.objects.index(name) if name in view.objects else -2)
@@ -204,7 +238,7 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
     extras = {"raw": raw_row, "images": {}, "stats": {}, "files": {}, "gb": view, "raw_image": raw_img, "fg": fg}
     rows = []
     jobs = [(c, b) for b in budgets for c in codecs]
-    bar = tqdm(jobs, desc="report", unit="encode", disable=None if progress else True)
+    bar = ProgressLines(jobs, "report", "encode", progress)
     for cname, (kind, v) in bar:
         label = budget_label(kind, v)
         bar.set_postfix_str(f"{cname} @ {label}")
@@ -267,10 +301,11 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
 def eob_sweep(codec, slf, iterations=DEFAULT_ITERATIONS, device=None, progress=True, blas=1):
     """EOB at ``codec``'s settings with max_iter = each of ``iterations`` and tol = 0: per run
     max_iter, iterations run, encode seconds, bytes, SNR, and the training record (stats_)."""
-    from tqdm.auto import tqdm
     ref = slf.radiance[slf.mask]
     out = []
-    for m in tqdm(list(iterations), desc="EOB iterations", unit="run", disable=None if progress else True):
+    bar = ProgressLines(iterations, "EOB iterations", "run", progress)
+    for m in bar:
+        bar.set_postfix_str(f"max_iter {m}")
         c = get_codec({**codec.get_config(), "max_iter": int(m), "tol": 0.0})
         cache.clear()                       # a cold encode: training included
         with blas_threads(blas):
