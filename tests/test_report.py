@@ -207,3 +207,33 @@ def test_progress_lines_without_a_terminal(inputs, tmp_path, capsys):
     report.run_report(str(d / "slf.exr"), tmp_path / "q", gbuffer=str(d / "view.exr"), codecs="sh", budgets="8",
                       iterations=(), progress=False)
     assert "report" not in capsys.readouterr().err                  # -q: nothing
+
+
+def test_plot_labels_do_not_overlap_and_legends_stay_off_the_data(tmp_path):
+    """error_vs_time: budget labels of close points (four codecs, five budgets, near-equal times)
+    do not overlap one another, and the legend lies outside every panel; lod: the same for the cap
+    labels and the legend."""
+    from slfcl.report import plots
+    rng = np.random.default_rng(3)
+    rows = []
+    for c, base in (("eob", 30), ("cpca", 29.5), ("sh", 20), ("ksvd", 29)):
+        for b in (10, 20, 30, 60, 100):
+            rows.append({"codec": c, "budget": f"{b}x", "bytes": 600000 // b, "status": "ok",
+                         "snr_db": base - 3 * np.log(b / 10) + rng.normal(0, 0.05), "encode_s": 2 + 0.1 * rng.random(),
+                         "decode_s": 0.05 + 0.001 * rng.random(), "shade_ms": 3.0 + 0.05 * rng.random(),
+                         "shader": c if c in ("eob", "cpca") else "raw*",
+                         "lod": [{"lod": n, "shade_ms": 3 + 0.02 * n, "single_pass_ms": 10 + 2 * n,
+                                  "psnr_vs_raw_db": 30 - 10 / n - 3 * np.log(b / 10)} for n in (1, 2, 4, 8, 16, 32)]})
+    for fig in (plots.error_vs_time_figure(rows, "t", {"shade_ms": 2.9}), plots.lod_figure(rows[:5], "t")):
+        fig.canvas.draw()
+        r = fig.canvas.get_renderer()
+        axes = [ax for ax in fig.axes if ax.get_xlabel()]
+        for ax in axes:
+            boxes = [t.get_window_extent(r) for t in ax.texts]
+            assert len(boxes) >= 5
+            assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:]), ax.get_xlabel()
+        legends = fig.legends + [ax.get_legend() for ax in axes if ax.get_legend() is not None]
+        assert len(legends) == 1
+        lb = legends[0].get_window_extent(r)
+        assert not any(lb.overlaps(ax.get_window_extent(r)) for ax in axes)
+        plots._plt().close(fig)

@@ -118,29 +118,73 @@ def plot_rate_distortion(rows, out: Path, title: str) -> Path:
     return p
 
 
-def plot_error_vs_time(rows, out: Path, title: str, raw_row=None) -> Path:
+def place_labels(ax, points, texts, fontsize=7) -> list:
+    """Annotate each data point (x, y) with its text where the label overlaps no label placed
+    before it and no data point of the axes: the first free one of a few offsets around the point
+    (right above, right below, left above, left below, further out), else the least crowded.
+    Returns the annotations (the figure must have its final size: call after the layout)."""
+    fig = ax.figure
+    renderer = fig.canvas.get_renderer()
+    marks = np.concatenate([ln.get_transform().transform(np.column_stack(ln.get_data()).astype(float))
+                            for ln in ax.get_lines() if len(ln.get_xdata())] or [np.zeros((0, 2))])
+    placed, out = [], []
+    offsets = [(4, 3), (4, -11), (-4, 3), (-4, -11), (4, 12), (4, -20), (-4, 12), (-4, -20), (10, -4), (-10, -4)]
+    for (x, y), text in zip(points, texts):
+        best = None
+        for dx, dy in offsets:
+            a = ax.annotate(text, (x, y), xytext=(dx, dy), textcoords="offset points", fontsize=fontsize,
+                            ha="left" if dx >= 0 else "right", va="bottom")
+            bb = a.get_window_extent(renderer).expanded(1.05, 1.1)
+            hits = sum(bb.overlaps(o) for o in placed) + int(np.sum(
+                (marks[:, 0] >= bb.x0 - 3) & (marks[:, 0] <= bb.x1 + 3) & (marks[:, 1] >= bb.y0 - 3) & (marks[:, 1] <= bb.y1 + 3)))
+            if best is None or hits < best[0]:
+                if best is not None:
+                    best[1].remove()
+                best = (hits, a, bb)
+            else:
+                a.remove()
+            if hits == 0:
+                break
+        placed.append(best[2])
+        out.append(best[1])
+    return out
+
+
+def error_vs_time_figure(rows, title: str, raw_row=None):
+    """The figure of error_vs_time.png: SNR against encode, decode and shade time, one line per
+    codec through its budgets (labelled), one legend under the three panels (off the data)."""
     plt = _plt()
     ok = _ok(rows)
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
-    for ax, key, label in zip(axes, ("encode_s", "decode_s", "shade_ms"),
-                              ("encode seconds", "decode seconds", "shade ms / frame (kernel)")):
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.8))
+    keys = ("encode_s", "decode_s", "shade_ms")
+    for ax, key, label in zip(axes, keys, ("encode seconds", "decode seconds", "shade ms / frame (kernel)")):
         for cname in dict.fromkeys(r["codec"] for r in ok):
-            rs = [r for r in ok if r["codec"] == cname and r.get(key) is not None]
+            rs = sorted((r for r in ok if r["codec"] == cname and r.get(key) is not None), key=lambda r: r["bytes"])
             mk = "s" if rs and rs[0].get("shader") == "raw*" and key == "shade_ms" else "o"
-            ax.plot([r[key] for r in rs], [r["snr_db"] for r in rs], mk, color=COLOURS.get(cname),
-                    label=cname + (" (raw shader)" if mk == "s" else ""), ms=7)
-            for r in rs:
-                ax.annotate(r["budget"], (r[key], r["snr_db"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+            ax.plot([r[key] for r in rs], [r["snr_db"] for r in rs], mk + "-", color=COLOURS.get(cname),
+                    label=cname + (" (raw shader)" if mk == "s" else ""), ms=6, lw=0.8)
         if key == "shade_ms" and raw_row is not None:
             ax.axvline(raw_row["shade_ms"], color="k", ls=":", label="uncompressed (raw shader)")
         ax.set(xlabel=label, ylabel="SNR (dB)")
         log_x(ax)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle("error against run time — " + title, fontsize=9)
-    fig.tight_layout(rect=(0, 0, 1, 0.92))
+    handles = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), 6), fontsize=8,
+               frameon=False)
+    fig.suptitle("error against run time (point labels: budget) — " + title, fontsize=9)
+    fig.tight_layout(rect=(0, 0.08, 1, 0.93))
+    for ax, key in zip(axes, keys):
+        pts = [(r[key], r["snr_db"], r["budget"]) for r in ok if r.get(key) is not None]
+        place_labels(ax, [(x, y) for x, y, _ in pts], [b for _, _, b in pts])
+    return fig
+
+
+def plot_error_vs_time(rows, out: Path, title: str, raw_row=None) -> Path:
     p = out / "error_vs_time.png"
-    save_figure(fig, p, dpi=110)
+    save_figure(error_vs_time_figure(rows, title, raw_row), p, dpi=110)
     return p
 
 
@@ -238,22 +282,36 @@ def write_lod(rows, out: Path, title: str) -> list[Path]:
             for p in r["lod"]:
                 w.writerow((r["codec"], r["budget"], p["lod"], p["shade_ms"], p.get("single_pass_ms", ""),
                             p["psnr_vs_raw_db"], p["bound_mean"]))
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for r in have:
-        xs, ys = [p["shade_ms"] for p in r["lod"]], [p["psnr_vs_raw_db"] for p in r["lod"]]
-        line, = ax.plot(xs, ys, "o-", label=f"{r['codec']} @ {r['budget']} (cell cache)")
-        if all("single_pass_ms" in p for p in r["lod"]):
-            ax.plot([p["single_pass_ms"] for p in r["lod"]], ys, "s--", color=line.get_color(), alpha=0.6,
-                    label=f"{r['codec']} @ {r['budget']} (single pass)")
-        for p in r["lod"]:
-            ax.annotate(str(p["lod"]), (p["shade_ms"], p["psnr_vs_raw_db"]), fontsize=7, xytext=(3, 3),
-                        textcoords="offset points")
-    ax.set(xlabel="shade ms / frame (kernel)", ylabel="image PSNR vs raw (dB)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("level of detail: at most N coefficients per texel — " + title, fontsize=8)
-    fig.tight_layout()
     png = out / "lod.png"
-    save_figure(fig, png, dpi=110)
+    save_figure(lod_figure(have, title), png, dpi=110)
     return [csv_path, png]
+
+
+def lod_figure(have, title: str):
+    """The figure of lod.png: frame time (log) against image PSNR vs raw; a colour per budget, the
+    cell cache solid (circles), the single pass dashed (squares); the caps N labelled on the
+    largest budget's lines; the legend beside the axes, off the data."""
+    plt = _plt()
+    from matplotlib.lines import Line2D
+    fig, ax = plt.subplots(figsize=(8.5, 4.6))
+    colours = plt.get_cmap("viridis")(np.linspace(0.0, 0.85, max(len(have), 1)))
+    handles = []
+    for r, col in zip(have, colours):
+        ys = [p["psnr_vs_raw_db"] for p in r["lod"]]
+        ax.plot([p["shade_ms"] for p in r["lod"]], ys, "o-", color=col, ms=4)
+        if all("single_pass_ms" in p for p in r["lod"]):
+            ax.plot([p["single_pass_ms"] for p in r["lod"]], ys, "s--", color=col, alpha=0.7, ms=4)
+        handles.append(Line2D([], [], color=col, lw=3, label=f"{r['codec']} @ {r['budget']}"))
+    handles += [Line2D([], [], color="k", marker="o", ms=4, label="cell cache"),
+                Line2D([], [], color="k", marker="s", ms=4, ls="--", label="single pass")]
+    ax.set(xlabel="shade ms / frame (kernel)", ylabel="image PSNR vs raw (dB)")
+    log_x(ax)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    ax.set_title("level of detail: at most N coefficients per texel (labels: N)\n" + title, fontsize=8)
+    fig.tight_layout()
+    last = max(have, key=lambda r: r.get("bytes", 0))
+    pts = [(p["shade_ms"], p["psnr_vs_raw_db"], p["lod"]) for p in last["lod"]]
+    pts += [(p["single_pass_ms"], p["psnr_vs_raw_db"], p["lod"]) for p in last["lod"] if "single_pass_ms" in p]
+    place_labels(ax, [(x, y) for x, y, _ in pts], [str(n) for _, _, n in pts])
+    return fig
