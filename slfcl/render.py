@@ -302,7 +302,7 @@ class Renderer:
         ev["atlas"] = rt.launch(k["cells_atlas"], na, self._geometry[2], np.int32(na), rec, *at)
         planes = self._buffer("planes", n * nc * 4)
         ev["shade"] = rt.launch(k["cells_shade"], n, *pix, *at, cache, np.int32(n), planes)
-        d_img = rt.wrap(img, writable=True)
+        d_img = rt.wrap(img, writable=True) if rt.shares_host_memory else self._buffer("img", img.nbytes)
         ev["finish"] = rt.launch(k["cells_finish"], n, *pix, *self._device_tables, np.int32(cap), np.int32(n), planes,
                                  counts, d_img)
         rt.finish_wrapped(d_img, img)

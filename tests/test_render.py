@@ -349,3 +349,25 @@ def test_cell_cache_gives_each_codec_its_single_pass_image(runtime, rng, scene_o
     assert small._cache_capacity == wanted
     same(small.render(gb))
     assert small.cache_stats["missed_pixels"] == 0 and small.cache_stats["cells"] == full.cache_stats["cells"]
+
+
+@pytest.mark.parametrize("codec", ["eob", "raw"])
+def test_frames_alike_with_and_without_host_shared_buffers(runtime, rng, scene_objects, random_gbuffer, monkeypatch, codec):
+    """On a CPU device the kernels read the G-buffer's arrays and write the returned frame in
+    place (USE_HOST_PTR); a device without shared memory gets copies: bit for bit the same frames,
+    and each frame a fresh array (an earlier frame is not overwritten by the next)."""
+    from slfcl import cl as slcl
+    objs = scene_objects if codec == "raw" else {k: cached_codec("eob").encode(v, progress=False)
+                                                 for k, v in scene_objects.items()}
+    gbs = [random_gbuffer(rng, 31, 43, list(objs)), random_gbuffer(rng, 17, 11, list(objs))]
+    shared = Renderer(objs, device=runtime)
+    assert shared.rt.shares_host_memory == (runtime.device.type & runtime.cl.device_type.CPU != 0
+                                            and bool(runtime.device.host_unified_memory))
+    first = [shared.render(gb) for gb in gbs]
+    keep = first[0].copy()
+    second = shared.render(gbs[0])
+    assert np.array_equal(first[0], keep) and second is not first[0]
+    monkeypatch.setattr(slcl.Runtime, "shares_host_memory", property(lambda self: False))
+    copied = Renderer(objs, device=runtime)
+    for gb, a in zip(gbs, first):
+        assert np.array_equal(copied.render(gb), a)

@@ -4,7 +4,9 @@
 shade_ms        EOB shading kernel time per frame (OpenCL profiling events, best of --repeat): the
                 cell-cache shader's launches together (slfcl.render, cells.cl)
 shade_wall_ms   shade_ms + host_ms, the median over --repeat frames of each frame's wall time less
-                its kernel time (uploads, the host's steps between the launches, the read-back)
+                its kernel time (on a CPU device the kernels read the G-buffer's arrays and write the
+                returned frame in place; elsewhere uploads and the read-back); wall_vs_kernel =
+                shade_wall_ms / shade_ms (goal <= 1.3 at 1280x720)
 single_pass_ms  the single-pass EOB shader (shade.cl + eob_shade.cl) on the same view; cells_speedup
                 = single_pass_ms / shade_ms
 floor_ms        gbuffer_copy kernel: reads the same G-buffer, writes the same frame (memory floor)
@@ -129,6 +131,7 @@ def main():
     raw = ms.get("raw")
     print(f"shade_wall_ms: {wall:.2f}")
     print(f"host_ms: {host['eob']:.2f}")
+    print(f"wall_vs_kernel: {wall / shade:.2f}")
     print("passes_ms: " + ", ".join(f"{k} {v:.2f}" for k, v in passes.items()) + f"  ({eob.cache_stats})")
     print(f"single_pass_ms: {single:.2f}")
     print(f"cells_speedup: {single / shade:.2f}")
