@@ -59,7 +59,7 @@ DEFAULT_BUDGETS = ("10", "20", "30", "60", "100")   # five points: curves a user
 DEFAULT_ITERATIONS = (0, 1, 2, 4, 8)
 SYNTHETIC_VIEW = (360, 640)          # (H, W) of the timing view when no G-buffer is given
 COLUMNS = ("codec", "settings", "budget", "target_bytes", "bytes", "ratio", "snr_db", "image_psnr_db",
-           "psnr_vs_raw_db", "encode_s", "decode_s", "shade_ms", "shader", "search_trials", "search_s", "status")
+           "psnr_vs_raw_db", "encode_s", "encode_cold", "decode_s", "shade_ms", "shader", "search_trials", "search_s", "status")
 
 
 # The report's settings where they differ from the class defaults: K-SVD's default 256 atoms are
@@ -152,9 +152,11 @@ def _settings(codec) -> str:
     return " ".join(parts)
 
 
-def _fresh_encode(codec, slf, device):
-    """(bytes, seconds) of one cold encode: the learned-state cache (slfcl.cache) emptied first."""
-    cache.clear()
+def _fresh_encode(codec, slf, device, cold=True):
+    """(bytes, seconds) of one encode: cold (the learned-state cache, slfcl.cache, emptied first),
+    or reusing what is learned already (the clusters and dictionaries of another budget)."""
+    if cold:
+        cache.clear()
     t = time.perf_counter()
     data = codec.encode(slf, device=device, progress=False)
     return data, time.perf_counter() - t
@@ -237,7 +239,10 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
                "status": "ok"}
     extras = {"raw": raw_row, "images": {}, "stats": {}, "files": {}, "gb": view, "raw_image": raw_img, "fg": fg}
     rows = []
-    jobs = [(c, b) for b in budgets for c in codecs]
+    # A codec's budgets one after the other: its first budget's encode is timed cold, the later
+    # ones reuse the clusters and dictionaries learned there (slfcl.cache; training depends on
+    # neither the rate knob nor the budget), as a user coding one object at several rates would.
+    jobs = [(c, b) for c in codecs for b in budgets]
     bar = ProgressLines(jobs, "report", "encode", progress)
     for cname, (kind, v) in bar:
         label = budget_label(kind, v)
@@ -254,7 +259,8 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             row["search_trials"] = len(trials)
             row["trials"] = trials
             notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
-            fresh, row["encode_s"] = _fresh_encode(used, slf, device)
+            row["encode_cold"] = (kind, v) == tuple(budgets[0])
+            fresh, row["encode_s"] = _fresh_encode(used, slf, device, cold=row["encode_cold"])
             if fresh != data:
                 notes.append("the timed re-encode gave other bytes (not deterministic); its file is used")
                 data = fresh
@@ -295,6 +301,9 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             if progress:
                 traceback.print_exc(file=sys.stderr)
         rows.append(row)
+    order = {budget_label(*b): i for i, b in enumerate(budgets)}
+    names = list(codecs)
+    rows.sort(key=lambda r: (order[r["budget"]], names.index(r["codec"])))      # by budget, as the tables list them
     return rows, extras
 
 
