@@ -184,6 +184,7 @@ class EOBCodec(Codec):
             Vs += list(res.V)
             energies.append({"energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(part.size),
                              "reseeded": res.reseeded, "reverted": res.reverted})
+        timer.lap("train")
         return labels, tuple(Us), tuple(Vs), tuple(cluster_exemplars), tuple(energies)
 
     def _unit_training(self):
@@ -224,8 +225,14 @@ class EOBCodec(Codec):
         # with the tolerance, and so does their least, which the rate search relies on (measured:
         # targets on each count's own floor favoured the counts that leave out most, -1.3 dB on
         # builtin:teapot-glossy at 100:1; stopping at the first rise let sizes jump).
-        coders = [self._coder(k, H, energy, noise, m1, m2, device, progress, timer)
-                  for k in self._cluster_choices(int(np.count_nonzero(energy)))]
+        choices = self._cluster_choices(int(np.count_nonzero(energy)))
+        # Training depends on neither the tolerance nor the rate: the rate search, and the other
+        # budgets of a report, reuse it. All counts' training as one cache entry (one per count
+        # would be five entries an encode cycles through, more than the cache holds).
+        key = ("eob-train", data_key(H), choices, self._sizes()[1], self.train_sparsity, self.train_fraction,
+               self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
+        trained, warm = cached(key, lambda: {k: self._train(H, energy, k, device, progress, timer) for k in choices})
+        coders = [self._coder(k, trained[k], warm, H, noise, m1, m2, timer) for k in choices]
         base = min(rd.support_floor(c["oc"].cand, c["oc"].weight) for c in coders) if len(coders) > 1 else None
         results = []
         for coder in coders:
@@ -242,13 +249,9 @@ class EOBCodec(Codec):
                             "floors": floors, "raw_bytes": slf.nbytes})
         return data
 
-    def _coder(self, n_clusters, H, energy, recorded_noise, m1, m2, device, progress, timer) -> dict:
-        """Training (cached) and the rd.ObjectCoder of this many K-means clusters at most."""
-        # Training depends on neither the tolerance nor the rate: the rate search reuses it.
-        key = ("eob-train", data_key(H), (n_clusters, self._sizes()[1]), self.train_sparsity, self.train_fraction,
-               self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
-        (labels, Us, Vs, cluster_exemplars, energies), warm = cached(
-            key, lambda: self._train(H, energy, n_clusters, device, progress, timer))
+    def _coder(self, n_clusters, trained, warm, H, recorded_noise, m1, m2, timer) -> dict:
+        """The rd.ObjectCoder of this many K-means clusters at most, from their training."""
+        labels, Us, Vs, cluster_exemplars, energies = trained
         Us, Vs, cluster_exemplars = list(Us), list(Vs), [list(e) for e in cluster_exemplars]
         n_found = len(cluster_exemplars)
         # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis

@@ -209,3 +209,21 @@ def test_quantise_spends_the_noise_budget(rng, nc):
     back0 = coding.dequantise(q0, e0, offset).astype(np.float64)
     peak = np.array([np.abs(val[owner == k]).max() if counts[k] else 0 for k in range(counts.size)])
     assert np.all(np.abs(back0 - val) <= 2.0 ** -14 * peak[owner][:, None] * (np.sqrt(3) if nc == 3 else 1))
+
+
+def test_rate_trials_reuse_every_cluster_counts_training(runtime):
+    """With n_clusters="auto" an encode trains each of several cluster counts (more than the
+    learned-state cache holds entries): an encode at another tolerance, or another budget's, reuses
+    all of them (no training at all), with the bytes of a cold encode."""
+    from slfcl import cache
+    s = glossy_slf(12, 12, 6, 6, seed=7)
+    cache.clear()
+    c = slfcl.EOBCodec(n_exemplars=2, train_sparsity=4, max_iter=2)
+    c.encode(s, progress=False)
+    assert len(c.stats_["clusters_tried"]) > cache._CACHE_SIZE          # the case that thrashed
+    warm = slfcl.EOBCodec(n_exemplars=2, train_sparsity=4, max_iter=2, tolerance=0.05)
+    data = warm.encode(s, progress=False)
+    assert warm.stats_["cached_training"] and warm.stats_["seconds"].get("train", 0.0) < 0.05, warm.stats_["seconds"]
+    cache.clear()
+    cold = slfcl.EOBCodec(n_exemplars=2, train_sparsity=4, max_iter=2, tolerance=0.05)
+    assert cold.encode(s, progress=False) == data and not cold.stats_["cached_training"]
