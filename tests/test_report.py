@@ -237,3 +237,18 @@ def test_plot_labels_do_not_overlap_and_legends_stay_off_the_data(tmp_path):
         lb = legends[0].get_window_extent(r)
         assert not any(lb.overlaps(ax.get_window_extent(r)) for ax in axes)
         plots._plt().close(fig)
+
+
+def test_later_budgets_start_their_search_next_to_the_target():
+    """start_near: the knob interpolated (on its own scale) in log size between the trials of other
+    budgets around the target, else the nearest trial's, clamped to the knob's range."""
+    from slfcl.report.measure import start_near
+    eob = slfcl.EOBCodec()
+    tr = [{"tolerance": 0.01, "bytes": 1000}, {"tolerance": 0.1, "bytes": 100}, {"tolerance": 0.5, "bytes": 40}]
+    assert start_near(eob, None, tr, 316).tolerance == pytest.approx(10 ** -1.5, rel=1e-2)     # log-log
+    assert start_near(eob, None, tr, 5000).tolerance == 0.01 and start_near(eob, None, tr, 10).tolerance == 0.5
+    assert start_near(eob, None, [], 316) is eob
+    from slfcl.baselines import CPCACodec
+    cp = CPCACodec()
+    got = start_near(cp, None, [{"bits": 1.0, "bytes": 1000}, {"bits": 2.0, "bytes": 4000}], 2000).bits
+    assert got == pytest.approx(1.5, rel=1e-6)                               # linear knob, log size

@@ -152,6 +152,31 @@ def _settings(codec) -> str:
     return " ".join(parts)
 
 
+def start_near(codec, slf, trials: list, target: int):
+    """``codec`` with its rate knob set where the ``trials`` of other budgets (knob value, bytes)
+    put ``target`` bytes: interpolated in log size between the two trials around it (the knob on
+    its own scale), else the trial nearest in size; ``codec`` itself without trials. The search
+    then starts next to the target instead of at the codec's default."""
+    name, lo, hi, scale, _ = rate_knob(codec, slf)
+    pts = sorted((math.log(t["bytes"]), float(t[name])) for t in trials if t.get("bytes", 0) > 0 and name in t)
+    if not pts:
+        return codec
+    f = (lambda v: math.log(v)) if scale == "log" else (lambda v: v)
+    inv = (lambda t: math.exp(t)) if scale == "log" else (lambda t: t)
+    goal = math.log(target)
+    below = [p for p in pts if p[0] <= goal]
+    above = [p for p in pts if p[0] > goal]
+    if below and above and above[0][0] > below[-1][0] and min(below[-1][1], above[0][1]) > (0 if scale == "log" else -math.inf):
+        (g0, v0), (g1, v1) = below[-1], above[0]
+        value = inv(f(v0) + (goal - g0) / (g1 - g0) * (f(v1) - f(v0)))
+    else:
+        value = min(pts, key=lambda p: abs(p[0] - goal))[1]
+    value = min(max(value, lo), hi)
+    if value == 0 and scale == "log":
+        return codec
+    return get_codec({**codec.get_config(), name: value})
+
+
 def _fresh_encode(codec, slf, device, cold=True):
     """(bytes, seconds) of one encode: cold (the learned-state cache, slfcl.cache, emptied first),
     or reusing what is learned already (the clusters and dictionaries of another budget)."""
@@ -244,19 +269,22 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
     # neither the rate knob nor the budget), as a user coding one object at several rates would.
     jobs = [(c, b) for c in codecs for b in budgets]
     bar = ProgressLines(jobs, "report", "encode", progress)
+    seen: dict = {}                   # per codec: the rate-search trials so far (knob value, bytes)
     for cname, (kind, v) in bar:
         label = budget_label(kind, v)
         bar.set_postfix_str(f"{cname} @ {label}")
         target = int(round(slf.nbytes / v)) if kind == "ratio" else int(round(v))
         row = {"codec": cname, "budget": label, "target_bytes": target, "status": "ok"}
         try:
-            codec = codecs[cname]
+            # the search starts where this codec's trials at the other budgets put the target
+            codec = start_near(codecs[cname], slf, seen.setdefault(cname, []), target)
             t0 = time.perf_counter()
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", RuntimeWarning)
                 data, used, trials = encode_to_size(codec, slf, target, rel_tol=rel_tol, device=device)
             row["search_s"] = time.perf_counter() - t0
             row["search_trials"] = len(trials)
+            seen[cname] += trials
             row["trials"] = trials
             notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
             row["encode_cold"] = (kind, v) == tuple(budgets[0])
