@@ -122,10 +122,9 @@ def side_by_side(path, left: np.ndarray, left_title: str, img: np.ndarray, img_t
         ax.imshow(np.clip(pic, 0, 1), interpolation="nearest")
         ax.set_title(title, fontsize=9)
     shown = np.ma.masked_where(~fg, err)
-    cmap = plt.get_cmap("inferno").copy()
-    cmap.set_bad((0.5, 0.5, 0.5))
+    cmap = plt.get_cmap("inferno").with_extremes(bad=(0.5, 0.5, 0.5))
     im = axes[2].imshow(shown, cmap=cmap, vmin=0, vmax=top, interpolation="nearest")
-    axes[2].set_title("|error| on the object (gray: none)", fontsize=9)
+    axes[2].set_title("|error| on the object (gray: background)", fontsize=9)
     for ax in axes[:3]:
         ax.set_xticks([])
         ax.set_yticks([])
