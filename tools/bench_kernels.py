@@ -114,6 +114,7 @@ def main():
     B = np.empty((blk, C, m, m), np.float32)
     S = np.empty((blk, C, m, m), np.float32)
     E = np.empty((K, blk, mm), np.float32)
+    Eg = np.empty((m, blk, m), np.float32)
     res_np = np.empty((n, K))
     cnt_np = np.empty((n, K), np.int32)
 
@@ -130,8 +131,9 @@ def main():
             for k in range(K):
                 np.matmul(UT[k], Ht[:, :b].reshape(m, -1), out=A[:, :b * C * m])                  # (p, h c j)
                 np.matmul(A[:, :b * C * m].reshape(-1, m), V[k], out=S[:b].reshape(-1, m))        # (p h c, q)
-                Sv = S[:b].reshape(m, b, C, mm // m)
-                np.einsum("ihcj,ihcj->hij", Sv, Sv, out=E[k, :b].reshape(b, m, m))
+                Sv = S[:b].reshape(m, b, C, m)                                                   # (p, h, c, q)
+                np.einsum("ihcj,ihcj->ihj", Sv, Sv, out=Eg[:, :b])           # in S's order (a transposed write is slow)
+                np.copyto(E[k, :b].reshape(b, m, m), Eg[:, :b].transpose(1, 0, 2))
             select(s, b)
         return res_np
 
