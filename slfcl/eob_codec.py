@@ -85,6 +85,8 @@ class EOBCodec(Codec):
     shader = Shader(files=("footprint.cl", "eob_shade.cl", "shade.cl"), kernel="shade",
                     tables=("records", "coefs", "U", "V", "transfer"),
                     refs=("U", "coefs", None, None), bound="MAXK", twin=reference.shade_eob)
+    # The renderer's cell cache (cl_kernels/cells.cl): this codec's decode pass and its arguments
+    cell_decoder = ("eob_cells.cl", "eob_decode_cells")
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
     _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_kappa",
                "noise_floor", "noise_scale", "gamma", "weight", "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
@@ -182,6 +184,7 @@ class EOBCodec(Codec):
             Vs += list(res.V)
             energies.append({"energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(part.size),
                              "reseeded": res.reseeded, "reverted": res.reverted})
+        timer.lap("train")
         return labels, tuple(Us), tuple(Vs), tuple(cluster_exemplars), tuple(energies)
 
     def _unit_training(self):
@@ -222,8 +225,14 @@ class EOBCodec(Codec):
         # with the tolerance, and so does their least, which the rate search relies on (measured:
         # targets on each count's own floor favoured the counts that leave out most, -1.3 dB on
         # builtin:teapot-glossy at 100:1; stopping at the first rise let sizes jump).
-        coders = [self._coder(k, H, energy, noise, m1, m2, device, progress, timer)
-                  for k in self._cluster_choices(int(np.count_nonzero(energy)))]
+        choices = self._cluster_choices(int(np.count_nonzero(energy)))
+        # Training depends on neither the tolerance nor the rate: the rate search, and the other
+        # budgets of a report, reuse it. All counts' training as one cache entry (one per count
+        # would be five entries an encode cycles through, more than the cache holds).
+        key = ("eob-train", data_key(H), choices, self._sizes()[1], self.train_sparsity, self.train_fraction,
+               self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
+        trained, warm = cached(key, lambda: {k: self._train(H, energy, k, device, progress, timer) for k in choices})
+        coders = [self._coder(k, trained[k], warm, H, noise, m1, m2, timer) for k in choices]
         base = min(rd.support_floor(c["oc"].cand, c["oc"].weight) for c in coders) if len(coders) > 1 else None
         results = []
         for coder in coders:
@@ -240,13 +249,9 @@ class EOBCodec(Codec):
                             "floors": floors, "raw_bytes": slf.nbytes})
         return data
 
-    def _coder(self, n_clusters, H, energy, recorded_noise, m1, m2, device, progress, timer) -> dict:
-        """Training (cached) and the rd.ObjectCoder of this many K-means clusters at most."""
-        # Training depends on neither the tolerance nor the rate: the rate search reuses it.
-        key = ("eob-train", data_key(H), (n_clusters, self._sizes()[1]), self.train_sparsity, self.train_fraction,
-               self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
-        (labels, Us, Vs, cluster_exemplars, energies), warm = cached(
-            key, lambda: self._train(H, energy, n_clusters, device, progress, timer))
+    def _coder(self, n_clusters, trained, warm, H, recorded_noise, m1, m2, timer) -> dict:
+        """The rd.ObjectCoder of this many K-means clusters at most, from their training."""
+        labels, Us, Vs, cluster_exemplars, energies = trained
         Us, Vs, cluster_exemplars = list(Us), list(Vs), [list(e) for e in cluster_exemplars]
         n_found = len(cluster_exemplars)
         # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis
@@ -407,6 +412,14 @@ class EOBCodec(Codec):
         back = np.array([[1.0 / gamma, offset ** gamma, offset, gamma]], np.float32)
         return {"geometry": t["geometry"], "records": records, "coefs": coefs, "U": t["U"], "V": t["V"],
                 "transfer": back}
+
+    @staticmethod
+    def cell_tables(tables: dict, texel_object: np.ndarray) -> list:
+        """eob_decode_cells's tables after the cache records (a name: the renderer's table of that
+        name): each texel's object (its transfer), V transposed (a run of a column's values is one
+        vector load) with 16 values of padding after the last row."""
+        vt = np.ascontiguousarray(tables["V"].transpose(0, 2, 1), np.float32).ravel()
+        return [texel_object, "records", "coefs", "U", np.concatenate([vt, np.zeros(16, np.float32)]), "transfer"]
 
     @classmethod
     def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:

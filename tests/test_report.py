@@ -190,3 +190,65 @@ def test_log_axes_have_labels_that_do_not_overlap(lo, hi):
     plt.close(fig)
     assert len(boxes) >= 2, (lo, hi, len(boxes))
     assert all(a.x1 < b.x0 for a, b in zip(boxes, boxes[1:])), [(b.x0, b.x1) for b in boxes]
+
+
+def test_progress_lines_without_a_terminal(inputs, tmp_path, capsys):
+    """Where the progress stream is no terminal (here captured) the report and the EOB sweep
+    print one plain line per step as it starts, and a line when done."""
+    d, big = inputs
+    report.run_report(str(d / "slf.exr"), tmp_path / "p", gbuffer=str(d / "view.exr"), codecs="sh", budgets="8,9kB",
+                      iterations=(), progress=True)
+    tiny = {"n_clusters": 2, "n_exemplars": 2, "train_sparsity": 4}
+    report.eob_sweep(report.default_codec("eob", **tiny), big, (0, 1), progress=True)
+    err = capsys.readouterr().err
+    for line in ("report 1/2: sh @ 8x (elapsed ", "report 2/2: sh @ 9000B", "report: 2 encodes done in ",
+                 "EOB iterations 1/2: max_iter 0", "EOB iterations 2/2: max_iter 1", "EOB iterations: 2 runs done in "):
+        assert line in err, (line, err)
+    report.run_report(str(d / "slf.exr"), tmp_path / "q", gbuffer=str(d / "view.exr"), codecs="sh", budgets="8",
+                      iterations=(), progress=False)
+    assert "report" not in capsys.readouterr().err                  # -q: nothing
+
+
+def test_plot_labels_do_not_overlap_and_legends_stay_off_the_data(tmp_path):
+    """error_vs_time: budget labels of close points (four codecs, five budgets, near-equal times)
+    do not overlap one another, and the legend lies outside every panel; lod: the same for the cap
+    labels and the legend."""
+    from slfcl.report import plots
+    rng = np.random.default_rng(3)
+    rows = []
+    for c, base in (("eob", 30), ("cpca", 29.5), ("sh", 20), ("ksvd", 29)):
+        for b in (10, 20, 30, 60, 100):
+            rows.append({"codec": c, "budget": f"{b}x", "bytes": 600000 // b, "status": "ok",
+                         "snr_db": base - 3 * np.log(b / 10) + rng.normal(0, 0.05), "encode_s": 2 + 0.1 * rng.random(),
+                         "decode_s": 0.05 + 0.001 * rng.random(), "shade_ms": 3.0 + 0.05 * rng.random(),
+                         "shader": c if c in ("eob", "cpca") else "raw*",
+                         "lod": [{"lod": n, "shade_ms": 3 + 0.02 * n, "single_pass_ms": 10 + 2 * n,
+                                  "psnr_vs_raw_db": 30 - 10 / n - 3 * np.log(b / 10)} for n in (1, 2, 4, 8, 16, 32)]})
+    for fig in (plots.error_vs_time_figure(rows, "t", {"shade_ms": 2.9}), plots.lod_figure(rows[:5], "t")):
+        fig.canvas.draw()
+        r = fig.canvas.get_renderer()
+        axes = [ax for ax in fig.axes if ax.get_xlabel()]
+        for ax in axes:
+            boxes = [t.get_window_extent(r) for t in ax.texts]
+            assert len(boxes) >= 5
+            assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:]), ax.get_xlabel()
+        legends = fig.legends + [ax.get_legend() for ax in axes if ax.get_legend() is not None]
+        assert len(legends) == 1
+        lb = legends[0].get_window_extent(r)
+        assert not any(lb.overlaps(ax.get_window_extent(r)) for ax in axes)
+        plots._plt().close(fig)
+
+
+def test_later_budgets_start_their_search_next_to_the_target():
+    """start_near: the knob interpolated (on its own scale) in log size between the trials of other
+    budgets around the target, else the nearest trial's, clamped to the knob's range."""
+    from slfcl.report.measure import start_near
+    eob = slfcl.EOBCodec()
+    tr = [{"tolerance": 0.01, "bytes": 1000}, {"tolerance": 0.1, "bytes": 100}, {"tolerance": 0.5, "bytes": 40}]
+    assert start_near(eob, None, tr, 316).tolerance == pytest.approx(10 ** -1.5, rel=1e-2)     # log-log
+    assert start_near(eob, None, tr, 5000).tolerance == 0.01 and start_near(eob, None, tr, 10).tolerance == 0.5
+    assert start_near(eob, None, [], 316) is eob
+    from slfcl.baselines import CPCACodec
+    cp = CPCACodec()
+    got = start_near(cp, None, [{"bits": 1.0, "bytes": 1000}, {"bits": 2.0, "bytes": 4000}], 2000).bits
+    assert got == pytest.approx(1.5, rel=1e-6)                               # linear knob, log size

@@ -20,11 +20,46 @@ from ..rate import encode_to_size, rate_knob
 from ..render import Renderer
 
 CODEC_NAMES = ("eob", "cpca", "sh", "ksvd")
+
+
+class ProgressLines:
+    """Progress over ``items``: tqdm's bar where the progress stream (stderr) is a terminal, else
+    (a log file, a pipe) one plain line per item as it starts, flushed: ``report 3/20: eob @ 20:1
+    (elapsed 41 s)``, and one when all are done. ``set_postfix_str`` names the item (as tqdm's)."""
+
+    def __init__(self, items, desc: str, unit: str, enabled: bool, stream=None):
+        self.items, self.desc, self.unit, self.enabled = list(items), desc, unit, enabled
+        self.stream = stream if stream is not None else sys.stderr
+        self.bar = None
+        self.label = ""
+        isatty = getattr(self.stream, "isatty", None)
+        if enabled and isatty is not None and isatty():
+            from tqdm.auto import tqdm
+            self.bar = tqdm(self.items, desc=desc, unit=unit, file=self.stream)
+
+    def set_postfix_str(self, text: str):
+        self.label = text
+        if self.bar is not None:
+            self.bar.set_postfix_str(text)
+        elif self.enabled:
+            print(f"{self.desc} {self._i + 1}/{len(self.items)}: {text} (elapsed {time.perf_counter() - self._t0:.0f} s)",
+                  file=self.stream, flush=True)
+
+    def __iter__(self):
+        if self.bar is not None:
+            yield from self.bar
+            return
+        self._t0 = time.perf_counter()
+        for self._i, item in enumerate(self.items):
+            yield item
+        if self.enabled:
+            print(f"{self.desc}: {len(self.items)} {self.unit}s done in {time.perf_counter() - self._t0:.0f} s",
+                  file=self.stream, flush=True)
 DEFAULT_BUDGETS = ("10", "20", "30", "60", "100")   # five points: curves a user can judge
 DEFAULT_ITERATIONS = (0, 1, 2, 4, 8)
 SYNTHETIC_VIEW = (360, 640)          # (H, W) of the timing view when no G-buffer is given
 COLUMNS = ("codec", "settings", "budget", "target_bytes", "bytes", "ratio", "snr_db", "image_psnr_db",
-           "psnr_vs_raw_db", "encode_s", "decode_s", "shade_ms", "shader", "search_trials", "search_s", "status")
+           "psnr_vs_raw_db", "encode_s", "encode_cold", "decode_s", "shade_ms", "shader", "search_trials", "search_s", "status")
 
 
 # The report's settings where they differ from the class defaults: K-SVD's default 256 atoms are
@@ -117,9 +152,36 @@ def _settings(codec) -> str:
     return " ".join(parts)
 
 
-def _fresh_encode(codec, slf, device):
-    """(bytes, seconds) of one cold encode: the learned-state cache (slfcl.cache) emptied first."""
-    cache.clear()
+def start_near(codec, slf, trials: list, target: int):
+    """``codec`` with its rate knob set where the ``trials`` of other budgets (knob value, bytes)
+    put ``target`` bytes: interpolated in log size between the two trials around it (the knob on
+    its own scale), else the trial nearest in size; ``codec`` itself without trials. The search
+    then starts next to the target instead of at the codec's default."""
+    name, lo, hi, scale, _ = rate_knob(codec, slf)
+    pts = sorted((math.log(t["bytes"]), float(t[name])) for t in trials if t.get("bytes", 0) > 0 and name in t)
+    if not pts:
+        return codec
+    f = (lambda v: math.log(v)) if scale == "log" else (lambda v: v)
+    inv = (lambda t: math.exp(t)) if scale == "log" else (lambda t: t)
+    goal = math.log(target)
+    below = [p for p in pts if p[0] <= goal]
+    above = [p for p in pts if p[0] > goal]
+    if below and above and above[0][0] > below[-1][0] and min(below[-1][1], above[0][1]) > (0 if scale == "log" else -math.inf):
+        (g0, v0), (g1, v1) = below[-1], above[0]
+        value = inv(f(v0) + (goal - g0) / (g1 - g0) * (f(v1) - f(v0)))
+    else:
+        value = min(pts, key=lambda p: abs(p[0] - goal))[1]
+    value = min(max(value, lo), hi)
+    if value == 0 and scale == "log":
+        return codec
+    return get_codec({**codec.get_config(), name: value})
+
+
+def _fresh_encode(codec, slf, device, cold=True):
+    """(bytes, seconds) of one encode: cold (the learned-state cache, slfcl.cache, emptied first),
+    or reusing what is learned already (the clusters and dictionaries of another budget)."""
+    if cold:
+        cache.clear()
     t = time.perf_counter()
     data = codec.encode(slf, device=device, progress=False)
     return data, time.perf_counter() - t
@@ -188,7 +250,6 @@ def measure_codecs(slf, name, codecs: dict, budgets, gb=None, reference=None, de
 
 
 def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat, rel_tol, keep_images):
-    from tqdm.auto import tqdm
     real_view = gb is not None
     view = gb if real_view else atlas_view(slf, name)
     fg = view.object_index == (view.objects.index(name) if name in view.objects else -2)
@@ -201,26 +262,33 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
                "image_psnr_db": _psnr(reference, raw_img, fg) if reference is not None else None,
                "psnr_vs_raw_db": None, "encode_s": None, "decode_s": None, "shade_ms": raw_ms, "shader": "raw",
                "status": "ok"}
-    extras = {"raw": raw_row, "images": {}, "stats": {}, "gb": view, "raw_image": raw_img, "fg": fg}
+    extras = {"raw": raw_row, "images": {}, "stats": {}, "files": {}, "gb": view, "raw_image": raw_img, "fg": fg}
     rows = []
-    jobs = [(c, b) for b in budgets for c in codecs]
-    bar = tqdm(jobs, desc="report", unit="encode", disable=None if progress else True)
+    # A codec's budgets one after the other: its first budget's encode is timed cold, the later
+    # ones reuse the clusters and dictionaries learned there (slfcl.cache; training depends on
+    # neither the rate knob nor the budget), as a user coding one object at several rates would.
+    jobs = [(c, b) for c in codecs for b in budgets]
+    bar = ProgressLines(jobs, "report", "encode", progress)
+    seen: dict = {}                   # per codec: the rate-search trials so far (knob value, bytes)
     for cname, (kind, v) in bar:
         label = budget_label(kind, v)
         bar.set_postfix_str(f"{cname} @ {label}")
         target = int(round(slf.nbytes / v)) if kind == "ratio" else int(round(v))
         row = {"codec": cname, "budget": label, "target_bytes": target, "status": "ok"}
         try:
-            codec = codecs[cname]
+            # the search starts where this codec's trials at the other budgets put the target
+            codec = start_near(codecs[cname], slf, seen.setdefault(cname, []), target)
             t0 = time.perf_counter()
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", RuntimeWarning)
                 data, used, trials = encode_to_size(codec, slf, target, rel_tol=rel_tol, device=device)
             row["search_s"] = time.perf_counter() - t0
             row["search_trials"] = len(trials)
+            seen[cname] += trials
             row["trials"] = trials
             notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
-            fresh, row["encode_s"] = _fresh_encode(used, slf, device)
+            row["encode_cold"] = (kind, v) == tuple(budgets[0])
+            fresh, row["encode_s"] = _fresh_encode(used, slf, device, cold=row["encode_cold"])
             if fresh != data:
                 notes.append("the timed re-encode gave other bytes (not deterministic); its file is used")
                 data = fresh
@@ -229,6 +297,7 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             row["settings"] = _settings(used)
             row["bytes"] = len(data)
             row["ratio"] = slf.nbytes / len(data)
+            extras["files"][(cname, label)] = data
             decode(data, device=device)
             t = time.perf_counter()
             back = decode(data, device=device)
@@ -243,7 +312,7 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             if getattr(renderer, "cell_cache", False):    # the single-pass shader too, for comparisons
                 single = Renderer({name: data}, device=device, cell_cache=False)
                 row["single_pass_ms"] = _shade(single, view, repeat)[1]
-                if real_view:
+                if real_view and used.codec_id == "eob":      # the level of detail: EOB's coefficient prefixes
                     row["lod"] = lod_curve(renderer, view, raw_img, fg, repeat, single)
             if real_view:
                 row["psnr_vs_raw_db"] = _psnr(raw_img, img, fg)
@@ -260,16 +329,20 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             if progress:
                 traceback.print_exc(file=sys.stderr)
         rows.append(row)
+    order = {budget_label(*b): i for i, b in enumerate(budgets)}
+    names = list(codecs)
+    rows.sort(key=lambda r: (order[r["budget"]], names.index(r["codec"])))      # by budget, as the tables list them
     return rows, extras
 
 
 def eob_sweep(codec, slf, iterations=DEFAULT_ITERATIONS, device=None, progress=True, blas=1):
     """EOB at ``codec``'s settings with max_iter = each of ``iterations`` and tol = 0: per run
     max_iter, iterations run, encode seconds, bytes, SNR, and the training record (stats_)."""
-    from tqdm.auto import tqdm
     ref = slf.radiance[slf.mask]
     out = []
-    for m in tqdm(list(iterations), desc="EOB iterations", unit="run", disable=None if progress else True):
+    bar = ProgressLines(iterations, "EOB iterations", "run", progress)
+    for m in bar:
+        bar.set_postfix_str(f"max_iter {m}")
         c = get_codec({**codec.get_config(), "max_iter": int(m), "tol": 0.0})
         cache.clear()                       # a cold encode: training included
         with blas_threads(blas):
