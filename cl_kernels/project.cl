@@ -41,7 +41,12 @@
 #define FIX_ONE 1099511627776.0f   /* 2^40 */
 
 /* The selection passes run over KW keys at a time as explicit vectors (KW: the widest of 16, 8,
- * 4, 2, 1 dividing MM); a vector comparison gives -1 where true. */
+ * 4, 2, 1 dividing MM); a vector comparison gives -1 where true. No built-in function is called
+ * with a vector (vloadN, vstoreN, convert_*): a call passing a 256- or 512-bit vector by value has
+ * an ABI that depends on the CPU's extensions (clang warns "AVX vector argument ... without
+ * 'avx512f' enabled changes the ABI" on an AVX2 CPU). The keys are read as vectors through a union,
+ * conversions are clang's __builtin_convertvector (convert_* elsewhere, where that ABI question
+ * does not arise), and the lanes are summed through a union. */
 #ifndef KW
 #define KW 1
 #endif
@@ -50,93 +55,95 @@
 #define KIVEC int16
 #define KFVEC float16
 #define KLVEC long16
-#define KLOAD vload16
 #define AS_KFVEC as_float16
-#define CONVERT_KLVEC convert_long16
-#define CONVERT_KLVEC_RTZ convert_long16_rtz
-#define KSTORE vstore16
 #elif KW == 8
 #define KUVEC uint8
 #define KIVEC int8
 #define KFVEC float8
 #define KLVEC long8
-#define KLOAD vload8
 #define AS_KFVEC as_float8
-#define CONVERT_KLVEC convert_long8
-#define CONVERT_KLVEC_RTZ convert_long8_rtz
-#define KSTORE vstore8
 #elif KW == 4
 #define KUVEC uint4
 #define KIVEC int4
 #define KFVEC float4
 #define KLVEC long4
-#define KLOAD vload4
 #define AS_KFVEC as_float4
-#define CONVERT_KLVEC convert_long4
-#define CONVERT_KLVEC_RTZ convert_long4_rtz
-#define KSTORE vstore4
 #elif KW == 2
 #define KUVEC uint2
 #define KIVEC int2
 #define KFVEC float2
 #define KLVEC long2
-#define KLOAD vload2
 #define AS_KFVEC as_float2
-#define CONVERT_KLVEC convert_long2
-#define CONVERT_KLVEC_RTZ convert_long2_rtz
-#define KSTORE vstore2
+#else
+#define KUVEC uint
+#endif
+#if KW > 1
+#if defined(__clang__)
+#define TO_KLVEC(x) __builtin_convertvector((x), KLVEC)   /* float: toward zero, as C casts */
+#elif KW == 16
+#define TO_KLVEC(x) convert_long16_rtz(x)
+#elif KW == 8
+#define TO_KLVEC(x) convert_long8_rtz(x)
+#elif KW == 4
+#define TO_KLVEC(x) convert_long4_rtz(x)
+#else
+#define TO_KLVEC(x) convert_long2_rtz(x)
+#endif
 #endif
 
+/* The energy keys of one pair, as scalars (s) and as KW-wide vectors (v). */
+typedef union { uint s[MM]; KUVEC v[MM / KW]; } keys_t;
+
 #if KW == 1
-inline long dropped_le(const uint *key, uint t, int *n)
+inline long dropped_le(const keys_t *keys, uint t, int *n)
 {
     long s = 0;
     int c = 0;
     for (int j = 0; j < MM; ++j) {
-        const int le = key[j] <= t;
-        s += le ? (long)(as_float(key[j]) * FIX_ONE) : 0;
+        const int le = keys->s[j] <= t;
+        s += le ? (long)(as_float(keys->s[j]) * FIX_ONE) : 0;
         c += le;
     }
     *n = c;
     return s;
 }
 
-inline int count_above(const uint *key, uint t)
+inline int count_above(const keys_t *keys, uint t)
 {
     int c = 0;
-    for (int j = 0; j < MM; ++j) c += key[j] > t;
+    for (int j = 0; j < MM; ++j) c += keys->s[j] > t;
     return c;
 }
 #else
-inline long dropped_le(const uint *key, uint t, int *n)
+inline long dropped_le(const keys_t *keys, uint t, int *n)
 {
     KLVEC s = (KLVEC)(0);
     KIVEC c = (KIVEC)(0);
     for (int j = 0; j < MM / KW; ++j) {
-        const KUVEC k = KLOAD(j, key);
+        const KUVEC k = keys->v[j];
         const KIVEC le = k <= (KUVEC)(t);          /* -1 where true */
-        s += CONVERT_KLVEC_RTZ(AS_KFVEC(k) * FIX_ONE) & CONVERT_KLVEC(le);
+        s += TO_KLVEC(AS_KFVEC(k) * FIX_ONE) & TO_KLVEC(le);
         c -= le;
     }
-    long sl[KW];
-    int cl[KW];
-    KSTORE(s, 0, sl);   /* vstore: no alignment assumed */
-    KSTORE(c, 0, cl);
+    union { KLVEC v; long a[KW]; } sl;
+    union { KIVEC v; int a[KW]; } cl;
+    sl.v = s;
+    cl.v = c;
     long ss = 0;
     int cc = 0;
-    for (int i = 0; i < KW; ++i) { ss += sl[i]; cc += cl[i]; }
+    for (int i = 0; i < KW; ++i) { ss += sl.a[i]; cc += cl.a[i]; }
     *n = cc;
     return ss;
 }
 
-inline int count_above(const uint *key, uint t)
+inline int count_above(const keys_t *keys, uint t)
 {
     KIVEC c = (KIVEC)(0);
-    for (int j = 0; j < MM / KW; ++j) c -= KLOAD(j, key) > (KUVEC)(t);
-    int cl[KW];
-    KSTORE(c, 0, cl);
+    for (int j = 0; j < MM / KW; ++j) c -= keys->v[j] > (KUVEC)(t);
+    union { KIVEC v; int a[KW]; } cl;
+    cl.v = c;
     int cc = 0;
-    for (int i = 0; i < KW; ++i) cc += cl[i];
+    for (int i = 0; i < KW; ++i) cc += cl.a[i];
     return cc;
 }
 #endif
@@ -190,7 +197,7 @@ __kernel void project(
 #ifdef WRITE_COEFFS
     float S[NC][MM];
 #endif
-    uint key[MM];
+    keys_t keys;
     long total = 0;
     int n_zero = 0;
     for (int r = 0; r < M1; ++r) {
@@ -207,7 +214,7 @@ __kernel void project(
             float en = 0.0f;
 #pragma unroll
             for (int c = 0; c < NC; ++c) en = fma(acc[c][q], acc[c][q], en);
-            key[r * M2 + q] = energy_key(en);
+            keys.s[r * M2 + q] = energy_key(en);
             total += (long)(en * FIX_ONE);
             n_zero += en == 0.0f;
 #ifdef WRITE_COEFFS
@@ -226,7 +233,7 @@ __kernel void project(
         kept = 0;
     } else if (budget_f <= 0.0f) {
         cut = 0u;
-        kept = MM - n_zero;   /* = count_above(key, 0), counted with the energies */
+        kept = MM - n_zero;   /* = count_above(&keys, 0), counted with the energies */
     } else {
         /* dropped(lo) <= budget < dropped(hi); n_lo, n_hi: keys <= lo, <= hi. */
         uint lo = 0u, hi = 0x7F800000u;
@@ -235,13 +242,13 @@ __kernel void project(
         while (hi - lo > 1u) {
             if (n_hi - n_lo == 1) {   /* one key in (lo, hi]: it is the cut */
                 uint k = hi;
-                for (int j = 0; j < MM; ++j) k = key[j] > lo ? min(k, key[j]) : k;
+                for (int j = 0; j < MM; ++j) k = keys.s[j] > lo ? min(k, keys.s[j]) : k;
                 hi = k;
                 break;
             }
             const uint mid = lo + (hi - lo) / 2u;
             int n_mid;
-            const long d = dropped_le(key, mid, &n_mid);
+            const long d = dropped_le(&keys, mid, &n_mid);
             if (d <= budget) { lo = mid; d_lo = d; n_lo = n_mid; } else { hi = mid; n_hi = n_mid; }
         }
         const long room = budget - d_lo;
@@ -257,7 +264,7 @@ __kernel void project(
         int c_hi = 0;
         while (hi - lo > 1u) {
             const uint mid = lo + (hi - lo) / 2u;
-            const int c = count_above(key, mid);
+            const int c = count_above(&keys, mid);
             if (c > kmax) lo = mid; else {
                 hi = mid; c_hi = c;
                 if (c == kmax) break;   /* no key in the rest of (lo, hi]: hi cuts exactly */
@@ -271,14 +278,14 @@ __kernel void project(
     /* Residual: keys below the cut and the dropped ties at it (all ties have the same energy). */
     int n_dummy;
     const float e_cut = cut < 0x7F800000u ? as_float(cut) : 0.0f;   /* no cut: every key is dropped */
-    const long res = dropped_le(key, cut, &n_dummy) - (long)keep_ties * (long)(e_cut * FIX_ONE);
+    const long res = dropped_le(&keys, cut, &n_dummy) - (long)keep_ties * (long)(e_cut * FIX_ONE);
     float residual_f = (float)res / FIX_ONE;
     if (res < ((long)MM << 20)) {   /* too few fixed-point units for 1e-6: compensated float sum */
         float2 acc = (float2)(0.0f, 0.0f);
         int n_eq = 0;
         for (int j = 0; j < MM; ++j) {
-            if (key[j] < cut) acc = kahan_add(acc, as_float(key[j]));
-            n_eq += key[j] == cut;
+            if (keys.s[j] < cut) acc = kahan_add(acc, as_float(keys.s[j]));
+            n_eq += keys.s[j] == cut;
         }
         residual_f = kahan_add(acc, (float)(n_eq - keep_ties) * e_cut).x;
     }
@@ -287,8 +294,8 @@ __kernel void project(
 #ifdef WRITE_COEFFS
     int ties = 0, t = 0;
     for (int j = 0; j < MM; ++j) {
-        int keep = key[j] > cut;
-        if (key[j] == cut) { keep = ties < keep_ties; ++ties; }
+        int keep = keys.s[j] > cut;
+        if (keys.s[j] == cut) { keep = ties < keep_ties; ++ties; }
         if (!keep) continue;
         coef_idx[(size_t)p * kmax + t] = (ushort)j;
         for (int c = 0; c < NC; ++c) coef_val[((size_t)p * kmax + t) * NC + c] = S[c][j];

@@ -14,7 +14,9 @@ install when it is missing. Every kernel runs through :meth:`Runtime.launch` (on
 from __future__ import annotations
 
 import os
+import sys
 import threading
+import warnings
 from functools import lru_cache
 from pathlib import Path
 
@@ -55,6 +57,30 @@ def kernel_dir():
 @lru_cache(maxsize=None)
 def _source(name: str) -> str:
     return (kernel_dir() / name).read_text()
+
+
+BUILD_OPTIONS = ("-cl-std=CL1.2",)
+
+
+def program_source(files, defines: dict) -> str:
+    """The source a program is built from: the ``#define`` lines of ``defines``, then ``common.cl``
+    and ``files``."""
+    head = "".join(f"#define {k} {v}\n" for k, v in sorted(defines.items()))
+    return head + "\n".join(_source(f) for f in ("common.cl",) + tuple(files))
+
+
+def show_build_log() -> bool:
+    """Whether compiler logs are printed (``SLFCL_SHOW_BUILD_LOG`` set to anything but 0/false)."""
+    return os.environ.get("SLFCL_SHOW_BUILD_LOG", "").strip().lower() not in ("", "0", "false", "no", "off")
+
+
+def build_log(program, device) -> str:
+    """The compiler's log of a built program on ``device``, stripped ('' when it said nothing)."""
+    cl = _cl()
+    try:
+        return (program.get_build_info(device, cl.program_build_info.LOG) or "").strip()
+    except cl.Error:   # pragma: no cover - a driver that keeps no log
+        return ""
 
 
 def batches(n: int, per_item_bytes: int, per_item_elements: int):
@@ -118,23 +144,34 @@ class Runtime:
         self._lock = threading.Lock()
         self._local = threading.local()   # per thread: the output buffer its batched launches reuse
         self.builds = 0  # programs compiled so far (tests check laziness and specialisation)
+        self.build_logs: dict = {}   # (files, defines) -> the compiler's log ('' when it said nothing)
 
     def __repr__(self):
         return f"Runtime({self.device.name!r} on {self.device.platform.name!r})"
 
     def program(self, files: tuple[str, ...], defines: dict):
-        """The built program of ``common.cl`` + ``files`` specialised by ``defines``, cached."""
+        """The built program of ``common.cl`` + ``files`` specialised by ``defines``, cached.
+
+        The compiler's log (warnings) is kept in ``build_logs`` and not shown: pyopencl turns any
+        non-empty log into a ``CompilerWarning`` that users can do nothing about. Set
+        ``SLFCL_SHOW_BUILD_LOG=1`` to have each non-empty log printed on stderr."""
         key = (tuple(files), tuple(sorted(defines.items())))
         with self._lock:
             prg = self._programs.get(key)
             if prg is None:
-                head = "".join(f"#define {k} {v}\n" for k, v in sorted(defines.items()))
-                src = head + "\n".join(_source(f) for f in ("common.cl",) + tuple(files))
+                src = program_source(files, defines)
                 try:
-                    prg = self.cl.Program(self.context, src).build(options=["-cl-std=CL1.2"])
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", self.cl.CompilerWarning)
+                        prg = self.cl.Program(self.context, src).build(options=list(BUILD_OPTIONS))
                 except self.cl.RuntimeError as e:
                     raise RuntimeError(f"building {', '.join(files)} with {defines} failed on "
                                        f"{self.device.name}:\n{e}") from None
+                log = build_log(prg, self.device)
+                self.build_logs[key] = log
+                if log and show_build_log():
+                    print(f"slfcl: OpenCL build log of {', '.join(files)} {defines} on {self.device.name}:\n{log}",
+                          file=sys.stderr)
                 self._programs[key] = prg
                 self.builds += 1
             return prg
