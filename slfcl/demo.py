@@ -146,7 +146,7 @@ def run_demo(args) -> int:
 
     print(f"{'object':<14} {'texels':>7} {'bytes':>9} {'ratio':>8} {'SNR dB':>7} {'encode s':>9} {'coef/texel':>10}")
     for r in rows:
-        print(f"{r[0]:<14} {r[1]:>7} {r[2]:>9} {r[3]:>7.1f}: {r[4]:>7.2f} {r[5]:>9.2f} {r[6]:>10.2f}")
+        print(f"{r[0]:<14} {r[1]:>7} {r[2]:>9} {r[3]:>6.1f}:1 {r[4]:>7.2f} {r[5]:>9.2f} {r[6]:>10.2f}")
     h, w = gbs[0].shape
     figures = {
         "compression_ratio": raw_bytes / len(scene_bytes),

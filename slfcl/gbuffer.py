@@ -35,7 +35,13 @@ class GBuffer:
             raise ValueError(f"uv must have shape ({h}, {w}, 2), got {self.uv.shape}")
         if self.view_dir.shape != (h, w, 3):
             raise ValueError(f"view_dir must have shape ({h}, {w}, 3), got {self.view_dir.shape}")
-        self.objects = [str(o) for o in self.objects]
+        objs = self.objects
+        if isinstance(objs, (str, bytes, dict)) or not isinstance(objs, (list, tuple, np.ndarray)) \
+                or np.ndim(objs) != 1:
+            raise TypeError(f"objects must be a list of object names, got {type(objs).__name__} {objs!r:.60}")
+        if not all(isinstance(o, (str, np.str_)) and o for o in objs):
+            raise TypeError(f"objects must be non-empty strings, got {list(objs)!r:.80}")
+        self.objects = [str(o) for o in objs]
         if len(set(self.objects)) != len(self.objects):
             raise ValueError(f"object names must be unique, got {self.objects}")
         n = len(self.objects)
@@ -50,6 +56,19 @@ class GBuffer:
             if bad.any():
                 y, x = np.argwhere(bad)[0]
                 raise ValueError(f"{name} is not finite at object pixel (row {y}, col {x}): {a[y, x]}")
+        # Unit view directions on object pixels: a vector of any other finite, non-zero length is
+        # normalised (in float64: a 1e38-long vector squared overflows float32); zero is refused.
+        with np.errstate(over="ignore", invalid="ignore"):
+            length = np.sqrt(np.sum(self.view_dir.astype(np.float64) ** 2, axis=-1))
+        bad = fg & ~(length > 0)
+        if bad.any():
+            y, x = np.argwhere(bad)[0]
+            raise ValueError(f"view_dir is zero at object pixel (row {y}, col {x})")
+        off = fg & (np.abs(length - 1.0) > 1e-6)
+        if off.any():
+            v = self.view_dir.copy()
+            v[off] = (self.view_dir[off].astype(np.float64) / length[off][:, None]).astype(np.float32)
+            self.view_dir = v
         if not isinstance(self.camera, dict):
             raise TypeError(f"camera must be a dict, got {type(self.camera).__name__}")
 
@@ -65,3 +84,25 @@ class GBuffer:
     def __repr__(self):
         h, w = self.shape
         return f"GBuffer({w}x{h}, objects={self.objects}, coverage={self.coverage:.2f})"
+
+
+def check_matches(gb: GBuffer, atlases: dict, where: str = "G-buffer") -> None:
+    """ValueError when ``gb`` was not made for the objects ``atlases`` ({name: (rows, cols)}, what
+    the files to shade hold): an object the G-buffer sees has no light field there, none of them
+    has, or the atlas the G-buffer's uv refer to (its camera's "atlases", recorded by
+    slfcl.capture.capture_gbuffer) is not the file's."""
+    seen = np.unique(gb.object_index[gb.object_index >= 0])
+    visible = [gb.objects[int(i)] for i in seen]
+    if not visible:
+        return
+    missing = [o for o in visible if o not in atlases]
+    if missing:
+        raise ValueError(f"{where} sees objects {missing} that the files do not hold (they hold "
+                         f"{', '.join(atlases) or 'none'}): a G-buffer of another scene?")
+    recorded = gb.camera.get("atlases") if isinstance(gb.camera, dict) else None
+    if isinstance(recorded, dict):
+        for o in visible:
+            shape = recorded.get(o)
+            if shape is not None and [int(v) for v in np.ravel(shape)] != [int(v) for v in atlases[o]]:
+                raise ValueError(f"{where} was made for a {shape[0]}x{shape[1]} atlas of {o!r}; the file's is "
+                                 f"{atlases[o][0]}x{atlases[o][1]} (capture the G-buffer with the SLF's --texels)")

@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import inputs
+from .container import FormatError
 from .gbuffer import GBuffer
 from .metrics import tonemap, to_uint8
 from .slf import SurfaceLightField
@@ -71,16 +73,8 @@ def _exr():
     return OpenEXR
 
 
-def _read_exr_parts(path):
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such file")
-    OpenEXR = _exr()
-    try:
-        f = OpenEXR.File(str(path), separate_channels=True)
-        return [(p.name(), dict(p.header), {k: c.pixels for k, c in p.channels.items()}) for p in f.parts]
-    except Exception as e:  # OpenEXR raises RuntimeError/ValueError with its own text
-        raise ValueError(f"{path}: not a readable OpenEXR file ({e})") from e
+def _read_exr_parts(path, what="EXR file"):
+    return inputs.read_exr(path, what)
 
 
 def _write_exr_parts(path, parts):
@@ -98,14 +92,13 @@ def _write_exr_parts(path, parts):
         OpenEXR.File(objs).write(tmp)
 
 
-def _attr(path, part, header, key, kind):
+def _attr(path, part, header, key, kind, lo=None, hi=None):
     if key not in header:
-        raise ValueError(f"{path}: part {part!r} lacks header attribute {key!r} (not an slfcl file?)")
-    v = header[key]
-    try:
-        return kind(v)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: part {part!r} attribute {key!r} = {v!r} is not a valid {kind.__name__}") from e
+        raise FormatError(f"{path}: part {part!r} lacks header attribute {key!r} (not an slfcl file?)")
+    where = f"{path}: part {part!r} attribute {key!r}"
+    if kind is int:
+        return inputs.check_int(header[key], where, lo, hi)
+    return inputs.check_str(header[key], where)
 
 
 # Surface light fields -----------------------------------------------------------------------
@@ -165,53 +158,58 @@ def _slf_to_part(name: str, s: SurfaceLightField):
 
 
 def _part_to_slf(path, part, header, chans) -> SurfaceLightField:
-    m1 = _attr(path, part, header, "slfcl_m1", int)
-    m2 = _attr(path, part, header, "slfcl_m2", int)
-    c = _attr(path, part, header, "slfcl_channels", int)
-    n = _attr(path, part, header, "slfcl_n", int)
-    rows = _attr(path, part, header, "slfcl_atlas_rows", int)
-    cols = _attr(path, part, header, "slfcl_atlas_cols", int)
-    if min(m1, m2, n, rows, cols) < 1 or c not in (1, 3):
-        raise ValueError(f"{path}: part {part!r} has impossible sizes m1={m1} m2={m2} C={c} N={n} atlas {rows}x{cols}")
+    m1 = _attr(path, part, header, "slfcl_m1", int, 1, 65536)
+    m2 = _attr(path, part, header, "slfcl_m2", int, 1, 65536)
+    c = _attr(path, part, header, "slfcl_channels", int, 1, 3)
+    n = _attr(path, part, header, "slfcl_n", int, 1)
+    rows = _attr(path, part, header, "slfcl_atlas_rows", int, 1)
+    cols = _attr(path, part, header, "slfcl_atlas_cols", int, 1)
+    if c not in (1, 3) or m1 * m2 > 65536 or n > rows * cols:
+        raise FormatError(f"{path}: part {part!r} has impossible sizes m1={m1} m2={m2} C={c} N={n} atlas {rows}x{cols}")
     names = _channel_names(c) + ("A", "texel")
     for k in names:
         if k not in chans:
-            raise ValueError(f"{path}: part {part!r} lacks channel {k!r} (has {sorted(chans)})")
+            raise FormatError(f"{path}: part {part!r} lacks channel {k!r} (has {sorted(chans)})")
         if chans[k].shape != (rows * m1, cols * m2):
-            raise ValueError(f"{path}: part {part!r} channel {k!r} is {chans[k].shape}, "
+            raise FormatError(f"{path}: part {part!r} channel {k!r} is {chans[k].shape}, "
                              f"expected {(rows * m1, cols * m2)} for a {rows}x{cols} atlas of {m1}x{m2} tiles")
     if chans["texel"].dtype != np.uint32 or any(chans[k].dtype != np.float32 for k in names[:-1]):
-        raise ValueError(f"{path}: part {part!r} channels must be FLOAT (radiance, A) and UINT (texel)")
+        raise FormatError(f"{path}: part {part!r} channels must be FLOAT (radiance, A) and UINT (texel)")
     index = chans["texel"][::m1, ::m2].astype(np.int64) - 1
     present = index >= 0
     rr, cc = np.nonzero(present)
     idx = index[rr, cc]
     if len(idx) != n or not np.array_equal(np.sort(idx), np.arange(n)):
-        raise ValueError(f"{path}: part {part!r} texel channel does not hold each of the {n} HRDF indices once")
+        raise FormatError(f"{path}: part {part!r} texel channel does not hold each of the {n} HRDF indices once")
     texels = np.zeros((n, 2), np.int32)
     texels[idx, 0], texels[idx, 1] = rr, cc
     img = np.stack([chans[k] for k in _channel_names(c)], axis=-1)
     tiles = img.reshape(rows, m1, cols, m2, c).transpose(0, 2, 1, 3, 4)
     radiance = np.ascontiguousarray(tiles[texels[:, 0], texels[:, 1]])
-    mask = chans["A"][::m1, ::m2][texels[:, 0], texels[:, 1]] > 0.5
+    alpha = chans["A"][::m1, ::m2][texels[:, 0], texels[:, 1]]
+    bad = (alpha != 0) & (alpha != 1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise FormatError(f"{path}: part {part!r} channel 'A' (the mask) is {alpha[i]!r} at texel {i} "
+                          f"(atlas row/col {tuple(texels[i])}); a mask value is 0 or 1")
+    mask = alpha == 1
     vnames = ["variance." + k for k in _channel_names(c)]
     variance = None
     if any(k in chans for k in vnames):
         for k in vnames:
             if k not in chans or chans[k].shape != (rows * m1, cols * m2) or chans[k].dtype != np.float32:
-                raise ValueError(f"{path}: part {part!r} variance channel {k!r} is missing or not FLOAT of "
+                raise FormatError(f"{path}: part {part!r} variance channel {k!r} is missing or not FLOAT of "
                                  f"{(rows * m1, cols * m2)} (has {sorted(chans)})")
         vimg = np.stack([chans[k] for k in vnames], axis=-1).reshape(rows, m1, cols, m2, c).transpose(0, 2, 1, 3, 4)
         variance = np.ascontiguousarray(vimg[texels[:, 0], texels[:, 1]])
+    where = f"{path}: part {part!r} attribute 'slfcl_meta'"
+    meta = inputs.check_dict(inputs.parse_json(inputs.check_str(header.get("slfcl_meta", "{}"), where), where), where)
+    mapping = inputs.check_str(header.get("slfcl_mapping", "concentric"), f"{path}: part {part!r} attribute 'slfcl_mapping'")
+    name = inputs.check_str(header.get("slfcl_name", part), f"{path}: part {part!r} attribute 'slfcl_name'")
     try:
-        meta = json.loads(header.get("slfcl_meta", "{}"))
+        return SurfaceLightField(radiance, texels, (rows, cols), mask, mapping, name, meta, variance)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: part {part!r} attribute slfcl_meta is not JSON ({e})") from e
-    try:
-        return SurfaceLightField(radiance, texels, (rows, cols), mask, str(header.get("slfcl_mapping", "concentric")),
-                                 str(header.get("slfcl_name", part)), meta, variance)
-    except ValueError as e:
-        raise ValueError(f"{path}: part {part!r}: {e}") from e
+        raise FormatError(f"{path}: part {part!r}: {e}") from None
 
 
 def save_slfs(path, slfs) -> None:
@@ -247,42 +245,76 @@ def save_slfs(path, slfs) -> None:
         raise ValueError(f"{path}: unknown SLF file type {path.suffix!r} (use .exr, .npz or .npy)")
 
 
+def _unique_texels(path, where, texels, atlas_shape):
+    """FormatError naming the first two texels that share an atlas position."""
+    flat = texels[:, 0].astype(np.int64) * int(atlas_shape[1]) + texels[:, 1]
+    order = np.argsort(flat, kind="stable")
+    same = np.flatnonzero(flat[order][1:] == flat[order][:-1])
+    if same.size:
+        i, j = sorted((int(order[same[0]]), int(order[same[0] + 1])))
+        raise FormatError(f"{path}: {where}: texels {i} and {j} share atlas position {tuple(int(v) for v in texels[i])}")
+
+
+def _npz_object(path, z, i, name):
+    where = f"{path}: member '{i}_info'"
+    info = z.array(f"{i}_info")
+    if info.shape != () or info.dtype.kind != "U":
+        raise FormatError(f"{where} is {info.dtype} {info.shape}, not a JSON string")
+    info = inputs.check_dict(inputs.parse_json(str(info), where), where)
+    for key in ("atlas_shape", "mapping", "name", "meta"):
+        if key not in info:
+            raise FormatError(f"{where} lacks {key!r}")
+    atlas = info["atlas_shape"]
+    if not isinstance(atlas, list) or len(atlas) != 2:
+        raise FormatError(f"{where} atlas_shape = {atlas!r} is not [rows, cols]")
+    atlas = tuple(inputs.check_int(v, f"{where} atlas_shape[{k}]", 1, 2**31 - 1) for k, v in enumerate(atlas))
+    mapping = inputs.check_str(info["mapping"], f"{where} mapping")
+    oname = inputs.check_str(info["name"], f"{where} name")
+    meta = inputs.check_dict(info["meta"], f"{where} meta")
+    for key in ("radiance", "texels", "mask"):
+        if f"{i}_{key}" not in z:
+            raise FormatError(f"{path}: object {i} ({name!r}) lacks member '{i}_{key}'")
+    var = z.array(f"{i}_variance") if f"{i}_variance" in z else None
+    try:
+        slf = SurfaceLightField(z.array(f"{i}_radiance"), z.array(f"{i}_texels"), atlas, z.array(f"{i}_mask"),
+                                mapping, oname, meta, var)
+    except (TypeError, ValueError) as e:
+        raise FormatError(f"{path}: object {i} ({name!r}): {e}") from None
+    _unique_texels(path, f"object {i} ({name!r})", slf.texels, slf.atlas_shape)
+    return slf
+
+
 def load_slfs(path) -> dict:
-    """Read SLFs written by :func:`save_slfs`: dict name -> SurfaceLightField, in file order."""
+    """Read SLFs written by :func:`save_slfs`: dict name -> SurfaceLightField, in file order.
+    Any file that is not a valid SLF file raises FormatError (a ValueError) naming the file and
+    what in it is wrong (:mod:`slfcl.inputs`)."""
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in (".exr", ".npz", ".npy"):
         raise ValueError(f"{path}: unknown SLF file type {path.suffix!r} (use .exr, .npz or .npy)")
-    if not path.is_file():
-        raise ValueError(f"{path}: no such file")
+    inputs.regular_file(path, "SLF file")
     if ext == ".exr":
         out = {}
-        for name, header, chans in _read_exr_parts(path):
-            out[name or "slf"] = _part_to_slf(path, name, header, chans)
+        for name, header, chans in _read_exr_parts(path, "SLF file"):
+            key = name or "slf"
+            if key in out:
+                raise FormatError(f"{path}: object {key!r} appears twice")
+            out[key] = _part_to_slf(path, name, header, chans)
         return out
-    try:
-        data = np.load(path, allow_pickle=False)
-    except Exception as e:
-        raise ValueError(f"{path}: not a readable {ext} file ({e})") from e
     if ext == ".npy":
-        if not isinstance(data, np.ndarray):
-            raise ValueError(f"{path}: expected one array")
-        return {path.stem: SurfaceLightField(np.asarray(data), name=path.stem)}
-    with data:
-        if "names" not in data.files:
-            raise ValueError(f"{path}: no 'names' array (not an slfcl .npz file)")
-        out = {}
-        for i, k in enumerate(data["names"].tolist()):
-            try:
-                info = json.loads(str(data[f"{i}_info"]))
-                var = data[f"{i}_variance"] if f"{i}_variance" in data.files else None
-                out[k] = SurfaceLightField(data[f"{i}_radiance"], data[f"{i}_texels"], tuple(info["atlas_shape"]),
-                                           data[f"{i}_mask"], info["mapping"], info["name"], info["meta"], var)
-            except KeyError as e:
-                raise ValueError(f"{path}: object {i} ({k!r}) lacks {e}") from e
-            except ValueError as e:
-                raise ValueError(f"{path}: object {i} ({k!r}): {e}") from e
-        return out
+        data = inputs.load_npy(path, "SLF file")
+        try:
+            return {path.stem: SurfaceLightField(data, name=path.stem)}
+        except (TypeError, ValueError) as e:
+            raise FormatError(f"{path}: {e}") from None
+    with inputs.Npz(path) as z:
+        if "names" not in z:
+            raise FormatError(f"{path}: no 'names' array (not an slfcl .npz file)")
+        names = z.array("names")
+        if names.ndim != 1 or names.dtype.kind != "U" or names.size == 0:
+            raise FormatError(f"{path}: member 'names' is {names.dtype} {names.shape}, not a list of object names")
+        names = inputs.check_names(names.tolist(), f"{path}: member 'names'")
+        return {k: _npz_object(path, z, i, k) for i, k in enumerate(names)}
 
 
 # G-buffers ----------------------------------------------------------------------------------
@@ -307,23 +339,38 @@ def save_gbuffer(path, gb: GBuffer) -> None:
 
 
 def load_gbuffer(path) -> GBuffer:
+    """The GBuffer of :func:`save_gbuffer`'s file; FormatError (a ValueError) naming the file
+    and field for anything else: other channels, object names that are not a list of unique names,
+    view directions that are not unit vectors on object pixels."""
     path = Path(path)
-    parts = _read_exr_parts(path)
+    parts = _read_exr_parts(path, "G-buffer")
     name, header, chans = parts[0]
     missing = [k for k in _GB_CHANNELS if k not in chans]
     if missing:
-        raise ValueError(f"{path}: not a G-buffer, channels {missing} missing (has {sorted(chans)})")
-    try:
-        objects = json.loads(header["slfcl_objects"])
-        camera = json.loads(header.get("slfcl_camera", "{}"))
-    except (KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"{path}: G-buffer header lacks a valid slfcl_objects list ({e})") from e
+        raise FormatError(f"{path}: not a G-buffer, channels {missing} missing (has {sorted(chans)})")
+    bad = [k for k in _GB_CHANNELS if chans[k].dtype != np.float32]
+    if bad:
+        raise FormatError(f"{path}: G-buffer channels {bad} are not FLOAT")
+    if "slfcl_objects" not in header:
+        raise FormatError(f"{path}: G-buffer header lacks attribute 'slfcl_objects' (the object names)")
+    where = f"{path}: attribute 'slfcl_objects'"
+    objects = inputs.check_names(inputs.parse_json(inputs.check_str(header["slfcl_objects"], where), where), where)
+    where = f"{path}: attribute 'slfcl_camera'"
+    camera = inputs.check_dict(inputs.parse_json(inputs.check_str(header.get("slfcl_camera", "{}"), where), where), where)
     c = {k: np.asarray(chans[k], np.float32) for k in _GB_CHANNELS}
+    view = np.stack([c["view.x"], c["view.y"], c["view.z"]], -1)
+    fg = c["object_index"] >= 0
+    with np.errstate(over="ignore", invalid="ignore"):
+        length = np.sqrt(np.sum(view.astype(np.float64) ** 2, axis=-1))
+    off = fg & ~(np.abs(length - 1.0) <= 1e-3)
+    if off.any():
+        y, x = np.argwhere(off)[0]
+        raise FormatError(f"{path}: view direction at pixel (row {y}, col {x}) has length {length[y, x]:.6g}, "
+                          "not 1 (a G-buffer holds unit directions)")
     try:
-        return GBuffer(c["object_index"], np.stack([c["u"], c["v"]], -1),
-                       np.stack([c["view.x"], c["view.y"], c["view.z"]], -1), objects, camera)
+        return GBuffer(c["object_index"], np.stack([c["u"], c["v"]], -1), view, objects, camera)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: invalid G-buffer: {e}") from e
+        raise FormatError(f"{path}: invalid G-buffer: {e}") from None
 
 
 # Frames -------------------------------------------------------------------------------------
@@ -374,7 +421,7 @@ def save_frame(path, rgb, exposure: float = 1.0) -> Path:
 def load_frame(path) -> np.ndarray:
     """(H, W, 3) float32 from an RGB EXR."""
     path = Path(path)
-    name, header, chans = _read_exr_parts(path)[0]
+    name, header, chans = _read_exr_parts(path, "frame")[0]
     if not all(k in chans for k in "RGB"):
-        raise ValueError(f"{path}: not an RGB frame (channels {sorted(chans)})")
+        raise FormatError(f"{path}: not an RGB frame (channels {sorted(chans)})")
     return np.stack([np.asarray(chans[k], np.float32) for k in "RGB"], axis=-1)

@@ -98,10 +98,12 @@ def _noise_energy(noise, U, V, ph, pe, mm):
     return N.sum(axis=2)
 
 
-def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAPPA) -> Candidates:
+def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAPPA, support=None) -> Candidates:
     """Project every lit HRDF on every exemplar of its cluster; with ``noise`` ("cells", variance)
     or ("white", per-HRDF noise energy), restrict each (cluster, exemplar) to its noise support
-    (see the module)."""
+    (see the module): the one ``support`` gives ((clusters * width, m1*m2) bool, from
+    :func:`support_sums` over every HRDF of the object: a chunk of them, slfcl.stream), else
+    the one these HRDFs make."""
     H = np.asarray(H)
     n, m1, m2, nc = H.shape
     mm = m1 * m2
@@ -124,7 +126,7 @@ def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAP
     rel = np.empty((P, mm), np.float32)
     tail = np.empty((P, mm + 1), np.float32)
     step = max(1, CHUNK_BYTES // (mm * nc * 8 * 3))
-    support = usable = None
+    given, support, usable = support, None, None
     if noise is not None:
         # First pass: the members' energy and noise per (cluster, exemplar) and position.
         acc = np.zeros((len(cluster_exemplars) * width, mm))
@@ -132,9 +134,10 @@ def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAP
             sl = slice(s, min(P, s + step))
             S = _project(H, U, V, ph[sl], pe[sl])
             e = np.sum(S * S, axis=2)
-            np.add.at(acc, ps[sl], e - float(kappa) * _noise_energy(noise, U, V, ph[sl], pe[sl], mm))
+            if given is None:
+                np.add.at(acc, ps[sl], e - float(kappa) * _noise_energy(noise, U, V, ph[sl], pe[sl], mm))
             rel[sl] = e / energy[ph[sl]][:, None]
-        support = acc > 0
+        support = acc > 0 if given is None else np.asarray(given, bool)
         usable = np.zeros(P, np.int64)
         kind, val = noise
         noise_total = np.asarray(val, np.float64) if kind == "white" else np.sum(np.asarray(val, np.float64), axis=(1, 2, 3))
@@ -161,6 +164,29 @@ def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAP
         tail[sl, :mm] = t
         tail[sl, mm] = out
     return Candidates(ph, pe, rel, tail, energy, ps if support is not None else None, support, usable)
+
+
+def support_sums(H, labels, U, V, cluster_exemplars, noise, kappa=SUPPORT_KAPPA) -> np.ndarray:
+    """(clusters * width, m1*m2) float64: per (cluster, exemplar) and position, the members'
+    energy less kappa times their noise, summed over these HRDFs (the noise support is where the
+    object's sum is > 0; chunks' sums add up, slfcl.stream)."""
+    H = np.asarray(H)
+    n, m1, m2, nc = H.shape
+    mm = m1 * m2
+    energy = np.sum(np.asarray(H, np.float64) ** 2, axis=(1, 2, 3))
+    width = max((len(ex) for ex in cluster_exemplars), default=0)
+    acc = np.zeros((len(cluster_exemplars) * width, mm))
+    step = max(1, CHUNK_BYTES // (mm * nc * 8 * 3))
+    for c, ex in enumerate(cluster_exemplars):
+        members = np.flatnonzero((labels == c) & (energy > 0))
+        for k, a in enumerate(ex):
+            for s in range(0, members.size, step):
+                ph = members[s:s + step]
+                pe = np.full(ph.size, a, np.int64)
+                S = _project(H, U, V, ph, pe)
+                acc[c * width + k] += np.sum(np.sum(S * S, axis=2) - float(kappa) * _noise_energy(noise, U, V, ph, pe, mm),
+                                             axis=0)
+    return acc
 
 
 def _count_within(tail, frac, usable=None):

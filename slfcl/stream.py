@@ -5,7 +5,8 @@ training of each cluster) is a task that runs in this process or on Dask workers
 
 The on-disk source (:class:`ChunkedSLF`, written by :class:`ChunkedWriter` or :func:`write_chunked`)
 is a folder of numpy files: ``radiance.npy`` (N, m1, m2, C) float32 in C order, ``mask.npy`` (N,)
-bool, ``texels.npy`` (N, 2) int32 and ``info.json`` (atlas_shape, mapping, name). Chosen over Zarr:
+bool, ``texels.npy`` (N, 2) int32, optional ``variance.npy`` (radiance's shape, float32) and
+``info.json`` (atlas_shape, mapping, name). Chosen over Zarr:
 no new dependency, every texel's HRDF is one contiguous run of bytes, so any chunk (a range of
 texels, fixed at encode time, not at write time) or any sample of texels is one positioned read,
 and float32 radiance barely compresses, so Zarr's codecs would buy little. Reads go through
@@ -41,8 +42,10 @@ sees a sample, training at most ``max_train`` HRDFs per cluster, the rd threshol
 and exemplar pruning (which needs every candidate of the object at once) is not done, nor is the
 choice of the cluster count (``n_clusters="auto"`` takes its upper bound, 16: choosing would take
 the passes once per count; a large object, which is what streams, gains least from fewer). A chunked
-SLF holds no variance, so noise="variance" (the default) leaves nothing out, as for any SLF without
-one; the noise estimate ("estimate", "auto") is refused.
+SLF may hold the capture's variance (``variance.npy``, radiance's layout): noise="variance" (the
+default) then restricts the coding to the noise support, found in one more pass over the chunks
+(:func:`support_task`), and, without one, leaves nothing out, as for any SLF without variance; the
+noise estimate ("estimate", "auto") is refused.
 """
 from __future__ import annotations
 
@@ -80,6 +83,9 @@ PER_COEFFICIENT = {"coef_idx": 0, "coef_zz": 1, "coef_val": 0}
 def _npy_layout(path: Path, dtype, shape_tail: tuple) -> tuple[tuple, int]:
     """(shape, byte offset of the data) of a C-order .npy file of ``dtype`` and rows of
     ``shape_tail``; FormatError naming the file otherwise."""
+    from . import inputs
+    if path.exists() or path.is_symlink():
+        inputs.regular_file(path, f"chunked SLF {path.name}")
     try:
         with open(path, "rb") as f:
             version = np.lib.format.read_magic(f)
@@ -108,12 +114,10 @@ class ChunkedSLF:
         self.path = Path(path)
         if not self.path.is_dir():
             raise FormatError(f"chunked SLF {self.path} is not a folder (write one with slfcl.stream.write_chunked)")
-        try:
-            info = json.loads((self.path / "info.json").read_text())
-        except FileNotFoundError:
-            raise FormatError(f"chunked SLF: info.json is missing in {self.path}") from None
-        except (ValueError, UnicodeDecodeError) as e:
-            raise FormatError(f"chunked SLF: {self.path / 'info.json'} does not parse ({e})") from None
+        from . import inputs
+        if not (self.path / "info.json").exists():
+            raise FormatError(f"chunked SLF: info.json is missing in {self.path}")
+        info = inputs.json_file(self.path / "info.json", "chunked SLF info.json")
         if not isinstance(info, dict) or info.get("format") != FORMAT_NAME or info.get("version") != FORMAT_VERSION:
             raise FormatError(f"chunked SLF: {self.path / 'info.json'} is not {FORMAT_NAME} version {FORMAT_VERSION}")
         self.shape, self._offset = _npy_layout(self.path / "radiance.npy", np.float32, (None, None, None))
@@ -128,24 +132,54 @@ class ChunkedSLF:
         atlas = info.get("atlas_shape")
         if not (isinstance(atlas, list) and len(atlas) == 2 and all(isinstance(a, int) and a >= 1 for a in atlas)):
             raise FormatError(f"chunked SLF: info.json atlas_shape = {atlas!r} is not [rows, cols] >= 1")
-        if info.get("mapping") not in MAPPINGS or not isinstance(info.get("name", ""), str):
+        if not isinstance(info.get("mapping"), str) or info.get("mapping") not in MAPPINGS \
+                or not isinstance(info.get("name", ""), str):
             raise FormatError(f"chunked SLF: info.json mapping {info.get('mapping')!r} is not one of {MAPPINGS} "
                               "or name is not a string")
+        if atlas[0] * atlas[1] < n:
+            raise FormatError(f"chunked SLF: info.json atlas_shape {atlas} holds fewer than the {n} texels")
         self.atlas_shape = tuple(atlas)
         self.mapping, self.name = info["mapping"], info.get("name", "")
         self._row_bytes = m1 * m2 * c * 4
+        # Optional: the variance of each cell's Monte-Carlo mean, radiance's layout.
+        self.has_variance = (self.path / "variance.npy").exists()
+        self._var_offset = None
+        if self.has_variance:
+            shape, self._var_offset = _npy_layout(self.path / "variance.npy", np.float32, self.shape[1:])
+            if shape != self.shape:
+                raise FormatError(f"chunked SLF: variance.npy is {shape}, radiance.npy {self.shape}")
 
     @property
     def n_texels(self) -> int:
         return self.shape[0]
 
     def mask(self) -> np.ndarray:
-        return np.load(self.path / "mask.npy")
+        from . import inputs
+        return inputs.load_npy(self.path / "mask.npy", "chunked SLF mask.npy")
 
     def texels(self, a=0, b=None) -> np.ndarray:
+        from . import inputs
+        inputs.regular_file(self.path / "texels.npy", "chunked SLF texels.npy")
         t = np.load(self.path / "texels.npy", mmap_mode="r")
         out = np.array(t[a:b])
         del t
+        return out
+
+    def read_variance(self, a: int, b: int) -> np.ndarray | None:
+        """Variance of texels [a, b) (as :meth:`read`), None without a variance.npy."""
+        if not self.has_variance:
+            return None
+        if not 0 <= a <= b <= self.n_texels:
+            raise ValueError(f"texel range [{a}, {b}) is outside the {self.n_texels} texels of {self.path}")
+        out = np.empty((b - a,) + self.shape[1:], np.float32)
+        with open(self.path / "variance.npy", "rb", buffering=0) as f:
+            f.seek(self._var_offset + a * self._row_bytes)
+            view, done = memoryview(out).cast("B"), 0
+            while done < len(view):
+                k = f.readinto(view[done:])
+                if not k:
+                    raise FormatError(f"chunked SLF: variance.npy ends before texel {b} ({self.path})")
+                done += k
         return out
 
     def read(self, a: int, b: int) -> np.ndarray:
@@ -194,7 +228,7 @@ class ChunkedWriter:
     ``with`` block); on error nothing is left."""
 
     def __init__(self, path, n_texels: int, angular: tuple, channels: int = 3, atlas_shape=None,
-                 mapping: str = "concentric", name: str = ""):
+                 mapping: str = "concentric", name: str = "", variance: bool = False):
         n = n_texels
         m1, m2 = angular
         for what, v, lo in (("n_texels", n, 1), ("m1", m1, 1), ("m2", m2, 1)):
@@ -217,8 +251,11 @@ class ChunkedWriter:
         self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
         self._files = {}
         try:
-            for fname, dt, shape in (("radiance.npy", np.float32, self.shape), ("mask.npy", np.bool_, (self.n,)),
-                                     ("texels.npy", np.int32, (self.n, 2))):
+            files = [("radiance.npy", np.float32, self.shape), ("mask.npy", np.bool_, (self.n,)),
+                     ("texels.npy", np.int32, (self.n, 2))]
+            if variance:
+                files.append(("variance.npy", np.float32, self.shape))
+            for fname, dt, shape in files:
                 f = open(self.tmp / fname, "wb")
                 np.lib.format.write_array_header_1_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(dt)),
                                                          "fortran_order": False, "shape": shape})
@@ -230,9 +267,10 @@ class ChunkedWriter:
             self.abort()
             raise
 
-    def write(self, radiance, mask=None, texels=None) -> None:
+    def write(self, radiance, mask=None, texels=None, variance=None) -> None:
         """The next block of texels: radiance (k, m1, m2, C) float32; mask (k,) bool (default all
-        valid); texels (k, 2) int (default: the atlas in row-major order)."""
+        valid); texels (k, 2) int (default: the atlas in row-major order); variance (radiance's
+        shape, float32), given exactly when the writer was made with ``variance=True``."""
         r = radiance
         if not isinstance(r, np.ndarray) or r.dtype != np.float32 or r.shape[1:] != self.shape[1:] or r.ndim != 4:
             got = f"{r.dtype} {r.shape}" if isinstance(r, np.ndarray) else type(r).__name__
@@ -248,6 +286,15 @@ class ChunkedWriter:
         texels = np.asarray(texels)
         if texels.shape != (k, 2) or not np.issubdtype(texels.dtype, np.integer):
             raise ValueError(f"block texels must be integer ({k}, 2), got {texels.dtype} {texels.shape}")
+        with_var = "variance.npy" in self._files
+        if with_var != (variance is not None):
+            raise ValueError("block variance must be given " + ("for every block (the writer stores one)" if with_var
+                                                                 else "only to a writer made with variance=True"))
+        if variance is not None and (not isinstance(variance, np.ndarray) or variance.dtype != np.float32
+                                     or variance.shape != r.shape):
+            raise ValueError(f"block variance must be float32 of the radiance's shape {r.shape}")
+        if variance is not None:
+            self._files["variance.npy"].write(np.ascontiguousarray(variance).data)
         self._files["radiance.npy"].write(np.ascontiguousarray(r).data)
         self._files["mask.npy"].write(np.ascontiguousarray(mask).data)
         self._files["texels.npy"].write(np.ascontiguousarray(texels, np.int32).data)
@@ -278,23 +325,37 @@ class ChunkedWriter:
 
 
 def write_chunked(path, slf, block_texels: int = CHUNK_TEXELS) -> Path:
-    """An in-memory SurfaceLightField written as a chunked SLF (its variance is not stored)."""
+    """An in-memory SurfaceLightField written as a chunked SLF (its variance too, if it has one)."""
     from .layout import as_slf
     slf = as_slf(slf)
     n, m1, m2, c = slf.radiance.shape
-    with ChunkedWriter(path, n, (m1, m2), c, slf.atlas_shape, slf.mapping, slf.name) as w:
+    var = slf.variance
+    with ChunkedWriter(path, n, (m1, m2), c, slf.atlas_shape, slf.mapping, slf.name, variance=var is not None) as w:
         for a in range(0, n, block_texels):
             b = min(n, a + block_texels)
-            w.write(slf.radiance[a:b], slf.mask[a:b], slf.texels[a:b])
+            w.write(slf.radiance[a:b], slf.mask[a:b], slf.texels[a:b], None if var is None else var[a:b])
     return Path(path)
+
+
+def _unique_texels(src, texels, rows):
+    """FormatError naming two texels (rows of the source) that share an atlas position."""
+    flat = texels[:, 0].astype(np.int64) * src.atlas_shape[1] + texels[:, 1]
+    order = np.argsort(flat, kind="stable")
+    same = np.flatnonzero(flat[order][1:] == flat[order][:-1])
+    if same.size:
+        i, j = sorted((int(rows[order[same[0]]]), int(rows[order[same[0] + 1]])))
+        raise FormatError(f"chunked SLF {src.path}: texels {i} and {j} share atlas position "
+                          f"{tuple(int(v) for v in texels[order[same[0]]])}")
 
 
 def read_chunked(path):
     """The whole chunked SLF as a SurfaceLightField (small SLFs: tests, inspection)."""
     from .slf import SurfaceLightField
     src = ChunkedSLF(path)
-    return SurfaceLightField(src.read(0, src.n_texels), src.texels(), src.atlas_shape, src.mask(), src.mapping,
-                             src.name)
+    texels = src.texels()
+    _unique_texels(src, texels, np.arange(src.n_texels))
+    return SurfaceLightField(src.read(0, src.n_texels), texels, src.atlas_shape, src.mask(), src.mapping,
+                             src.name, variance=src.read_variance(0, src.n_texels))
 
 
 # Tasks: plain functions of picklable arguments, each opening the source itself ------------------
@@ -350,6 +411,14 @@ def check_task(path, a, b):
                 i, p, q, ch = np.unravel_index(int(np.argmax(m)), m.shape)
                 raise ValueError(f"radiance is {what} at texel {int(index[i])} (atlas row/col {tuple(texels[index[i] - a])}), "
                                  f"direction ({p}, {q}), channel {ch}: {Hv[i, p, q, ch]!r}")
+        var = src.read_variance(a, b)
+        if var is not None:
+            v = var[mask]
+            m = ~np.isfinite(v) | (v < 0)
+            if m.any():
+                i, p, q, ch = np.unravel_index(int(np.argmax(m)), m.shape)
+                raise ValueError(f"variance is negative or not finite at texel {int(index[i])}, direction ({p}, {q}), "
+                                 f"channel {ch}: {v[i, p, q, ch]!r}")
         return {"default_texels": bool(default), "texels": texels[mask].astype(np.int32),
                 "sum": math.fsum(Hv.sum(axis=(1, 2, 3), dtype=np.float64)), "values": int(Hv.size)}
 
@@ -377,11 +446,40 @@ def train_task(path, rows, tr, unit, n_exemplars, sparsity, max_iter, tol, seed)
                 "reseeded": res.reseeded, "reverted": res.reverted}
 
 
+def _chunk_noise(src, a, b, mask, H_lin, bases):
+    """("cells", variance in the coded domain) of the valid texels of [a, b) times noise_scale
+    (as EOBCodec.encode takes a capture's variance), or None: no noise support."""
+    ns = bases.get("noise")
+    if ns is None:
+        return None
+    gamma, offset = bases["transfer"]
+    var = src.read_variance(a, b)[mask]
+    return "cells", ns["scale"] * transfer.variance(var, H_lin, gamma, offset)
+
+
 def _chunk_candidates(path, a, b, labels, bases):
     src = ChunkedSLF(path)
-    H = _coded(src.read(a, b)[src.mask()[a:b]], bases["transfer"])
-    cand = rd.candidates(H, labels, bases["U"], bases["V"], bases["cluster_exemplars"])
+    mask = src.mask()[a:b]
+    H_lin = src.read(a, b)[mask]
+    H = _coded(H_lin, bases["transfer"])
+    ns = bases.get("noise")
+    noise = _chunk_noise(src, a, b, mask, H_lin, bases)
+    cand = rd.candidates(H, labels, bases["U"], bases["V"], bases["cluster_exemplars"], noise,
+                         ns["kappa"] if ns else rd.SUPPORT_KAPPA, bases.get("support"))
     return H, cand
+
+
+def support_task(path, a, b, labels, bases):
+    """The chunk's share of the noise support (rd.support_sums): summed over the chunks in order,
+    the support is where the sum is > 0, as rd.candidates makes it from every HRDF at once."""
+    with _one_thread():
+        src = ChunkedSLF(path)
+        mask = src.mask()[a:b]
+        H_lin = src.read(a, b)[mask]
+        H = _coded(H_lin, bases["transfer"])
+        noise = _chunk_noise(src, a, b, mask, H_lin, bases)
+        return rd.support_sums(H, labels, bases["U"], bases["V"], bases["cluster_exemplars"], noise,
+                               bases["noise"]["kappa"])
 
 
 def _bin_of(v):
@@ -602,10 +700,11 @@ def _check(codec, chunk_texels, kmeans_sample, max_train, rd_rounds):
     if not isinstance(codec, EOBCodec):
         raise TypeError(f"codec must be an EOBCodec, got {type(codec).__name__}")
     if codec.noise not in ("off", "variance"):
-        # A chunked SLF holds no variance: "variance" codes it as it is, as EOBCodec.encode codes an
-        # SLF without one; the estimate ("estimate", "auto") needs every candidate of the object.
-        raise ValueError(f"streaming encode has no noise estimate: codec noise must be 'variance' (a chunked SLF "
-                         f"has none, so nothing is left out) or 'off', got {codec.noise!r}")
+        # "variance" uses the chunked SLF's variance.npy (a chunked SLF without one is coded as it
+        # is, as EOBCodec.encode codes an SLF without variance); the estimate ("estimate", "auto")
+        # needs every candidate of the object.
+        raise ValueError(f"streaming encode has no noise estimate: codec noise must be 'variance' (the chunked "
+                         f"SLF's own, if it has one) or 'off', got {codec.noise!r}")
     check_number("chunk_texels", chunk_texels, 1, integer=True)
     check_number("kmeans_sample", kmeans_sample, 1, integer=True)
     check_number("max_train", max_train, 1, integer=True)
@@ -703,6 +802,8 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
     checks = run.map(check_task, [(path, a, b) for a, b in chunks], "check", "chunk")
     default_texels = all(c["default_texels"] for c in checks)
     texels_valid = None if default_texels else np.concatenate([c["texels"] for c in checks])
+    if texels_valid is not None:
+        _unique_texels(src, texels_valid, valid_rows)
     # The transfer's offset from the object's mean radiance, as EOBCodec.encode takes it.
     mean = math.fsum(c["sum"] for c in checks) / max(sum(c["values"] for c in checks), 1)
     del checks
@@ -746,9 +847,25 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
 
     bases = _bases(trained, m1, m2, codec, float(energy.max(initial=0.0)))
     bases["transfer"] = tr
-    bases_f = run.scatter(bases)
     offs = np.concatenate([[0], np.cumsum(chunk_valid)])
     chunk_labels = [labels[offs[i]:offs[i + 1]] for i in range(len(chunks))]
+    noise_from = "off" if codec.noise == "off" else "variance" if src.has_variance else "off (no variance)"
+    support_mean = None
+    if noise_from == "variance" and codec.noise_kappa > 0:
+        # The noise support (rd): one pass summing every chunk's members' energy less kappa times
+        # their noise per (cluster, exemplar) and position, in chunk order (the same sums on any workers).
+        bases["noise"] = {"scale": codec.noise_scale, "kappa": codec.noise_kappa}
+        bases_f = run.scatter(bases)
+        sums = run.map(support_task, [(path, a, b, chunk_labels[i], bases_f) for i, (a, b) in enumerate(chunks)],
+                       "noise support", "chunk")
+        acc = np.zeros_like(sums[0])
+        for part in sums:
+            acc += part
+        bases["support"] = acc > 0
+        support_mean = float(bases["support"].mean())
+        del sums, acc
+        done("noise support")
+    bases_f = run.scatter(bases)
     p = {"allocation": codec.threshold, "tolerance": codec.tolerance, "weight": codec.weight}
     b_pick = b_final = None
     total = 0
@@ -832,6 +949,7 @@ def _encode(src, codec, client, progress, chunk_texels, kmeans_sample, max_train
                     "exemplars_trained": len(bases["U"]) - 1, "exemplars_stored": int(sections["U"].shape[0]),
                     "dct_exemplar_used": "shared_dct" in sections, "pruned": False,
                     "mean_count": float(count.mean()), "residual2": residual, "rd_bin": b_final,
+                    "noise": noise_from, "noise_support": support_mean,
                     "training": [{k: t[k] for k in ("energy", "train_hrdfs", "reseeded", "reverted")} for t in trained],
                     "bytes": len(data), "raw_bytes": nv * m1 * m2 * nc * 4}
     return data

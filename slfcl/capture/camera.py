@@ -129,7 +129,8 @@ def capture_gbuffer(scene, camera: Camera, objects=None) -> GBuffer:
     h, w = camera.height, camera.width
     return GBuffer(idx.reshape(h, w), uv.reshape(h, w, 2), wd.reshape(h, w, 3), list(objects),
                    {**camera.to_dict(), "scene": scene.source,
-                    "texels": scene.texels if not isinstance(scene.texels, tuple) else list(scene.texels)})
+                    "texels": scene.texels if not isinstance(scene.texels, tuple) else list(scene.texels),
+                    "atlases": {o: [int(v) for v in scene.atlas_shapes[o]] for o in objects}})
 
 
 def render_reference(scene, camera: Camera, spp: int = 64, seed: int = 0) -> np.ndarray:

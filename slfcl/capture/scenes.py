@@ -108,6 +108,16 @@ def make_mesh(name, v, f, uv=None, n=None, bsdf=None):
     return m
 
 
+def is_triangle_mesh(shape) -> bool:
+    """A mesh with vertex positions (Mitsuba's rectangle says is_mesh() but holds none)."""
+    return bool(shape.is_mesh()) and "vertex_positions" in mitsuba().traverse(shape).keys()
+
+
+def shape_kind(shape) -> str:
+    """The shape's Mitsuba class (Sphere, Rectangle, ...) for messages."""
+    return str(shape).split("[", 1)[0].strip() or type(shape).__name__
+
+
 def mesh_arrays(shape):
     """(vertices, faces, uv or None, normals or None) of a Mitsuba mesh, in world space."""
     mi = mitsuba()
@@ -277,7 +287,7 @@ def _prepare(scene, label, texels, objects, focus, inside, fixed) -> Scene:
         integrator = mi.load_dict({"type": "path"})
     atlas, order, unwrapped = {}, [], []
     replaced = {}
-    candidates = [s for s in scene.shapes() if s.is_mesh() and not s.is_emitter() and not s.is_sensor()]
+    candidates = [s for s in scene.shapes() if not s.is_emitter() and not s.is_sensor()]
     by_id = {s.id(): s for s in scene.shapes()}
     if objects is not None:
         want = [objects] if isinstance(objects, str) else list(objects)
@@ -285,10 +295,15 @@ def _prepare(scene, label, texels, objects, focus, inside, fixed) -> Scene:
             if o not in by_id:
                 raise ValueError(f"unknown object id {o!r} in {label}; shapes: {', '.join(by_id) or 'none'}")
             s = by_id[o]
-            if s.is_emitter() or not s.is_mesh():
-                raise ValueError(f"object {o!r} in {label} cannot be captured: "
-                                 f"{'it is an emitter' if s.is_emitter() else 'it is not a triangle mesh'}")
+            if s.is_emitter():
+                raise ValueError(f"object {o!r} in {label} cannot be captured: it is an emitter")
         candidates = [by_id[o] for o in want]
+    analytic = [s for s in candidates if not is_triangle_mesh(s)]
+    if analytic:
+        kinds = ", ".join(f"{s.id()!r} ({shape_kind(s)})" for s in analytic)
+        raise ValueError(f"{label}: analytic shape(s) {kinds} cannot be captured: slfcl captures triangle meshes "
+                         "with their UV atlas; give the shape as a mesh (type=\"obj\" or \"ply\") or leave it out with "
+                         "--objects naming the meshes to capture")
     for s in candidates:
         name = s.id()
         v, f, uv, n = mesh_arrays(s)

@@ -391,4 +391,7 @@ def _check_angular(angular):
     angular = tuple(angular)
     if len(angular) != 2 or any(isinstance(a, bool) or int(a) != a or a < 1 for a in angular):
         raise ValueError(f"angular resolution must be two integers >= 1, got {angular}")
+    if int(angular[0]) * int(angular[1]) > 65536:
+        raise ValueError(f"angular resolution {angular[0]}x{angular[1]} = {int(angular[0]) * int(angular[1])} directions "
+                         "exceeds the 65536 an SLF holds (direction indices are 16-bit)")
     return int(angular[0]), int(angular[1])

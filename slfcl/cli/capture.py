@@ -6,6 +6,10 @@ from __future__ import annotations
 from pathlib import Path
 
 
+MAX_SIDE, MAX_PIXELS = 16384, 1 << 25      # a G-buffer of 32 M pixels holds 0.8 GB of planes
+MAX_TEXELS = 4096                           # texels along an atlas side
+
+
 def _size(text):
     try:
         w, h = (int(x) for x in text.lower().split("x"))
@@ -13,6 +17,8 @@ def _size(text):
         raise ValueError(f"--size must look like 320x240, got {text!r}") from None
     if w < 1 or h < 1:
         raise ValueError(f"--size must be at least 1x1, got {text!r}")
+    if w > MAX_SIDE or h > MAX_SIDE or w * h > MAX_PIXELS:
+        raise ValueError(f"--size {w}x{h} exceeds {MAX_SIDE} pixels a side or {MAX_PIXELS} pixels in all")
     return w, h
 
 
@@ -23,15 +29,22 @@ def _texels(text):
     try:
         if "x" in t:
             r, c = (int(x) for x in t.split("x"))
-            return (r, c)
-        return int(t)
+            out = (r, c)
+        else:
+            out = int(t)
     except ValueError:
         raise ValueError(f"--texels must be N or ROWSxCOLS, got {text!r}") from None
+    if any(v < 1 or v > MAX_TEXELS for v in (out if isinstance(out, tuple) else (out,))):
+        raise ValueError(f"--texels must lie in [1, {MAX_TEXELS}], got {text!r}")
+    return out
 
 
-def _out_folder(path: Path):
-    if not path.parent.is_dir() and str(path.parent):
-        raise ValueError(f"output folder {path.parent} does not exist")
+def _check_run(args):
+    from .common import check_number
+    check_number("--spp", getattr(args, "spp", None), 1, 1 << 20, integer=True)
+    check_number("--workers", getattr(args, "workers", None), 1, 1024, integer=True)
+    check_number("--orbit", getattr(args, "orbit", None), 1, 1000, integer=True)
+    check_number("--reference-spp", getattr(args, "reference_spp", None), 0, 1 << 20, integer=True)
 
 
 def cmd_capture(args) -> int:
@@ -39,10 +52,9 @@ def cmd_capture(args) -> int:
     from ..capture.scenes import DEFAULT_TEXELS
     from ..capture.trace import _check_angular
     from ..io import save_slfs
-    out = Path(args.output)
-    if out.suffix.lower() not in (".exr", ".npz"):
-        raise ValueError(f"{out}: capture writes .exr or .npz")
-    _out_folder(out)
+    from .common import check_output
+    out = check_output(args.output, (".exr", ".npz"), "capture output")
+    _check_run(args)
     angular = _check_angular(args.angular)
     texels = _texels(args.texels)
     scene = load_scene(args.scene, texels=DEFAULT_TEXELS if texels is None else texels, objects=args.objects)
@@ -61,10 +73,9 @@ def cmd_gbuffer(args) -> int:
     from ..capture import Camera, capture_gbuffer, load_scene, orbit_cameras, render_reference
     from ..capture.scenes import DEFAULT_TEXELS
     from ..io import save_frame, save_gbuffer
-    out = Path(args.output)
-    if out.suffix.lower() != ".exr":
-        raise ValueError(f"{out}: gbuffer writes .exr")
-    _out_folder(out)
+    from .common import check_output
+    out = check_output(args.output, (".exr",), "gbuffer output")
+    _check_run(args)
     size = _size(args.size) if args.size else None
     texels = _texels(args.texels)
     if args.camera and args.orbit is not None:
@@ -118,7 +129,7 @@ def register(subparsers) -> None:
     p.add_argument("--angular", default="16x16", help="directions per HRDF, M1xM2 (default 16x16)")
     p.add_argument("--spp", type=int, default=64, help="samples per direction cell and texel (default 64)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (a flag: give it, no value)")
     p.add_argument("--workers", type=int, default=None, help="run on a local Dask cluster of N processes")
     p.add_argument("--scheduler", default=None, help="run on the Dask cluster at ADDRESS (tcp://host:8786)")
     p.set_defaults(func=cmd_capture)

@@ -8,6 +8,9 @@ from .common import load_slfs, one_slf
 from .options import add_codec_options, codec_from_args
 
 
+MAX_ITER = 10000     # training iterations the command line allows (each is a pass over the training HRDFs)
+
+
 def _streaming(args) -> bool:
     """The streaming encoder (slfcl.stream) for a chunked SLF folder, or when asked for."""
     import os
@@ -44,6 +47,9 @@ def cmd_encode(args) -> int:
     """One object: a .slfc file; several (and no --object): a scene file holding each."""
     from .. import container
     from ..scene import pack_scene
+    from .common import check_number, check_output
+    check_output(args.output, (".slfc",), "encode output")
+    check_number("--max-iter", args.max_iter, 0, MAX_ITER, integer=True)
     codec = codec_from_args(EOBCodec, args)
     parts, raw = {}, 0
     t = time.perf_counter()
@@ -77,7 +83,7 @@ def register(sub) -> None:
     e.add_argument("input")
     e.add_argument("-o", "--output", required=True)
     e.add_argument("--object", help="encode only this object of a multi-object SLF file")
-    e.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    e.add_argument("-q", "--quiet", action="store_true", help="no progress bars (a flag: give it, no value)")
     s = e.add_argument_group("streaming encode (slfcl.stream; always for a chunked SLF folder)")
     s.add_argument("--chunk-texels", type=int, default=None,
                    help="texels read and coded per task: memory follows it, not the SLF (default 8192)")

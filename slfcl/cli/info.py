@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from .common import load_slfs
 
 
@@ -20,6 +22,8 @@ def _object_info(data) -> dict:
         info["coefficients"] = {"total": int(counts.sum()), "mean": float(counts.mean()), "max": int(counts.max()),
                                 "zero_texels": int((counts == 0).sum())}
     slf = decode(data)
+    info["texels"] = slf.n_valid            # the valid ones, as every other step counts them
+    info["atlas_texels"] = slf.n_texels
     info["raw_bytes"] = slf.nbytes
     info["ratio"] = round(slf.nbytes / len(data), 2)
     return info, slf
@@ -42,6 +46,11 @@ def cmd_info(args) -> int:
         if orig is not None:
             if orig.radiance.shape != slf.radiance.shape:
                 raise ValueError(f"{args.original}: {name} has shape {orig.radiance.shape}, the file {slf.radiance.shape}")
+            if not np.array_equal(orig.mask, slf.mask) or not np.array_equal(orig.texels[orig.mask], slf.texels[slf.mask]):
+                diff = np.flatnonzero(orig.mask != slf.mask)
+                at = f" (first at texel {int(diff[0])})" if diff.size else ""
+                raise ValueError(f"{args.original}: the valid texels of {name} are not the file's: "
+                                 f"{orig.n_valid} vs {slf.n_valid} valid{at}, or at other atlas positions")
             info["snr_db"] = round(snr_db(orig.radiance[orig.mask], slf.radiance[slf.mask]), 3)
         objects[name] = info
     total = {"file": str(args.input), "bytes": len(data), "objects": objects,
@@ -52,7 +61,8 @@ def cmd_info(args) -> int:
     print(f"{total['file']}: {total['bytes']} bytes, {len(objects)} object(s), ratio {total['ratio']}:1")
     for name, info in objects.items():
         print(f"{name}: {info['bytes']} bytes, codec {info['codec'].get('id') if info['codec'] else '?'}, "
-              f"format v{info['format_version']}, {info['texels']} texels of {info['hrdf']}, ratio {info['ratio']}:1"
+              f"format v{info['format_version']}, {info['texels']} valid texels (of {info['atlas_texels']}) of "
+              f"{info['hrdf']}, ratio {info['ratio']}:1"
               + (f", SNR {info['snr_db']} dB" if "snr_db" in info else ""))
         for s in info["sections"]:
             print(f"  {s['name']:<18} {s['dtype']:<8} {str(tuple(s['shape'])):<16} {s['raw_bytes']:>10} raw "
@@ -69,5 +79,5 @@ def register(sub) -> None:
     i.add_argument("input")
     i.add_argument("--original", help="the uncompressed SLF, to report the SNR")
     i.add_argument("--object", help="object of the original file")
-    i.add_argument("--json", action="store_true")
+    i.add_argument("--json", action="store_true", help="print the figures as JSON (a flag, no value)")
     i.set_defaults(func=cmd_info)

@@ -17,13 +17,21 @@ def parameters(cls) -> list[inspect.Parameter]:
 
 
 def _docs(cls) -> dict:
-    """{parameter: description} from the docstring's "name[, name]   description" lines."""
-    out = {}
+    """{parameter: description} from the docstring's "name[, name]   description" lines, each with
+    the lines indented under it (a description is whole, not its first line)."""
+    out, current, indent = {}, None, None
     for line in (cls.__doc__ or "").splitlines():
-        m = re.match(r"\s{2,}(\w+(?:, \w+)*)\s{2,}(\S.*)", line)
+        m = re.match(r"(\s{2,})(\w+(?:, \w+)*)(\s{2,})(\S.*)", line)
         if m:
-            for name in m.group(1).split(", "):
-                out[name] = m.group(2)
+            current = m.group(2).split(", ")
+            indent = len(m.group(1)) + len(m.group(2)) + len(m.group(3))
+            for name in current:
+                out[name] = m.group(4).strip()
+        elif current and line.strip() and len(line) - len(line.lstrip()) >= indent:
+            for name in current:
+                out[name] += " " + line.strip()
+        else:
+            current = None
     return out
 
 
@@ -44,10 +52,13 @@ def add_codec_options(parser, cls, title=None) -> None:
         flags = [ALIASES[p.name]] if p.name in ALIASES else []
         flags.append("--" + p.name.replace("_", "-"))
         kind = type(p.default) if p.default is not inspect.Parameter.empty and p.default is not None else str
-        kind = _boolean if kind is bool else kind     # bool("false") is True
+        boolean = kind is bool
+        kind = _boolean if boolean else kind     # bool("false") is True
         kind = getattr(cls, "option_types", {}).get(p.name, kind)
+        how = "; true or false" if boolean else ""
         g.add_argument(*flags, dest=p.name, type=kind, default=p.default, choices=cls.choices.get(p.name),
-                       help=f"{docs.get(p.name, p.name)} (default {p.default!r})".replace("%", "%%"))
+                       metavar="{true,false}" if boolean else None,
+                       help=f"{docs.get(p.name, p.name)} (default {p.default!r}{how})".replace("%", "%%"))
 
 
 def codec_from_args(cls, args):

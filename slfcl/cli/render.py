@@ -22,23 +22,29 @@ def _gbuffer_paths(path: Path, orbit):
 
 def cmd_render(args) -> int:
     from .. import container, io
+    from ..gbuffer import check_matches
     from ..scene import unpack_scene
-    objects = {}
+    from .common import check_number, check_output
+    # Arguments and the output first, then the inputs, all before the long work.
+    out = check_output(args.output, (".exr", ".png"), "render output (.exr, with a .png beside it)")
+    check_number("--exposure", args.exposure, 0, lo_open=True)
+    check_number("--lod", args.lod, 1, 65536, integer=True)
+    objects, atlases = {}, {}
     for f in args.input:
         for name, data in unpack_scene(container.load(f)).items():
             if name in objects:
                 raise ValueError(f"{f}: object {name!r} is given twice")
             objects[name] = data
+            atlases[name] = tuple(container.describe(data)["header"].get("atlas_shape") or ())
+    views = _gbuffer_paths(Path(args.gbuffer), args.orbit)
+    gbs = [io.load_gbuffer(p) for p in views]
+    for p, gb in zip(views, gbs):
+        check_matches(gb, atlases, str(p))
     renderer = Renderer(objects)
     if args.lod is not None:
         bound = renderer.lod_error_bound(args.lod)      # raises for files with nothing to cap
         print(f"lod {args.lod}: at most {args.lod} coefficients per texel; coded-HRDF error bound per texel "
               f"(Frobenius) mean {bound.mean() if bound.size else 0.0:.4g}, max {bound.max(initial=0.0):.4g}")
-    out = Path(args.output)
-    if out.suffix.lower() not in (".exr", ".png"):
-        raise ValueError(f"{out}: render writes .exr (with a .png beside it)")
-    views = _gbuffer_paths(Path(args.gbuffer), args.orbit)
-    gbs = [io.load_gbuffer(p) for p in views]
     frames, kernel_ms, wall_ms = [], [], []
     for k, gb in enumerate(gbs):
         renderer.render(gb, lod=args.lod)   # a first run per view size pays the driver's set-up
@@ -61,7 +67,7 @@ def register(sub) -> None:
     p.add_argument("--gbuffer", required=True, help="G-buffer .exr of `slfcl gbuffer`")
     p.add_argument("--orbit", type=int, default=None, help="render GBUFFER_000.exr ... of `slfcl gbuffer --orbit N`")
     p.add_argument("-o", "--output", required=True, help="frame .exr (a tone-mapped .png is written beside it)")
-    p.add_argument("--exposure", type=float, default=1.0, help="exposure of the .png (default 1)")
+    p.add_argument("--exposure", type=float, default=1.0, help="exposure of the .png, a number > 0 (default 1)")
     p.add_argument("--lod", type=int, default=None, metavar="N",
                    help="level of detail: shade at most N coefficients per texel, the most significant "
                         "(EOB files; default all)")

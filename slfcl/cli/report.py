@@ -63,12 +63,53 @@ def cmd_converged(args) -> int:
     return 1 if any(r["status"].startswith("failed") for r in res["rows"]) else 0
 
 
+def _check_output_folder(path) -> Path:
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: the report's output folder is a file")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not out.exists() and not parent.is_dir():
+        raise ValueError(f"{out}: folder {parent} does not exist")
+    return out
+
+
 def cmd_report(args) -> int:
+    """The inputs and arguments are checked before the output folder is made; a folder this
+    command made is removed again on any error."""
+    import shutil
+    out = _check_output_folder(args.output)
+    created = not out.exists()
+    try:
+        return _cmd_report(args)
+    except BaseException:
+        if created and out.is_dir():
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def _cmd_report(args) -> int:
+    from .. import io
+    from ..report import parse_budget
+    from .common import check_number
     if args.converged:
         return cmd_converged(args)
-    iters = [int(v) for v in args.iterations.split(",") if v.strip()] if args.iterations else []
-    res = run_report(args.input, args.output, gbuffer=args.gbuffer, reference=args.reference, codecs=args.codecs,
-                     budgets=args.budgets, object=args.object, iterations=iters, params=parse_set(args.set),
+    check_number("--repeat", args.repeat, 1, 1000, integer=True)
+    check_number("--blas-threads", args.blas_threads, 0, 1024, integer=True)
+    try:
+        iters = [int(v) for v in args.iterations.split(",") if v.strip()] if args.iterations else []
+    except ValueError:
+        raise ValueError(f"--iterations must be comma-separated integers, got {args.iterations!r}") from None
+    for v in iters:
+        check_number("--iterations", v, 0, 10000, integer=True)
+    for b in args.budgets.split(","):
+        if b.strip():
+            parse_budget(b)
+    params = parse_set(args.set)
+    slfs = io.load_slfs(args.input)
+    gb = io.load_gbuffer(args.gbuffer) if args.gbuffer else None
+    ref = io.load_frame(args.reference) if args.reference else None
+    res = run_report(slfs, args.output, gbuffer=gb, reference=ref, codecs=args.codecs,
+                     budgets=args.budgets, object=args.object, iterations=iters, params=params,
                      progress=not args.quiet, repeat=args.repeat, blas=args.blas_threads)
     print((Path(args.output) / "report.md").read_text())
     print("files: " + ", ".join(str(p) for p in res["files"]))
@@ -88,17 +129,19 @@ def register(sub) -> None:
                    help="SLF file of the same objects captured to convergence (high spp): judge every codec "
                         "at every ratio by its rendered image against REF's render (needs --gbuffer)")
     p.add_argument("--denoise", action="store_true",
-                   help="with --converged: give every codec the input denoised by OIDN (slfcl.denoise)")
+                   help="with --converged: give every codec the input denoised by OIDN (slfcl.denoise); a flag, no value")
     p.add_argument("--codecs", default=",".join(CODEC_NAMES), help="comma-separated (default eob,cpca,sh,ksvd)")
     p.add_argument("--budgets", default=",".join(DEFAULT_BUDGETS),
-                   help="comma-separated compression ratios (30, 30x) or sizes (40000B, 40kB); default 30,60")
+                   help="comma-separated compression ratios (30, 30x) or sizes (40000B, 40kB); "
+                        f"default {','.join(DEFAULT_BUDGETS)}")
     p.add_argument("--iterations", default=",".join(map(str, DEFAULT_ITERATIONS)),
-                   help="max_iter values of the EOB iteration sweep (default 0,1,2,4,8; empty: none)")
+                   help="max_iter values of the EOB iteration sweep (default "
+                        f"{','.join(map(str, DEFAULT_ITERATIONS))}; empty: none)")
     p.add_argument("--set", action="append", metavar="CODEC.PARAM=VALUE",
                    help="codec parameter, e.g. --set eob.n_clusters=8 (repeatable)")
     p.add_argument("--repeat", type=int, default=3, help="shading launches timed per codec (best of; default 3)")
     p.add_argument("--blas-threads", type=int, default=1,
                    help="BLAS threads while encoding (default 1: timings without oversubscription; 0: library default)")
     p.add_argument("-o", "--output", required=True, help="output folder")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars (a flag: give it, no value)")
     p.set_defaults(func=cmd_report)
