@@ -160,14 +160,16 @@ class Runtime:
             prg = self._programs.get(key)
             if prg is None:
                 src = program_source(files, defines)
+                from .quiet import captured_output
                 try:
-                    with warnings.catch_warnings():
+                    # PoCL's compiler also prints its summary ("7 warnings generated.") on stderr.
+                    with warnings.catch_warnings(), captured_output() as printed:
                         warnings.simplefilter("ignore", self.cl.CompilerWarning)
                         prg = self.cl.Program(self.context, src).build(options=list(BUILD_OPTIONS))
                 except self.cl.RuntimeError as e:
                     raise RuntimeError(f"building {', '.join(files)} with {defines} failed on "
                                        f"{self.device.name}:\n{e}") from None
-                log = build_log(prg, self.device)
+                log = "\n".join(x for x in (build_log(prg, self.device), "\n".join(printed)) if x)
                 self.build_logs[key] = log
                 if log and show_build_log():
                     print(f"slfcl: OpenCL build log of {', '.join(files)} {defines} on {self.device.name}:\n{log}",

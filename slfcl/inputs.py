@@ -14,14 +14,11 @@ G-buffers, frames, JSON configs): whatever a file holds, the answer is its conte
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
 import re
 import stat
-import sys
-import tempfile
 import zipfile
 import zlib
 from pathlib import Path
@@ -29,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .container import FormatError
+from .quiet import captured_output as _captured_output
 
 JSON_MAX_BYTES = 1 << 20       # a config, an info.json, a header attribute
 JSON_MAX_DEPTH = 32
@@ -168,8 +166,8 @@ def npy_header(f, where: str):
             shape, fortran, dtype = np.lib.format.read_array_header_2_0(f, max_header_size=10000)
         else:
             raise ValueError(f"unknown .npy version {version}")
-    except (ValueError, OSError, EOFError, SyntaxError, TypeError, zlib.error, zipfile.BadZipFile, RecursionError) as e:
-        raise FormatError(f"{where}: not a readable .npy header ({_one_line(e)})") from None
+    except Exception as e:   # numpy parses the header with tokenize and ast: any of their errors
+        raise FormatError(f"{where}: not a readable .npy header ({type(e).__name__}: {_one_line(e)})") from None
     if dtype.hasobject or dtype.fields is not None or dtype.subdtype is not None \
             or dtype.kind not in "biufcU" or dtype.itemsize == 0:
         raise FormatError(f"{where}: dtype {dtype} is not a plain numeric array type")
@@ -265,29 +263,6 @@ def _exr():
     except ImportError as e:  # pragma: no cover - OpenEXR is a hard dependency
         raise RuntimeError("reading/writing EXR needs the OpenEXR package: pip install OpenEXR") from e
     return OpenEXR
-
-
-@contextlib.contextmanager
-def _captured_output():
-    """The C++ library's prints to stdout/stderr caught in a list of lines (file descriptors 1
-    and 2 redirected while the block runs)."""
-    lines: list = []
-    saved = []
-    with tempfile.TemporaryFile() as tmp:
-        try:
-            for stream in (sys.stdout, sys.stderr):
-                with contextlib.suppress(Exception):
-                    stream.flush()
-            for fd in (1, 2):
-                saved.append((fd, os.dup(fd)))
-                os.dup2(tmp.fileno(), fd)
-            yield lines
-        finally:
-            for fd, old in saved:
-                os.dup2(old, fd)
-                os.close(old)
-            tmp.seek(0)
-            lines += [ln.strip() for ln in tmp.read(1 << 16).decode("utf-8", "replace").splitlines() if ln.strip()]
 
 
 def _window(header, where):

@@ -314,6 +314,10 @@ def load_slfs(path) -> dict:
         if names.ndim != 1 or names.dtype.kind != "U" or names.size == 0:
             raise FormatError(f"{path}: member 'names' is {names.dtype} {names.shape}, not a list of object names")
         names = inputs.check_names(names.tolist(), f"{path}: member 'names'")
+        for m in z.files:
+            k = m.split("_", 1)[0]
+            if k.isdigit() and int(k) >= len(names):
+                raise FormatError(f"{path}: member {m!r} belongs to no object of 'names' ({len(names)} listed)")
         return {k: _npz_object(path, z, i, k) for i, k in enumerate(names)}
 
 

@@ -84,18 +84,12 @@ def _npy_layout(path: Path, dtype, shape_tail: tuple) -> tuple[tuple, int]:
     """(shape, byte offset of the data) of a C-order .npy file of ``dtype`` and rows of
     ``shape_tail``; FormatError naming the file otherwise."""
     from . import inputs
-    if path.exists() or path.is_symlink():
-        inputs.regular_file(path, f"chunked SLF {path.name}")
-    try:
-        with open(path, "rb") as f:
-            version = np.lib.format.read_magic(f)
-            read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-            shape, fortran, dt = read(f)
-            offset = f.tell()
-    except FileNotFoundError:
-        raise FormatError(f"chunked SLF: {path.name} is missing in {path.parent}") from None
-    except ValueError as e:
-        raise FormatError(f"chunked SLF: {path} is not a .npy file ({e})") from None
+    if not (path.exists() or path.is_symlink()):
+        raise FormatError(f"chunked SLF: {path.name} is missing in {path.parent}")
+    inputs.regular_file(path, f"chunked SLF {path.name}")
+    with open(path, "rb") as f:
+        shape, fortran, dt, _ = inputs.npy_header(f, f"chunked SLF: {path}")
+        offset = f.tell()
     if fortran or dt != np.dtype(dtype) or len(shape) != 1 + len(shape_tail) \
             or any(t is not None and s != t for s, t in zip(shape[1:], shape_tail)):
         raise FormatError(f"chunked SLF: {path.name} is {dt} {shape}{' (Fortran order)' if fortran else ''}, "
@@ -118,7 +112,9 @@ class ChunkedSLF:
         if not (self.path / "info.json").exists():
             raise FormatError(f"chunked SLF: info.json is missing in {self.path}")
         info = inputs.json_file(self.path / "info.json", "chunked SLF info.json")
-        if not isinstance(info, dict) or info.get("format") != FORMAT_NAME or info.get("version") != FORMAT_VERSION:
+        version = info.get("version") if isinstance(info, dict) else None
+        if not isinstance(info, dict) or info.get("format") != FORMAT_NAME or isinstance(version, bool) \
+                or version != FORMAT_VERSION:
             raise FormatError(f"chunked SLF: {self.path / 'info.json'} is not {FORMAT_NAME} version {FORMAT_VERSION}")
         self.shape, self._offset = _npy_layout(self.path / "radiance.npy", np.float32, (None, None, None))
         n, m1, m2, c = self.shape

@@ -196,3 +196,24 @@ def test_multi_object_files_make_scene_files(runtime, tmp_path, capsys):
     assert main(["encode", str(tmp_path / "two.npz"), "--object", "b", "-o", str(tmp_path / "b.slfc")] + opts) == 0
     from slfcl.scene import unpack_scene
     assert list(unpack_scene(container.load(tmp_path / "b.slfc"))) == ["synthetic"]   # one object: a plain file
+
+
+def test_encode_and_render_print_no_compiler_output(good_npy, tmp_path):
+    """From an empty PoCL kernel cache (every program compiled afresh), ``slfcl encode -q`` and
+    ``slfcl render`` print nothing on stderr: no "N warnings generated.", no CompilerWarning."""
+    from slfcl import io
+    from slfcl.gbuffer import GBuffer
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd()] + sys.path), POCL_CACHE_DIR=str(tmp_path / "pocl"),
+               PYOPENCL_COMPILER_OUTPUT="1")
+    env.pop("SLFCL_SHOW_BUILD_LOG", None)
+    cli = [sys.executable, "-c", "import sys; from slfcl.cli import main; sys.exit(main())"]
+    p = subprocess.run(cli + ["encode", str(good_npy), "-o", str(tmp_path / "s.slfc")] + FAST, capture_output=True,
+                       text=True, env=env, timeout=300)
+    assert p.returncode == 0 and p.stderr == "", p.stderr
+    h, w = 6, 8
+    uv = np.stack(np.meshgrid((np.arange(w) + 0.5) / w, (np.arange(h) + 0.5) / h), axis=-1)
+    io.save_gbuffer(tmp_path / "v.exr", GBuffer(np.zeros((h, w), int), uv, np.tile([0.0, 0.6, 0.8], (h, w, 1)),
+                                                [good_npy.stem]))
+    p = subprocess.run(cli + ["render", str(tmp_path / "s.slfc"), "--gbuffer", str(tmp_path / "v.exr"), "-o",
+                              str(tmp_path / "f.exr")], capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 0 and p.stderr == "", p.stderr

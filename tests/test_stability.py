@@ -7,10 +7,12 @@ Every case encodes and decodes one SLF with warnings raised as errors and checks
   - the stored exemplars are orthonormal to 1e-6 (float32 bases);
   - project.cl and reconstruct.cl agree with their float64 twins to 1e-5 on this case's data.
 
-Warnings: ``filterwarnings("error")`` (not ``np.errstate(all="raise")``) because it turns what
-NumPy reports by default (divide, overflow, invalid) and every library warning into an error, but
+Warnings: ``filterwarnings("error::RuntimeWarning")`` (not ``np.errstate(all="raise")``) because it
+turns what NumPy reports by default (divide, overflow, invalid: RuntimeWarning) into an error, but
 not underflow, which NumPy ignores by default and which is the expected, harmless fate of squaring
 1e-40 radiance. Code that knowingly divides by zero says so locally with np.errstate, which wins.
+Only NumPy's warnings: a driver's or a library's warnings (a compiler note on some CPU) are not
+what these tests are about.
 """
 import numpy as np
 import pytest
@@ -21,7 +23,7 @@ from slfcl.coding import STEP_DENOM, thresholds2
 from slfcl.hemisphere import directions
 from slfcl.synthetic import glossy_slf
 
-pytestmark = pytest.mark.filterwarnings("error")
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 
 F32_SLACK = 1e-5   # float32 projection / reconstruction rounding, relative to |H|
 F32_TINY = 2.0 ** -150   # half the spacing of float32 denormals: the output's absolute precision
@@ -396,3 +398,64 @@ def test_train_sparsity_beyond_the_hrdf_is_refused_before_clustering(monkeypatch
     monkeypatch.setattr(cluster, "kmeans", lambda *a, **k: pytest.fail("clustering ran before the check"))
     with pytest.raises(ValueError, match="train_sparsity = 10 exceeds the m1\\*m2 = 9"):
         codec(train_sparsity=10).encode(slf_of(glossy(rng, m1=3, m2=3)), progress=False)
+
+
+# Kernel builds on any x86-64 CPU (issue 22) ---------------------------------------------------------
+
+def _fresh_runtime(runtime):
+    """A Runtime of the same device with an empty program cache (the shared one has built before)."""
+    from slfcl.cl import Runtime
+    return Runtime(runtime.device)
+
+
+def test_a_build_log_is_kept_from_users_and_shown_on_request(runtime, capfd, monkeypatch):
+    """A program whose compiler says something (here: a macro redefined, on any device) builds
+    without a warning reaching the user; SLFCL_SHOW_BUILD_LOG=1 prints the log on stderr."""
+    import warnings
+    noisy = {"M1": 4, "M2": 4, "NC": 1, "KW": 16, "MM": 16}   # project.cl defines MM itself
+    monkeypatch.delenv("SLFCL_SHOW_BUILD_LOG", raising=False)
+    rt = _fresh_runtime(runtime)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        rt.program(("project.cl",), noisy)
+    assert [str(w.message) for w in seen] == []
+    log = rt.build_logs[(("project.cl",), tuple(sorted(noisy.items())))]
+    if not log:   # a driver that keeps no log: nothing to show, nothing shown
+        assert capfd.readouterr().err == ""
+        return
+    assert "MM" in log
+    assert capfd.readouterr().err == ""
+    monkeypatch.setenv("SLFCL_SHOW_BUILD_LOG", "1")
+    rt = _fresh_runtime(runtime)
+    rt.program(("project.cl",), noisy)
+    err = capfd.readouterr().err
+    assert "build log of project.cl" in err and "MM" in err
+
+
+def _clang():
+    import shutil
+    for name in ("clang-15", "clang"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+@pytest.mark.parametrize("march", ["haswell", "x86-64"])
+def test_project_cl_passes_no_vector_whose_abi_depends_on_the_cpu(march):
+    """project.cl compiled by clang (PoCL's compiler) for an AVX2 CPU without AVX-512 and for plain
+    x86-64: no call passes or returns a vector whose ABI depends on the CPU's extensions (clang's
+    -Wpsabi; PoCL's log of such a build made pyopencl raise a CompilerWarning on AVX2 machines)."""
+    import subprocess
+    from slfcl.cl import program_source
+    clang = _clang()
+    if clang is None:
+        pytest.skip("no clang to compile OpenCL C for another CPU")
+    for kw in (16, 8, 4, 2, 1):
+        for extra in ({}, {"WRITE_COEFFS": 1}):
+            d = {"M1": 64, "M2": 64, "NC": 1, "KW": kw, **extra}
+            r = subprocess.run([clang, "-x", "cl", "-cl-std=CL1.2", "-Xclang", "-finclude-default-header",
+                                "-target", "x86_64-unknown-linux-gnu", f"-march={march}", "-O2", "-S", "-emit-llvm",
+                                "-o", "/dev/null", "-"], input=program_source(("project.cl",), d),
+                               capture_output=True, text=True, timeout=120)
+            assert r.returncode == 0, r.stderr[-2000:]
+            assert "Wpsabi" not in r.stderr, (d, r.stderr[:2000])

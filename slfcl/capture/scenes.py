@@ -287,7 +287,10 @@ def _prepare(scene, label, texels, objects, focus, inside, fixed) -> Scene:
         integrator = mi.load_dict({"type": "path"})
     atlas, order, unwrapped = {}, [], []
     replaced = {}
-    candidates = [s for s in scene.shapes() if not s.is_emitter() and not s.is_sensor()]
+    # By default every triangle mesh that is not an emitter; analytic shapes (sphere, rectangle,
+    # disk, cylinder) stay in the scene as scenery but have no UV atlas to capture.
+    shapes = [s for s in scene.shapes() if not s.is_emitter() and not s.is_sensor()]
+    candidates = [s for s in shapes if is_triangle_mesh(s)]
     by_id = {s.id(): s for s in scene.shapes()}
     if objects is not None:
         want = [objects] if isinstance(objects, str) else list(objects)
@@ -297,13 +300,14 @@ def _prepare(scene, label, texels, objects, focus, inside, fixed) -> Scene:
             s = by_id[o]
             if s.is_emitter():
                 raise ValueError(f"object {o!r} in {label} cannot be captured: it is an emitter")
+            if not is_triangle_mesh(s):
+                raise ValueError(f"object {o!r} in {label} is an analytic {shape_kind(s)}, not a triangle mesh: "
+                                 "slfcl captures meshes with a UV atlas; give it as a mesh (type=\"obj\" or \"ply\")")
         candidates = [by_id[o] for o in want]
-    analytic = [s for s in candidates if not is_triangle_mesh(s)]
-    if analytic:
-        kinds = ", ".join(f"{s.id()!r} ({shape_kind(s)})" for s in analytic)
-        raise ValueError(f"{label}: analytic shape(s) {kinds} cannot be captured: slfcl captures triangle meshes "
-                         "with their UV atlas; give the shape as a mesh (type=\"obj\" or \"ply\") or leave it out with "
-                         "--objects naming the meshes to capture")
+    elif not candidates and shapes:
+        kinds = ", ".join(f"{s.id()!r} ({shape_kind(s)})" for s in shapes)
+        raise ValueError(f"{label} holds no triangle mesh to capture, only analytic shapes {kinds}: give them as "
+                         "meshes (type=\"obj\" or \"ply\")")
     for s in candidates:
         name = s.id()
         v, f, uv, n = mesh_arrays(s)
