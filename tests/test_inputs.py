@@ -494,3 +494,13 @@ def test_fuzz_inputs_finds_nothing(rng):
     assert res["cases"] == 280
     assert all(res["counts"][k]["refused"] > 0 for k in fz.KINDS), res["counts"]   # the mutations bite
     assert {o: res["total"][o] for o in fz.BAD} == dict.fromkeys(fz.BAD, 0), (seed, res["bad"][:5])
+
+
+def test_5_json_key_given_twice(tmp_path, rng):
+    p = tmp_path / "s.npz"
+    io.save_slfs(p, {"a": _slf(rng, name="a")})
+    z = dict(np.load(p))
+    z["0_info"] = np.array('{"atlas_shape": [3, 4], "atlas_shape": [9, 9], "mapping": "concentric", "name": "a", '
+                           '"meta": {}}')
+    np.savez_compressed(p, **z)
+    _refused(lambda: io.load_slfs(p), str(p), "'atlas_shape' appears twice")

@@ -112,7 +112,9 @@ def _array_mutation(rng, a):
         return _npy_bytes((10**12,) + a.shape[1:], a.dtype.str), True
     if k == 1:
         t = np.dtype(_pick(rng, [np.float64, np.int32, np.int8, np.float16]))
-        return a.astype(t), t != a.dtype
+        b = a.astype(t)
+        same = t == a.dtype or (t.kind in "iu" and a.dtype.kind in "iu" and np.array_equal(a, b))
+        return b, None if same else True    # integers of another width holding the same values: valid
     if k == 2:
         return a.reshape(-1), a.ndim != 1
     if k == 3:
@@ -573,8 +575,11 @@ def child(seed, first, count, mem_mb, timeout):
             shutil.rmtree(v, ignore_errors=True)
 
 
-def fuzz(cases, seed=0, jobs=2, per_child=200, mem_mb=3072, timeout=20, show=5, progress=True) -> dict:
-    """Run ``cases`` cases; -> {"counts": {kind: {outcome: n}}, "bad": [details], "total": {outcome: n}}."""
+def fuzz(cases, seed=0, jobs=2, per_child=200, mem_mb=3072, timeout=20, show=5, progress=True, every=0,
+         on_partial=None) -> dict:
+    """Run ``cases`` cases; -> {"counts": {kind: {outcome: n}}, "bad": [details], "total": {outcome: n}}.
+    ``on_partial(summary)`` is called every ``every`` cases and, on KeyboardInterrupt (or SIGTERM),
+    with what was done (the children are stopped)."""
     todo = [(a, min(cases, a + per_child)) for a in range(0, cases, per_child)]
     results, bad = {}, []
     running = []
@@ -583,13 +588,21 @@ def fuzz(cases, seed=0, jobs=2, per_child=200, mem_mb=3072, timeout=20, show=5, 
     shown_at = [-1]
 
     def start(a, b):
+        # The child's lines go to files, not pipes: a full pipe would block it.
+        out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")
         p = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--child", str(seed), str(a), str(b - a),
-                              str(mem_mb), str(timeout)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env=env)
+                              str(mem_mb), str(timeout)], stdout=out, stderr=err, text=True, env=env)
+        p.files = (out, err)
         running.append((p, a, b, time.time()))
 
     def collect(p, a, b):
-        out, err = p.communicate()
+        p.wait()
+        out_f, err_f = p.files
+        out_f.seek(0)
+        err_f.seek(0)
+        out, err = out_f.read(), err_f.read()[-2000:]
+        out_f.close()
+        err_f.close()
         last = None
         for line in out.splitlines():
             with contextlib.suppress(ValueError):
@@ -613,6 +626,24 @@ def fuzz(cases, seed=0, jobs=2, per_child=200, mem_mb=3072, timeout=20, show=5, 
         if rest < b:
             todo.insert(0, (rest, b))
 
+    next_report = every
+    try:
+        _loop(todo, running, jobs, start, collect, results, timeout, progress, cases, t0, shown_at, every,
+              on_partial, next_report)
+    except KeyboardInterrupt:
+        for p, *_ in running:
+            p.kill()
+            p.wait()
+        if on_partial is None:
+            raise
+        print("\ninterrupted", file=sys.stderr)
+    if progress:
+        print(file=sys.stderr)
+    return summary(results, t0)
+
+
+def _loop(todo, running, jobs, start, collect, results, timeout, progress, cases, t0, shown_at, every, on_partial,
+          next_report):
     while todo or running:
         while todo and len(running) < jobs:
             start(*todo.pop(0))
@@ -628,10 +659,15 @@ def fuzz(cases, seed=0, jobs=2, per_child=200, mem_mb=3072, timeout=20, show=5, 
         if progress and len(results) != shown_at[0]:
             shown_at[0] = len(results)
             print(f"\r{len(results)}/{cases} cases, {time.time() - t0:.0f} s", end="", file=sys.stderr, flush=True)
+        if every and on_partial and len(results) >= next_report:
+            next_report += every
+            on_partial(summary(results, t0))
         time.sleep(0.05)
-    if progress:
-        print(file=sys.stderr)
+
+
+def summary(results, t0):
     counts = {k: dict.fromkeys(OUTCOMES, 0) for k in KINDS}
+    bad = []
     for r in results.values():
         counts[r["kind"]][r["outcome"]] += 1
         if r["outcome"] in BAD:
@@ -639,6 +675,18 @@ def fuzz(cases, seed=0, jobs=2, per_child=200, mem_mb=3072, timeout=20, show=5, 
     total = {o: sum(c[o] for c in counts.values()) for o in OUTCOMES}
     return {"counts": counts, "total": total, "bad": sorted(bad, key=lambda r: r["i"]), "cases": len(results),
             "seconds": time.time() - t0}
+
+
+def report(res, seed, mem_mb, timeout, show) -> str:
+    lines = [f"{res['cases']} cases in {res['seconds']:.0f} s (seed {seed}, cap {mem_mb} MB, timeout {timeout} s)",
+             f"{'kind':<9}" + "".join(f"{o:>10}" for o in OUTCOMES)]
+    for k, c in res["counts"].items():
+        lines.append(f"{k:<9}" + "".join(f"{c[o]:>10}" for o in OUTCOMES))
+    lines.append(f"{'total':<9}" + "".join(f"{res['total'][o]:>10}" for o in OUTCOMES))
+    for o in BAD:
+        for r in [r for r in res["bad"] if r["outcome"] == o][:show]:
+            lines.append(f"  {o} case {r['i']} ({r['kind']}): {r['detail']}")
+    return "\n".join(lines)
 
 
 def main(argv=None):
@@ -650,17 +698,16 @@ def main(argv=None):
     ap.add_argument("--mem-mb", type=int, default=3072)
     ap.add_argument("--timeout", type=int, default=20)
     ap.add_argument("--show", type=int, default=5, help="findings printed per outcome")
+    ap.add_argument("--every", type=int, default=1000, help="print the table so far every N cases")
     a = ap.parse_args(argv)
-    res = fuzz(a.cases, a.seed, a.jobs, a.per_child, a.mem_mb, a.timeout, a.show)
-    print(f"{res['cases']} cases in {res['seconds']:.0f} s (seed {a.seed}, cap {a.mem_mb} MB, timeout {a.timeout} s)")
-    print(f"{'kind':<9}" + "".join(f"{o:>10}" for o in OUTCOMES))
-    for k, c in res["counts"].items():
-        print(f"{k:<9}" + "".join(f"{c[o]:>10}" for o in OUTCOMES))
-    print(f"{'total':<9}" + "".join(f"{res['total'][o]:>10}" for o in OUTCOMES))
-    for o in BAD:
-        shown = [r for r in res["bad"] if r["outcome"] == o][: a.show]
-        for r in shown:
-            print(f"  {o} case {r['i']} ({r['kind']}): {r['detail']}")
+    def stop(*_):
+        raise KeyboardInterrupt()
+    signal.signal(signal.SIGTERM, stop)
+
+    def partial(res):
+        print(report(res, a.seed, a.mem_mb, a.timeout, a.show) + "\n", flush=True)
+    res = fuzz(a.cases, a.seed, a.jobs, a.per_child, a.mem_mb, a.timeout, a.show, every=a.every, on_partial=partial)
+    print(report(res, a.seed, a.mem_mb, a.timeout, a.show))
     return 1 if any(res["total"][o] for o in BAD) else 0
 
 

@@ -1,7 +1,6 @@
 """``slfcl report``: the codecs compared at equal bytes (:mod:`slfcl.report` says what it measures)."""
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -16,8 +15,9 @@ def parse_set(items) -> dict:
         codec, dot, param = key.partition(".")
         if not sep or not dot or not codec or not param:
             raise ValueError(f"--set {it!r}: expected CODEC.PARAMETER=VALUE, e.g. eob.max_iter=5")
+        from ..inputs import parse_json
         try:
-            v = json.loads(val)
+            v = parse_json(val, f"--set {key}")
         except ValueError:
             v = val
         out.setdefault(codec.strip(), {})[param.strip()] = v
