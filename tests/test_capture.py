@@ -213,13 +213,13 @@ def test_xml_scene_with_mesh_without_uvs(tmp_path):
           <shape type="sphere" id="ball"><point name="center" x="3" y="0" z="0"/></shape>
         </scene>"""))
     s = load_scene(tmp_path / "s.xml", texels=6)
-    assert s.objects == ["box"] and s.unwrapped == ["box"]  # the analytic sphere is no mesh
-    slfs = capture_slf(s, angular=(2, 2), spp=2, progress=False)
+    # The box is unwrapped (no UVs); the analytic sphere is tessellated on its own uv chart.
+    assert s.objects == ["box", "ball"] and s.unwrapped == ["box"]
+    slfs = capture_slf(s, objects=["box"], angular=(2, 2), spp=2, progress=False)
     b = slfs["box"]
     # A diffuse box under a white environment of radiance 1: outgoing radiance < 1, near 0.5..1.
     assert 0.3 < b.radiance[b.mask].mean() < 1.0
-    with pytest.raises(ValueError, match="not a triangle mesh"):
-        load_scene(tmp_path / "s.xml", objects=["ball"])
+    assert load_scene(tmp_path / "s.xml", objects=["ball"]).objects == ["ball"]
 
 
 def _bad_dict_zero_area():

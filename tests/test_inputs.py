@@ -436,20 +436,46 @@ def test_12_max_iter_bounded(tmp_path, rng, capsys):
 # 13. Analytic Mitsuba shapes ------------------------------------------------------------------------------
 
 @pytest.mark.usefixtures("mitsuba_extra")
-def test_13_analytic_shapes_refused_in_one_line(tmp_path, capsys):
-    from slfcl.capture import load_scene
+def test_13_analytic_shapes_are_captured_with_their_own_uv(tmp_path, capsys):
+    """A rectangle, a sphere, a disk and a cylinder (transformed) are captured as meshes tessellated
+    on their own (u, v) chart: the G-buffer's uv of the mesh equals Mitsuba's uv of the analytic
+    shape at the same pixels (to the tessellation's error), and the CLI captures them."""
+    from slfcl.capture import Camera, capture_gbuffer, capture_slf, load_scene
+    from slfcl.capture._mitsuba import mitsuba
+    from slfcl.capture.camera import _pixel_rays
     (tmp_path / "s.xml").write_text(textwrap.dedent("""
         <scene version="3.0.0">
           <emitter type="constant"><rgb name="radiance" value="1.0"/></emitter>
-          <shape type="rectangle" id="floor"><bsdf type="diffuse"/></shape>
-          <shape type="sphere" id="ball"><point name="center" x="0" y="0" z="1"/></shape>
+          <shape type="rectangle" id="floor"><transform name="to_world"><scale value="3"/></transform>
+            <bsdf type="diffuse"/></shape>
+          <shape type="sphere" id="ball"><point name="center" x="0" y="0" z="1"/><float name="radius" value="0.7"/></shape>
+          <shape type="disk" id="disk"><transform name="to_world"><translate x="2" y="0" z="0.01"/></transform></shape>
+          <shape type="cylinder" id="cyl"><point name="p0" x="-2" y="0" z="0"/><point name="p1" x="-2" y="0" z="1"/>
+            <float name="radius" value="0.3"/></shape>
         </scene>"""))
-    _refused(lambda: load_scene(tmp_path / "s.xml", texels=4), "analytic", "Rectangle", "Sphere", "obj")
-    _refused(lambda: load_scene(tmp_path / "s.xml", texels=4, objects=["floor"]), "floor", "Rectangle", "mesh")
-    for cmd in ("capture", "gbuffer"):
-        rc, out, err = _run([cmd, tmp_path / "s.xml", "-o", tmp_path / "o.exr", "--texels", "4"], capsys)
-        _one_line(rc, err, "analytic")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.xml"]
+    s = load_scene(tmp_path / "s.xml", texels=8)
+    assert s.objects == ["floor", "ball", "disk", "cyl"] and s.unwrapped == []
+    cam = Camera((0, -6, 4), (0, 0, 0.5), (0, 0, 1), 50, 64, 48)
+    gb = capture_gbuffer(s, cam)
+    mi = mitsuba()
+    analytic = mi.load_file(str(tmp_path / "s.xml"))
+    X, Y = _pixel_rays(cam)
+    ray, _ = cam.sensor().sample_ray(0.0, 0.0, mi.Point2f(mi.Float(X), mi.Float(Y)), mi.Point2f(0.5, 0.5))
+    si = analytic.ray_intersect(ray)
+    uv = np.array(si.uv).reshape(2, -1).T.reshape(48, 64, 2)
+    hit = np.array(si.is_valid()).reshape(48, 64)
+    for i, o in enumerate(gb.objects):
+        m = (gb.object_index == i) & hit
+        assert m.sum() > 20, o
+        err = np.abs(gb.uv[m] - uv[m])
+        err = np.minimum(err, 1 - err)                 # a sphere's or a cylinder's seam: u = 0 is u = 1
+        assert np.percentile(err, 99) < (1e-5 if o == "floor" else 0.01), (o, np.percentile(err, 99))
+    slfs = capture_slf(s, angular=(2, 2), spp=2, progress=False)
+    assert list(slfs) == s.objects and all(v.n_valid > 0 for v in slfs.values())
+    rc, out, err = _run(["capture", tmp_path / "s.xml", "-o", tmp_path / "o.exr", "--texels", "4", "--angular", "2x2",
+                         "--spp", "1", "--quiet"], capsys)
+    assert rc == 0, err
+    assert list(io.load_slfs(tmp_path / "o.exr")) == s.objects
 
 
 # 14. The variance survives the chunked path ------------------------------------------------------------

@@ -118,6 +118,64 @@ def shape_kind(shape) -> str:
     return str(shape).split("[", 1)[0].strip() or type(shape).__name__
 
 
+ANALYTIC_SEGMENTS = 64    # around a sphere, disk or cylinder (half as many rings along a sphere)
+
+
+def analytic_kind(shape) -> str | None:
+    """"sphere", "rectangle", "disk" or "cylinder" for those analytic shapes, else None."""
+    k = shape_kind(shape).lower()
+    return k if k in ("sphere", "rectangle", "disk", "cylinder") else None
+
+
+def tessellate_analytic(shape, segments: int = ANALYTIC_SEGMENTS):
+    """(vertices, faces, uv, normals) in world space of an analytic shape, its own (u, v) chart
+    kept (Mitsuba's, so a G-buffer of the mesh reads the uv the shape has): rectangle
+    ((x + 1) / 2, (y + 1) / 2) of [-1, 1]^2; disk (r, phi / 2 pi); sphere (phi / 2 pi, theta / pi);
+    cylinder (phi / 2 pi, z) of radius 1, z in [0, 1]; each a grid in (u, v) mapped through the
+    shape's to_world (seams get their own vertices, so the chart never wraps)."""
+    kind = analytic_kind(shape)
+    if kind is None:
+        raise ValueError(f"{shape.id()!r} ({shape_kind(shape)}) is not an analytic shape slfcl tessellates")
+    nu, nv = {"rectangle": (1, 1), "disk": (16, segments), "sphere": (segments, segments // 2),
+              "cylinder": (segments, 1)}[kind]
+    u, v = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
+    u, v = u.ravel(), v.ravel()
+    if kind == "rectangle":
+        p = np.stack([2 * u - 1, 2 * v - 1, np.zeros_like(u)], 1)
+        n = np.tile([0.0, 0.0, 1.0], (len(u), 1))
+    elif kind == "disk":
+        phi = 2 * np.pi * v
+        p = np.stack([u * np.cos(phi), u * np.sin(phi), np.zeros_like(u)], 1)
+        n = np.tile([0.0, 0.0, 1.0], (len(u), 1))
+    elif kind == "sphere":
+        phi, theta = 2 * np.pi * u, np.pi * v
+        p = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], 1)
+        n = p.copy()
+    else:
+        phi = 2 * np.pi * u
+        p = np.stack([np.cos(phi), np.sin(phi), v], 1)
+        n = np.stack([np.cos(phi), np.sin(phi), np.zeros_like(u)], 1)
+    grid = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
+    a, b, c, d = grid[:-1, :-1].ravel(), grid[1:, :-1].ravel(), grid[1:, 1:].ravel(), grid[:-1, 1:].ravel()
+    f = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    # Keep the triangles the chart does not collapse (a sphere's poles, a disk's centre).
+    pf = p[f]
+    area = np.linalg.norm(np.cross(pf[:, 1] - pf[:, 0], pf[:, 2] - pf[:, 0]), axis=1)
+    f = f[area > 1e-12]
+    # Faces wound so that their normal agrees with the shape's outward normal.
+    pf = p[f]
+    fn = np.cross(pf[:, 1] - pf[:, 0], pf[:, 2] - pf[:, 0])
+    flip = np.sum(fn * n[f].mean(axis=1), axis=1) < 0
+    f[flip] = f[flip][:, ::-1]
+    M = np.array(mitsuba().traverse(shape)["to_world"].matrix, np.float64).reshape(4, 4)
+    pw = p @ M[:3, :3].T + M[:3, 3]
+    nw = n @ np.linalg.inv(M[:3, :3])
+    nw /= np.maximum(np.linalg.norm(nw, axis=1, keepdims=True), 1e-300)
+    if np.linalg.det(M[:3, :3]) < 0:          # a mirroring transform turns the winding inside out
+        f = f[:, ::-1]
+    return pw, f.astype(np.int64), np.stack([u, v], 1), nw
+
+
 def mesh_arrays(shape):
     """(vertices, faces, uv or None, normals or None) of a Mitsuba mesh, in world space."""
     mi = mitsuba()
@@ -287,29 +345,35 @@ def _prepare(scene, label, texels, objects, focus, inside, fixed) -> Scene:
         integrator = mi.load_dict({"type": "path"})
     atlas, order, unwrapped = {}, [], []
     replaced = {}
-    # By default every triangle mesh that is not an emitter; analytic shapes (sphere, rectangle,
-    # disk, cylinder) stay in the scene as scenery but have no UV atlas to capture.
+    # By default every shape that is not an emitter: triangle meshes as they are, the analytic
+    # sphere, rectangle, disk and cylinder tessellated with their own uv chart; other analytic
+    # shapes (curves, SDF grids, ...) are refused by name.
     shapes = [s for s in scene.shapes() if not s.is_emitter() and not s.is_sensor()]
-    candidates = [s for s in shapes if is_triangle_mesh(s)]
+    candidates = list(shapes)
     by_id = {s.id(): s for s in scene.shapes()}
     if objects is not None:
         want = [objects] if isinstance(objects, str) else list(objects)
         for o in want:
             if o not in by_id:
                 raise ValueError(f"unknown object id {o!r} in {label}; shapes: {', '.join(by_id) or 'none'}")
-            s = by_id[o]
-            if s.is_emitter():
+            if by_id[o].is_emitter():
                 raise ValueError(f"object {o!r} in {label} cannot be captured: it is an emitter")
-            if not is_triangle_mesh(s):
-                raise ValueError(f"object {o!r} in {label} is an analytic {shape_kind(s)}, not a triangle mesh: "
-                                 "slfcl captures meshes with a UV atlas; give it as a mesh (type=\"obj\" or \"ply\")")
         candidates = [by_id[o] for o in want]
-    elif not candidates and shapes:
-        kinds = ", ".join(f"{s.id()!r} ({shape_kind(s)})" for s in shapes)
-        raise ValueError(f"{label} holds no triangle mesh to capture, only analytic shapes {kinds}: give them as "
-                         "meshes (type=\"obj\" or \"ply\")")
+    other = [s for s in candidates if not is_triangle_mesh(s) and analytic_kind(s) is None]
+    if other:
+        kinds = ", ".join(f"{s.id()!r} ({shape_kind(s)})" for s in other)
+        raise ValueError(f"{label}: shape(s) {kinds} are neither triangle meshes nor an analytic sphere, rectangle, "
+                         "disk or cylinder, so they have no uv chart to capture: give them as meshes (type=\"obj\" or "
+                         "\"ply\") or leave them out with --objects")
+    analytic = {}
+    for s in candidates:
+        if not is_triangle_mesh(s):
+            v, f, uv, n = tessellate_analytic(s)
+            analytic[s.id()] = make_mesh(s.id(), v, f, uv, n, s.bsdf())
     for s in candidates:
         name = s.id()
+        if name in analytic:
+            replaced[name] = s = analytic[name]
         v, f, uv, n = mesh_arrays(s)
         if len(f) == 0 or meshlib.surface_area(v, f) <= 1e-12 * max(meshlib.longest_side(v), 1e-30) ** 2:
             raise ValueError(f"object {name!r} in {label} has zero surface area; nothing to capture")
