@@ -217,3 +217,22 @@ def test_encode_and_render_print_no_compiler_output(good_npy, tmp_path):
     p = subprocess.run(cli + ["render", str(tmp_path / "s.slfc"), "--gbuffer", str(tmp_path / "v.exr"), "-o",
                               str(tmp_path / "f.exr")], capture_output=True, text=True, env=env, timeout=300)
     assert p.returncode == 0 and p.stderr == "", p.stderr
+
+
+def test_help_texts_whole(capsys):
+    """Help texts: every codec option's whole description (not its first docstring line), the
+    report's real default budgets, boolean options say how they are written."""
+    from slfcl.eob_codec import EOBCodec
+    from slfcl.report import DEFAULT_BUDGETS
+    rc, out, _ = run(["encode", "--help"], capsys)
+    text = " ".join(out.split())
+    assert rc == 0
+    assert "the smallest file kept (a small object cannot pay for many dictionaries) (default 'auto')" in text
+    assert "or where an exemplar does not pay for its bytes), or \"auto\" (default 'auto')" in text
+    assert "--prune {true,false}" in text and "(default True; true or false)" in text
+    assert "(a flag: give it, no value)" in text
+    for name in ("n_clusters", "tolerance", "noise", "basis_dtype"):
+        first = [ln for ln in EOBCodec.__doc__.splitlines() if ln.strip().startswith(name + " ")][0]
+        assert " ".join(first.split()[1:]) in text, name
+    rc, out, _ = run(["report", "--help"], capsys)
+    assert f"default {','.join(DEFAULT_BUDGETS)}" in " ".join(out.split()).replace(", ", ",")

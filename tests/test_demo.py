@@ -21,6 +21,9 @@ def test_demo_quick_writes_everything_and_reuses_its_cache(runtime, tmp_path, ca
                  "encode_s", "fps_kernel", "fps_wall"):
         assert f"{name}: " in text and np.isfinite(figures[name]), name
     assert figures["compression_ratio"] > 1 and figures["fps_kernel"] >= figures["fps_wall"] > 0
+    head = next(i for i, ln in enumerate(text.splitlines()) if ln.split()[:2] == ["object", "texels"])
+    row = text.splitlines()[head + 1].split()
+    assert len(row) == 7 and row[3].endswith(":1") and float(row[3][:-2]) > 1, row   # the whole ratio, "43.9:1"
     # The compressed render is close to the uncompressed one, both against the path-traced frame.
     assert figures["psnr_vs_reference_db"] >= figures["psnr_uncompressed_vs_reference_db"] - 1.0
     rederive(out, figures)

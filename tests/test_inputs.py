@@ -503,6 +503,19 @@ def test_14_chunked_folders_keep_the_variance_and_streaming_uses_it(tmp_path, ru
     assert mem.stats_["noise"] == "variance" and 0 < mem.stats_["noise_support"] < 1
 
 
+def test_14_cli_streaming_encode_of_an_slf_file_uses_its_variance(tmp_path, runtime, capsys):
+    """``slfcl encode x.npz --workers``-style streaming (here --chunk-texels, in this process) of a
+    capture with variance codes with the noise support, as the in-memory encode does."""
+    slf = glossy_slf(rows=12, cols=12, m1=8, m2=8, seed=4)
+    var = (slf.radiance ** 2 * 0.05 + 1e-6).astype(np.float32)
+    io.save_slfs(tmp_path / "c.npz", {"g": SurfaceLightField(slf.radiance, slf.texels, slf.atlas_shape, slf.mask,
+                                                            name="g", variance=var)})
+    for extra in ([], ["--chunk-texels", "50"]):
+        rc, out, err = _run(["encode", tmp_path / "c.npz", "-o", tmp_path / "c.slfc"] + FAST + extra, capsys)
+        assert rc == 0, err
+        assert "noise variance" in out, out
+
+
 # The fuzzer: a few hundred structure-aware cases in capped child processes ----------------------
 
 def test_fuzz_inputs_finds_nothing(rng):

@@ -63,12 +63,12 @@ def cmd_encode(args) -> int:
         parts[name] = data
         raw += st["raw_bytes"]
         print(f"  {name}: {len(data)} bytes, ratio {st['raw_bytes'] / len(data):.1f}:1, "
-              f"{st['mean_count']:.2f} coefficients per texel (streaming, {st['chunks']} chunks)")
+              f"{st['mean_count']:.2f} coefficients per texel (streaming, {st['chunks']} chunks), noise {st['noise']}")
     for name, slf in slfs.items():
         parts[name] = codec.encode(slf, progress=not args.quiet)
         raw += slf.nbytes
         print(f"  {name}: {len(parts[name])} bytes, ratio {slf.nbytes / len(parts[name]):.1f}:1, "
-              f"{codec.stats_['mean_count']:.2f} coefficients per texel")
+              f"{codec.stats_['mean_count']:.2f} coefficients per texel, noise {codec.stats_.get('noise')}")
     dt = time.perf_counter() - t
     data = next(iter(parts.values())) if len(parts) == 1 else pack_scene(parts)
     container.save(args.output, data)
