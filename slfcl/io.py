@@ -21,7 +21,9 @@ shape, float32). SLF as .npy: one object's radiance only. Files without variance
 ``variance = None``.
 
 Every write goes to a temporary file in the target folder, then ``os.replace`` (atomic); on error
-the temporary file is removed and the old file, if any, is untouched.
+the temporary file is removed and the old file, if any, is untouched. Every read goes through
+:mod:`slfcl.inputs`: whatever a file holds, the answer is its content or a FormatError (a
+ValueError) naming the file, the field and the value, decided before anything large is allocated.
 """
 from __future__ import annotations
 

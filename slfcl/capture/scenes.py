@@ -303,7 +303,8 @@ def load_scene(source, texels=DEFAULT_TEXELS, objects=None) -> Scene:
     """Load a scene: ``"builtin:NAME"``, a Mitsuba XML path, or a Mitsuba scene dict.
 
     texels: texels along each object's longest side (int), or a fixed atlas size (rows, cols).
-    objects: ids to prepare (default: every non-emitter mesh). Bad input raises ValueError.
+    objects: ids to prepare (default: every shape that is not an emitter; analytic spheres,
+    rectangles, disks and cylinders tessellated on their own uv chart). Bad input raises ValueError.
     """
     mi = mitsuba()
     texels = _check_texels(texels)

@@ -124,7 +124,9 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("capture", help="path-trace surface light fields of a Mitsuba scene")
     p.add_argument("scene", help="builtin:teapot | builtin:teapot-glossy | builtin:spheres | scene.xml")
     p.add_argument("-o", "--output", required=True, help="output .exr (one part per object) or .npz")
-    p.add_argument("--objects", nargs="+", default=None, help="Mitsuba ids (default: every non-emitter mesh)")
+    p.add_argument("--objects", nargs="+", default=None,
+                   help="Mitsuba ids (default: every shape that is not an emitter; an analytic sphere, rectangle, "
+                        "disk or cylinder is tessellated on its own uv chart)")
     p.add_argument("--texels", default=None, help="texels along each object's longest side, or ROWSxCOLS")
     p.add_argument("--angular", default="16x16", help="directions per HRDF, M1xM2 (default 16x16)")
     p.add_argument("--spp", type=int, default=64, help="samples per direction cell and texel (default 64)")
