@@ -431,6 +431,10 @@ def test_12_max_iter_bounded(tmp_path, rng, capsys):
     rc, out, err = _run(["encode", tmp_path / "s.npz", "-o", tmp_path / "x.slfc", "--max-iter", "1000000000",
                          "--tol", "0", "-q"], capsys)
     _one_line(rc, err, "--max-iter")
+    rc, out, err = _run(["report", tmp_path / "s.npz", "-o", tmp_path / "rep", "--codecs", "eob",
+                         "--set", "eob.max_iter=1000000000", "--set", "eob.tol=0"], capsys)
+    _one_line(rc, err, "max_iter")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.npz"]
 
 
 # 13. Analytic Mitsuba shapes ------------------------------------------------------------------------------

@@ -20,6 +20,10 @@ def parse_set(items) -> dict:
             v = parse_json(val, f"--set {key}")
         except ValueError:
             v = val
+        if param.strip() == "max_iter" and isinstance(v, (int, float)) and not isinstance(v, bool):
+            from .encode import MAX_ITER
+            if not 0 <= v <= MAX_ITER:
+                raise ValueError(f"--set {it!r}: max_iter must lie in [0, {MAX_ITER}]")
         out.setdefault(codec.strip(), {})[param.strip()] = v
     return out
 
