@@ -152,8 +152,8 @@ def case_exr(rng, d):
         invalid = True
         if key in ("slfcl_name",) and isinstance(v, str):
             invalid = None
-        if key == "slfcl_meta" and v == "null":
-            invalid = True
+        if v is None and key in ("slfcl_name", "slfcl_mapping", "slfcl_meta"):
+            invalid = None       # optional: the part's name, "concentric" and {} when absent
     elif k == 1:    # the mask
         name, header, chans = _pick(rng, parts)
         a = chans["A"].copy()
