@@ -429,7 +429,7 @@ def test_12_capture_sizes_bounded_before_tracing(tmp_path, capsys, argv, words):
 def test_12_max_iter_bounded(tmp_path, rng, capsys):
     io.save_slfs(tmp_path / "s.npz", {"a": _slf(rng, name="a")})
     rc, out, err = _run(["encode", tmp_path / "s.npz", "-o", tmp_path / "x.slfc", "--max-iter", "1000000000",
-                         "--tol", "0", "-q"], capsys)
+                         "--tol", "0", "--sparsity", "4", "-q"], capsys)
     _one_line(rc, err, "--max-iter")
     rc, out, err = _run(["report", tmp_path / "s.npz", "-o", tmp_path / "rep", "--codecs", "eob",
                          "--set", "eob.max_iter=1000000000", "--set", "eob.tol=0"], capsys)
