@@ -185,22 +185,18 @@ def npy_header(f, where: str):
     return tuple(shape), bool(fortran), dtype, math.prod(shape) * dtype.itemsize
 
 
-def _read_exact(f, nbytes: int, where: str) -> bytes:
-    out = bytearray()
-    while len(out) < nbytes:
-        chunk = f.read(min(nbytes - len(out), 1 << 24))
-        if not chunk:
-            raise FormatError(f"{where}: ends after {len(out)} of the {nbytes} data bytes its header declares")
-        out += chunk
-    return bytes(out)
-
-
 def _array_from(f, shape, fortran, dtype, nbytes, where):
-    data = _read_exact(f, nbytes, where)
+    """The array the header describes, read straight into its own buffer (one copy of the data)."""
+    buf = np.empty(nbytes, np.uint8)
+    view, done = memoryview(buf), 0
+    while done < nbytes:
+        k = f.readinto(view[done:done + (1 << 26)])
+        if not k:
+            raise FormatError(f"{where}: ends after {done} of the {nbytes} data bytes its header declares")
+        done += k
     if f.read(1):
         raise FormatError(f"{where}: holds more bytes than its header's {dtype} {shape} declares")
-    a = np.frombuffer(data, dtype=dtype).reshape(shape, order="F" if fortran else "C")
-    return a.copy() if dtype.byteorder not in ("=", "|") or fortran else np.array(a)
+    return buf.view(dtype).reshape(shape, order="F" if fortran else "C")
 
 
 def load_npy(path, what: str = ".npy file") -> np.ndarray:
