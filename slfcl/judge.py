@@ -2,18 +2,23 @@
 with what the scene really looks like, not with the noisy capture it was made from.
 
 A built-in scene is captured twice with independent random streams: the **input** at low spp
-(what a user would bake) and a **converged** reference at high spp; both, and a G-buffer of the
-scene's own camera, are cached on disk (computed once per setting; :func:`scene_pair`). Then
-:func:`judge` gives every codec the same input (raw, or denoised by :mod:`slfcl.denoise`),
+(what a user would bake) and a **converged** reference at high spp; both, a G-buffer of the
+scene's own camera and an orbit of ``ORBIT_VIEWS`` more around the judged objects, are cached on
+disk (computed once per setting; :func:`scene_pair`). Then :func:`judge` gives every codec the
+same input (raw, or denoised by :mod:`slfcl.denoise`) and the same knowledge (below),
 rate-controls it per object to each compression ratio (:func:`slfcl.rate.encode_to_size`, every
 object of the scene to the same ratio), and measures per (codec, ratio):
 
-- **image PSNR** (dB): the compressed objects rendered from the G-buffer against the *same*
-  renderer's image of the converged SLFs (so the interpolation of the renderer cancels and only
+- **image PSNR** (dB): the compressed objects rendered from every view against the *same*
+  renderer's images of the converged SLFs (so the interpolation of the renderer cancels and only
   capture noise + codec error remain); tone map: sRGB encoding of clip(exposure * radiance, 0, 1)
-  (:func:`slfcl.metrics.tonemap`), peak 1, over the pixels that show a captured object;
+  (:func:`slfcl.metrics.tonemap`), peak 1, over the pixels that show a captured object, of all
+  views together (one mean squared error; ``image_psnr_views_db``: per view);
 - **SLF SNR** (dB) against the converged SLF, and against the input the codec was given
-  (10 log10 sum ref^2 / sum err^2 over the valid texels of every object);
+  (10 log10 sum ref^2 / sum err^2 over the valid texels of every object), and against the
+  converged SLF in the transfer's domain (``snr_conv_transfer_db``: both SLFs through
+  y = (H + e)^g - e^g, g = :data:`TRANSFER_GAMMA`, e from the converged object, so the highlights
+  weigh no more than a display shows); per object in ``objects``;
 - **bytes** (all objects' files), **ratio** (raw float32 bytes of the valid texels / bytes),
   **encode s** (one cold encode per object of the setting the rate search chose, learned-state
   cache cleared, summed), **shade ms** (OpenCL kernel time of the frame, best of ``repeat`` after
@@ -27,6 +32,12 @@ object of the scene to the same ratio), and measures per (codec, ratio):
   the nearest file, and the row takes no part in the comparisons), or "failed: ..." (one row; the
   run goes on).
 
+**Equal knowledge** (``knowledge=True``, the default): every codec codes in EOB's transfer
+(``gamma`` = :data:`TRANSFER_GAMMA`) and is told the capture's variance (``noise="variance"``:
+EOB's noise support, CPCA's and K-SVD's component / atom support, SH's Wiener shrink; see each
+codec), :data:`KNOWLEDGE`. With ``blind=True`` (the default) each baseline also runs as it was
+before, linear and noise-blind, as the rows ``"<codec> (noise-blind)"``.
+
 The uncompressed rows (``codec = "input"``, and ``"noisy input"`` when the input was denoised) are
 rendered the same way. :func:`summary` then gives ``eob_minus_best_other_db`` per ratio (EOB's
 image PSNR minus the best of the other codecs that reached the budget) and EOB at 20:1 against
@@ -36,6 +47,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 import time
 import warnings
@@ -44,6 +56,15 @@ from pathlib import Path
 import numpy as np
 
 CODECS = ("eob", "cpca", "sh", "ksvd")
+TRANSFER_GAMMA = 1 / 3          # EOB's default transfer (slfcl.transfer), given to every codec
+# What every codec is told at equal knowledge (EOB's defaults already are: gamma 1/3, noise "variance").
+# CPCA's rule and K-SVD's kappa: measured best on a noisy glossy_slf (see the closing figures in README).
+KNOWLEDGE = {"cpca": dict(gamma=TRANSFER_GAMMA, noise="variance", noise_rule="wiener"),
+             "sh": dict(gamma=TRANSFER_GAMMA, noise="variance"),
+             "ksvd": dict(gamma=TRANSFER_GAMMA, noise="variance", noise_kappa=1.0)}
+BLIND = {"cpca": dict(gamma=1.0, noise="off"), "sh": dict(gamma=1.0, noise="off"), "ksvd": dict(gamma=1.0, noise="off")}
+BLIND_LABEL = "{} (noise-blind)"
+ORBIT_VIEWS = 4
 RATIOS = (10, 20, 50, 100)
 COMPARE_RATIOS = (10, 20, 50, 100)      # the goal is stated at 20, 50 and 100:1; 10:1 is where every codec fits today
 # Per built-in scene, the objects judged: the teapot rooms' walls are large diffuse quads that
@@ -53,7 +74,7 @@ SCENE_OBJECTS = {"spheres": None, "teapot": ("teapot", "floor"), "teapot-glossy"
 # dictionaries (one 192-value vector per component or atom) cost a quarter of what they do here.
 DEFAULTS = dict(texels=16, angular=(16, 16), spp=32, ref_spp=1024, seed=0, ref_seed=1)
 COLUMNS = ("codec", "ratio_target", "bytes", "ratio", "image_psnr_db", "snr_conv_db", "snr_input_db",
-           "encode_s", "shade_ms", "shader", "settings", "status")
+           "snr_conv_transfer_db", "encode_s", "shade_ms", "shader", "settings", "status")
 
 
 # Captures -------------------------------------------------------------------------------------
@@ -102,11 +123,32 @@ def cached_view(scene: str, cache_dir, texels, objects):
     return gb
 
 
+def cached_views(scene: str, cache_dir, texels, objects, n=ORBIT_VIEWS) -> list:
+    """The scene's own camera's G-buffer, then ``n`` of an orbit around ``objects``
+    (:func:`slfcl.capture.camera.orbit_cameras`), cached like the captures."""
+    from . import io
+    views = [cached_view(scene, cache_dir, texels, objects)]
+    cache_dir = Path(cache_dir)
+    paths = [cache_dir / f"orbit{k}of{n}_{_key(scene, texels, (0, 0), 0, 0, objects)}.exr" for k in range(n)]
+    if all(p.is_file() for p in paths):
+        return views + [io.load_gbuffer(p) for p in paths]
+    from .capture import capture_gbuffer, load_scene
+    from .capture.camera import orbit_cameras
+    sc = load_scene(scene, texels=texels, objects=objects)
+    names = objects or list(sc.objects)
+    for cam, p in zip(orbit_cameras(sc, n=n, objects=names), paths):
+        gb = capture_gbuffer(sc, cam, objects=names)
+        io.save_gbuffer(p, gb)
+        views.append(gb)
+    return views
+
+
 def scene_pair(scene: str, cache_dir, texels=DEFAULTS["texels"], angular=DEFAULTS["angular"], spp=DEFAULTS["spp"],
                ref_spp=DEFAULTS["ref_spp"], seed=DEFAULTS["seed"], ref_seed=DEFAULTS["ref_seed"], objects="default",
                progress=True) -> dict:
-    """{"input", "converged": {object: SLF}, "gbuffer", "settings"} of a scene ("builtin:NAME" or
-    an XML path): the low-spp input and the converged reference, independent seeds, cached."""
+    """{"input", "converged": {object: SLF}, "gbuffer", "views", "settings"} of a scene
+    ("builtin:NAME" or an XML path): the low-spp input and the converged reference, independent
+    seeds, the scene camera's G-buffer and ``views`` (it, then an orbit: :func:`cached_views`), cached."""
     if objects == "default":
         objects = SCENE_OBJECTS.get(str(scene).split(":", 1)[-1]) if str(scene).startswith("builtin:") else None
     objects = None if objects is None else list(objects)
@@ -117,8 +159,8 @@ def scene_pair(scene: str, cache_dir, texels=DEFAULTS["texels"], angular=DEFAULT
     angular = tuple(int(a) for a in np.broadcast_to(np.atleast_1d(angular), (2,)))
     inp = cached_capture(scene, cache_dir, texels, angular, spp, seed, objects, progress)
     conv = cached_capture(scene, cache_dir, texels, angular, ref_spp, ref_seed, objects, progress)
-    gb = cached_view(scene, cache_dir, texels, objects or list(inp))
-    return {"input": inp, "converged": conv, "gbuffer": gb,
+    views = cached_views(scene, cache_dir, texels, objects or list(inp))
+    return {"input": inp, "converged": conv, "gbuffer": views[0], "views": views,
             "settings": dict(scene=str(scene), texels=texels, angular=list(angular), spp=spp, ref_spp=ref_spp,
                              seed=seed, ref_seed=ref_seed, objects=list(inp))}
 
@@ -132,8 +174,15 @@ def renderer_for(files: dict, decoded: dict, device=None):
     from . import container
     from .codecs import codec_class
     from .render import Renderer
-    classes = {codec_class(container.unpack(d)[0]) for d in files.values()}
-    if len(classes) == 1 and next(iter(classes)).shader is not None:
+    from . import transfer
+    from .container import FormatError
+    headers = [container.unpack(d)[0] for d in files.values()]
+    classes = {codec_class(h) for h in headers}
+    # A shader that sums codes linearly (CPCA's) cannot shade a file coded in a transfer; EOB's
+    # shader takes every cell back (Shader tables name "transfer").
+    linear_only = any(transfer.from_header(h, FormatError)[0] != 1.0 for h in headers) and \
+        any("transfer" not in (c.shader.tables if c.shader else ()) for c in classes)
+    if len(classes) == 1 and next(iter(classes)).shader is not None and not linear_only:
         return Renderer(files, device=device), next(iter(classes)).codec_id
     return Renderer(decoded, device=device), "raw*"
 
@@ -151,11 +200,56 @@ def shade(renderer, gb, repeat=3):
 
 
 def image_psnr(ref_img, img, fg, exposure=1.0) -> float:
-    """PSNR (dB, peak 1) of the tone-mapped images over the pixels ``fg`` (see the module)."""
+    """PSNR (dB, peak 1) of the tone-mapped images over the pixels ``fg`` (see the module);
+    lists of images and masks (views): one PSNR over all their pixels."""
     from .metrics import psnr_db, tonemap
+    if isinstance(ref_img, (list, tuple)):
+        if not any(f.any() for f in fg):
+            return float("nan")
+        a = np.concatenate([tonemap(r, exposure)[f] for r, f in zip(ref_img, fg)])
+        b = np.concatenate([tonemap(i, exposure)[f] for i, f in zip(img, fg)])
+        return psnr_db(a, b)
     if not fg.any():
         return float("nan")
     return psnr_db(tonemap(ref_img, exposure)[fg], tonemap(img, exposure)[fg])
+
+
+def slf_snr_transfer(ref: dict, test: dict, gamma=TRANSFER_GAMMA) -> float:
+    """As :func:`slf_snr`, both SLFs through the transfer y = (H + e)^g - e^g first, e of each
+    object from its reference (:func:`slfcl.transfer.offset_for`)."""
+    from . import transfer
+    from .metrics import snr_db
+    a, b = [], []
+    for k in ref:
+        m = ref[k].mask
+        e = transfer.offset_for(ref[k].radiance[m])
+        a.append(transfer.forward(ref[k].radiance[m], gamma, e).ravel())
+        b.append(transfer.forward(np.maximum(test[k].radiance[m], 0), gamma, e).ravel())
+    return snr_db(np.concatenate(a), np.concatenate(b))
+
+
+def per_object(converged: dict, test: dict, given: dict) -> dict:
+    """{object: {"snr_conv_db", "snr_conv_transfer_db", "snr_input_db"}}."""
+    return {k: {"snr_conv_db": slf_snr({k: converged[k]}, {k: test[k]}),
+                "snr_conv_transfer_db": slf_snr_transfer({k: converged[k]}, {k: test[k]}),
+                "snr_input_db": slf_snr({k: given[k]}, {k: test[k]})} for k in converged}
+
+
+def codec_instances(codecs=CODECS, params=None, knowledge=True, blind=True) -> dict:
+    """{label: codec} the judge compares: for names, slfcl report's defaults, then (``knowledge``)
+    :data:`KNOWLEDGE`, then ``params``; with ``blind``, every baseline named also as
+    ``"<name> (noise-blind)"``: its defaults and ``params`` with :data:`BLIND` on top."""
+    from .report import default_codec
+    if isinstance(codecs, dict):
+        return dict(codecs)
+    params = params or {}
+    out = {c: default_codec(c, **{**(KNOWLEDGE.get(c, {}) if knowledge else {}), **params.get(c, {})})
+           for c in codecs}
+    if blind:
+        for c in codecs:
+            if c in BLIND:
+                out[BLIND_LABEL.format(c)] = default_codec(c, **{**params.get(c, {}), **BLIND[c]})
+    return out
 
 
 def slf_snr(ref: dict, test: dict) -> float:
@@ -197,35 +291,40 @@ def common_texels(inputs: dict, converged: dict) -> tuple[dict, dict, int]:
 # The measurement ------------------------------------------------------------------------------
 
 def judge(inputs: dict, converged: dict, gbuffer, codecs=CODECS, ratios=RATIOS, denoise=False, params=None,
-          rel_tol=0.02, exposure=1.0, repeat=3, device=None, progress=True, blas=1, log=None) -> dict:
+          rel_tol=0.02, exposure=1.0, repeat=3, device=None, progress=True, blas=1, log=None,
+          knowledge=True, blind=True) -> dict:
     """Every codec at every ratio against the converged SLFs (see the module).
 
     inputs, converged  {object: SLF} of the same texels (the low-spp capture, the reference)
-    gbuffer            a view showing those objects (the names of its objects)
+    gbuffer            a view showing those objects (the names of its objects), or a list of views
+                       (the image PSNR pools their pixels; shade ms: the first view)
     codecs             names (see :func:`slfcl.report.default_codec`: "eob", "cpca", "sh", "ksvd"),
                        or {label: codec instance}; params: {name: {parameter: value}}
+    knowledge, blind   see the module (:func:`codec_instances`; names only)
     denoise            False, True (OIDN RTLightmap, default quality) or a dict of
                        :func:`slfcl.denoise.denoise_slf` options; every codec gets the same input
     log                None or a callable given each row as soon as it is measured
     -> {"rows": [...], "summary": {...}, "notes": [...], "denoise_s": seconds or None}
     """
-    from .report import blas_threads, default_codec
+    from .report import blas_threads
     from .render import Renderer
     inputs, converged, dropped = common_texels(inputs, converged)
     names = list(inputs)
-    missing = [n for n in names if n not in gbuffer.objects]
-    if missing:
-        raise ValueError(f"the G-buffer shows {gbuffer.objects}, not {missing}")
+    views = list(gbuffer) if isinstance(gbuffer, (list, tuple)) else [gbuffer]
+    if not views:
+        raise ValueError("the judge needs at least one view (G-buffer)")
+    for v in views:
+        missing = [n for n in names if n not in v.objects]
+        if missing:
+            raise ValueError(f"the G-buffer shows {v.objects}, not {missing}")
     for r in ratios:
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not r >= 1:
             raise ValueError(f"compression ratios must be numbers >= 1, got {r!r}")
-    if isinstance(codecs, dict):
-        instances = dict(codecs)
-    else:
-        params = params or {}
-        instances = {c: default_codec(c, **params.get(c, {})) for c in codecs}
-    fg = np.isin(gbuffer.object_index, [gbuffer.objects.index(n) for n in names])
-    conv_img, _ = shade(Renderer(converged, device=device), gbuffer, repeat)
+    instances = codec_instances(codecs, params, knowledge, blind)
+    fg = [np.isin(v.object_index, [v.objects.index(n) for n in names]) for v in views]
+    conv_r = Renderer(converged, device=device)
+    conv_img = [shade(conv_r, v, repeat)[0] for v in views]
+    gbuffer = views
     given, denoise_s = inputs, None
     rows = []
     if denoise:
@@ -247,27 +346,43 @@ def judge(inputs: dict, converged: dict, gbuffer, codecs=CODECS, ratios=RATIOS, 
             if log is not None:
                 log(rows[-1])
     notes = [
-        "image PSNR: sRGB tone map of clip({} * radiance, 0, 1), peak 1, over the {} pixels of the captured objects, "
-        "against the same renderer's image of the converged SLFs".format(exposure, int(fg.sum())),
+        "image PSNR: sRGB tone map of clip({} * radiance, 0, 1), peak 1, over the {} pixels of the captured objects "
+        "in {} view(s) together, against the same renderer's images of the converged SLFs".format(
+            exposure, int(sum(f.sum() for f in fg)), len(views)),
         "SNR conv / input: 10 log10(sum ref^2 / sum err^2) over the valid texels, against the converged SLF / the SLF "
-        "the codecs were given",
+        "the codecs were given; SNR conv (transfer): against the converged SLF, both through y = (H + e)^{:.4g} - "
+        "e^{:.4g}".format(TRANSFER_GAMMA, TRANSFER_GAMMA),
+        "knowledge: " + ("equal (every codec in the transfer gamma {:.4g} and told the capture's variance: {})".format(
+            TRANSFER_GAMMA, "; ".join(f"{k} {v}" for k, v in KNOWLEDGE.items())) if knowledge and not isinstance(codecs, dict)
+            else "as given") + ("; '(noise-blind)' rows: linear, no variance" if blind and not isinstance(codecs, dict) else ""),
         "every object rate-controlled to the ratio (encode_to_size, within {:.0%}); bytes: all objects' files".format(rel_tol),
         "encode s: one cold encode per object of the chosen setting, summed; shade ms: OpenCL kernel time, "
-        f"best of {repeat} after a warm-up; shader raw*: shaded from the decoded SLF by the raw shader",
+        f"best of {repeat} after a warm-up (first view); shader raw*: shaded from the decoded SLF by the raw shader",
         "codecs: slfcl report's defaults (slfcl.report.default_codec) but for the rate knob",
         f"texels: those valid in both captures ({dropped} valid in only one were left out)",
     ]
     return {"rows": rows, "summary": summary(rows), "notes": notes, "denoise_s": denoise_s}
 
 
+def _images(renderer, views, repeat):
+    """(images of every view, the first view's shade ms)."""
+    shots = [shade(renderer, v, repeat if i == 0 else 1) for i, v in enumerate(views)]
+    return [s[0] for s in shots], shots[0][1]
+
+
+def _image_figures(conv_img, img, fg, exposure) -> dict:
+    return {"image_psnr_db": image_psnr(conv_img, img, fg, exposure),
+            "image_psnr_views_db": [image_psnr(c, i, f, exposure) for c, i, f in zip(conv_img, img, fg)]}
+
+
 def _raw_row(label, slfs, given, converged, gb, conv_img, fg, exposure, repeat, device):
     from .render import Renderer
-    img, ms = shade(Renderer(slfs, device=device), gb, repeat)
+    img, ms = _images(Renderer(slfs, device=device), gb, repeat)
     nbytes = sum(s.nbytes for s in slfs.values())
-    return {"codec": label, "ratio_target": 1, "bytes": nbytes, "ratio": 1.0,
-            "image_psnr_db": image_psnr(conv_img, img, fg, exposure), "snr_conv_db": slf_snr(converged, slfs),
-            "snr_input_db": slf_snr(given, slfs), "encode_s": None, "shade_ms": ms, "shader": "raw",
-            "settings": "uncompressed float32", "status": "ok"}
+    return {"codec": label, "ratio_target": 1, "bytes": nbytes, "ratio": 1.0, **_image_figures(conv_img, img, fg, exposure),
+            "snr_conv_db": slf_snr(converged, slfs), "snr_input_db": slf_snr(given, slfs),
+            "snr_conv_transfer_db": slf_snr_transfer(converged, slfs), "objects": per_object(converged, slfs, given),
+            "encode_s": None, "shade_ms": ms, "shader": "raw", "settings": "uncompressed float32", "status": "ok"}
 
 
 def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol, exposure, repeat, device, progress):
@@ -299,11 +414,12 @@ def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol,
             value = used.get_config()[knob]
             settings.append(f"{k}: {knob}={value:.4g}" if isinstance(value, float) else f"{k}: {knob}={value}")
         renderer, row["shader"] = renderer_for(files, decoded, device)
-        img, row["shade_ms"] = shade(renderer, gb, repeat)
+        img, row["shade_ms"] = _images(renderer, gb, repeat)
         nbytes = sum(len(d) for d in files.values())
         row.update(bytes=nbytes, ratio=sum(s.nbytes for s in given.values()) / nbytes, encode_s=enc_s,
-                   image_psnr_db=image_psnr(conv_img, img, fg, exposure), snr_conv_db=slf_snr(converged, decoded),
-                   snr_input_db=slf_snr(given, decoded), settings="; ".join(settings), config=configs)
+                   **_image_figures(conv_img, img, fg, exposure), snr_conv_db=slf_snr(converged, decoded),
+                   snr_input_db=slf_snr(given, decoded), snr_conv_transfer_db=slf_snr_transfer(converged, decoded),
+                   objects=per_object(converged, decoded, given), settings="; ".join(settings), config=configs)
         if short:
             row["status"] = "budget not reached: nearest " + ", ".join(short)
         elif under:
@@ -314,6 +430,11 @@ def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol,
         row["status"] = "failed: " + " ".join(f"{type(e).__name__}: {e}".split())
         print(f"judge: {cname} at {ratio}:1 failed: {row['status']}", file=sys.stderr)
     return row
+
+
+def object_tag(name: str) -> str:
+    """An object's name as a summary key's part (word characters only)."""
+    return re.sub(r"\W", "_", str(name))
 
 
 def _reached(r) -> bool:
@@ -353,6 +474,13 @@ def summary(rows) -> dict:
             best = max(others, key=lambda r: r["image_psnr_db"])
             out[key] = e["image_psnr_db"] - best["image_psnr_db"]
             out[f"best_other@{ratio}"] = best["codec"]
+        # Per object, the SLF SNR against the converged capture (linear; y: in the transfer's domain).
+        if e is not None and others and e.get("objects"):
+            for obj in e["objects"]:
+                for fig, tag in (("snr_conv_db", "snr"), ("snr_conv_transfer_db", "snr_y")):
+                    theirs = [r["objects"][obj][fig] for r in others if obj in r.get("objects", {})]
+                    if theirs:
+                        out[f"eob_minus_best_other_{tag}_{object_tag(obj)}@{ratio}"] = e["objects"][obj][fig] - max(theirs)
     low = next((r for r in rows if r["codec"] == "noisy input"), None) or \
         next((r for r in rows if r["codec"] == "input"), None)
     if low is not None and any(r["ratio_target"] == 20 for r in codec_rows):
@@ -377,15 +505,32 @@ def fmt(v, nd=2):
 def table(rows) -> str:
     """The rows as a Markdown table."""
     head = ("codec", "ratio", "bytes", "real ratio", "image PSNR dB", "SNR vs conv dB", "SNR vs input dB",
-            "encode s", "shade ms", "shader", "status")
+            "SNR vs conv (transfer) dB", "encode s", "shade ms", "shader", "status")
     keys = ("codec", "ratio_target", "bytes", "ratio", "image_psnr_db", "snr_conv_db", "snr_input_db",
-            "encode_s", "shade_ms", "shader", "status")
+            "snr_conv_transfer_db", "encode_s", "shade_ms", "shader", "status")
     nd = {"ratio": 1, "shade_ms": 3}
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [(f"{r['ratio_target']}:1" if k == "ratio_target" else fmt(r.get(k), nd.get(k, 2))).replace("|", "/")
                  for k in keys]
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def object_table(rows) -> str:
+    """Per row, each object's SNR against the converged SLF (linear / transfer), and the image
+    PSNR of each view, as a Markdown table."""
+    objs = list(next((r["objects"] for r in rows if r.get("objects")), {}))
+    nviews = max((len(r.get("image_psnr_views_db") or ()) for r in rows), default=0)
+    head = ["codec", "ratio"] + [f"{o} SNR conv dB (lin / transfer)" for o in objs] + \
+        [f"view {i} PSNR dB" for i in range(nviews)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        o = r.get("objects") or {}
+        cells = [r["codec"], f"{r['ratio_target']}:1"] + \
+            [f"{fmt(o[k]['snr_conv_db'])} / {fmt(o[k]['snr_conv_transfer_db'])}" if k in o else "-" for k in objs] + \
+            [fmt(v) for v in (r.get("image_psnr_views_db") or [None] * nviews)]
+        lines.append("| " + " | ".join(c.replace("|", "/") for c in cells) + " |")
     return "\n".join(lines)
 
 

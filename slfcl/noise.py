@@ -68,3 +68,65 @@ def estimate(rel_sorted: np.ndarray, pair_hrdf: np.ndarray, energy: np.ndarray, 
                 pooled[m] = np.median(ratio[m])
         N = pooled * energy
     return N
+
+
+# Equal knowledge for every codec ---------------------------------------------------------------
+# The baselines (slfcl.baselines) code in the same transfer as EOB and know the same noise: the
+# capture's per-cell variance of the mean, propagated through the transfer's derivative
+# (slfcl.transfer.variance), so a coefficient's noise energy is its basis vector's squared
+# entries weighted by the cells' variance (independent cells).
+
+BASELINE_NOISE = ("off", "variance")
+
+
+def coded_input(slf, gamma: float, noise: str, noise_scale: float = 1.0):
+    """(valid HRDFs in the transfer's domain (nv, m1, m2, C) float32, the transfer's header entry
+    (None when linear), their per-cell noise variance in that domain (nv, m1, m2, C) float64, or
+    None when ``noise`` is "off" or the SLF records no variance)."""
+    from . import transfer
+    H_lin = slf.radiance[slf.mask]
+    offset = transfer.offset_for(H_lin) if gamma < 1 else 0.0
+    Y = np.ascontiguousarray(transfer.forward(H_lin, gamma, offset), np.float32)
+    var = None
+    if noise == "variance" and slf.variance is not None:
+        var = float(noise_scale) * transfer.variance(slf.variance[slf.mask], H_lin, gamma, offset)
+    return Y, (transfer.to_header(gamma, offset) if gamma < 1 else None), var
+
+
+def with_radiance(slf, Y):
+    """A copy of ``slf`` whose valid texels hold ``Y`` (its other texels zero), no variance."""
+    from .slf import SurfaceLightField
+    rad = np.zeros(slf.radiance.shape, np.float32)
+    rad[slf.mask] = Y
+    return SurfaceLightField(rad, slf.texels, slf.atlas_shape, slf.mask, slf.mapping, slf.name, dict(slf.meta), None)
+
+
+def decoded_back(slf, header: dict, FormatError):
+    """The decoded ``slf`` taken back from the transfer its file records (unchanged when linear:
+    files written before the transfer decode bit-identically)."""
+    from . import transfer
+    g, e = transfer.from_header(header, FormatError)
+    if g == 1.0:
+        return slf
+    with np.errstate(over="ignore", invalid="ignore"):
+        H = transfer.inverse(slf.radiance[slf.mask], g, e).astype(np.float32)
+    if not np.all(np.isfinite(H)):
+        raise FormatError("decoded radiance is not finite after the transfer: the coefficients are damaged")
+    rad = slf.radiance.copy()
+    rad[slf.mask] = H
+    slf.radiance = rad
+    return slf
+
+
+def projected_noise(P: np.ndarray, var_sum: np.ndarray) -> np.ndarray:
+    """(r,) noise energy that rows P (r, D) of a basis hold over HRDFs whose per-value noise
+    variances sum to ``var_sum`` (D,): sum_d P[j, d]^2 var_sum[d] (independent values)."""
+    return (np.asarray(P, np.float64) ** 2) @ np.asarray(var_sum, np.float64)
+
+
+def wiener_gain(signal2: np.ndarray, noise2: np.ndarray) -> np.ndarray:
+    """max(0, 1 - noise2 / signal2): the empirical Wiener shrink of a coefficient (or component)
+    of measured energy ``signal2`` holding noise of energy ``noise2`` (0 where signal2 is 0)."""
+    s = np.asarray(signal2, np.float64)
+    n = np.asarray(noise2, np.float64)
+    return np.where(s > 0, np.maximum(1.0 - np.divide(n, s, out=np.ones_like(s), where=s > 0), 0.0), 0.0)

@@ -3,7 +3,8 @@ synthetic scene (two objects, a noisy input and its clean "converged" twin): eve
 re-derived independently (the row's config encodes the row's given input again to the row's
 bytes; the float64 shading twin and numpy metrics give its figures), with and without a
 (deterministic, substituted) denoiser; the summary's rules; the captured pair's seeds and sample
-counts (Mitsuba, a tiny scene)."""
+counts (Mitsuba, a tiny scene). The noisy input records its variance, so every codec's
+noise-aware path (equal knowledge, the default) is what is re-derived; the noise-blind rows too."""
 import math
 
 import numpy as np
@@ -11,7 +12,8 @@ import pytest
 
 from slfcl import SurfaceLightField, decode, get_codec
 from slfcl.gbuffer import GBuffer
-from slfcl.judge import CODECS, common_texels, judge, scene_pair, summary, table
+from slfcl.judge import (BLIND, BLIND_LABEL, CODECS, KNOWLEDGE, TRANSFER_GAMMA, common_texels, judge, object_table,
+                         scene_pair, summary, table)
 from slfcl.render import Renderer
 from slfcl.synthetic import glossy_slf
 
@@ -28,16 +30,20 @@ def _view(names, h=37, w=41):
 
 
 def noisy_pair():
-    """({object: noisy SLF}, {object: clean SLF}): two small glossy objects, Gaussian noise."""
+    """({object: noisy SLF}, {object: clean SLF}): two small glossy objects, Gaussian noise whose
+    per-cell variance "a" records (as a capture does)."""
     clean = {"a": glossy_slf(11, 13, 4, 4, seed=1, highlight=5.0, invalid_fraction=0.1),
              "b": glossy_slf(7, 9, 4, 4, seed=2, highlight=5.0)}
     rng = np.random.default_rng(3)
     noisy = {}
     for k, s in clean.items():
         s.name = k
-        r = np.maximum(s.radiance + rng.normal(0, 0.2 * s.radiance[s.mask].std(), s.radiance.shape), 0)
+        sd = 0.2 * s.radiance[s.mask].std()
+        r = np.maximum(s.radiance + rng.normal(0, sd, s.radiance.shape), 0)
         r[~s.mask] = 0
-        noisy[k] = s.with_radiance(r.astype(np.float32))
+        var = np.where(s.mask[:, None, None, None], sd * sd, 0.0).astype(np.float32) * np.ones_like(r)
+        # "b" records none (an SLF from another renderer): codecs told "variance" code it as it is.
+        noisy[k] = s.with_radiance(r.astype(np.float32), var.astype(np.float32) if k == "a" else None)
     return noisy, clean
 
 
@@ -89,8 +95,9 @@ def test_image_psnr_and_snr_recomputed_independently(scene, result):
 
 def test_every_codec_and_ratio_has_a_row_and_an_unreachable_budget_says_so(result):
     rows = result["rows"]
+    per = ["sh", "cpca", BLIND_LABEL.format("sh"), BLIND_LABEL.format("cpca")]
     assert [(r["codec"], r["ratio_target"]) for r in rows] == \
-        [("input", 1), ("sh", 10), ("cpca", 10), ("sh", 1000), ("cpca", 1000)]
+        [("input", 1)] + [(c, 10) for c in per] + [(c, 1000) for c in per]
     far = [r for r in rows if r["ratio_target"] == 1000]
     for r in far:                      # 1000:1 of a few hundred texels: smaller than any file can be
         assert r["status"].startswith("budget not reached: nearest"), r["status"]
@@ -169,11 +176,43 @@ def _rederive(rows, given, clean, gb):
         assert row["snr_input_db"] == pytest.approx(_snr_numpy(given, back), abs=1e-6), row["codec"]
         assert row["snr_conv_db"] == pytest.approx(_snr_numpy(clean, back), abs=1e-6), row["codec"]
         shaded = files if row["shader"] != "raw*" else back
-        assert (row["shader"] == "raw*") == (row["codec"] in ("sh", "ksvd")), row["shader"]
+        base = row["codec"].split(" ")[0]
+        # CPCA's shader sums codes linearly: a CPCA file in the transfer is shaded from its decode.
+        linear_cpca = base == "cpca" and all(row["config"][k]["gamma"] == 1.0 for k in given)
+        assert (row["shader"] == "raw*") == (base in ("sh", "ksvd") or not linear_cpca and base == "cpca"), \
+            (row["codec"], row["shader"])
         img = Renderer(shaded).reference(gb)
         assert row["image_psnr_db"] == pytest.approx(_psnr_numpy(ref_img, img, fg), abs=PSNR_TOL), row["codec"]
+        assert row["snr_conv_transfer_db"] == pytest.approx(_snr_transfer_numpy(clean, back), abs=1e-6), row["codec"]
+        for k in given:
+            assert row["objects"][k]["snr_conv_db"] == pytest.approx(_snr_numpy({k: clean[k]}, {k: back[k]}), abs=1e-6)
         seen.add(row["codec"])
-    assert seen == set(CODECS)
+    assert seen == set(CODECS) | {BLIND_LABEL.format(c) for c in CODECS if c != "eob"}
+
+
+def _snr_transfer_numpy(ref, test, g=1 / 3):
+    """The SNR in the cube-root transfer, from its definition (offset: 1 % of each object's mean)."""
+    num = den = 0.0
+    for k in ref:
+        m = ref[k].mask
+        a = ref[k].radiance[m].astype(np.float64)
+        b = np.maximum(test[k].radiance[m].astype(np.float64), 0)
+        e = 0.01 * a.mean()
+        ya, yb = (a + e) ** g - e ** g, (b + e) ** g - e ** g
+        num += (ya * ya).sum()
+        den += ((ya - yb) ** 2).sum()
+    return 10 * math.log10(num / den)
+
+
+def _knows(row, given, equal):
+    """The row's codec was told what every codec is told: EOB's transfer and the variance (or,
+    a noise-blind row, nothing)."""
+    for k in given:
+        cfg = row["config"][k]
+        if row["codec"] == "eob" or equal:
+            assert cfg["gamma"] == pytest.approx(TRANSFER_GAMMA, abs=0) and cfg["noise"] == "variance", (row["codec"], cfg)
+        else:
+            assert cfg["gamma"] == 1.0 and cfg["noise"] == "off", (row["codec"], cfg)
 
 
 def test_every_codec_row_is_re_derived_from_its_config_and_the_given_input(scene):
@@ -181,11 +220,14 @@ def test_every_codec_row_is_re_derived_from_its_config_and_the_given_input(scene
     others would give rows no encode of the input reproduces."""
     noisy, clean, gb = scene
     res = judge(noisy, clean, gb, codecs=CODECS, params=SMALL, ratios=(10,), progress=False, repeat=1)
-    assert [r["codec"] for r in res["rows"]] == ["input", *CODECS]
+    blind = [BLIND_LABEL.format(c) for c in CODECS if c != "eob"]
+    assert [r["codec"] for r in res["rows"]] == ["input", *CODECS, *blind]
     _rederive(res["rows"], noisy, clean, gb)
+    for r in res["rows"][1:]:
+        _knows(r, noisy, "noise-blind" not in r["codec"])
     # The summary of these real rows (each checked above): EOB minus the best of the others.
     psnr = {r["codec"]: r["image_psnr_db"] for r in res["rows"]}
-    best = max(("cpca", "sh", "ksvd"), key=psnr.get)
+    best = max(("cpca", "sh", "ksvd", *blind), key=psnr.get)
     assert res["summary"]["best_other@10"] == best
     assert res["summary"]["eob_minus_best_other_db@10"] == pytest.approx(psnr["eob"] - psnr[best], abs=1e-12)
     raw = res["rows"][0]
@@ -204,7 +246,8 @@ def test_with_denoising_every_codec_gets_the_denoised_input(scene, monkeypatch):
     monkeypatch.setattr(slfcl.denoise, "denoise_slf", _smoothed)
     res = judge(noisy, clean, gb, codecs=CODECS, params=SMALL, ratios=(10,), denoise=True, progress=False, repeat=1)
     rows = res["rows"]
-    assert [r["codec"] for r in rows] == ["noisy input", "input", *CODECS] and res["denoise_s"] >= 0
+    blind = [BLIND_LABEL.format(c) for c in CODECS if c != "eob"]
+    assert [r["codec"] for r in rows] == ["noisy input", "input", *CODECS, *blind] and res["denoise_s"] >= 0
     den = {k: _smoothed(s) for k, s in noisy.items()}
     _rederive(rows, den, clean, gb)
     assert rows[0]["snr_conv_db"] == pytest.approx(_snr_numpy(clean, noisy), abs=1e-6)
@@ -235,3 +278,50 @@ def test_the_converged_capture_has_its_own_seed_and_samples(mitsuba_extra, tmp_p
         scene_pair("builtin:spheres", tmp_path, **{**kw, "ref_seed": 3})
     with pytest.raises(ValueError, match="more samples"):
         scene_pair("builtin:spheres", tmp_path, **{**kw, "ref_spp": 2})
+
+
+def test_the_variance_is_part_of_what_every_noise_aware_codec_is_given(scene):
+    """The re-derivations above encode the given input with its variance: here, the same configs
+    without the variance give other files for every baseline, so a judge that withheld it from
+    one could not pass them."""
+    noisy, clean, gb = scene
+    res = judge(noisy, clean, gb, codecs=("cpca", "sh", "ksvd"), params=SMALL, ratios=(10,), progress=False,
+                repeat=1, blind=False)
+    for row in res["rows"][1:]:
+        _knows(row, noisy, True)
+        k = "a"
+        codec = get_codec(row["config"][k])
+        with_var = codec.encode(noisy[k], progress=False)
+        without = codec.encode(noisy[k].with_radiance(noisy[k].radiance), progress=False)
+        assert with_var != without, row["codec"]
+
+
+def test_image_psnr_pools_every_view_and_the_summary_has_each_object(scene):
+    noisy, clean, gb = scene
+    gb2 = _view(list(clean), h=23, w=31)
+    gb2 = GBuffer(gb2.object_index, gb2.uv, gb2.view_dir[:, ::-1].copy(), gb2.objects)   # other directions
+    res = judge(noisy, clean, [gb, gb2], codecs=("eob", "sh"), params=SMALL, ratios=(10,), progress=False, repeat=1,
+                blind=False)
+    row = next(r for r in res["rows"] if r["codec"] == "sh")
+    back = {k: decode(get_codec(row["config"][k]).encode(noisy[k], progress=False)) for k in noisy}
+
+    def srgb(x):
+        x = np.clip(x.astype(np.float64), 0, 1)
+        return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+    err, per = [], []
+    for v in (gb, gb2):
+        fg = v.object_index >= 0
+        d = (srgb(Renderer(clean).reference(v)) - srgb(Renderer(back).reference(v)))[fg].ravel()
+        err.append(d)
+        per.append(10 * math.log10(1 / np.mean(d * d)))
+    pooled = np.concatenate(err)
+    assert row["image_psnr_db"] == pytest.approx(10 * math.log10(1 / np.mean(pooled ** 2)), abs=PSNR_TOL)
+    assert row["image_psnr_views_db"] == pytest.approx(per, abs=PSNR_TOL)
+    e = next(r for r in res["rows"] if r["codec"] == "eob")
+    for k in clean:
+        assert res["summary"][f"eob_minus_best_other_snr_{k}@10"] == pytest.approx(
+            e["objects"][k]["snr_conv_db"] - row["objects"][k]["snr_conv_db"], abs=1e-12)
+        assert res["summary"][f"eob_minus_best_other_snr_y_{k}@10"] == pytest.approx(
+            e["objects"][k]["snr_conv_transfer_db"] - row["objects"][k]["snr_conv_transfer_db"], abs=1e-12)
+    text = object_table(res["rows"])
+    assert "view 1 PSNR dB" in text and f"| sh | 10:1 | {row['objects']['a']['snr_conv_db']:.2f} /" in text

@@ -19,7 +19,8 @@ settings): its SNR and image-PSNR differences are those of each codec's file at 
 tools/bench_images.py: its scene pair replaced by the small synthetic pair of test_judge (a noisy
 input and its clean twin), the report's codecs at small settings, the denoiser by a deterministic
 stand-in; every printed table cell and summary figure (raw and denoised) equals slfcl.judge's
-own, run here on the same data, and the JSON it writes holds the same rows."""
+own, run here on the same data (at equal knowledge, with the noise-blind rows, the per-object
+table too), and the JSON it writes holds the same rows."""
 import importlib.util
 import json
 import re
@@ -45,9 +46,10 @@ def _tables(text):
     out = {}
     for part in re.split(r"^### ", text, flags=re.M)[1:]:
         title, _, body = part.partition("\n")
-        rows = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in body.splitlines()
+        first = next(b for b in body.split("\n\n") if b.lstrip().startswith("| codec"))   # the main table
+        rows = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in first.strip().splitlines()
                 if ln.startswith("| ") and not ln.startswith("| codec")]
-        summ = dict(re.findall(r"^(eob\w*@?\d*|best_other@\d+): (\S+)", body, flags=re.M))
+        summ = dict(re.findall(r"^(eob\w*@?\d*|best_other@\d+): (\S+(?: \(noise-blind\))?)", body, flags=re.M))
         out[title.strip()] = (rows, summ)
     return out
 
@@ -86,13 +88,18 @@ def test_bench_images_prints_what_judge_computes(small_world, capsys, tmp_path):
     for title, dn in zip(printed, (False, True)):
         want = judge.judge(noisy, clean, gb, codecs=judge.CODECS, ratios=(10,), denoise=dn, repeat=1, progress=False)
         rows, summ = printed[title]
-        assert len(rows) == len(want["rows"]) == (1 + dn) + len(judge.CODECS)
+        assert len(rows) == len(want["rows"]) == (1 + dn) + len(judge.CODECS) + len(judge.BLIND)
+        assert [r["codec"] for r in want["rows"][1 + dn + len(judge.CODECS):]] == \
+            [judge.BLIND_LABEL.format(c) for c in judge.CODECS if c in judge.BLIND]
         for got, w in zip(rows, want["rows"]):
-            # codec, ratio, bytes, real ratio, image PSNR, SNR vs conv, SNR vs input (not the timings), shader, status
+            # codec, ratio, bytes, real ratio, image PSNR, SNR vs conv, SNR vs input, SNR vs conv in the
+            # transfer (not the timings), shader, status
             expect = [w["codec"], f"{w['ratio_target']}:1", judge.fmt(w["bytes"]), judge.fmt(w["ratio"], 1),
-                      judge.fmt(w["image_psnr_db"]), judge.fmt(w["snr_conv_db"]), judge.fmt(w["snr_input_db"])]
-            assert got[:7] == expect, (title, got, expect)
-            assert got[9] == w["shader"] and got[10] == w["status"].replace("|", "/"), (got, w["status"])
+                      judge.fmt(w["image_psnr_db"]), judge.fmt(w["snr_conv_db"]), judge.fmt(w["snr_input_db"]),
+                      judge.fmt(w["snr_conv_transfer_db"])]
+            assert got[:8] == expect, (title, got, expect)
+            assert got[10] == w["shader"] and got[11] == w["status"].replace("|", "/"), (got, w["status"])
+        assert judge.object_table(want["rows"]) in text
         figures = {k: judge.fmt(v) for k, v in want["summary"].items() if k != "why"}
         assert summ == figures and summ["eob_minus_best_other_db@10"] not in ("-", None), (summ, figures)
         rec = saved[f"builtin:spheres {'denoised' if dn else 'raw'}"]

@@ -4,12 +4,17 @@
 Per built-in scene: the input captured at --spp, a converged reference at --ref-spp (independent
 seeds), both cached in --cache (computed once per setting), and a G-buffer of the scene's camera.
 Every codec (eob, cpca, sh, ksvd at slfcl report's defaults) gets the same input (raw, or OIDN-
-denoised with --denoise), is rate-controlled per object to each ratio, rendered and compared
-(slfcl.judge states every definition; the notes under each table repeat them):
+denoised with --denoise) and the same knowledge (EOB's transfer and the capture's variance;
+--blind-only-eob: none for the baselines), is rate-controlled per object to each ratio, rendered
+from the scene's camera and an orbit of 4 views, and compared (slfcl.judge states every
+definition; the notes under each table repeat them); the baselines also run noise-blind, as the
+rows "<codec> (noise-blind)" (--no-blind: not):
 
   image PSNR      tone-mapped (sRGB of clip(exposure * radiance, 0, 1)), peak 1, over the objects'
-                  pixels, against the same renderer's image of the converged SLF
+                  pixels of every view, against the same renderer's images of the converged SLF
   SNR conv/input  SLF SNR against the converged SLF / against the SLF the codecs were given
+  SNR conv (transfer)  against the converged SLF in the transfer's domain (cube root)
+  per object      each object's SNR against the converged SLF (linear / transfer), each view's PSNR
   bytes, encode s, shade ms, status (a codec that cannot reach a budget says so, with its nearest size)
 
 Then per scene:
@@ -17,6 +22,8 @@ Then per scene:
                                only rows that reached the budget; "-" when EOB or all others missed it)
   eob20_minus_lowspp_input_db  EOB at 20:1 - the uncompressed low-spp input (not denoised)
   eob20_beats_lowspp_input     whether that is >= 0 (compression that denoises)
+  eob_minus_best_other_snr[_y]_OBJECT@R  per object: EOB's SNR against the converged SLF (linear /
+                               in the transfer's domain) - the best other codec's
 
 Usage: python tools/bench_images.py [--scenes spheres,teapot,teapot-glossy] [--denoise | --both] [--clamp-sigma K]
          [--ratios 10,20,50,100] [--codecs eob,cpca,sh,ksvd] [--texels 16] [--angular 8x8]
@@ -53,6 +60,9 @@ def main(argv=None):
     ap.add_argument("--clamp-sigma", type=float, default=None,
                     help="with --denoise/--both: keep denoised values within K standard errors of the capture "
                          "(needs captures that record their variance)")
+    ap.add_argument("--no-blind", action="store_true", help="leave out the noise-blind baseline rows")
+    ap.add_argument("--blind-only-eob", action="store_true",
+                    help="the baselines as before (linear, noise-blind): EOB alone told the transfer and the variance")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--cache", default=".bench_cache", help="folder of the cached captures")
     ap.add_argument("--json", help="write every row and summary here")
@@ -71,19 +81,24 @@ def main(argv=None):
                                 progress=not a.quiet)
         st = pair["settings"]
         inp = pair["input"]
+        views = pair.get("views", [pair["gbuffer"]])
         print(f"\n## {scene}: objects {', '.join(f'{k} ({s.n_valid} texels)' for k, s in inp.items())}; "
               f"{angular[0]}x{angular[1]} directions; input {a.spp} spp (seed {st['seed']}), converged "
-              f"{a.ref_spp} spp (seed {st['ref_seed']}); view {pair['gbuffer'].shape[1]}x{pair['gbuffer'].shape[0]}; "
+              f"{a.ref_spp} spp (seed {st['ref_seed']}); {len(views)} views ("
+              f"{', '.join(f'{v.shape[1]}x{v.shape[0]}' for v in views)}); "
               f"captures ready in {time.perf_counter() - t:.1f} s")
         for dn in modes:
             if dn and a.clamp_sigma is not None:
                 dn = {"clamp_sigma": a.clamp_sigma}
-            res = judge.judge(inp, pair["converged"], pair["gbuffer"], codecs=codecs, ratios=ratios, denoise=dn,
-                              exposure=a.exposure, repeat=a.repeat, progress=not a.quiet, log=_log)
+            res = judge.judge(inp, pair["converged"], pair.get("views", pair["gbuffer"]), codecs=codecs, ratios=ratios,
+                              denoise=dn, exposure=a.exposure, repeat=a.repeat, progress=not a.quiet, log=_log,
+                              knowledge=not a.blind_only_eob, blind=not a.no_blind)
             label = ("denoised input (OIDN RTLightmap" + (f", clamp_sigma {a.clamp_sigma})" if isinstance(dn, dict)
                                                            else ")")) if dn else "raw input"
             print(f"\n### {scene}, {label}\n")
             print(judge.table(res["rows"]))
+            print()
+            print(judge.object_table(res["rows"]))
             print()
             for n in res["notes"]:
                 print(f"- {n}")

@@ -26,6 +26,15 @@ s, component k of eigenvalue l at s / sqrt(l) (its error reaches every member th
 weights), a cluster mean of n members at s / sqrt(n); integers zigzag-coded, entropy-coded by
 the container's zstd. ``n_components`` is then an upper bound per cluster ("auto": none).
 
+Knowledge ("rd" only; the same as EOB's, :mod:`slfcl.noise`): ``gamma`` < 1 codes the transfer's
+domain (:mod:`slfcl.transfer`, recorded in the header; decoding takes it back, and such a file is
+shaded from its decoded SLF: the CPCA shader sums codes linearly). ``noise = "variance"`` uses the
+capture's per-cell variance (through the transfer's derivative): component j of cluster k holds
+the members' noise energy N_j = sum_d P_jd^2 sum_i var_id; rule ``"support"`` keeps it only where
+its eigenvalue (the members' energy in it) exceeds ``noise_kappa`` N_j (EOB's noise-support
+principle), rule ``"wiener"`` keeps it where the eigenvalue exceeds N_j and shrinks its weights by
+1 - N_j / eigenvalue.
+
 Storage of "greedy" / "uniform" (the v1 layout; the choice: float16 everywhere with power-of-two scales where values are HDR):
 components float16 as they are (orthonormal rows, |entries| <= 1); means as float16 mantissas
 under a per-cluster exponent; per texel its cluster (uint16), an exponent (int8) and q_k float16
@@ -39,6 +48,8 @@ from __future__ import annotations
 import numpy as np
 
 from .. import cluster, container
+from .. import noise as noise_mod
+from .. import transfer
 from ..cache import cached, data_key
 from ..codecs import Codec, Shader, register_codec
 from ..container import FormatError
@@ -53,6 +64,8 @@ from .reference import shade_cpca
 ALLOCATIONS = ("rd", "greedy", "uniform")
 AUTO_MAX_CLUSTERS = 64
 BITS_DEFAULT = 1.6          # 20:1 for float32 radiance
+NOISE_KAPPA = 4.0           # as EOB's noise support (slfcl.rd.SUPPORT_KAPPA)
+NOISE_RULES = ("support", "wiener")
 
 
 def cluster_pca(X: np.ndarray, labels: np.ndarray, max_q: int):
@@ -125,6 +138,13 @@ def nearest_cluster(X, pcas, q) -> np.ndarray:
     return np.argmin(err, axis=1)
 
 
+def refuse_transfer(header):
+    """A file coded in a transfer (gamma < 1) decodes, but its codes do not shade linearly."""
+    if transfer.from_header(header, FormatError)[0] != 1.0:
+        raise ValueError("this CPCA file codes a transfer (gamma < 1): its codes do not shade linearly; decode "
+                         "the file (slfcl.decode) and shade the SurfaceLightField")
+
+
 @register_codec
 class CPCACodec(Codec):
     """Clustered PCA (see the module for the algorithm and storage).
@@ -141,21 +161,35 @@ class CPCACodec(Codec):
     prune         "rd" only: choose the number of clusters for the budget and keep a component
                   only while it pays for itself (False: n_clusters clusters, every component up
                   to n_components; only the step is chosen for the budget)
+    gamma         "rd" only: the transfer coded in (1: linear radiance; 1/3: EOB's default)
+    noise         "rd" only: "variance" (the SLF's recorded variance; none recorded: as "off") or "off"
+    noise_kappa   the support's factor (rule "support"; 0: keep every component)
+    noise_rule    "support" or "wiener" (see the module)
     """
 
     codec_id = "cpca"
     shader = Shader(files=("footprint.cl", "cpca_shade.cl", "shade.cl"), kernel="shade",
                     tables=("records", "weights", "means", "comps"), refs=("means", "weights", None, "comps"),
                     bound="MAXQ", twin=shade_cpca)
-    _params = ("n_clusters", "n_components", "allocation", "iterations", "random_state", "bits", "prune")
+    _params = ("n_clusters", "n_components", "allocation", "iterations", "random_state", "bits", "prune",
+               "gamma", "noise", "noise_kappa", "noise_rule")
     # Parameters added after format v1: left out of a v1 mode's config at their default, so the
     # config stored in an older file reads back equal to itself.
-    _added = {"bits": BITS_DEFAULT, "prune": True}
+    _added = {"bits": BITS_DEFAULT, "prune": True, "gamma": 1.0, "noise": "off", "noise_kappa": NOISE_KAPPA,
+              "noise_rule": "support"}
     rate_knob = ("bits", 0.0, 16.0, "linear", False)       # "rd"; v1 allocations: see __init__
 
     def __init__(self, n_clusters="auto", n_components="auto", allocation="rd", iterations=2, random_state=0,
-                 bits=BITS_DEFAULT, prune=True):
+                 bits=BITS_DEFAULT, prune=True, gamma=1.0, noise="off", noise_kappa=NOISE_KAPPA,
+                 noise_rule="support"):
         check_choice("allocation", allocation, ALLOCATIONS)
+        self.gamma = transfer.check_gamma(gamma)
+        check_choice("noise", noise, noise_mod.BASELINE_NOISE)
+        check_number("noise_kappa", noise_kappa, 0.0, 1e6)
+        check_choice("noise_rule", noise_rule, NOISE_RULES)
+        if allocation != "rd" and (self.gamma != 1.0 or noise != "off"):
+            raise ValueError(f"gamma and noise need allocation='rd', got allocation={allocation!r}")
+        self.noise, self.noise_kappa, self.noise_rule = noise, float(noise_kappa), noise_rule
         if allocation == "uniform" and isinstance(n_components, (int, float)) and not float(n_components).is_integer():
             raise ValueError(f"n_components must be an integer with allocation='uniform', got {n_components!r}")
         if n_clusters == "auto" and allocation == "rd":
@@ -194,7 +228,11 @@ class CPCACodec(Codec):
 
     def encode(self, slf, device=None, progress=None) -> bytes:
         if self.allocation == "rd":
-            return self._encode_rd(as_slf(slf))
+            slf = as_slf(slf)
+            Y, transfer_header, var = noise_mod.coded_input(slf, self.gamma, self.noise)
+            D = int(np.prod(slf.radiance.shape[1:]))
+            return self._encode_rd(noise_mod.with_radiance(slf, Y), transfer_header,
+                                   None if var is None else var.reshape(len(Y), D))
         return self._encode_v1(slf)
 
     def _encode_v1(self, slf) -> bytes:
@@ -273,8 +311,15 @@ class CPCACodec(Codec):
             return out
         return cached(("cpca-rd", key, top, self.random_state, self.prune), learn)[0]
 
-    def _plan(self, pcas, sizes, labels, D, budget_bits, peak):
-        """Step, components per cluster and modelled error for this clustering at the budget."""
+    def _component_noise(self, pcas, labels, V):
+        """Per cluster the noise energy (r,) each component holds over its members (None: no noise)."""
+        if V is None:
+            return None
+        return [noise_mod.projected_noise(P, V[labels == k].sum(axis=0)) for k, (_, P, _) in enumerate(pcas)]
+
+    def _plan(self, pcas, sizes, labels, D, budget_bits, peak, V=None):
+        """Step, components per cluster and modelled error for this clustering at the budget;
+        ``V`` (nv, D): the per-value noise variance (the noise rule restricts the components)."""
         K = len(pcas)
         cap = D if self.n_components == "auto" else int(np.floor(self.n_components))
         lam = np.concatenate([p[2] for p in pcas]) if K else np.zeros(0)
@@ -284,6 +329,13 @@ class CPCACodec(Codec):
         mu_rms = np.array([np.sqrt(np.mean(p[0] ** 2)) for p in pcas])
         fixed = label_bits(labels, K) + 48.0 * K          # labels; per cluster its q and step
         allowed = rank < cap
+        noise = self._component_noise(pcas, labels, V)
+        if noise is not None and K:
+            N = np.concatenate(noise)
+            ok = lam > (self.noise_kappa if self.noise_rule == "support" else 1.0) * N
+            for k in range(K):          # a prefix per cluster: the file stores its first q components
+                sl = own == k
+                allowed[sl] &= np.cumprod(ok[sl]).astype(bool)
 
         def plan(step):
             rw = np.sqrt(lam / np.maximum(nk, 1)) / step
@@ -305,10 +357,10 @@ class CPCACodec(Codec):
         q = np.bincount(own[keep], minlength=K) if K else np.zeros(0, np.int64)
         return step, q, err
 
-    def _encode_rd(self, slf) -> bytes:
+    def _encode_rd(self, slf, transfer_header=None, V=None) -> bytes:
         n, m1, m2, nc = slf.radiance.shape
         D = m1 * m2 * nc
-        Hv, X, header, sections, budget, timer = rd_start(self, slf)
+        Hv, X, header, sections, budget, timer = rd_start(self, slf, transfer_header)
         nv = len(X)
         peak = float(np.max(np.abs(X))) if X.size else 0.0
         if nv:
@@ -317,7 +369,7 @@ class CPCACodec(Codec):
             best = None
             for K, (lab, pcas) in structures.items():
                 sizes = np.bincount(lab, minlength=len(pcas))
-                step, q, err = self._plan(pcas, sizes, lab, D, budget, peak)
+                step, q, err = self._plan(pcas, sizes, lab, D, budget, peak, V)
                 if best is None or err < best[0]:
                     best = (err, lab, pcas, sizes, step, q)
             _, labels, pcas, sizes, step, q = best
@@ -330,7 +382,7 @@ class CPCACodec(Codec):
                 labels = np.unique(new, return_inverse=True)[1].astype(np.int64)
                 pcas = cluster_pca_gram(X, labels)
                 sizes = np.bincount(labels, minlength=len(pcas))
-                step, q, _ = self._plan(pcas, sizes, labels, D, budget, peak)
+                step, q, _ = self._plan(pcas, sizes, labels, D, budget, peak, V)
             timer.lap("pca")
         else:
             labels, pcas, sizes, step, q, moved = np.zeros(0, np.int64), [], np.zeros(0, np.int64), 1.0, \
@@ -360,12 +412,15 @@ class CPCACodec(Codec):
         w_off = np.concatenate([[0], np.cumsum(w_cnt)]).astype(np.int64)
         weights = np.zeros(int(w_off[-1]))
         wstep = np.float32(step)
+        noise = self._component_noise(pcas, labels, V) if self.noise_rule == "wiener" else None
         for k in range(K):
             members = np.flatnonzero(labels == k)
             if q[k] == 0 or members.size == 0:
                 continue
             P = comp_q[comp_off[k]:comp_off[k + 1]]
             W = np.linalg.lstsq(P.T, (X[members] - mean_q[k]).T, rcond=None)[0].T
+            if noise is not None:          # the Wiener shrink of each component's weights
+                W = W * noise_mod.wiener_gain(pcas[k][2][:q[k]], noise[k][:q[k]])[None, :]
             weights[(w_off[members][:, None] + np.arange(q[k])[None, :]).ravel()] = W.ravel()
         weight_i = np.round(weights / np.float64(wstep))
         timer.lap("quantise")
@@ -440,6 +495,7 @@ class CPCACodec(Codec):
         """What shade_cpca reads of one file, in real units (float32, decoded once from the
         float16 mantissas and exponents): per valid texel an int4 record (cluster, first weight,
         q, first component row), the weights, the means (K, D) and the components (R, D)."""
+        refuse_transfer(header)
         t = cls.read_tables(header, sections)
         geo, q, cluster = t["geometry"], t["q"], t["cluster"]
         nv = cluster.size
@@ -471,4 +527,4 @@ class CPCACodec(Codec):
         n, m1, m2, c = geo["shape"]
         H = kernels.cpca_decode(t["mean"], t["mean_exponent"], t["components"], t["comp_off"], t["cluster"],
                                 t["weight"], t["w_off"], t["weight_exponent"], m1, m2, c, runtime=device)
-        return assemble(geo, H)
+        return noise_mod.decoded_back(assemble(geo, H), header, FormatError)

@@ -12,6 +12,13 @@ Coding: OMP on the *stored* (float16) atoms until the residual is within ``toler
 |H| (relative) or absolute, at most ``max_coefs`` atoms per HRDF: like CEOB's greedy coding,
 the count varies per texel, and ``tolerance`` is the continuous rate knob.
 
+Knowledge ("rd" only; the same as EOB's, :mod:`slfcl.noise`): ``gamma`` < 1 codes the transfer's
+domain (recorded in the header; decoding takes it back). ``noise = "variance"`` uses the capture's
+per-cell variance through the transfer's derivative: the noise energy a coefficient of HRDF i on
+atom a holds is n_ia = sum_d d_ad^2 var_id; a path step stays only where its gain exceeds
+``noise_kappa`` n_ia (and the path stops at the first that does not), and an atom only where its
+coefficients' energy exceeds ``noise_kappa`` times the noise they hold (EOB's support principle).
+
 Storage: atoms float16 (unit norm); per texel a count (uint16) and exponent (int8); the codes
 as (atom uint16, value float16 mantissa) pairs.
 
@@ -36,6 +43,8 @@ import warnings
 import numpy as np
 
 from .. import container
+from .. import noise as noise_mod
+from .. import transfer
 from ..cache import cached, data_key
 from ..codecs import Codec, register_codec
 from ..container import FormatError
@@ -51,6 +60,7 @@ BITS_DEFAULT = 1.6          # 20:1 for float32 radiance
 AUTO_MAX_ATOMS = 256
 RD_MAX_COEFS = 64
 MIN_PREFIX = 8
+NOISE_KAPPA = 4.0           # as EOB's noise support (slfcl.rd.SUPPORT_KAPPA)
 
 
 def omp(Dict: np.ndarray, X: np.ndarray, n_nonzero=None, tol2=None, norms2=None) -> np.ndarray:
@@ -143,19 +153,29 @@ class KSVDCodec(Codec):
     bits          "rd": the file's budget in bits per valid HRDF value (32: float32), >= 0
     prune         "rd": choose the dictionary's size for the budget and drop atoms that do not
                   pay for themselves (False: every trained atom may be used)
+    gamma         "rd": the transfer coded in (1: linear radiance; 1/3: EOB's default)
+    noise         "rd": "variance" (the SLF's recorded variance; none recorded: as "off") or "off"
+    noise_kappa   the support's factor (0: no support)
     """
 
     codec_id = "ksvd"
     _params = ("n_atoms", "sparsity", "tolerance", "threshold", "max_coefs", "ksvd_iter", "alpha", "random_state",
-               "bits", "prune")
+               "bits", "prune", "gamma", "noise", "noise_kappa")
     # Parameters added after format v1: left out of a v1 mode's config at their default, so the
     # config stored in an older file reads back equal to itself.
-    _added = {"bits": BITS_DEFAULT, "prune": True}
+    _added = {"bits": BITS_DEFAULT, "prune": True, "gamma": 1.0, "noise": "off", "noise_kappa": NOISE_KAPPA}
     rate_knob = ("bits", 0.0, 16.0, "linear", False)       # "rd"; v1 thresholds: see __init__
 
     def __init__(self, n_atoms="auto", sparsity=8, tolerance=0.05, threshold="rd", max_coefs=None,
-                 ksvd_iter=2, alpha=0.05, random_state=0, bits=BITS_DEFAULT, prune=True):
+                 ksvd_iter=2, alpha=0.05, random_state=0, bits=BITS_DEFAULT, prune=True, gamma=1.0, noise="off",
+                 noise_kappa=NOISE_KAPPA):
         check_choice("threshold", threshold, THRESHOLDS)
+        self.gamma = transfer.check_gamma(gamma)
+        check_choice("noise", noise, noise_mod.BASELINE_NOISE)
+        check_number("noise_kappa", noise_kappa, 0.0, 1e6)
+        if threshold != "rd" and (self.gamma != 1.0 or noise != "off"):
+            raise ValueError(f"gamma and noise need threshold='rd', got threshold={threshold!r}")
+        self.noise, self.noise_kappa = noise, float(noise_kappa)
         if not (n_atoms == "auto" and threshold == "rd"):
             check_number("n_atoms", n_atoms, 1, 65535, integer=True)
         check_number("sparsity", sparsity, 1, 65535, integer=True)
@@ -185,7 +205,11 @@ class KSVDCodec(Codec):
 
     def encode(self, slf, device=None, progress=None) -> bytes:
         if self.threshold == "rd":
-            return self._encode_rd(as_slf(slf))
+            slf = as_slf(slf)
+            Y, transfer_header, var = noise_mod.coded_input(slf, self.gamma, self.noise)
+            D = int(np.prod(slf.radiance.shape[1:]))
+            return self._encode_rd(noise_mod.with_radiance(slf, Y), transfer_header,
+                                   None if var is None else var.reshape(len(Y), D))
         return self._encode_v1(slf)
 
     # ---------------------------------------------------------------------------- "rd"
@@ -213,15 +237,19 @@ class KSVDCodec(Codec):
         return cached(("ksvd-rd", Hkey, top, T, self.sparsity, self.ksvd_iter, self.alpha, self.random_state,
                        self.prune), learn)[0]
 
-    def _planner(self, R, order, A, D, prune_atoms=None):
+    def _planner(self, R, order, A, D, prune_atoms=None, step_noise=None):
         """plan(step) -> (modelled bits, modelled error, kept path steps (n, T), kept atoms (A,));
-        ``prune_atoms`` (default: ``prune``) drops the atoms that do not pay for themselves."""
+        ``prune_atoms`` (default: ``prune``) drops the atoms that do not pay for themselves;
+        ``step_noise`` (n, T): the noise energy of each path step's coefficient (the support)."""
         prune_atoms = self.prune if prune_atoms is None else prune_atoms
         n, T1 = R.shape
         T = T1 - 1
         g = np.maximum(R[:, :-1] - R[:, 1:], 0.0)                      # (n, T) gains along the path
         idx_bits = float(np.log2(max(A, 2)))
         valid = order >= 0
+        kappa = self.noise_kappa
+        if step_noise is not None and kappa > 0:
+            valid &= np.cumprod(g > kappa * step_noise, axis=1).astype(bool)
 
         def plan(step):
             lam = LAMBDA_PER_BIT * step * step
@@ -238,6 +266,8 @@ class KSVDCodec(Codec):
             abits = D * gauss_bits(ra) + 32.0
             anoise = U * gauss_noise(ra)
             keep = (U > 0) & ((cgain - anoise > lam * abits) | (not prune_atoms))
+            if step_noise is not None and kappa > 0:
+                keep &= U > kappa * np.bincount(a, weights=step_noise[take], minlength=A)
             kt = take & keep[np.where(valid, order, 0)]
             counts = kt.sum(axis=1)
             bits = float(np.sum(np.where(kt, b, 0.0)) + np.sum(abits[keep]) + label_bits(counts, T + 1))
@@ -246,30 +276,34 @@ class KSVDCodec(Codec):
             return bits, err, kt, keep
         return plan
 
-    def _plan(self, R, order, A, D, budget_bits, peak, prune_atoms=None):
+    def _plan(self, R, order, A, D, budget_bits, peak, prune_atoms=None, step_noise=None):
         """The step whose plan meets the budget: (step, modelled error, kept steps, kept atoms)."""
-        plan = self._planner(R, order, A, D, prune_atoms)
+        plan = self._planner(R, order, A, D, prune_atoms, step_noise)
         scale = float(np.sqrt(max(np.sum(R[:, 0]), 1e-300)))
         fine = max(peak * 2.0 ** -24, scale * 1e-15)      # as CPCA: float32's precision
         step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=fine, hi=max(scale * 10.0, 2 * fine))
         bits, err, kt, keep = plan(step)
         return step, err, kt, keep
 
-    def _encode_rd(self, slf) -> bytes:
+    def _encode_rd(self, slf, transfer_header=None, V=None) -> bytes:
         n, m1, m2, nc = slf.radiance.shape
         D = m1 * m2 * nc
-        Hv, X, header, sections, budget, timer = rd_start(self, slf)
+        Hv, X, header, sections, budget, timer = rd_start(self, slf, transfer_header)
         nv = len(X)
         lit = np.linalg.norm(X, axis=1) > 0
         if lit.any():
             Dict, paths = self._dictionary(X, data_key(Hv))
             timer.lap("train")
+            # The noise energy each atom's coefficient would hold in each HRDF (independent cells).
+            atom_noise = None if V is None else V @ (Dict.T ** 2)                  # (nv, atoms)
             best = None
             # Per prefix, with and without dropping atoms one by one (the model's per-atom price
             # ignores that users would recode: at high rates keeping them all can model better).
             for A, (R, order) in paths.items():
+                sn = None if atom_noise is None else \
+                    np.take_along_axis(atom_noise, np.maximum(order, 0), axis=1) * (order >= 0)
                 for pa in ((True, False) if self.prune else (False,)):
-                    step, err, kt, keep = self._plan(R, order, A, D, budget, float(np.max(np.abs(X))), pa)
+                    step, err, kt, keep = self._plan(R, order, A, D, budget, float(np.max(np.abs(X))), pa, sn)
                     if best is None or err < best[0]:
                         best = (err, A, step, kt, keep, order, R)
             _, A, step, kt, keep, order, R = best
@@ -397,7 +431,9 @@ class KSVDCodec(Codec):
                 raise FormatError(f"a code names atom {int(atom.max())} of {len(atoms)}")
             if not (np.all(np.isfinite(atoms)) and np.all(np.isfinite(value))):
                 raise FormatError("atoms or values hold non-finite values")
-            return assemble(geo, kernels.ksvd_decode(atoms, offset, atom, value, expo, m1, m2, c, runtime=device))
+            return noise_mod.decoded_back(
+                assemble(geo, kernels.ksvd_decode(atoms, offset, atom, value, expo, m1, m2, c, runtime=device)),
+                header, FormatError)
         atoms = section(sections, "atoms", np.float16, (-1, D))
         count = section(sections, "count", np.uint16, (nv,))
         expo = section(sections, "exponent", np.int8, (nv,))

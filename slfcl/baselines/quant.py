@@ -120,10 +120,11 @@ def solve_budget(bits_of, budget_bits, lo=1e-12, hi=1e12, iters=36) -> float:
     return math.exp(0.5 * (a + b))
 
 
-def rd_start(codec, slf) -> tuple:
+def rd_start(codec, slf, transfer_header=None) -> tuple:
     """What both rate-distortion encoders start from: (the valid HRDFs (nv, m1, m2, C), their
-    rows X (nv, D) float64, the file's header (geometry and config) and geometry sections, the
-    bits left for the payload after the file's fixed cost, a Timer)."""
+    rows X (nv, D) float64, the file's header (geometry, config and the transfer's entry when
+    ``slf`` holds the transfer's domain) and geometry sections, the bits left for the payload
+    after the file's fixed cost, a Timer)."""
     from .. import container
     from ..layout import Timer, geometry_parts
     n, m1, m2, nc = slf.radiance.shape
@@ -133,6 +134,8 @@ def rd_start(codec, slf) -> tuple:
     X = Hv.reshape(len(Hv), D).astype(np.float64)
     header, sections = geometry_parts(slf)
     header["codec"] = codec.get_config()
+    if transfer_header is not None:
+        header["transfer"] = transfer_header
     overhead = len(container.pack(header, sections)) + 8 * 80        # header, table, frames
     budget = max(codec.bits * len(X) * D - 8.0 * overhead, 0.0)
     return Hv, X, header, sections, budget, timer

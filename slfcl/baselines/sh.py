@@ -15,6 +15,13 @@ order L and the round(f * n) texels whose squared error falls most from L to L+1
 so the file size moves almost continuously with ``order`` (what :mod:`slfcl.rate` needs) and the
 extra bytes go where they buy the most error.
 
+Knowledge (the same as EOB's, see :mod:`slfcl.noise`): ``gamma`` < 1 fits the coefficients in
+the transfer's domain (:mod:`slfcl.transfer`, recorded in the header as EOB's files do; decoding
+takes the result back); ``noise = "variance"`` shrinks every coefficient c of a texel and channel
+by its noise, c * max(0, 1 - s2 / c^2) (the empirical Wiener gain), where s2 = sum_m A[b, m]^2
+var_m is the variance of the least-squares coefficient (A: the fit operator, var: the capture's
+per-cell variance through the transfer's derivative).
+
 Storage: per texel its order (uint8) and a power-of-two exponent (int8), then its (L+1)^2 x C
 coefficients as float16 mantissas (the largest of the texel in [0.5, 1)).
 """
@@ -25,9 +32,11 @@ import math
 import numpy as np
 
 from .. import container
+from .. import noise as noise_mod
+from .. import transfer
 from ..codecs import Codec, register_codec
 from ..container import FormatError
-from ..layout import Timer, as_slf, assemble, check_number, geometry_from, geometry_parts, section
+from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
 from ..hemisphere import directions
 from . import kernels
 from .float16 import quantise16
@@ -73,21 +82,33 @@ def fit_matrix(m1: int, m2: int, L: int, regularization: float) -> np.ndarray:
     return np.linalg.solve(G + lam * np.diag(1.0 + l * (l + 1.0)), B.T)
 
 
+def coefficient_variance(A: np.ndarray, var: np.ndarray) -> np.ndarray:
+    """(n, B, C) variance of the coefficients A @ x of (n, M, C) samples of independent per-sample
+    variance ``var``: sum_m A[b, m]^2 var[n, m, c]."""
+    return np.einsum("bm,nmc->nbc", np.asarray(A, np.float64) ** 2, np.asarray(var, np.float64))
+
+
 @register_codec
 class SHCodec(Codec):
     """Real spherical harmonics up to ``order`` per texel (fractional orders: see the module).
 
     order           L >= 0, (ceil(L)+1)^2 <= m1*m2; fractional parts upgrade the best texels
     regularization  Tikhonov damping relative to the mean eigenvalue of B^T B, >= 0
+    gamma           the transfer fitted in (1: linear radiance; 1/3: EOB's default)
+    noise           "variance": shrink each coefficient by its noise (the SLF's recorded variance;
+                    none recorded: no shrink); "off": code the input as it is
     """
 
     codec_id = "sh"
-    _params = ("order", "regularization")
+    _params = ("order", "regularization", "gamma", "noise")
     rate_knob = ("order", 0.0, 15.0, "linear", False)
 
-    def __init__(self, order=2, regularization=1e-6):
+    def __init__(self, order=2, regularization=1e-6, gamma=1.0, noise="off"):
         check_number("order", order, 0, 254)
         check_number("regularization", regularization, 0.0, 1e6)
+        self.gamma = transfer.check_gamma(gamma)
+        check_choice("noise", noise, noise_mod.BASELINE_NOISE)
+        self.noise = noise
         self.order = int(order) if float(order).is_integer() else float(order)
         self.regularization = float(regularization)
 
@@ -106,12 +127,16 @@ class SHCodec(Codec):
             raise ValueError(f"order = {self.order} needs {(L1 + 1) ** 2} basis functions per texel, more than the "
                              f"m1*m2 = {M} directions of an HRDF")
         timer = Timer()
-        H = slf.radiance[slf.mask].astype(np.float64).reshape(-1, M, nc)
+        Y, transfer_header, var = noise_mod.coded_input(slf, self.gamma, self.noise)
+        H = Y.astype(np.float64).reshape(-1, M, nc)
+        var = None if var is None else var.reshape(-1, M, nc)
         nv = len(H)
 
         def fit(L):
             A = fit_matrix(m1, m2, L, self.regularization)
             C = np.einsum("bm,nmc->nbc", A, H)
+            if var is not None:
+                C = C * noise_mod.wiener_gain(C * C, coefficient_variance(A, var))
             B = sh_basis(directions(m1, m2).reshape(-1, 3), L)
             err = np.sum((np.einsum("mb,nbc->nmc", B, C) - H) ** 2, axis=(1, 2))
             return C, err
@@ -133,6 +158,8 @@ class SHCodec(Codec):
         mant, expo = quantise16(vals, offset)
         header, sections = geometry_parts(slf)
         header["codec"] = self.get_config()
+        if transfer_header is not None:
+            header["transfer"] = transfer_header
         sections.update({"order": order, "exponent": expo, "coef": mant})
         data = container.pack(header, sections)
         timer.lap("pack")
@@ -154,4 +181,5 @@ class SHCodec(Codec):
         coef = section(sections, "coef", np.float16, (total, c))
         if not np.all(np.isfinite(coef)):
             raise FormatError("section 'coef' holds non-finite values")
-        return assemble(geo, kernels.sh_decode(order, coef, expo, m1, m2, runtime=device))
+        return noise_mod.decoded_back(assemble(geo, kernels.sh_decode(order, coef, expo, m1, m2, runtime=device)),
+                                      header, FormatError)
