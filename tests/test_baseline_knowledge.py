@@ -12,7 +12,7 @@ import slfcl
 from slfcl import container, noise, transfer
 from slfcl.baselines.cpca import CPCACodec, NOISE_KAPPA as CPCA_KAPPA
 from slfcl.baselines.ksvd import KSVDCodec, NOISE_KAPPA as KSVD_KAPPA
-from slfcl.baselines.sh import SHCodec, coefficient_variance, fit_matrix
+from slfcl.baselines.sh import SHCodec, shrink, span_basis
 from slfcl.synthetic import glossy_slf
 
 
@@ -29,13 +29,21 @@ def test_numpy_paths_against_their_definitions(rng):
     s2 = np.array([0.0, 1.0, 4.0, 0.5, 9.0])
     n2 = np.array([1.0, 2.0, 1.0, 0.5, 0.0])
     assert noise.wiener_gain(s2, n2).tolist() == pytest.approx([0.0, 0.0, 0.75, 0.0, 1.0], abs=0)
-    # The SH coefficients' variance: the diagonal of A diag(var) A^T, per texel and channel.
-    A = fit_matrix(3, 5, 2, 1e-6)
+    # SH's shrink: in an orthonormal basis of the SH's span, each coordinate by its Wiener gain.
+    Q = span_basis(3, 5, 2)
+    assert Q.shape == (15, 9) and np.allclose(Q.T @ Q, np.eye(9), atol=1e-12)
+    H = rng.normal(size=(4, 15, 3))
     var = rng.uniform(0, 1, size=(4, 15, 3))
-    got = coefficient_variance(A, var)
+    got = shrink(H, var, Q)
     for i in range(4):
         for c in range(3):
-            assert got[i, :, c] == pytest.approx(np.diag(A @ np.diag(var[i, :, c]) @ A.T), rel=1e-12)
+            x = H[i, :, c]
+            want = x.copy()
+            for b in range(9):
+                z = Q[:, b] @ x
+                s2 = Q[:, b] ** 2 @ var[i, :, c]
+                want -= Q[:, b] * z * (1 - max(0.0, 1 - s2 / z ** 2))
+            assert got[i, :, c] == pytest.approx(want, rel=1e-10, abs=1e-12)
     # The noise in the transfer's domain: the variance times the squared derivative (finite differences).
     slf = glossy_slf(5, 7, 3, 4, seed=2, black_fraction=0.0)
     slf.variance = (0.01 * slf.radiance ** 2 + 1e-4).astype(np.float32)

@@ -33,7 +33,8 @@ capture's per-cell variance (through the transfer's derivative): component j of 
 the members' noise energy N_j = sum_d P_jd^2 sum_i var_id; rule ``"support"`` keeps it only where
 its eigenvalue (the members' energy in it) exceeds ``noise_kappa`` N_j (EOB's noise-support
 principle), rule ``"wiener"`` keeps it where the eigenvalue exceeds N_j and shrinks its weights by
-1 - N_j / eigenvalue.
+1 - N_j / eigenvalue. Measured on builtin:spheres (16 texels, 16 x 16 directions, 32 spp, SNR
+against a 512-spp capture): "wiener" +1.86 / +0.77 / +0.22 dB over "support" at 20 / 50 / 100:1.
 
 Storage of "greedy" / "uniform" (the v1 layout; the choice: float16 everywhere with power-of-two scales where values are HDR):
 components float16 as they are (orthonormal rows, |entries| <= 1); means as float16 mantissas

@@ -17,10 +17,13 @@ extra bytes go where they buy the most error.
 
 Knowledge (the same as EOB's, see :mod:`slfcl.noise`): ``gamma`` < 1 fits the coefficients in
 the transfer's domain (:mod:`slfcl.transfer`, recorded in the header as EOB's files do; decoding
-takes the result back); ``noise = "variance"`` shrinks every coefficient c of a texel and channel
-by its noise, c * max(0, 1 - s2 / c^2) (the empirical Wiener gain), where s2 = sum_m A[b, m]^2
-var_m is the variance of the least-squares coefficient (A: the fit operator, var: the capture's
-per-cell variance through the transfer's derivative).
+takes the result back); ``noise = "variance"`` shrinks each texel's samples, per channel, in an
+orthonormal basis Q of the span of its SH (the left singular vectors of the sampled basis): each
+coordinate z = Q_b . x by the empirical Wiener gain max(0, 1 - s2 / z^2), s2 = sum_m Q[m, b]^2
+var_m its noise variance (var: the capture's per-cell variance through the transfer's
+derivative), then fits the SH as usual. Shrinking the SH coefficients themselves would break the
+cancellations of nearly dependent functions on the hemisphere (measured on builtin:spheres at
+20:1: 5.1 dB SNR against the converged capture, against 14.9 dB without the shrink).
 
 Storage: per texel its order (uint8) and a power-of-two exponent (int8), then its (L+1)^2 x C
 coefficients as float16 mantissas (the largest of the texel in [0.5, 1)).
@@ -82,10 +85,20 @@ def fit_matrix(m1: int, m2: int, L: int, regularization: float) -> np.ndarray:
     return np.linalg.solve(G + lam * np.diag(1.0 + l * (l + 1.0)), B.T)
 
 
-def coefficient_variance(A: np.ndarray, var: np.ndarray) -> np.ndarray:
-    """(n, B, C) variance of the coefficients A @ x of (n, M, C) samples of independent per-sample
-    variance ``var``: sum_m A[b, m]^2 var[n, m, c]."""
-    return np.einsum("bm,nmc->nbc", np.asarray(A, np.float64) ** 2, np.asarray(var, np.float64))
+def span_basis(m1: int, m2: int, L: int) -> np.ndarray:
+    """(M, r) orthonormal basis of the span of the SH up to L sampled at the cell centres (the
+    left singular vectors of singular value above 1e-10 of the largest)."""
+    U, s, _ = np.linalg.svd(sh_basis(directions(m1, m2).reshape(-1, 3), L), full_matrices=False)
+    return U[:, s > 1e-10 * s[0]]
+
+
+def shrink(H: np.ndarray, var: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """(n, M, C) samples with each coordinate z = Q_b . x shrunk by its Wiener gain
+    max(0, 1 - s2 / z^2), s2 = sum_m Q[m, b]^2 var[n, m, c] (independent samples)."""
+    H = np.asarray(H, np.float64)
+    z = np.einsum("mb,nmc->nbc", Q, H)
+    s2 = np.einsum("mb,nmc->nbc", Q * Q, np.asarray(var, np.float64))
+    return H - np.einsum("mb,nbc->nmc", Q, (1.0 - noise_mod.wiener_gain(z * z, s2)) * z)
 
 
 @register_codec
@@ -134,9 +147,7 @@ class SHCodec(Codec):
 
         def fit(L):
             A = fit_matrix(m1, m2, L, self.regularization)
-            C = np.einsum("bm,nmc->nbc", A, H)
-            if var is not None:
-                C = C * noise_mod.wiener_gain(C * C, coefficient_variance(A, var))
+            C = np.einsum("bm,nmc->nbc", A, (H if var is None else shrink(H, var, span_basis(m1, m2, L))))
             B = sh_basis(directions(m1, m2).reshape(-1, 3), L)
             err = np.sum((np.einsum("mb,nbc->nmc", B, C) - H) ** 2, axis=(1, 2))
             return C, err
