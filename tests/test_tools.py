@@ -118,7 +118,9 @@ def test_bench_budgets_prints_what_rate_and_metrics_compute(capsys):
     clean = glossy_slf(6, 6, 16, 16, seed=0)
     rms = float(np.sqrt(np.mean(clean.radiance.astype(np.float64) ** 2)))
     noise = np.random.default_rng(1).normal(0, 0.1 * rms, clean.radiance.shape)
-    noisy = clean.with_radiance(np.maximum(clean.radiance + noise, 0).astype(np.float32))
+    # As the tool makes it, its name included (the header's length, so the file's, holds the name).
+    noisy = slfcl.SurfaceLightField(np.maximum(clean.radiance + noise, 0).astype(np.float32),
+                                    atlas_shape=clean.atlas_shape, mask=clean.mask, name="noisy")
     m = clean.mask
     head = re.search(r"noisy input SNR vs clean (\S+) dB", text)
     assert head and head.group(1) == f"{metrics.snr_db(clean.radiance[m], noisy.radiance[m]):.2f}"
