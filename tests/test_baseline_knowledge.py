@@ -192,3 +192,17 @@ def test_ksvd_support_keeps_no_step_at_or_below_kappa_times_its_noise():
         assert not np.any(kt & ~ok)
     assert plan(1e-4)[2].sum() == ok.sum() and ok.sum() < ok.size       # fine steps keep all the support
     assert KSVDCodec(n_atoms=A, prune=False)._planner(R, order, A, 50)(1e-4)[2].all()
+
+
+def test_ksvd_codes_of_a_zero_atom_are_least_norm(rng):
+    """The refit on the stored atoms: regular systems solved exactly; a singular one (an atom
+    stored as zeros) by least squares, its coefficient 0 and the others exact."""
+    from slfcl.baselines.ksvd import solve_codes
+    B = rng.normal(size=(3, 2, 7))
+    B[1, 1] = 0.0
+    G = np.einsum("rtd,rsd->rts", B, B)
+    x = rng.normal(size=(3, 7))
+    y = np.einsum("rtd,rd->rt", B, x)
+    got = solve_codes(G, y)
+    assert got[0] == pytest.approx(np.linalg.solve(G[0], y[0]), rel=1e-10)
+    assert got[1, 1] == 0.0 and got[1, 0] == pytest.approx(y[1, 0] / G[1, 0, 0], rel=1e-10)

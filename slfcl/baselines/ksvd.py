@@ -106,6 +106,15 @@ def learn_dictionary(Xn: np.ndarray, n_atoms: int, sparsity: int, ksvd_iter: int
     return Dict
 
 
+def solve_codes(G: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(r, t) solutions of the (r, t, t) normal equations G x = y; where one is singular (an atom
+    stored as zeros: little use at a coarse step), the least-norm least-squares solutions."""
+    try:
+        return np.linalg.solve(G, y[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return np.stack([np.linalg.lstsq(G[j], y[j], rcond=None)[0] for j in range(len(G))])
+
+
 def omp_path(Dict: np.ndarray, X: np.ndarray, T: int):
     """OMP paths of the rows of X over the rows of Dict, T steps: (R (n, T+1) residual energies
     after 0..T steps, non-increasing; order (n, T) the atom added at each step, -1 once a path
@@ -333,7 +342,7 @@ class KSVDCodec(Codec):
             B = Dq[S]                                                  # (r, t, D)
             G = np.einsum("rtd,rsd->rts", B, B) + 1e-12 * np.eye(t)[None] * np.max(np.abs(B)) ** 2
             y = np.einsum("rtd,rd->rt", B, X[rows])
-            sol = np.linalg.solve(G, y[..., None])[..., 0]
+            sol = solve_codes(G, y)
             for j, i in enumerate(rows):
                 vals[i] = sol[j]
         vq = [np.round(v / np.float64(np.float32(step))) for v in vals]
