@@ -15,6 +15,16 @@ order L and the round(f * n) texels whose squared error falls most from L to L+1
 so the file size moves almost continuously with ``order`` (what :mod:`slfcl.rate` needs) and the
 extra bytes go where they buy the most error.
 
+Knowledge (the same as EOB's, see :mod:`slfcl.noise`): ``gamma`` < 1 fits the coefficients in
+the transfer's domain (:mod:`slfcl.transfer`, recorded in the header as EOB's files do; decoding
+takes the result back); ``noise = "variance"`` shrinks each texel's samples, per channel, in an
+orthonormal basis Q of the span of its SH (the left singular vectors of the sampled basis): each
+coordinate z = Q_b . x by the empirical Wiener gain max(0, 1 - s2 / z^2), s2 = sum_m Q[m, b]^2
+var_m its noise variance (var: the capture's per-cell variance through the transfer's
+derivative), then fits the SH as usual. Shrinking the SH coefficients themselves would break the
+cancellations of nearly dependent functions on the hemisphere (measured on builtin:spheres at
+20:1: 5.1 dB SNR against the converged capture, against 14.9 dB without the shrink).
+
 Storage: per texel its order (uint8) and a power-of-two exponent (int8), then its (L+1)^2 x C
 coefficients as float16 mantissas (the largest of the texel in [0.5, 1)).
 """
@@ -25,9 +35,11 @@ import math
 import numpy as np
 
 from .. import container
+from .. import noise as noise_mod
+from .. import transfer
 from ..codecs import Codec, register_codec
 from ..container import FormatError
-from ..layout import Timer, as_slf, assemble, check_number, geometry_from, geometry_parts, section
+from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
 from ..hemisphere import directions
 from . import kernels
 from .float16 import quantise16
@@ -73,21 +85,43 @@ def fit_matrix(m1: int, m2: int, L: int, regularization: float) -> np.ndarray:
     return np.linalg.solve(G + lam * np.diag(1.0 + l * (l + 1.0)), B.T)
 
 
+def span_basis(m1: int, m2: int, L: int) -> np.ndarray:
+    """(M, r) orthonormal basis of the span of the SH up to L sampled at the cell centres (the
+    left singular vectors of singular value above 1e-10 of the largest)."""
+    U, s, _ = np.linalg.svd(sh_basis(directions(m1, m2).reshape(-1, 3), L), full_matrices=False)
+    return U[:, s > 1e-10 * s[0]]
+
+
+def shrink(H: np.ndarray, var: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """(n, M, C) samples with each coordinate z = Q_b . x shrunk by its Wiener gain
+    max(0, 1 - s2 / z^2), s2 = sum_m Q[m, b]^2 var[n, m, c] (independent samples)."""
+    H = np.asarray(H, np.float64)
+    z = np.einsum("mb,nmc->nbc", Q, H)
+    s2 = np.einsum("mb,nmc->nbc", Q * Q, np.asarray(var, np.float64))
+    return H - np.einsum("mb,nbc->nmc", Q, (1.0 - noise_mod.wiener_gain(z * z, s2)) * z)
+
+
 @register_codec
 class SHCodec(Codec):
     """Real spherical harmonics up to ``order`` per texel (fractional orders: see the module).
 
     order           L >= 0, (ceil(L)+1)^2 <= m1*m2; fractional parts upgrade the best texels
     regularization  Tikhonov damping relative to the mean eigenvalue of B^T B, >= 0
+    gamma           the transfer fitted in (1: linear radiance; 1/3: EOB's default)
+    noise           "variance": shrink each coefficient by its noise (the SLF's recorded variance;
+                    none recorded: no shrink); "off": code the input as it is
     """
 
     codec_id = "sh"
-    _params = ("order", "regularization")
+    _params = ("order", "regularization", "gamma", "noise")
     rate_knob = ("order", 0.0, 15.0, "linear", False)
 
-    def __init__(self, order=2, regularization=1e-6):
+    def __init__(self, order=2, regularization=1e-6, gamma=1.0, noise="off"):
         check_number("order", order, 0, 254)
         check_number("regularization", regularization, 0.0, 1e6)
+        self.gamma = transfer.check_gamma(gamma)
+        check_choice("noise", noise, noise_mod.BASELINE_NOISE)
+        self.noise = noise
         self.order = int(order) if float(order).is_integer() else float(order)
         self.regularization = float(regularization)
 
@@ -106,12 +140,14 @@ class SHCodec(Codec):
             raise ValueError(f"order = {self.order} needs {(L1 + 1) ** 2} basis functions per texel, more than the "
                              f"m1*m2 = {M} directions of an HRDF")
         timer = Timer()
-        H = slf.radiance[slf.mask].astype(np.float64).reshape(-1, M, nc)
+        Y, transfer_header, var = noise_mod.coded_input(slf, self.gamma, self.noise)
+        H = Y.astype(np.float64).reshape(-1, M, nc)
+        var = None if var is None else var.reshape(-1, M, nc)
         nv = len(H)
 
         def fit(L):
             A = fit_matrix(m1, m2, L, self.regularization)
-            C = np.einsum("bm,nmc->nbc", A, H)
+            C = np.einsum("bm,nmc->nbc", A, (H if var is None else shrink(H, var, span_basis(m1, m2, L))))
             B = sh_basis(directions(m1, m2).reshape(-1, 3), L)
             err = np.sum((np.einsum("mb,nbc->nmc", B, C) - H) ** 2, axis=(1, 2))
             return C, err
@@ -133,6 +169,8 @@ class SHCodec(Codec):
         mant, expo = quantise16(vals, offset)
         header, sections = geometry_parts(slf)
         header["codec"] = self.get_config()
+        if transfer_header is not None:
+            header["transfer"] = transfer_header
         sections.update({"order": order, "exponent": expo, "coef": mant})
         data = container.pack(header, sections)
         timer.lap("pack")
@@ -154,4 +192,5 @@ class SHCodec(Codec):
         coef = section(sections, "coef", np.float16, (total, c))
         if not np.all(np.isfinite(coef)):
             raise FormatError("section 'coef' holds non-finite values")
-        return assemble(geo, kernels.sh_decode(order, coef, expo, m1, m2, runtime=device))
+        return noise_mod.decoded_back(assemble(geo, kernels.sh_decode(order, coef, expo, m1, m2, runtime=device)),
+                                      header, FormatError)
