@@ -108,6 +108,12 @@ class Codec:
         return f"{type(self).__name__}({args})"
 
     @classmethod
+    def shades_codes(cls, header) -> bool:
+        """Whether the renderer shades this file straight from its codes (else: decode it and
+        shade the light field). A codec whose shader cannot take some of its files overrides it."""
+        return cls.shader is not None
+
+    @classmethod
     def shading_tables(cls, header, sections) -> dict:
         """The tables :attr:`shader` reads of one file (``shader.tables``, float32 but ``records``
         (n_valid, 4) int64) and its ``geometry`` (as :func:`slfcl.layout.geometry_from`)."""

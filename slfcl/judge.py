@@ -176,15 +176,11 @@ def renderer_for(files: dict, decoded: dict, device=None):
     from . import container
     from .codecs import codec_class
     from .render import Renderer
-    from . import transfer
-    from .container import FormatError
     headers = [container.unpack(d)[0] for d in files.values()]
     classes = {codec_class(h) for h in headers}
-    # A shader that sums codes linearly (CPCA's) cannot shade a file coded in a transfer; EOB's
-    # shader takes every cell back (Shader tables name "transfer").
-    linear_only = any(transfer.from_header(h, FormatError)[0] != 1.0 for h in headers) and \
-        any("transfer" not in (c.shader.tables if c.shader else ()) for c in classes)
-    if len(classes) == 1 and next(iter(classes)).shader is not None and not linear_only:
+    # from the codes where the codec's shader takes every file (CPCA's sums linearly: not a file
+    # coded in a transfer), else from the decoded light fields
+    if len(classes) == 1 and all(codec_class(h).shades_codes(h) for h in headers):
         return Renderer(files, device=device), next(iter(classes)).codec_id
     return Renderer(decoded, device=device), "raw*"
 

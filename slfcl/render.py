@@ -82,9 +82,9 @@ def shading_tables(name, obj) -> tuple[type, dict]:
         return RawSLF, RawSLF.shading_tables(obj)
     header, sections = container.unpack(obj)
     cls = codec_class(header)
-    if cls.shader is None:
-        raise ValueError(f"object {name!r}: codec {cls.codec_id!r} has no shader; decode the file "
-                         "(slfcl.decode) and shade the SurfaceLightField")
+    if not cls.shades_codes(header):
+        raise ValueError(f"object {name!r}: the renderer cannot shade this {cls.codec_id!r} file from its codes; "
+                         "decode the file (slfcl.decode) and shade the SurfaceLightField")
     return cls, cls.shading_tables(header, sections)
 
 

@@ -118,7 +118,8 @@ def rederive_rows(d, rows):
         back = slfcl.decode(data)
         assert float(r["snr_db"]) == pytest.approx(snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]), abs=1e-9)
         # From the file where the codec has a shader of its own, else the decoded SLF.
-        own = codec_class(container.unpack(data)[0]).shader is not None
+        header = container.unpack(data)[0]
+        own = codec_class(header).shades_codes(header)
         img = shade(Renderer({"big": data if own else back}))
         assert float(r["image_psnr_db"]) == pytest.approx(psnr(ref, img), abs=1e-9), r["codec"]
         assert float(r["psnr_vs_raw_db"]) == pytest.approx(psnr(raw_img, img), abs=1e-9), r["codec"]

@@ -776,7 +776,11 @@ def _renderer_for(codec_id, data, decoded):
         cls = codec_class(unpack(data)[0])
     except FormatError:
         cls = codec_class({"codec": {"id": codec_id}})
-    if cls.shader is not None:
+    try:
+        from_codes = cls.shades_codes(unpack(data)[0])
+    except FormatError:
+        from_codes = cls.shader is not None           # the renderer must refuse what cannot be read
+    if from_codes:
         return lambda: Renderer({"o": data})
     return None if decoded is None else (lambda: Renderer({"o": decoded}))
 

@@ -139,13 +139,6 @@ def nearest_cluster(X, pcas, q) -> np.ndarray:
     return np.argmin(err, axis=1)
 
 
-def refuse_transfer(header):
-    """A file coded in a transfer (gamma < 1) decodes, but its codes do not shade linearly."""
-    if transfer.from_header(header, FormatError)[0] != 1.0:
-        raise ValueError("this CPCA file codes a transfer (gamma < 1): its codes do not shade linearly; decode "
-                         "the file (slfcl.decode) and shade the SurfaceLightField")
-
-
 @register_codec
 class CPCACodec(Codec):
     """Clustered PCA (see the module for the algorithm and storage).
@@ -494,11 +487,19 @@ class CPCACodec(Codec):
                 "comp_off": comp_off, "cluster": cluster, "weight": weight, "w_off": w_off, "weight_exponent": w_e}
 
     @classmethod
+    def shades_codes(cls, header) -> bool:
+        """Linear files only: the shader sums mean and weighted components, which a file coded in
+        a transfer (gamma < 1) would have to take back per cell."""
+        return transfer.from_header(header, FormatError)[0] == 1.0
+
+    @classmethod
     def shading_tables(cls, header, sections) -> dict:
         """What shade_cpca reads of one file, in real units (float32, decoded once from the
         float16 mantissas and exponents): per valid texel an int4 record (cluster, first weight,
         q, first component row), the weights, the means (K, D) and the components (R, D)."""
-        refuse_transfer(header)
+        if not cls.shades_codes(header):
+            raise ValueError("this CPCA file codes a transfer (gamma < 1): its codes do not shade linearly; decode "
+                             "the file (slfcl.decode) and shade the SurfaceLightField")
         t = cls.read_tables(header, sections)
         geo, q, cluster = t["geometry"], t["q"], t["cluster"]
         nv = cluster.size

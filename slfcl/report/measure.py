@@ -14,6 +14,7 @@ import numpy as np
 
 from .. import cache
 from ..codecs import decode, get_codec
+from ..container import unpack
 from ..gbuffer import GBuffer
 from ..metrics import psnr_db, snr_db, tonemap
 from ..rate import encode_to_size, rate_knob
@@ -303,8 +304,8 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             back = decode(data, device=device)
             row["decode_s"] = time.perf_counter() - t
             row["snr_db"] = snr_db(ref, back.radiance[slf.mask])
-            # Shaded from the codes where the codec has a shader, else the decoded SLF by shade_raw.
-            if type(used).shader is not None:
+            # Shaded from the codes where the codec's shader takes the file, else the decoded SLF by shade_raw.
+            if type(used).shades_codes(unpack(data)[0]):
                 renderer, row["shader"] = Renderer({name: data}, device=device), used.codec_id
             else:
                 renderer, row["shader"] = Renderer({name: back}, device=device), "raw*"

@@ -187,9 +187,9 @@ def view_files(inputs: list, scene=None, texels=None, gbuffer=None, camera: dict
         data = container.load(f)
         objects = unpack_scene(data)
         label = Path(f).name
-        shaderless = sorted({codec_class(container.unpack(b)[0]).codec_id for b in objects.values()
-                             if codec_class(container.unpack(b)[0]).shader is None})
-        if shaderless:                # SH, K-SVD: no shader of their own; shown decoded, raw
+        headers = [container.unpack(b)[0] for b in objects.values()]
+        shaderless = sorted({codec_class(h).codec_id for h in headers if not codec_class(h).shades_codes(h)})
+        if shaderless:                # SH, K-SVD (no shader of their own), CPCA in a transfer: shown decoded, raw
             objects = {k: decode(b) for k, b in objects.items()}
             label += f" ({', '.join(shaderless)}, decoded)"
         panes.append((label, objects, len(data)))
