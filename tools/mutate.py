@@ -57,12 +57,12 @@ MUTATIONS = [
       f"{T_JUDGE}::test_the_converged_capture_has_its_own_seed_and_samples"),
     # 10a. a reference image rendered from the noisy input: 0.1-0.2 dB, within a loose tolerance.
     M("judge: the reference image rendered from the input", "slfcl/judge.py",
-      "conv_img, _ = shade(Renderer(converged, device=device), gbuffer, repeat)",
-      "conv_img, _ = shade(Renderer({k: converged[k].with_radiance(0.98 * converged[k].radiance + 0.02 * inputs[k].radiance) for k in converged}, device=device), gbuffer, repeat)",
+      "conv_r = Renderer(converged, device=device)",
+      "conv_r = Renderer({k: converged[k].with_radiance(0.98 * converged[k].radiance + 0.02 * inputs[k].radiance) for k in converged}, device=device)",
       f"{T_JUDGE}::test_image_psnr_and_snr_recomputed_independently"),
     M("judge: SNR vs input against the converged SLF", "slfcl/judge.py",
-      "snr_input_db=slf_snr(given, decoded), settings",
-      "snr_input_db=slf_snr(converged, decoded), settings",
+      "snr_input_db=slf_snr(given, decoded), snr_conv_transfer_db",
+      "snr_input_db=slf_snr(converged, decoded), snr_conv_transfer_db",
       f"{T_JUDGE}::test_every_codec_row_is_re_derived_from_its_config_and_the_given_input"),
     M("judge: summary compares with the best other's worst", "slfcl/judge.py",
       "best = max(others, key=lambda r: r[\"image_psnr_db\"])",
@@ -73,8 +73,8 @@ MUTATIONS = [
       f"{T_JUDGE}::test_common_texels_and_bad_input"),
     # 2. tools/bench_images.py: what it hands judge, and what it prints.
     M("bench_images: input and converged swapped", "tools/bench_images.py",
-      "res = judge.judge(inp, pair[\"converged\"], pair[\"gbuffer\"]",
-      "res = judge.judge(pair[\"converged\"], inp, pair[\"gbuffer\"]",
+      "res = judge.judge(inp, pair[\"converged\"], pair.get(\"views\", pair[\"gbuffer\"])",
+      "res = judge.judge(pair[\"converged\"], inp, pair.get(\"views\", pair[\"gbuffer\"])",
       "tests/test_tools.py::test_bench_images_prints_what_judge_computes"),
     M("bench_images: --denoise ignored in --both", "tools/bench_images.py",
       "modes = [False, True] if a.both else [a.denoise]", "modes = [False, False] if a.both else [a.denoise]",
@@ -139,11 +139,11 @@ MUTATIONS = [
       "np.uint8((1 << (8 - nv % 8)) - 1)", "np.uint8((1 << (7 - nv % 8)) - 1)",
       "tests/test_coefficients.py::test_damaged_sections_are_refused_by_the_decoder_and_the_renderer"),
     # 9. the cell cache's windows (speed only: the fallback keeps the image exact).
-    M("render: the cell cache's margin not applied below", "slfcl/render.py",
-      "win[:, 0::2] = np.maximum(win[:, 0::2] - self.margin, 0)", "win[:, 0::2] = np.maximum(win[:, 0::2], 0)",
+    M("cells.cl: the cell cache's margin not applied below", "cl_kernels/cells.cl",
+      "const int i0 = max(i_lo - margin, 0)", "const int i0 = max(i_lo, 0)",
       "tests/test_cache_hits.py"),
-    M("render: one-row cache windows", "slfcl/render.py",
-      "win[:, 1] = np.minimum(win[:, 1] + self.margin, self.m1 - 1)", "win[:, 1] = win[:, 0]",
+    M("cells.cl: one-row cache windows", "cl_kernels/cells.cl",
+      "i1 = min(i_hi + margin, M1 - 1);", "i1 = i0;",
       "tests/test_cache_hits.py"),
     M("render: the cache's default margin 0", "slfcl/render.py",
       "need_stride: int = 4, margin: int = 1", "need_stride: int = 4, margin: int = 0",
@@ -217,7 +217,7 @@ def _copy_tree(dst: Path):
 def _run_tests(copy: Path, tests, timeout) -> tuple[int, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(copy) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    env.setdefault("POCL_CACHE_DIR", str(ROOT / ".pocl-cache"))      # kernels are not mutated: reuse the builds
+    env.setdefault("POCL_CACHE_DIR", str(ROOT / ".pocl-cache"))      # PoCL keys on the source: a mutated kernel rebuilds
     env["PYTHONDONTWRITEBYTECODE"] = "1"
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--no-header", *tests]
     try:
