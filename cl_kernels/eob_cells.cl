@@ -46,20 +46,32 @@ __kernel void eob_decode_cells(
         const int b0 = j0 - cr.z, nb = min(16, nj - b0);
         for (int a = 0; a < ni; ++a) {
             __global const float *Ui = U + ex * M1 * M1 + (cr.y + a) * M1;
-            float16 y0 = 0.0f, y1 = 0.0f, y2 = 0.0f;
+            /* 16 columns as four float4: a built-in taking a float16 has an ABI that depends on
+             * the CPU's extensions (AVX-512; clang's -Wpsabi); per lane the same FMAs */
+            float4 y0[4], y1[4], y2[4];
+#pragma unroll
+            for (int q = 0; q < 4; ++q) y0[q] = y1[q] = y2[q] = 0.0f;
             for (int t = first; t < end; ++t) {
                 const float4 cf = coefs[t];
                 const uint rc = as_uint(cf.w);
+                const float u = Ui[rc & 0xFFFFu];
                 /* lanes past the window read the next row (or the padding): computed, never stored */
-                const float16 pr = Ui[rc & 0xFFFFu] * vload16(0, Vt + (ex * M2 + (int)(rc >> 16)) * M2 + j0);
-                y0 = fma(pr, (float16)cf.x, y0);
-                y1 = fma(pr, (float16)cf.y, y1);
-                y2 = fma(pr, (float16)cf.z, y2);
+                __global const float *v = Vt + (ex * M2 + (int)(rc >> 16)) * M2 + j0;
+#pragma unroll
+                for (int q = 0; q < 4; ++q) {
+                    const float4 pr = u * vload4(q, v);
+                    y0[q] = fma(pr, (float4)cf.x, y0[q]);
+                    y1[q] = fma(pr, (float4)cf.y, y1[q]);
+                    y2[q] = fma(pr, (float4)cf.z, y2[q]);
+                }
             }
             float h0[16], h1[16], h2[16];
-            vstore16(y0, 0, h0);
-            vstore16(y1, 0, h1);
-            vstore16(y2, 0, h2);
+#pragma unroll
+            for (int q = 0; q < 4; ++q) {
+                vstore4(y0[q], q, h0);
+                vstore4(y1[q], q, h1);
+                vstore4(y2[q], q, h2);
+            }
             for (int b = 0; b < nb; ++b) {
                 const int c = a * nj + b0 + b;
                 H[c] = lin ? h0[b] : transfer_back(h0[b], tr);

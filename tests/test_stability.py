@@ -440,22 +440,65 @@ def _clang():
     return None
 
 
+def _programs():
+    """Every program slfcl builds, as (files, defines), with the specialisations the code makes:
+    project.cl's key widths with and without coefficients, reconstruct.cl's row widths, the
+    baselines' decoders, each registered codec's (and the raw SLF's) shader and cell-cache decode
+    pass, for one and three channels."""
+    import slfcl.baselines  # noqa: F401  (registers the baseline codecs)
+    from slfcl import codecs, render
+    progs = [(("project.cl",), {"M1": 64, "M2": 64, "NC": 1, "KW": kw, **extra})
+             for kw in (16, 8, 4, 2, 1) for extra in ({}, {"WRITE_COEFFS": 1})]
+    progs += [(("reconstruct.cl",), kernels.defines(8, m2, nc, VW=kernels.vector_width(m2)))
+              for m2 in (64, 16, 8, 4, 6, 5) for nc in (1, 3)]
+    progs += [((f,), kernels.defines(16, 16, 3)) for f in ("cpca.cl", "ksvd.cl", "sh.cl")]
+    for cls in [render.RawSLF, *codecs._REGISTRY.values()]:
+        shader = getattr(cls, "shader", None)
+        if shader is None:
+            continue
+        for nc in (1, 3):
+            d = {**kernels.defines(16, 16, nc), **shader.defines, **({shader.bound: 8} if shader.bound else {})}
+            progs.append((shader.files, d))
+            decoder = getattr(cls, "cell_decoder", None)
+            if decoder is not None:
+                progs.append(((*shader.files[:-1], "cells.cl", decoder[0]), d))
+    progs.append((("bench.cl",), {"NC": 3}))   # tools/bench_render.py's memory floor
+    return progs
+
+
+def test_every_kernel_file_is_in_a_program_checked_for_its_abi():
+    from slfcl.cl import kernel_dir
+    files = {p.name for p in kernel_dir().iterdir() if p.name.endswith(".cl")}
+    used = {"common.cl"} | {f for fs, _ in _programs() for f in fs}
+    assert files - used == set(), "add these kernels' programs to _programs()"
+    assert used - files == set()
+
+
 @pytest.mark.parametrize("march", ["haswell", "x86-64"])
-def test_project_cl_passes_no_vector_whose_abi_depends_on_the_cpu(march):
-    """project.cl compiled by clang (PoCL's compiler) for an AVX2 CPU without AVX-512 and for plain
-    x86-64: no call passes or returns a vector whose ABI depends on the CPU's extensions (clang's
-    -Wpsabi; PoCL's log of such a build made pyopencl raise a CompilerWarning on AVX2 machines)."""
+def test_no_kernel_passes_a_vector_whose_abi_depends_on_the_cpu(march):
+    """Every program compiled by clang (PoCL's compiler: Debian's PoCL depends on clang-15) for an
+    AVX2 CPU without AVX-512 and for plain x86-64: no call passes or returns a vector whose ABI
+    depends on the CPU's extensions (clang's -Wpsabi, e.g. a float16 to fma or vstore16 without
+    avx512f; PoCL's log of such a build made pyopencl raise a CompilerWarning on AVX2 machines).
+    Fails, not skips, without clang: where PoCL is, its compiler is."""
+    import os
     import subprocess
+    from concurrent.futures import ThreadPoolExecutor
     from slfcl.cl import program_source
     clang = _clang()
-    if clang is None:
-        pytest.skip("no clang to compile OpenCL C for another CPU")
-    for kw in (16, 8, 4, 2, 1):
-        for extra in ({}, {"WRITE_COEFFS": 1}):
-            d = {"M1": 64, "M2": 64, "NC": 1, "KW": kw, **extra}
-            r = subprocess.run([clang, "-x", "cl", "-cl-std=CL1.2", "-Xclang", "-finclude-default-header",
-                                "-target", "x86_64-unknown-linux-gnu", f"-march={march}", "-O2", "-S", "-emit-llvm",
-                                "-o", "/dev/null", "-"], input=program_source(("project.cl",), d),
-                               capture_output=True, text=True, timeout=120)
-            assert r.returncode == 0, r.stderr[-2000:]
-            assert "Wpsabi" not in r.stderr, (d, r.stderr[:2000])
+    assert clang is not None, "no clang-15 (PoCL's compiler) to compile OpenCL C for another CPU"
+
+    def compile_(prog):
+        files, d = prog
+        r = subprocess.run([clang, "-x", "cl", "-cl-std=CL1.2", "-Xclang", "-finclude-default-header",
+                            "-target", "x86_64-unknown-linux-gnu", f"-march={march}", "-O2", "-S", "-emit-llvm",
+                            "-o", "/dev/null", "-"], input=program_source(files, d),
+                           capture_output=True, text=True, timeout=120)
+        return files, d, r
+    with ThreadPoolExecutor(max(1, min(4, os.cpu_count() or 1))) as pool:
+        results = list(pool.map(compile_, _programs()))
+    for files, d, r in results:
+        assert r.returncode == 0, (files, d, r.stderr[-2000:])
+    bad = [(files, d, [x for x in r.stderr.splitlines() if "Wpsabi" in x][:3])
+           for files, d, r in results if "Wpsabi" in r.stderr]
+    assert bad == [], bad
