@@ -4,12 +4,41 @@
  *    square_to_uniform_hemisphere and its inverse), float32 twin of slfcl/hemisphere.py;
  *  - compensated (Kahan) summation, so sums of many positive energies keep float32 accuracy;
  *  - energy_key: the bit pattern of a non-negative float, monotone in its value, which lets
- *    selection bisect over integers instead of sorting.
+ *    selection bisect over integers instead of sorting;
+ *  - FW, FVEC, FVLOAD, FVSTORE: the widest float vector a built-in may take on this CPU.
  *
  * OpenCL C 1.2 only; no fp64, no half arithmetic.
  */
 
 #define SLFCL_PI 3.14159265358979323846f
+
+/* FW: the widest float vector (16, 8 or 4 lanes) that a built-in (vloadN, vstoreN, fma, fmax)
+ * may take or return here without an ABI that depends on the CPU's extensions (clang's -Wpsabi,
+ * which PoCL's build log reports): on x86-64, 512 bits need AVX-512, 256 bits AVX, 128 bits are
+ * SSE's (every x86-64). FVEC is that vector, FVLOAD / FVSTORE its vloadN / vstoreN. Kernels
+ * split a 16-lane vector into 16 / FW of them: per lane the same operations, the same bits. */
+#ifndef FW   /* a program may set it lower (the tests run every width on one CPU) */
+#if !defined(__x86_64__) || defined(__AVX512F__)
+#define FW 16
+#elif defined(__AVX__)
+#define FW 8
+#else
+#define FW 4
+#endif
+#endif
+#if FW == 16
+#define FVEC float16
+#define FVLOAD vload16
+#define FVSTORE vstore16
+#elif FW == 8
+#define FVEC float8
+#define FVLOAD vload8
+#define FVSTORE vstore8
+#else
+#define FVEC float4
+#define FVLOAD vload4
+#define FVSTORE vstore4
+#endif
 
 inline float2 slfcl_square_to_disk(float2 u)
 {

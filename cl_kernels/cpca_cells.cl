@@ -5,7 +5,7 @@
  * as the decoder clamps.
  *
  * A window row's cells lie together in the means and components ((i, j, channel) in C order), so
- * per row and component one run of nj * NC values is read 16 at a time (four float4) and summed lane by
+ * per row and component one run of nj * NC values is read 16 at a time (as 16 / FW vectors, common.cl) and summed lane by
  * lane (a work-item per texel: PoCL does not vectorise across texels here, loops of varying
  * length; the vector types do it within one), then scattered to the cache's NC planes. */
 
@@ -35,19 +35,18 @@ __kernel void cpca_decode_cells(
         __global const float *mu = means + rec.x * CPCA_D + row;
         __global const float *C = comps + rec.w * CPCA_D + row;
         for (int o = 0; o < run; o += 16) {
-            /* 16 values as four float4: a built-in taking a float16 has an ABI that depends on
-             * the CPU's extensions (AVX-512; clang's -Wpsabi); per lane the same FMAs */
-            float4 h[4];
+            /* 16 values as 16 / FW vectors (common.cl: what a built-in may take on this CPU) */
+            FVEC h[16 / FW];
 #pragma unroll
-            for (int p = 0; p < 4; ++p) h[p] = vload4(p, mu + o);
+            for (int p = 0; p < 16 / FW; ++p) h[p] = FVLOAD(p, mu + o);
             for (int j = 0; j < q; ++j) {
                 __global const float *c = C + j * CPCA_D + o;
 #pragma unroll
-                for (int p = 0; p < 4; ++p) h[p] = fma((float4)wt[j], vload4(p, c), h[p]);
+                for (int p = 0; p < 16 / FW; ++p) h[p] = fma((FVEC)wt[j], FVLOAD(p, c), h[p]);
             }
             float v[16];
 #pragma unroll
-            for (int p = 0; p < 4; ++p) vstore4(fmax(h[p], (float4)0.0f), p, v);
+            for (int p = 0; p < 16 / FW; ++p) FVSTORE(fmax(h[p], (FVEC)0.0f), p, v);
             const int nb = min(16, run - o);
             for (int b = 0; b < nb; ++b) {
                 const int cell = (o + b) / NC, ch = (o + b) - cell * NC;

@@ -46,11 +46,10 @@ __kernel void eob_decode_cells(
         const int b0 = j0 - cr.z, nb = min(16, nj - b0);
         for (int a = 0; a < ni; ++a) {
             __global const float *Ui = U + ex * M1 * M1 + (cr.y + a) * M1;
-            /* 16 columns as four float4: a built-in taking a float16 has an ABI that depends on
-             * the CPU's extensions (AVX-512; clang's -Wpsabi); per lane the same FMAs */
-            float4 y0[4], y1[4], y2[4];
+            /* 16 columns as 16 / FW vectors (common.cl: what a built-in may take on this CPU) */
+            FVEC y0[16 / FW], y1[16 / FW], y2[16 / FW];
 #pragma unroll
-            for (int q = 0; q < 4; ++q) y0[q] = y1[q] = y2[q] = 0.0f;
+            for (int q = 0; q < 16 / FW; ++q) y0[q] = y1[q] = y2[q] = 0.0f;
             for (int t = first; t < end; ++t) {
                 const float4 cf = coefs[t];
                 const uint rc = as_uint(cf.w);
@@ -58,19 +57,19 @@ __kernel void eob_decode_cells(
                 /* lanes past the window read the next row (or the padding): computed, never stored */
                 __global const float *v = Vt + (ex * M2 + (int)(rc >> 16)) * M2 + j0;
 #pragma unroll
-                for (int q = 0; q < 4; ++q) {
-                    const float4 pr = u * vload4(q, v);
-                    y0[q] = fma(pr, (float4)cf.x, y0[q]);
-                    y1[q] = fma(pr, (float4)cf.y, y1[q]);
-                    y2[q] = fma(pr, (float4)cf.z, y2[q]);
+                for (int q = 0; q < 16 / FW; ++q) {
+                    const FVEC pr = u * FVLOAD(q, v);
+                    y0[q] = fma(pr, (FVEC)cf.x, y0[q]);
+                    y1[q] = fma(pr, (FVEC)cf.y, y1[q]);
+                    y2[q] = fma(pr, (FVEC)cf.z, y2[q]);
                 }
             }
             float h0[16], h1[16], h2[16];
 #pragma unroll
-            for (int q = 0; q < 4; ++q) {
-                vstore4(y0[q], q, h0);
-                vstore4(y1[q], q, h1);
-                vstore4(y2[q], q, h2);
+            for (int q = 0; q < 16 / FW; ++q) {
+                FVSTORE(y0[q], q, h0);
+                FVSTORE(y1[q], q, h1);
+                FVSTORE(y2[q], q, h2);
             }
             for (int b = 0; b < nb; ++b) {
                 const int c = a * nj + b0 + b;

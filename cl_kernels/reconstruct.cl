@@ -1,12 +1,12 @@
 /* reconstruct.cl — decode whole HRDFs from their sparse codes.
  *
  * Compile-time constants: M1, M2 (directions), NC (channels), VW (vector width: the widest of
- * 16, 8, 4, 2, 1 that divides M2; the kernel's vectors are at most 4 wide, below).
+ * 16, 8, 4, 2, 1 that divides M2; the vectors are at most FW wide, common.cl).
  *
  * H[x, y, c] = sum_t U_a[x, r_t] * s_t,c * V_a[y, c_t] with (r_t, c_t) = divmod(idx_t, M2).
  * One work-item per output row (h, x): for each coefficient it adds u = U_a[x, r_t] s_t,c times
- * the column c_t of V_a to its NC x M2 accumulators, held as explicit float4 (or narrower) vectors. The bases
- * come transposed (Vt[a][c][y] = V_a[y][c]) so that column is contiguous (vload4); consecutive
+ * the column c_t of V_a to its NC x M2 accumulators, held as explicit floatVL vectors. The bases
+ * come transposed (Vt[a][c][y] = V_a[y][c]) so that column is contiguous (vloadVL); consecutive
  * work-items (rows of one HRDF) share the coefficient list and the bases, which stay in cache
  * because every HRDF of a cluster uses the same ones. Rows are written whole.
  *
@@ -22,24 +22,27 @@
 #ifndef VW
 #define VW 1   /* scalar unless the host says a row holds whole vectors */
 #endif
-/* At most 4 wide: a built-in (vloadN, fma, vstoreN) taking an 8- or 16-wide float vector
- * has an ABI that depends on the CPU's extensions (AVX, AVX-512: clang's -Wpsabi, which PoCL's
- * build log reports); float4 is SSE's, on every x86-64. Per lane the same FMAs: the same output. */
-#if VW >= 4
+#define VL (VW < FW ? VW : FW)   /* lanes per vector: at most what a built-in may take here (common.cl) */
+#if VL == 16
+#define VEC float16
+#define VLOAD vload16
+#define VSTORE vstore16
+#elif VL == 8
+#define VEC float8
+#define VLOAD vload8
+#define VSTORE vstore8
+#elif VL == 4
 #define VEC float4
 #define VLOAD vload4
 #define VSTORE vstore4
-#define VL 4
-#elif VW == 2
+#elif VL == 2
 #define VEC float2
 #define VLOAD vload2
 #define VSTORE vstore2
-#define VL 2
 #else
 #define VEC float
 #define VLOAD(i, p) ((p)[i])
 #define VSTORE(v, i, p) ((p)[i] = (v))
-#define VL 1
 #endif
 #define NV (M2 / VL)   /* vectors per row */
 

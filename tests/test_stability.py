@@ -474,10 +474,10 @@ def test_every_kernel_file_is_in_a_program_checked_for_its_abi():
     assert used - files == set()
 
 
-@pytest.mark.parametrize("march", ["haswell", "x86-64"])
+@pytest.mark.parametrize("march", ["haswell", "x86-64", "skylake-avx512"])
 def test_no_kernel_passes_a_vector_whose_abi_depends_on_the_cpu(march):
     """Every program compiled by clang (PoCL's compiler: Debian's PoCL depends on clang-15) for an
-    AVX2 CPU without AVX-512 and for plain x86-64: no call passes or returns a vector whose ABI
+    AVX2 CPU without AVX-512, for plain x86-64 and for AVX-512 (each takes another common.cl FW): no call passes or returns a vector whose ABI
     depends on the CPU's extensions (clang's -Wpsabi, e.g. a float16 to fma or vstore16 without
     avx512f; PoCL's log of such a build made pyopencl raise a CompilerWarning on AVX2 machines).
     Fails, not skips, without clang: where PoCL is, its compiler is."""
@@ -502,3 +502,49 @@ def test_no_kernel_passes_a_vector_whose_abi_depends_on_the_cpu(march):
     bad = [(files, d, [x for x in r.stderr.splitlines() if "Wpsabi" in x][:3])
            for files, d, r in results if "Wpsabi" in r.stderr]
     assert bad == [], bad
+
+
+@pytest.mark.parametrize("fw", [4, 8])
+def test_every_vector_width_gives_the_same_bits(runtime, rng, monkeypatch, fw):
+    """common.cl's FW (the widest vector a built-in may take: 16 with AVX-512, 8 with AVX, 4 on any
+    x86-64) splits reconstruct.cl's rows and the cell-cache decode passes' 16 lanes: per lane the
+    same operations, so each narrower width gives this CPU's bits (set by hand here, where the
+    CPU picks one)."""
+    from dataclasses import replace
+    from slfcl.baselines.cpca import CPCACodec
+    from slfcl.eob_codec import EOBCodec
+    from slfcl.render import Renderer
+    from test_lod import smooth_gbuffer
+
+    m1, K, nc = 5, 3, 3
+    for m2 in (32, 24):       # rows of 16- and 8-wide vectors
+        n = int(rng.integers(20, 40))
+        U = np.linalg.qr(rng.normal(size=(K, m1, m1)))[0].astype(np.float32)
+        V = np.linalg.qr(rng.normal(size=(K, m2, m2)))[0].astype(np.float32)
+        cnt = rng.integers(0, 12, n)
+        offset = np.concatenate([[0], np.cumsum(cnt)])
+        idx = np.concatenate([np.sort(rng.choice(m1 * m2, c, replace=False)) for c in cnt]).astype(np.uint16)
+        val = rng.normal(size=(offset[-1], nc)).astype(np.float32)
+        ex = rng.integers(0, K, n)
+        args = (U, V, ex, offset, idx, val, m1, m2)
+        native = kernels.reconstruct(*args, runtime=runtime)
+        with monkeypatch.context() as mp:
+            plain = kernels.defines
+            mp.setattr(kernels, "defines", lambda *a, **k: {**plain(*a, **k), "FW": fw})
+            narrow = kernels.reconstruct(*args, runtime=runtime)
+        assert np.array_equal(native.view(np.uint32), narrow.view(np.uint32)), m2
+
+    slf = glossy_slf(9, 7, 7, 21, seed=int(rng.integers(1 << 30)), invalid_fraction=0.2)
+    gb = smooth_gbuffer(rng, 23, 37, ["o"])
+    for codec in (EOBCodec(n_clusters=3, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=0.005),
+                  CPCACodec(n_clusters=3, n_components=4, allocation="uniform", iterations=1)):
+        files = {"o": codec.encode(slf, progress=False)}
+        native = Renderer(files, device=runtime)
+        cls = type(codec)
+        monkeypatch.setattr(cls, "shader", replace(cls.shader, defines={**cls.shader.defines, "FW": fw}))
+        narrow = Renderer(files, device=runtime)
+        monkeypatch.undo()
+        assert narrow._defines["FW"] == fw and "FW" not in native._defines
+        a, b = native.render(gb), narrow.render(gb)
+        assert native.cache_stats == narrow.cache_stats and native.cache_stats["cells"] > 0 and np.isfinite(a).all()
+        assert np.array_equal(np.asarray(a).view(np.uint32), np.asarray(b).view(np.uint32)), cls.__name__
