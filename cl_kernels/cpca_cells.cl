@@ -5,9 +5,10 @@
  * as the decoder clamps.
  *
  * A window row's cells lie together in the means and components ((i, j, channel) in C order), so
- * per row and component one run of nj * NC values is read 16 at a time (as 16 / FW vectors, common.cl) and summed lane by
- * lane (a work-item per texel: PoCL does not vectorise across texels here, loops of varying
- * length; the vector types do it within one), then scattered to the cache's NC planes. */
+ * per row and component one run of nj * NC values is read 16 at a time (16 / FW vectors,
+ * common.cl) and summed lane by lane (a work-item per texel: PoCL does not vectorise across
+ * texels here, loops of varying length; the vector types do it within one), then scattered to
+ * the cache's NC planes. */
 
 __kernel void cpca_decode_cells(
     __global const int *live,           /* cells_place's list of texels with a cached window, */
