@@ -5,9 +5,10 @@
  * as the decoder clamps.
  *
  * A window row's cells lie together in the means and components ((i, j, channel) in C order), so
- * per row and component one run of nj * NC values is read as float16 vectors and summed lane by
- * lane (a work-item per texel: PoCL does not vectorise across texels here, loops of varying
- * length; the vector types do it within one), then scattered to the cache's NC planes. */
+ * per row and component one run of nj * NC values is read 16 at a time (16 / FW vectors,
+ * common.cl) and summed lane by lane (a work-item per texel: PoCL does not vectorise across
+ * texels here, loops of varying length; the vector types do it within one), then scattered to
+ * the cache's NC planes. */
 
 __kernel void cpca_decode_cells(
     __global const int *live,           /* cells_place's list of texels with a cached window, */
@@ -35,11 +36,18 @@ __kernel void cpca_decode_cells(
         __global const float *mu = means + rec.x * CPCA_D + row;
         __global const float *C = comps + rec.w * CPCA_D + row;
         for (int o = 0; o < run; o += 16) {
-            float16 h = vload16(0, mu + o);
-            for (int j = 0; j < q; ++j)
-                h = fma((float16)wt[j], vload16(0, C + j * CPCA_D + o), h);
+            /* 16 values as 16 / FW vectors (common.cl: what a built-in may take on this CPU) */
+            FVEC h[16 / FW];
+#pragma unroll
+            for (int p = 0; p < 16 / FW; ++p) h[p] = FVLOAD(p, mu + o);
+            for (int j = 0; j < q; ++j) {
+                __global const float *c = C + j * CPCA_D + o;
+#pragma unroll
+                for (int p = 0; p < 16 / FW; ++p) h[p] = fma((FVEC)wt[j], FVLOAD(p, c), h[p]);
+            }
             float v[16];
-            vstore16(fmax(h, (float16)0.0f), 0, v);
+#pragma unroll
+            for (int p = 0; p < 16 / FW; ++p) FVSTORE(fmax(h[p], (FVEC)0.0f), p, v);
             const int nb = min(16, run - o);
             for (int b = 0; b < nb; ++b) {
                 const int cell = (o + b) / NC, ch = (o + b) - cell * NC;
