@@ -1,5 +1,5 @@
-"""The measurement of ``slfcl report``: every codec at every byte budget (rate search, a fresh
-timed encode, decode, shading from the codes or the decoded SLF), and the EOB iteration sweep.
+"""The measurement of ``slfcl report``: every codec at every byte budget (rate search, a timed
+encode, decode, shading from the codes or the decoded SLF), and the EOB iteration sweep.
 The module :mod:`slfcl.report` says what each figure means."""
 from __future__ import annotations
 
@@ -187,6 +187,14 @@ def _fresh_encode(codec, slf, device, cold=True):
     return data, time.perf_counter() - t
 
 
+def _trial_seconds(trials, knob, value, data) -> float:
+    """The encode seconds of the search trial that made ``data`` (knob ``value``, its size)."""
+    for t in trials:
+        if t[knob] == value and t["bytes"] == len(data):
+            return t["seconds"]
+    raise ValueError(f"no search trial with {knob} = {value!r} and {len(data)} bytes")
+
+
 def _shade(renderer, gb, repeat):
     """(image, best kernel ms) after one warm-up launch."""
     with warnings.catch_warnings():
@@ -288,10 +296,15 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             row["trials"] = trials
             notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
             row["encode_cold"] = (kind, v) == tuple(budgets[0])
-            fresh, row["encode_s"] = _fresh_encode(used, slf, device, cold=row["encode_cold"])
-            if fresh != data:
-                notes.append("the timed re-encode gave other bytes (not deterministic); its file is used")
-                data = fresh
+            if row["encode_cold"]:
+                fresh, row["encode_s"] = _fresh_encode(used, slf, device, cold=True)
+                if fresh != data:
+                    notes.append("the timed re-encode gave other bytes (not deterministic); its file is used")
+                    data = fresh
+            else:
+                # The search's trial of this setting was already an encode reusing what is learned:
+                # its time is the warm figure (a second encode would repeat it).
+                row["encode_s"] = _trial_seconds(trials, rate_knob(used)[0], getattr(used, rate_knob(used)[0]), data)
             extras["stats"][(cname, label)] = getattr(used, "stats_", None)
             row["config"] = used.get_config()
             row["settings"] = _settings(used)
