@@ -57,12 +57,14 @@ def rate_knob(codec, slf=None) -> tuple:
     return name, float(lo), float(hi), scale, bool(decreasing)
 
 
-def _search(codec, slf, measure, accept, max_trials, device, rel_tol):
+def _search(codec, slf, measure, accept, max_trials, device, rel_tol, known=()):
     """Find a knob value v with accept(g(v)), g = measure(data) increasing with the file size.
 
     -> (trials, results). ``measure(data, codec)`` returns (g, extra fields). Stops early on a
     step of the size function (see :data:`STEP_WIDTH`, :data:`FLAT_TRIALS`); ``rel_tol`` is the
-    relative size change that counts as no change (a quarter of it)."""
+    relative size change that counts as no change (a quarter of it). ``known``: (knob value, g,
+    bytes) of earlier encodes of this codec and input (other targets): they narrow the first
+    bracket but are never returned (their files are not at hand)."""
     name, lo, hi, scale, decreasing = rate_knob(codec, slf)
     fwd = (lambda v: math.log(v)) if scale == "log" else (lambda v: v)
     inv = (lambda t: math.exp(t)) if scale == "log" else (lambda t: t)
@@ -87,17 +89,25 @@ def _search(codec, slf, measure, accept, max_trials, device, rel_tol):
         return s, g
 
     s0 = sgn * fwd(min(max(float(getattr(codec, name)), lo), hi)) if getattr(codec, name) else (s_lo + s_hi) / 2
-    a = b = None                                 # bracket: g(a) < 0 < g(b)
+    a = b = None                                 # bracket: g(a) < 0 < g(b), as (s, g, bytes)
+    for v, gk, nb in known:
+        if lo <= v <= hi:
+            sk = sgn * fwd(v)
+            if gk < 0 and (a is None or sk > a[0]):
+                a = (sk, gk, nb)
+            elif gk > 0 and (b is None or sk < b[0]):
+                b = (sk, gk, nb)
     s, g = run(s0)
     prev, flat = None, 0
     # A bracket narrower than this (in s: log of the knob, or the knob over its range) holds a
     # step of the size function, not a value within the tolerance.
     min_width = STEP_WIDTH if scale == "log" else STEP_WIDTH * (s_hi - s_lo)
     while len(trials) < max_trials and not accept(g):
+        nb = trials[results[s][3]]["bytes"]
         if g < 0:
-            a = (s, g) if a is None or s > a[0] else a
+            a = (s, g, nb) if a is None or s > a[0] else a
         else:
-            b = (s, g) if b is None or s < b[0] else b
+            b = (s, g, nb) if b is None or s < b[0] else b
         if a is not None and b is not None:
             width = b[0] - a[0]
             if width <= min_width:
@@ -119,8 +129,7 @@ def _search(codec, slf, measure, accept, max_trials, device, rel_tol):
             # A trial whose size is (within a quarter of the tolerance) that of the end it
             # replaces moved nothing: a step of the size wider than the tolerance lies between
             # the ends. A few in a row (each halving the bracket) end the search.
-            end = results[(a if g2 < 0 else b)[0]][3]
-            same = abs(trials[-1]["bytes"] / trials[end]["bytes"] - 1.0) <= rel_tol / 4
+            same = abs(trials[-1]["bytes"] / (a if g2 < 0 else b)[2] - 1.0) <= rel_tol / 4
             flat = flat + 1 if same else 0
             if flat >= FLAT_TRIALS:
                 break
@@ -168,12 +177,17 @@ def _miss(codec, trials, target, rel_tol, knob):
             f"{hi[knob]:.6g} (no value in between came within {100 * rel_tol:g} % in {len(trials)} trials)")
 
 
-def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None, strict=False):
+def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None, strict=False, known=None):
     """Encode ``slf`` with ``codec``'s rate knob tuned so the file is within ``rel_tol`` of
     ``target_bytes``. -> (bytes, codec used, trials). If no knob value lands within the tolerance
     (target beyond the knob's range, or a step of the size larger than the tolerance), the trial
     nearest in size is returned and a RuntimeWarning says why (the smallest or largest file the
-    codec makes, or the sizes the target falls between); with ``strict`` a ValueError does."""
+    codec makes, or the sizes the target falls between); with ``strict`` a ValueError does.
+
+    ``known``: trials (``{knob: value, "bytes": n}``) of earlier searches with this same codec
+    (but for the knob) on this same input, e.g. at other targets: the search starts inside the
+    bracket they give around the target, which saves the trials that would find it. Only files of
+    this search's own trials are returned."""
     slf = as_slf(slf)
     check_number("target_bytes", target_bytes, 1)
     check_number("rel_tol", rel_tol, 0.0, 1.0, lo_open=True)
@@ -183,7 +197,11 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
         r = len(data) / target_bytes - 1.0
         return math.log(len(data) / target_bytes), {"rel_error": r}
 
-    trials, results = _search(codec, slf, measure, lambda g: abs(math.expm1(g)) <= rel_tol, max_trials, device, rel_tol)
+    knob = rate_knob(codec)[0]
+    seeds = [(float(t[knob]), math.log(t["bytes"] / target_bytes), int(t["bytes"]))
+             for t in (known or ()) if t.get("bytes", 0) > 0 and t.get(knob) is not None]
+    trials, results = _search(codec, slf, measure, lambda g: abs(math.expm1(g)) <= rel_tol, max_trials, device,
+                              rel_tol, seeds)
     data, c = _best(trials, results, lambda t: abs(t["rel_error"]))
     err = len(data) / target_bytes - 1.0
     if abs(err) > rel_tol:

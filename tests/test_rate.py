@@ -136,3 +136,32 @@ def test_a_step_of_the_size_ends_the_search_in_few_trials(start):
     lo = max(q for q in qs if q <= 0.1)
     hi = min(q for q in qs if q > 0.1)
     assert hi / lo < 2.5          # the jump located (the first bracket spans 40x), not bisected to the end
+
+
+class PowerCodec(StepCodec):
+    """A fake codec whose size falls smoothly with q (bytes ~ q^-0.7)."""
+    codec_id = "test-rate-power"
+
+    def encode(self, slf, device=None, progress=None):
+        type(self).encodes += 1
+        return bytes(int(round(2000 * self.q ** -0.7)))
+
+
+register_codec(PowerCodec)
+
+
+def test_known_trials_of_other_targets_save_trials():
+    arr = glossy_slf(rows=2, cols=3, m1=4, m2=4)
+    _, _, first = rate.encode_to_size(PowerCodec(q=0.5), arr, 30000, rel_tol=0.01)
+    counts = {}
+    for known in (None, first):
+        PowerCodec.encodes = 0
+        data, used, trials = rate.encode_to_size(PowerCodec(q=0.5), arr, 12000, rel_tol=0.01, known=known)
+        assert abs(len(data) / 12000 - 1) <= 0.01 and PowerCodec.encodes == len(trials)
+        assert len(data) == 2000 * used.q ** -0.7 // 1 or len(data) == round(2000 * used.q ** -0.7)
+        counts[known is None] = len(trials)
+    assert counts[False] < counts[True], counts
+    # Known trials only narrow the search: what comes back is one of this search's own files.
+    PowerCodec.encodes = 0
+    data, used, trials = rate.encode_to_size(PowerCodec(q=0.5), arr, 30000, rel_tol=0.01, known=first)
+    assert PowerCodec.encodes == len(trials) >= 1 and len(data) in [t["bytes"] for t in trials]

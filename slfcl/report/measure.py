@@ -284,12 +284,14 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
         target = int(round(slf.nbytes / v)) if kind == "ratio" else int(round(v))
         row = {"codec": cname, "budget": label, "target_bytes": target, "status": "ok"}
         try:
-            # the search starts where this codec's trials at the other budgets put the target
+            # the search starts where this codec's trials at the other budgets put the target, inside
+            # the bracket they give
             codec = start_near(codecs[cname], slf, seen.setdefault(cname, []), target)
             t0 = time.perf_counter()
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", RuntimeWarning)
-                data, used, trials = encode_to_size(codec, slf, target, rel_tol=rel_tol, device=device)
+                data, used, trials = encode_to_size(codec, slf, target, rel_tol=rel_tol, device=device,
+                                                    known=seen[cname])
             row["search_s"] = time.perf_counter() - t0
             row["search_trials"] = len(trials)
             seen[cname] += trials
