@@ -38,7 +38,8 @@ from .layout import as_slf, check_number
 # The search ends on a step of the size function (the target inside a jump of the size larger than
 # the tolerance) instead of bisecting it until max_trials: when the bracket is narrower than
 # STEP_WIDTH (relative on a log knob, of the range on a linear one), or after FLAT_TRIALS trials in
-# a row whose size is that of the bracket's end they replace.
+# a row whose size is that of the bracket's end they replace, or whose bracket's size gap (log of
+# the ends' bytes) shrank by less than half over them.
 STEP_WIDTH = 1e-3
 FLAT_TRIALS = 3
 SNR_SIZE_TOL = 0.02          # encode_to_snr: relative size change counted as a step (a quarter of it)
@@ -98,7 +99,7 @@ def _search(codec, slf, measure, accept, max_trials, device, rel_tol, known=()):
             elif gk > 0 and (b is None or sk < b[0]):
                 b = (sk, gk, nb)
     s, g = run(s0)
-    prev, flat = None, 0
+    prev, flat, gaps = None, 0, []
     # A bracket narrower than this (in s: log of the knob, or the knob over its range) holds a
     # step of the size function, not a value within the tolerance.
     min_width = STEP_WIDTH if scale == "log" else STEP_WIDTH * (s_hi - s_lo)
@@ -112,6 +113,11 @@ def _search(codec, slf, measure, accept, max_trials, device, rel_tol, known=()):
             width = b[0] - a[0]
             if width <= min_width:
                 break                            # a step of the size function: nothing in between
+            # The ends' sizes creeping toward a jump (each side a little nearer, never within the
+            # tolerance): the gap between them hardly shrinks where a smooth size's would collapse.
+            gaps.append(math.log(b[2] / a[2]))
+            if len(gaps) > FLAT_TRIALS and gaps[-1] > 2 * rel_tol and gaps[-1] > 0.5 * gaps[-1 - FLAT_TRIALS]:
+                break
             if flat:
                 s_new = a[0] + 0.5 * width       # after a trial sized like its end: bisect
             else:

@@ -165,3 +165,27 @@ def test_known_trials_of_other_targets_save_trials():
     PowerCodec.encodes = 0
     data, used, trials = rate.encode_to_size(PowerCodec(q=0.5), arr, 30000, rel_tol=0.01, known=first)
     assert PowerCodec.encodes == len(trials) >= 1 and len(data) in [t["bytes"] for t in trials]
+
+
+class CreepCodec(StepCodec):
+    """A fake codec with EOB's behaviour at 100:1 on the teapot: a jump of the size at q = 0.057
+    that each side approaches smoothly (size ~ q^-1.2 on each side: 58.7 kB below it, 67.4 kB above)."""
+    codec_id = "test-rate-creep"
+
+    def encode(self, slf, device=None, progress=None):
+        type(self).encodes += 1
+        r = (self.q / 0.057) ** -1.2
+        return bytes(int((58700 if r < 1 else 67400) * r))
+
+
+register_codec(CreepCodec)
+
+
+@pytest.mark.parametrize("start", [0.017, 0.05, 0.2])
+def test_sizes_creeping_toward_a_jump_end_the_search(start):
+    arr = glossy_slf(rows=2, cols=3, m1=4, m2=4)
+    CreepCodec.encodes = 0
+    with pytest.warns(RuntimeWarning, match="sizes jump from"):
+        data, used, trials = rate.encode_to_size(CreepCodec(q=start), arr, 61993, rel_tol=0.02)
+    assert CreepCodec.encodes == len(trials) <= 7, [(t["q"], t["bytes"]) for t in trials]
+    assert len(data) == min((t["bytes"] for t in trials), key=lambda b: abs(b - 61993))
