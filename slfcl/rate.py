@@ -17,9 +17,7 @@ file the codec makes, or the two sizes the target falls between.
 
 The search: start at the codec's own value, extrapolate (secant on log size) until the target
 is bracketed, then Illinois regula falsi (a bisection that converges superlinearly) until the size
-is within ``rel_tol``; on a step of the size (trials that keep the size of the bracket's end they
-replace, or a bracket narrower than :data:`STEP_WIDTH`) bisection, then the end of the search rather
-than all ``max_trials`` spent inside the step. The size is that of the whole file (``len(encode(slf))``). Every trial
+is within ``rel_tol``. The size is that of the whole file (``len(encode(slf))``). Every trial
 is recorded: knob value, bytes, relative error, seconds (and SNR for :func:`encode_to_snr`).
 """
 from __future__ import annotations
@@ -35,16 +33,6 @@ from .codecs import decode, get_codec
 from .layout import as_slf, check_number
 
 
-# The search ends on a step of the size function (the target inside a jump of the size larger than
-# the tolerance) instead of bisecting it until max_trials: when the bracket is narrower than
-# STEP_WIDTH (relative on a log knob, of the range on a linear one), or after FLAT_TRIALS trials in
-# a row whose size is that of the bracket's end they replace, or whose bracket's size gap (log of
-# the ends' bytes) shrank by less than half over them.
-STEP_WIDTH = 1e-3
-FLAT_TRIALS = 3
-SNR_SIZE_TOL = 0.02          # encode_to_snr: relative size change counted as a step (a quarter of it)
-
-
 def rate_knob(codec, slf=None) -> tuple:
     """(parameter, lo, hi, scale, decreasing) of ``codec``, bounds narrowed for ``slf``."""
     knob = getattr(codec, "rate_knob", None)
@@ -58,14 +46,10 @@ def rate_knob(codec, slf=None) -> tuple:
     return name, float(lo), float(hi), scale, bool(decreasing)
 
 
-def _search(codec, slf, measure, accept, max_trials, device, rel_tol, known=()):
+def _search(codec, slf, measure, accept, max_trials, device):
     """Find a knob value v with accept(g(v)), g = measure(data) increasing with the file size.
 
-    -> (trials, results). ``measure(data, codec)`` returns (g, extra fields). Stops early on a
-    step of the size function (see :data:`STEP_WIDTH`, :data:`FLAT_TRIALS`); ``rel_tol`` is the
-    relative size change that counts as no change (a quarter of it). ``known``: (knob value, g,
-    bytes) of earlier encodes of this codec and input (other targets): they narrow the first
-    bracket but are never returned (their files are not at hand)."""
+    -> (data, codec, trials, best index). ``measure(data, codec)`` returns (g, extra fields)."""
     name, lo, hi, scale, decreasing = rate_knob(codec, slf)
     fwd = (lambda v: math.log(v)) if scale == "log" else (lambda v: v)
     inv = (lambda t: math.exp(t)) if scale == "log" else (lambda t: t)
@@ -90,54 +74,32 @@ def _search(codec, slf, measure, accept, max_trials, device, rel_tol, known=()):
         return s, g
 
     s0 = sgn * fwd(min(max(float(getattr(codec, name)), lo), hi)) if getattr(codec, name) else (s_lo + s_hi) / 2
-    a = b = None                                 # bracket: g(a) < 0 < g(b), as (s, g, bytes)
-    for v, gk, nb in known:
-        if lo <= v <= hi:
-            sk = sgn * fwd(v)
-            if gk < 0 and (a is None or sk > a[0]):
-                a = (sk, gk, nb)
-            elif gk > 0 and (b is None or sk < b[0]):
-                b = (sk, gk, nb)
+    a = b = None                                 # bracket: g(a) < 0 < g(b)
     s, g = run(s0)
-    prev, flat, gaps = None, 0, []
-    # A bracket narrower than this (in s: log of the knob, or the knob over its range) holds a
-    # step of the size function, not a value within the tolerance.
-    min_width = STEP_WIDTH if scale == "log" else STEP_WIDTH * (s_hi - s_lo)
+    prev, flat = None, 0
     while len(trials) < max_trials and not accept(g):
-        nb = trials[results[s][3]]["bytes"]
         if g < 0:
-            a = (s, g, nb) if a is None or s > a[0] else a
+            a = (s, g) if a is None or s > a[0] else a
         else:
-            b = (s, g, nb) if b is None or s < b[0] else b
+            b = (s, g) if b is None or s < b[0] else b
         if a is not None and b is not None:
-            width = b[0] - a[0]
-            if width <= min_width:
+            if b[0] - a[0] <= 1e-9 * max(1.0, abs(a[0]), abs(b[0])):
                 break                            # a step of the size function: nothing in between
-            # The ends' sizes creeping toward a jump (each side a little nearer, never within the
-            # tolerance): the gap between them hardly shrinks where a smooth size's would collapse.
-            gaps.append(math.log(b[2] / a[2]))
-            if len(gaps) > FLAT_TRIALS and gaps[-1] > 2 * rel_tol and gaps[-1] > 0.5 * gaps[-1 - FLAT_TRIALS]:
-                break
-            if flat:
-                s_new = a[0] + 0.5 * width       # after a trial sized like its end: bisect
-            else:
-                # Illinois: halve the weight of an end that stays put twice in a row.
-                ga, gb = a[1], b[1]
-                if prev == "a":
-                    gb *= 0.5
-                elif prev == "b":
-                    ga *= 0.5
-                s_new = a[0] - ga * (b[0] - a[0]) / (gb - ga)
-                s_new = min(max(s_new, a[0] + 0.02 * width), b[0] - 0.02 * width)
+            # Illinois: halve the weight of an end that stays put twice in a row.
+            ga, gb = a[1], b[1]
+            if prev == "a":
+                gb *= 0.5
+            elif prev == "b":
+                ga *= 0.5
+            s_new = a[0] - ga * (b[0] - a[0]) / (gb - ga)
+            width = b[0] - a[0]
+            s_new = min(max(s_new, a[0] + 0.02 * width), b[0] - 0.02 * width)
             s2, g2 = run(s_new)
             if s2 in (a[0], b[0]):
                 break
-            # A trial whose size is (within a quarter of the tolerance) that of the end it
-            # replaces moved nothing: a step of the size wider than the tolerance lies between
-            # the ends. A few in a row (each halving the bracket) end the search.
-            same = abs(trials[-1]["bytes"] / (a if g2 < 0 else b)[2] - 1.0) <= rel_tol / 4
-            flat = flat + 1 if same else 0
-            if flat >= FLAT_TRIALS:
+            # A step of the size function wider than the tolerance: the bytes stop changing.
+            flat = flat + 1 if trials[-1]["bytes"] in (trials[results[a[0]][3]]["bytes"], trials[results[b[0]][3]]["bytes"]) else 0
+            if flat >= 4:
                 break
             prev = "a" if g2 < 0 else "b"
             s, g = s2, g2
@@ -183,17 +145,12 @@ def _miss(codec, trials, target, rel_tol, knob):
             f"{hi[knob]:.6g} (no value in between came within {100 * rel_tol:g} % in {len(trials)} trials)")
 
 
-def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None, strict=False, known=None):
+def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None, strict=False):
     """Encode ``slf`` with ``codec``'s rate knob tuned so the file is within ``rel_tol`` of
     ``target_bytes``. -> (bytes, codec used, trials). If no knob value lands within the tolerance
     (target beyond the knob's range, or a step of the size larger than the tolerance), the trial
     nearest in size is returned and a RuntimeWarning says why (the smallest or largest file the
-    codec makes, or the sizes the target falls between); with ``strict`` a ValueError does.
-
-    ``known``: trials (``{knob: value, "bytes": n}``) of earlier searches with this same codec
-    (but for the knob) on this same input, e.g. at other targets: the search starts inside the
-    bracket they give around the target, which saves the trials that would find it. Only files of
-    this search's own trials are returned."""
+    codec makes, or the sizes the target falls between); with ``strict`` a ValueError does."""
     slf = as_slf(slf)
     check_number("target_bytes", target_bytes, 1)
     check_number("rel_tol", rel_tol, 0.0, 1.0, lo_open=True)
@@ -203,11 +160,7 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
         r = len(data) / target_bytes - 1.0
         return math.log(len(data) / target_bytes), {"rel_error": r}
 
-    knob = rate_knob(codec)[0]
-    seeds = [(float(t[knob]), math.log(t["bytes"] / target_bytes), int(t["bytes"]))
-             for t in (known or ()) if t.get("bytes", 0) > 0 and t.get(knob) is not None]
-    trials, results = _search(codec, slf, measure, lambda g: abs(math.expm1(g)) <= rel_tol, max_trials, device,
-                              rel_tol, seeds)
+    trials, results = _search(codec, slf, measure, lambda g: abs(math.expm1(g)) <= rel_tol, max_trials, device)
     data, c = _best(trials, results, lambda t: abs(t["rel_error"]))
     err = len(data) / target_bytes - 1.0
     if abs(err) > rel_tol:
@@ -235,7 +188,7 @@ def encode_to_snr(codec, slf, target_snr_db, tol_db=0.1, max_trials=16, device=N
         g = snr - target_snr_db if np.isfinite(snr) else 1e3
         return g, {"snr_db": snr}
 
-    trials, results = _search(codec, slf, measure, lambda g: 0.0 <= g <= tol_db, max_trials, device, SNR_SIZE_TOL)
+    trials, results = _search(codec, slf, measure, lambda g: 0.0 <= g <= tol_db, max_trials, device)
     ok = [t for t in trials if t["snr_db"] >= target_snr_db]
     if ok:
         data, c = _best(trials, results, lambda t: (t["snr_db"] < target_snr_db, t["bytes"]))

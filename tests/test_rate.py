@@ -1,12 +1,9 @@
 """Rate control: every codec lands within 2 % of a byte target; EOB at an SNR target."""
-import math
-
 import pytest
 
 import slfcl
 from slfcl import metrics, rate
 from slfcl.baselines import CPCACodec, KSVDCodec, SHCodec
-from slfcl.codecs import Codec, register_codec
 from slfcl.synthetic import glossy_slf
 
 
@@ -101,91 +98,3 @@ def test_every_codec_within_two_percent_on_the_builtin_scene(runtime, mitsuba_ex
     with pytest.warns(RuntimeWarning, match=r"the largest file it makes is \d+ bytes"):
         data, used, trials = rate.encode_to_size(eob(), slf, target, rel_tol=0.02)
     assert len(data) < target and len(data) == max(t["bytes"] for t in trials)
-
-
-class StepCodec(Codec):
-    """A fake codec whose size jumps by 15 % at q = 0.1 (the bytes still move a little with q, as
-    a real codec's do inside a step): a target inside the jump is out of reach."""
-    codec_id = "test-rate-step"
-    _params = ("q",)
-    rate_knob = ("q", 1e-4, 1.0, "log", True)
-    encodes = 0
-
-    def __init__(self, q=0.5):
-        self.q = q
-
-    def encode(self, slf, device=None, progress=None):
-        type(self).encodes += 1
-        base = 58700 if self.q > 0.1 else 67400
-        return bytes(base + int(round(20 * -math.log10(self.q))))
-
-
-register_codec(StepCodec)
-
-
-@pytest.mark.parametrize("start", [0.5, 0.11, 1e-3])
-def test_a_step_of_the_size_ends_the_search_in_few_trials(start):
-    arr = glossy_slf(rows=2, cols=3, m1=4, m2=4)
-    StepCodec.encodes = 0
-    with pytest.warns(RuntimeWarning, match=r"sizes jump from 587\d\d to 674\d\d bytes"):
-        data, used, trials = rate.encode_to_size(StepCodec(q=start), arr, 62000, rel_tol=0.02)
-    assert StepCodec.encodes == len(trials) <= 8, [(t["q"], t["bytes"]) for t in trials]
-    # the nearest file: the upper end of the jump is 8.7 % over, the lower 5.3 % under
-    assert len(data) == min((t["bytes"] for t in trials), key=lambda b: abs(b - 62000)) < 62000
-    qs = sorted(t["q"] for t in trials)
-    lo = max(q for q in qs if q <= 0.1)
-    hi = min(q for q in qs if q > 0.1)
-    assert hi / lo < 2.5          # the jump located (the first bracket spans 40x), not bisected to the end
-
-
-class PowerCodec(StepCodec):
-    """A fake codec whose size falls smoothly with q (bytes ~ q^-0.7)."""
-    codec_id = "test-rate-power"
-
-    def encode(self, slf, device=None, progress=None):
-        type(self).encodes += 1
-        return bytes(int(round(2000 * self.q ** -0.7)))
-
-
-register_codec(PowerCodec)
-
-
-def test_known_trials_of_other_targets_save_trials():
-    arr = glossy_slf(rows=2, cols=3, m1=4, m2=4)
-    _, _, first = rate.encode_to_size(PowerCodec(q=0.5), arr, 30000, rel_tol=0.01)
-    counts = {}
-    for known in (None, first):
-        PowerCodec.encodes = 0
-        data, used, trials = rate.encode_to_size(PowerCodec(q=0.5), arr, 12000, rel_tol=0.01, known=known)
-        assert abs(len(data) / 12000 - 1) <= 0.01 and PowerCodec.encodes == len(trials)
-        assert len(data) == 2000 * used.q ** -0.7 // 1 or len(data) == round(2000 * used.q ** -0.7)
-        counts[known is None] = len(trials)
-    assert counts[False] < counts[True], counts
-    # Known trials only narrow the search: what comes back is one of this search's own files.
-    PowerCodec.encodes = 0
-    data, used, trials = rate.encode_to_size(PowerCodec(q=0.5), arr, 30000, rel_tol=0.01, known=first)
-    assert PowerCodec.encodes == len(trials) >= 1 and len(data) in [t["bytes"] for t in trials]
-
-
-class CreepCodec(StepCodec):
-    """A fake codec with EOB's behaviour at 100:1 on the teapot: a jump of the size at q = 0.057
-    that each side approaches smoothly (size ~ q^-1.2 on each side: 58.7 kB below it, 67.4 kB above)."""
-    codec_id = "test-rate-creep"
-
-    def encode(self, slf, device=None, progress=None):
-        type(self).encodes += 1
-        r = (self.q / 0.057) ** -1.2
-        return bytes(int((58700 if r < 1 else 67400) * r))
-
-
-register_codec(CreepCodec)
-
-
-@pytest.mark.parametrize("start", [0.017, 0.05, 0.2])
-def test_sizes_creeping_toward_a_jump_end_the_search(start):
-    arr = glossy_slf(rows=2, cols=3, m1=4, m2=4)
-    CreepCodec.encodes = 0
-    with pytest.warns(RuntimeWarning, match="sizes jump from"):
-        data, used, trials = rate.encode_to_size(CreepCodec(q=start), arr, 61993, rel_tol=0.02)
-    assert CreepCodec.encodes == len(trials) <= 7, [(t["q"], t["bytes"]) for t in trials]
-    assert len(data) == min((t["bytes"] for t in trials), key=lambda b: abs(b - 61993))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import slfcl
-from slfcl import container, io, rate, report
+from slfcl import container, io, report
 from slfcl.cli import report as report_cli
 from slfcl.codecs import codec_class
 from slfcl.gbuffer import GBuffer
@@ -85,12 +85,6 @@ def test_report_end_to_end(runtime, inputs, tmp_path, capsys):
     assert md.count("\n| ") == 1 + len(rows) and "raw*" in md and "raw shader" in md
     summary = json.loads((out / "report.json").read_text())
     assert summary["object"] == "big" and not summary["failures"]
-    # After a codec's first (cold) budget, encode s is the search's own trial of the chosen setting.
-    warm = [r for r in summary["rows"][1:] if not r["encode_cold"]]
-    assert len(warm) == 4 and all(r["encode_cold"] for r in summary["rows"][1:] if r["budget"] == "8x")
-    for r in warm:
-        knob = rate.rate_knob(slfcl.get_codec(r["config"]))[0]
-        assert r["encode_s"] in [t["seconds"] for t in r["trials"] if t[knob] == r["config"][knob] and t["bytes"] == r["bytes"]]
     sweep = summary["sweep"]
     assert [s["max_iter"] for s in sweep] == [0, 1, 2]
     assert [s["iterations_run"] for s in sweep] == [0, 1, 2]          # tol = 0: every iteration runs

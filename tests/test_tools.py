@@ -207,11 +207,11 @@ def test_bench_compare_prints_what_the_files_give(monkeypatch, capsys, tmp_path)
     raw = Renderer({"obj": slf}).reference(gb)
     snr, img = {}, {}
     for c in ("eob", "cpca", "sh"):
-        seen = []                      # as the report: each budget's search starts from (in the bracket of) the earlier trials
+        seen = []                      # the report's search at each budget starts from the earlier budgets' trials
         for ratio in (10, 20):
             target = int(round(slf.nbytes / ratio))
             codec = measure.start_near(measure.default_codec(c), slf, seen, target)
-            data, _, trials = rate.encode_to_size(codec, slf, target, rel_tol=0.02, known=seen)
+            data, _, trials = rate.encode_to_size(codec, slf, target, rel_tol=0.02)
             seen += trials
             back = slfcl.decode(data)
             snr[c, ratio] = metrics.snr_db(slf.radiance[slf.mask], back.radiance[slf.mask])

@@ -6,10 +6,10 @@ then per (codec, budget):
 
 - **bytes, ratio** (raw float32 radiance of the valid texels / file bytes);
 - **SNR** (dB) of the decoded radiance over the valid texels (:mod:`slfcl.metrics`);
-- **encode s**: an encode of the setting the rate search chose: at a codec's first budget a fresh
-  one, cold (learned-state caches cleared); at the others the search's own trial of that setting,
-  which reused the clusters and dictionaries learned there (training depends on neither the rate
-  knob nor the budget; every trial is in ``report.json``); **decode s**: ``slfcl.decode`` of the
+- **encode s**: one fresh encode of the setting the rate search chose: at a codec's first budget
+  cold (learned-state caches cleared), at the others reusing the clusters and dictionaries learned
+  there (training depends on neither the rate knob nor the budget; the search's own trials are in
+  ``report.json``); **decode s**: ``slfcl.decode`` of the
   file (after one warm-up decode, which pays the kernel build);
 - **shade ms/frame**: kernel time (OpenCL profiling, best of ``repeat``, after a warm-up launch)
   of shading the view: EOB from its codes (shade.cl), CPCA from its codes (cpca_shade.cl), SH and
@@ -135,10 +135,9 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
         "SNR = 10 log10(sum ref^2 / sum (ref - decoded)^2) over all values of the valid texels",
         "image PSNR: sRGB tone map of clip(radiance, 0, 1), peak 1, over the object's pixels, against the "
         "reference frame; PSNR vs raw: the same against the uncompressed SLF shaded by shade_raw",
-        "encode s: an encode of the chosen setting (the rate search took search_s, in report.csv): a fresh one, "
-        f"cold (training included), at the first budget ({budget_label(*blist[0])}); at the others the search's trial "
-        "of that setting, which reused the clusters and dictionaries learned there (encode_cold in report.csv); "
-        "decode s: slfcl.decode after a warm-up",
+        "encode s: one fresh encode of the chosen setting (the rate search took search_s, in report.csv), "
+        f"cold (training included) at the first budget ({budget_label(*blist[0])}); at the others it reuses the "
+        "clusters and dictionaries learned there (encode_cold in report.csv); decode s: slfcl.decode after a warm-up",
         f"shade ms/frame: OpenCL kernel time, best of {repeat} after a warm-up, "
         + (f"{view.shape[1]}x{view.shape[0]} view" if gb is not None else
            f"synthetic {view.shape[1]}x{view.shape[0]} view over the atlas (no --gbuffer; timing only)")

@@ -1,5 +1,5 @@
-"""The measurement of ``slfcl report``: every codec at every byte budget (rate search, a timed
-encode, decode, shading from the codes or the decoded SLF), and the EOB iteration sweep.
+"""The measurement of ``slfcl report``: every codec at every byte budget (rate search, a fresh
+timed encode, decode, shading from the codes or the decoded SLF), and the EOB iteration sweep.
 The module :mod:`slfcl.report` says what each figure means."""
 from __future__ import annotations
 
@@ -188,14 +188,6 @@ def _fresh_encode(codec, slf, device, cold=True):
     return data, time.perf_counter() - t
 
 
-def _trial_seconds(trials, knob, value, data) -> float:
-    """The encode seconds of the search trial that made ``data`` (knob ``value``, its size)."""
-    for t in trials:
-        if t[knob] == value and t["bytes"] == len(data):
-            return t["seconds"]
-    raise ValueError(f"no search trial with {knob} = {value!r} and {len(data)} bytes")
-
-
 def _shade(renderer, gb, repeat):
     """(image, best kernel ms) after one warm-up launch."""
     with warnings.catch_warnings():
@@ -285,29 +277,22 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
         target = int(round(slf.nbytes / v)) if kind == "ratio" else int(round(v))
         row = {"codec": cname, "budget": label, "target_bytes": target, "status": "ok"}
         try:
-            # the search starts where this codec's trials at the other budgets put the target, inside
-            # the bracket they give
+            # the search starts where this codec's trials at the other budgets put the target
             codec = start_near(codecs[cname], slf, seen.setdefault(cname, []), target)
             t0 = time.perf_counter()
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", RuntimeWarning)
-                data, used, trials = encode_to_size(codec, slf, target, rel_tol=rel_tol, device=device,
-                                                    known=seen[cname])
+                data, used, trials = encode_to_size(codec, slf, target, rel_tol=rel_tol, device=device)
             row["search_s"] = time.perf_counter() - t0
             row["search_trials"] = len(trials)
             seen[cname] += trials
             row["trials"] = trials
             notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
             row["encode_cold"] = (kind, v) == tuple(budgets[0])
-            if row["encode_cold"]:
-                fresh, row["encode_s"] = _fresh_encode(used, slf, device, cold=True)
-                if fresh != data:
-                    notes.append("the timed re-encode gave other bytes (not deterministic); its file is used")
-                    data = fresh
-            else:
-                # The search's trial of this setting was already an encode reusing what is learned:
-                # its time is the warm figure (a second encode would repeat it).
-                row["encode_s"] = _trial_seconds(trials, rate_knob(used)[0], getattr(used, rate_knob(used)[0]), data)
+            fresh, row["encode_s"] = _fresh_encode(used, slf, device, cold=row["encode_cold"])
+            if fresh != data:
+                notes.append("the timed re-encode gave other bytes (not deterministic); its file is used")
+                data = fresh
             extras["stats"][(cname, label)] = getattr(used, "stats_", None)
             row["config"] = used.get_config()
             row["settings"] = _settings(used)
