@@ -180,7 +180,7 @@ def renderer_for(files: dict, decoded: dict, device=None):
     classes = {codec_class(h) for h in headers}
     # from the codes where the codec's shader takes every file (CPCA's sums linearly: not a file
     # coded in a transfer), else from the decoded light fields
-    if len(classes) == 1 and all(codec_class(h).shades_codes(h) for h in headers):
+    if len(classes) == 1 and all(next(iter(classes)).shades_codes(h) for h in headers):
         return Renderer(files, device=device), next(iter(classes)).codec_id
     return Renderer(decoded, device=device), "raw*"
 

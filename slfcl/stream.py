@@ -169,13 +169,7 @@ class ChunkedSLF:
             raise ValueError(f"texel range [{a}, {b}) is outside the {self.n_texels} texels of {self.path}")
         out = np.empty((b - a,) + self.shape[1:], np.float32)
         with open(self.path / "variance.npy", "rb", buffering=0) as f:
-            f.seek(self._var_offset + a * self._row_bytes)
-            view, done = memoryview(out).cast("B"), 0
-            while done < len(view):
-                k = f.readinto(view[done:])
-                if not k:
-                    raise FormatError(f"chunked SLF: variance.npy ends before texel {b} ({self.path})")
-                done += k
+            self._read_into(f, a, out, f"before texel {b}", self._var_offset)
         return out
 
     def read(self, a: int, b: int) -> np.ndarray:
@@ -187,14 +181,15 @@ class ChunkedSLF:
             self._read_into(f, a, out, f"before texel {b}")
         return out
 
-    def _read_into(self, f, first: int, out: np.ndarray, where: str) -> None:
-        """Fill ``out`` with the radiance of texels first, first + 1, ... (readinto, no mapping)."""
-        f.seek(self._offset + first * self._row_bytes)
+    def _read_into(self, f, first: int, out: np.ndarray, where: str, offset: int | None = None) -> None:
+        """Fill ``out`` with texels first, first + 1, ... of the open .npy file ``f`` whose data
+        starts at ``offset`` (default: radiance.npy's), readinto, no mapping."""
+        f.seek((self._offset if offset is None else offset) + first * self._row_bytes)
         view, done = memoryview(out).cast("B"), 0
         while done < len(view):
             k = f.readinto(view[done:])
             if not k:
-                raise FormatError(f"chunked SLF: radiance.npy ends {where} ({self.path})")
+                raise FormatError(f"chunked SLF: {Path(f.name).name} ends {where} ({self.path})")
             done += k
 
     def read_rows(self, rows: np.ndarray) -> np.ndarray:

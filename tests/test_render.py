@@ -9,6 +9,7 @@ from slfcl.metrics import psnr_db, tonemap
 from slfcl.render import Renderer
 from slfcl.scene import decode_scene, pack_scene, unpack_scene
 from slfcl.synthetic import glossy_slf
+from test_lod import smooth_gbuffer
 
 
 def rel(a, b):
@@ -288,19 +289,6 @@ def test_stand_in_texel_never_leaks(runtime, rng, random_gbuffer, channels):
         assert np.abs(img[away] - ref[away]).max() <= 1e-4 * max(np.abs(ref[away]).max(), 1.0), cells
 
 
-def camera_like_gbuffer(rng, h, w, objects):
-    """uv and the view direction vary slowly across the screen, so every texel is seen by many
-    neighbouring pixels (what the cell cache is for); some background pixels."""
-    y, x = np.mgrid[0:h, 0:w]
-    uv = np.stack([(x + 0.5) / w, (y + 0.5) / h], axis=-1) * 0.98 + 0.01
-    th = rng.uniform(0.2, 1.2) * (x / w) + 0.1
-    ph = rng.uniform(0, 2 * np.pi) + 0.6 * (y / h)
-    d = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1)
-    obj = np.where(x < w // 2, 0, len(objects) - 1)
-    obj[rng.random((h, w)) < 0.05] = -1
-    return GBuffer(obj, uv, d, objects)
-
-
 def cached_codec(name):
     from slfcl.baselines import CPCACodec
     if name == "eob":
@@ -315,7 +303,7 @@ def test_cell_cache_gives_each_codec_its_single_pass_image(runtime, rng, scene_o
     cells no sample asked for, texels a full cache left out), and at a level of detail."""
     c = cached_codec(codec)
     enc = {k: (c.encode(v, progress=False) if codec == "eob" else c.encode(v)) for k, v in scene_objects.items()}
-    gb = camera_like_gbuffer(rng, 67, 89, list(enc))
+    gb = smooth_gbuffer(rng, 67, 89, list(enc))
     single = Renderer(enc, device=runtime, cell_cache=False)
     cached = Renderer(enc, device=runtime)
     assert cached.cell_cache and not single.cell_cache

@@ -773,11 +773,12 @@ def _renderer_for(codec_id, data, decoded):
     from slfcl.codecs import codec_class
     from slfcl.render import Renderer
     try:
-        cls = codec_class(unpack(data)[0])
+        header = unpack(data)[0]
+        cls = codec_class(header)
     except FormatError:
-        cls = codec_class({"codec": {"id": codec_id}})
+        header, cls = None, codec_class({"codec": {"id": codec_id}})
     try:
-        from_codes = cls.shades_codes(unpack(data)[0])
+        from_codes = cls.shades_codes(header) if header is not None else cls.shader is not None
     except FormatError:
         from_codes = cls.shader is not None           # the renderer must refuse what cannot be read
     if from_codes:
