@@ -7,7 +7,7 @@ from . import hemisphere, metrics
 from ._version import __version__
 from .codecs import decode, get_codec, register_codec
 from .container import FormatError, load, save
-from .eob_codec import EOBCodec
+from .eob import EOBCodec
 from .slf import SurfaceLightField
 
 __all__ = ["SurfaceLightField", "EOBCodec", "FormatError", "decode", "get_codec", "register_codec",

@@ -142,7 +142,7 @@ def raw_bytes_of(slfs: dict) -> int:
 def run_demo(args) -> int:
     from . import container, io
     from .codecs import decode
-    from .eob_codec import EOBCodec
+    from .eob import EOBCodec
     from .metrics import psnr_db, snr_db, tonemap
     from .render import Renderer
     from .scene import pack_scene

@@ -61,7 +61,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from . import cluster, coding, container, eob, rd, transfer
+from . import cluster, container, transfer
+from .eob import coding, rd
+from .eob import train as eob
 from ._version import __version__
 from .container import FormatError
 from .hemisphere import MAPPINGS
@@ -686,7 +688,7 @@ class _Runner:
 
 
 def _check(codec, chunk_texels, kmeans_sample, max_train, rd_rounds):
-    from .eob_codec import EOBCodec
+    from .eob import EOBCodec
     from .layout import check_number
     if not isinstance(codec, EOBCodec):
         raise TypeError(f"codec must be an EOBCodec, got {type(codec).__name__}")
@@ -711,7 +713,7 @@ def encode_chunked(source, codec=None, chunk_texels: int = CHUNK_TEXELS, workers
     path. The same source, codec and chunk size give the same bytes on any number of workers.
     ``codec.stats_`` gets the encode's figures."""
     from .capture import remote
-    from .eob_codec import EOBCodec
+    from .eob import EOBCodec
     codec = EOBCodec() if codec is None else codec
     _check(codec, chunk_texels, kmeans_sample, max_train, rd_rounds)
     src = source if isinstance(source, ChunkedSLF) else ChunkedSLF(source)

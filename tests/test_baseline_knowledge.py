@@ -17,7 +17,7 @@ from slfcl.synthetic import glossy_slf
 
 
 def test_the_baselines_kappa_is_eobs():
-    from slfcl import rd
+    from slfcl.eob import rd
     assert CPCA_KAPPA == KSVD_KAPPA == rd.SUPPORT_KAPPA
 
 

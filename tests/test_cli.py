@@ -222,7 +222,7 @@ def test_encode_and_render_print_no_compiler_output(good_npy, tmp_path):
 def test_help_texts_whole(capsys):
     """Help texts: every codec option's whole description (not its first docstring line), the
     report's real default budgets, boolean options say how they are written."""
-    from slfcl.eob_codec import EOBCodec
+    from slfcl.eob import EOBCodec
     from slfcl.report import DEFAULT_BUDGETS
     rc, out, _ = run(["encode", "--help"], capsys)
     text = " ".join(out.split())

@@ -3,7 +3,9 @@ import numpy as np
 import pytest
 
 import slfcl
-from slfcl import cluster, coding, eob, metrics, reference
+from slfcl import cluster, metrics, reference
+from slfcl.eob import coding
+from slfcl.eob import train as eob
 from slfcl.synthetic import glossy_slf
 
 

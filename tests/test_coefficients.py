@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import slfcl
-from slfcl import coding, container, rd, stream
+from slfcl import container, stream
+from slfcl.eob import coding, rd
 from slfcl.layout import section
 from slfcl.synthetic import glossy_slf
 

@@ -398,7 +398,7 @@ def test_11_report_leaves_no_folder(tmp_path, capsys):
 
 def test_11_encode_output_checked_before_the_encode(tmp_path, rng, capsys, monkeypatch):
     io.save_slfs(tmp_path / "s.npz", {"a": _slf(rng, name="a")})
-    from slfcl import eob_codec
+    from slfcl.eob import codec as eob_codec
     called = []
     monkeypatch.setattr(eob_codec.EOBCodec, "encode", lambda *a, **k: called.append(1))
     for out, words in ((tmp_path / "missing" / "x.slfc", "missing"), (tmp_path / "p.exr", ".slfc")):

@@ -6,7 +6,7 @@ import pytest
 
 import slfcl
 from slfcl import container, reference, transfer
-from slfcl.eob_codec import EOBCodec
+from slfcl.eob import EOBCodec
 from slfcl.gbuffer import GBuffer
 from slfcl.render import Renderer
 from slfcl.synthetic import glossy_slf

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 import slfcl
-from slfcl import metrics, noise, rd
-from slfcl.eob import dct_basis
+from slfcl import metrics, noise
+from slfcl.eob import rd
+from slfcl.eob.train import dct_basis
 from slfcl.synthetic import glossy_slf
 
 
@@ -29,7 +30,7 @@ def test_from_variance_sums_each_hrdf():
 
 def _estimate(H, runtime):
     """The estimate with the codec's candidates: exemplars trained on H, and the DCT pair."""
-    from slfcl.eob import train_cluster
+    from slfcl.eob.train import train_cluster
     m = H.shape[1]
     res = train_cluster(H, 6, 8, max_iter=4, rng=np.random.default_rng(0), runtime=runtime)
     U = np.concatenate([res.U, dct_basis(m)[None]])

@@ -3,8 +3,9 @@ import numpy as np
 import pytest
 from scipy.stats import ortho_group
 
-from slfcl import coding, rd, reference
-from slfcl.eob import dct_basis
+from slfcl import reference
+from slfcl.eob import coding, rd
+from slfcl.eob.train import dct_basis
 from slfcl.synthetic import glossy_slf
 
 

@@ -19,7 +19,7 @@ import pytest
 
 import slfcl
 from slfcl import container, eob, kernels, reference, transfer
-from slfcl.coding import STEP_DENOM, thresholds2
+from slfcl.eob.coding import STEP_DENOM, thresholds2
 from slfcl.hemisphere import directions
 from slfcl.synthetic import glossy_slf
 
@@ -118,7 +118,7 @@ def twins(H, sec, c, runtime, max_pairs=400):
     ok = cnt == rcnt
     assert np.max((np.abs(res - rres) / e)[ok], initial=0.0) <= 1e-5
     offset = np.concatenate([[0], np.cumsum(sec["count"], dtype=np.int64)])
-    vals = slfcl.coding.dequantise(sec["coef_val"], sec["step"], offset)
+    vals = slfcl.eob.coding.dequantise(sec["coef_val"], sec["step"], offset)
     m = min(n, max_pairs)
     m1, m2 = H.shape[1:3]
     out = kernels.reconstruct(U, V, sec["exemplar"][:m], offset[:m + 1], sec["coef_idx"], vals, m1, m2, runtime=runtime)
@@ -512,7 +512,7 @@ def test_every_vector_width_gives_the_same_bits(runtime, rng, monkeypatch, fw):
     CPU picks one)."""
     from dataclasses import replace
     from slfcl.baselines.cpca import CPCACodec
-    from slfcl.eob_codec import EOBCodec
+    from slfcl.eob import EOBCodec
     from slfcl.render import Renderer
     from test_lod import smooth_gbuffer
 

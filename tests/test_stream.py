@@ -9,9 +9,10 @@ import os
 import numpy as np
 import pytest
 
-from slfcl import codecs, rd, stream
+from slfcl import codecs, stream
+from slfcl.eob import rd
 from slfcl.container import FormatError
-from slfcl.eob_codec import EOBCodec
+from slfcl.eob import EOBCodec
 from slfcl.layout import geometry_parts
 from slfcl.slf import SurfaceLightField
 from slfcl.synthetic import glossy_slf
@@ -172,7 +173,7 @@ def test_bases_are_prepared_as_the_object_coder_does(rng):
         b = stream._bases(trained, m, m, codec, float(np.max(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))))
         Us = [u for t in trained for u in t["U"]] + [None]
         Vs = [v for t in trained for v in t["V"]] + [None]
-        from slfcl.eob import dct_basis
+        from slfcl.eob.train import dct_basis
         Us[-1], Vs[-1] = dct_basis(m), dct_basis(m)
         oc = rd.ObjectCoder(H, labels, Us, Vs, b["cluster_exemplars"], b["shared"], codec.threshold, codec.tolerance,
                             codec.basis_dtype)

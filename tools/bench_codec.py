@@ -18,7 +18,8 @@ import time
 import numpy as np
 
 import slfcl
-from slfcl import coding, container, rate, rd
+from slfcl import container, rate
+from slfcl.eob import coding, rd
 from slfcl.layout import section
 from slfcl.metrics import snr_db
 from slfcl.synthetic import glossy_slf

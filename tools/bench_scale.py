@@ -107,7 +107,7 @@ def _encode_child(path, chunk, clusters, exemplars):
     """In a fresh process: encode one source, print seconds, peak RSS and the file's size."""
     import resource
 
-    from slfcl.eob_codec import EOBCodec
+    from slfcl.eob import EOBCodec
     from slfcl.stream import encode_chunked
     codec = EOBCodec(n_clusters=clusters, n_exemplars=exemplars)
     t = time.perf_counter()

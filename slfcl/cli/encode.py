@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import time
 
-from ..eob_codec import EOBCodec
+from ..eob import EOBCodec
 from .common import load_slfs, one_slf
 from .options import add_codec_options, codec_from_args
 

@@ -432,7 +432,7 @@ def prepare_bases(Us, Vs, shared, m1, m2, basis_dtype, tolerance, allocation, ma
     relative to the largest HRDF energy ``max_energy``), or float16/float32; the shared DCT pair
     in float32, as the decoder computes it. -> (U, V float32, step exponents or None, the
     budget share the rounding takes)."""
-    from .eob import dct_basis
+    from .train import dct_basis
     E = len(Us)
     if basis_dtype == "auto":
         rel2 = BASIS_SHARE * float(tolerance) ** 2
@@ -649,7 +649,7 @@ def read_bases(sections: dict, m1: int, m2: int, section, FormatError):
     or zigzag-coded integers (uint16) with ``basis_step``, plus the DCT pair at index E when
     ``shared_dct`` is present."""
     from . import coding
-    from .eob import dct_basis
+    from .train import dct_basis
     a = sections.get("U")
     if "shared_dct" in sections and "basis_step" not in sections:
         raise FormatError("section 'shared_dct' belongs to the quantised-basis layout, which has 'basis_step'")

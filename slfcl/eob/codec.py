@@ -14,14 +14,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import cluster, coding, container, eob, kernels, rd, reference, transfer
-from . import noise as noise_mod
-from .cache import cached, data_key
-from .codecs import Codec, Shader, register_codec
-from .container import FormatError
-from .layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
+from .. import cluster, container, kernels, reference, transfer
+from .. import noise as noise_mod
+from ..cache import cached, data_key
+from ..codecs import Codec, Shader, register_codec
+from ..container import FormatError
+from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
                      geometry_parts, section)
-from .slf import SurfaceLightField
+from ..slf import SurfaceLightField
+from . import coding, rd, train
 
 
 def _int_or_auto(text):
@@ -177,7 +178,7 @@ class EOBCodec(Codec):
             # "rd", though it weighs errors by energy: 2 % fewer bytes at 38 dB than training
             # on the raw HRDFs (glossy_slf 64x64, 16 x 8 exemplars).
             Ht = (H[part] / norms[part][:, None, None, None]).astype(np.float32) if self._unit_training() else H[part]
-            res = eob.train_cluster(Ht, n_exemplars, self.train_sparsity, self.max_iter, self.tol,
+            res = train.train_cluster(Ht, n_exemplars, self.train_sparsity, self.max_iter, self.tol,
                                     rng, device, on_iteration=lambda it, E: bar.set_postfix(iter=it, energy=f"{E:.3g}"))
             cluster_exemplars.append(tuple(range(len(Us), len(Us) + len(res.U))))
             Us += list(res.U)
@@ -259,8 +260,8 @@ class EOBCodec(Codec):
         # the clustering and training made of it, and smooth HRDFs get a good basis too. The
         # decoder computes it: the file only says whether some HRDF uses it.
         shared = len(Us)
-        Us.append(eob.dct_basis(m1))
-        Vs.append(eob.dct_basis(m2))
+        Us.append(train.dct_basis(m1))
+        Vs.append(train.dct_basis(m2))
         cluster_exemplars = [ex + [shared] for ex in cluster_exemplars]
         timer.lap("train")
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kernels
+from .. import kernels
 
 THRESHOLDS = ("relative", "absolute")
 QUANT_SHARE = 0.25   # share of the error budget kept for quantisation noise (tools/bench_codec.py)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import kernels
+from .. import kernels
 
 
 def polar(Z: np.ndarray, prev: np.ndarray | None = None, eps: float = 1e-9) -> np.ndarray:
