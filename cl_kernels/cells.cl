@@ -1,9 +1,9 @@
 /* cells.cl — shading through a per-frame cache of decoded direction cells, for any codec that
  * provides a decode pass (program: footprint.cl, the codec's texel file (eob_shade.cl,
  * cpca_shade.cl), this file, the codec's decode file (eob_cells.cl, cpca_cells.cl)). A texel
- * covers many pixels of a frame (the demo at 1280x720: 1610 visible texels, about 570 pixels
- * each) and they all see it from nearly the same direction, so a single-pass shader decodes the
- * same direction cells again and again. Instead, all on the device (no read-back mid-frame):
+ * covers many pixels of a frame and they all see it from nearly the same direction, so a
+ * single-pass shader decodes the same direction cells again and again. Instead, all on the device
+ * (no read-back mid-frame):
  *  1. cells_sample, per sampled pixel (every stride-th of every stride-th row): its texels and
  *     direction cells (i0..i1, j0..j1); cells_need merges them per texel into a window
  *     [i_lo, i_hi] x [j_lo, j_hi] by atomic min / max;
@@ -22,20 +22,28 @@
  *     shares host memory), so the host only maps it.
  * The sampling and the margin decide the speed only: the image is the single-pass shader's up to
  * float rounding (the interpolation of decoded cells against the codec's own interpolation).
- *
- * Measured on the demo view at 1280x720 (EOB; PoCL, 2 cores at load < 1; tools/bench_render.py,
- * launches interleaved): sample + need 1.2-1.5 ms, decode 0.5-0.8 ms (45 000 cells), shade
- * 15-20 ms (the raw-SLF shader 14-19 ms: the same per-pixel work plus the window lookups).
- * Sampling every 8th pixel: need 1 ms but 7547 missed pixels (texels no sample saw), the same
- * total within noise; every 6th, the same: stride 4, margin 1 kept. Reading the cache records by
- * atlas entry in step 5 (not atlas, then record: one dependent load less) made it about 1.2x
- * faster. Cell pairs cached as one 64-bit value: the work-item loop then vectorises 4 wide
- * instead of 8, 26-29 ms against 23: not kept.
+ * docs/kernels.md has the variants measured.
  */
 
-/* Step 1 in two launches: cells_sample, vectorised (footprint.cl's note), writes what each sampled
- * pixel needs in planes; cells_need merges it by atomics (which do not vectorise). One launch doing
- * both ran scalar: 3.4-4.4 ms on the demo view, these two together 1.5-2. */
+/* Step 3's interface, which every codec's decode pass (eob_cells.cl, cpca_cells.cl) takes:
+ * CELLS_LIST before its tables, CELLS_CACHE after them, and CELLS_TEXEL opens its body with the
+ * work-item's listed texel tex and its window, ni x nj cells from (cr.y, cr.z) at cache + cr.x. */
+#define CELLS_LIST \
+    __global const int *live,           /* cells_place's list of texels with a cached window, */ \
+    __global const int *counts,         /*   counts[0] of them */ \
+    __global const int4 *cache_rec      /* (n_texels,) first value, i_lo, j_lo, ni | nj << 16 */
+#define CELLS_CACHE \
+    const int cap,                      /* coefficients or components at most (level of detail) */ \
+    __global float *cache               /* per texel NC planes of ni x nj cells, one texel after the other */
+#define CELLS_TEXEL \
+    const int g = get_global_id(0); \
+    if (g >= counts[0]) return; \
+    const int tex = live[g]; \
+    const int4 cr = cache_rec[tex]; \
+    const int ni = cr.w & 0xFFFF, nj = cr.w >> 16
+
+/* Step 1 in two launches: cells_sample writes what each sampled pixel needs in planes and
+ * vectorises (footprint.cl's note); cells_need merges it by atomics, which do not vectorise. */
 __kernel void cells_sample(
     GBUFFER,                            /* footprint.cl */
     const int width, const int height, const int stride,   /* every stride-th pixel of every stride-th row */
@@ -76,8 +84,8 @@ __kernel void cells_need(
     }
 }
 
-/* Step 2: a prefix sum over the texels in one work-item (the demo: 2 700 texels, a few µs; a
- * 256 x 256 atlas about 0.2 ms), so the host never waits for the windows. counts: [0] texels
+/* Step 2: a prefix sum over the texels in one work-item (a few µs for thousands of texels), so
+ * the host never waits for the windows. counts: [0] texels
  * listed, [1] the values all windows would take (saturated at 2^31 - 1: the host grows the cache
  * to it for the next frame), [2] the values placed, [3] missed pixels (step 6 counts them). */
 __kernel void cells_place(

@@ -11,21 +11,15 @@
  * the cache's NC planes. */
 
 __kernel void cpca_decode_cells(
-    __global const int *live,           /* cells_place's list of texels with a cached window, */
-    __global const int *counts,         /*   counts[0] of them */
-    __global const int4 *cache_rec,     /* (n_texels,) first value, i_lo, j_lo, ni | nj << 16 */
+    CELLS_LIST,                         /* cells.cl */
     __global const int4 *records,       /* cpca_shade.cl's tables, means and components each */
     __global const float *weights,      /*   followed by 16 values of padding: a vector load */
     __global const float *means,        /*   past the last row stays inside */
     __global const float *comps,
-    const int cap,
-    __global float *cache)              /* per texel NC planes of ni x nj cells, one texel after the other */
+    CELLS_CACHE)
 {
-    const int g = get_global_id(0);
-    if (g >= counts[0]) return;
-    const int tex = live[g];
-    const int4 cr = cache_rec[tex];
-    const int ni = cr.w & 0xFFFF, nj = cr.w >> 16, plane = ni * nj;
+    CELLS_TEXEL;
+    const int plane = ni * nj;
     const int4 rec = records[tex];
     const int q = min(min(rec.z, MAXQ), cap);
     __global const float *wt = weights + rec.y;

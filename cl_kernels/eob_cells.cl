@@ -3,40 +3,27 @@
  * value y = sum_t U[i, r_t] s_t V[j, c_t] over the first min(count, cap) coefficients, taken back to
  * radiance (transfer_back; a linear file keeps y). Per cell the sum runs in the order of the
  * single-pass shader, with the same products; the interpolation differs from its corners_back by
- * float rounding only (footprint.cl's bilerp).
- *
- * Measured on the demo view at 1280x720: 1-1.7 ms for 45 000 cells a cell at a time, 0.5-0.8 ms a
- * window row at a time (below). Step 2 as one work-group per texel, its cells across the
- * work-items and a barrier in the coefficient loop (a uniform trip count: PoCL then vectorises
- * across the cells): 2.3-5.2 ms against 1.4 for a work-item per texel: not kept.
+ * float rounding only (footprint.cl's bilerp). docs/kernels.md has the variants measured.
  */
 
-/* Per listed texel, row by row: one pass over the coefficients per window row i,
- * each coefficient's products with the row's cells as one vector, U[i, r] times the run of V's
- * column c over the window's columns (Vt holds V transposed: that run lies together), so a
- * coefficient costs two loads and three vector FMAs per row, not two loads and three FMAs per
- * cell. The same products in the same order as per cell: bit for bit the same cache (checked on
- * the demo view). Demo view: 1.4-1.5 -> 0.49 ms (45 000 cells; 5 columns a window on average,
- * the vector 16 wide). A work-item per texel, scalar code with vector types: PoCL does not
- * vectorise across texels here (loops of varying length), the vector types do it within one. */
+/* Per listed texel, row by row: one pass over the coefficients per window row i, each
+ * coefficient's products with the row's cells as one vector, U[i, r] times the run of V's column
+ * c over the window's columns (Vt holds V transposed: that run lies together), so a coefficient
+ * costs two loads and three vector FMAs per row, not two loads and three FMAs per cell. The same
+ * products in the same order as per cell: bit for bit the same cache. A work-item per texel,
+ * scalar code with vector types: PoCL does not vectorise across texels here (loops of varying
+ * length), the vector types do it within one. */
 __kernel void eob_decode_cells(
-    __global const int *live,           /* cells_place's list of texels with a cached window, */
-    __global const int *counts,         /*   counts[0] of them */
-    __global const int4 *cache_rec,     /* (n_texels,) first value, i_lo, j_lo, ni | nj << 16 */
+    CELLS_LIST,                         /* cells.cl */
     __global const int *texel_object,   /* (n_texels,) object slot (its transfer) */
     __global const int4 *records,       /* eob_shade.cl's tables, but V transposed: */
     __global const float4 *coefs,
     __global const float *U,
     __global const float *Vt,           /* (n_exemplars, M2, M2) Vt[e, c, j] = V[e, j, c], then 16 values */
     __global const float4 *transfer,    /*   of padding: a vector load past the last row stays inside */
-    const int cap,
-    __global float *cache)              /* per texel NC planes of ni x nj cells, one texel after the other */
+    CELLS_CACHE)
 {
-    const int g = get_global_id(0);
-    if (g >= counts[0]) return;
-    const int tex = live[g];
-    const int4 cr = cache_rec[tex];
-    const int ni = cr.w & 0xFFFF, nj = cr.w >> 16;
+    CELLS_TEXEL;
     const int4 rec = records[tex];
     const int ex = rec.x, first = rec.y, end = rec.y + min(min(rec.z, MAXK), cap);
     const float4 tr = transfer[texel_object[tex]];

@@ -1,6 +1,7 @@
 /* eob_shade.cl — what one texel of an EOB-coded light field adds (program: footprint.cl, this
- * file, shade.cl: the single-pass shader; the renderer's default shades through the
- * per-frame cache of decoded cells (cells.cl, eob_cells.cl) and uses shade_texel_capped for the pixels it misses).
+ * file, shade.cl: the single-pass shader). The renderer's default shades through the per-frame
+ * cache of decoded cells (cells.cl, eob_cells.cl) and uses shade_texel_capped for the pixels the
+ * cache misses.
  * Compile-time constant MAXK: the scene's largest coefficient count, a bound against damaged tables.
  *
  * The direction interpolation is separable, H(xi) = sum_t s_t * lerp(U[i0, r_t], U[i1, r_t])
@@ -8,23 +9,10 @@
  * cost per coefficient. Per texel one int4 record (exemplar, first coefficient, count, -); per
  * coefficient one 16-byte float4 (values of up to three channels, and the packed index
  * r | c << 16 in the last lane), so a coefficient is one load. A texel's coefficients are stored
- * in order of significance (largest energy first, slfcl.eob_codec shading_tables), so the first
+ * in order of significance (largest energy first, slfcl.eob.codec's shading_tables), so the first
  * `cap` of them are the level of detail's coarser code. Neighbouring pixels hit the same or
  * neighbouring texels, whose coefficients lie together, and the exemplars of a cluster, shared by
- * many texels, stay in cache.
- *
- * What was measured here (1280x720 demo view, 14.3 coefficients per texel, PoCL on 2 shared
- * cores, best of 5 within one run; tools/bench_render.py):
- *  - the four corners' sums per channel as one float4 (below) instead of twelve scalars: 704 ->
- *    472 ms, 1.49x, bit for bit the same image: kept;
- *  - bases stored transposed and padded so the two rows of a lookup are one float2 (two loads
- *    less per coefficient): 430 -> 425 ms, within the noise: not kept;
- *  - per-frame cache of decoded direction cells (cells.cl, eob_cells.cl): each visible texel's cells decoded
- *    once (the demo: 1610 texels, 45 000 cells, 2 ms), the rest is the raw-SLF shader's per-pixel
- *    work; 2.2x faster than this single pass in the same run when both ran scalar, 7x since its
- *    per-pixel passes vectorise (cells.cl): the renderer's default. With it the coefficient
- *    loop is ~1 % of a frame, so a compact (int16) layout or tiling in local memory would save
- *    memory, not frame time: not tried.
+ * many texels, stay in cache. docs/kernels.md has the variants measured.
  */
 
 #define SHADE_TABLES \
@@ -39,13 +27,11 @@
  * the view (one pass over the coefficients, four products each), each taken back to radiance,
  * H = (max(y, 0) + e^g)^(1/g) - e, then interpolated bilinearly: the bilinear interpolation of the
  * decoded HRDF, as for linear files (interpolating y and taking the pixel back would darken
- * contrasty HRDFs: the inverse transfer is convex; measured 35.6 against 42.1 dB image PSNR on
- * builtin:teapot-glossy's floor at 20:1). */
+ * contrasty HRDFs: the inverse transfer is convex). */
 inline float transfer_back(float y, float4 t)
 {
     const float x = fmax(y, 0.0f) + t.y;
-    /* g = 1/3 (the default) and 1/2: products, not a pow (with pow the demo shaded at 1.3 fps,
-     * 23.7 with a product, PoCL) */
+    /* g = 1/3 (the default) and 1/2: products, not a pow (a library call per value on PoCL) */
     const float h = t.x == 3.0f ? x * x * x : t.x == 2.0f ? x * x : pow(x, t.x);
     return fmax(h - t.z, 0.0f);
 }

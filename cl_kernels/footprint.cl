@@ -16,28 +16,25 @@
  *
  * PoCL's default work-group code vectorises across work-items only while the kernel keeps to
  * plain scalar code: loop-carried accumulators are scalars (not vectors or private arrays) and
- * indices are int (a size_t index in the final stores alone measured 20x slower). LLVM 15's loop
- * vectoriser cannot widen a value of vector type either ("instruction return type cannot be
- * vectorized"): one float2 load of uv, one float4 of a direction or an int4 record, a length()
- * of a float2, and the whole kernel ran scalar. So the G-buffer, the objects and every table the
- * per-pixel passes read are arrays of one scalar type, read as scalars (tables in planes: the host
- * transposes them once; the frame is written in channel planes too, interleaved stores measured
- * 1.5-2 ms slower per 1280x720 frame, while interleaved G-buffer loads cost nothing), the
- * direction map is written in scalars (common.cl), the lookups are branch-free selects, the
- * helpers return scalars or structs of scalars, shade_texel adds to the kernel's scalar
- * accumulators (always inlined, so they stay scalars: left to the inliner, CPCA's shade_texel
- * stayed a call and shaded 1.4x slower), and the host keeps every array of a launch below 2^31
- * elements. Measured on the demo view at 1280x720 (tools/bench_render.py): the cell shader's
- * per-pixel pass went from 43-60 ms to about 15, the raw-SLF shader likewise; the single-pass
- * shaders (EOB, CPCA) loop over each texel's coefficients, an inner loop of varying length that
- * the vectoriser does not take: they run scalar, as before.
+ * indices are int. LLVM 15's loop vectoriser cannot widen a value of vector type either: one
+ * float2 load of uv, one float4 of a direction or an int4 record, a length() of a float2, and the
+ * whole kernel runs scalar. So the G-buffer, the objects and every table the per-pixel passes read
+ * are arrays of one scalar type, read as scalars (tables in planes: the host transposes them once;
+ * the frame is written in channel planes too, as interleaved stores are slower, while interleaved
+ * G-buffer loads cost nothing), the direction map is written in scalars (common.cl),
+ * the lookups are branch-free selects, the helpers return scalars or structs of scalars,
+ * shade_texel adds to the kernel's scalar accumulators (always inlined, so they stay scalars: the
+ * inliner alone left CPCA's shade_texel a call), and the host keeps every array of a launch below
+ * 2^31 elements. The single-pass shaders (EOB, CPCA) loop over each texel's coefficients, an inner
+ * loop of varying length that the vectoriser does not take: they run scalar. docs/kernels.md has
+ * the figures.
  */
 
 /* The G-buffer and the scene's geometry as every shading kernel takes them, in arrays of one scalar
  * type each (see the note on PoCL's vectoriser above):
  *   pix_object (P,) object slot, -1 background;  pix_uv (P, 2) u, v;  pix_dir (P, 3) the view
  *   direction x, y, z: the GBuffer's own arrays, uploaded as they are (read as scalars at strides 2
- *   and 3, which vectorise: the host's transposition into planes cost 9 ms of a 1280x720 frame);
+ *   and 3, which vectorise, so the host need not transpose them into planes);
  *   objects (3, n_objects) rows, cols, first atlas entry;  atlas: the concatenated atlas images
  *   (texel record or -1; the host appends one -1, so index 0 is always readable). */
 #define GBUFFER \
@@ -116,8 +113,7 @@ inline __attribute__((always_inline)) int texel_k(__global const int *objects, i
 /* The bilinear interpolation of one channel's values at the four cells, in form F (0, 1, 2) of
  * three algebraically equal forms: a shader interpolates channel c in form c. Three identical
  * expression trees would be fused by LLVM's SLP pass into 2-wide vectors before PoCL builds its
- * work-item loop, and that loop then is not vectorised (measured on the cell shader: 3x slower);
- * the forms differ by float rounding only. */
+ * work-item loop, and that loop then is not vectorised; the forms differ by float rounding only. */
 inline __attribute__((always_inline)) float bilerp(int F, float x00, float x01, float x10, float x11, const pixel_t *px)
 {
     const float fa = px->fa, fb = px->fb;

@@ -23,18 +23,7 @@
  *     cut's energy), or a compensated float sum where that is too small for 1e-6 relative
  *     accuracy; count = number kept; with WRITE_COEFFS the kept (index r*M2 + c, value per
  *     channel) in increasing index order.
- *
- * Measured (tools/bench_kernels.py, 16384 HRDFs 16x16x3, 8 exemplars, T = 16, 2 cores, PoCL,
- * old and new kernel timed in one run): 3.5-3.7x faster than the previous kernel (one pass with
- * ldexp per value, S rows accumulated in memory, full 31-pass bisection, a serial residual pass
- * with Kahan sums): the row-register projection won ~3x, early-exit bisection ~1.2x, the
- * vectorised residual pass ~1.5x; then the selection passes as explicit KW-wide vectors another
- * 1.13x (cap) / 1.14x (threshold). Tried and lost: a work-group of M1 x M2 work-items per pair
- * with H, U^T H and S in local memory (2.7x slower than the old kernel: PoCL's barrier regions);
- * the projection's accumulators as explicit vectors (1.03x, within noise); fixed-point energies
- * stored once instead of converted per pass (0.97x); a tighter first bracket for the threshold
- * bisection, key(budget / MM) (1.00x). With random bases about 40 % of the time is selection
- * (about 11 passes with the cap, 13 with a threshold, measured).
+ * docs/kernels.md has the variants measured.
  */
 
 #define MM (M1 * M2)

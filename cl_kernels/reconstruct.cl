@@ -10,12 +10,9 @@
  * work-items (rows of one HRDF) share the coefficient list and the bases, which stay in cache
  * because every HRDF of a cluster uses the same ones. Rows are written whole.
  *
- * Measured (tools/bench_kernels.py sizes: 16384 HRDFs 16x16x3, T = 16, 2 cores, PoCL, old and
- * new kernel in one run): explicit float16 accumulators 2.9x faster than the implicit loops
- * (36 -> 12.5 ms), the same loops over private arrays fully unrolled
- * only 2.0x; two or four rows per work-item lost (1.3x, 1.1x: register pressure). The host
- * reuses the output buffer (slfcl.cl Runtime.scratch): writing 50 MB into a fresh buffer cost
- * 19 ms of page faults against 3.6 ms into a reused one.
+ * The accumulators are explicit vectors: loops over private arrays vectorise worse. One row a
+ * work-item: more rows were slower (register pressure). The host reuses the output buffer
+ * (slfcl.cl Runtime.scratch), so batches do not pay page faults. docs/kernels.md has the figures.
  */
 
 #define MM (M1 * M2)
