@@ -223,13 +223,7 @@ class CPCACodec(Codec):
         return 0.0, float(min(slf.n_valid, int(np.prod(slf.radiance.shape[1:]))))
 
     def encode(self, slf, device=None, progress=None) -> bytes:
-        if self.allocation == "rd":
-            slf = as_slf(slf)
-            Y, transfer_header, var = noise_mod.coded_input(slf, self.gamma, self.noise)
-            D = int(np.prod(slf.radiance.shape[1:]))
-            return self._encode_rd(noise_mod.with_radiance(slf, Y), transfer_header,
-                                   None if var is None else var.reshape(len(Y), D))
-        return self._encode_v1(slf)
+        return self._encode_rd(as_slf(slf)) if self.allocation == "rd" else self._encode_v1(slf)
 
     def _encode_v1(self, slf) -> bytes:
         slf = as_slf(slf)
@@ -353,10 +347,10 @@ class CPCACodec(Codec):
         q = np.bincount(own[keep], minlength=K) if K else np.zeros(0, np.int64)
         return step, q, err
 
-    def _encode_rd(self, slf, transfer_header=None, V=None) -> bytes:
+    def _encode_rd(self, slf) -> bytes:
         n, m1, m2, nc = slf.radiance.shape
         D = m1 * m2 * nc
-        Hv, X, header, sections, budget, timer = rd_start(self, slf, transfer_header)
+        Hv, X, V, header, sections, budget, timer = rd_start(self, slf)
         nv = len(X)
         peak = float(np.max(np.abs(X))) if X.size else 0.0
         if nv:

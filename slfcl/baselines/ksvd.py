@@ -213,13 +213,7 @@ class KSVDCodec(Codec):
         return self.rate_knob[1:3]
 
     def encode(self, slf, device=None, progress=None) -> bytes:
-        if self.threshold == "rd":
-            slf = as_slf(slf)
-            Y, transfer_header, var = noise_mod.coded_input(slf, self.gamma, self.noise)
-            D = int(np.prod(slf.radiance.shape[1:]))
-            return self._encode_rd(noise_mod.with_radiance(slf, Y), transfer_header,
-                                   None if var is None else var.reshape(len(Y), D))
-        return self._encode_v1(slf)
+        return self._encode_rd(as_slf(slf)) if self.threshold == "rd" else self._encode_v1(slf)
 
     # ---------------------------------------------------------------------------- "rd"
 
@@ -294,10 +288,10 @@ class KSVDCodec(Codec):
         bits, err, kt, keep = plan(step)
         return step, err, kt, keep
 
-    def _encode_rd(self, slf, transfer_header=None, V=None) -> bytes:
+    def _encode_rd(self, slf) -> bytes:
         n, m1, m2, nc = slf.radiance.shape
         D = m1 * m2 * nc
-        Hv, X, header, sections, budget, timer = rd_start(self, slf, transfer_header)
+        Hv, X, V, header, sections, budget, timer = rd_start(self, slf)
         nv = len(X)
         lit = np.linalg.norm(X, axis=1) > 0
         if lit.any():

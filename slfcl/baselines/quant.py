@@ -19,7 +19,10 @@ import math
 
 import numpy as np
 
+from .. import container
+from .. import noise as noise_mod
 from ..container import FormatError
+from ..layout import Timer, geometry_parts
 
 LAMBDA_PER_BIT = math.log(2.0) / 6.0
 _UINTS = (np.uint8, np.uint16, np.uint32, np.uint64)
@@ -120,25 +123,25 @@ def solve_budget(bits_of, budget_bits, lo=1e-12, hi=1e12, iters=36) -> float:
     return math.exp(0.5 * (a + b))
 
 
-def rd_start(codec, slf, transfer_header=None) -> tuple:
-    """What both rate-distortion encoders start from: (the valid HRDFs (nv, m1, m2, C), their
-    rows X (nv, D) float64, the file's header (geometry, config and the transfer's entry when
-    ``slf`` holds the transfer's domain) and geometry sections, the bits left for the payload
-    after the file's fixed cost, a Timer)."""
-    from .. import container
-    from ..layout import Timer, geometry_parts
+def rd_start(codec, slf) -> tuple:
+    """What both rate-distortion encoders start from, the SLF's valid texels in the codec's
+    transfer (:func:`slfcl.noise.coded_input`): (the valid HRDFs (nv, m1, m2, C), their rows X
+    (nv, D) float64, their noise variance as rows (nv, D), or None without one, the file's header
+    (geometry, config and the transfer's entry) and geometry sections, the bits left for the
+    payload after the file's fixed cost, a Timer started after the transfer)."""
+    Hv, transfer_header, var = noise_mod.coded_input(slf, codec.gamma, codec.noise)
+    timer = Timer()
     n, m1, m2, nc = slf.radiance.shape
     D = m1 * m2 * nc
-    timer = Timer()
-    Hv = slf.radiance[slf.mask]
     X = Hv.reshape(len(Hv), D).astype(np.float64)
+    V = None if var is None else var.reshape(len(Hv), D)
     header, sections = geometry_parts(slf)
     header["codec"] = codec.get_config()
     if transfer_header is not None:
         header["transfer"] = transfer_header
     overhead = len(container.pack(header, sections)) + 8 * 80        # header, table, frames
     budget = max(codec.bits * len(X) * D - 8.0 * overhead, 0.0)
-    return Hv, X, header, sections, budget, timer
+    return Hv, X, V, header, sections, budget, timer
 
 
 def v1_config(cfg: dict, added: dict) -> dict:
