@@ -11,6 +11,7 @@ arrays plus one section's decompressed bytes, and nothing a size field asks for 
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -21,6 +22,8 @@ from collections.abc import Mapping
 
 import numpy as np
 import zstandard
+
+from . import strict_json
 
 __all__ = ["FormatError", "FORMAT_VERSION", "Pieces", "pack", "unpack", "save", "load", "describe"]
 
@@ -69,37 +72,10 @@ def _align(n: int) -> int:
 
 # ----------------------------------------------------------------------------------------- writing
 
-def _check_json(value, path: str, depth: int = 0) -> None:
-    """Only values that come back from JSON equal to themselves, so unpack is an exact inverse."""
-    if depth > MAX_JSON_DEPTH:
-        raise ValueError(f"header nests deeper than {MAX_JSON_DEPTH} levels at {path}")
-    if value is None or isinstance(value, (bool, str)):
-        return
-    if isinstance(value, int):
-        return
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ValueError(f"header value {path} = {value!r} is not finite (JSON has no NaN/Inf)")
-        return
-    if isinstance(value, list):
-        for i, v in enumerate(value):
-            _check_json(v, f"{path}[{i}]", depth + 1)
-        return
-    if isinstance(value, dict):
-        for k, v in value.items():
-            if not isinstance(k, str):
-                raise TypeError(f"header key {k!r} in {path} is {type(k).__name__}; JSON keys are strings")
-            _check_json(v, f"{path}[{k!r}]", depth + 1)
-        return
-    hint = " (JSON has no tuples: use a list)" if isinstance(value, tuple) else \
-        " (convert numpy scalars with int()/float())" if isinstance(value, np.generic) else ""
-    raise TypeError(f"header value {path} is {type(value).__name__}, not JSON-safe{hint}")
-
-
 def _encode_header(header) -> bytes:
     if not isinstance(header, dict):
         raise TypeError(f"header must be a dict, got {type(header).__name__}")
-    _check_json(header, "header")
+    strict_json.check_safe(header, "header", MAX_JSON_DEPTH)
     try:
         # ASCII-only text (\u escapes) so any string, lone surrogates included, round-trips.
         text = json.dumps(header, sort_keys=True, ensure_ascii=True, allow_nan=False,
@@ -151,6 +127,16 @@ class Pieces:
             yield a.reshape(-1)
 
 
+def _pick(mode: str, raw_len: int, plain: bytes, shuffled: bytes | None) -> tuple[bytes, int] | None:
+    """(stored bytes, compression code) of the smaller zstd stream (plain on a tie), or None where
+    the section stays raw: "auto" keeps it raw unless zstd makes it strictly smaller; the ratio
+    guard never triggers for real zstd output but keeps pack from writing what unpack rejects."""
+    best = (plain, ZSTD) if shuffled is None or len(plain) <= len(shuffled) else (shuffled, ZSTD_SHUFFLE)
+    if (mode == "zstd" or len(best[0]) < raw_len) and raw_len <= MAX_ZSTD_RATIO * len(best[0]):
+        return best
+    return None
+
+
 def _encode_pieces(name: str, sec: Pieces, mode: str, cctx) -> tuple[int, int, tuple, int, bytes]:
     code = _DTYPE_CODE.get((sec.dtype.kind, sec.dtype.itemsize))
     if code is None or sec.dtype.kind == "b" or sec.dtype.byteorder == ">":
@@ -167,15 +153,13 @@ def _encode_pieces(name: str, sec: Pieces, mode: str, cctx) -> tuple[int, int, t
             raise ValueError(f"section {name!r}: pieces hold {n // size} elements, shape {sec.shape} needs {raw_len // size}")
         return b"".join(out + [c.flush()])
 
-    best = None
     if mode != "none" and raw_len > 0:
-        best = stream(a.tobytes() for a in sec.arrays()), ZSTD
-        if size > 1:   # byte planes, as _shuffle makes them, one plane after another
-            sh = stream(a.view(np.uint8).reshape(-1, size)[:, k].tobytes() for k in range(size) for a in sec.arrays())
-            if len(sh) < len(best[0]):
-                best = sh, ZSTD_SHUFFLE
-    if best is not None and (mode == "zstd" or len(best[0]) < raw_len) and raw_len <= MAX_ZSTD_RATIO * len(best[0]):
-        return code, best[1], sec.shape, raw_len, best[0]
+        plain = stream(a.tobytes() for a in sec.arrays())
+        shuffled = None if size == 1 else \
+            stream(a.view(np.uint8).reshape(-1, size)[:, k].tobytes() for k in range(size) for a in sec.arrays())
+        best = _pick(mode, raw_len, plain, shuffled)     # byte planes above: as _shuffle makes them
+        if best is not None:
+            return code, best[1], sec.shape, raw_len, best[0]
     raw = b"".join(a.tobytes() for a in sec.arrays())
     if len(raw) != raw_len:
         raise ValueError(f"section {name!r}: pieces hold {len(raw) // size} elements, shape {sec.shape} needs {raw_len // size}")
@@ -202,17 +186,11 @@ def _encode_section(name: str, arr, mode: str, cctx) -> tuple[int, int, tuple, i
     else:
         raw = np.ascontiguousarray(arr, dtype=dt).tobytes()
     raw_len = len(raw)
-    comp, stored = NONE, raw
+    stored, comp = raw, NONE
     if mode != "none" and (raw_len > 0 or mode == "zstd"):
-        best = cctx.compress(raw), ZSTD
-        if dt.itemsize > 1 and raw_len > 0:
-            sh = cctx.compress(_shuffle(raw, dt.itemsize))
-            if len(sh) < len(best[0]):
-                best = sh, ZSTD_SHUFFLE
-        # "auto" keeps a section raw unless zstd makes it strictly smaller; the ratio guard can
-        # never trigger for real zstd output but keeps pack from writing what unpack rejects.
-        if (mode == "zstd" or len(best[0]) < raw_len) and raw_len <= MAX_ZSTD_RATIO * len(best[0]):
-            stored, comp = best
+        plain = cctx.compress(raw)
+        shuffled = cctx.compress(_shuffle(raw, dt.itemsize)) if dt.itemsize > 1 and raw_len > 0 else None
+        stored, comp = _pick(mode, raw_len, plain, shuffled) or (raw, NONE)
     return code, comp, tuple(int(d) for d in arr.shape), raw_len, stored
 
 
@@ -335,27 +313,8 @@ def _zeros(mv: memoryview, a: int, b: int, what: str) -> None:
 
 
 def _parse_json(text: memoryview):
-    def no_dupes(pairs):
-        d = {}
-        for k, v in pairs:
-            if k in d:
-                raise FormatError(f"duplicate key {k!r} in the JSON header")
-            d[k] = v
-        return d
-
-    def finite(s):   # the writer never emits NaN/Infinity or overflowing numbers like 1e999
-        v = float(s)
-        if not math.isfinite(v):
-            raise FormatError(f"non-finite number {s[:20]!r} in the JSON header")
-        return v
-
-    def constant(s):
-        raise FormatError(f"non-finite number {s!r} in the JSON header")
     try:
-        obj = json.loads(str(text, "utf-8"), object_pairs_hook=no_dupes, parse_float=finite,
-                         parse_constant=constant)
-    except FormatError:
-        raise
+        obj = strict_json.loads(str(text, "utf-8"))
     except UnicodeDecodeError as e:
         raise FormatError(f"JSON header is not UTF-8 (byte {PRELUDE_SIZE + e.start}): {e.reason}") from None
     except (ValueError, RecursionError) as e:    # JSONDecodeError, int digit limits, deep nesting
@@ -474,34 +433,34 @@ def _decode_section(mv: memoryview, e: _Entry, dctx) -> np.ndarray:
     return flat.reshape(e.shape)
 
 
+def _guarded(read, mv: memoryview):
+    """read(mv), the promise kept: anything that escapes the checks but a FormatError or a
+    MemoryError (a large valid file on a small machine) is a FormatError saying it is a gap."""
+    try:
+        return read(mv)
+    except (FormatError, MemoryError):
+        raise
+    except Exception as e:
+        raise FormatError(f"internal error while reading .slfc data ({type(e).__name__}: {e}); "
+                          "the file is damaged or this is a bug in slfcl") from e
+
+
 def unpack(data: bytes | memoryview) -> tuple[dict, dict[str, np.ndarray]]:
     """Inverse of :func:`pack`: (header dict, {name: array}) with the same dtypes, shapes, values
     and section order; arrays are owned, writable, C-contiguous and in native byte order.
     Raises :class:`FormatError` for anything wrong with the file, TypeError for a non-bytes input."""
-    mv = _view(data)
-    try:
+    def read(mv):
         mv, _, header, entries = _parse(mv)
         dctx = zstandard.ZstdDecompressor()
         return header, {e.name: _decode_section(mv, e, dctx) for e in entries}
-    except (FormatError, MemoryError):   # MemoryError: a large valid file on a small machine
-        raise
-    except Exception as e:   # a gap in the checks above; keep the promise, but say it is one
-        raise FormatError(f"internal error while reading .slfc data ({type(e).__name__}: {e}); "
-                          "the file is damaged or this is a bug in slfcl") from e
+    return _guarded(read, _view(data))
 
 
 def describe(data) -> dict:
     """Summary for ``slfcl info``: version, header, file bytes and per section name, dtype, shape,
     raw/stored bytes, compression, offset, crc32. Validates the structure and all CRCs but does not
     decompress; raises :class:`FormatError` like :func:`unpack`."""
-    mv = _view(data)
-    try:
-        mv, version, header, entries = _parse(mv)
-    except FormatError:
-        raise
-    except Exception as e:
-        raise FormatError(f"internal error while reading .slfc data ({type(e).__name__}: {e}); "
-                          "the file is damaged or this is a bug in slfcl") from e
+    mv, version, header, entries = _guarded(_parse, _view(data))
     secs = [e.describe() for e in entries]
     return {"version": version, "file_bytes": len(mv), "header": header, "sections": secs,
             "raw_bytes": sum(s["raw_bytes"] for s in secs),
@@ -541,21 +500,15 @@ def save(path, data: bytes) -> None:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        try:
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
-        except FileNotFoundError:
-            pass
         raise
-    try:   # make the rename itself durable (POSIX; not possible on Windows)
+    with contextlib.suppress(OSError):   # make the rename itself durable (POSIX; not on Windows)
         dfd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dfd)
-    except OSError:
-        pass
-    finally:
-        os.close(dfd)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
 
 
 def load(path) -> bytes:

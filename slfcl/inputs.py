@@ -5,7 +5,8 @@ G-buffers, frames, JSON configs): whatever a file holds, the answer is its conte
 - only regular files are opened (a FIFO would block, ``/dev/zero`` never ends), JSON at most
   ``JSON_MAX_BYTES``;
 - JSON is parsed only after its nesting depth is checked (Python's parser recurses), without NaN,
-  Infinity or a key given twice, and every field's type and range is checked where it is read;
+  Infinity, numbers beyond float range or a key given twice (:mod:`slfcl.strict_json`), and every
+  field's type and range is checked where it is read;
 - array sizes are checked against the bytes the file holds *before* anything is allocated: an
   ``.npy`` header (alone or inside an ``.npz`` member) must declare exactly the bytes that follow
   it, a compressed member at most what its compressed bytes can inflate to; an EXR's data windows
@@ -14,7 +15,6 @@ G-buffers, frames, JSON configs): whatever a file holds, the answer is its conte
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import strict_json
 from .container import FormatError
 from .quiet import captured_output as _captured_output
 
@@ -75,19 +76,6 @@ def read_bytes(path, limit: int, what: str = "file") -> bytes:
 _TOKENS = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]')
 
 
-def _constant(name):
-    raise ValueError(f"{name} is not a JSON number")
-
-
-def _no_duplicates(pairs):
-    out = {}
-    for k, v in pairs:
-        if k in out:
-            raise ValueError(f"key {k!r} appears twice")
-        out[k] = v
-    return out
-
-
 def parse_json(text, where: str, max_depth: int = JSON_MAX_DEPTH, max_bytes: int = JSON_MAX_BYTES):
     """JSON ``text`` (str or bytes) parsed: FormatError naming ``where`` if it is too large, nested
     deeper than ``max_depth``, holds NaN / Infinity or does not parse."""
@@ -110,7 +98,7 @@ def parse_json(text, where: str, max_depth: int = JSON_MAX_DEPTH, max_bytes: int
         elif t in "]}":
             depth -= 1
     try:
-        return json.loads(text, parse_constant=_constant, object_pairs_hook=_no_duplicates)
+        return strict_json.loads(text)
     except (ValueError, RecursionError) as e:
         raise FormatError(f"{where}: not valid JSON ({e})") from None
 

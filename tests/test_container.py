@@ -512,3 +512,15 @@ def test_fuzz_2000_cases(rng):
     assert r["rejected"] > 1500 and r["wrong"] == 0
     assert sum(v["cases"] for v in r["by_mutation"].values()) == 2000
     assert all(v["cases"] > 0 for v in r["by_mutation"].values())
+
+
+@pytest.mark.parametrize("text, words", [(b'{"a":1,"a":2}', "'a' appears twice"), (b'{"a":-1e999}', "'-1e999'"),
+                                         (b'{"a":[Infinity]}', "'Infinity'")])
+def test_bad_json_header_says_what(text, words):
+    """The header's JSON refusals say what and where (byte 40, where the header starts)."""
+    data = pack({"a": 1}, {})
+    b = bytearray(data[:40]) + text + bytes(C._align(40 + len(text)) - 40 - len(text))
+    struct.pack_into("<I", b, 12, len(text))
+    with pytest.raises(FormatError, match="JSON header at byte 40 does not parse") as e:
+        unpack(_refixed(b))
+    assert words in str(e.value)

@@ -547,3 +547,15 @@ def test_5_json_key_given_twice(tmp_path, rng):
                            '"meta": {}}')
     np.savez_compressed(p, **z)
     _refused(lambda: io.load_slfs(p), str(p), "'atlas_shape' appears twice")
+
+
+@pytest.mark.parametrize("number", ["1e999", "-1e999", "NaN", "-Infinity"])
+def test_5_json_number_beyond_float_range(tmp_path, rng, number):
+    """A number that overflows to infinity is refused like the Infinity constant (the .slfc header's
+    rule: both readers share slfcl.strict_json)."""
+    p = tmp_path / "s.npz"
+    io.save_slfs(p, {"a": _slf(rng, name="a")})
+    z = dict(np.load(p))
+    z["0_info"] = np.array('{"atlas_shape": [3, 4], "mapping": "concentric", "name": "a", "meta": {"x": %s}}' % number)
+    np.savez_compressed(p, **z)
+    _refused(lambda: io.load_slfs(p), str(p), "0_info", f"non-finite number {number!r}")
