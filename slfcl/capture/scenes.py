@@ -71,10 +71,6 @@ class Scene:
             hi = np.maximum(hi, np.array(b.max, np.float64).ravel()[:3])
         return lo, hi
 
-    def extent(self) -> float:
-        b = self.mi_scene.bbox()
-        return float(np.max(np.array(b.max, np.float64).ravel()[:3] - np.array(b.min, np.float64).ravel()[:3]))
-
     def __repr__(self):
         parts = ", ".join(f"{o} {r}x{c}" for o, (r, c) in self.atlas_shapes.items())
         return f"Scene({self.source}: {parts}; variant {self.variant})"
