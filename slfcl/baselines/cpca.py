@@ -54,12 +54,12 @@ from .. import transfer
 from ..cache import cached, data_key
 from ..codecs import Codec, Shader, register_codec
 from ..container import FormatError
-from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
+from ..layout import (as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
                       geometry_parts, section)
 from . import kernels
 from .float16 import quantise16
 from .quant import (LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, rd_start, solve_budget, steps_section,
-                    unzigzag, v1_config, zigzag)
+                    unzigzag, v1_config, valid_rows, zigzag)
 from .reference import shade_cpca
 
 ALLOCATIONS = ("rd", "greedy", "uniform")
@@ -227,11 +227,8 @@ class CPCACodec(Codec):
 
     def _encode_v1(self, slf) -> bytes:
         slf = as_slf(slf)
-        n, m1, m2, nc = slf.radiance.shape
-        D = m1 * m2 * nc
-        timer = Timer()
-        Hv = slf.radiance[slf.mask]
-        X = Hv.reshape(len(Hv), D).astype(np.float64)
+        Hv, X, timer = valid_rows(slf)
+        D = X.shape[1]
         nv = len(X)
         labels = cached(("cpca-kmeans", data_key(Hv), self.n_clusters, self.random_state),
                         lambda: cluster.kmeans(X.astype(np.float32), self.n_clusters, self.random_state))[0] if nv else np.zeros(0, np.int64)

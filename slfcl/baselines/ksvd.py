@@ -48,11 +48,11 @@ from .. import transfer
 from ..cache import cached, data_key
 from ..codecs import Codec, register_codec
 from ..container import FormatError
-from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from ..layout import as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
 from . import kernels
 from .float16 import quantise16
 from .quant import (LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, rd_start, solve_budget, steps_section,
-                    unzigzag, v1_config, zigzag)
+                    unzigzag, v1_config, valid_rows, zigzag)
 
 MAX_TRAIN = 20000
 THRESHOLDS = ("rd", "relative", "absolute")      # coding.THRESHOLDS and the rate-distortion plan
@@ -361,11 +361,8 @@ class KSVDCodec(Codec):
 
     def _encode_v1(self, slf) -> bytes:
         slf = as_slf(slf)
-        n, m1, m2, nc = slf.radiance.shape
-        D = m1 * m2 * nc
-        timer = Timer()
-        Hv = slf.radiance[slf.mask]
-        X = Hv.reshape(len(Hv), D).astype(np.float64)
+        Hv, X, timer = valid_rows(slf)
+        D = X.shape[1]
         norms = np.linalg.norm(X, axis=1)
         lit = np.flatnonzero(norms > 0)
         Xn = X[lit] / norms[lit, None]

@@ -123,6 +123,14 @@ def solve_budget(bits_of, budget_bits, lo=1e-12, hi=1e12, iters=36) -> float:
     return math.exp(0.5 * (a + b))
 
 
+def valid_rows(slf) -> tuple:
+    """What the baselines' v1 encoders fit: the valid HRDFs (nv, m1, m2, C), the same as rows X
+    (nv, D) float64, and a Timer started now."""
+    timer = Timer()
+    Hv = slf.radiance[slf.mask]
+    return Hv, Hv.reshape(len(Hv), int(np.prod(slf.radiance.shape[1:]))).astype(np.float64), timer
+
+
 def rd_start(codec, slf) -> tuple:
     """What both rate-distortion encoders start from, the SLF's valid texels in the codec's
     transfer (:func:`slfcl.noise.coded_input`): (the valid HRDFs (nv, m1, m2, C), their rows X
