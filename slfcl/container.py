@@ -37,7 +37,7 @@ class FormatError(ValueError):
 MAGIC = b"\x89SLF\r\n\x1a\n"
 FORMAT_VERSION = 1
 ALIGN = 8
-ZSTD_LEVEL = 9                 # measured: level 19 is 2.5 % smaller but 23x slower (docs/FORMAT.md)
+ZSTD_LEVEL = 9                 # level 19: a few % smaller, over 20x slower (docs/FORMAT.md, tools/zstd_sections.py)
 MAX_HEADER_BYTES = 16 << 20
 MAX_SECTIONS = 65535
 MAX_NAME_BYTES = 255

@@ -16,11 +16,8 @@ slice and puts the result back on the texels:
    feature (a highlight smaller than its filter) is pulled back to what the capture supports;
 4. negative outputs are clipped to zero (radiance is non-negative; the filter may undershoot).
 
-Measured (8 x 8 directions, 32 spp input against its 1024 spp capture, SLF SNR): builtin:spheres'
-sphere 15.3 -> 18.0 dB, its plane 20.2 -> 27.2; builtin:teapot's teapot 6.4 -> 8.0, its floor
-13.6 -> 20.8 (5.6 s for the 1024-texel sphere on a busy 2-core machine). ``clamp_sigma`` did not
-help there (k = 1, 2, 3: 0.0 to 1.3 dB lower); it helps where the filter erases sharp glossy
-lobes (the synthetic SLF of the tests: +1.4 to +2.6 dB), so it is an option, off by default.
+``clamp_sigma`` is off by default: it lowered the SNR of the built-in scenes' captures and helps
+only where the filter erases sharp glossy lobes (docs/baselines.md has the figures).
 
 HDR is kept: values are filtered in linear units, no tone map, no clipping at 1. The result has
 the input's texels, mask, mapping and meta (with a ``denoise`` entry); no variance (the old one

@@ -1,4 +1,4 @@
-"""The transfer function EOB codes in: y = (H + e)^g - e^g, a power law with a linear toe.
+"""The transfer function the codecs code in: y = (H + e)^g - e^g, a power law with a linear toe.
 
 Why: a coder spends its bytes where the squared error of what it codes is largest. In linear
 radiance that is the highlights, while a tone-mapped image shows errors in the mid-tones and
@@ -8,12 +8,9 @@ display transfer does, so the coder's error goes where images see it. The defaul
 the exponent of perceived lightness (CIE L* grows as the cube root of luminance); g = 1/2 would be
 the variance-stabilising transform of Monte-Carlo (Poisson-like) noise, whose variance grows
 with the radiance; either makes the noise in the coded domain far more uniform across cells than
-in radiance, which is what the noise support's test (:mod:`slfcl.rd`) and the white-noise
-estimate (:mod:`slfcl.noise`) assume.
-Measured (tools/bench_images.py's captures of builtin:spheres, 16x16 directions, 32 spp, 100:1,
-noise support on): the sphere's tone-mapped PSNR against the converged SLF 29.98 dB linear,
-34.46 dB at g = 1/2 (no support: 28.17 and 32.82); builtin:teapot-glossy at 100:1, image PSNR
-against the converged render: 37.70 dB at g = 1/2, 38.65 at g = 1/3.
+in radiance, which is what EOB's noise support and the white-noise estimate (:mod:`slfcl.noise`)
+assume. g = 1/3 measured at least as good as 1/2 on every scene probed (tools/bench_images.py;
+docs/baselines.md has the figures).
 
 The offset e = OFFSET_REL x the object's mean radiance keeps the slope finite at 0 (and the
 variance's first-order transfer, var_y = var (dy/dH)^2, finite) and makes the transfer scale

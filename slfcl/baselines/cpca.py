@@ -5,7 +5,7 @@ Encoding:
  1. K-means (:func:`slfcl.cluster.kmeans`) of the vectorised HRDFs x_i (m1*m2*C values) into ``n_clusters``;
  2. per cluster the mean mu_k and the principal components (SVD of the centred members, float64);
  3. allocation of components to clusters: ``"uniform"`` gives every cluster ``n_components``
-    (classic CPCA); ``"greedy"`` (default) spends round(n_components * K) components on the
+    (classic CPCA); ``"greedy"`` spends round(n_components * K) components on the
     clusters where each buys the most squared error per stored byte (eigenvalue / (D + n_k)
     float16 values), so ``n_components`` is a near-continuous rate knob and the bytes go where
     the error is;
@@ -33,11 +33,10 @@ capture's per-cell variance (through the transfer's derivative): component j of 
 the members' noise energy N_j = sum_d P_jd^2 sum_i var_id; rule ``"support"`` keeps it only where
 its eigenvalue (the members' energy in it) exceeds ``noise_kappa`` N_j (EOB's noise-support
 principle), rule ``"wiener"`` keeps it where the eigenvalue exceeds N_j and shrinks its weights by
-1 - N_j / eigenvalue. Measured on builtin:spheres (16 texels, 16 x 16 directions, 32 spp, SNR
-against a 512-spp capture): "wiener" +1.86 / +0.77 / +0.22 dB over "support" at 20 / 50 / 100:1.
+1 - N_j / eigenvalue ("wiener" measured above "support" on builtin:spheres: docs/baselines.md).
 
-Storage of "greedy" / "uniform" (the v1 layout; the choice: float16 everywhere with power-of-two scales where values are HDR):
-components float16 as they are (orthonormal rows, |entries| <= 1); means as float16 mantissas
+Storage of "greedy" / "uniform" (the v1 layout: float16 everywhere, with power-of-two scales
+where values are HDR): components float16 as they are (orthonormal rows, |entries| <= 1); means as float16 mantissas
 under a per-cluster exponent; per texel its cluster (uint16), an exponent (int8) and q_k float16
 weight mantissas. The container's zstd (byte-shuffled) squeezes what float16 leaves.
 Storage of "rd": the same sections but ``mean``, ``components`` and ``weight`` hold zigzag-coded
@@ -65,7 +64,7 @@ from .reference import shade_cpca
 ALLOCATIONS = ("rd", "greedy", "uniform")
 AUTO_MAX_CLUSTERS = 64
 BITS_DEFAULT = 1.6          # 20:1 for float32 radiance
-NOISE_KAPPA = 4.0           # as EOB's noise support (slfcl.rd.SUPPORT_KAPPA)
+NOISE_KAPPA = 4.0           # as EOB's noise support
 NOISE_RULES = ("support", "wiener")
 
 
@@ -86,8 +85,8 @@ def cluster_pca(X: np.ndarray, labels: np.ndarray, max_q: int):
 
 def cluster_pca_gram(X: np.ndarray, labels: np.ndarray):
     """As :func:`cluster_pca` with every component, from the eigenvectors of the smaller Gram
-    matrix (members x members or D x D; float64): many times faster than an SVD for the
-    "rd" allocation, which needs the whole spectrum of every candidate clustering."""
+    matrix (members x members or D x D; float64): cheaper than an SVD, and the "rd" allocation
+    needs the whole spectrum of every candidate clustering."""
     out = []
     D = X.shape[1]
     for k in range(int(labels.max()) + 1):

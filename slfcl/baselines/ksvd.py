@@ -9,8 +9,8 @@ own the dictionary and atoms learn shapes, as CEOB's clustering does):
     coefficients replaced by the rank-1 SVD of the residual of the HRDFs that use it (an
     unused atom is re-seeded with the worst-coded HRDF).
 Coding: OMP on the *stored* (float16) atoms until the residual is within ``tolerance`` of
-|H| (relative) or absolute, at most ``max_coefs`` atoms per HRDF: like CEOB's greedy coding,
-the count varies per texel, and ``tolerance`` is the continuous rate knob.
+|H| (relative) or absolute, at most ``max_coefs`` atoms per HRDF: the count varies per texel,
+and ``tolerance`` is the continuous rate knob.
 
 Knowledge ("rd" only; the same as EOB's, :mod:`slfcl.noise`): ``gamma`` < 1 codes the transfer's
 domain (recorded in the header; decoding takes it back). ``noise = "variance"`` uses the capture's
@@ -55,12 +55,12 @@ from .quant import (LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, rd_star
                     unzigzag, v1_config, valid_rows, zigzag)
 
 MAX_TRAIN = 20000
-THRESHOLDS = ("rd", "relative", "absolute")      # coding.THRESHOLDS and the rate-distortion plan
+THRESHOLDS = ("rd", "relative", "absolute")      # the rate-distortion plan, then the v1 OMP stops
 BITS_DEFAULT = 1.6          # 20:1 for float32 radiance
 AUTO_MAX_ATOMS = 256
 RD_MAX_COEFS = 64
 MIN_PREFIX = 8
-NOISE_KAPPA = 4.0           # as EOB's noise support (slfcl.rd.SUPPORT_KAPPA)
+NOISE_KAPPA = 4.0           # as EOB's noise support
 
 
 def omp(Dict: np.ndarray, X: np.ndarray, n_nonzero=None, tol2=None, norms2=None) -> np.ndarray:

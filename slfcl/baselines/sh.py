@@ -6,9 +6,8 @@ Encoding, per texel and channel: least squares on the m1*m2 cell-centre directio
 ``lam = regularization * trace(B^T B) / n_basis``. On the hemisphere alone the SH are far from
 orthogonal (functions even and odd in z nearly coincide), so B^T B is ill-conditioned long
 before (L+1)^2 reaches m1*m2; the damping keeps coefficients bounded (and float16-safe) and
-prefers smooth fits. Measured on glossy_slf(32, 32, 16, 16): at L = 8, regularization 0 gives
--22 dB (float16 coefficients cancelling), 1e-6 22.0 dB, 1e-4 20.5 dB, 1e-2 17.3 dB; at L = 3 all
-agree within 0.2 dB. Default 1e-6.
+prefers smooth fits. Default 1e-6: at L = 8 on glossy_slf the best of 0 to 1e-2, where 0 lets
+the float16 coefficients cancel (docs/baselines.md).
 
 Rate: ``order`` may be fractional. With L = floor(order) and f = order - L, every texel gets
 order L and the round(f * n) texels whose squared error falls most from L to L+1 get order L+1,
@@ -22,8 +21,7 @@ orthonormal basis Q of the span of its SH (the left singular vectors of the samp
 coordinate z = Q_b . x by the empirical Wiener gain max(0, 1 - s2 / z^2), s2 = sum_m Q[m, b]^2
 var_m its noise variance (var: the capture's per-cell variance through the transfer's
 derivative), then fits the SH as usual. Shrinking the SH coefficients themselves would break the
-cancellations of nearly dependent functions on the hemisphere (measured on builtin:spheres at
-20:1: 5.1 dB SNR against the converged capture, against 14.9 dB without the shrink).
+cancellations of nearly dependent functions on the hemisphere (docs/baselines.md).
 
 Storage: per texel its order (uint8) and a power-of-two exponent (int8), then its (L+1)^2 x C
 coefficients as float16 mantissas (the largest of the texel in [0.5, 1)).

@@ -1,5 +1,5 @@
 """The ``slfcl`` command line, one module per subcommand: capture and gbuffer (:mod:`.capture`),
-encode, decode, info, render, report, demo.
+encode, decode, info, render, report, demo, view.
 
 Bad input never ends in a traceback: the error is one line on stderr and the exit code is 2, and
 no output file is left half-written (every file is written to a temporary name and renamed).

@@ -1,7 +1,7 @@
 """Command-line options derived from a codec's ``__init__`` signature: one option per parameter,
 its type and default the signature's, its choices the class's ``choices``, its help the line of
-the class docstring that names it, so
-the command line never repeats (nor forgets) a codec's parameters."""
+the class docstring that names it, so the command line never repeats (nor forgets) a codec's
+parameters."""
 from __future__ import annotations
 
 import inspect
