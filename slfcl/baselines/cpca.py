@@ -5,7 +5,7 @@ Encoding:
  1. K-means (:func:`slfcl.cluster.kmeans`) of the vectorised HRDFs x_i (m1*m2*C values) into ``n_clusters``;
  2. per cluster the mean mu_k and the principal components (SVD of the centred members, float64);
  3. allocation of components to clusters: ``"uniform"`` gives every cluster ``n_components``
-    (classic CPCA); ``"greedy"`` (default) spends round(n_components * K) components on the
+    (classic CPCA); ``"greedy"`` spends round(n_components * K) components on the
     clusters where each buys the most squared error per stored byte (eigenvalue / (D + n_k)
     float16 values), so ``n_components`` is a near-continuous rate knob and the bytes go where
     the error is;
@@ -33,11 +33,10 @@ capture's per-cell variance (through the transfer's derivative): component j of 
 the members' noise energy N_j = sum_d P_jd^2 sum_i var_id; rule ``"support"`` keeps it only where
 its eigenvalue (the members' energy in it) exceeds ``noise_kappa`` N_j (EOB's noise-support
 principle), rule ``"wiener"`` keeps it where the eigenvalue exceeds N_j and shrinks its weights by
-1 - N_j / eigenvalue. Measured on builtin:spheres (16 texels, 16 x 16 directions, 32 spp, SNR
-against a 512-spp capture): "wiener" +1.86 / +0.77 / +0.22 dB over "support" at 20 / 50 / 100:1.
+1 - N_j / eigenvalue ("wiener" measured above "support" on builtin:spheres: docs/baselines.md).
 
-Storage of "greedy" / "uniform" (the v1 layout; the choice: float16 everywhere with power-of-two scales where values are HDR):
-components float16 as they are (orthonormal rows, |entries| <= 1); means as float16 mantissas
+Storage of "greedy" / "uniform" (the v1 layout: float16 everywhere, with power-of-two scales
+where values are HDR): components float16 as they are (orthonormal rows, |entries| <= 1); means as float16 mantissas
 under a per-cluster exponent; per texel its cluster (uint16), an exponent (int8) and q_k float16
 weight mantissas. The container's zstd (byte-shuffled) squeezes what float16 leaves.
 Storage of "rd": the same sections but ``mean``, ``components`` and ``weight`` hold zigzag-coded
@@ -54,18 +53,18 @@ from .. import transfer
 from ..cache import cached, data_key
 from ..codecs import Codec, Shader, register_codec
 from ..container import FormatError
-from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
+from ..layout import (as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
                       geometry_parts, section)
 from . import kernels
 from .float16 import quantise16
 from .quant import (LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, rd_start, solve_budget, steps_section,
-                    unzigzag, v1_config, zigzag)
+                    unzigzag, v1_config, valid_rows, zigzag)
 from .reference import shade_cpca
 
 ALLOCATIONS = ("rd", "greedy", "uniform")
 AUTO_MAX_CLUSTERS = 64
 BITS_DEFAULT = 1.6          # 20:1 for float32 radiance
-NOISE_KAPPA = 4.0           # as EOB's noise support (slfcl.rd.SUPPORT_KAPPA)
+NOISE_KAPPA = 4.0           # as EOB's noise support
 NOISE_RULES = ("support", "wiener")
 
 
@@ -86,8 +85,8 @@ def cluster_pca(X: np.ndarray, labels: np.ndarray, max_q: int):
 
 def cluster_pca_gram(X: np.ndarray, labels: np.ndarray):
     """As :func:`cluster_pca` with every component, from the eigenvectors of the smaller Gram
-    matrix (members x members or D x D; float64): many times faster than an SVD for the
-    "rd" allocation, which needs the whole spectrum of every candidate clustering."""
+    matrix (members x members or D x D; float64): cheaper than an SVD, and the "rd" allocation
+    needs the whole spectrum of every candidate clustering."""
     out = []
     D = X.shape[1]
     for k in range(int(labels.max()) + 1):
@@ -223,21 +222,12 @@ class CPCACodec(Codec):
         return 0.0, float(min(slf.n_valid, int(np.prod(slf.radiance.shape[1:]))))
 
     def encode(self, slf, device=None, progress=None) -> bytes:
-        if self.allocation == "rd":
-            slf = as_slf(slf)
-            Y, transfer_header, var = noise_mod.coded_input(slf, self.gamma, self.noise)
-            D = int(np.prod(slf.radiance.shape[1:]))
-            return self._encode_rd(noise_mod.with_radiance(slf, Y), transfer_header,
-                                   None if var is None else var.reshape(len(Y), D))
-        return self._encode_v1(slf)
+        return self._encode_rd(as_slf(slf)) if self.allocation == "rd" else self._encode_v1(slf)
 
     def _encode_v1(self, slf) -> bytes:
         slf = as_slf(slf)
-        n, m1, m2, nc = slf.radiance.shape
-        D = m1 * m2 * nc
-        timer = Timer()
-        Hv = slf.radiance[slf.mask]
-        X = Hv.reshape(len(Hv), D).astype(np.float64)
+        Hv, X, timer = valid_rows(slf)
+        D = X.shape[1]
         nv = len(X)
         labels = cached(("cpca-kmeans", data_key(Hv), self.n_clusters, self.random_state),
                         lambda: cluster.kmeans(X.astype(np.float32), self.n_clusters, self.random_state))[0] if nv else np.zeros(0, np.int64)
@@ -353,10 +343,10 @@ class CPCACodec(Codec):
         q = np.bincount(own[keep], minlength=K) if K else np.zeros(0, np.int64)
         return step, q, err
 
-    def _encode_rd(self, slf, transfer_header=None, V=None) -> bytes:
+    def _encode_rd(self, slf) -> bytes:
         n, m1, m2, nc = slf.radiance.shape
         D = m1 * m2 * nc
-        Hv, X, header, sections, budget, timer = rd_start(self, slf, transfer_header)
+        Hv, X, V, header, sections, budget, timer = rd_start(self, slf)
         nv = len(X)
         peak = float(np.max(np.abs(X))) if X.size else 0.0
         if nv:

@@ -9,8 +9,8 @@ own the dictionary and atoms learn shapes, as CEOB's clustering does):
     coefficients replaced by the rank-1 SVD of the residual of the HRDFs that use it (an
     unused atom is re-seeded with the worst-coded HRDF).
 Coding: OMP on the *stored* (float16) atoms until the residual is within ``tolerance`` of
-|H| (relative) or absolute, at most ``max_coefs`` atoms per HRDF: like CEOB's greedy coding,
-the count varies per texel, and ``tolerance`` is the continuous rate knob.
+|H| (relative) or absolute, at most ``max_coefs`` atoms per HRDF: the count varies per texel,
+and ``tolerance`` is the continuous rate knob.
 
 Knowledge ("rd" only; the same as EOB's, :mod:`slfcl.noise`): ``gamma`` < 1 codes the transfer's
 domain (recorded in the header; decoding takes it back). ``noise = "variance"`` uses the capture's
@@ -48,19 +48,19 @@ from .. import transfer
 from ..cache import cached, data_key
 from ..codecs import Codec, register_codec
 from ..container import FormatError
-from ..layout import Timer, as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
+from ..layout import as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
 from . import kernels
 from .float16 import quantise16
 from .quant import (LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, rd_start, solve_budget, steps_section,
-                    unzigzag, v1_config, zigzag)
+                    unzigzag, v1_config, valid_rows, zigzag)
 
 MAX_TRAIN = 20000
-THRESHOLDS = ("rd", "relative", "absolute")      # coding.THRESHOLDS and the rate-distortion plan
+THRESHOLDS = ("rd", "relative", "absolute")      # the rate-distortion plan, then the v1 OMP stops
 BITS_DEFAULT = 1.6          # 20:1 for float32 radiance
 AUTO_MAX_ATOMS = 256
 RD_MAX_COEFS = 64
 MIN_PREFIX = 8
-NOISE_KAPPA = 4.0           # as EOB's noise support (slfcl.rd.SUPPORT_KAPPA)
+NOISE_KAPPA = 4.0           # as EOB's noise support
 
 
 def omp(Dict: np.ndarray, X: np.ndarray, n_nonzero=None, tol2=None, norms2=None) -> np.ndarray:
@@ -213,13 +213,7 @@ class KSVDCodec(Codec):
         return self.rate_knob[1:3]
 
     def encode(self, slf, device=None, progress=None) -> bytes:
-        if self.threshold == "rd":
-            slf = as_slf(slf)
-            Y, transfer_header, var = noise_mod.coded_input(slf, self.gamma, self.noise)
-            D = int(np.prod(slf.radiance.shape[1:]))
-            return self._encode_rd(noise_mod.with_radiance(slf, Y), transfer_header,
-                                   None if var is None else var.reshape(len(Y), D))
-        return self._encode_v1(slf)
+        return self._encode_rd(as_slf(slf)) if self.threshold == "rd" else self._encode_v1(slf)
 
     # ---------------------------------------------------------------------------- "rd"
 
@@ -294,10 +288,10 @@ class KSVDCodec(Codec):
         bits, err, kt, keep = plan(step)
         return step, err, kt, keep
 
-    def _encode_rd(self, slf, transfer_header=None, V=None) -> bytes:
+    def _encode_rd(self, slf) -> bytes:
         n, m1, m2, nc = slf.radiance.shape
         D = m1 * m2 * nc
-        Hv, X, header, sections, budget, timer = rd_start(self, slf, transfer_header)
+        Hv, X, V, header, sections, budget, timer = rd_start(self, slf)
         nv = len(X)
         lit = np.linalg.norm(X, axis=1) > 0
         if lit.any():
@@ -367,11 +361,8 @@ class KSVDCodec(Codec):
 
     def _encode_v1(self, slf) -> bytes:
         slf = as_slf(slf)
-        n, m1, m2, nc = slf.radiance.shape
-        D = m1 * m2 * nc
-        timer = Timer()
-        Hv = slf.radiance[slf.mask]
-        X = Hv.reshape(len(Hv), D).astype(np.float64)
+        Hv, X, timer = valid_rows(slf)
+        D = X.shape[1]
         norms = np.linalg.norm(X, axis=1)
         lit = np.flatnonzero(norms > 0)
         Xn = X[lit] / norms[lit, None]
