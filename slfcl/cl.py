@@ -9,7 +9,10 @@ always first) with the scene's compile-time constants prepended as ``#define`` l
 binary cache on the source, and has served stale binaries when only ``-D`` options changed.
 ``import slfcl`` never needs OpenCL; :func:`get_runtime` raises ``RuntimeError`` saying what to
 install when it is missing. Every kernel runs through :meth:`Runtime.launch` (one launch) or
-:meth:`Runtime.launch_batched` (items streamed in bounded launches).
+:meth:`Runtime.launch_batched` (items streamed in bounded launches), and every buffer and copy
+between host and device through the Runtime (:meth:`Runtime.to_device`, :meth:`Runtime.upload`,
+:meth:`Runtime.download`, :meth:`Runtime.wrap`, :class:`KeptBuffers`): no other module calls
+pyopencl.
 """
 from __future__ import annotations
 
@@ -223,18 +226,37 @@ class Runtime:
             d_out = self.scratch((e - s) * per_item * out.itemsize)
             self.launch(kern, (e - s) * work_items, *batch_args(s, e), np.int32(e - s), d_out,
                         preferred=preferred, profile=profile)
-            self.cl.enqueue_copy(self.queue, out[s:e], d_out)   # blocking: d_out is free again after
+            self.download(d_out, out[s:e])      # blocking: d_out is free again after
         return out
 
     def scratch(self, nbytes: int):
-        """A device buffer of at least ``nbytes``, reused by this thread's batched launches:
-        writing into a fresh buffer first faults in every page (measured with PoCL: 50 MB took
-        19 ms fresh, 3.6 ms reused); one buffer, grown as needed, holds at most one batch."""
-        buf = getattr(self._local, "scratch", None)    # thread-local: freed with its thread
-        if buf is None or buf.size < nbytes:
-            self._local.scratch = None                  # release the smaller one first
-            buf = self._local.scratch = self.empty(nbytes)
+        """A device buffer of at least ``nbytes``, reused by this thread's batched launches (one
+        buffer, grown as needed, holds at most one batch; see :class:`KeptBuffers`)."""
+        kept = getattr(self._local, "kept", None)      # thread-local: freed with its thread
+        if kept is None:
+            kept = self._local.kept = KeptBuffers(self)
+        return kept.device("scratch", nbytes)
+
+    def kept_buffers(self) -> "KeptBuffers":
+        """A fresh set of named buffers kept for reuse (a renderer's frame buffers)."""
+        return KeptBuffers(self)
+
+    def upload(self, buf, a: np.ndarray):
+        """``a`` copied into the device buffer ``buf`` (blocking: ``a`` may be a temporary) -> ``buf``."""
+        a = np.ascontiguousarray(a)
+        if a.nbytes:
+            self.cl.enqueue_copy(self.queue, buf, a)
         return buf
+
+    def download(self, buf, out: np.ndarray) -> np.ndarray:
+        """The start of ``buf`` read into the C-contiguous host array ``out`` (blocking) -> ``out``."""
+        if out.nbytes:
+            self.cl.enqueue_copy(self.queue, out, buf)
+        return out
+
+    def fill(self, buf, pattern: np.ndarray, nbytes: int):
+        """The first ``nbytes`` of ``buf`` set to repeats of ``pattern`` (enqueued) -> its event."""
+        return self.cl.enqueue_fill_buffer(self.queue, buf, pattern, 0, int(nbytes))
 
     def to_device(self, a: np.ndarray):
         a = np.ascontiguousarray(a)
@@ -278,10 +300,41 @@ class Runtime:
         return a
 
     def to_host(self, buf, shape, dtype) -> np.ndarray:
-        out = np.empty(shape, dtype)
-        if out.nbytes:
-            self.cl.enqueue_copy(self.queue, out, buf)
-        return out
+        """A new host array of ``shape`` and ``dtype`` read from the start of ``buf`` (blocking)."""
+        return self.download(buf, np.empty(shape, dtype))
+
+
+class KeptBuffers:
+    """Named device buffers and host arrays of one user (a renderer's frames, a thread's batched
+    launches), each kept for the next use and grown as needed: writing into a fresh buffer first
+    faults in every page (with PoCL a 50 MB buffer takes about five times as long fresh as
+    reused), so a frame's buffers are allocated once, not per frame."""
+
+    def __init__(self, rt: Runtime):
+        self.rt = rt
+        self._device: dict = {}
+        self._host: dict = {}
+
+    def device(self, key: str, nbytes: int):
+        """The device buffer ``key`` of at least ``nbytes`` (its contents are the last user's)."""
+        buf = self._device.get(key)
+        if buf is None or buf.size < nbytes:
+            self._device.pop(key, None)               # the smaller one is released first
+            buf = self._device[key] = self.rt.empty(nbytes)
+        return buf
+
+    def upload(self, key: str, a: np.ndarray):
+        """``a`` copied into the kept device buffer ``key`` (blocking) -> that buffer."""
+        a = np.ascontiguousarray(a)
+        return self.rt.upload(self.device(key, a.nbytes), a)
+
+    def download(self, key: str, buf, shape, dtype) -> np.ndarray:
+        """``buf`` read into the kept host array ``key`` of ``shape`` and ``dtype`` (blocking):
+        overwritten by the next download of ``key``, so callers copy what they return."""
+        a = self._host.get(key)
+        if a is None or a.shape != tuple(shape) or a.dtype != dtype:
+            a = self._host[key] = np.empty(shape, dtype)
+        return self.rt.download(buf, a)
 
 
 _runtimes: dict = {}
@@ -303,11 +356,3 @@ def get_runtime(device=None) -> Runtime:
         if key not in _runtimes:
             _runtimes[key] = Runtime(dev)
         return _runtimes[key]
-
-
-def opencl_available() -> tuple[bool, str]:
-    """(True, device name) if a kernel can run here, else (False, why)."""
-    try:
-        return True, get_runtime().device.name
-    except RuntimeError as e:
-        return False, str(e)

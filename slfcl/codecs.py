@@ -1,6 +1,6 @@
 """Codecs behind one numcodecs-style interface, and their registry.
 
-Each codec is one module (:mod:`slfcl.eob_codec`, :mod:`slfcl.baselines.cpca`, ``sh``, ``ksvd``)
+Each codec is one module (:mod:`slfcl.eob.codec`, :mod:`slfcl.baselines.cpca`, ``sh``, ``ksvd``)
 built on the file-layout and validation helpers of :mod:`slfcl.layout`.
 
 A codec has a ``codec_id``, JSON-safe ``get_config()`` / ``from_config()``, equality by config,
@@ -57,19 +57,33 @@ def _codec_id(header: dict):
 
 
 @dataclass(frozen=True)
-class Shader:
-    """How :class:`slfcl.render.Renderer` shades a codec's files straight from their codes.
+class CellCache:
+    """A codec's use of the renderer's cell cache (cells.cl: each texel's direction cells that a
+    frame looks at decoded once, then interpolated per pixel): its decode pass, kernel ``kernel``
+    of the .cl file ``file``, which writes the wanted cells' values from the codes. Its arguments
+    after the cache records are what the codec's ``cell_tables`` lists."""
+    file: str
+    kernel: str
 
-    files    the program's .cl files (after common.cl), each file after those it uses
+
+@dataclass(frozen=True)
+class Shader:
+    """The passes by which :class:`slfcl.render.Renderer` shades a codec's files straight from
+    their codes: a single pass (``kernel``, every pixel from the codes) and, with ``cells``, the
+    cell cache (the renderer's default; the same image up to float rounding).
+
+    files    the single pass's .cl files (after common.cl), each file after those it uses; the
+             last holds ``kernel``, the others (the texel files) go into the cell cache's program
     kernel   (pix_object, pix_uv, pix_dir, objects, n_objects, atlas, *tables, n_pix, out) -> (NC, P)
              radiance (footprint.cl's GBUFFER: the G-buffer's arrays, the objects in planes)
     tables   the names of the tables it reads, in argument order: keys of ``shading_tables``
     refs     per column of the ``records`` table (one int4 per valid texel): the table whose rows
              it counts, shifted when the objects of a scene are concatenated, or None
     bound    the compile-time constant that gets the scene's largest ``records[:, 2]`` (a bound
-             against damaged tables), if any
+             against damaged tables, and the cap of a level of detail), if any
     defines  further compile-time constants
     twin     the kernel's float64 twin: twin(obj, uv, view_dir, objects, atlas, (m1, m2, C), **tables)
+    cells    the codec's decode pass for the cell cache, if it has one
     """
     files: tuple
     kernel: str
@@ -78,6 +92,15 @@ class Shader:
     refs: tuple = ()
     bound: str | None = None
     defines: dict = field(default_factory=dict)
+    cells: CellCache | None = None
+
+    @property
+    def cell_files(self) -> tuple:
+        """The cell cache's program: the texel files (cells_finish shades a pixel the cache missed
+        from the codes, as the single pass does), cells.cl, then the decode pass's file."""
+        if self.cells is None:
+            raise ValueError("this shader has no cell cache")
+        return (*self.files[:-1], "cells.cl", self.cells.file)
 
 
 class Codec:
@@ -118,6 +141,20 @@ class Codec:
         """The tables :attr:`shader` reads of one file (``shader.tables``, float32 but ``records``
         (n_valid, 4) int64) and its ``geometry`` (as :func:`slfcl.layout.geometry_from`)."""
         raise NotImplementedError(f"{cls.__name__} has no shader: decode its files and shade the light field")
+
+    @staticmethod
+    def cell_tables(tables: dict, texel_object) -> list:
+        """The arguments of ``shader.cells``'s decode kernel after the cache records, from the
+        scene's concatenated shading tables and each texel's object slot: arrays, or the name of a
+        shading table (passed as the renderer already holds it)."""
+        raise NotImplementedError("this codec's shader has no cell cache")
+
+    @classmethod
+    def lod_error_bound(cls, tables: dict, cap: int, channels: int):
+        """(n_texels,) bound on what shading each texel from at most ``cap`` of its coefficients
+        changes in its coded values, from the scene's shading tables; a codec whose shader caps
+        its codes (``shader.bound``) and can bound the change overrides it."""
+        raise ValueError(f"{cls.codec_id!r} files declare no bound on a level of detail's error")
 
     @classmethod
     def parts(cls, data) -> tuple[dict, dict]:

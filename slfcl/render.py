@@ -3,34 +3,34 @@
 ``Renderer(objects)`` takes, per object name, the content of a .slfc file or an uncompressed
 SurfaceLightField, and shades any G-buffer of those objects: ``image = renderer.render(gbuffer)``;
 ``renderer.timing`` then holds the kernel time (OpenCL profiling) and the wall time including
-transfers, in milliseconds. A file is shaded straight from its codes by the shader its codec
-declares (:class:`slfcl.codecs.Shader`: EOB's ``shade_eob``, CPCA's ``shade_cpca``); an
-uncompressed SLF by ``shade_raw``, the same interpolation on raw radiance, so image error splits
-into capture/interpolation error and codec error. Every shader shares footprint.cl's texel and
-direction lookup. The scene's tables are built once and kept on the device, and so are a frame's
-buffers, for the next frame.
+transfers, in milliseconds. A file is shaded straight from its codes by the passes its codec's
+shader declares (:class:`slfcl.codecs.Shader`); an uncompressed SLF by ``shade_raw``, the same
+interpolation on raw radiance, so image error splits into capture/interpolation error and codec
+error. Every shader shares footprint.cl's texel and direction lookup. The scene's tables are built
+once and kept on the device, and so are a frame's buffers (:class:`slfcl.cl.KeptBuffers`), for
+the next frame.
 
-Files of a codec that provides a decode pass of direction cells (``cell_decoder`` and
-``cell_tables``: EOB and CPCA) are shaded through a per-frame cache of decoded cells (cells.cl:
-each texel's cells that the frame looks at decoded once, then interpolated per pixel, all on the
-device), with the image of the codec's single-pass shader (``cell_cache=False``) up to float
-rounding. Where the device shares host memory (a CPU device) the kernels read the G-buffer's
-arrays and write the returned frame in place. ``render(gb, lod=N)`` shades from the
-first N coefficients of each texel (stored in order of significance: a coarser code, see
-:func:`lod_error_bound`).
+A shader that declares a cell cache (``Shader.cells``: a decode pass of direction cells and the
+codec's ``cell_tables``) is run through it by default: per frame, each texel's cells that the
+frame looks at are decoded once, then interpolated per pixel, all on the device (cells.cl), with
+the image of the single pass (``cell_cache=False``) up to float rounding. Where the device shares
+host memory (a CPU device) the kernels read the G-buffer's arrays and write the returned frame in
+place. ``render(gb, lod=N)`` shades from the first N coefficients of each texel (a codec stores
+them in order of significance: a coarser code); :meth:`Renderer.lod_error_bound` asks the codec
+what that can change.
 """
 from __future__ import annotations
 
 import threading
 import time
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 
 from . import container, reference
 from .cl import get_runtime
 from .codecs import Shader, codec_class
-from .container import FormatError
 from .gbuffer import GBuffer
 from .slf import SurfaceLightField, atlas_image
 
@@ -113,99 +113,107 @@ def concatenate_tables(shader: Shader, parts: list) -> dict:
     return tables
 
 
+@dataclass
+class SceneTables:
+    """What every shader of a scene reads: the geometry of :func:`scene_geometry`, the class whose
+    shader shades the objects (their codec, or :class:`RawSLF`) and its concatenated tables."""
+    names: list
+    source: type
+    objects: np.ndarray
+    atlas: np.ndarray
+    shape: tuple
+    tables: dict
+    texel_object: np.ndarray      # (n_valid,) int32: each valid texel's object slot
+
+    @property
+    def codec_id(self) -> str:
+        return self.source.codec_id
+
+    @property
+    def shader(self) -> Shader:
+        return self.source.shader
+
+    @property
+    def bound(self) -> int:
+        """The value of the shader's ``bound`` constant (the largest ``records[:, 2]``, at least
+        1), 0 for a shader without one."""
+        if not self.shader.bound:
+            return 0
+        records = self.tables["records"]
+        return max(int(records[:, 2].max()) if len(records) else 0, 1)
+
+
+def scene_tables(objects: dict) -> SceneTables:
+    """The tables of a scene of ``objects`` ({name: .slfc content or SurfaceLightField}): all
+    compressed by one codec, or all uncompressed, all of one HRDF shape."""
+    if not objects:
+        raise ValueError("the renderer needs at least one object")
+    if len({isinstance(v, SurfaceLightField) for v in objects.values()}) != 1:
+        raise ValueError("give either compressed (.slfc bytes) or uncompressed objects, not both")
+    names = list(objects)
+    classes, parts = zip(*(shading_tables(k, v) for k, v in objects.items()))
+    ids = sorted({c.codec_id for c in classes})
+    if len(ids) != 1:
+        raise ValueError(f"one scene, one codec: the objects hold {', '.join(ids)}")
+    geometries = [t["geometry"] for t in parts]
+    obj_rows, atlas, shape = scene_geometry(names, geometries)
+    tables = concatenate_tables(classes[0].shader, list(parts))
+    per_object = [len(t["records"]) if "records" in t else int(g["mask"].sum()) for t, g in zip(parts, geometries)]
+    texel_object = np.repeat(np.arange(len(parts), dtype=np.int32), per_object)
+    return SceneTables(names, classes[0], obj_rows, atlas, shape, tables, texel_object)
+
+
+# The kernels of cells.cl, besides the codec's decode pass.
+CELL_KERNELS = ("cells_sample", "cells_need", "cells_place", "cells_atlas", "cells_shade", "cells_finish")
+
+
 class Renderer:
     """Shades G-buffers of a fixed set of objects (all with the same m1 x m2 x C, all of one codec
-    or all uncompressed).
+    or all uncompressed: ``codec_id`` says which, "raw" for uncompressed).
 
-    objects    {name: content of a .slfc file, or a SurfaceLightField}
-    device     as :func:`slfcl.cl.get_runtime`
-    codec_id   if given, the codec every object must hold (a check for callers comparing one codec)
+    objects      {name: content of a .slfc file, or a SurfaceLightField}
+    device       as :func:`slfcl.cl.get_runtime`
+    cell_cache   run the shader's cell cache where it declares one (else its single pass)
+    need_stride  the cell cache samples every need_stride-th pixel in each direction for the
+                 cells a frame needs; margin: cells added around each texel's window
     """
 
-    def __init__(self, objects: dict, device=None, codec_id: str | None = None, cell_cache: bool = True,
-                 need_stride: int = 4, margin: int = 1):
-        if not objects:
-            raise ValueError("the renderer needs at least one object")
-        if len({isinstance(v, SurfaceLightField) for v in objects.values()}) != 1:
-            raise ValueError("give either compressed (.slfc bytes) or uncompressed objects, not both")
-        if codec_id is not None and isinstance(next(iter(objects.values())), SurfaceLightField):
-            raise ValueError(f"{type(self).__name__} shades {codec_id!r} files; shade uncompressed SLFs "
-                             "with slfcl.render.Renderer")
-        self.rt = get_runtime(device)
-        self.names = list(objects)
-        classes, parts = zip(*(shading_tables(k, v) for k, v in objects.items()))
-        ids = sorted({c.codec_id for c in classes})
-        if codec_id is not None and ids != [codec_id]:
-            raise FormatError(f"{type(self).__name__} shades {codec_id!r} files; these hold {', '.join(ids)}")
-        if len(ids) != 1:
-            raise ValueError(f"one scene, one codec: the objects hold {', '.join(ids)}")
-        self.codec_id = ids[0]
-        self.shader = classes[0].shader
-        self.objects, self.atlas, shape = scene_geometry(self.names, [t["geometry"] for t in parts])
-        self.m1, self.m2, self.channels = shape
-        self.tables = concatenate_tables(self.shader, list(parts))
-        defines = {"M1": self.m1, "M2": self.m2, "NC": self.channels, **self.shader.defines}
-        if self.shader.bound:
-            records = self.tables["records"]
-            defines[self.shader.bound] = max(int(records[:, 2].max()) if len(records) else 0, 1)
-        self.kernel = self.rt.kernel(self.shader.files, self.shader.kernel, defines)
-        self._defines = defines
-        # footprint.cl's GBUFFER after the pixels: the objects in planes (rows, cols, first entry), the atlas
-        self._geometry = [self.rt.to_device(np.ascontiguousarray(self.objects[:, :3].T)), np.int32(len(self.objects)),
-                          self.rt.to_device(self.atlas)]
-        self._device_tables = [self.rt.to_device(a) for a in self.tables.values()]
-        self.maxk = defines.get(self.shader.bound, 0) if self.shader.bound else 0
-        # The cell cache (cells.cl) for a codec that provides its decode pass (cell_decoder: the
-        # file and kernel; cell_tables: their tables after the cache records)
-        decoder = getattr(classes[0], "cell_decoder", None)
-        self.cell_cache = bool(cell_cache) and decoder is not None
+    def __init__(self, objects: dict, device=None, cell_cache: bool = True, need_stride: int = 4, margin: int = 1):
         for k, v in (("need_stride", need_stride), ("margin", margin)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if k == "need_stride" else 0):
                 raise ValueError(f"{k} must be an int >= {1 if k == 'need_stride' else 0}, not {v!r}")
         self.need_stride, self.margin = int(need_stride), int(margin)
+        scene = scene_tables(objects)
+        self.rt = rt = get_runtime(device)
+        self.names, self.codec_id, self.shader = scene.names, scene.codec_id, scene.shader
+        self._source = scene.source
+        self.objects, self.atlas, self.tables = scene.objects, scene.atlas, scene.tables
+        self.m1, self.m2, self.channels = scene.shape
+        self.maxk = scene.bound
+        defines = {"M1": self.m1, "M2": self.m2, "NC": self.channels, **self.shader.defines}
+        if self.shader.bound:
+            defines[self.shader.bound] = self.maxk
+        self._defines = defines
+        self.kernel = rt.kernel(self.shader.files, self.shader.kernel, defines)
+        # footprint.cl's GBUFFER after the pixels: the objects in planes (rows, cols, first entry), the atlas
+        self._geometry = [rt.to_device(np.ascontiguousarray(self.objects[:, :3].T)), np.int32(len(self.objects)),
+                          rt.to_device(self.atlas)]
+        self._device_tables = [rt.to_device(a) for a in self.tables.values()]
+        self._kept = rt.kept_buffers()
+        self.cell_cache = bool(cell_cache) and self.shader.cells is not None
         if self.cell_cache:
-            files = (*self.shader.files[:-1], "cells.cl", decoder[0])   # the texel file, less shade.cl
-            self._cells = {k: self.rt.kernel(files, k, defines) for k in (
-                "cells_sample", "cells_need", "cells_place", "cells_atlas", "cells_shade", "cells_finish")}
-            self._cells["decode"] = self.rt.kernel(files, decoder[1], defines)
-            per_object = [len(t["records"]) for t in parts]
-            texel_object = np.repeat(np.arange(len(parts), dtype=np.int32), per_object)
+            files = self.shader.cell_files
+            self._cells = {k: rt.kernel(files, k, defines) for k in CELL_KERNELS}
+            self._cells["decode"] = rt.kernel(files, self.shader.cells.kernel, defines)
+            # the decode pass's tables: a name is the single pass's table, already on the device
             dev = dict(zip(self.tables, self._device_tables))
-            self._decode_tables = [dev[a] if isinstance(a, str) else self.rt.to_device(a)
-                                   for a in classes[0].cell_tables(self.tables, texel_object)]
+            self._decode_tables = [dev[a] if isinstance(a, str) else rt.to_device(a)
+                                   for a in self._source.cell_tables(self.tables, scene.texel_object)]
             nt = max(len(self.tables["records"]), 1)
             # values the cache holds (grown to what a frame's windows take, for the next frame)
             self._cache_capacity = min(nt * self.m1 * self.m2 * self.channels, 1 << 22)
         self.timing: dict = {}
-        self._frame_buffers: dict = {}
         self._lock = threading.Lock()
-
-    def _buffer(self, key: str, nbytes: int):
-        """The device buffer ``key`` of at least ``nbytes``, kept for the next frames: a fresh
-        allocation per frame is first touched page by page (measured on the demo view at 1280x720:
-        about 20 ms of a frame's wall time, more when renderers take turns)."""
-        buf = self._frame_buffers.get(key)
-        if buf is None or buf.size < nbytes:
-            buf = self._frame_buffers[key] = self.rt.empty(nbytes)
-        return buf
-
-    def _upload(self, key: str, a: np.ndarray):
-        """``a`` copied into the kept device buffer ``key`` (blocking: ``a`` may be a temporary)."""
-        a = np.ascontiguousarray(a)
-        buf = self._buffer(key, a.nbytes)
-        if a.nbytes:
-            self.rt.cl.enqueue_copy(self.rt.queue, buf, a)
-        return buf
-
-    def _download(self, key: str, buf, shape, dtype) -> np.ndarray:
-        """``buf`` read into a kept host array ``key`` (the same first-touch cost on this side):
-        overwritten by the next frame, so callers copy what they return."""
-        a = self._frame_buffers.get("host " + key)
-        if a is None or a.shape != tuple(shape) or a.dtype != dtype:
-            a = self._frame_buffers["host " + key] = np.empty(shape, dtype)
-        if a.nbytes:
-            self.rt.cl.enqueue_copy(self.rt.queue, a, buf)
-        return a
 
     def _slots(self, gb: GBuffer) -> np.ndarray:
         """(P,) int32 object slot of each pixel (by name), -1 for the background and for objects
@@ -231,8 +239,9 @@ class Renderer:
         if self.rt.shares_host_memory:      # the device reads the G-buffer's own arrays (no copy)
             self._frame_arrays = [np.ascontiguousarray(a) for a in (self._slots(gb), gb.uv, gb.view_dir)]  # kept alive
             return [self.rt.wrap(a) for a in self._frame_arrays] + self._geometry
-        return [self._upload("pix_object", self._slots(gb)), self._upload("pix_uv", gb.uv),
-                self._upload("pix_dir", gb.view_dir), *self._geometry]
+        kept = self._kept
+        return [kept.upload("pix_object", self._slots(gb)), kept.upload("pix_uv", gb.uv),
+                kept.upload("pix_dir", gb.view_dir), *self._geometry]
 
     def _cap(self, lod) -> int:
         if lod is None:
@@ -247,7 +256,7 @@ class Renderer:
 
     def render(self, gb: GBuffer, lod: int | None = None) -> np.ndarray:
         """(H, W, C) float32 radiance of the G-buffer's view; ``lod``: at most that many
-        coefficients per texel (EOB), None for all. One frame at a time (the frame's device
+        coefficients per texel (a shader with a ``bound``: EOB's, CPCA's), None for all. One frame at a time (the frame's device
         buffers are kept for the next: calls from several threads wait for each other)."""
         with self._lock:
             return self._render(gb, lod)
@@ -261,12 +270,12 @@ class Renderer:
         if self.cell_cache:
             events, img = self._render_cells(pix, gb.shape, cap)
         else:
-            d_out = self._buffer("out", n * self.channels * 4)
+            d_out = self._kept.device("out", n * self.channels * 4)
             kernel = self.kernel
             if cap < self.maxk:       # the single pass takes the cap as its bound (one build per cap)
                 kernel = rt.kernel(self.shader.files, self.shader.kernel, {**self._defines, self.shader.bound: cap})
             events = {"shade": rt.launch(kernel, n, *pix, *self._device_tables, np.int32(n), d_out)} if n else {}
-            img = np.stack(self._download("out", d_out, (self.channels, n), np.float32), axis=-1)  # channel planes
+            img = np.stack(self._kept.download("out", d_out, (self.channels, n), np.float32), axis=-1)  # channel planes
         img = img.reshape(*gb.shape, self.channels)
         ms = {k: 1e-6 * (ev.profile.end - ev.profile.start) for k, ev in events.items()}
         self.timing = {"kernel_ms": sum(ms.values()), "wall_ms": 1e3 * (time.perf_counter() - t0), "passes_ms": ms}
@@ -275,7 +284,7 @@ class Renderer:
     def _render_cells(self, pix, shape, cap) -> tuple[dict, np.ndarray]:
         """The launches of cells.cl (its header says the steps), all enqueued at once: the host
         waits once, for the frame -> their events, (P, C) radiance."""
-        rt, cl = self.rt, self.rt.cl
+        rt, kept = self.rt, self._kept
         h, w = shape
         n, s = h * w, self.need_stride
         nc = self.channels
@@ -285,24 +294,24 @@ class Renderer:
             self.cache_stats = {"cells": 0, "texels": 0, "missed_pixels": 0}
             return {}, img
         k = self._cells
-        need = self._buffer("need", nt * 16)
-        ev = {"fill": cl.enqueue_fill_buffer(rt.queue, need, np.array([self.m1, -1, self.m2, -1], np.int32), 0, nt * 16)}
+        need = kept.device("need", nt * 16)
+        ev = {"fill": rt.fill(need, np.array([self.m1, -1, self.m2, -1], np.int32), nt * 16)}
         ns = -(-h // s) * -(-w // s)
-        sampled = self._buffer("sampled", 6 * ns * 4)
+        sampled = kept.device("sampled", 6 * ns * 4)
         ev["sample"] = rt.launch(k["cells_sample"], ns, *pix, np.int32(w), np.int32(h), np.int32(s), np.int32(ns), sampled)
         ev["need"] = rt.launch(k["cells_need"], ns, sampled, np.int32(ns), need)
         capacity = self._cache_capacity
-        rec, live, counts = self._buffer("cache_rec", nt * 16), self._buffer("live", nt * 4), self._buffer("counts", 16)
+        rec, live, counts = kept.device("cache_rec", nt * 16), kept.device("live", nt * 4), kept.device("counts", 16)
         ev["place"] = rt.launch(k["cells_place"], 1, need, np.int32(len(self.tables["records"])), np.int32(self.margin),
                                 np.int32(capacity), rec, live, counts)
-        cache = self._buffer("cache", capacity * 4)    # an unused texel reads value 0 of it, masked
+        cache = kept.device("cache", capacity * 4)    # an unused texel reads value 0 of it, masked
         ev["decode"] = rt.launch(k["decode"], nt, live, counts, rec, *self._decode_tables, np.int32(cap), cache)
         na = len(self.atlas)
-        at = [self._buffer(f"at{i}", na * 4) for i in range(4)]
+        at = [kept.device(f"at{i}", na * 4) for i in range(4)]
         ev["atlas"] = rt.launch(k["cells_atlas"], na, self._geometry[2], np.int32(na), rec, *at)
-        planes = self._buffer("planes", n * nc * 4)
+        planes = kept.device("planes", n * nc * 4)
         ev["shade"] = rt.launch(k["cells_shade"], n, *pix, *at, cache, np.int32(n), planes)
-        d_img = rt.wrap(img, writable=True) if rt.shares_host_memory else self._buffer("img", img.nbytes)
+        d_img = rt.wrap(img, writable=True) if rt.shares_host_memory else kept.device("img", img.nbytes)
         ev["finish"] = rt.launch(k["cells_finish"], n, *pix, *self._device_tables, np.int32(cap), np.int32(n), planes,
                                  counts, d_img)
         rt.finish_wrapped(d_img, img)
@@ -314,22 +323,10 @@ class Renderer:
         return ev, img
 
     def lod_error_bound(self, lod: int) -> np.ndarray:
-        """(n_texels,) bound on what capping each texel at ``lod`` coefficients changes in its
-        coded HRDF Y = U S V^T (the transfer's domain; radiance for linear files), in Frobenius
-        norm over its directions and channels: ||Y - Y_lod|| <= ||U||_2 ||V||_2 sqrt(sum of the
-        dropped coefficients' energies), from the stored values alone (||U||_2 = 1 for an
-        orthonormal exemplar; a rounded one is measured). Every direction cell, and so every
-        pixel's coded value, moves by at most that much."""
-        cap = self._cap(lod)
-        rec = self.tables["records"].astype(np.int64)
-        vals = self.tables["coefs"][:, :self.channels].astype(np.float64)
-        e = np.sum(vals * vals, axis=1)
-        owner = np.repeat(np.arange(len(rec)), rec[:, 2])
-        rank = np.arange(len(e)) - np.repeat(rec[:, 1], rec[:, 2])
-        dropped = np.bincount(owner, np.where(rank >= cap, e, 0.0), minlength=len(rec))
-        norm_u = np.array([np.linalg.norm(u.astype(np.float64), 2) for u in self.tables["U"]] or [0.0])
-        norm_v = np.array([np.linalg.norm(v.astype(np.float64), 2) for v in self.tables["V"]] or [0.0])
-        return norm_u[rec[:, 0]] * norm_v[rec[:, 0]] * np.sqrt(dropped) if len(rec) else np.zeros(0)
+        """(n_texels,) the codec's bound on what shading each texel from at most ``lod``
+        coefficients changes in its coded values (:meth:`slfcl.codecs.Codec.lod_error_bound`);
+        ValueError for objects without one."""
+        return self._source.lod_error_bound(self.tables, self._cap(lod), self.channels)
 
     def reference(self, gb: GBuffer, lod: int | None = None) -> np.ndarray:
         """The float64 numpy twin of :meth:`render` (slow; for tests and checks)."""

@@ -179,7 +179,6 @@ def test_damaged_rd_sections_raise_format_error(runtime, slf, make, changes, mat
 
 
 def test_rd_cpca_renders_as_it_decodes(runtime, rng):
-    from slfcl.baselines.render import CPCARenderer
     from slfcl.gbuffer import GBuffer
     from slfcl.render import Renderer
     s = glossy_slf(11, 13, 7, 5, seed=4, invalid_fraction=0.2)
@@ -190,7 +189,8 @@ def test_rd_cpca_renders_as_it_decodes(runtime, rng):
     d[..., 2] = np.abs(d[..., 2])
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     gb = GBuffer(obj, rng.random((h, w, 2)), d, ["o"])
-    r = CPCARenderer({"o": data}, device=runtime)
+    r = Renderer({"o": data}, device=runtime)
+    assert r.codec_id == "cpca"
     img = r.render(gb)
     raw = Renderer({"o": slfcl.decode(data)}, device=runtime).render(gb)
     ref = r.reference(gb)

@@ -5,9 +5,15 @@ import pytest
 import slfcl
 from slfcl import container
 from slfcl.baselines import CPCACodec
-from slfcl.baselines.render import CPCARenderer
 from slfcl.render import Renderer
 from slfcl.synthetic import glossy_slf
+
+
+def cpca_renderer(objects, device):
+    """The Renderer of objects that must all be CPCA files (the tests below compare CPCA's shader)."""
+    r = Renderer(objects, device=device)
+    assert r.codec_id == "cpca", r.codec_id
+    return r
 
 
 def rel(a, b):
@@ -30,7 +36,7 @@ CODECS = [CPCACodec(n_clusters=3, n_components=2, allocation="uniform", iteratio
 @pytest.mark.parametrize("ci", range(len(CODECS)))
 def test_shade_cpca_matches_twin(runtime, rng, scene, h, w, ci, random_gbuffer):
     enc = {k: CODECS[ci].encode(v) for k, v in scene.items()}
-    r = CPCARenderer(enc, device=runtime)
+    r = cpca_renderer(enc, device=runtime)
     gb = random_gbuffer(rng, h, w, list(scene))
     img = r.render(gb)
     ref = r.reference(gb)
@@ -52,7 +58,7 @@ def test_cpca_render_equals_raw_render_of_decoded_slf(runtime, rng, scene, ci, r
     enc = {k: CODECS[ci].encode(v) for k, v in scene.items()}
     dec = {k: slfcl.decode(v) for k, v in enc.items()}
     gb = random_gbuffer(rng, 43, 47, list(scene))
-    a = CPCARenderer(enc, device=runtime).render(gb)
+    a = cpca_renderer(enc, device=runtime).render(gb)
     b = Renderer(dec, device=runtime).render(gb)
     assert rel(a, b) <= 1e-5
 
@@ -61,8 +67,8 @@ def test_single_channel_and_specialisation(runtime, rng, random_gbuffer):
     """NC = 1 builds and matches its twin; scenes of other shapes get kernels of their own."""
     s1 = glossy_slf(6, 7, 5, 4, channels=1, seed=3, invalid_fraction=0.2)
     s3 = glossy_slf(6, 7, 4, 6, seed=3)
-    r1 = CPCARenderer({"o": CPCACodec(n_clusters=2, n_components=3).encode(s1)}, device=runtime)
-    r3 = CPCARenderer({"o": CPCACodec(n_clusters=2, n_components=3).encode(s3)}, device=runtime)
+    r1 = cpca_renderer({"o": CPCACodec(n_clusters=2, n_components=3).encode(s1)}, device=runtime)
+    r3 = cpca_renderer({"o": CPCACodec(n_clusters=2, n_components=3).encode(s3)}, device=runtime)
     assert r1.kernel is not r3.kernel
     gb = random_gbuffer(rng, 19, 23, ["o"])
     img = r1.render(gb)
@@ -72,17 +78,20 @@ def test_single_channel_and_specialisation(runtime, rng, random_gbuffer):
 
 
 def test_rejects_other_inputs(runtime, scene):
+    """One scene, one codec and one shape: CPCA files mixed with an EOB file or with uncompressed
+    SLFs are refused, and so is an empty scene."""
+    cpca = CPCACodec(n_clusters=2).encode(scene["small"])
     eob = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=1).encode(scene["small"], progress=False)
-    with pytest.raises(slfcl.FormatError, match="CPCA"):
-        CPCARenderer({"o": eob}, device=runtime)
-    with pytest.raises(ValueError, match="Renderer"):
-        CPCARenderer({"o": scene["small"]}, device=runtime)
+    assert Renderer({"o": eob}, device=runtime).codec_id == "eob"
+    with pytest.raises(ValueError, match="one codec: the objects hold cpca, eob"):
+        Renderer({"a": cpca, "b": eob}, device=runtime)
+    with pytest.raises(ValueError, match="not both"):
+        Renderer({"a": cpca, "b": scene["small"]}, device=runtime)
     with pytest.raises(ValueError, match="at least one"):
-        CPCARenderer({}, device=runtime)
+        Renderer({}, device=runtime)
     other = glossy_slf(3, 3, 4, 4)
     with pytest.raises(ValueError, match="one scene, one shape"):
-        CPCARenderer({"a": CPCACodec(n_clusters=2).encode(scene["small"]), "b": CPCACodec(n_clusters=2).encode(other)},
-                     device=runtime)
+        Renderer({"a": cpca, "b": CPCACodec(n_clusters=2).encode(other)}, device=runtime)
 
 
 def test_damaged_tables_raise_format_error(runtime, scene):
@@ -90,11 +99,11 @@ def test_damaged_tables_raise_format_error(runtime, scene):
     header, sections = container.unpack(data)
     bad = dict(sections, cluster=np.full_like(sections["cluster"], 7))
     with pytest.raises(slfcl.FormatError, match="cluster 7"):
-        CPCARenderer({"o": container.pack(header, bad)}, device=runtime)
+        cpca_renderer({"o": container.pack(header, bad)}, device=runtime)
     bad = dict(sections, weight_exponent=np.full_like(sections["weight_exponent"], 127))
     bad["weight"] = np.full_like(sections["weight"], 60000)
     with pytest.raises(slfcl.FormatError, match="not finite"):
-        CPCARenderer({"o": container.pack(header, bad)}, device=runtime)
+        cpca_renderer({"o": container.pack(header, bad)}, device=runtime)
     # Every table finite in float32, but mean + weight * component beyond it: the decode would
     # not be finite, so the renderer refuses too (it would shade inf pixels).
     bad = dict(sections, mean=np.full_like(sections["mean"], 60000), weight=np.full_like(sections["weight"], 60000),
@@ -103,8 +112,16 @@ def test_damaged_tables_raise_format_error(runtime, scene):
     with pytest.raises(slfcl.FormatError, match="finite"):
         slfcl.decode(container.pack(header, bad))
     with pytest.raises(slfcl.FormatError, match="float32"):
-        CPCARenderer({"o": container.pack(header, bad)}, device=runtime)
+        cpca_renderer({"o": container.pack(header, bad)}, device=runtime)
     bad = dict(sections)
     del bad["components"]
     with pytest.raises(slfcl.FormatError, match="components"):
-        CPCARenderer({"o": container.pack(header, bad)}, device=runtime)
+        cpca_renderer({"o": container.pack(header, bad)}, device=runtime)
+
+
+def test_cpca_files_declare_no_lod_bound(runtime, rng, scene):
+    """CPCA's shader caps its weights (a level of detail), but the codec gives no bound on what
+    that changes: asking for one is a ValueError naming the codec, not a KeyError of EOB's tables."""
+    r = cpca_renderer({"o": CODECS[0].encode(scene["small"])}, device=runtime)
+    with pytest.raises(ValueError, match="'cpca' files declare no bound"):
+        r.lod_error_bound(1)

@@ -359,3 +359,24 @@ def test_frames_alike_with_and_without_host_shared_buffers(runtime, rng, scene_o
     copied = Renderer(objs, device=runtime)
     for gb, a in zip(gbs, first):
         assert np.array_equal(copied.render(gb), a)
+
+
+@pytest.mark.parametrize("codec", ["eob", "cpca"])
+def test_the_renderer_runs_the_passes_the_shader_declares(runtime, rng, scene_objects, monkeypatch, codec):
+    """The cell cache is the shader's declaration, not the renderer's knowledge of a codec: the
+    same files, their shader declaring no cell cache, are shaded by the single pass (bit for bit
+    the image of cell_cache=False), and with it by the cache."""
+    from dataclasses import replace
+    c = cached_codec(codec)
+    enc = {k: (c.encode(v, progress=False) if codec == "eob" else c.encode(v)) for k, v in scene_objects.items()}
+    gb = smooth_gbuffer(rng, 29, 31, list(enc))
+    cached, single = Renderer(enc, device=runtime), Renderer(enc, device=runtime, cell_cache=False)
+    assert cached.cell_cache and cached.codec_id == codec and not single.cell_cache
+    cls = type(c)
+    monkeypatch.setattr(cls, "shader", replace(cls.shader, cells=None))
+    plain = Renderer(enc, device=runtime)
+    assert not plain.cell_cache
+    a = plain.render(gb)
+    assert np.array_equal(a, single.render(gb)) and np.any(a > 0)
+    assert not np.array_equal(a, cached.render(gb))          # the cache's rounding differs somewhere
+    assert rel(cached.render(gb), a) <= 1e-5

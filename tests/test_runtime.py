@@ -117,3 +117,57 @@ def test_ci_fails_without_mitsuba_and_on_any_skip(tmp_path):
     assert r.returncode == 1 and "1 skipped" in r.stdout, r.stdout
     r = pytest_run("-k", "capture or fine", hide_mitsuba=False, CI="1")
     assert r.returncode == 0 and "2 passed" in r.stdout, r.stdout + r.stderr
+
+
+def test_kept_buffers_reuse_grow_and_copy_both_ways(runtime, rng):
+    """A named buffer is reused while it is large enough and replaced by a larger one when not;
+    uploads, fills and downloads move exactly the bytes asked for, and a kept host array is
+    handed out again for the same shape and dtype."""
+    import numpy as np
+    kept = runtime.kept_buffers()
+    small = kept.device("a", 40)
+    assert kept.device("a", 8) is small and kept.device("b", 8) is not small
+    big = kept.device("a", 4000)
+    assert big is not small and big.size >= 4000 and kept.device("a", 40) is big
+    n = int(rng.integers(37, 301))
+    x = rng.normal(size=n).astype(np.float32)
+    buf = kept.upload("x", x[::-1])                    # not contiguous: copied first
+    back = kept.download("x", buf, (n,), np.float32)
+    assert np.array_equal(back, x[::-1])
+    assert kept.download("x", buf, (n,), np.float32) is back         # the same host array
+    assert kept.download("x", buf, (n // 2,), np.float32) is not back
+    pattern = np.array([7, -1], np.int32)
+    runtime.fill(buf, pattern, 8 * (n // 4)).wait()
+    got = runtime.to_host(buf, n, np.int32)
+    assert np.array_equal(got[:2 * (n // 4)], np.tile(pattern, n // 4))
+    assert np.array_equal(got[2 * (n // 4):].view(np.float32), x[::-1][2 * (n // 4):])
+    out = np.zeros(n, np.float32)
+    assert runtime.download(runtime.upload(runtime.empty(4 * n), x), out) is out and np.array_equal(out, x)
+
+
+def test_scratch_is_per_thread(runtime):
+    """Batched launches' scratch buffer is one per thread (reused there, grown as needed)."""
+    import threading
+    rt = slcl.Runtime(runtime.device)
+    a = rt.scratch(64)
+    assert rt.scratch(16) is a and rt.scratch(1 << 12) is not a
+    other = []
+    t = threading.Thread(target=lambda: other.append(rt.scratch(16)))
+    t.start()
+    t.join()
+    assert other[0] is not rt.scratch(16)
+
+
+def test_only_the_runtime_calls_pyopencl():
+    """Every buffer, copy and launch goes through slfcl.cl.Runtime: no other module of the
+    package imports pyopencl or reaches for the Runtime's pyopencl module (``.cl.``)."""
+    import re
+    offenders = []
+    for p in sorted((ROOT / "slfcl").rglob("*.py")):
+        if p.name == "cl.py" and p.parent.name == "slfcl":
+            continue
+        text = p.read_text()
+        if re.search(r"^\s*(import|from)\s+pyopencl", text, re.M) or re.search(r"(?<!slfcl)\.cl\.\w", text) \
+                or re.search(r"\brt\.cl\b|\bruntime\.cl\b", text):
+            offenders.append(str(p.relative_to(ROOT)))
+    assert offenders == []

@@ -459,9 +459,8 @@ def _programs():
         for nc in (1, 3):
             d = {**kernels.defines(16, 16, nc), **shader.defines, **({shader.bound: 8} if shader.bound else {})}
             progs.append((shader.files, d))
-            decoder = getattr(cls, "cell_decoder", None)
-            if decoder is not None:
-                progs.append(((*shader.files[:-1], "cells.cl", decoder[0]), d))
+            if shader.cells is not None:
+                progs.append((shader.cell_files, d))
     progs.append((("bench.cl",), {"NC": 3}))   # tools/bench_render.py's memory floor
     return progs
 

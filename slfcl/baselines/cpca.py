@@ -52,7 +52,7 @@ from .. import cluster, container
 from .. import noise as noise_mod
 from .. import transfer
 from ..cache import cached, data_key
-from ..codecs import Codec, Shader, register_codec
+from ..codecs import CellCache, Codec, Shader, register_codec
 from ..container import FormatError
 from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
                       geometry_parts, section)
@@ -164,9 +164,7 @@ class CPCACodec(Codec):
     codec_id = "cpca"
     shader = Shader(files=("footprint.cl", "cpca_shade.cl", "shade.cl"), kernel="shade",
                     tables=("records", "weights", "means", "comps"), refs=("means", "weights", None, "comps"),
-                    bound="MAXQ", twin=shade_cpca)
-    # The renderer's cell cache (cl_kernels/cells.cl): this codec's decode pass and its arguments
-    cell_decoder = ("cpca_cells.cl", "cpca_decode_cells")
+                    bound="MAXQ", twin=shade_cpca, cells=CellCache("cpca_cells.cl", "cpca_decode_cells"))
     _params = ("n_clusters", "n_components", "allocation", "iterations", "random_state", "bits", "prune",
                "gamma", "noise", "noise_kappa", "noise_rule")
     # Parameters added after format v1: left out of a v1 mode's config at their default, so the

@@ -17,7 +17,7 @@ import numpy as np
 from .. import cluster, container, kernels, reference, transfer
 from .. import noise as noise_mod
 from ..cache import cached, data_key
-from ..codecs import Codec, Shader, register_codec
+from ..codecs import CellCache, Codec, Shader, register_codec
 from ..container import FormatError
 from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
                      geometry_parts, section)
@@ -85,9 +85,8 @@ class EOBCodec(Codec):
     codec_id = "eob"
     shader = Shader(files=("footprint.cl", "eob_shade.cl", "shade.cl"), kernel="shade",
                     tables=("records", "coefs", "U", "V", "transfer"),
-                    refs=("U", "coefs", None, None), bound="MAXK", twin=reference.shade_eob)
-    # The renderer's cell cache (cl_kernels/cells.cl): this codec's decode pass and its arguments
-    cell_decoder = ("eob_cells.cl", "eob_decode_cells")
+                    refs=("U", "coefs", None, None), bound="MAXK", twin=reference.shade_eob,
+                    cells=CellCache("eob_cells.cl", "eob_decode_cells"))
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
     _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_kappa",
                "noise_floor", "noise_scale", "gamma", "weight", "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
@@ -421,6 +420,25 @@ class EOBCodec(Codec):
         vector load) with 16 values of padding after the last row."""
         vt = np.ascontiguousarray(tables["V"].transpose(0, 2, 1), np.float32).ravel()
         return [texel_object, "records", "coefs", "U", np.concatenate([vt, np.zeros(16, np.float32)]), "transfer"]
+
+    @classmethod
+    def lod_error_bound(cls, tables: dict, cap: int, channels: int) -> np.ndarray:
+        """(n_texels,) bound on what capping each texel at ``cap`` coefficients (the scene's
+        shading tables: each texel's in order of significance) changes in its coded HRDF
+        Y = U S V^T (the transfer's domain; radiance for linear files), in Frobenius norm over its
+        directions and channels: ||Y - Y_cap|| <= ||U||_2 ||V||_2 sqrt(sum of the dropped
+        coefficients' energies), from the stored values alone (||U||_2 = 1 for an orthonormal
+        exemplar; a rounded one is measured). Every direction cell, and so every pixel's coded
+        value, moves by at most that much."""
+        rec = tables["records"].astype(np.int64)
+        vals = tables["coefs"][:, :channels].astype(np.float64)
+        e = np.sum(vals * vals, axis=1)
+        owner = np.repeat(np.arange(len(rec)), rec[:, 2])
+        rank = np.arange(len(e)) - np.repeat(rec[:, 1], rec[:, 2])
+        dropped = np.bincount(owner, np.where(rank >= cap, e, 0.0), minlength=len(rec))
+        norm_u = np.array([np.linalg.norm(u.astype(np.float64), 2) for u in tables["U"]] or [0.0])
+        norm_v = np.array([np.linalg.norm(v.astype(np.float64), 2) for v in tables["V"]] or [0.0])
+        return norm_u[rec[:, 0]] * norm_v[rec[:, 0]] * np.sqrt(dropped) if len(rec) else np.zeros(0)
 
     @classmethod
     def decode_parts(cls, header, sections, device=None) -> SurfaceLightField:

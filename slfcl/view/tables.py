@@ -1,5 +1,5 @@
 """The GPU tables of a scene: what the page's fragment shader reads, transcoded from the
-Renderer's own shading tables (:func:`slfcl.render.shading_tables`, one codec's
+Renderer's own shading tables (:func:`slfcl.render.scene_tables`, one codec's
 ``shading_tables``), so the browser shades exactly what ``slfcl render`` shades.
 
 Each table is a flat little-endian array of int32 or float32 values with 1, 2 or 4 components per
@@ -24,7 +24,6 @@ from __future__ import annotations
 import numpy as np
 
 from .. import render
-from ..codecs import Shader
 
 # The codecs the page shades, by the shader file that holds their GLSL (beside this module).
 GLSL = {"eob": "eob.glsl", "raw": "raw.glsl", "cpca": "cpca.glsl"}
@@ -57,17 +56,11 @@ def scene_tables(objects: dict) -> tuple[dict, dict]:
     SurfaceLightField}, one codec), as :class:`slfcl.render.Renderer` builds its tables."""
     if not objects:
         raise ValueError("the viewer needs at least one object")
-    names = list(objects)
-    classes, parts = zip(*(render.shading_tables(k, v) for k, v in objects.items()))
-    ids = sorted({c.codec_id for c in classes})
-    if len(ids) != 1:
-        raise ValueError(f"one file, one codec: its objects hold {', '.join(ids)}")
-    codec = ids[0]
+    scene = render.scene_tables(objects)
+    names, codec, tables = scene.names, scene.codec_id, scene.tables
     if codec not in GLSL:
         raise ValueError(f"the viewer has no shader for codec {codec!r} (it shades {', '.join(sorted(GLSL))})")
-    shader: Shader = classes[0].shader
-    obj_rows, atlas, (m1, m2, nc) = render.scene_geometry(names, [t["geometry"] for t in parts])
-    tables = render.concatenate_tables(shader, list(parts))
+    obj_rows, atlas, (m1, m2, nc) = scene.objects, scene.atlas, scene.shape
     if nc not in (1, 3):
         raise ValueError(f"the viewer shades 1 or 3 channels, the objects have {nc}")
     out = {"objects": np.ascontiguousarray(obj_rows, np.int32), "atlas": np.ascontiguousarray(atlas, np.int32)}
@@ -84,11 +77,7 @@ def scene_tables(objects: dict) -> tuple[dict, dict]:
                    means=cell_channels(tables["means"], nc), comps=cell_channels(tables["comps"], nc))
     out = {k: np.ascontiguousarray(v, np.int32 if np.issubdtype(np.asarray(v).dtype, np.integer) else np.float32)
            for k, v in out.items()}
-    bound = 0
-    if shader.bound:
-        rec = out["records"]
-        bound = max(int(rec[:, 2].max()) if len(rec) else 0, 1)
-    desc = {"codec": codec, "names": names, "m1": int(m1), "m2": int(m2), "nc": int(nc), "bound": bound,
+    desc = {"codec": codec, "names": names, "m1": int(m1), "m2": int(m2), "nc": int(nc), "bound": scene.bound,
             "glsl": GLSL[codec],
             "tables": {k: {"dtype": "int32" if a.dtype == np.int32 else "float32", "components": _components(a),
                            "count": int(a.size // _components(a))} for k, a in out.items()}}
