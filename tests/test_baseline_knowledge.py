@@ -86,7 +86,7 @@ def test_transfer_is_recorded_taken_back_and_the_config_is_json(runtime, cfg):
 def test_a_cpca_file_in_the_transfer_is_not_shaded_from_its_codes(runtime):
     from slfcl.render import Renderer
     slf = glossy_slf(6, 7, 4, 4, seed=1)
-    from slfcl import judge
+    from slfcl.report.measure import renderer_for
     data = CPCACodec(n_clusters=2, gamma=1 / 3).encode(slf)
     linear = CPCACodec(n_clusters=2).encode(slf)
     assert not CPCACodec.shades_codes(container.unpack(data)[0]) and CPCACodec.shades_codes(container.unpack(linear)[0])
@@ -94,8 +94,8 @@ def test_a_cpca_file_in_the_transfer_is_not_shaded_from_its_codes(runtime):
         Renderer({"o": data})
     Renderer({"o": slfcl.decode(data)})                           # its decode shades
     # every caller that chooses a renderer asks the codec: the judge shades the decode, raw
-    assert judge.renderer_for({"o": data}, {"o": slfcl.decode(data)})[1] == "raw*"
-    assert judge.renderer_for({"o": linear}, {"o": slfcl.decode(linear)})[1] == "cpca"
+    assert renderer_for({"o": data}, {"o": slfcl.decode(data)})[1] == "raw*"
+    assert renderer_for({"o": linear}, {"o": slfcl.decode(linear)})[1] == "cpca"
 
 
 @pytest.mark.parametrize("cls, kw, what", [

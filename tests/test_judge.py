@@ -1,4 +1,4 @@
-"""slfcl.judge: codecs at equal bytes judged against a converged reference. Runs on a small
+"""slfcl.report.judge: codecs at equal bytes judged against a converged reference. Runs on a small
 synthetic scene (two objects, a noisy input and its clean "converged" twin): every codec's row
 re-derived independently (the row's config encodes the row's given input again to the row's
 bytes; the float64 shading twin and numpy metrics give its figures), with and without a
@@ -12,9 +12,9 @@ import pytest
 
 from slfcl import SurfaceLightField, decode, get_codec
 from slfcl.gbuffer import GBuffer
-from slfcl.judge import (BLIND, BLIND_LABEL, CODECS, KNOWLEDGE, TRANSFER_GAMMA, common_texels, judge, object_table,
-                         scene_pair, summary, table)
 from slfcl.render import Renderer
+from slfcl.report.judge import (BLIND, BLIND_LABEL, CODECS, KNOWLEDGE, TRANSFER_GAMMA, common_texels, judge, object_table,
+                                scene_pair, summary, table)
 from slfcl.synthetic import glossy_slf
 
 

@@ -2,6 +2,7 @@
 import argparse
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -253,3 +254,32 @@ def test_later_budgets_start_their_search_next_to_the_target():
     cp = CPCACodec()
     got = start_near(cp, None, [{"bits": 1.0, "bytes": 1000}, {"bits": 2.0, "bytes": 4000}], 2000).bits
     assert got == pytest.approx(1.5, rel=1e-6)                               # linear knob, log size
+
+
+def test_one_image_psnr_for_the_report_and_the_judge(rng):
+    """measure.image_psnr, which both harnesses use: over the foreground only, a one-channel
+    image compared as grey with a three-channel one, views pooled into one mean squared error,
+    nan without foreground pixels; exposure scales before the tone map."""
+    from slfcl.report.measure import image_psnr
+    h, w = int(rng.integers(5, 17)), int(rng.integers(5, 17))
+    ref = rng.random((h, w, 3)).astype(np.float32)
+    grey = rng.random((h, w, 1)).astype(np.float32)
+    fg = rng.random((h, w)) < 0.6
+    noisy = ref + np.where(fg[..., None], 0, 5.0).astype(np.float32)      # background errors do not count
+    assert image_psnr(ref, noisy, fg) == np.inf
+    want = psnr_db(tonemap(ref)[fg], tonemap(np.repeat(grey, 3, axis=-1))[fg])
+    assert image_psnr(ref, grey, fg) == pytest.approx(want, abs=1e-12)
+    assert image_psnr(grey, ref, fg) == pytest.approx(want, abs=1e-12)
+    other = rng.random((h, w, 3)).astype(np.float32)
+    fg2 = ~fg
+    pooled = psnr_db(np.concatenate([tonemap(ref, 2.0)[fg], tonemap(ref, 2.0)[fg2]]),
+                     np.concatenate([tonemap(other, 2.0)[fg], tonemap(grey.repeat(3, -1), 2.0)[fg2]]))
+    assert image_psnr([ref, ref], [other, grey], [fg, fg2], exposure=2.0) == pytest.approx(pooled, abs=1e-12)
+    assert np.isnan(image_psnr(ref, other, np.zeros((h, w), bool)))
+
+
+def test_json_safe_writes_what_json_cannot_hold():
+    from slfcl.report.plots import json_safe
+    got = json_safe({1: (np.float32(0.5), np.int64(3), np.bool_(True), float("inf"), float("nan")), "p": Path("x")})
+    assert json.loads(json.dumps(got)) == {"1": [0.5, 3, True, "inf", "nan"], "p": "x"}
+    assert type(got["1"][1]) is int and type(got["1"][2]) is bool

@@ -18,7 +18,7 @@ settings): its SNR and image-PSNR differences are those of each codec's file at 
 
 tools/bench_images.py: its scene pair replaced by the small synthetic pair of test_judge (a noisy
 input and its clean twin), the report's codecs at small settings, the denoiser by a deterministic
-stand-in; every printed table cell and summary figure (raw and denoised) equals slfcl.judge's
+stand-in; every printed table cell and summary figure (raw and denoised) equals slfcl.report.judge's
 own, run here on the same data (at equal knowledge, with the noise-blind rows, the per-object
 table too), and the JSON it writes holds the same rows."""
 import importlib.util
@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slfcl import judge, metrics, rate
+from slfcl import metrics, rate
+from slfcl.report import judge
 
 ROOT = Path(__file__).resolve().parents[1]
 

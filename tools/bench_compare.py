@@ -118,7 +118,7 @@ def main(argv=None):
         figures[f"eob_minus_{other}_db"] = float(np.mean(d)) if len(d) == len(labels) else float("nan")
     # The speed ratios from frames interleaved round by round (the table's times were taken one
     # codec after the other, while the machine's load changed), on the rows' own files.
-    from slfcl.report.measure import _psnr
+    from slfcl.report.measure import image_psnr
     ratios = {k: [] for k in ("cached", "cached_wall", "single", "single_wall")}
     for b in labels:
         if ("eob", b) not in by or ("cpca", b) not in by:
@@ -128,7 +128,7 @@ def main(argv=None):
               for m in ("cached", "single")}
         assert rs["eob_cached"].cell_cache and rs["cpca_cached"].cell_cache
         kern, wall, images = interleaved_ms(rs, view, a.repeat)
-        psnr = {k: _psnr(extras["raw_image"], img, extras["fg"]) for k, img in images.items()} \
+        psnr = {k: image_psnr(extras["raw_image"], img, extras["fg"]) for k, img in images.items()} \
             if extras.get("raw_image") is not None else {}
         print(f"interleaved at {b} (eob {len(files['eob'])} B, cpca {len(files['cpca'])} B): " + ", ".join(
             f"{k} {kern[k]:.2f} ms kernel / {wall[k]:.2f} wall" + (f" / {psnr[k]:.2f} dB" if k in psnr else "")

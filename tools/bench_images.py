@@ -6,7 +6,7 @@ seeds), both cached in --cache (computed once per setting), and a G-buffer of th
 Every codec (eob, cpca, sh, ksvd at slfcl report's defaults) gets the same input (raw, or OIDN-
 denoised with --denoise) and the same knowledge (EOB's transfer and the capture's variance;
 --blind-only-eob: none for the baselines), is rate-controlled per object to each ratio, rendered
-from the scene's camera and an orbit of 4 views, and compared (slfcl.judge states every
+from the scene's camera and an orbit of 4 views, and compared (slfcl.report.judge states every
 definition; the notes under each table repeat them); the baselines also run noise-blind, as the
 rows "<codec> (noise-blind)" (--no-blind: not):
 
@@ -36,7 +36,7 @@ import sys
 import time
 from pathlib import Path
 
-from slfcl import judge
+from slfcl.report import judge
 
 
 def _log(r):

@@ -30,9 +30,9 @@ def parse_set(items) -> dict:
 
 def cmd_converged(args) -> int:
     """``slfcl report IN --converged REF --gbuffer VIEW``: every codec at every ratio judged by
-    its rendered image against the render of the converged SLF (:mod:`slfcl.judge`)."""
-    from .. import io, judge
-    from ..report import parse_budget
+    its rendered image against the render of the converged SLF (:mod:`slfcl.report.judge`)."""
+    from .. import io
+    from ..report import judge, parse_budget
     if not args.gbuffer:
         raise ValueError("--converged needs the --gbuffer of a view of the objects")
     ratios = []

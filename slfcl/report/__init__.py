@@ -29,11 +29,15 @@ and with a view ``crops_<budget>.png`` (the same crop of the rendered view per c
 bytes) and ``lod.csv``, ``lod.png`` (EOB's level of detail: frame time and image PSNR vs raw when
 each texel is shaded from at most N = 1, 2, 4, ... of its coefficients, the most significant). Each codec and budget runs in its own try: a failure is one row (status) and one line on
 stderr, and everything else still comes out.
+
+``slfcl report --converged`` (:mod:`.judge`) judges the codecs otherwise: by their rendered images
+against the render of a converged capture, at equal compression ratios. Both measurements shade
+(:func:`.measure.shade`), choose a renderer (:func:`.measure.renderer_for`) and score images
+(:func:`.measure.image_psnr`) with the same functions; :mod:`.plots` writes their output.
 """
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -42,27 +46,12 @@ import numpy as np
 from .measure import (CODEC_NAMES, COLUMNS, DEFAULT_BUDGETS, DEFAULT_ITERATIONS, REPORT_DEFAULTS, SYNTHETIC_VIEW,
                       atlas_view, blas_threads, budget_label, choose_object, default_codec, eob_sweep, measure_codecs,
                       parse_budget)
-from .plots import (plot_crops, plot_eob_iterations, plot_error_vs_time, plot_rate_distortion, save_figure,
-                    write_lod, write_tables, write_text)
+from .plots import (json_safe, plot_crops, plot_eob_iterations, plot_error_vs_time, plot_rate_distortion,
+                    save_figure, write_lod, write_tables, write_text)
 
 __all__ = ["run_report", "measure_codecs", "eob_sweep", "default_codec", "parse_budget", "budget_label",
            "choose_object", "atlas_view", "blas_threads", "write_tables", "save_figure", "write_text", "CODEC_NAMES",
            "COLUMNS", "DEFAULT_BUDGETS", "DEFAULT_ITERATIONS", "REPORT_DEFAULTS", "SYNTHETIC_VIEW"]
-
-
-def _json_safe(o):
-    if isinstance(o, dict):
-        return {str(k): _json_safe(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_json_safe(v) for v in o]
-    if isinstance(o, (np.floating, float)):
-        f = float(o)
-        return f if math.isfinite(f) else str(f)
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, (str, int, bool)) or o is None:
-        return o
-    return str(o)
 
 
 def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, budgets=DEFAULT_BUDGETS,
@@ -171,6 +160,6 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
                "rows": [{k: v for k, v in r.items()} for r in all_rows],
                "sweep": [{k: v for k, v in sw.items()} for sw in sweep]}
     jpath = out / "report.json"
-    write_text(jpath, json.dumps(_json_safe(summary), indent=1) + "\n")
+    write_text(jpath, json.dumps(json_safe(summary), indent=1) + "\n")
     files.append(jpath)
     return {"rows": rows, "raw": extras["raw"], "sweep": sweep, "files": files, "failures": failures}

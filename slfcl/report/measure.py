@@ -13,7 +13,7 @@ import warnings
 import numpy as np
 
 from .. import cache
-from ..codecs import decode, get_codec
+from ..codecs import codec_class, decode, get_codec
 from ..container import unpack
 from ..gbuffer import GBuffer
 from ..metrics import psnr_db, snr_db, tonemap
@@ -188,16 +188,42 @@ def _fresh_encode(codec, slf, device, cold=True):
     return data, time.perf_counter() - t
 
 
-def _shade(renderer, gb, repeat):
-    """(image, best kernel ms) after one warm-up launch."""
+def shade(renderer, gb, repeat=3):
+    """(image, best kernel ms of ``repeat`` launches) after one warm-up launch."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)     # other objects of the view shade black
         img = renderer.render(gb)
         best = math.inf
-        for _ in range(max(1, repeat)):
+        for _ in range(max(1, int(repeat))):
             img = renderer.render(gb)
             best = min(best, renderer.timing["kernel_ms"])
     return img, best
+
+
+def renderer_for(files: dict, decoded: dict, device=None):
+    """(renderer, shader name) for one codec's objects: from the codes where the codec's shader
+    takes every file (CPCA's sums linearly: not a file coded in a transfer), named by the codec;
+    else the decoded SLFs by the raw shader (``"raw*"``)."""
+    headers = [unpack(d)[0] for d in files.values()]
+    classes = {codec_class(h) for h in headers}
+    if len(classes) == 1 and all(next(iter(classes)).shades_codes(h) for h in headers):
+        return Renderer(files, device=device), next(iter(classes)).codec_id
+    return Renderer(decoded, device=device), "raw*"
+
+
+def image_psnr(ref_img, img, fg, exposure=1.0) -> float:
+    """PSNR (dB, peak 1) of the sRGB tone-mapped images (:func:`slfcl.metrics.tonemap`) over the
+    pixels ``fg``, nan where there are none; a one-channel image is compared as grey. Lists of
+    images and masks (views): one PSNR over all their pixels."""
+    if not isinstance(ref_img, (list, tuple)):
+        ref_img, img, fg = [ref_img], [img], [fg]
+    if not any(f.any() for f in fg):
+        return float("nan")
+    pairs = [(tonemap(r, exposure), tonemap(i, exposure)) for r, i in zip(ref_img, img)]
+    pairs = [(np.repeat(a, 3, axis=-1) if a.shape[-1] < b.shape[-1] else a,
+              np.repeat(b, 3, axis=-1) if b.shape[-1] < a.shape[-1] else b) for a, b in pairs]
+    return psnr_db(np.concatenate([a[f] for (a, _), f in zip(pairs, fg)]),
+                   np.concatenate([b[f] for (_, b), f in zip(pairs, fg)]))
 
 
 def lod_caps(maxk: int) -> list:
@@ -229,15 +255,8 @@ def _lod_point(renderer, gb, raw_img, fg, repeat, cap) -> dict:
         img = renderer.render(gb, lod=cap)
         best = min(best, renderer.timing["kernel_ms"])
     bound = renderer.lod_error_bound(cap)
-    return {"lod": cap, "shade_ms": best, "psnr_vs_raw_db": _psnr(raw_img, img, fg),
+    return {"lod": cap, "shade_ms": best, "psnr_vs_raw_db": image_psnr(raw_img, img, fg),
             "bound_mean": float(bound.mean()) if bound.size else 0.0}
-
-
-def _psnr(ref_img, img, fg):
-    a, b = tonemap(ref_img), tonemap(img)
-    if a.shape[-1] != b.shape[-1]:
-        a, b = (np.repeat(x, 3, axis=-1) if x.shape[-1] == 1 else x for x in (a, b))
-    return psnr_db(a[fg], b[fg]) if fg.any() else float("nan")
 
 
 def measure_codecs(slf, name, codecs: dict, budgets, gb=None, reference=None, device=None, progress=True,
@@ -257,10 +276,10 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
     if real_view and not fg.any():
         warnings.warn(f"the G-buffer shows no pixel of object {name!r}", stacklevel=2)
     ref = slf.radiance[slf.mask]
-    raw_img, raw_ms = _shade(Renderer({name: slf}, device=device), view, repeat)
+    raw_img, raw_ms = shade(Renderer({name: slf}, device=device), view, repeat)
     raw_row = {"codec": "raw", "settings": "uncompressed float32", "budget": "-", "target_bytes": slf.nbytes,
                "bytes": slf.nbytes, "ratio": 1.0, "snr_db": math.inf,
-               "image_psnr_db": _psnr(reference, raw_img, fg) if reference is not None else None,
+               "image_psnr_db": image_psnr(reference, raw_img, fg) if reference is not None else None,
                "psnr_vs_raw_db": None, "encode_s": None, "decode_s": None, "shade_ms": raw_ms, "shader": "raw",
                "status": "ok"}
     extras = {"raw": raw_row, "images": {}, "stats": {}, "files": {}, "gb": view, "raw_image": raw_img, "fg": fg}
@@ -304,21 +323,17 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             back = decode(data, device=device)
             row["decode_s"] = time.perf_counter() - t
             row["snr_db"] = snr_db(ref, back.radiance[slf.mask])
-            # Shaded from the codes where the codec's shader takes the file, else the decoded SLF by shade_raw.
-            if type(used).shades_codes(unpack(data)[0]):
-                renderer, row["shader"] = Renderer({name: data}, device=device), used.codec_id
-            else:
-                renderer, row["shader"] = Renderer({name: back}, device=device), "raw*"
-            img, row["shade_ms"] = _shade(renderer, view, repeat)
+            renderer, row["shader"] = renderer_for({name: data}, {name: back}, device)
+            img, row["shade_ms"] = shade(renderer, view, repeat)
             if getattr(renderer, "cell_cache", False):    # the single-pass shader too, for comparisons
                 single = Renderer({name: data}, device=device, cell_cache=False)
-                row["single_pass_ms"] = _shade(single, view, repeat)[1]
+                row["single_pass_ms"] = shade(single, view, repeat)[1]
                 if real_view and used.codec_id == "eob":      # the level of detail: EOB's coefficient prefixes
                     row["lod"] = lod_curve(renderer, view, raw_img, fg, repeat, single)
             if real_view:
-                row["psnr_vs_raw_db"] = _psnr(raw_img, img, fg)
+                row["psnr_vs_raw_db"] = image_psnr(raw_img, img, fg)
                 if reference is not None:
-                    row["image_psnr_db"] = _psnr(reference, img, fg)
+                    row["image_psnr_db"] = image_psnr(reference, img, fg)
                 if keep_images:
                     extras["images"].setdefault(label, {})[cname] = img
             if notes:

@@ -21,6 +21,23 @@ def _fmt(v, nd=2):
     return str(v)
 
 
+def json_safe(o):
+    """``o`` with what JSON cannot hold made plain: numpy scalars as Python numbers and bools,
+    non-finite floats as their names ("inf", "nan"), tuples as lists, anything else as its str."""
+    if isinstance(o, dict):
+        return {str(k): json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_safe(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        f = float(o)
+        return f if math.isfinite(f) else str(f)
+    if isinstance(o, (np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, (str, int, bool)) or o is None:
+        return o
+    return str(o)
+
+
 def write_text(path: Path, text: str) -> Path:
     """Write ``text`` atomically (slfcl.io.atomic_path): a failed run leaves no half-written file."""
     with atomic_path(path) as tmp:

@@ -55,6 +55,15 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import cache, io, transfer
+from ..codecs import decode
+from ..metrics import snr_db
+from ..rate import encode_to_size, rate_knob
+from ..render import Renderer
+from ..slf import SurfaceLightField
+from .measure import blas_threads, default_codec, image_psnr, renderer_for, shade
+from .plots import json_safe
+
 CODECS = ("eob", "cpca", "sh", "ksvd")
 TRANSFER_GAMMA = 1 / 3          # EOB's default transfer (slfcl.transfer), given to every codec
 # What every codec is told at equal knowledge (EOB's defaults already are: gamma 1/3, noise "variance").
@@ -92,11 +101,10 @@ def cached_capture(scene: str, cache_dir, texels, angular, spp, seed, objects=No
     """{object: SLF} of ``scene`` captured at these settings, from ``cache_dir`` when there (a file
     per setting, written atomically after the capture), else captured and stored. The file name
     holds the settings, not the capture code: empty the folder after changing the capture."""
-    from . import io
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
     path = cache_dir / f"slf_{_key(scene, texels, angular, spp, seed, objects)}.exr"
-    from .capture import STREAM_VERSION, capture_slf, load_scene
+    from ..capture import STREAM_VERSION, capture_slf, load_scene
     if path.is_file():
         slfs = io.load_slfs(path)
         if all(s.meta.get("stream") == STREAM_VERSION for s in slfs.values()):
@@ -112,13 +120,12 @@ def cached_capture(scene: str, cache_dir, texels, angular, spp, seed, objects=No
 
 def cached_view(scene: str, cache_dir, texels, objects):
     """G-buffer of the scene's own camera showing ``objects`` (cached like the captures)."""
-    from . import io
     cache_dir = Path(cache_dir)
     cache_dir.mkdir(parents=True, exist_ok=True)
     path = cache_dir / f"view_{_key(scene, texels, (0, 0), 0, 0, objects)}.exr"
     if path.is_file():
         return io.load_gbuffer(path)
-    from .capture import Camera, capture_gbuffer, load_scene
+    from ..capture import Camera, capture_gbuffer, load_scene
     sc = load_scene(scene, texels=texels, objects=objects)
     gb = capture_gbuffer(sc, Camera.from_scene(sc), objects=objects or list(sc.objects))
     io.save_gbuffer(path, gb)
@@ -128,14 +135,13 @@ def cached_view(scene: str, cache_dir, texels, objects):
 def cached_views(scene: str, cache_dir, texels, objects, n=ORBIT_VIEWS) -> list:
     """The scene's own camera's G-buffer, then ``n`` of an orbit around ``objects``
     (:func:`slfcl.capture.camera.orbit_cameras`), cached like the captures."""
-    from . import io
     views = [cached_view(scene, cache_dir, texels, objects)]
     cache_dir = Path(cache_dir)
     paths = [cache_dir / f"orbit{k}of{n}_{_key(scene, texels, (0, 0), 0, 0, objects)}.exr" for k in range(n)]
     if all(p.is_file() for p in paths):
         return views + [io.load_gbuffer(p) for p in paths]
-    from .capture import capture_gbuffer, load_scene
-    from .capture.camera import orbit_cameras
+    from ..capture import capture_gbuffer, load_scene
+    from ..capture.camera import orbit_cameras
     sc = load_scene(scene, texels=texels, objects=objects)
     names = objects or list(sc.objects)
     for cam, p in zip(orbit_cameras(sc, n=n, objects=names), paths):
@@ -169,54 +175,9 @@ def scene_pair(scene: str, cache_dir, texels=DEFAULTS["texels"], angular=DEFAULT
 
 # Rendering and metrics ------------------------------------------------------------------------
 
-def renderer_for(files: dict, decoded: dict, device=None):
-    """(renderer, shader name) for one codec's objects: the one Renderer shades the files of a
-    codec that declares a shader from its codes; any other codec's decoded SLFs go to the raw
-    shader (``"raw*"``)."""
-    from . import container
-    from .codecs import codec_class
-    from .render import Renderer
-    headers = [container.unpack(d)[0] for d in files.values()]
-    classes = {codec_class(h) for h in headers}
-    # from the codes where the codec's shader takes every file (CPCA's sums linearly: not a file
-    # coded in a transfer), else from the decoded light fields
-    if len(classes) == 1 and all(next(iter(classes)).shades_codes(h) for h in headers):
-        return Renderer(files, device=device), next(iter(classes)).codec_id
-    return Renderer(decoded, device=device), "raw*"
-
-
-def shade(renderer, gb, repeat=3):
-    """(image, best kernel ms of ``repeat`` launches after a warm-up)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)       # objects not given here shade black
-        img = renderer.render(gb)
-        best = math.inf
-        for _ in range(max(1, int(repeat))):
-            img = renderer.render(gb)
-            best = min(best, renderer.timing["kernel_ms"])
-    return img, best
-
-
-def image_psnr(ref_img, img, fg, exposure=1.0) -> float:
-    """PSNR (dB, peak 1) of the tone-mapped images over the pixels ``fg`` (see the module);
-    lists of images and masks (views): one PSNR over all their pixels."""
-    from .metrics import psnr_db, tonemap
-    if isinstance(ref_img, (list, tuple)):
-        if not any(f.any() for f in fg):
-            return float("nan")
-        a = np.concatenate([tonemap(r, exposure)[f] for r, f in zip(ref_img, fg)])
-        b = np.concatenate([tonemap(i, exposure)[f] for i, f in zip(img, fg)])
-        return psnr_db(a, b)
-    if not fg.any():
-        return float("nan")
-    return psnr_db(tonemap(ref_img, exposure)[fg], tonemap(img, exposure)[fg])
-
-
 def slf_snr_transfer(ref: dict, test: dict, gamma=TRANSFER_GAMMA) -> float:
     """As :func:`slf_snr`, both SLFs through the transfer y = (H + e)^g - e^g first, e of each
     object from its reference (:func:`slfcl.transfer.offset_for`)."""
-    from . import transfer
-    from .metrics import snr_db
     a, b = [], []
     for k in ref:
         m = ref[k].mask
@@ -237,7 +198,6 @@ def codec_instances(codecs=CODECS, params=None, knowledge=True, blind=True) -> d
     """{label: codec} the judge compares: for names, slfcl report's defaults, then (``knowledge``)
     :data:`KNOWLEDGE`, then ``params``; with ``blind``, every baseline named also as
     ``"<name> (noise-blind)"``: its defaults and ``params`` with :data:`BLIND` on top."""
-    from .report import default_codec
     if isinstance(codecs, dict):
         return dict(codecs)
     params = params or {}
@@ -252,7 +212,6 @@ def codec_instances(codecs=CODECS, params=None, knowledge=True, blind=True) -> d
 
 def slf_snr(ref: dict, test: dict) -> float:
     """SNR (dB) of ``test`` against ``ref`` over the valid texels of every object of ``ref``."""
-    from .metrics import snr_db
     a = np.concatenate([ref[k].radiance[ref[k].mask].ravel() for k in ref])
     b = np.concatenate([test[k].radiance[ref[k].mask].ravel() for k in ref])
     return snr_db(a, b)
@@ -262,7 +221,6 @@ def common_texels(inputs: dict, converged: dict) -> tuple[dict, dict, int]:
     """Both captures restricted to the texels valid in both (a capture's mask depends on where
     its random footprint samples land, so two seeds can differ at chart borders). -> (inputs,
     converged, number of texels dropped). ValueError if objects or shapes differ."""
-    from .slf import SurfaceLightField
     if set(inputs) != set(converged):
         raise ValueError(f"input objects {sorted(inputs)} and converged objects {sorted(converged)} differ")
     a_out, b_out, dropped = {}, {}, 0
@@ -304,8 +262,6 @@ def judge(inputs: dict, converged: dict, gbuffer, codecs=CODECS, ratios=RATIOS, 
     log                None or a callable given each row as soon as it is measured
     -> {"rows": [...], "summary": {...}, "notes": [...], "denoise_s": seconds or None}
     """
-    from .report import blas_threads
-    from .render import Renderer
     inputs, converged, dropped = common_texels(inputs, converged)
     names = list(inputs)
     views = list(gbuffer) if isinstance(gbuffer, (list, tuple)) else [gbuffer]
@@ -326,7 +282,7 @@ def judge(inputs: dict, converged: dict, gbuffer, codecs=CODECS, ratios=RATIOS, 
     given, denoise_s = inputs, None
     rows = []
     if denoise:
-        from .denoise import denoise_slf
+        from ..denoise import denoise_slf
         opts = denoise if isinstance(denoise, dict) else {}
         t = time.perf_counter()
         given = {k: denoise_slf(s, progress=progress, **opts) for k, s in inputs.items()}
@@ -374,7 +330,6 @@ def _image_figures(conv_img, img, fg, exposure) -> dict:
 
 
 def _raw_row(label, slfs, given, converged, gb, conv_img, fg, exposure, repeat, device):
-    from .render import Renderer
     img, ms = _images(Renderer(slfs, device=device), gb, repeat)
     nbytes = sum(s.nbytes for s in slfs.values())
     return {"codec": label, "ratio_target": 1, "bytes": nbytes, "ratio": 1.0, **_image_figures(conv_img, img, fg, exposure),
@@ -384,9 +339,6 @@ def _raw_row(label, slfs, given, converged, gb, conv_img, fg, exposure, repeat, 
 
 
 def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol, exposure, repeat, device, progress):
-    from . import cache
-    from .codecs import decode
-    from .rate import encode_to_size, rate_knob
     row = {"codec": cname, "ratio_target": ratio, "status": "ok"}
     try:
         files, decoded, enc_s, short, under, notes, settings, configs = {}, {}, 0.0, [], [], [], [], {}
@@ -533,14 +485,4 @@ def object_table(rows) -> str:
 
 
 def to_json(obj) -> str:
-    def safe(o):
-        if isinstance(o, dict):
-            return {str(k): safe(v) for k, v in o.items()}
-        if isinstance(o, (list, tuple)):
-            return [safe(v) for v in o]
-        if isinstance(o, (float, np.floating)):
-            return float(o) if math.isfinite(float(o)) else str(float(o))
-        if isinstance(o, (np.integer, np.bool_)):
-            return o.item()
-        return o
-    return json.dumps(safe(obj), indent=1)
+    return json.dumps(json_safe(obj), indent=1)
