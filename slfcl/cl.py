@@ -307,8 +307,8 @@ class Runtime:
 class KeptBuffers:
     """Named device buffers and host arrays of one user (a renderer's frames, a thread's batched
     launches), each kept for the next use and grown as needed: writing into a fresh buffer first
-    faults in every page (with PoCL a 50 MB buffer takes about five times as long fresh as
-    reused), so a frame's buffers are allocated once, not per frame."""
+    faults in every page, so a frame's buffers are allocated once, not per frame
+    (docs/MEASUREMENTS.md)."""
 
     def __init__(self, rt: Runtime):
         self.rt = rt

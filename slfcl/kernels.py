@@ -113,7 +113,7 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None
         return (d_U, d_V, rt.to_device(ex.astype(np.int32)), rt.to_device((offset[s:e + 1] - a).astype(np.int32)),
                 rt.to_device(np.asarray(coef_idx[a:b], np.uint16)), rt.to_device(coef_val[a:b]))
     # 256 work-items (16 HRDFs of 16 rows) per group: a row is little work, and PoCL pays per
-    # group (measured 5.1 against 17.6 ms for groups of 16 in a quiet run, equal under load).
+    # group (docs/MEASUREMENTS.md).
     return rt.launch_batched((("reconstruct.cl",), "reconstruct", defines(m1, m2, nc, VW=vector_width(m2))),
                              exemplar.size, (m1, m2, nc), np.float32, batch, work_items=m1, preferred=256,
                              profile=profile)

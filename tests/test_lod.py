@@ -195,6 +195,16 @@ def test_cli_render_lod(runtime, rng, objects, tmp_path, capsys):
         frame = io.load_frame(tmp_path / f"lod{lod}.exr")
         assert close(frame, r.render(io.load_gbuffer(tmp_path / "view.exr"), lod=lod))
     assert not np.allclose(io.load_frame(tmp_path / "lod1.exr"), io.load_frame(tmp_path / "lod2.exr"))
+    # A codec whose shader caps its codes but that declares no bound (CPCA): one line, exit 2, no frame.
+    from slfcl.baselines import CPCACodec
+    cpca = {k: CPCACodec(n_clusters=2, n_components=2).encode(v) for k, v in objects.items()}
+    container.save(tmp_path / "cpca.slfc", pack_scene(cpca))
+    capsys.readouterr()
+    assert main(["render", str(tmp_path / "cpca.slfc"), "--gbuffer", str(tmp_path / "view.exr"),
+                 "-o", str(tmp_path / "cpca.exr"), "--lod", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "'cpca' files declare no bound" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "cpca.exr").exists() and not (tmp_path / "cpca.png").exists()
 
 
 def test_report_writes_the_lod_curve(runtime, rng, objects, tmp_path):

@@ -42,7 +42,7 @@ def cmd_render(args) -> int:
         check_matches(gb, atlases, str(p))
     renderer = Renderer(objects)
     if args.lod is not None:
-        bound = renderer.lod_error_bound(args.lod)      # raises for files with nothing to cap
+        bound = renderer.lod_error_bound(args.lod)      # ValueError: nothing to cap, or the codec declares no bound
         print(f"lod {args.lod}: at most {args.lod} coefficients per texel; coded-HRDF error bound per texel "
               f"(Frobenius) mean {bound.mean() if bound.size else 0.0:.4g}, max {bound.max(initial=0.0):.4g}")
     frames, kernel_ms, wall_ms = [], [], []

@@ -66,10 +66,9 @@ from .plots import json_safe
 
 CODECS = ("eob", "cpca", "sh", "ksvd")
 TRANSFER_GAMMA = 1 / 3          # EOB's default transfer (slfcl.transfer), given to every codec
-# What every codec is told at equal knowledge (EOB's defaults already are: gamma 1/3, noise "variance").
-# CPCA's rule: "wiener" measured above "support" on builtin:spheres (16 texels, 16 x 16, 32 spp against 512):
-# SLF SNR against the converged capture +1.86 / +0.77 / +0.22 dB at 20 / 50 / 100:1. K-SVD's kappa 1:
-# on glossy_slf(32, 32, 8, 8) with 10 % noise at 20:1, 23.54 dB against 23.44 (kappa 2) and 21.51 (kappa 4).
+# What every codec is told at equal knowledge (EOB's defaults already are: gamma 1/3, noise "variance"),
+# with each baseline's noise rule and factor at the setting that scored best against a converged
+# capture (docs/MEASUREMENTS.md).
 KNOWLEDGE = {"cpca": dict(gamma=TRANSFER_GAMMA, noise="variance", noise_rule="wiener"),
              "sh": dict(gamma=TRANSFER_GAMMA, noise="variance"),
              "ksvd": dict(gamma=TRANSFER_GAMMA, noise="variance", noise_kappa=1.0)}

@@ -76,9 +76,8 @@ def default_codec(name: str, **params):
 
 @contextlib.contextmanager
 def blas_threads(n):
-    """BLAS limited to ``n`` threads (None or 0: the library's own choice). Multi-threaded BLAS on
-    the codecs' many small SVDs oversubscribes a busy machine: CPCA's encode measured 18x slower
-    (25 s against 1.4 s) on a 2-core machine with one other busy process."""
+    """BLAS limited to ``n`` threads (None or 0: the library's own choice): multi-threaded BLAS on
+    the codecs' many small SVDs oversubscribes a busy machine (docs/MEASUREMENTS.md)."""
     if not n:
         yield
         return
