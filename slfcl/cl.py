@@ -331,8 +331,9 @@ class KeptBuffers:
     def download(self, key: str, buf, shape, dtype) -> np.ndarray:
         """``buf`` read into the kept host array ``key`` of ``shape`` and ``dtype`` (blocking):
         overwritten by the next download of ``key``, so callers copy what they return."""
+        shape = (int(shape),) if np.ndim(shape) == 0 else tuple(shape)
         a = self._host.get(key)
-        if a is None or a.shape != tuple(shape) or a.dtype != dtype:
+        if a is None or a.shape != shape or a.dtype != dtype:
             a = self._host[key] = np.empty(shape, dtype)
         return self.rt.download(buf, a)
 

@@ -134,7 +134,7 @@ def test_kept_buffers_reuse_grow_and_copy_both_ways(runtime, rng):
     buf = kept.upload("x", x[::-1])                    # not contiguous: copied first
     back = kept.download("x", buf, (n,), np.float32)
     assert np.array_equal(back, x[::-1])
-    assert kept.download("x", buf, (n,), np.float32) is back         # the same host array
+    assert kept.download("x", buf, n, np.float32) is back            # the same host array
     assert kept.download("x", buf, (n // 2,), np.float32) is not back
     pattern = np.array([7, -1], np.int32)
     runtime.fill(buf, pattern, 8 * (n // 4)).wait()
