@@ -96,13 +96,18 @@ def _key(scene: str, texels, angular, spp, seed, objects) -> str:
     return f"{name}_{objs}_{t}t_{angular[0]}x{angular[1]}_{spp}spp_seed{seed}"
 
 
+def _cache_file(cache_dir, name: str) -> Path:
+    """The path of ``name`` in the cache folder (made if missing)."""
+    cache_dir = Path(cache_dir)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    return cache_dir / name
+
+
 def cached_capture(scene: str, cache_dir, texels, angular, spp, seed, objects=None, progress=True) -> dict:
     """{object: SLF} of ``scene`` captured at these settings, from ``cache_dir`` when there (a file
     per setting, written atomically after the capture), else captured and stored. The file name
     holds the settings, not the capture code: empty the folder after changing the capture."""
-    cache_dir = Path(cache_dir)
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    path = cache_dir / f"slf_{_key(scene, texels, angular, spp, seed, objects)}.exr"
+    path = _cache_file(cache_dir, f"slf_{_key(scene, texels, angular, spp, seed, objects)}.exr")
     from ..capture import STREAM_VERSION, capture_slf, load_scene
     if path.is_file():
         slfs = io.load_slfs(path)
@@ -119,9 +124,7 @@ def cached_capture(scene: str, cache_dir, texels, angular, spp, seed, objects=No
 
 def cached_view(scene: str, cache_dir, texels, objects):
     """G-buffer of the scene's own camera showing ``objects`` (cached like the captures)."""
-    cache_dir = Path(cache_dir)
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    path = cache_dir / f"view_{_key(scene, texels, (0, 0), 0, 0, objects)}.exr"
+    path = _cache_file(cache_dir, f"view_{_key(scene, texels, (0, 0), 0, 0, objects)}.exr")
     if path.is_file():
         return io.load_gbuffer(path)
     from ..capture import Camera, capture_gbuffer, load_scene
@@ -135,8 +138,7 @@ def cached_views(scene: str, cache_dir, texels, objects, n=ORBIT_VIEWS) -> list:
     """The scene's own camera's G-buffer, then ``n`` of an orbit around ``objects``
     (:func:`slfcl.capture.camera.orbit_cameras`), cached like the captures."""
     views = [cached_view(scene, cache_dir, texels, objects)]
-    cache_dir = Path(cache_dir)
-    paths = [cache_dir / f"orbit{k}of{n}_{_key(scene, texels, (0, 0), 0, 0, objects)}.exr" for k in range(n)]
+    paths = [_cache_file(cache_dir, f"orbit{k}of{n}_{_key(scene, texels, (0, 0), 0, 0, objects)}.exr") for k in range(n)]
     if all(p.is_file() for p in paths):
         return views + [io.load_gbuffer(p) for p in paths]
     from ..capture import capture_gbuffer, load_scene
