@@ -377,6 +377,5 @@ def test_the_renderer_runs_the_passes_the_shader_declares(runtime, rng, scene_ob
     plain = Renderer(enc, device=runtime)
     assert not plain.cell_cache
     a = plain.render(gb)
-    assert np.array_equal(a, single.render(gb)) and np.any(a > 0)
-    assert not np.array_equal(a, cached.render(gb))          # the cache's rounding differs somewhere
-    assert rel(cached.render(gb), a) <= 1e-5
+    assert np.array_equal(a, single.render(gb)) and np.any(a > 0) and not hasattr(plain, "cache_stats")
+    assert rel(cached.render(gb), a) <= 1e-5 and cached.cache_stats["cells"] > 0      # decoded by the cache
