@@ -8,7 +8,6 @@ from slfcl import io
 from slfcl.cli import main
 from slfcl.metrics import psnr_db, tonemap
 from slfcl.render import Renderer
-from slfcl.report import judge
 from slfcl.synthetic import glossy_slf
 
 
