@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from slfcl import io, judge
+from slfcl import io
 from slfcl.cli import main
 from slfcl.metrics import psnr_db, tonemap
 from slfcl.render import Renderer
