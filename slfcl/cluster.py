@@ -54,10 +54,11 @@ def kmeans(feats: np.ndarray, n_clusters: int, random_state: int, max_minibatch_
     return order[inv].astype(np.int64)
 
 
-def training_sample(norms: np.ndarray, labels: np.ndarray, fraction: float, rng: np.random.Generator) -> np.ndarray:
+def training_sample(norms: np.ndarray, labels: np.ndarray, fraction: float, rng, cap: int | None = None) -> np.ndarray:
     """Indices (sorted) of a sample of each cluster: round(fraction * size) HRDFs (at least one
-    where the cluster has light) drawn without replacement with probability proportional to
-    |H_i|; zero-norm HRDFs are never drawn."""
+    where the cluster has light, at most ``cap``) drawn without replacement with probability
+    proportional to |H_i|; zero-norm HRDFs are never drawn. ``rng``: a Generator, or a function
+    of the cluster giving each its own (a cluster's sample then depends on no other)."""
     picks = []
     for c in range(int(labels.max()) + 1 if labels.size else 0):
         members = np.flatnonzero(labels == c)
@@ -65,7 +66,7 @@ def training_sample(norms: np.ndarray, labels: np.ndarray, fraction: float, rng:
         lit = members[w > 0]
         if lit.size == 0:
             continue
-        k = min(lit.size, max(1, int(round(fraction * members.size))))
+        k = min(lit.size, max(1, int(round(fraction * members.size))), lit.size if cap is None else cap)
         p = w[w > 0] / w[w > 0].sum()
-        picks.append(rng.choice(lit, size=k, replace=False, p=p))
+        picks.append((rng(c) if callable(rng) else rng).choice(lit, size=k, replace=False, p=p))
     return np.sort(np.concatenate(picks)) if picks else np.zeros(0, np.int64)

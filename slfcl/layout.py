@@ -30,16 +30,21 @@ def as_slf(slf) -> SurfaceLightField:
 def geometry_parts(slf: SurfaceLightField) -> tuple[dict, dict]:
     """Header fields and sections for the texel layout: the mask (bit-packed) only if some texel
     is invalid, the texel coordinates only if they are not the atlas in row-major order."""
-    n, m1, m2, c = slf.radiance.shape
-    header = {"n_texels": n, "m1": m1, "m2": m2, "channels": c, "mapping": slf.mapping,
-              "atlas_shape": list(slf.atlas_shape), "name": slf.name, "slfcl_version": __version__}
+    return geometry_of(slf.radiance.shape, slf.mask, slf.texels, slf.atlas_shape, slf.mapping, slf.name)
+
+
+def geometry_of(shape, mask, texels, atlas_shape, mapping, name) -> tuple[dict, dict]:
+    """:func:`geometry_parts` of an SLF given by its parts (a chunked one: radiance not read)."""
+    n, m1, m2, c = shape
+    header = {"n_texels": n, "m1": m1, "m2": m2, "channels": c, "mapping": mapping,
+              "atlas_shape": list(atlas_shape), "name": name, "slfcl_version": __version__}
     sections = {}
-    if not slf.mask.all():
-        sections["mask"] = np.packbits(slf.mask)
-    rows, cols = slf.atlas_shape
-    default = rows * cols == n and np.array_equal(slf.texels, np.stack(np.divmod(np.arange(n), cols), axis=1))
+    if not mask.all():
+        sections["mask"] = np.packbits(mask)
+    rows, cols = atlas_shape
+    default = rows * cols == n and np.array_equal(texels, np.stack(np.divmod(np.arange(n), cols), axis=1))
     if not default:
-        sections["texels"] = slf.texels[slf.mask].astype(np.int32)
+        sections["texels"] = texels[mask].astype(np.int32)
     return header, sections
 
 

@@ -1,6 +1,6 @@
 """The noise energy of each HRDF: what a coder may leave out because the noise explains it.
 
-EOB uses it two ways: the noise support (:mod:`slfcl.rd`, on by default where the SLF records its
+EOB uses it two ways: the noise support (:mod:`slfcl.eob.rd`, on by default where the SLF records its
 variance: positions of a cluster's exemplar whose members hold less energy than noise are left
 out) and, optionally, a floor per HRDF (``noise_floor``, the discrepancy principle below).
 
@@ -45,7 +45,7 @@ def _chi2_quantile(q: float, dof: int) -> float:
 def estimate(rel_sorted: np.ndarray, pair_hrdf: np.ndarray, energy: np.ndarray, n_channels: int,
              labels: np.ndarray | None = None) -> np.ndarray:
     """(n,) estimated noise energy per HRDF from its candidates' sorted relative coefficient
-    energies (:class:`slfcl.rd.Candidates` ``rel``, descending): the least over its candidates
+    energies (:class:`slfcl.eob.rd.Candidates` ``rel``, descending): the least over its candidates
     of the QUANTILE energy, in units of chi-square(C) noise (see the module docstring)."""
     n = energy.size
     mm = rel_sorted.shape[1]
@@ -61,13 +61,19 @@ def estimate(rel_sorted: np.ndarray, pair_hrdf: np.ndarray, energy: np.ndarray, 
     if labels is not None and n:
         # Pool within clusters: the noise-to-signal ratio of a member is near its cluster's.
         ratio = np.divide(N, energy, out=np.zeros(n), where=energy > 0)
-        pooled = np.zeros(n)
-        for c in np.unique(labels):
-            m = (labels == c) & (energy > 0)
-            if m.any():
-                pooled[m] = np.median(ratio[m])
-        N = pooled * energy
+        labels = np.asarray(labels, np.int64)
+        N = pooled_ratio(ratio, energy, labels, int(labels.max()) + 1)[labels] * energy
     return N
+
+
+def pooled_ratio(ratio: np.ndarray, energy: np.ndarray, labels: np.ndarray, n_clusters: int) -> np.ndarray:
+    """(n_clusters,) the median noise-to-signal ratio of each cluster's lit members (0: none)."""
+    out = np.zeros(n_clusters)
+    for c in range(n_clusters):
+        m = (labels == c) & (energy > 0)
+        if m.any():
+            out[c] = np.median(ratio[m])
+    return out
 
 
 # Equal knowledge for every codec ---------------------------------------------------------------

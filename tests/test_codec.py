@@ -1,10 +1,11 @@
-"""The CEOB codec: clustering, training, greedy coding, the file, the public API."""
+"""The CEOB codec: clustering, training, per-HRDF coding, quantisation, the file, the public API."""
 import numpy as np
 import pytest
 
 import slfcl
 from slfcl import cluster, metrics, reference
-from slfcl.eob import coding
+from slfcl.eob import format as fmt
+from slfcl.eob import quant
 from slfcl.eob import train as eob
 from slfcl.synthetic import glossy_slf
 
@@ -73,7 +74,7 @@ def test_what_the_file_holds(runtime, slf):
     H = slf.radiance[slf.mask]
     zero = ~H.reshape(nv, -1).any(axis=1)
     assert zero.any() and np.all(sec["count"][zero] == 0)
-    # Position-major coefficients: one bit-plane per position, the values planar (coding.pack_coefficients).
+    # Position-major coefficients: one bit-plane per position, the values planar (fmt.pack_coefficients).
     m = slf.radiance.shape[1] * slf.radiance.shape[2]
     assert sec["coef_map"].shape == (m, (nv + 7) // 8) and sec["coef_dz"].shape == (3, sec["count"].sum())
     assert "coef_idx" not in sec and "coef_zz" not in sec
@@ -149,15 +150,19 @@ def test_tiny_clusters_and_more_clusters_than_texels(runtime, rng, coded):
     assert codec.stats_["clusters"] <= 5 and codec.stats_["exemplars_trained"] <= 5
 
 
-def test_greedy_choice_is_the_fewest_coefficients(runtime, rng):
+def test_per_hrdf_choice_is_the_fewest_coefficients(runtime, rng):
+    """The per-HRDF allocation (slfcl.eob.rd.per_hrdf) against the project kernel's twin: per HRDF
+    no more coefficients than the best candidate needs, and its budget met."""
+    from slfcl.eob import rd
     H = glossy_slf(rows=6, cols=7, m1=5, m2=6, seed=int(rng.integers(1 << 30))).radiance
     n = len(H)
     from scipy.stats import ortho_group
     U = np.stack([ortho_group.rvs(5, random_state=rng) for _ in range(4)])
     V = np.stack([ortho_group.rvs(6, random_state=rng) for _ in range(4)])
     labels = (np.arange(n) % 2)
-    thr2 = coding.thresholds2(H, 0.1)
-    codes = coding.greedy_code(H, labels, U, V, [[0, 1], [2, 3]], thr2, runtime=runtime)
+    thr2 = quant.thresholds2(H, 0.1)
+    cand = rd.candidates(H, labels, U, V, [[0, 1], [2, 3]])
+    codes = rd.codes(H, U, V, cand, rd.per_hrdf(cand, thr2))
     for i in range(n):
         cands = [0, 1] if labels[i] == 0 else [2, 3]
         _, cnt, _, _ = reference.project(H, U, V, [i, i], cands, thr2, 30)
@@ -168,7 +173,7 @@ def test_greedy_choice_is_the_fewest_coefficients(runtime, rng):
 def test_absolute_threshold(runtime, slf):
     # In radiance units for linear files (gamma = 1); with a transfer the threshold is in coded units.
     H = slf.radiance[slf.mask]
-    t = coding.thresholds2(H, 0.5, "absolute")
+    t = quant.thresholds2(H, 0.5, "absolute")
     assert np.all(t == 0.25)
     norm = np.sqrt(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))
     # The promise, per texel and at the maximum: |H - H^| <= tolerance, plus the rounding of the
@@ -194,9 +199,9 @@ def test_quantise_spends_the_noise_budget(rng, nc):
     val = rng.normal(size=(offset[-1], nc)) * np.exp(rng.uniform(-3, 3, (offset[-1], 1)))
     val[:5] *= 1e-30
     noise2 = 1e-4 * per_hrdf(val)
-    q, e = coding.quantise(val, offset, noise2)
+    q, e = quant.quantise(val, offset, noise2)
     assert q.dtype == np.int16 and e.dtype == np.int16
-    err = per_hrdf(coding.dequantise(q, e, offset).astype(np.float64) - val)
+    err = per_hrdf(quant.dequantise(q, e, offset).astype(np.float64) - val)
     live = counts > 0
     # The noise made is a hard bound per HRDF (the quantiser checks what it made; float32 output
     # rounding aside), and it is spent: steps at most 2^(1/8) under target make about 0.84 of it
@@ -207,8 +212,8 @@ def test_quantise_spends_the_noise_budget(rng, nc):
     # Budget 0: the lossless limit, 15 bits relative to each HRDF's largest value, over a range
     # as wide as float32 allows (e^+-80 times a normal stays inside it).
     val = rng.normal(size=(offset[-1], nc)) * np.exp(np.clip(rng.normal(0, 20, (offset[-1], 1)), -80, 80))
-    q0, e0 = coding.quantise(val, offset, np.zeros(counts.size))
-    back0 = coding.dequantise(q0, e0, offset).astype(np.float64)
+    q0, e0 = quant.quantise(val, offset, np.zeros(counts.size))
+    back0 = quant.dequantise(q0, e0, offset).astype(np.float64)
     peak = np.array([np.abs(val[owner == k]).max() if counts[k] else 0 for k in range(counts.size)])
     assert np.all(np.abs(back0 - val) <= 2.0 ** -14 * peak[owner][:, None] * (np.sqrt(3) if nc == 3 else 1))
 

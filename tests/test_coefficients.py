@@ -1,4 +1,4 @@
-"""EOB's position-major coefficient layout (coef_map, coef_delta, coef_dz; slfcl.coding.pack_coefficients):
+"""EOB's position-major coefficient layout (coef_map, coef_delta, coef_dz; slfcl.eob.format.pack_coefficients):
 exact round trips, files that decode as the texel-major layout did, damage refused, the older
 layout still read, and the streaming encoder writing the same sections."""
 from pathlib import Path
@@ -7,8 +7,11 @@ import numpy as np
 import pytest
 
 import slfcl
-from slfcl import container, stream
-from slfcl.eob import coding, rd
+from slfcl import container
+from slfcl.chunked import write_chunked
+from slfcl.eob import encode_chunked
+from slfcl.eob import format as fmt
+from slfcl.eob import quant, rd
 from slfcl.layout import section
 from slfcl.synthetic import glossy_slf
 
@@ -36,9 +39,11 @@ def _random_codes(rng, nv, mm, nc, smooth):
 def test_pack_round_trips_exactly(rng, nv, mm, nc):
     for smooth in (False, True):
         count, idx, exemplar, q = _random_codes(rng, nv, mm, nc, smooth)
-        bitmap, flags, dz = coding.pack_coefficients(idx, q, count, exemplar, mm)
+        bitmap, flags, dz = fmt.pack_coefficients(idx, q, count, exemplar, mm)
         assert bitmap.shape == (mm, (nv + 7) // 8) and flags.shape == (nc, mm) and dz.shape == (nc, count.sum())
-        back_count, back_idx, back_q = coding.unpack_coefficients(bitmap, flags, dz, exemplar)
+        pos, texel = fmt.map_positions(bitmap, exemplar)
+        back_idx, back_q = fmt.unpack_values(pos, texel, flags, dz, exemplar)
+        back_count = np.bincount(texel, minlength=nv)
         assert np.array_equal(back_count, count) and np.array_equal(back_idx, idx) and np.array_equal(back_q, q)
         assert back_idx.dtype == np.uint16 and back_q.dtype == np.int16
 
@@ -50,13 +55,13 @@ def test_deltas_are_chosen_per_stream_and_wrap(rng):
     seg = np.repeat([0, 1], n)
     new_run = np.zeros(2 * n, bool)
     new_run[[0, n]] = True
-    flags, z = coding.choose_deltas(q.reshape(1, -1), new_run, seg, 2)
+    flags, z = fmt.choose_deltas(q.reshape(1, -1), new_run, seg, 2)
     assert flags.tolist() == [[1, 0]]
-    assert np.array_equal(z[0, n:], coding.zigzag(q[1]))
+    assert np.array_equal(z[0, n:], fmt.zigzag(q[1]))
     # int16 wrap-around: every difference of two extremes comes back.
     x = np.array([[-32768, 32767, -32768, 0, 32767, 32767, -1]], np.int16)
     runs = np.array([True, False, False, False, True, False, False])
-    assert np.array_equal(coding.undelta_runs(coding.delta_runs(x, runs), runs), x)
+    assert np.array_equal(fmt.undelta_runs(fmt.delta_runs(x, runs), runs), x)
 
 
 def _old_layout(data):
@@ -64,10 +69,10 @@ def _old_layout(data):
     header, sec = container.unpack(data)
     t = slfcl.EOBCodec.read_codes(header, sec)
     nc = sec["coef_dz"].shape[0]
-    _, q = rd.read_coefficients(sec, sec["count"], sec["exemplar"], sec["coef_map"].shape[0], nc, section,
+    _, q = fmt.read_coefficients(sec, sec["count"], sec["exemplar"], sec["coef_map"].shape[0], nc, section,
                                 slfcl.FormatError)
     old = {k: v for k, v in sec.items() if k not in ("coef_map", "coef_delta", "coef_dz")}
-    old.update(coef_idx=t["idx"], coef_zz=np.ascontiguousarray(coding.zigzag(q).T))
+    old.update(coef_idx=t["idx"], coef_zz=np.ascontiguousarray(fmt.zigzag(q).T))
     return container.pack(header, old)
 
 
@@ -97,7 +102,7 @@ def test_files_decode_as_the_texel_major_layout_and_are_smaller(runtime, rng):
 def _damaged(sec):
     nv = sec["count"].size
     live = int(np.flatnonzero(sec["count"])[0])
-    rank = coding.exemplar_rank(sec["exemplar"])[live]
+    rank = fmt.exemplar_rank(sec["exemplar"])[live]
     j = int(np.flatnonzero((sec["coef_map"][:, rank >> 3] >> (7 - (rank & 7))) & 1)[0])   # a position it keeps
     flip = sec["coef_map"].copy()
     flip[j, rank >> 3] ^= np.uint8(128 >> (rank & 7))           # texel `live` loses a coefficient
@@ -145,14 +150,14 @@ def test_texel_major_files_still_decode(runtime, name):
 
 def test_streaming_writes_the_sections_of_its_own_codes(runtime, rng, tmp_path):
     for k, slf in enumerate(_scenes(rng)[:2]):
-        path = stream.write_chunked(tmp_path / f"s{k}.slfd", slf)
+        path = write_chunked(tmp_path / f"s{k}.slfd", slf)
         codec = slfcl.EOBCodec(**SMALL, tolerance=0.02)
-        files = [stream.encode_chunked(path, codec, chunk_texels=ch, progress=False) for ch in (29, 97, 1000)]
+        files = [encode_chunked(path, codec, chunk_texels=ch, progress=False) for ch in (29, 97, 1000)]
         assert files[0] == files[1] == files[2]           # the chunking changes nothing
         header, sec = container.unpack(files[0])
         t = slfcl.EOBCodec.read_codes(header, sec)
-        _, q = rd.read_coefficients(sec, sec["count"], sec["exemplar"], 64, 3, section, slfcl.FormatError)
-        bitmap, flags, dz = coding.pack_coefficients(t["idx"], q, sec["count"], sec["exemplar"], 64)
+        _, q = fmt.read_coefficients(sec, sec["count"], sec["exemplar"], 64, 3, section, slfcl.FormatError)
+        bitmap, flags, dz = fmt.pack_coefficients(t["idx"], q, sec["count"], sec["exemplar"], 64)
         assert np.array_equal(bitmap, sec["coef_map"]) and np.array_equal(flags, sec["coef_delta"])
         assert np.array_equal(dz, sec["coef_dz"])
         assert flags.any() or k == 1

@@ -83,7 +83,8 @@ def test_bad_cluster_settings_are_clear(scene, monkeypatch):
         capture_slf(scene, scheduler="", **KW)
     with pytest.raises(ValueError, match="client must be a distributed.Client"):
         capture_slf(scene, client="tcp://127.0.0.1:8786", **KW)
-    monkeypatch.setattr(remote, "CONNECT_TIMEOUT_S", 2)
+    from slfcl import tasks
+    monkeypatch.setattr(tasks, "CONNECT_TIMEOUT_S", 2)   # the one task runner opens the client
     for addr in ("tcp://127.0.0.1:9", "nonsense://x"):
         with pytest.raises(ValueError, match="could not reach a Dask scheduler"):
             capture_slf(scene, scheduler=addr, **KW)

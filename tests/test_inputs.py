@@ -15,7 +15,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from slfcl import SurfaceLightField, io, stream
+from slfcl import SurfaceLightField, io
+from slfcl.chunked import ChunkedSLF, ChunkedWriter, write_chunked
+from slfcl.eob import encode_chunked
 from slfcl.cli import main
 from slfcl.container import FormatError
 from slfcl import gbuffer as gbuffer_mod
@@ -164,9 +166,9 @@ def test_4_deep_json_everywhere(tmp_path, rng):
     io._write_exr_parts(g, [(gname, {k: v for k, v in gh.items() if k.startswith("slfcl")}, gc)])
     _refused(lambda: io.load_gbuffer(g), "slfcl_objects", "nested deeper")
     c = tmp_path / "c.slfd"
-    stream.write_chunked(c, _slf(rng, name="a"))
+    write_chunked(c, _slf(rng, name="a"))
     (c / "info.json").write_text(DEEP)
-    _refused(lambda: stream.ChunkedSLF(c), "info.json", "nested deeper")
+    _refused(lambda: ChunkedSLF(c), "info.json", "nested deeper")
 
 
 # 5. Wrong JSON types --------------------------------------------------------------------------------
@@ -236,13 +238,13 @@ def test_6_npy_and_npz_claiming_a_trillion_elements(tmp_path, rng):
 @pytest.mark.parametrize("kind", ["zero", "fifo"])
 def test_7_chunked_info_json_not_a_regular_file(tmp_path, rng, kind):
     c = tmp_path / "c.slfd"
-    stream.write_chunked(c, _slf(rng, name="a"))
+    write_chunked(c, _slf(rng, name="a"))
     (c / "info.json").unlink()
     if kind == "zero":
         os.symlink("/dev/zero", c / "info.json")
     else:
         os.mkfifo(c / "info.json")
-    code = (f"from slfcl import stream\ntry:\n    stream.ChunkedSLF({str(c)!r})\n"
+    code = (f"from slfcl.chunked import ChunkedSLF\ntry:\n    ChunkedSLF({str(c)!r})\n"
             f"except ValueError as e:\n    print('refused', e)\n")
     rc, text = _in_child(code, timeout=30, mem=1 << 30)
     assert rc == 0 and "refused" in text and "not a regular file" in text, text
@@ -281,10 +283,9 @@ def test_8_duplicate_chunked_texels(tmp_path, rng):
     c = tmp_path / "c.slfd"
     t = s.texels.copy()
     t[4] = t[0]
-    with stream.ChunkedWriter(c, s.n_texels, s.angular_shape, 3, s.atlas_shape) as w:
+    with ChunkedWriter(c, s.n_texels, s.angular_shape, 3, s.atlas_shape) as w:
         w.write(s.radiance, s.mask, t)
-    _refused(lambda: stream.read_chunked(c), "texels 0 and 4")
-    _refused(lambda: stream.encode_chunked(c, _small_codec()), "texels 0 and 4")
+    _refused(lambda: encode_chunked(c, _small_codec()), "texels 0 and 4")
 
 
 def test_8_nan_mask_refused(tmp_path, rng):
@@ -489,15 +490,15 @@ def test_14_chunked_folders_keep_the_variance_and_streaming_uses_it(tmp_path, ru
     rng = np.random.default_rng(3)
     var = (slf.radiance ** 2 * 0.05 * rng.random(slf.radiance.shape) + 1e-6).astype(np.float32)
     noisy = SurfaceLightField(slf.radiance, slf.texels, slf.atlas_shape, slf.mask, name="g", variance=var)
-    c = stream.write_chunked(tmp_path / "c.slfd", noisy, block_texels=97)
-    back = stream.read_chunked(c)
-    assert back.variance is not None and np.array_equal(back.variance, var)
-    plain = stream.write_chunked(tmp_path / "p.slfd", noisy.with_radiance(noisy.radiance))
-    assert stream.read_chunked(plain).variance is None
+    c = write_chunked(tmp_path / "c.slfd", noisy, block_texels=97)
+    back = ChunkedSLF(c)
+    assert back.has_variance and np.array_equal(back.read_variance(0, back.n_texels), var)
+    plain = write_chunked(tmp_path / "p.slfd", noisy.with_radiance(noisy.radiance))
+    assert ChunkedSLF(plain).read_variance(0, 5) is None and not ChunkedSLF(plain).has_variance
     codec = _small_codec()
-    with_var = stream.encode_chunked(c, codec, chunk_texels=97)
+    with_var = encode_chunked(c, codec, chunk_texels=97)
     st = dict(codec.stats_)
-    without = stream.encode_chunked(plain, codec, chunk_texels=97)
+    without = encode_chunked(plain, codec, chunk_texels=97)
     assert st["noise"] == "variance" and codec.stats_["noise"] == "off (no variance)"
     assert 0 < st["noise_support"] < 1          # the support leaves positions out
     assert st["mean_count"] < codec.stats_["mean_count"] and with_var != without

@@ -58,10 +58,17 @@ def test_residual_matches_the_stored_noise_energy_per_hrdf(runtime):
     clean, slf = noisy_slf(0.1, m=16)
     c = slfcl.EOBCodec(n_clusters=2, n_exemplars=4, train_sparsity=6, max_iter=4, tolerance=1e-4, noise="variance",
                       noise_floor=True, noise_kappa=0)
-    back = slfcl.decode(c.encode(slf, device=runtime, progress=False), device=runtime)
+    data = c.encode(slf, device=runtime, progress=False)
+    back = slfcl.decode(data, device=runtime)
     assert c.stats_["noise"] == "variance" and c.stats_["noise_limited"] > 0.95
-    N = noise.from_variance(slf.variance)
-    r = np.sum((back.radiance.astype(np.float64) - slf.radiance) ** 2, axis=(1, 2, 3))
+    # In the coded domain (the transfer), where the promise applies: the noise energy there is the
+    # variance taken through the transfer's derivative.
+    from conftest import _coded
+    from slfcl import container, transfer
+    g, e = transfer.from_header(container.unpack(data)[0], container.FormatError)
+    N = noise.from_variance(transfer.variance(slf.variance, slf.radiance, g, e))
+    y, y_hat = _coded(slf, data, back)
+    r = np.sum((y_hat - y) ** 2, axis=(1, 2, 3))
     # The discrepancy principle: coded down to the noise energy, not below, not above.
     ratio = r / N
     assert np.all(ratio <= 1.0 + 1e-3), ratio.max()

@@ -1,10 +1,11 @@
-"""Rate–distortion allocation, exemplar pruning and quantised bases (slfcl.rd, slfcl.coding)."""
+"""Rate–distortion allocation, exemplar pruning and quantised bases (slfcl.eob.rd, slfcl.eob.quant)."""
 import numpy as np
 import pytest
 from scipy.stats import ortho_group
 
 from slfcl import reference
-from slfcl.eob import coding, rd
+from slfcl.eob import format as fmt
+from slfcl.eob import quant, rd
 from slfcl.eob.train import dct_basis
 from slfcl.synthetic import glossy_slf
 
@@ -41,7 +42,7 @@ def test_candidates_match_the_projection_twin(case):
 
 def test_per_hrdf_meets_every_budget_with_the_fewest(case):
     H, labels, U, V, ce, cand = case
-    thr2 = coding.thresholds2(H, 0.1)
+    thr2 = quant.thresholds2(H, 0.1)
     a = rd.per_hrdf(cand, thr2)
     c = rd.codes(H, U, V, cand, a)
     lit = cand.energy > 0
@@ -62,7 +63,7 @@ def test_per_hrdf_meets_every_budget_with_the_fewest(case):
 def test_rd_meets_the_target_with_no_more_coefficients_than_per_hrdf(case):
     H, labels, U, V, ce, cand = case
     for tol in (0.3, 0.1, 0.03):
-        per = rd.per_hrdf(cand, coding.thresholds2(H, tol))
+        per = rd.per_hrdf(cand, quant.thresholds2(H, tol))
         target = float(per.dropped.sum())
         glob = rd.rate_distortion(cand, target)
         assert glob.dropped.sum() <= target * (1 + 1e-6)
@@ -89,8 +90,8 @@ def test_noise_floor_caps_the_count(case):
 
 def test_prune_removes_exemplars_that_do_not_pay(case):
     H, labels, U, V, ce, cand = case
-    per = rd.per_hrdf(cand, coding.thresholds2(H, 0.1))
-    cost = rd.pair_costs(cand, "per-hrdf", thr2=coding.thresholds2(H, 0.1))
+    per = rd.per_hrdf(cand, quant.thresholds2(H, 0.1))
+    cost = rd.pair_costs(cand, "per-hrdf", thr2=quant.thresholds2(H, 0.1))
     free = rd.prune(cand, cost, np.zeros(len(U)), len(U), keep=(4,))
     used = np.unique(cand.pair_ex[per.pair[per.pair >= 0]])
     assert set(np.flatnonzero(free)) == set(used) | {4}        # free: exactly the used ones stay
@@ -99,7 +100,7 @@ def test_prune_removes_exemplars_that_do_not_pay(case):
     # At a moderate price, what stays saves more than it costs.
     price = np.full(len(U), 3.0)
     live = rd.prune(cand, cost, price, len(U), keep=(4,))
-    total = lambda lv: rd.per_hrdf(cand, coding.thresholds2(H, 0.1), live=lv).count.sum() + price[lv].sum() - price[4]
+    total = lambda lv: rd.per_hrdf(cand, quant.thresholds2(H, 0.1), live=lv).count.sum() + price[lv].sum() - price[4]
     assert total(live) <= total(np.ones(len(U), bool))
     # And no exemplar that stays could go with a gain: each saves at least its price.
     bites = 0
@@ -119,16 +120,16 @@ def test_prune_removes_exemplars_that_do_not_pay(case):
 def test_quantised_bases_round_trip_within_the_step(rng, m1, m2):
     B = np.stack([ortho_group.rvs(m1, random_state=rng) for _ in range(3)])
     for rel2 in (0.0, 1e-6, 1e-3):
-        e = np.full(3, coding.basis_exponent(rel2, m1, m2), np.int16)
-        q = coding.quantise_bases(B, e)
+        e = np.full(3, quant.basis_exponent(rel2, m1, m2), np.int16)
+        q = quant.quantise_bases(B, e)
         assert q.dtype == np.int16
-        back = coding.dequantise_bases(q, e).astype(np.float64)
-        step = 2.0 ** (e[0] / coding.STEP_DENOM)
+        back = quant.dequantise_bases(q, e).astype(np.float64)
+        step = 2.0 ** (e[0] / quant.STEP_DENOM)
         assert np.max(np.abs(back - B)) <= 0.5 * step * (1 + 1e-6) + 1e-7
         if rel2 > 0:
             assert (m1 + m2) * step ** 2 / 12 <= rel2
             # ... and the coarsest step that does (a finer one buys precision nobody asked for)
-            coarser = 2.0 ** ((e[0] + 1) / coding.STEP_DENOM)
+            coarser = 2.0 ** ((e[0] + 1) / quant.STEP_DENOM)
             assert e[0] == 0 or (m1 + m2) * coarser ** 2 / 12 > rel2, (rel2, e[0])
 
 
@@ -168,10 +169,11 @@ def test_size_falls_monotonically_with_the_rate_knob(runtime, small):
     assert all(b <= a for a, b in zip(sizes, sizes[1:])), sizes
     assert all(b <= a + 0.05 for a, b in zip(snrs, snrs[1:])), snrs
     # "rd": tolerance is the object's relative error; the SNR is -20 log10(tolerance) and not
-    # much more (measured 0.01-0.34 dB above it: what the values' rounding leaves unspent);
-    # a coder that overspends (half the error budget: +3 dB) fails here.
+    # much more (what the values' rounding leaves unspent); the quantised bases' share of the
+    # budget holds on average only (up to 3 % more error, 0.13 dB); a coder that overspends (half
+    # the error budget: -3 dB) fails here.
     for tol, snr in zip(np.geomspace(0.003, 0.5, 9)[:6], snrs[:6]):
-        assert -20 * np.log10(tol) - 0.05 <= snr <= -20 * np.log10(tol) + 0.6, (tol, snr)
+        assert -20 * np.log10(tol) - 0.15 <= snr <= -20 * np.log10(tol) + 0.6, (tol, snr)
 
 
 def test_rd_beats_per_hrdf_thresholds_at_equal_bytes(runtime, small):
@@ -213,9 +215,9 @@ def test_new_format_sections_and_damage(runtime, small):
 
 def test_zigzag_round_trips_every_int16(rng):
     q = np.concatenate([np.arange(-32768, 32768), rng.integers(-40, 40, 1001)]).astype(np.int16)
-    z = coding.zigzag(q)
-    assert z.dtype == np.uint16 and np.array_equal(coding.unzigzag(z), q)
-    assert np.array_equal(coding.zigzag(np.array([0, -1, 1, -2, 2], np.int16)), [0, 1, 2, 3, 4])
+    z = fmt.zigzag(q)
+    assert z.dtype == np.uint16 and np.array_equal(fmt.unzigzag(z), q)
+    assert np.array_equal(fmt.zigzag(np.array([0, -1, 1, -2, 2], np.int16)), [0, 1, 2, 3, 4])
 
 
 def test_version1_files_read_to_the_same_tables_bit_for_bit():
@@ -228,7 +230,7 @@ def test_version1_files_read_to_the_same_tables_bit_for_bit():
         t = slfcl.EOBCodec.read_codes(header, sec)
         assert np.array_equal(t["U"], sec["U"].astype(np.float32)) and np.array_equal(t["V"], sec["V"].astype(np.float32))
         offset = np.concatenate([[0], np.cumsum(sec["count"], dtype=np.int64)])
-        assert np.array_equal(t["val"], coding.dequantise(sec["coef_val"], sec["step"], offset))
+        assert np.array_equal(t["val"], quant.dequantise(sec["coef_val"], sec["step"], offset))
         assert np.array_equal(t["idx"], sec["coef_idx"])
 
 

@@ -19,7 +19,7 @@ import pytest
 
 import slfcl
 from slfcl import container, eob, kernels, reference, transfer
-from slfcl.eob.coding import STEP_DENOM, thresholds2
+from slfcl.eob.quant import STEP_DENOM, thresholds2
 from slfcl.hemisphere import directions
 from slfcl.synthetic import glossy_slf
 
@@ -118,7 +118,7 @@ def twins(H, sec, c, runtime, max_pairs=400):
     ok = cnt == rcnt
     assert np.max((np.abs(res - rres) / e)[ok], initial=0.0) <= 1e-5
     offset = np.concatenate([[0], np.cumsum(sec["count"], dtype=np.int64)])
-    vals = slfcl.eob.coding.dequantise(sec["coef_val"], sec["step"], offset)
+    vals = slfcl.eob.quant.dequantise(sec["coef_val"], sec["step"], offset)
     m = min(n, max_pairs)
     m1, m2 = H.shape[1:3]
     out = kernels.reconstruct(U, V, sec["exemplar"][:m], offset[:m + 1], sec["coef_idx"], vals, m1, m2, runtime=runtime)

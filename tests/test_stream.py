@@ -1,6 +1,7 @@
-"""Streaming EOB encode from a chunked SLF on disk: the chunked source round-trips, the file is a
-valid EOB file at the codec's tolerance whatever the chunk size, the same bytes in this process
-and on a 2-process LocalCluster, reads stay within a chunk, bad input is refused clearly.
+"""Streaming EOB encode from a chunked SLF on disk (slfcl.chunked, slfcl.eob.encoder): the chunked
+source round-trips, the file is a valid EOB file at the codec's tolerance whatever the chunk size,
+the same bytes as the in-memory encode, in this process and on a 2-process LocalCluster, reads
+stay within a chunk, bad input is refused clearly.
 
 Small synthetic SLFs of awkward (prime) sizes, 8x8 directions, a small codec: seconds."""
 import json
@@ -9,10 +10,10 @@ import os
 import numpy as np
 import pytest
 
-from slfcl import codecs, stream
-from slfcl.eob import rd
+from slfcl import codecs
+from slfcl.chunked import ChunkedSLF, ChunkedWriter, write_chunked
 from slfcl.container import FormatError
-from slfcl.eob import EOBCodec
+from slfcl.eob import EOBCodec, encode_chunked
 from slfcl.layout import geometry_parts
 from slfcl.slf import SurfaceLightField
 from slfcl.synthetic import glossy_slf
@@ -33,7 +34,15 @@ def _scene(rng, rows=29, cols=31, m=8, shuffle=True):
 @pytest.fixture()
 def source(rng, tmp_path):
     slf = _scene(rng)
-    return slf, stream.write_chunked(tmp_path / "slf.slfd", slf, block_texels=101)
+    return slf, write_chunked(tmp_path / "slf.slfd", slf, block_texels=101)
+
+
+def _read(path):
+    """A small chunked SLF read whole through its public reads."""
+    src = ChunkedSLF(path)
+    n = src.n_texels
+    return SurfaceLightField(src.read(0, n), src.texels(), src.atlas_shape, src.mask(), src.mapping, src.name,
+                             variance=src.read_variance(0, n))
 
 
 def _rel_error(slf, data):
@@ -43,11 +52,11 @@ def _rel_error(slf, data):
 
 def test_chunked_source_round_trips(rng, tmp_path, source):
     slf, path = source
-    back = stream.read_chunked(path)
+    back = _read(path)
     assert np.array_equal(back.radiance, slf.radiance) and np.array_equal(back.mask, slf.mask)
     assert np.array_equal(back.texels, slf.texels) and back.atlas_shape == slf.atlas_shape
     assert (back.mapping, back.name) == (slf.mapping, slf.name)
-    src = stream.ChunkedSLF(path)
+    src = ChunkedSLF(path)
     rows = np.sort(rng.choice(slf.n_texels, 37, replace=False))
     assert np.array_equal(src.read_rows(rows), slf.radiance[rows])
     assert np.array_equal(src.read(13, 200), slf.radiance[13:200])
@@ -57,10 +66,10 @@ def test_chunked_source_round_trips(rng, tmp_path, source):
 def test_writer_leaves_nothing_on_error(tmp_path):
     target = tmp_path / "x.slfd"
     with pytest.raises(RuntimeError, match="boom"):
-        with stream.ChunkedWriter(target, 10, (4, 4), 3) as w:
+        with ChunkedWriter(target, 10, (4, 4), 3) as w:
             w.write(np.zeros((4, 4, 4, 3), np.float32))
             raise RuntimeError("boom")
-    w = stream.ChunkedWriter(target, 10, (4, 4), 3)
+    w = ChunkedWriter(target, 10, (4, 4), 3)
     with pytest.raises(ValueError, match="float32"):
         w.write(np.zeros((4, 4, 4, 3)))                          # float64
     with pytest.raises(ValueError, match="runs past"):
@@ -69,33 +78,33 @@ def test_writer_leaves_nothing_on_error(tmp_path):
     with pytest.raises(ValueError, match="3 of 10 texels"):
         w.close()
     assert list(tmp_path.iterdir()) == []
-    stream.write_chunked(target, glossy_slf(2, 5, 4, 4))
+    write_chunked(target, glossy_slf(2, 5, 4, 4))
     with pytest.raises(FileExistsError):
-        stream.ChunkedWriter(target, 10, (4, 4), 3)
+        ChunkedWriter(target, 10, (4, 4), 3)
 
 
 def test_damaged_sources_are_refused(tmp_path, source):
     _, path = source
     with pytest.raises(FormatError, match="not a folder"):
-        stream.ChunkedSLF(tmp_path / "nothing")
+        ChunkedSLF(tmp_path / "nothing")
     info = json.loads((path / "info.json").read_text())
     (path / "info.json").write_text(json.dumps({**info, "atlas_shape": [0, 3]}))
     with pytest.raises(FormatError, match="atlas_shape"):
-        stream.ChunkedSLF(path)
+        ChunkedSLF(path)
     (path / "info.json").write_text(json.dumps(info))
     with open(path / "radiance.npy", "r+b") as f:
         f.truncate(os.path.getsize(path / "radiance.npy") - 4)
     with pytest.raises(FormatError, match="radiance.npy holds"):
-        stream.ChunkedSLF(path)
+        ChunkedSLF(path)
     np.save(path / "radiance.npy", np.zeros((3, 8, 8, 3)))     # float64
     with pytest.raises(FormatError, match="radiance.npy is float64"):
-        stream.ChunkedSLF(path)
+        ChunkedSLF(path)
     np.save(path / "radiance.npy", np.zeros((3, 8, 8, 3), np.float32))
     with pytest.raises(FormatError, match="mask.npy has .* rows"):
-        stream.ChunkedSLF(path)
+        ChunkedSLF(path)
     (path / "mask.npy").unlink()
     with pytest.raises(FormatError, match="mask.npy is missing"):
-        stream.ChunkedSLF(path)
+        ChunkedSLF(path)
 
 
 def test_rd_file_is_valid_at_the_tolerance_whatever_the_chunk(runtime, source):
@@ -104,25 +113,25 @@ def test_rd_file_is_valid_at_the_tolerance_whatever_the_chunk(runtime, source):
     reference = codec.encode(slf, progress=False)
     sizes = {}
     for chunk in (97, 1000, 5000):                                # many chunks .. one
-        data = stream.encode_chunked(path, codec, chunk_texels=chunk, progress=False)
+        data = encode_chunked(path, codec, chunk_texels=chunk, progress=False)
         assert codec.stats_["chunks"] == -(-slf.n_texels // chunk)
         back = codecs.decode(data)
         assert np.array_equal(back.mask, slf.mask) and np.array_equal(back.texels[slf.mask], slf.texels[slf.mask])
         assert back.atlas_shape == slf.atlas_shape and back.name == slf.name
         err = _rel_error(slf, data)
         # The promise, and the budget spent (a threshold far too cautious would also "meet" it);
-        # quantised bases' rounding is budgeted on average (rd.BASIS_SHARE), hence 3 % slack.
+        # quantised bases' rounding is budgeted on average (quant.BASIS_SHARE), hence 3 % slack.
         assert 0.8 * 0.05 <= err <= 1.03 * 0.05, (chunk, err)
         assert np.all(back.radiance[~slf.mask] == 0)
         sizes[chunk] = len(data)
-    # No pruning and sampled training: a little larger than the in-memory encoder, not much.
+    # The in-memory driver: the same pipeline, one chunk: about the same size.
     assert max(sizes.values()) <= 1.25 * len(reference), (sizes, len(reference))
     # float32 bases budget no rounding: the promise holds to float32 decoding.
     exact = EOBCodec(**SMALL, tolerance=0.05, basis_dtype="float32")
-    assert _rel_error(slf, stream.encode_chunked(path, exact, chunk_texels=97, progress=False)) <= 0.05 * (1 + 1e-4)
+    assert _rel_error(slf, encode_chunked(path, exact, chunk_texels=97, progress=False)) <= 0.05 * (1 + 1e-4)
     # A tolerance the empty code meets stores no coefficient.
     loose = EOBCodec(**SMALL, tolerance=1.5)
-    data = stream.encode_chunked(path, loose, chunk_texels=300, progress=False)
+    data = encode_chunked(path, loose, chunk_texels=300, progress=False)
     assert loose.stats_["mean_count"] == 0
     assert np.max(codecs.decode(data).radiance) <= 1e-9 * np.max(slf.radiance)   # 0, up to the transfer's rounding
 
@@ -131,9 +140,9 @@ def test_header_and_geometry_are_the_in_memory_encoders(runtime, rng, tmp_path):
     from slfcl import container
     for shuffle in (False, True):
         slf = _scene(rng, 11, 13, shuffle=shuffle)
-        path = stream.write_chunked(tmp_path / f"s{shuffle}.slfd", slf)
+        path = write_chunked(tmp_path / f"s{shuffle}.slfd", slf)
         codec = EOBCodec(**SMALL)
-        h1, s1 = container.unpack(stream.encode_chunked(path, codec, chunk_texels=29, progress=False))
+        h1, s1 = container.unpack(encode_chunked(path, codec, chunk_texels=29, progress=False))
         h2, s2 = container.unpack(codec.encode(slf, progress=False))
         # The transfer's offset: the mean radiance summed by chunks, equal up to rounding.
         t1, t2 = h1.pop("transfer"), h2.pop("transfer")
@@ -155,81 +164,104 @@ def test_per_hrdf_thresholds_keep_their_promise(runtime, source, threshold):
         # float32 bases: the promise per texel, |y - y^| <= tol (|y|) in coded units, up to float32
         # rounding (quantised bases budget a share for their non-orthonormality; see test_codec).
         codec = EOBCodec(**SMALL, tolerance=tol, threshold=threshold, basis_dtype="float32", gamma=gamma)
-        y, y_hat = _coded(slf, stream.encode_chunked(path, codec, chunk_texels=89, progress=False))
+        y, y_hat = _coded(slf, encode_chunked(path, codec, chunk_texels=89, progress=False))
         per = np.sqrt(np.sum((y_hat - y) ** 2, axis=(1, 2, 3)))
         bound = tol * (norm if threshold == "relative" else 1.0)
         assert np.all(per <= bound + 1e-5 * norm), (gamma, np.max(per - bound))
         assert np.max(per / np.maximum(bound, 1e-30)) >= 0.5          # and the budget is used
 
 
-def test_bases_are_prepared_as_the_object_coder_does(rng):
+def test_streaming_and_in_memory_encodes_give_the_same_bytes(runtime, rng, tmp_path):
+    """One encoder, two drivers: a captured SLF (with variance, the default noise) and its chunked
+    copy give the same file, with pruning and the "auto" cluster count in play, as one chunk and
+    as several (every reduction over the chunks is in chunk order; the transfer's mean and the
+    weighted energy are exact sums)."""
+    from test_noise_aware import noisy_slf
+    _, slf = noisy_slf(0.1, seed=int(rng.integers(1 << 20)), rows=11, cols=13)
+    path = write_chunked(tmp_path / "v.slfd", slf, block_texels=37)
+    kw = dict(n_exemplars=2, train_sparsity=4, max_iter=2, tolerance=0.03)
+    mem = EOBCodec(**kw)
+    want = mem.encode(slf, progress=False)
+    assert mem.stats_["noise"] == "variance" and 0 < mem.stats_["noise_support"] < 1
+    assert len(mem.stats_["clusters_tried"]) > 1
+    for chunk in (slf.n_texels, 53):
+        c = EOBCodec(**kw)
+        assert encode_chunked(path, c, chunk_texels=chunk, progress=False) == want, chunk
+        assert c.stats_["chunks"] == -(-slf.n_texels // chunk) and c.stats_["clusters_tried"] == mem.stats_["clusters_tried"]
+    # Pruning took exemplars out in some count, and the per-cluster rounds give the global greedy's.
+    assert any(EOBCodec(**kw, n_clusters=k).encode(slf, progress=False) != EOBCodec(**kw, n_clusters=k, prune=False)
+               .encode(slf, progress=False) for k in (4, 2))
+    # The noise estimate runs in both drivers alike.
+    est = EOBCodec(**kw, noise="estimate")
+    bare = slf.with_radiance(slf.radiance)
+    assert encode_chunked(write_chunked(tmp_path / "e.slfd", bare), est, chunk_texels=53, progress=False) == \
+        EOBCodec(**kw, noise="estimate").encode(bare, progress=False)
+    assert est.stats_["noise"] == "estimated"
+
+
+def test_per_cluster_pruning_rounds_give_the_global_greedy(rng):
+    """The encoder's pruning (one removal per cluster and round) against rd.prune's one at a time."""
+    from slfcl.eob import rd
     m = 5
-    trained = [{"U": np.linalg.qr(rng.normal(size=(2, m, m)))[0], "V": np.linalg.qr(rng.normal(size=(2, m, m)))[0]},
-               {"U": np.linalg.qr(rng.normal(size=(1, m, m)))[0], "V": np.linalg.qr(rng.normal(size=(1, m, m)))[0]}]
-    H = rng.random((7, m, m, 3)).astype(np.float32)
-    labels = np.array([0, 1, 0, 1, 1, 0, 0])
-    for kw in ({}, {"threshold": "absolute", "tolerance": 0.3}, {"basis_dtype": "float16"}):
-        codec = EOBCodec(**kw)
-        b = stream._bases(trained, m, m, codec, float(np.max(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))))
-        Us = [u for t in trained for u in t["U"]] + [None]
-        Vs = [v for t in trained for v in t["V"]] + [None]
-        from slfcl.eob.train import dct_basis
-        Us[-1], Vs[-1] = dct_basis(m), dct_basis(m)
-        oc = rd.ObjectCoder(H, labels, Us, Vs, b["cluster_exemplars"], b["shared"], codec.threshold, codec.tolerance,
-                            codec.basis_dtype)
-        assert np.array_equal(oc.U, b["U"]) and np.array_equal(oc.V, b["V"]), kw
-        assert (oc.basis_exp is None) == (b["basis_exp"] is None) and oc.basis_share == b["basis_share"]
-        if oc.basis_exp is not None:
-            assert np.array_equal(oc.basis_exp, b["basis_exp"])
+    H = rng.random((60, m, m, 3)).astype(np.float32) ** 3
+    labels = rng.integers(0, 3, 60)
+    U = np.linalg.qr(rng.normal(size=(10, m, m)))[0]
+    V = np.linalg.qr(rng.normal(size=(10, m, m)))[0]
+    ce = [[0, 1, 2, 9], [3, 4, 5, 9], [6, 7, 8, 9]]
+    cand = rd.candidates(H, labels, U, V, ce)
+    cost = rd.pair_costs(cand, "per-hrdf", thr2=0.01 * cand.energy)
+    for scale in (0.5, 2.0, 5.0, 20.0):
+        price = scale * rng.random(10)
+        glob = rd.prune(cand, cost, price, 10, keep=(9,))
+        per = rd.prune(cand, cost, price, 10, keep=(9,), groups=[g[:-1] for g in ce])
+        assert np.array_equal(glob, per), scale
+    assert not glob.all() and glob[9]
 
 
 def test_reads_stay_within_a_chunk(runtime, monkeypatch, source):
     slf, path = source
     seen = []
-    real_read, real_rows = stream.ChunkedSLF.read, stream.ChunkedSLF.read_rows
-    monkeypatch.setattr(stream.ChunkedSLF, "read", lambda self, a, b: seen.append(b - a) or real_read(self, a, b))
-    monkeypatch.setattr(stream.ChunkedSLF, "read_rows", lambda self, r: seen.append(len(r)) or real_rows(self, r))
-    stream.encode_chunked(path, EOBCodec(**SMALL), chunk_texels=61, progress=False, kmeans_sample=500, max_train=50)
+    real_read, real_rows = ChunkedSLF.read, ChunkedSLF.read_rows
+    monkeypatch.setattr(ChunkedSLF, "read", lambda self, a, b: seen.append(b - a) or real_read(self, a, b))
+    monkeypatch.setattr(ChunkedSLF, "read_rows", lambda self, r: seen.append(len(r)) or real_rows(self, r))
+    encode_chunked(path, EOBCodec(**SMALL), chunk_texels=61, progress=False, kmeans_sample=500, max_train=50)
     assert seen and max(seen) <= 61, max(seen)
 
 
 def test_bad_input_is_refused(runtime, tmp_path, source):
     slf, path = source
     with pytest.raises(TypeError, match="EOBCodec"):
-        stream.encode_chunked(path, "eob")
-    for noise in ("estimate", "auto"):
-        with pytest.raises(ValueError, match="noise must be 'variance' .* or 'off', got"):
-            stream.encode_chunked(path, EOBCodec(noise=noise))
+        encode_chunked(path, "eob")
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="chunk_texels"):
-            stream.encode_chunked(path, EOBCodec(), chunk_texels=bad)
+            encode_chunked(path, EOBCodec(), chunk_texels=bad)
     with pytest.raises(ValueError, match="workers must be an integer"):
-        stream.encode_chunked(path, EOBCodec(), workers=0)
+        encode_chunked(path, EOBCodec(), workers=0)
     with pytest.raises(ValueError, match="train_sparsity = 65"):
-        stream.encode_chunked(path, EOBCodec(train_sparsity=65))
+        encode_chunked(path, EOBCodec(train_sparsity=65))
     for value, what in ((np.nan, "NaN"), (-1.0, "negative")):
         r = slf.radiance.copy()
         i = int(np.flatnonzero(slf.mask)[-3])
         r[i, 2, 5, 1] = value
-        with stream.ChunkedWriter(tmp_path / f"bad-{what}.slfd", slf.n_texels, (8, 8), 3, slf.atlas_shape) as w:
+        with ChunkedWriter(tmp_path / f"bad-{what}.slfd", slf.n_texels, (8, 8), 3, slf.atlas_shape) as w:
             w.write(r, slf.mask, slf.texels)
         with pytest.raises(ValueError, match=f"radiance is {what} at texel {i} .*direction \\(2, 5\\), channel 1"):
-            stream.encode_chunked(tmp_path / f"bad-{what}.slfd", EOBCodec(**SMALL), chunk_texels=100, progress=False)
+            encode_chunked(tmp_path / f"bad-{what}.slfd", EOBCodec(**SMALL), chunk_texels=100, progress=False)
 
 
 def test_local_cluster_gives_the_in_process_bytes(runtime, rng, tmp_path):
     distributed = pytest.importorskip("distributed")
     slf = _scene(rng, 23, 19)
-    path = stream.write_chunked(tmp_path / "s.slfd", slf)
+    path = write_chunked(tmp_path / "s.slfd", slf)
     runs = [(EOBCodec(**SMALL), 53), (EOBCodec(**SMALL, threshold="relative", weight="tonemap"), 200)]
-    here = [stream.encode_chunked(path, c, chunk_texels=k, progress=False) for c, k in runs]
+    here = [encode_chunked(path, c, chunk_texels=k, progress=False) for c, k in runs]
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
             distributed.Client(cl, set_as_default=False) as client:
-        there = [stream.encode_chunked(path, c, chunk_texels=k, progress=False, client=client) for c, k in runs]
+        there = [encode_chunked(path, c, chunk_texels=k, progress=False, client=client) for c, k in runs]
         pids = set(client.run(os.getpid).values())
     assert len(pids) == 2
     assert here == there
-    assert here[0] != stream.encode_chunked(path, EOBCodec(**{**SMALL, "random_state": 1}), chunk_texels=53,
+    assert here[0] != encode_chunked(path, EOBCodec(**{**SMALL, "random_state": 1}), chunk_texels=53,
                                             progress=False)
 
 

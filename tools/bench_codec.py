@@ -19,7 +19,8 @@ import numpy as np
 
 import slfcl
 from slfcl import container, rate
-from slfcl.eob import coding, rd
+from slfcl.eob import format as fmt
+from slfcl.eob import quant, rd
 from slfcl.layout import section
 from slfcl.metrics import snr_db
 from slfcl.synthetic import glossy_slf
@@ -51,7 +52,7 @@ def entropy_report(data):
     t = slfcl.EOBCodec.read_codes(header, sec)
     n, m1, m2, nc = t["geometry"]["shape"]
     count = np.diff(t["offset"])
-    _, q = rd.read_coefficients(sec, sec["count"], sec["exemplar"], m1 * m2, nc, section, slfcl.FormatError)
+    _, q = fmt.read_coefficients(sec, sec["count"], sec["exemplar"], m1 * m2, nc, section, slfcl.FormatError)
     idx = t["idx"].astype(np.int64)
     owner = np.repeat(np.arange(count.size), count)
     rank = np.arange(idx.size) - t["offset"][owner]
@@ -61,7 +62,7 @@ def entropy_report(data):
         x = q[:, ch]
         print(f"entropy_values_ch{ch}: H0 {_h0_bytes(x):.0f} B, given rank {_h0_bytes(x, np.minimum(rank, 63)):.0f}, "
               f"given position {_h0_bytes(x, idx):.0f}, given position and exemplar {_h0_bytes(x, idx * 65536 + ex):.0f}; "
-              f"zstd texel-major {_zstd_bytes(coding.zigzag(x))} B; zeros {np.mean(x == 0):.3f}, mean |q| {np.abs(x).mean():.2f}")
+              f"zstd texel-major {_zstd_bytes(fmt.zigzag(x))} B; zeros {np.mean(x == 0):.3f}, mean |q| {np.abs(x).mean():.2f}")
     for r0, r1 in ((0, 1), (1, 4), (4, 16), (16, 64), (64, 1 << 30)):
         sel = (rank >= r0) & (rank < r1)
         if sel.any():
@@ -76,7 +77,7 @@ def entropy_report(data):
           f"step: H0 {_h0_bytes(sec['step']):.0f} B")
     for k in ("U", "V"):
         if sec[k].dtype == np.uint16:
-            print(f"entropy_basis_{k}: H0 {_h0_bytes(coding.unzigzag(sec[k])):.0f} B, zstd {_zstd_bytes(sec[k])} B")
+            print(f"entropy_basis_{k}: H0 {_h0_bytes(fmt.unzigzag(sec[k])):.0f} B, zstd {_zstd_bytes(sec[k])} B")
 
 
 def main(argv=None):

@@ -10,7 +10,7 @@ Both clusters must give the in-process SLF bit for bit (checked). Figures last a
 capture seconds per setting and `capture_speedup_2_workers: <seconds on 1 worker / on 2>`.
 Encode section: synthetic glossy SLFs (slfcl.synthetic tiles of 64x64 texels, 16x16x3, each its
 own seed) of N, 4N and 16N texels written tile by tile straight to chunked SLFs on disk (never whole
-in memory), each encoded by slfcl.stream.encode_chunked in a fresh child process (in-process tasks);
+in memory), each encoded by slfcl.eob.encode_chunked in a fresh child process (in-process tasks);
 the child reports the encode's seconds and its peak resident memory (getrusage ru_maxrss, imports
 and OpenCL included). Figures: `encode_s@N`, `peak_rss_mb@N`, ..., then
 `time_growth_16x: <seconds at 16N / at N>` (goal <= 19.2) and `memory_growth_16x: <peak at 16N / at N>`
@@ -86,7 +86,7 @@ TILE = 64   # synthetic tiles of TILE x TILE texels
 def _write_sources(workdir, sizes):
     """Chunked SLFs of each size (texels, multiples of TILE^2), tile by tile: tile k goes to every
     source that holds it, so each tile is made once."""
-    from slfcl.stream import ChunkedWriter
+    from slfcl.chunked import ChunkedWriter
     from slfcl.synthetic import glossy_slf
     writers = {n: ChunkedWriter(os.path.join(workdir, f"synthetic_{n}.slfd"), n, (16, 16), 3,
                                 (n // TILE, TILE), name="synthetic") for n in sizes}
@@ -108,7 +108,7 @@ def _encode_child(path, chunk, clusters, exemplars):
     import resource
 
     from slfcl.eob import EOBCodec
-    from slfcl.stream import encode_chunked
+    from slfcl.eob import encode_chunked
     codec = EOBCodec(n_clusters=clusters, n_exemplars=exemplars)
     t = time.perf_counter()
     data = encode_chunked(path, codec, chunk_texels=chunk, progress=False)

@@ -307,10 +307,10 @@ def case_npy(rng, d):
 
 
 def case_chunked(rng, d):
-    from slfcl import stream
+    from slfcl.chunked import ChunkedSLF, unique_texels, write_chunked
     s = _seed_slf(rng, variance=bool(rng.integers(2)))
     c = os.path.join(d, "c.slfd")
-    stream.write_chunked(c, s)
+    write_chunked(c, s)
     k = int(rng.integers(7))
     NOTES.append(f"mutation {k}")
     invalid = None
@@ -356,7 +356,12 @@ def case_chunked(rng, d):
         f = os.path.join(c, _pick(rng, ["radiance.npy", "mask.npy", "texels.npy"]))
         data = open(f, "rb").read()
         open(f, "wb").write(_flip(rng, data[:128]) + data[128:])
-    return lambda: stream.read_chunked(c), invalid, ()
+    def read():   # every read a chunked SLF serves, and its texels' uniqueness (as the encoder checks)
+        src = ChunkedSLF(c)
+        src.read(0, src.n_texels), src.read_variance(0, src.n_texels)
+        mask = src.mask()
+        unique_texels(src, src.texels()[mask], np.flatnonzero(mask))
+    return read, invalid, ()
 
 
 def case_gbuffer(rng, d):

@@ -307,9 +307,9 @@ def capture_slf(scene, objects=None, texels=None, angular=(16, 16), spp=64, seed
         raise ValueError(f"spp must be an integer >= 1, got {spp!r}")
     spp = int(spp)
     seed = _check_seed(seed)
-    from . import remote as dist
-    remote = dist.check_target(workers, scheduler, client)
-    tasks = plan_tasks(scene, objects, block_texels, dist.worker_count_hint(workers, client) if remote else 1)
+    from .. import tasks as runner
+    remote = runner.check_target(workers, scheduler, client)
+    tasks = plan_tasks(scene, objects, block_texels, runner.worker_count_hint(workers, client) if remote else 1)
     full = {o: (np.zeros((scene.atlas_shapes[o][0] * scene.atlas_shapes[o][1], m1, m2, 3), np.float32),
                 np.zeros((scene.atlas_shapes[o][0] * scene.atlas_shapes[o][1], m1, m2, 3), np.float32) if spp >= 2 else None,
                 np.zeros(scene.atlas_shapes[o][0] * scene.atlas_shapes[o][1], bool)) for o in objects}
@@ -346,7 +346,8 @@ def capture_slf(scene, objects=None, texels=None, angular=(16, 16), spp=64, seed
 
     try:
         if remote:
-            t_cluster = dist.run_tasks(scene, tasks, (m1, m2), spp, seed, _done, workers=workers,
+            from . import remote as dist
+            t_cluster = dist.run_tasks(scene, tasks, capture_block, (m1, m2), spp, seed, _done, workers=workers,
                                        scheduler=scheduler, client=client)
         else:
             for (o, a, b) in tasks:

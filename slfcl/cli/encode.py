@@ -12,7 +12,7 @@ MAX_ITER = 10000     # training iterations the command line allows (each is a pa
 
 
 def _streaming(args) -> bool:
-    """The streaming encoder (slfcl.stream) for a chunked SLF folder, or when asked for."""
+    """The streaming driver (slfcl.eob.encode_chunked) for a chunked SLF folder, or when asked for."""
     import os
     return os.path.isdir(args.input) or any(getattr(args, k) is not None
                                             for k in ("chunk_texels", "workers", "scheduler"))
@@ -25,21 +25,22 @@ def _encode_streaming(args, codec) -> dict:
     import os
     import tempfile
 
-    from .. import stream
-    kw = dict(chunk_texels=stream.CHUNK_TEXELS if args.chunk_texels is None else args.chunk_texels, workers=args.workers,
+    from ..chunked import CHUNK_TEXELS, ChunkedSLF, write_chunked
+    from ..eob import encode_chunked
+    from ..tasks import check_target
+    kw = dict(chunk_texels=CHUNK_TEXELS if args.chunk_texels is None else args.chunk_texels, workers=args.workers,
               scheduler=args.scheduler, progress=not args.quiet)
-    from ..capture import remote
-    remote.check_target(args.workers, args.scheduler, None)   # before any file is written
+    check_target(args.workers, args.scheduler, None)   # before any file is written
     if os.path.isdir(args.input):
-        src = stream.ChunkedSLF(args.input)
-        data = stream.encode_chunked(src, codec, **kw)
+        src = ChunkedSLF(args.input)
+        data = encode_chunked(src, codec, **kw)
         return {src.name or "object": (data, codec.stats_)}
     slfs = {args.object: one_slf(args.input, args.object)} if args.object else load_slfs(args.input)
     out = {}
     with tempfile.TemporaryDirectory(prefix=".slfcl-chunks-", dir=os.path.dirname(os.path.abspath(args.output))) as d:
         for i, (name, slf) in enumerate(slfs.items()):
-            path = stream.write_chunked(os.path.join(d, f"{i}.slfd"), slf)
-            out[name] = (stream.encode_chunked(path, codec, **kw), codec.stats_)
+            path = write_chunked(os.path.join(d, f"{i}.slfd"), slf)
+            out[name] = (encode_chunked(path, codec, **kw), codec.stats_)
     return out
 
 
@@ -79,12 +80,12 @@ def cmd_encode(args) -> int:
 
 def register(sub) -> None:
     e = sub.add_parser("encode", help="compress an SLF file (.exr, .npz, .npy) or a chunked SLF folder "
-                                      "(slfcl.stream) into a .slfc file (a scene file when it holds several objects)")
+                                      "(slfcl.eob.encode_chunked) into a .slfc file (a scene file when it holds several objects)")
     e.add_argument("input")
     e.add_argument("-o", "--output", required=True)
     e.add_argument("--object", help="encode only this object of a multi-object SLF file")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress bars (a flag: give it, no value)")
-    s = e.add_argument_group("streaming encode (slfcl.stream; always for a chunked SLF folder)")
+    s = e.add_argument_group("streaming encode (slfcl.eob.encode_chunked; always for a chunked SLF folder)")
     s.add_argument("--chunk-texels", type=int, default=None,
                    help="texels read and coded per task: memory follows it, not the SLF (default 8192)")
     s.add_argument("--workers", type=int, default=None, help="run the tasks on a local Dask cluster of N processes")

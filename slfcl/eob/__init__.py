@@ -1,4 +1,7 @@
-"""The flagship codec: clustered exemplar orthonormal bases (CEOB)."""
+"""EOB, the flagship codec: format.py (the file), quant.py (quantisation and the error budget),
+rd.py (allocation), coder.py (one chunk's coding), encoder.py (the one pipeline, two drivers),
+train.py (exemplar training), codec.py (EOBCodec)."""
 from .codec import EOBCodec
+from .encoder import encode_chunked
 
-__all__ = ["EOBCodec"]
+__all__ = ["EOBCodec", "encode_chunked"]

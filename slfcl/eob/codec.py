@@ -1,28 +1,27 @@
 """EOBCodec: clustered exemplar orthonormal bases (CEOB), the flagship codec.
 
-Encoding: the radiance through a transfer (:mod:`slfcl.transfer`, y = (H + e)^(1/3) - e^(1/3) by
-default, so errors go where a tone-mapped image shows them); K-means clusters
-(:mod:`slfcl.cluster`), per cluster trained exemplar bases (:mod:`slfcl.eob`) plus one shared DCT
-exemplar; then :class:`slfcl.rd.ObjectCoder` quantises the bases, restricts each (cluster,
-exemplar) to its noise support when the SLF records its Monte-Carlo variance (:mod:`slfcl.rd`:
-what the members hold less of than their noise is left out), allocates coefficients (one
-rate-distortion criterion for the object, or a threshold per HRDF), prunes exemplars that do not
-pay for their bytes and quantises the values; the training is cached (:mod:`slfcl.cache`) so the
-rate search reuses it. Decoding: :func:`slfcl.kernels.reconstruct`, then the transfer back.
+Encoding (:mod:`slfcl.eob.encoder`, the one pipeline, here on one in-memory chunk): the radiance
+through a transfer (:mod:`slfcl.transfer`, y = (H + e)^(1/3) - e^(1/3) by default, so errors go
+where a tone-mapped image shows them); K-means clusters, per cluster trained exemplar bases
+(:mod:`slfcl.eob.train`) plus one shared DCT exemplar; the bases quantised (:mod:`slfcl.eob.quant`),
+each (cluster, exemplar) restricted to its noise support when the noise is known
+(:mod:`slfcl.eob.rd`: what the members hold less of than their noise is left out), coefficients
+allocated (one rate-distortion criterion for the object, or a threshold per HRDF), exemplars that
+do not pay for their bytes pruned, the values quantised; the training is cached
+(:mod:`slfcl.cache`) so the rate search reuses it. The file: :mod:`slfcl.eob.format`. Decoding:
+:func:`slfcl.kernels.reconstruct`, then the transfer back.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .. import cluster, container, kernels, reference, transfer
+from .. import cluster, kernels, reference, transfer
 from .. import noise as noise_mod
-from ..cache import cached, data_key
 from ..codecs import Codec, Shader, register_codec
-from ..container import FormatError
-from ..layout import (Timer, as_slf, assemble, check_choice, check_number, check_shadeable, geometry_from,
-                     geometry_parts, section)
+from ..layout import as_slf, assemble, check_choice, check_number, check_shadeable
 from ..slf import SurfaceLightField
-from . import coding, rd, train
+from . import encoder, rd
+from . import format as fmt
 
 
 def _int_or_auto(text):
@@ -31,12 +30,10 @@ def _int_or_auto(text):
 
 _int_or_auto.__name__ = "int"      # argparse: "invalid int value" ("auto" is the one word taken)
 
-AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays (tools/bench_codec.py)
-# "auto" clusters: K-means with 16, 8, 4, 2 and 1 clusters, the smallest file at the tolerance
-# (EOBCodec.encode). Why not always 16: a
+AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays
+# "auto" clusters: each count coded at the tolerance, the smallest file kept. Not always 16: a
 # cluster restricts its members to its own exemplars, and on a small object their bytes do not
-# pay (tools/bench_images.py, builtin:teapot-glossy's 256-texel floor at 50:1: 16 clusters
-# 33.28 dB image PSNR against the converged SLF, 1 cluster 35.51, CPCA 34.30).
+# pay (docs/eob.md).
 AUTO_CLUSTER_STEPS = (16, 8, 4, 2, 1)
 
 
@@ -54,19 +51,18 @@ class EOBCodec(Codec):
                     |y_i - y^_i| <= tolerance |y_i| ("relative") or <= tolerance ("absolute"), y the
                     coded values (radiance through the transfer); default 0.017, about 5 % of the
                     radiance at gamma 1/3 (a cube root divides relative errors by 3)
-    threshold       "rd" (one rate-distortion criterion for all HRDFs, see slfcl.rd), "relative"
+    threshold       "rd" (one rate-distortion criterion for all HRDFs, see slfcl.eob.rd), "relative"
                     or "absolute" (one threshold per HRDF)
     noise           where the Monte-Carlo noise comes from: "variance" (the SLF's per-cell
                     variance, recorded at capture), "estimate" (estimated from the data, white,
                     slfcl.noise), "auto" (the variance if present, else the estimate), or "off".
                     With noise, each (cluster, exemplar) codes only the coefficient positions its
-                    members hold more than noise_kappa times their noise in (slfcl.rd: the noise
+                    members hold more than noise_kappa times their noise in (slfcl.eob.rd: the noise
                     support), so the coder leaves out what is noise. Default "variance": a
                     capture's own variance is used, an SLF without one is coded as it is
     noise_kappa     the noise support's factor (2: break-even; larger leaves out more; 0: no support)
-    noise_floor     also never code an HRDF below its own noise energy (the discrepancy principle;
-                    measured: -2.8 dB image PSNR at equal bytes on `slfcl demo --quick`, a floor per
-                    HRDF removes signal too), off by default
+    noise_floor     also never code an HRDF below its own noise energy (the discrepancy principle),
+                    off by default: a floor per HRDF removes signal too (docs/eob.md)
     noise_scale     multiplies the noise energy
     gamma           the transfer coded in (slfcl.transfer): y = (H + e)^gamma - e^gamma, so errors go
                     where a tone-mapped image shows them; 1: linear radiance. The tolerance and the
@@ -157,208 +153,20 @@ class EOBCodec(Codec):
             return (self.n_clusters,)
         return tuple(k for k in AUTO_CLUSTER_STEPS if k <= max(n_lit, 1)) or (1,)
 
-    def _train(self, H, energy, n_clusters, device, progress, timer):
-        """K-means, training sample and per-cluster EOB training (cached by :meth:`encode`)."""
-        from tqdm.auto import tqdm
-
-        n_exemplars = self._sizes()[1]
-        rng = np.random.default_rng(self.random_state)
-        labels = cluster.kmeans(cluster.features(H, self.feature), n_clusters, self.random_state)
-        timer.lap("cluster")
-        norms = np.sqrt(energy)
-        sample = cluster.training_sample(norms, labels, self.train_fraction, rng)
-        Us, Vs, cluster_exemplars, energies = [], [], [], []
-        n_found = int(labels.max()) + 1 if labels.size else 0
-        bar = tqdm(range(n_found), desc="train EOB", unit="cluster", disable=None if progress is None else not progress)
-        for c in bar:
-            part = sample[labels[sample] == c]
-            # With relative thresholds every HRDF's coefficient count weighs the same whatever its
-            # brightness: train on unit-norm HRDFs so the energy counts shape, not intensity
-            # (measured: 5 % fewer coefficients at equal SNR on the synthetic scene). Also for
-            # "rd", though it weighs errors by energy: 2 % fewer bytes at 38 dB than training
-            # on the raw HRDFs (glossy_slf 64x64, 16 x 8 exemplars).
-            Ht = (H[part] / norms[part][:, None, None, None]).astype(np.float32) if self._unit_training() else H[part]
-            res = train.train_cluster(Ht, n_exemplars, self.train_sparsity, self.max_iter, self.tol,
-                                    rng, device, on_iteration=lambda it, E: bar.set_postfix(iter=it, energy=f"{E:.3g}"))
-            cluster_exemplars.append(tuple(range(len(Us), len(Us) + len(res.U))))
-            Us += list(res.U)
-            Vs += list(res.V)
-            energies.append({"energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(part.size),
-                             "reseeded": res.reseeded, "reverted": res.reverted})
-        timer.lap("train")
-        return labels, tuple(Us), tuple(Vs), tuple(cluster_exemplars), tuple(energies)
-
     def _unit_training(self):
         return self.threshold != "absolute"
 
-    def _recorded_noise(self, slf, H_lin, offset):
-        """(noise for the support: ("cells", variance) or None; noise energy per valid HRDF or
-        None; where it came from: "variance", "off", "off (no variance)" or "to estimate"), all
-        times noise_scale."""
-        mode = self.noise
-        have = slf.variance is not None
-        if mode == "off" or (mode == "variance" and not have):
-            return None, None, "off" if mode == "off" else "off (no variance)"
-        if have and mode in ("variance", "auto"):
-            var = self.noise_scale * transfer.variance(slf.variance[slf.mask], H_lin, self.gamma, offset)
-            return ("cells", var), noise_mod.from_variance(var), "variance"
-        return None, None, "to estimate"
-
     def encode(self, slf, device=None, progress=None) -> bytes:
-        slf = as_slf(slf)
-        n, m1, m2, nc = slf.radiance.shape
-        if self.train_sparsity > m1 * m2:
-            raise ValueError(f"train_sparsity = {self.train_sparsity} exceeds the m1*m2 = {m1 * m2} coefficients of an HRDF")
-        timer = Timer()
-        H_lin = slf.radiance[slf.mask]                            # a copy: the caller's array is never touched
-        offset = transfer.offset_for(H_lin) if self.gamma < 1 else 0.0
-        H = np.ascontiguousarray(transfer.forward(H_lin, self.gamma, offset), np.float32)
-        energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
-        noise = self._recorded_noise(slf, H_lin, offset)
-        header, geo = geometry_parts(slf)
-        header["codec"] = self.get_config()
-        if self.gamma < 1:
-            header["transfer"] = transfer.to_header(self.gamma, offset)
-        # Each count's coder first, then one target for all: the tolerance on top of the least of
-        # their floors (what a noise support leaves out, slfcl.rd), so every file that meets it
-        # has the same estimated error and the smallest wins (ties: more clusters); a count
-        # whose own floor lies above the target cannot compete. Each count's size falls steadily
-        # with the tolerance, and so does their least, which the rate search relies on (measured:
-        # targets on each count's own floor favoured the counts that leave out most, -1.3 dB on
-        # builtin:teapot-glossy at 100:1; stopping at the first rise let sizes jump).
-        choices = self._cluster_choices(int(np.count_nonzero(energy)))
-        # Training depends on neither the tolerance nor the rate: the rate search, and the other
-        # budgets of a report, reuse it. All counts' training as one cache entry (one per count
-        # would be five entries an encode cycles through, more than the cache holds).
-        key = ("eob-train", data_key(H), choices, self._sizes()[1], self.train_sparsity, self.train_fraction,
-               self.max_iter, self.tol, self.feature, self._unit_training(), self.random_state)
-        trained, warm = cached(key, lambda: {k: self._train(H, energy, k, device, progress, timer) for k in choices})
-        coders = [self._coder(k, trained[k], warm, H, noise, m1, m2, timer) for k in choices]
-        base = min(rd.support_floor(c["oc"].cand, c["oc"].weight) for c in coders) if len(coders) > 1 else None
-        results = []
-        for coder in coders:
-            coder["oc"].base_floor = base
-            results.append(self._encode_with(coder, header, geo, timer))
-        tried = {coder["k"]: len(data) for coder, (data, _) in zip(coders, results)}
-        floors = {coder["k"]: st["floor"] for coder, (_, st) in zip(coders, results)}
-        met_k = [coder["k"] for coder, (_, st) in zip(coders, results) if st["reached"]]
-        met = [r for r in results if r[1]["reached"]]
-        # None meets a tolerance of 0 (all the worth kept): the file of the least floor.
-        best = min(met, key=lambda r: len(r[0])) if met else min(results, key=lambda r: r[1]["floor"])
-        data, self.stats_ = best
-        self.stats_.update({"seconds": timer.seconds, "clusters_tried": tried, "clusters_met": met_k,
-                            "floors": floors, "raw_bytes": slf.nbytes})
-        return data
-
-    def _coder(self, n_clusters, trained, warm, H, recorded_noise, m1, m2, timer) -> dict:
-        """The rd.ObjectCoder of this many K-means clusters at most, from their training."""
-        labels, Us, Vs, cluster_exemplars, energies = trained
-        Us, Vs, cluster_exemplars = list(Us), list(Vs), [list(e) for e in cluster_exemplars]
-        n_found = len(cluster_exemplars)
-        # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis
-        # pair is the constant, so a flat (diffuse) HRDF costs exactly one coefficient whatever
-        # the clustering and training made of it, and smooth HRDFs get a good basis too. The
-        # decoder computes it: the file only says whether some HRDF uses it.
-        shared = len(Us)
-        Us.append(train.dct_basis(m1))
-        Vs.append(train.dct_basis(m2))
-        cluster_exemplars = [ex + [shared] for ex in cluster_exemplars]
-        timer.lap("train")
-
-        support = self.noise_kappa > 0
-        noise, noise2, noise_from = recorded_noise
-        oc = rd.ObjectCoder(H, labels, Us, Vs, cluster_exemplars, shared, self.threshold, self.tolerance,
-                            self.basis_dtype, weight=rd.tonemap_weight(H) if self.weight == "tonemap" else None,
-                            noise=noise if support else None, kappa=self.noise_kappa)
-        if noise_from == "to estimate":        # from the candidates' smallest coefficients, then the support
-            c = oc.cand
-            noise2 = self.noise_scale * noise_mod.estimate(c.rel, c.pair_hrdf, c.energy, oc.H.shape[3], oc.labels)
-            noise, noise_from = ("white", noise2), "estimated"
-            if support:
-                oc.restrict(noise, self.noise_kappa)
-        oc.set_floor(noise2 if self.noise_floor else None)
-        timer.lap("project")
-        return {"k": n_clusters, "oc": oc, "n_found": n_found, "trained": len(Us) - 1, "energies": energies,
-                "warm": warm, "noise_from": noise_from, "noise2": noise2}
-
-    def _encode_with(self, coder, header, geo, timer):
-        """(file, stats) of one coder (see :meth:`_coder`)."""
-        oc, n_found = coder["oc"], coder["n_found"]
-
-        def pack(alloc):
-            c, qval, step = oc.finish(alloc)
-            sections = dict(geo)
-            sections.update(rd.file_sections(oc, c, qval, step, n_found))
-            return container.pack(header, sections), c, sections
-
-        alloc = oc.allocate()
-        data, codes, sections = pack(alloc)
-        pruned, used = False, None
-        if self.prune:
-            # What one coefficient costs in this file, measured: the price exemplars compete with.
-            coef = container.pack({}, {k: sections[k] for k in ("coef_idx", "coef_val", "coef_zz", "coef_map",
-                                                                "coef_delta", "coef_dz", "step", "count") if k in sections})
-            live = oc.prune(alloc, max(len(coef), 1) / max(int(codes.count.sum()), 1))
-            if not live.all():
-                alloc2 = oc.allocate(live)
-                data2, codes2, sections2 = pack(alloc2)
-                # Pruning is a prediction from estimated bytes: never keep a larger file.
-                if len(data2) < len(data):
-                    data, codes, sections, alloc, pruned, used = data2, codes2, sections2, alloc2, True, live
-        timer.lap("code")
-        count = codes.count
-        noise_from, noise2 = coder["noise_from"], coder["noise2"]
-        stats = {"cached_training": coder["warm"], "clusters": n_found, "exemplars_trained": coder["trained"],
-                 "dct_exemplar_used": "shared_dct" in sections,
-                 "exemplars_stored": int(sections["U"].shape[0]), "pruned": pruned,
-                 "mean_count": float(count.mean()) if count.size else 0.0,
-                 "noise": noise_from, "noise_limited": float(np.mean(alloc.noise_limited)) if count.size else 0.0,
-                 "residual2": codes.residual, "noise2": noise2,
-                 "noise_support": None if oc.cand.support is None else float(oc.cand.support.mean()),
-                 "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V")),
-                 "training": list(coder["energies"]), "bytes": len(data),
-                 "floor": rd.support_floor(oc.cand, oc.weight, used),
-                 "reached": self.threshold != "rd" or bool(alloc.threshold > 0)}
-        return data, stats
+        """The file of an SLF (the pipeline of :mod:`slfcl.eob.encoder` on one in-memory chunk;
+        ``device`` trains the exemplars)."""
+        return encoder.encode_memory(slf, self, device, progress)
 
     @classmethod
     def read_codes(cls, header, sections) -> dict:
         """The checked tables of an EOB file: geometry, bases U, V (float32), and per valid texel
         its exemplar, coefficient offsets, packed indices and dequantised values (float32).
         Shared by :meth:`decode_parts` and the renderer (slfcl.render)."""
-        geo = geometry_from(header, sections, per_texel="count")
-        n, m1, m2, c = geo["shape"]
-        nv = int(geo["mask"].sum())
-        U, V = rd.read_bases(sections, m1, m2, section, FormatError)
-        E = U.shape[0]
-        exemplar = section(sections, "exemplar", np.uint16, (nv,))
-        count = section(sections, "count", np.uint32, (nv,))
-        step = section(sections, "step", np.int16, (nv,))
-        if np.any(count > m1 * m2):
-            raise FormatError(f"a texel claims more than m1*m2 = {m1 * m2} coefficients")
-        live = count > 0
-        if np.any(exemplar[live] >= E):
-            raise FormatError(f"a texel names exemplar {int(exemplar[live].max())} of {E}")
-        offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
-        total = int(offset[-1])
-        idx, qval = rd.read_coefficients(sections, count, exemplar, m1 * m2, c, section, FormatError)
-        if total and int(idx.max()) >= m1 * m2:
-            raise FormatError(f"a coefficient index {int(idx.max())} is out of range for {m1}x{m2} directions")
-        if not np.all(np.isfinite(U)) or not np.all(np.isfinite(V)):
-            raise FormatError("bases hold non-finite values")
-        # A step exponent is bounded so that every int16 value times its step, taken back from
-        # the opponent colour space, is a finite float32 (above: inf pixels; below 2^-160 every
-        # value underflows to 0 anyway). The decoder and the renderer both read through here.
-        e = step.astype(np.int64)
-        lo, hi = -coding.STEP_DENOM * 160, coding.step_exponent_max(c)
-        if e.size and (int(e.max()) > hi or int(e.min()) < lo):
-            i = int(np.argmax((e > hi) | (e < lo)))
-            raise FormatError(f"section 'step': exponent {int(e[i])} of valid texel {i} is outside "
-                              f"[{lo}, {hi}] (float32's range)")
-        return {"geometry": geo, "U": U.astype(np.float32), "V": V.astype(np.float32),
-                "transfer": transfer.from_header(header, FormatError),
-                "exemplar": np.where(live, exemplar, 0).astype(np.int64), "offset": offset, "idx": idx,
-                "val": coding.dequantise(qval, step, offset)}
+        return fmt.read_codes(header, sections)
 
     @classmethod
     def _check_bound(cls, t) -> None:

@@ -1,0 +1,213 @@
+"""The object coder, one chunk at a time: a chunk's HRDFs projected on their cluster's exemplars
+(:func:`slfcl.eob.rd.candidates`), and that chunk's share of every decision the encoder
+(:mod:`slfcl.eob.encoder`) takes for the whole object: the noise support's sums, the noise
+estimate, the rd threshold's histogram, the pruning savings, and finally the chunk's codes and
+quantised values. Every share is a plain value the encoder sums over the chunks in chunk order,
+so the file is the same whichever process ran which chunk.
+
+The tasks (:func:`chunk_task` and the others) are plain functions of picklable arguments that
+read their chunk from the source themselves, so they run in this process or on Dask workers.
+A process keeps the last ``source.cached_chunks`` chunk coders of an encode (one for a chunked
+SLF on disk: memory follows the chunk; an in-memory SLF keeps them all between passes).
+"""
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+
+import numpy as np
+
+from .. import noise as noise_mod
+from .. import transfer
+from . import format as fmt
+from . import quant, rd
+
+_CODERS: OrderedDict = OrderedDict()
+
+
+def one_thread():
+    """BLAS/OpenMP at one thread inside a task, so a task gives the same bits in this process as in
+    a Dask worker (which runs its tasks with one BLAS thread)."""
+    from threadpoolctl import threadpool_limits
+    return threadpool_limits(limits=1)
+
+
+def coded(H_lin, tr):
+    """HRDFs in the codec's transfer (slfcl.transfer), float32."""
+    gamma, offset = tr
+    return H_lin if gamma == 1.0 else np.ascontiguousarray(transfer.forward(H_lin, gamma, offset), np.float32)
+
+
+def read_chunk(src, a, b, tr, variance=False):
+    """(valid HRDFs of texels [a, b) linear, coded, their variance or None)."""
+    mask = np.asarray(src.mask()[a:b])
+    H_lin = src.read(a, b)[mask]
+    var = src.read_variance(a, b) if variance else None
+    return H_lin, coded(H_lin, tr), None if var is None else var[mask]
+
+
+def chunk_noise(spec, H_lin, H, var, labels, tr):
+    """(noise for the support: ("cells", variance) / ("white", energies) / None, noise energy per
+    HRDF or None) of one chunk, as ``spec`` (the encoder's noise) says, noise_scale applied."""
+    if spec is None:
+        return None, None
+    if spec["kind"] == "cells":
+        v = spec["scale"] * transfer.variance(var, H_lin, tr[0], tr[1])
+        return ("cells", v), noise_mod.from_variance(v)
+    energy = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
+    n2 = np.asarray(spec["ratio"], np.float64)[labels] * energy if len(labels) else np.zeros(0)
+    return ("white", n2), n2
+
+
+class ChunkCoder:
+    """One chunk's candidates under one configuration ``ctx`` of the encoder (bases, cluster
+    exemplars, allocation, noise, support)."""
+
+    def __init__(self, H, labels, noise, noise2, ctx):
+        self.H, self.labels, self.ctx = H, np.asarray(labels), ctx
+        n = len(H)
+        self.n = n
+        bases: fmt.Bases = ctx["bases"]
+        self.weight = rd.tonemap_weight(H) if ctx["weight"] == "tonemap" else np.ones(n)
+        support = ctx.get("support")
+        self.cand = rd.candidates(H, self.labels, bases.U, bases.V, ctx["cluster_exemplars"],
+                                  noise if support is not None else None, ctx["kappa"], support)
+        self.energy = self.cand.energy
+        budget: quant.Budget = ctx["budget"]
+        self.floor2 = noise2 if ctx["noise_floor"] else None
+        self.drop_floor = None if self.floor2 is None else budget.floor_drop * self.floor2
+        self.kcap, self.free = rd._kcap(self.cand, self.drop_floor), rd._kcap(self.cand, None)
+        if ctx["allocation"] != "rd":
+            self.thr2 = quant.thresholds2(H, ctx["tolerance"], ctx["allocation"])
+            # An HRDF the empty code already fits stores nothing (an infinite drop budget).
+            self.drop2 = np.where(self.energy <= self.thr2, np.inf, budget.drop * self.thr2)
+        self._picks = (None, None)
+
+    def picks(self, ts, live):
+        key = (tuple(ts), None if live is None else live.tobytes())
+        if self._picks[0] != key:
+            self._picks = (key, rd.rd_picks(self.cand, ts, self.weight, self.kcap, rd.dead_pairs(self.cand, live), self.n))
+        return self._picks[1]
+
+    def weighted(self) -> float:
+        return math.fsum(self.weight * self.energy)
+
+    def floor(self, live=None) -> float:
+        return rd.support_floor(self.cand, self.weight, live)
+
+    def rd_pass(self, ts, live):
+        """The chunk's share of one rd round: the histogram of what the round's picks may keep,
+        what they force out, whether the picks repeat an earlier round's, and the floor."""
+        picks = self.picks(ts, live)
+        vals, forced = rd.eligible(self.cand, picks[-1], self.weight, self.free)
+        return {"hist": rd.histogram(vals), "forced": forced, "floor": self.floor(live),
+                "same": [bool(np.array_equal(picks[-1], p)) for p in picks[:-1]]}
+
+    def rd_bin(self, ts, live, b):
+        picks = self.picks(ts, live)
+        return rd.in_bin(rd.eligible(self.cand, picks[-1], self.weight, self.free)[0], b)
+
+    def allocate(self, p) -> rd.Allocation:
+        live = p["live"]
+        if self.ctx["allocation"] == "rd":
+            k, _, _ = rd._rd_counts(self.cand, p["t"], self.weight, self.kcap)
+            return rd._finish(self.cand, self.picks(p["ts"], live)[-1], k, p["t"], self.drop_floor, self.n)
+        return rd.per_hrdf(self.cand, self.drop2, self.drop_floor, live)
+
+    def costs(self, p):
+        if self.ctx["allocation"] == "rd":
+            return rd.pair_costs(self.cand, "rd", t=p["t"], weight=self.weight, floor2=self.drop_floor)
+        return rd.pair_costs(self.cand, "per-hrdf", thr2=self.drop2, floor2=self.drop_floor)
+
+    def prune_pass(self, p, live):
+        return rd.prune_savings(self.cand, self.costs(p), live, len(self.ctx["bases"].U))
+
+    def code(self, p):
+        """Codes, quantised values and step exponents of the chunk under allocation ``p``."""
+        ctx, alloc = self.ctx, self.allocate(p)
+        bases, budget = ctx["bases"], ctx["budget"]
+        c = rd.codes(self.H, bases.U, bases.V, self.cand, alloc)
+        if ctx["allocation"] == "rd":
+            # The quantisation share of the object's target, spread evenly over its coefficients.
+            with np.errstate(divide="ignore", invalid="ignore"):
+                noise2 = np.where(self.weight > 0, budget.quant * p["target"] * c.count
+                                  / (max(int(p["total"]), 1) * self.weight), np.inf)
+        else:
+            noise2 = (1.0 - budget.basis) * self.thr2 - c.residual
+        if self.floor2 is not None:
+            noise2 = np.maximum(noise2, self.floor2 - c.residual)
+        # A budget beyond the HRDF's energy rounds every value to zero anyway.
+        noise2 = np.minimum(np.where(np.isnan(noise2), np.inf, np.maximum(noise2, 0.0)), self.energy)
+        qval, step = quant.quantise(c.val, c.offset, noise2)
+        ok = (alloc.pair >= 0) & (alloc.count > 0)
+        worth = (self.cand.rel[alloc.pair[ok], alloc.count[ok] - 1].astype(np.float64)
+                 * (self.weight * self.energy)[ok])
+        return c, qval, step, {"least_worth": float(worth.min()) if worth.size else math.inf,
+                               "noise_limited": int(np.sum(alloc.noise_limited))}
+
+
+def _coder(src, a, b, labels, ctx):
+    key = (ctx["id"], a, b)
+    if key in _CODERS:
+        _CODERS.move_to_end(key)
+        return _CODERS[key]
+    spec = ctx.get("noise")
+    H_lin, H, var = read_chunk(src, a, b, ctx["transfer"], spec is not None and spec["kind"] == "cells")
+    noise, noise2 = chunk_noise(spec, H_lin, H, var, labels, ctx["transfer"])
+    coder = ChunkCoder(H, labels, noise, noise2, ctx)
+    _CODERS[key] = coder
+    while len(_CODERS) > max(1, int(getattr(src, "cached_chunks", 1))):
+        _CODERS.popitem(last=False)
+    return coder
+
+
+def chunk_task(src, a, b, labels, ctx, method, *args):
+    """``ChunkCoder.method(*args)`` of texels [a, b) under ``ctx``."""
+    with one_thread():
+        return getattr(_coder(src, a, b, labels, ctx), method)(*args)
+
+
+def support_task(src, a, b, labels, ctx):
+    """The chunk's share of the noise support (rd.support_sums): summed over the chunks in order,
+    the support is where the sum is > 0."""
+    with one_thread():
+        spec = ctx["noise"]
+        H_lin, H, var = read_chunk(src, a, b, ctx["transfer"], spec["kind"] == "cells")
+        noise, _ = chunk_noise(spec, H_lin, H, var, labels, ctx["transfer"])
+        bases = ctx["bases"]
+        return rd.support_sums(H, labels, bases.U, bases.V, ctx["cluster_exemplars"], noise, ctx["kappa"])
+
+
+def estimate_task(src, a, b, labels, ctx):
+    """Per valid HRDF of the chunk, its estimated noise-to-signal ratio (slfcl.noise.estimate),
+    from candidates without a support; the encoder pools them per cluster."""
+    with one_thread():
+        H = read_chunk(src, a, b, ctx["transfer"])[1]
+        c = ChunkCoder(H, labels, None, None, {**ctx, "support": None}).cand
+        N = noise_mod.estimate(c.rel, c.pair_hrdf, c.energy, H.shape[3])
+        return np.divide(N, c.energy, out=np.zeros(len(H)), where=c.energy > 0)
+
+
+def code_task(src, a, b, labels, ctx, p):
+    """The chunk's codes as the file stores them: per texel exemplar, count, step; per coefficient
+    the sections ordered for the file (position-major: by position, then exemplar, then texel;
+    the encoder merges the chunks position by position)."""
+    with one_thread():
+        coder = _coder(src, a, b, labels, ctx)
+        c, qval, step, extra = coder.code(p)
+        bases, n, nc = ctx["bases"], coder.n, coder.H.shape[3]
+        if bases.basis_exp is not None:
+            owner = np.repeat(np.arange(n), c.count)
+            order = np.lexsort((c.exemplar[owner], c.idx.astype(np.int64)))
+            bounds = np.searchsorted(c.idx[order], np.arange(bases.U.shape[1] * bases.V.shape[1] + 1))
+            coefs = {"pos_owner": owner[order].astype(np.int32),
+                     "pos_val": np.ascontiguousarray(qval.reshape(owner.size, nc)[order].T),
+                     "pos_bounds": bounds.astype(np.int64)}
+        else:
+            sec = fmt.file_sections(bases, c, qval, step)
+            coefs = {k: sec[k] for k in ("coef_idx", "coef_val") if k in sec}
+        out = {"exemplar": c.exemplar.astype(np.int32), "count": c.count.astype(np.uint32), "step": step,
+               "coefs": coefs, "residual": math.fsum(c.residual), **extra}
+        if bases.basis_exp is not None:     # the basis columns the chunk uses (only those are stored)
+            out["columns"] = fmt.used_columns(c, len(bases.U), bases.U.shape[1], bases.V.shape[1])
+        return out

@@ -1,0 +1,528 @@
+"""The EOB encoder: one pipeline of passes over chunks of texels, with two drivers:
+:meth:`EOBCodec.encode <slfcl.eob.codec.EOBCodec.encode>` runs it on an in-memory SLF as one
+chunk (:class:`slfcl.chunked.MemorySource`), :func:`encode_chunked` on a chunked SLF read from
+disk ``chunk_texels`` texels at a time, its tasks in this process or on Dask workers
+(:class:`slfcl.tasks.Runner`). The same source, codec and chunk size give the same bytes on any
+number of workers; an in-memory SLF and its chunked copy encoded as one chunk give the same bytes.
+
+Passes (each a task per chunk, results combined in chunk order; :mod:`slfcl.eob.coder` holds the
+per-chunk side):
+
+1. check: values and atlas layout checked, the valid radiance summed (its mean sets the
+   transfer's offset, :mod:`slfcl.transfer`), a digest of the data (the training cache's key);
+2. learning, per cluster count (``n_clusters="auto"``: 16, 8, 4, 2, 1): K-means on a uniform
+   sample of at most ``kmeans_sample`` valid texels (this process, one thread), one scan giving
+   every count's labels (nearest centre) and the energies, then a training task per cluster on a
+   sample of at most ``max_train`` of its HRDFs (proportional to |H|, slfcl.cluster). Cached
+   (:mod:`slfcl.cache`): a rate search's trials learn once;
+3. noise: the capture's variance, or the estimate (a pass; pooled per cluster here), then the
+   noise support (a pass summing every (cluster, exemplar) position's energy less kappa x noise);
+4. with several counts, each count's floor (what its support leaves out): the least is the base
+   every count's target sits on, so the files compete at the same estimated error;
+5. allocation: ``"rd"``: rounds of (the threshold for the picks, the picks at that threshold),
+   each round a histogram pass plus one pass for the values of the bin where the target is
+   crossed (the threshold is exact); per-HRDF thresholds need no pass;
+6. coding: the chunks' codes spilled to a temporary folder as they arrive, the file packed from
+   them piece by piece (:class:`slfcl.container.Pieces`);
+7. pruning: rounds of a pass summing every exemplar's saving over the chunks; each round removes,
+   per cluster, the exemplar whose saving falls shortest of its bytes (an HRDF's candidates are its
+   own cluster's exemplars and the shared DCT pair, which stays: the clusters prune
+   independently, so this is the greedy over the whole object); then 5 and 6 again with the live
+   exemplars, the smaller file kept. Of the counts, the smallest file meeting the target wins.
+
+What stays proportional to N in this process: a few arrays of one value per texel (mask, energy,
+labels per count, then exemplar, count and step) and the file itself.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import tempfile
+import time
+import uuid
+
+import numpy as np
+
+from .. import cluster, container, transfer
+from ..cache import cached
+from ..chunked import CHUNK_TEXELS, ChunkedSLF, MemorySource, unique_texels
+from ..layout import Timer, check_number, geometry_of
+from ..tasks import Runner, check_target, open_client
+from . import coder as cc
+from . import format as fmt
+from . import quant, rd
+from .train import dct_basis, train_cluster
+
+KMEANS_SAMPLE = 16384
+MAX_TRAIN = 4096
+RD_ROUNDS = 4
+COEF_SECTIONS = ("coef_idx", "coef_val", "coef_zz", "coef_map", "coef_delta", "coef_dz", "step", "count")
+
+
+def check_task(src, a, b):
+    """Checks and layout facts of texels [a, b), the sum of their valid radiance, a digest."""
+    with cc.one_thread():
+        H = src.read(a, b)
+        mask = np.asarray(src.mask()[a:b])
+        texels = src.texels(a, b)
+        rows, cols = src.atlas_shape
+        out = (texels < 0) | (texels >= np.array([rows, cols]))
+        if out.any():
+            i, k = np.unravel_index(int(np.argmax(out)), out.shape)
+            raise ValueError(f"texel {a + i} has {('row', 'col')[k]} {int(texels[i, k])} outside the atlas {(rows, cols)}")
+        Hv = H[mask]
+        index = np.flatnonzero(mask) + a
+        for what, bad in (("NaN", np.isnan), ("infinite", np.isinf), ("negative", lambda x: x < 0)):
+            m = bad(Hv)
+            if m.any():
+                i, p, q, ch = np.unravel_index(int(np.argmax(m)), m.shape)
+                raise ValueError(f"radiance is {what} at texel {int(index[i])} (atlas row/col {tuple(texels[index[i] - a])}), "
+                                 f"direction ({p}, {q}), channel {ch}: {Hv[i, p, q, ch]!r}")
+        var = src.read_variance(a, b)
+        h = hashlib.blake2b(np.ascontiguousarray(Hv).view(np.uint8).reshape(-1).data, digest_size=16)
+        h.update(np.packbits(mask).tobytes())
+        if var is not None:
+            v = var[mask]
+            m = ~np.isfinite(v) | (v < 0)
+            if m.any():
+                i, p, q, ch = np.unravel_index(int(np.argmax(m)), m.shape)
+                raise ValueError(f"variance is negative or not finite at texel {int(index[i])}, direction ({p}, {q}), "
+                                 f"channel {ch}: {v[i, p, q, ch]!r}")
+        # Per texel sums: their exact sum over every chunk does not depend on the chunking.
+        return {"texels": texels, "sums": Hv.sum(axis=(1, 2, 3), dtype=np.float64), "values": int(Hv.size),
+                "lit": int(np.count_nonzero(Hv.reshape(len(Hv), -1).any(axis=1))), "digest": h.hexdigest()}
+
+
+def scan_task(src, a, b, tr, centres, kind, log_scale):
+    """Energies, raw labels per cluster count (nearest centre) and weighted energies of [a, b)."""
+    with cc.one_thread():
+        Hv = cc.read_chunk(src, a, b, tr)[1]
+        energy = np.sum(Hv.astype(np.float64) ** 2, axis=(1, 2, 3))
+        F = _features(Hv, kind, log_scale) if len(Hv) else None
+        labels = {k: _nearest(F, c).astype(np.int32) if F is not None else np.zeros(0, np.int32)
+                  for k, c in centres.items()}
+        return {"energy": energy, "labels": labels,
+                "weighted": {"none": math.fsum(energy), "tonemap": math.fsum(rd.tonemap_weight(Hv) * energy)}}
+
+
+def train_task(src, rows, tr, unit, n_exemplars, sparsity, max_iter, tol, seed, runtime=None):
+    """Exemplars of one cluster from its training HRDFs (texel rows of the source)."""
+    with cc.one_thread():
+        H = cc.coded(src.read_rows(rows), tr)
+        if unit:
+            norms = np.sqrt(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))
+            H = (H / norms[:, None, None, None]).astype(np.float32)
+        res = train_cluster(H, n_exemplars, sparsity, max_iter, tol, np.random.default_rng(seed), runtime)
+        return {"U": res.U, "V": res.V, "energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(len(rows)),
+                "reseeded": res.reseeded, "reverted": res.reverted}
+
+
+def _features(h, kind, log_scale):
+    """K-means features; "log" with the scale of the K-means sample (not of the chunk)."""
+    if kind == "log":
+        s = np.asarray(h, np.float64).sum(axis=3).reshape(len(h), -1)
+        return np.log1p(s / log_scale).astype(np.float32)
+    return cluster.features(h, kind)
+
+
+def _nearest(F, centres):
+    """Index of the nearest centre (first on ties), float64."""
+    if len(centres) == 1:
+        return np.zeros(len(F), np.int64)
+    F = F.astype(np.float64)
+    d = (centres * centres).sum(axis=1)[None, :] - 2.0 * F @ centres.T
+    return np.argmin(d, axis=1)
+
+
+def _kmeans(src, valid_rows, codec, choices, kmeans_sample, chunk_texels, tr):
+    """({count: centres (k, m1*m2) float64}, log feature scale) from one uniform sample of valid texels."""
+    import warnings
+
+    from sklearn.cluster import KMeans
+    from sklearn.exceptions import ConvergenceWarning
+    rng = np.random.default_rng([codec.random_state, 0x4B4D])
+    nv = valid_rows.size
+    rows = valid_rows[np.sort(rng.choice(nv, size=min(kmeans_sample, nv), replace=False))]
+    parts = [cc.coded(src.read_rows(rows[s:s + chunk_texels]), tr) for s in range(0, rows.size, chunk_texels)]
+    log_scale = 1.0
+    if codec.feature == "log":
+        pos = np.concatenate([p.sum(axis=3, dtype=np.float64).ravel() for p in parts])
+        pos = pos[pos > 0]
+        log_scale = float(np.median(pos)) if pos.size else 1.0
+    F = np.concatenate([_features(p, codec.feature, log_scale) for p in parts])
+    del parts
+    centres = {}
+    for k in choices:
+        if min(k, len(F)) <= 1:
+            centres[k] = np.zeros((1, F.shape[1]))
+            continue
+        with cc.one_thread(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)  # duplicate points: fewer clusters, by design
+            km = KMeans(n_clusters=min(k, len(F)), random_state=codec.random_state, n_init=2).fit(F)
+        centres[k] = km.cluster_centers_.astype(np.float64)
+    return centres, log_scale
+
+
+def _learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample, max_train, chunk_texels, device, timer):
+    """Energies, weighted energies, and per cluster count its labels and trained exemplars."""
+    centres, log_scale = _kmeans(src, valid_rows, codec, choices, kmeans_sample, chunk_texels, tr)
+    timer.lap("cluster")
+    scans = run.map(scan_task, [(src, a, b, tr, centres, codec.feature, log_scale) for a, b in chunks], "scan", "chunk")
+    energy = np.concatenate([s["energy"] for s in scans])
+    weighted = {w: math.fsum(s["weighted"][w] for s in scans) for w in rd.WEIGHTS}
+    norms = np.sqrt(energy)
+    n_exemplars = codec._sizes()[1]
+    labels, trained = {}, {}
+    for k in choices:
+        raw = np.concatenate([s["labels"][k] for s in scans])
+        # Dense labels in order of first appearance (as cluster.kmeans numbers them).
+        _, first, inv = np.unique(raw, return_index=True, return_inverse=True)
+        labels[k] = np.argsort(np.argsort(first))[inv].astype(np.int32).reshape(-1)
+        sample = cluster.training_sample(norms, labels[k], codec.train_fraction,
+                                         lambda c, k=k: np.random.default_rng([codec.random_state, 0x7A, k, c]), max_train)
+        calls = [(src, valid_rows[sample[labels[k][sample] == c]], tr, codec._unit_training(), n_exemplars,
+                  codec.train_sparsity, codec.max_iter, codec.tol, [codec.random_state, 0xE0, k, c],
+                  device if run.local else None) for c in range(int(labels[k].max()) + 1)]
+        trained[k] = run.map(train_task, calls, f"train EOB ({k} clusters)", "cluster")
+    timer.lap("train")
+    return {"energy": energy, "weighted": weighted, "labels": labels, "trained": trained}
+
+
+def _check(codec, chunk_texels, kmeans_sample, max_train, rounds):
+    from .codec import EOBCodec
+    if not isinstance(codec, EOBCodec):
+        raise TypeError(f"codec must be an EOBCodec, got {type(codec).__name__}")
+    check_number("chunk_texels", chunk_texels, 1, integer=True)
+    check_number("kmeans_sample", kmeans_sample, 1, integer=True)
+    check_number("max_train", max_train, 1, integer=True)
+    check_number("rd_rounds", rounds, 1, 16, integer=True)
+
+
+def encode_chunked(source, codec=None, chunk_texels: int = CHUNK_TEXELS, workers=None, scheduler=None, client=None,
+                   progress=None, kmeans_sample: int = KMEANS_SAMPLE, max_train: int = MAX_TRAIN,
+                   rd_rounds: int = RD_ROUNDS) -> bytes:
+    """EOB file bytes of a chunked SLF (:class:`slfcl.chunked.ChunkedSLF` or its folder), read
+    ``chunk_texels`` texels at a time. ``workers`` (a new LocalCluster), ``scheduler`` (an
+    address) or ``client`` run the tasks on Dask; none: in this process. The workers must read
+    the source at the same path. ``codec.stats_`` gets the encode's figures."""
+    from .codec import EOBCodec
+    codec = EOBCodec() if codec is None else codec
+    _check(codec, chunk_texels, kmeans_sample, max_train, rd_rounds)
+    src = source if isinstance(source, ChunkedSLF) else ChunkedSLF(source)
+    if not check_target(workers, scheduler, client):
+        return encode_source(src, codec, Runner(None, progress), chunk_texels, kmeans_sample, max_train, rd_rounds)
+    with open_client(workers, scheduler, client) as (c, _):
+        return encode_source(src, codec, Runner(c, progress, "slfcl-encode"), chunk_texels, kmeans_sample, max_train,
+                             rd_rounds)
+
+
+def encode_memory(slf, codec, device=None, progress=None) -> bytes:
+    """EOB file bytes of an in-memory SLF: the pipeline on one chunk, in this process."""
+    src = MemorySource(slf)
+    return encode_source(src, codec, Runner(None, progress), max(src.n_texels, 1), KMEANS_SAMPLE, MAX_TRAIN,
+                         RD_ROUNDS, device)
+
+
+def _noise_spec(codec, has_variance):
+    """(the noise the passes use, where it comes from)."""
+    mode = codec.noise
+    if mode == "off" or (mode == "variance" and not has_variance):
+        return None, "off" if mode == "off" else "off (no variance)"
+    if has_variance and mode in ("variance", "auto"):
+        return {"kind": "cells", "scale": codec.noise_scale}, "variance"
+    return "estimate", "estimated"
+
+
+def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, rounds, device=None) -> bytes:
+    """The pipeline (see the module) over ``src``, a ChunkedSLF or a MemorySource."""
+    t0 = time.perf_counter()
+    n, m1, m2, nc = src.shape
+    if codec.train_sparsity > m1 * m2:
+        raise ValueError(f"train_sparsity = {codec.train_sparsity} exceeds the m1*m2 = {m1 * m2} coefficients of an HRDF")
+    timer = Timer()
+    mask = np.asarray(src.mask())
+    valid_rows = np.flatnonzero(mask)
+    if valid_rows.size == 0:
+        raise ValueError(f"{src.path} has no valid texel to encode")
+    chunks = [(a, min(n, a + chunk_texels)) for a in range(0, n, chunk_texels)]
+    checks = run.map(check_task, [(src, a, b) for a, b in chunks], "check", "chunk")
+    texels = np.concatenate([c["texels"] for c in checks])
+    unique_texels(src, texels[mask], valid_rows)
+    header, geo = geometry_of(src.shape, mask, texels, src.atlas_shape, src.mapping, src.name)
+    header["codec"] = codec.get_config()
+    # The transfer's offset from the object's mean radiance.
+    mean = math.fsum(np.concatenate([c["sums"] for c in checks])) / max(sum(c["values"] for c in checks), 1)
+    tr = (codec.gamma, transfer.offset_for(np.array([mean])) if codec.gamma < 1 else 0.0)
+    if codec.gamma < 1:
+        header["transfer"] = transfer.to_header(*tr)
+    choices = codec._cluster_choices(sum(c["lit"] for c in checks))
+    digest = hashlib.blake2b("".join(c["digest"] for c in checks).encode(), digest_size=16).hexdigest()
+    del checks, texels
+    timer.lap("check")
+    # Training depends on neither the tolerance nor the rate: the rate search reuses it. All
+    # counts' training is one cache entry (one per count would cycle through the cache).
+    key = ("eob-train", digest, tr, choices, codec._sizes()[1], codec.train_sparsity, codec.train_fraction,
+           codec.max_iter, codec.tol, codec.feature, codec._unit_training(), codec.random_state, kmeans_sample,
+           max_train, chunk_texels)
+    learned, warm = cached(key, lambda: _learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample,
+                                               max_train, chunk_texels, device, timer))
+    enc = _Encoder(run, src, chunks, codec, learned, tr, rounds, header, geo, timer)
+    spec, noise_from = _noise_spec(codec, src.has_variance)
+    preps = [enc.prepare(k, spec) for k in choices]
+    base = min(enc.floor(p) for p in preps) if len(preps) > 1 else None
+    results = [enc.encode_count(p, base) for p in preps]
+    met = [r for r in results if r[1]["reached"]]
+    # None meets a tolerance of 0 (all the worth kept): the file of the least floor.
+    data, stats = min(met, key=lambda r: len(r[0])) if met else min(results, key=lambda r: r[1]["floor"])
+    stats.update({"seconds": timer.seconds, "total_s": time.perf_counter() - t0, "cached_training": warm,
+                  "noise": noise_from, "clusters_tried": {p["k"]: len(r[0]) for p, r in zip(preps, results)},
+                  "clusters_met": [p["k"] for p, r in zip(preps, results) if r[1]["reached"]],
+                  "floors": {p["k"]: r[1]["floor"] for p, r in zip(preps, results)},
+                  "streaming": isinstance(src, ChunkedSLF), "chunks": len(chunks), "chunk_texels": chunk_texels,
+                  "raw_bytes": int(valid_rows.size) * m1 * m2 * nc * 4 if isinstance(src, ChunkedSLF) else src.slf.nbytes})
+    codec.stats_ = stats
+    return data
+
+
+class _Encoder:
+    """The passes of one encode after the learning (see the module)."""
+
+    def __init__(self, run, src, chunks, codec, learned, tr, rounds, header, geo, timer):
+        self.run, self.src, self.chunks, self.codec, self.learned = run, src, chunks, codec, learned
+        self.tr, self.rounds, self.header, self.geo, self.timer = tr, rounds, header, geo, timer
+        self.m1, self.m2 = src.shape[1:3]
+        self.offsets = np.concatenate([[0], np.cumsum([int(np.count_nonzero(src.mask()[a:b])) for a, b in chunks])])
+
+    def _calls(self, p, *args):
+        lab = self.learned["labels"][p["k"]]
+        return [(self.src, a, b, lab[self.offsets[i]:self.offsets[i + 1]], p["ctx_f"]) + args
+                for i, (a, b) in enumerate(self.chunks)]
+
+    def _each(self, p, method, *args, desc=None):
+        return self.run.map(cc.chunk_task, self._calls(p, method, *args), desc or method.replace("_", " "), "chunk")
+
+    def prepare(self, k, spec) -> dict:
+        """One cluster count's bases, noise and support: its configuration of the chunk coders."""
+        codec, trained = self.codec, self.learned["trained"][k]
+        Us, Vs, ce = [], [], []
+        for res in trained:
+            ce.append(list(range(len(Us), len(Us) + len(res["U"]))))
+            Us += list(res["U"])
+            Vs += list(res["V"])
+        shared = len(Us)
+        # One shared, untrained DCT exemplar joins every cluster's candidates: its first basis pair
+        # is the constant, so a flat (diffuse) HRDF costs one coefficient whatever the clustering
+        # made of it. The decoder computes it: the file only says whether some HRDF uses it.
+        Us.append(dct_basis(self.m1))
+        Vs.append(dct_basis(self.m2))
+        U, V, basis_exp, budget = quant.prepare_bases(Us, Vs, shared, self.m1, self.m2, codec.basis_dtype,
+                                                      codec.tolerance, codec.threshold,
+                                                      float(self.learned["energy"].max(initial=0.0)))
+        ctx = {"id": uuid.uuid4().hex, "bases": fmt.Bases(U, V, shared, basis_exp, codec.basis_dtype),
+               "cluster_exemplars": [ex + [shared] for ex in ce], "allocation": codec.threshold,
+               "tolerance": codec.tolerance, "weight": codec.weight, "kappa": codec.noise_kappa, "support": None,
+               "budget": budget, "noise_floor": codec.noise_floor, "noise": None, "transfer": self.tr}
+        p = {"k": k, "ctx": ctx, "ctx_f": ctx, "n_found": len(trained), "groups": ce, "trained": trained}
+        if spec == "estimate":      # from the candidates' smallest coefficients, pooled per cluster
+            p["ctx_f"] = self.run.scatter(ctx)
+            ratio = np.concatenate(self.run.map(cc.estimate_task, [c[:5] for c in self._calls(p)], "noise estimate", "chunk"))
+            spec = {"kind": "white", "ratio": codec.noise_scale * _pooled(ratio, self.learned, k, len(trained))}
+        ctx["noise"] = spec
+        if spec is not None and codec.noise_kappa > 0:
+            p["ctx_f"] = self.run.scatter(ctx)
+            sums = self.run.map(cc.support_task, [c[:5] for c in self._calls(p)], "noise support", "chunk")
+            acc = np.zeros_like(sums[0])
+            for part in sums:                 # chunk order: the same sums on any workers
+                acc += part
+            ctx["support"] = acc > 0
+        ctx["id"] = uuid.uuid4().hex
+        p["ctx_f"] = self.run.scatter(ctx)
+        self.timer.lap("noise")
+        return p
+
+    def floor(self, p, live=None) -> float:
+        return math.fsum(self._each(p, "floor", live))
+
+    def allocate(self, p, live, base) -> dict:
+        """The allocation over every chunk: rd rounds with exact thresholds, or per HRDF."""
+        codec = self.codec
+        a = {"live": live, "t": math.inf, "ts": [], "total": 0, "target": 0.0, "floor": 0.0}
+        if codec.threshold != "rd":
+            return a
+        budget = p["ctx"]["budget"]
+        weighted = self.learned["weighted"][codec.weight]
+        a["target"] = codec.tolerance ** 2 * weighted
+        drop = budget.drop * a["target"]
+        if drop >= weighted:
+            a["live"] = live = None        # the empty code fits: nothing stored
+        ts = []
+        while True:
+            res = self._each(p, "rd_pass", ts, live, desc=f"rd round {len(ts) + 1}")
+            if not ts:
+                a["floor"] = math.fsum(r["floor"] for r in res)
+                # The tolerance on top of what the noise support leaves out (slfcl.eob.rd).
+                goal = math.inf if drop >= weighted else drop + (a["floor"] if base is None else base)
+            room = goal - math.fsum(r["forced"] for r in res)
+
+            def values_in(b, ts=ts):
+                parts = self._each(p, "rd_bin", ts, live, b, desc="rd bin")
+                return np.sort(np.concatenate([v for v, _ in parts])), max(m for _, m in parts)
+            t, total = rd.threshold([r["hist"] for r in res], room, values_in)
+            same = [all(r["same"][i] for r in res) for i in range(len(ts))]
+            if len(ts) == self.rounds or rd.converged(same):
+                break
+            ts = ts + [t]
+        a.update(t=t, ts=ts, total=total)
+        return a
+
+    def code(self, p, alloc) -> tuple[bytes, dict]:
+        """The file of one allocation, and what the stats and the pruning need of it."""
+        ctx = p["ctx"]
+        bases, nc = ctx["bases"], self.src.shape[3]
+        with tempfile.TemporaryDirectory(prefix="slfcl-encode-") as spill:
+            def keep(i, res):
+                # Each chunk's coefficients go to disk as they arrive: the file is then packed from
+                # them piece by piece, so they are never all in memory.
+                for k, v in res.pop("coefs").items():
+                    np.save(os.path.join(spill, f"{k}-{i}.npy"), v)
+                    res[k] = v.shape
+                return res
+            coded = self.run.map(cc.code_task, self._calls(p, alloc), "code", "chunk", keep)
+            count = np.concatenate([c["count"] for c in coded])
+            offset = np.concatenate([[0], np.cumsum(count, dtype=np.int64)])
+            codes = fmt.Codes(np.concatenate([c["exemplar"] for c in coded]).astype(np.int64), offset,
+                              np.zeros(0, np.uint16), None, None)
+            step = np.concatenate([c["step"] for c in coded])
+            columns = None
+            if bases.basis_exp is not None:
+                columns = tuple(np.logical_or.reduce([c["columns"][k] for c in coded]) for k in (0, 1))
+            sections = dict(self.geo)
+            sections.update(fmt.file_sections(bases, codes, np.zeros((0, nc), np.int16), step, coefficients=False,
+                                              columns=columns))
+            _spilled_sections(sections, spill, coded, self.m1 * self.m2, nc)
+            data = container.pack(self.header, sections)
+            info = {"count": count, "residual2": math.fsum(c["residual"] for c in coded),
+                    "least_worth": min(c["least_worth"] for c in coded),
+                    "noise_limited": sum(c["noise_limited"] for c in coded) / max(count.size, 1),
+                    "exemplars_stored": int(sections["U"].shape[0]), "dct_exemplar_used": "shared_dct" in sections,
+                    "basis_bytes": sum(len(container.pack({}, {k: sections[k]})) for k in ("U", "V"))}
+            if self.codec.prune:
+                # What one coefficient costs in this file, measured: the price exemplars compete with.
+                info["coef_bytes"] = len(container.pack({}, {k: sections[k] for k in COEF_SECTIONS if k in sections}))
+        self.timer.lap("code")
+        return data, info
+
+    def prune(self, p, alloc, info) -> np.ndarray:
+        """Live exemplars after pruning those whose bytes exceed the coefficient bytes they save."""
+        bases = p["ctx"]["bases"]
+        bytes_per_coef = max(info["coef_bytes"], 1) / max(int(info["count"].sum()), 1)
+        price_bytes = exemplar_bytes(bases)
+        if self.codec.threshold == "rd":
+            t = alloc["t"]
+            if t <= 0:
+                # The target is out of reach (every coefficient of positive worth kept): lambda = 0
+                # would make bytes free and keep every exemplar. Price them at the least worth a
+                # kept coefficient has: an exemplar must save what its cheapest coefficient saves.
+                t = info["least_worth"] if math.isfinite(info["least_worth"]) else 0.0
+            price = t * price_bytes / bytes_per_coef if np.isfinite(t) else price_bytes
+        else:
+            price = price_bytes / bytes_per_coef
+        live = np.ones(len(bases.U), bool)
+        while True:
+            res = self._each(p, "prune_pass", alloc, live.copy(), desc="prune")
+            saving, used = np.zeros(len(live)), np.zeros(len(live), bool)
+            for s, u in res:                  # chunk order: the same sums on any workers
+                saving += s
+                used |= u
+            gone = rd.prune_step(saving, used, price, live, keep=(bases.shared,), groups=p["groups"])
+            if not gone:
+                return live
+            live[gone] = False
+
+    def encode_count(self, p, base) -> tuple[bytes, dict]:
+        """(file, stats) of one cluster count."""
+        alloc = self.allocate(p, None, base)
+        # One target for the pruned allocation too: the tolerance on top of the unpruned floor.
+        base = alloc["floor"] if base is None else base
+        data, info = self.code(p, alloc)
+        pruned = False
+        if self.codec.prune:
+            live = self.prune(p, alloc, info)
+            if not live.all():
+                alloc2 = self.allocate(p, live, base)
+                data2, info2 = self.code(p, alloc2)
+                # Pruning is a prediction from estimated bytes: never keep a larger file.
+                if len(data2) < len(data):
+                    data, info, alloc, pruned = data2, info2, alloc2, True
+        count, ctx = info["count"], p["ctx"]
+        support = ctx["support"]
+        stats = {"clusters": p["n_found"], "exemplars_trained": len(ctx["bases"].U) - 1,
+                 "dct_exemplar_used": info["dct_exemplar_used"], "exemplars_stored": info["exemplars_stored"],
+                 "pruned": pruned, "mean_count": float(count.mean()) if count.size else 0.0,
+                 "noise_limited": info["noise_limited"], "residual2": info["residual2"],
+                 "noise_support": None if support is None else float(support.mean()),
+                 "basis_bytes": info["basis_bytes"], "bytes": len(data), "rd_threshold": alloc["t"],
+                 "training": [{k: t[k] for k in ("energy", "seconds", "train_hrdfs", "reseeded", "reverted")}
+                              for t in p["trained"]],
+                 "floor": alloc["floor"] if self.codec.threshold == "rd" else self.floor(p, alloc["live"]),
+                 "reached": self.codec.threshold != "rd" or bool(alloc["t"] > 0)}
+        return data, stats
+
+
+def _pooled(ratio, learned, k, n_found):
+    """Per cluster, the median noise-to-signal ratio of its lit members (slfcl.noise.estimate)."""
+    from ..noise import pooled_ratio
+    return pooled_ratio(ratio, learned["energy"], learned["labels"][k], n_found)
+
+
+def exemplar_bytes(bases: fmt.Bases) -> np.ndarray:
+    """Each exemplar's bytes as the file would hold it alone (zstd of its integers or floats,
+    byte planes as the container's zstd-shuffle stores them); the shared DCT pair costs none."""
+    import zstandard
+    z = zstandard.ZstdCompressor(level=9)
+    out = np.zeros(len(bases.U))
+    for a in range(len(bases.U)):
+        if a == bases.shared:
+            continue
+        if bases.basis_exp is not None:
+            e = bases.basis_exp[a:a + 1]
+            parts = [fmt.zigzag(quant.quantise_bases(B[a:a + 1].astype(np.float64), e)) for B in (bases.U, bases.V)]
+        else:
+            parts = [B[a].astype(np.float16 if bases.basis_dtype == "float16" else np.float32) for B in (bases.U, bases.V)]
+        out[a] = sum(len(z.compress(np.ascontiguousarray(q).view(np.uint8).reshape(-1, q.itemsize).T.tobytes()))
+                     for q in parts)
+    return out
+
+
+def _spilled_sections(sections, spill, coded, mm, nc):
+    """The per-coefficient sections of ``sections`` (None or empty there) as pieces read back
+    from the chunks' spilled files, in chunk order."""
+    k_chunks = len(coded)
+    if "coef_map" in sections:
+        bounds = [np.load(os.path.join(spill, f"pos_bounds-{i}.npy")) for i in range(k_chunks)]
+        lengths = [int(b[-1]) for b in bounds]
+        base = np.concatenate([[0], np.cumsum([len(c["count"]) for c in coded])])
+
+        def read(name, i, start, stop, dtype, row=0):
+            # Row ``row`` of a (rows, length) array saved with np.save: elements [start, stop).
+            path = os.path.join(spill, f"{name}-{i}.npy")
+            with open(path, "rb") as f:
+                version = np.lib.format.read_magic(f)
+                (np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0)(f)
+                head = f.tell()
+            item = np.dtype(dtype).itemsize
+            return np.fromfile(path, dtype, stop - start, offset=head + item * (row * lengths[i] + start))
+
+        sections.update(fmt.merged_position_major(
+            lambda p: np.concatenate([read("pos_owner", i, int(b[p]), int(b[p + 1]), np.int32).astype(np.int64) + base[i]
+                                      for i, b in enumerate(bounds)]),
+            lambda ch, p: np.concatenate([read("pos_val", i, int(b[p]), int(b[p + 1]), np.int16, ch)
+                                          for i, b in enumerate(bounds)]),
+            sections["exemplar"], mm, nc, sum(lengths)))
+        return
+    for k, axis in (("coef_idx", 0), ("coef_val", 0)):
+        shape = list(sections[k].shape)
+        shape[axis] = sum(c[k][axis] for c in coded)
+        files = [os.path.join(spill, f"{k}-{i}.npy") for i in range(k_chunks)]
+        sections[k] = container.Pieces(sections[k].dtype, shape, [lambda f=f: np.load(f) for f in files])
