@@ -1,6 +1,6 @@
 """K-means pre-clustering of HRDFs and the training sample drawn from each cluster.
 
-Feature space (measured with tools/bench_codec.py --feature, see README): by default the HRDF's
+Feature space (compared with tools/bench_codec.py --feature): by default the HRDF's
 *shape*, H / |H| summed over channels and square-rooted. Exemplar bases are blind to brightness
 (U S V^T fits a * H as well as H), so clusters should group lobe shapes, not intensities; the
 square root tames the HDR peaks that would otherwise decide every distance. ``"log"``

@@ -17,12 +17,9 @@ principle stops at a residual of N_i instead: what is left out is what the noise
   quantile of the chi-square law of C channels' squared Gaussian noise, times m1*m2 coefficients.
   Estimates are pooled over each HRDF's cluster (the median of its members' noise-to-signal
   ratios, times each member's own energy) to tame the spread of a 256-value sample.
-  Measured (tools-free check: glossy_slf 32x32 plus Gaussian noise of known per-cell variance
-  (0.15 H)^2 and (0.03 H)^2): the estimate is 0.61 and 0.81 of the true noise energy (median;
-  5-95 %: 0.56-0.64, 0.76-0.99), so it errs on the side of coding some noise, never signal; on
-  the clean SLF it is 6e-6 of the energy (-52 dB), below any tolerance in use. The trained
-  exemplars fit a little of the noise too, hence the underestimate; the untrained DCT pair alone
-  overestimates (1.3x, and -37 dB on clean data, which would cost signal), so it is not used.
+  The estimate errs low (the trained exemplars fit a little of the noise), on the side of coding
+  some noise, never signal; the untrained DCT pair alone errs high, so it is not used (figures:
+  docs/eob.md).
 """
 from __future__ import annotations
 

@@ -315,7 +315,7 @@ def test_noise_aware_files_keep_only_supported_coefficients_and_shrink_with_the_
 
 
 def test_support_floor_is_what_no_allocation_keeps(case, rng):
-    """The floor (slfcl.rd.support_floor): per HRDF, over its live pairs, the least of what lies
+    """The floor (slfcl.eob.rd.support_floor): per HRDF, over its live pairs, the least of what lies
     out of the noise support or has no positive worth, 1 - N_i/|H_i|^2 - sum of its worths (times
     |H_i|^2 and the weight); the rd allocation meets the tolerance on top of it, so every
     tolerance is reachable, and keeps the allocation's threshold positive."""
@@ -407,7 +407,7 @@ def test_auto_clusters_at_a_tolerance_only_the_least_floor_meets(runtime):
 def test_support_kappa_is_the_documented_default_and_leaves_out_more_as_it_grows(case, rng):
     """SUPPORT_KAPPA (a measured default the README quotes) is what the codec and the candidates
     use unless told; the larger kappa, the fewer positions the support keeps and the larger the
-    floor (kappa = 2 is the break-even of keeping a position, see slfcl.rd)."""
+    floor (kappa = 2 is the break-even of keeping a position, see slfcl.eob.rd)."""
     import re
     from pathlib import Path
     import slfcl

@@ -117,7 +117,7 @@ def test_renderer_rejects_mixed_shapes(runtime):
 def test_forged_codes_are_refused_by_the_decoder_and_the_renderer_alike(runtime, scene_objects):
     """Forged content in a valid container: what slfcl.decode refuses, the renderer refuses too
     (FormatError, before anything is shaded) -- never inf or NaN pixels."""
-    from slfcl.eob.coding import step_exponent_max
+    from slfcl.eob.quant import step_exponent_max
     data = slfcl.EOBCodec(n_clusters=2, n_exemplars=2, train_sparsity=4, max_iter=2,   # float bases: forged below
                           basis_dtype="float16", gamma=1.0).encode(scene_objects["small"], progress=False)
     header, sec = container.unpack(data)

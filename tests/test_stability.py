@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 import slfcl
-from slfcl import container, eob, kernels, reference, transfer
+from slfcl import container, kernels, reference, transfer
+from slfcl.eob import train as eob
 from slfcl.eob.quant import STEP_DENOM, thresholds2
 from slfcl.hemisphere import directions
 from slfcl.synthetic import glossy_slf
