@@ -148,9 +148,10 @@ def _miss(codec, trials, target, rel_tol, knob):
 def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None, strict=False):
     """Encode ``slf`` with ``codec``'s rate knob tuned so the file is within ``rel_tol`` of
     ``target_bytes``. -> (bytes, codec used, trials). If no knob value lands within the tolerance
-    (target beyond the knob's range, or a step of the size larger than the tolerance), the trial
-    nearest in size is returned and a RuntimeWarning says why (the smallest or largest file the
-    codec makes, or the sizes the target falls between); with ``strict`` a ValueError does."""
+    (target beyond the knob's range, or a step of the size larger than the tolerance), the nearest
+    trial under the target is returned (the nearest over it if none is) and a RuntimeWarning says
+    why (the smallest or largest file the codec makes, or the sizes the target falls between);
+    with ``strict`` a ValueError does."""
     slf = as_slf(slf)
     check_number("target_bytes", target_bytes, 1)
     check_number("rel_tol", rel_tol, 0.0, 1.0, lo_open=True)
@@ -161,7 +162,10 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
         return math.log(len(data) / target_bytes), {"rel_error": r}
 
     trials, results = _search(codec, slf, measure, lambda g: abs(math.expm1(g)) <= rel_tol, max_trials, device)
-    data, c = _best(trials, results, lambda t: abs(t["rel_error"]))
+    # Within the tolerance: the nearest. Else a budget is a cap: the nearest file under it (one
+    # over it would compare unfairly), or the nearest over it when every file is.
+    under = any(t["rel_error"] < 0 for t in trials)
+    data, c = _best(trials, results, lambda t: (under and t["rel_error"] > rel_tol, abs(t["rel_error"])))
     err = len(data) / target_bytes - 1.0
     if abs(err) > rel_tol:
         why = _miss(c, trials, target_bytes, rel_tol, rate_knob(codec)[0])
