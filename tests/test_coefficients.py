@@ -148,12 +148,17 @@ def test_texel_major_files_still_decode(runtime, name):
     assert np.linalg.norm(back.astype(np.float64) - expect) <= 1e-5 * max(np.linalg.norm(expect), 1e-30)
 
 
-def test_streaming_writes_the_sections_of_its_own_codes(runtime, rng, tmp_path):
+def test_streaming_writes_the_sections_of_its_own_codes(runtime, rng, tmp_path, monkeypatch):
+    from slfcl.eob import encoder
     for k, slf in enumerate(_scenes(rng)[:2]):
         path = write_chunked(tmp_path / f"s{k}.slfd", slf)
         codec = slfcl.EOBCodec(**SMALL, tolerance=0.02)
         files = [encode_chunked(path, codec, chunk_texels=ch, progress=False) for ch in (29, 97, 1000)]
         assert files[0] == files[1] == files[2]           # the chunking changes nothing
+        # Packed piece by piece from the chunks' spills (a large object) or at once: the same bytes.
+        with monkeypatch.context() as m:
+            m.setattr(encoder, "IN_MEMORY_VALUES", 0)
+            assert encode_chunked(path, codec, chunk_texels=97, progress=False) == files[0]
         header, sec = container.unpack(files[0])
         t = slfcl.EOBCodec.read_codes(header, sec)
         _, q = fmt.read_coefficients(sec, sec["count"], sec["exemplar"], 64, 3, section, slfcl.FormatError)

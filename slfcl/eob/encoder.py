@@ -57,6 +57,7 @@ from .train import dct_basis, train_cluster
 KMEANS_SAMPLE = 16384
 MAX_TRAIN = 4096
 RD_ROUNDS = 4
+IN_MEMORY_VALUES = 1 << 24   # coefficient sections of at most this many values are packed in memory, not in pieces
 COEF_SECTIONS = ("coef_idx", "coef_val", "coef_zz", "coef_map", "coef_delta", "coef_dz", "step", "count")
 
 
@@ -111,6 +112,8 @@ def train_task(src, rows, tr, unit, n_exemplars, sparsity, max_iter, tol, seed, 
     with cc.one_thread():
         H = cc.coded(src.read_rows(rows), tr)
         if unit:
+            # Unit-norm HRDFs: the energy then counts shape, not intensity, as the relative and rd
+            # thresholds weigh a coefficient (docs/eob.md).
             norms = np.sqrt(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))
             H = (H / norms[:, None, None, None]).astype(np.float32)
         res = train_cluster(H, n_exemplars, sparsity, max_iter, tol, np.random.default_rng(seed), runtime)
@@ -503,6 +506,14 @@ def _spilled_sections(sections, spill, coded, mm, nc):
         bounds = [np.load(os.path.join(spill, f"pos_bounds-{i}.npy")) for i in range(k_chunks)]
         lengths = [int(b[-1]) for b in bounds]
         base = np.concatenate([[0], np.cumsum([len(c["count"]) for c in coded])])
+        if sum(lengths) * (nc + 2) <= IN_MEMORY_VALUES:   # small enough: packed at once, the same bytes
+            pos = np.concatenate([np.repeat(np.arange(mm), np.diff(b)) for b in bounds])
+            own = np.concatenate([np.load(os.path.join(spill, f"pos_owner-{i}.npy")).astype(np.int64) + base[i]
+                                  for i in range(k_chunks)])
+            q = np.concatenate([np.load(os.path.join(spill, f"pos_val-{i}.npy")) for i in range(k_chunks)], axis=1)
+            sections["coef_map"], sections["coef_delta"], sections["coef_dz"] = \
+                fmt.pack_positions(pos, own, q.T, sections["exemplar"], mm)
+            return
 
         def read(name, i, start, stop, dtype, row=0):
             # Row ``row`` of a (rows, length) array saved with np.save: elements [start, stop).

@@ -140,7 +140,13 @@ def pack_coefficients(idx, qval, count, exemplar, mm):
     streams ``coef_delta`` flags each minus the previous one of the same position and exemplar
     (:func:`delta_runs`, :func:`choose_deltas`)."""
     count = np.asarray(count, np.int64)
-    owner = np.repeat(np.arange(count.size), count)
+    return pack_positions(idx, np.repeat(np.arange(count.size), count), qval, exemplar, mm)
+
+
+def pack_positions(idx, owner, qval, exemplar, mm):
+    """:func:`pack_coefficients` of coefficients given in any order, each with its position
+    ``idx`` and valid-texel ``owner``."""
+    owner = np.asarray(owner, np.int64)
     rank = exemplar_rank(exemplar)
     o = stream_order(idx, owner, rank)
     pos, ex = np.asarray(idx, np.int64)[o], np.asarray(exemplar, np.int64)[owner[o]]
