@@ -107,8 +107,7 @@ def _encode_child(path, chunk, clusters, exemplars):
     """In a fresh process: encode one source, print seconds, peak RSS and the file's size."""
     import resource
 
-    from slfcl.eob import EOBCodec
-    from slfcl.eob import encode_chunked
+    from slfcl.eob import EOBCodec, encode_chunked
     codec = EOBCodec(n_clusters=clusters, n_exemplars=exemplars)
     t = time.perf_counter()
     data = encode_chunked(path, codec, chunk_texels=chunk, progress=False)
