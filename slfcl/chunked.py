@@ -52,7 +52,7 @@ def _npy_layout(path: Path, dtype, shape_tail: tuple) -> tuple[tuple, int]:
 
 
 class ChunkedSLF:
-    cached_chunks = 1         # chunks' candidates an encode keeps between passes: memory follows one chunk
+    cached_chunks = 64        # chunks' candidates an encode may keep between passes (slfcl.eob.coder's bytes bound)
     """An SLF on disk (see the module docstring), read by ranges or samples of texels."""
 
     def __init__(self, path):

@@ -7,8 +7,9 @@ so the file is the same whichever process ran which chunk.
 
 The tasks (:func:`chunk_task` and the others) are plain functions of picklable arguments that
 read their chunk from the source themselves, so they run in this process or on Dask workers.
-A process keeps the last ``source.cached_chunks`` chunk coders of an encode (one for a chunked
-SLF on disk: memory follows the chunk; an in-memory SLF keeps them all between passes).
+A process keeps the last chunk coders of an encode, at most ``source.cached_chunks`` of them and
+``CACHE_BYTES`` together (the last one always), so a pass that comes back to a chunk need not
+project it again; memory stays bounded whatever the number of chunks.
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from . import format as fmt
 from . import quant, rd
 
 _CODERS: OrderedDict = OrderedDict()
+CACHE_BYTES = 512 << 20      # chunk coders a process keeps between passes (the last one always)
 
 
 def one_thread():
@@ -82,6 +84,7 @@ class ChunkCoder:
             # An HRDF the empty code already fits stores nothing (an infinite drop budget).
             self.drop2 = np.where(self.energy <= self.thr2, np.inf, budget.drop * self.thr2)
         self._picks = (None, None)
+        self.nbytes = H.nbytes + self.cand.rel.nbytes + self.cand.tail.nbytes + 8 * self.cand.pair_hrdf.size * 3
 
     def picks(self, ts, live):
         key = (tuple(ts), None if live is None else live.tobytes())
@@ -156,7 +159,8 @@ def _coder(src, a, b, labels, ctx):
     noise, noise2 = chunk_noise(spec, H_lin, H, var, labels, ctx["transfer"])
     coder = ChunkCoder(H, labels, noise, noise2, ctx)
     _CODERS[key] = coder
-    while len(_CODERS) > max(1, int(getattr(src, "cached_chunks", 1))):
+    while len(_CODERS) > 1 and (len(_CODERS) > int(getattr(src, "cached_chunks", 1))
+                                or sum(c.nbytes for c in _CODERS.values()) > CACHE_BYTES):
         _CODERS.popitem(last=False)
     return coder
 
