@@ -165,6 +165,11 @@ def _coder(src, a, b, labels, ctx):
     return coder
 
 
+def forget() -> None:
+    """Drop the chunk coders this process keeps."""
+    _CODERS.clear()
+
+
 def chunk_task(src, a, b, labels, ctx, method, *args):
     """``ChunkCoder.method(*args)`` of texels [a, b) under ``ctx``."""
     with one_thread():

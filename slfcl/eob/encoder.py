@@ -272,9 +272,13 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
                                                max_train, chunk_texels, device, timer))
     enc = _Encoder(run, src, chunks, codec, learned, tr, rounds, header, geo, timer)
     spec, noise_from = _noise_spec(codec, src.has_variance)
-    preps = [enc.prepare(k, spec) for k in choices]
-    base = min(enc.floor(p) for p in preps) if len(preps) > 1 else None
-    results = [enc.encode_count(p, base) for p in preps]
+    try:
+        preps = [enc.prepare(k, spec) for k in choices]
+        base = min(enc.floor(p) for p in preps) if len(preps) > 1 else None
+        results = [enc.encode_count(p, base) for p in preps]
+    finally:
+        if run.local:
+            cc.forget()          # this process's chunk coders are this encode's: let them go
     met = [r for r in results if r[1]["reached"]]
     # None meets a tolerance of 0 (all the worth kept): the file of the least floor.
     data, stats = min(met, key=lambda r: len(r[0])) if met else min(results, key=lambda r: r[1]["floor"])
