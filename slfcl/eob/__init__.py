@@ -2,6 +2,6 @@
 rd.py (allocation), coder.py (one chunk's coding), encoder.py (the one pipeline, two drivers),
 train.py (exemplar training), codec.py (EOBCodec)."""
 from .codec import EOBCodec
-from .encoder import encode_chunked
+from .codec import encode_chunked
 
 __all__ = ["EOBCodec", "encode_chunked"]

@@ -18,8 +18,10 @@ import numpy as np
 from .. import cluster, kernels, reference, transfer
 from .. import noise as noise_mod
 from ..codecs import CellCache, Codec, Shader, register_codec
+from ..chunked import CHUNK_TEXELS, ChunkedSLF
 from ..layout import as_slf, assemble, check_choice, check_number, check_shadeable
 from ..slf import SurfaceLightField
+from ..tasks import Runner, check_target, open_client
 from . import encoder, rd
 from . import format as fmt
 
@@ -260,3 +262,32 @@ class EOBCodec(Codec):
         if gamma < 1:
             H = transfer.inverse(H, gamma, offset).astype(np.float32)
         return assemble(t["geometry"], H)
+
+
+# The streaming driver (the in-memory one is EOBCodec.encode): the same pipeline over a chunked SLF.
+
+def _check(codec, chunk_texels, kmeans_sample, max_train, rounds):
+    if not isinstance(codec, EOBCodec):
+        raise TypeError(f"codec must be an EOBCodec, got {type(codec).__name__}")
+    check_number("chunk_texels", chunk_texels, 1, integer=True)
+    check_number("kmeans_sample", kmeans_sample, 1, integer=True)
+    check_number("max_train", max_train, 1, integer=True)
+    check_number("rd_rounds", rounds, 1, 16, integer=True)
+
+
+def encode_chunked(source, codec=None, chunk_texels: int = CHUNK_TEXELS, workers=None, scheduler=None,
+                   client=None, progress=None, kmeans_sample: int = encoder.KMEANS_SAMPLE, max_train: int = encoder.MAX_TRAIN,
+                   rd_rounds: int = encoder.RD_ROUNDS) -> bytes:
+    """EOB file bytes of a chunked SLF (:class:`slfcl.chunked.ChunkedSLF` or its folder), read
+    ``chunk_texels`` texels at a time. ``workers`` (a new LocalCluster), ``scheduler`` (an
+    address) or ``client`` run the tasks on Dask; none: in this process. The workers must read
+    the source at the same path. ``codec.stats_`` gets the encode's figures."""
+    codec = EOBCodec() if codec is None else codec
+    _check(codec, chunk_texels, kmeans_sample, max_train, rd_rounds)
+    src = source if isinstance(source, ChunkedSLF) else ChunkedSLF(source)
+    if not check_target(workers, scheduler, client):
+        return encoder.encode_source(src, codec, Runner(None, progress), chunk_texels, kmeans_sample, max_train,
+                                     rd_rounds)
+    with open_client(workers, scheduler, client) as (c, _):
+        return encoder.encode_source(src, codec, Runner(c, progress, "slfcl-encode"), chunk_texels, kmeans_sample,
+                                     max_train, rd_rounds)

@@ -1,6 +1,6 @@
 """The EOB encoder: one pipeline of passes over chunks of texels, with two drivers:
 :meth:`EOBCodec.encode <slfcl.eob.codec.EOBCodec.encode>` runs it on an in-memory SLF as one
-chunk (:class:`slfcl.chunked.MemorySource`), :func:`encode_chunked` on a chunked SLF read from
+chunk (:class:`slfcl.chunked.MemorySource`), :func:`slfcl.eob.codec.encode_chunked` on a chunked SLF read from
 disk ``chunk_texels`` texels at a time, its tasks in this process or on Dask workers
 (:class:`slfcl.tasks.Runner`). The same source, codec and chunk size give the same bytes on any
 number of workers; an in-memory SLF and its chunked copy encoded as one chunk give the same bytes.
@@ -46,9 +46,9 @@ import numpy as np
 
 from .. import cluster, container, transfer
 from ..cache import cached
-from ..chunked import CHUNK_TEXELS, ChunkedSLF, MemorySource, unique_texels
-from ..layout import Timer, check_number, geometry_of
-from ..tasks import Runner, check_target, open_client
+from ..chunked import ChunkedSLF, MemorySource, unique_texels
+from ..layout import Timer, geometry_of
+from ..tasks import Runner
 from . import coder as cc
 from . import format as fmt
 from . import quant, rd
@@ -190,34 +190,6 @@ def _learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample, max_
         trained[k] = run.map(train_task, calls, f"train EOB ({k} clusters)", "cluster")
     timer.lap("train")
     return {"energy": energy, "weighted": weighted, "labels": labels, "trained": trained}
-
-
-def _check(codec, chunk_texels, kmeans_sample, max_train, rounds):
-    from .codec import EOBCodec
-    if not isinstance(codec, EOBCodec):
-        raise TypeError(f"codec must be an EOBCodec, got {type(codec).__name__}")
-    check_number("chunk_texels", chunk_texels, 1, integer=True)
-    check_number("kmeans_sample", kmeans_sample, 1, integer=True)
-    check_number("max_train", max_train, 1, integer=True)
-    check_number("rd_rounds", rounds, 1, 16, integer=True)
-
-
-def encode_chunked(source, codec=None, chunk_texels: int = CHUNK_TEXELS, workers=None, scheduler=None, client=None,
-                   progress=None, kmeans_sample: int = KMEANS_SAMPLE, max_train: int = MAX_TRAIN,
-                   rd_rounds: int = RD_ROUNDS) -> bytes:
-    """EOB file bytes of a chunked SLF (:class:`slfcl.chunked.ChunkedSLF` or its folder), read
-    ``chunk_texels`` texels at a time. ``workers`` (a new LocalCluster), ``scheduler`` (an
-    address) or ``client`` run the tasks on Dask; none: in this process. The workers must read
-    the source at the same path. ``codec.stats_`` gets the encode's figures."""
-    from .codec import EOBCodec
-    codec = EOBCodec() if codec is None else codec
-    _check(codec, chunk_texels, kmeans_sample, max_train, rd_rounds)
-    src = source if isinstance(source, ChunkedSLF) else ChunkedSLF(source)
-    if not check_target(workers, scheduler, client):
-        return encode_source(src, codec, Runner(None, progress), chunk_texels, kmeans_sample, max_train, rd_rounds)
-    with open_client(workers, scheduler, client) as (c, _):
-        return encode_source(src, codec, Runner(c, progress, "slfcl-encode"), chunk_texels, kmeans_sample, max_train,
-                             rd_rounds)
 
 
 def encode_memory(slf, codec, device=None, progress=None) -> bytes:
