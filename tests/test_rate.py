@@ -98,3 +98,29 @@ def test_every_codec_within_two_percent_on_the_builtin_scene(runtime, mitsuba_ex
     with pytest.warns(RuntimeWarning, match=r"the largest file it makes is \d+ bytes"):
         data, used, trials = rate.encode_to_size(eob(), slf, target, rel_tol=0.02)
     assert len(data) < target and len(data) == max(t["bytes"] for t in trials)
+
+
+def test_a_byte_budget_trains_once_per_cluster_count(runtime, slf, monkeypatch):
+    """Training depends on neither the tolerance nor the budget: every trial of a rate search
+    reuses it, so a budget costs one training per cluster (of every count "auto" tries)."""
+    from slfcl import cache
+    from slfcl.eob import encoder
+    calls = []
+    real = encoder.train_cluster
+
+    def counted(H, *a, **k):
+        calls.append(len(H))
+        return real(H, *a, **k)
+
+    monkeypatch.setattr(encoder, "train_cluster", counted)
+    codec = slfcl.EOBCodec(n_exemplars=4, train_sparsity=8, max_iter=5)    # n_clusters="auto"
+    cache.clear()
+    codec.encode(slf, progress=False)
+    once = len(calls)
+    tried = codec.stats_["clusters_tried"]
+    assert len(tried) > 1 and once >= len(tried)     # several counts, at least a cluster each
+    calls.clear()
+    cache.clear()
+    data, used, trials = rate.encode_to_size(codec, slf, slf.nbytes // 20, rel_tol=0.02)
+    assert len(trials) > 2
+    assert len(calls) == once, f"{len(trials)} trials trained {len(calls)} clusters, one encode {once}"
