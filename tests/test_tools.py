@@ -50,7 +50,7 @@ def _tables(text):
         first = next(b for b in body.split("\n\n") if b.lstrip().startswith("| codec"))   # the main table
         rows = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in first.strip().splitlines()
                 if ln.startswith("| ") and not ln.startswith("| codec")]
-        summ = dict(re.findall(r"^(eob\w*@?\d*|best_other@\d+): (\S+(?: \(noise-blind\))?)", body, flags=re.M))
+        summ = dict(re.findall(r"^(eob\w*@?\d*|best_other@\d+|encode_vs_cpca@\d+): (\S+(?: \(noise-blind\))?)", body, flags=re.M))
         out[title.strip()] = (rows, summ)
     return out
 
@@ -101,8 +101,13 @@ def test_bench_images_prints_what_judge_computes(small_world, capsys, tmp_path):
             assert got[:8] == expect, (title, got, expect)
             assert got[10] == w["shader"] and got[11] == w["status"].replace("|", "/"), (got, w["status"])
         assert judge.object_table(want["rows"]) in text
-        figures = {k: judge.fmt(v) for k, v in want["summary"].items() if k != "why"}
-        assert summ == figures and summ["eob_minus_best_other_db@10"] not in ("-", None), (summ, figures)
+        # Timings differ run to run: encode_vs_cpca is checked for presence and sign, the rest exactly.
+        timing = {k for k in want["summary"] if k.startswith("encode_vs_cpca@")}
+        assert timing == {k for k in summ if k.startswith("encode_vs_cpca@")} and timing, (summ, want["summary"])
+        assert all(float(summ[k]) > 0 for k in timing)
+        figures = {k: judge.fmt(v) for k, v in want["summary"].items() if k != "why" and k not in timing}
+        assert {k: v for k, v in summ.items() if k not in timing} == figures, (summ, figures)
+        assert summ["eob_minus_best_other_db@10"] not in ("-", None)
         rec = saved[f"builtin:spheres {'denoised' if dn else 'raw'}"]
         assert [(r["codec"], r["bytes"]) for r in rec["rows"]] == [(r["codec"], r["bytes"]) for r in want["rows"]]
         assert np.allclose([r["image_psnr_db"] for r in rec["rows"]], [r["image_psnr_db"] for r in want["rows"]],

@@ -22,6 +22,7 @@ Then per scene:
                                only rows that reached the budget; "-" when EOB or all others missed it)
   eob20_minus_lowspp_input_db  EOB at 20:1 - the uncompressed low-spp input (not denoised)
   eob20_beats_lowspp_input     whether that is >= 0 (compression that denoises)
+  encode_vs_cpca@R             EOB's encode seconds over CPCA's at R:1 (one cold encode each, both within budget)
   eob_minus_best_other_snr[_y]_OBJECT@R  per object: EOB's SNR against the converged SLF (linear /
                                in the transfer's domain) - the best other codec's
 

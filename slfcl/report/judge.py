@@ -394,7 +394,8 @@ def _reached(r) -> bool:
 
 def summary(rows) -> dict:
     """Per ratio R of :data:`COMPARE_RATIOS` present: ``eob_minus_best_other_db@R`` (EOB's image
-    PSNR minus the best other codec's, both within budget) and ``best_other@R``; then EOB at 20:1
+    PSNR minus the best other codec's, both within budget), ``best_other@R``, per object the SLF
+    SNR margins, ``encode_vs_cpca@R`` (EOB's encode seconds over CPCA's, both within budget); then EOB at 20:1
     against the uncompressed low-spp input (``noisy input`` if the input was denoised, else
     ``input``). A figure that cannot be given is None, and ``why`` says why."""
     codec_rows = [r for r in rows if r["codec"] not in ("input", "noisy input")]
@@ -425,6 +426,10 @@ def summary(rows) -> dict:
             best = max(others, key=lambda r: r["image_psnr_db"])
             out[key] = e["image_psnr_db"] - best["image_psnr_db"]
             out[f"best_other@{ratio}"] = best["codec"]
+        # EOB's encode time over CPCA's at the same budget (both reached it): what rate control costs.
+        cpca = next((r for r in others if r["codec"] == "cpca"), None)
+        if e is not None and cpca is not None and e.get("encode_s") and cpca.get("encode_s"):
+            out[f"encode_vs_cpca@{ratio}"] = e["encode_s"] / cpca["encode_s"]
         # Per object, the SLF SNR against the converged capture (linear; y: in the transfer's domain).
         if e is not None and others and e.get("objects"):
             for obj in e["objects"]:
