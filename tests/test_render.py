@@ -319,8 +319,13 @@ def test_cell_cache_gives_each_codec_its_single_pass_image(runtime, rng, scene_o
     same(cached.render(gb))
     st = cached.cache_stats
     assert 0 < st["texels"] <= len(cached.tables["records"]) and st["missed_pixels"] < 0.2 * fg.sum(), st
-    sparse = Renderer(enc, device=runtime, need_stride=7, margin=0)     # texels no sample sees: fallback
-    same(sparse.render(gb))
+    # Texels no sample sees go to the fallback: sparser sampling until some pixel does (a random
+    # G-buffer may have every texel seen at one stride), each stride the single-pass image.
+    for stride in (7, 13, 29, 61):
+        sparse = Renderer(enc, device=runtime, need_stride=stride, margin=0)
+        same(sparse.render(gb))
+        if sparse.cache_stats["missed_pixels"] > 0:
+            break
     assert sparse.cache_stats["missed_pixels"] > 0, sparse.cache_stats
     full = Renderer(enc, device=runtime, need_stride=1)
     same(full.render(gb))
