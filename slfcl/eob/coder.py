@@ -83,14 +83,20 @@ class ChunkCoder:
             self.thr2 = quant.thresholds2(H, ctx["tolerance"], ctx["allocation"])
             # An HRDF the empty code already fits stores nothing (an infinite drop budget).
             self.drop2 = np.where(self.energy <= self.thr2, np.inf, budget.drop * self.thr2)
-        self._picks = (None, None)
+        self._picks = ((None, None), ())
         self.nbytes = H.nbytes + self.cand.rel.nbytes + self.cand.tail.nbytes + 8 * self.cand.pair_hrdf.size * 3
 
     def picks(self, ts, live):
-        key = (tuple(ts), None if live is None else live.tobytes())
-        if self._picks[0] != key:
-            self._picks = (key, rd.rd_picks(self.cand, ts, self.weight, self.kcap, rd.dead_pairs(self.cand, live), self.n))
-        return self._picks[1]
+        """The rd rounds' picks for thresholds ``ts``; a round extends the previous round's picks
+        (same live exemplars, ``ts`` one longer) instead of making them again."""
+        ts, live_key = tuple(ts), None if live is None else live.tobytes()
+        (done, done_live), made = self._picks
+        if (done, done_live) != (ts, live_key):
+            extends = done is not None and done_live == live_key and ts[:len(done)] == done
+            made = rd.rd_picks(self.cand, ts, self.weight, self.kcap, rd.dead_pairs(self.cand, live), self.n,
+                               made if extends else ())
+            self._picks = ((ts, live_key), made)
+        return made
 
     def weighted(self) -> float:
         return math.fsum(self.weight * self.energy)

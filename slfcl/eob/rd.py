@@ -362,10 +362,11 @@ def rd_start(cand, dead, n):
     return _pick(cand, -(1.0 - cand.tail[:, q]) + dead, np.arange(cand.pair_hrdf.size), n)
 
 
-def rd_picks(cand, ts, weight, kcap, dead, n) -> list:
-    """Every round's pick: the first, then per threshold of ``ts`` the pair of least D + t k."""
-    picks = [rd_start(cand, dead, n)]
-    for t in ts:
+def rd_picks(cand, ts, weight, kcap, dead, n, made=()) -> list:
+    """Every round's pick: the first, then per threshold of ``ts`` the pair of least D + t k;
+    ``made``: the picks of a prefix of ``ts`` already made (extended, not made again)."""
+    picks = list(made) or [rd_start(cand, dead, n)]
+    for t in ts[len(picks) - 1:]:
         _, D, J = _rd_counts(cand, t, weight, kcap)
         picks.append(_pick(cand, J + dead, D, n))
     return picks
@@ -391,8 +392,9 @@ def rate_distortion(cand: Candidates, target, weight=None, floor2=None, live=Non
     weight = np.ones(n) if weight is None else np.asarray(weight, np.float64)
     kcap, free, dead = _kcap(cand, floor2), _kcap(cand, None), dead_pairs(cand, live)
     ts = []
+    picks = []
     while True:
-        picks = rd_picks(cand, ts, weight, kcap, dead, n)
+        picks = rd_picks(cand, ts, weight, kcap, dead, n, picks)
         t, _ = _threshold_for(cand, picks[-1], weight, free, target)
         if len(ts) == rounds or converged([np.array_equal(picks[-1], p) for p in picks[:-1]]):
             break
