@@ -72,16 +72,11 @@ def _cycles(graph: dict) -> list:
     return out
 
 
-def _graph():
-    modules = _modules()
-    return {name: _imports(name, path, modules) for name, path in modules.items()}
-
-
 def test_the_import_graph_has_no_cycle():
-    graph = _graph()
+    modules = _modules()
     # A package's __init__ imports its own modules to export them: those edges point down.
-    down = {v: {w for w in ws if not (w.startswith(v + ".") and Path(_modules()[v]).name == "__init__.py")}
-            for v, ws in graph.items()}
+    down = {v: {w for w in _imports(v, path, modules) if not (w.startswith(v + ".") and path.name == "__init__.py")}
+            for v, path in modules.items()}
     assert _cycles(down) == []
 
 
