@@ -48,8 +48,9 @@ def forward(H, gamma: float, offset: float) -> np.ndarray:
     H = np.asarray(H, np.float64)
     if gamma == 1.0:
         return H.copy()
-    # At least 0 (H >= 0): numpy's vector power and the scalar one may differ in the last bit.
-    return np.maximum((H + offset) ** gamma - offset ** gamma, 0.0)
+    # As e^g (exp(g log(1 + H/e)) - 1): no cancellation for H << e, exactly 0 at H = 0 (the
+    # difference of two powers left a last-bit residue where vector and scalar powers differ).
+    return np.maximum(offset ** gamma * np.expm1(gamma * np.log1p(H / offset)), 0.0)
 
 
 def inverse(y, gamma: float, offset: float) -> np.ndarray:
