@@ -119,7 +119,7 @@ def test_bench_budgets_prints_what_rate_and_metrics_compute(capsys):
     from threadpoolctl import threadpool_limits
     from slfcl.synthetic import glossy_slf
     tool = _tool("bench_budgets")
-    tool.main(["--texels", "6", "--codecs", "cpca,sh,ksvd", "--reach", "10", "--ratios", "10", "--noise", "0.1"])
+    tool.main(["--texels", "6", "--codecs", "eob,cpca,sh,ksvd", "--reach", "10", "--ratios", "10", "--noise", "0.1"])
     text = capsys.readouterr().out
     clean = glossy_slf(6, 6, 16, 16, seed=0)
     rms = float(np.sqrt(np.mean(clean.radiance.astype(np.float64) ** 2)))
@@ -132,7 +132,8 @@ def test_bench_budgets_prints_what_rate_and_metrics_compute(capsys):
     assert head and head.group(1) == f"{metrics.snr_db(clean.radiance[m], noisy.radiance[m]):.2f}"
     lines = re.findall(r"^(reach|converged) (\w+) +(\d+):1 bytes +(\d+) \( *(\S+) %\) SNR(?:_vs_clean)? +(\S+) dB",
                        text, flags=re.M)
-    assert [(k, c) for k, c, *_ in lines] == [(k, c) for c in ("cpca", "sh", "ksvd") for k in ("reach", "converged")]
+    assert [(k, c) for k, c, *_ in lines] == [(k, c) for c in ("eob", "cpca", "sh", "ksvd") for k in ("reach", "converged")]
+    got = {}
     with threadpool_limits(1, "blas"):
         for kind, name, ratio, nbytes, pct, snr in lines:
             src = clean if kind == "reach" else noisy
@@ -141,7 +142,13 @@ def test_bench_budgets_prints_what_rate_and_metrics_compute(capsys):
             back = slfcl.decode(data)
             assert int(nbytes) == len(data), (kind, name)
             assert pct == f"{100 * (len(data) / target - 1):+.1f}", (kind, name)
-            assert snr == f"{metrics.snr_db(clean.radiance[m], back.radiance[m]):.2f}", (kind, name)
+            got[kind, name] = metrics.snr_db(clean.radiance[m], back.radiance[m])
+            assert snr == f"{got[kind, name]:.2f}", (kind, name)
+    # EOB's margin over each other codec, per measurement: from the same files.
+    diffs = re.findall(r"^eob_minus_(\w+) (reach|converged)@10 (\S+) dB", text, flags=re.M)
+    assert sorted((c, k) for c, k, _ in diffs) == sorted((c, k) for c in ("cpca", "sh", "ksvd") for k in ("reach", "converged"))
+    for other, kind, d in diffs:
+        assert d == f"{got[kind, 'eob'] - got[kind, other]:+.2f}", (other, kind)
 
 
 @pytest.mark.parametrize("mode", [["--tolerance", "0.03"], ["--snr", "30"]])

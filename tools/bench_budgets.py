@@ -1,8 +1,8 @@
 #!/usr/bin/env python
-"""Every baseline at every budget, and how close each gets to a converged light field.
+"""Every codec at every budget, and how close each gets to a converged light field.
 
-Two measurements, in one run, of CPCA, SH and K-SVD with their class defaults (only the rate knob
-is searched, by slfcl.rate.encode_to_size, rel_tol 2 %):
+Two measurements, in one run, of EOB, CPCA, SH and K-SVD with their class defaults (only the rate
+knob is searched, by slfcl.rate.encode_to_size, rel_tol 2 %):
 
 reach      on the clean synthetic object (glossy_slf, --texels^2 texels, 16x16x3 directions),
            for each ratio of --reach (default 5,10,20,50,100,200): the file's bytes, its error
@@ -12,8 +12,13 @@ converged  on a noisy input (the same clean object plus Gaussian noise of standa
            10,20,50,100): SNR of the decoded file against the *clean* object (the converged
            reference) and, for comparison, the SNR of the noisy input itself.
 SNR: 10 log10(sum ref^2 / sum err^2) over the valid texels' radiance (slfcl.metrics.snr_db).
+With eob among the codecs, the last lines give, per measurement and ratio, EOB's SNR minus each
+other codec's (``eob_minus_<codec> reach@R``), where both made a file.
 
-Usage: python tools/bench_budgets.py [--texels 32] [--noise 0.1] [--codecs cpca,sh,ksvd]
+Issue 26's clean comparison (EOB >= CPCA + 1 dB at 30, 100 and 200:1):
+    python tools/bench_budgets.py --texels 64 --codecs eob,cpca --reach 30,100,200 --ratios ""
+
+Usage: python tools/bench_budgets.py [--texels 32] [--noise 0.1] [--codecs eob,cpca,sh,ksvd]
 """
 import argparse
 import time
@@ -25,9 +30,10 @@ from threadpoolctl import threadpool_limits
 import slfcl
 from slfcl import metrics, rate
 from slfcl.baselines import CPCACodec, KSVDCodec, SHCodec
+from slfcl.eob import EOBCodec
 from slfcl.synthetic import glossy_slf
 
-CODECS = {"cpca": CPCACodec, "sh": SHCodec, "ksvd": KSVDCodec}
+CODECS = {"eob": EOBCodec, "cpca": CPCACodec, "sh": SHCodec, "ksvd": KSVDCodec}
 
 
 def run(codec, slf, ratio, ref):
@@ -49,11 +55,18 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--texels", type=int, default=32)
     ap.add_argument("--noise", type=float, default=0.1)
-    ap.add_argument("--codecs", default="cpca,sh,ksvd")
+    ap.add_argument("--codecs", default="eob,cpca,sh,ksvd")
     ap.add_argument("--reach", default="5,10,20,50,100,200")
     ap.add_argument("--ratios", default="10,20,50,100")
     ap.add_argument("--skip-reach", action="store_true")
     a = ap.parse_args(argv)
+    names = [c.strip() for c in a.codecs.split(",") if c.strip()]
+    unknown = sorted(set(names) - set(CODECS))
+    if unknown:
+        ap.error(f"unknown codecs {unknown}: choose from {', '.join(CODECS)}")
+    reach = [] if a.skip_reach else [int(r) for r in a.reach.split(",") if r.strip()]
+    ratios = [int(r) for r in a.ratios.split(",") if r.strip()]
+    snr = {}                                   # (measurement, codec, ratio) -> SNR
     clean = glossy_slf(a.texels, a.texels, 16, 16, seed=0)
     rng = np.random.default_rng(1)
     rms = float(np.sqrt(np.mean(clean.radiance.astype(np.float64) ** 2)))
@@ -62,23 +75,32 @@ def main(argv=None):
     print(f"object: glossy_slf({a.texels}, {a.texels}, 16, 16), raw {clean.nbytes} B; noisy input SNR vs clean "
           f"{metrics.snr_db(clean.radiance[clean.mask], noisy.radiance[clean.mask]):.2f} dB (noise {a.noise} x rms)")
     with threadpool_limits(1, "blas"):
-        for name in a.codecs.split(","):
+        for name in names:
             codec = CODECS[name]()
-            if not a.skip_reach:
-                for ratio in map(int, a.reach.split(",")):
-                    r = run(codec, clean, ratio, clean)
-                    if "error" in r:
-                        print(f"reach {name:<5} {ratio:>4}:1 ERROR {r['error']} ({r['seconds']:.1f} s)")
-                    else:
-                        print(f"reach {name:<5} {ratio:>4}:1 bytes {r['bytes']:>8} ({100 * r['rel']:+6.1f} %) "
-                              f"SNR {r['snr']:6.2f} dB trials {r['trials']:>2} {r['seconds']:6.1f} s {r['warning'][:90]}")
-            for ratio in map(int, a.ratios.split(",")):
+            for ratio in reach:
+                r = run(codec, clean, ratio, clean)
+                if "error" in r:
+                    print(f"reach {name:<5} {ratio:>4}:1 ERROR {r['error']} ({r['seconds']:.1f} s)")
+                else:
+                    snr["reach", name, ratio] = r["snr"]
+                    print(f"reach {name:<5} {ratio:>4}:1 bytes {r['bytes']:>8} ({100 * r['rel']:+6.1f} %) "
+                          f"SNR {r['snr']:6.2f} dB trials {r['trials']:>2} {r['seconds']:6.1f} s {r['warning'][:90]}")
+            for ratio in ratios:
                 r = run(codec, noisy, ratio, clean)
                 if "error" in r:
                     print(f"converged {name:<5} {ratio:>4}:1 ERROR {r['error']}")
                 else:
+                    snr["converged", name, ratio] = r["snr"]
                     print(f"converged {name:<5} {ratio:>4}:1 bytes {r['bytes']:>8} ({100 * r['rel']:+6.1f} %) "
                           f"SNR_vs_clean {r['snr']:6.2f} dB {r['seconds']:6.1f} s {r['warning'][:90]}")
+
+    if "eob" in names:
+        for kind, rs in (("reach", reach), ("converged", ratios)):
+            for other in names:
+                for ratio in rs:
+                    if other != "eob" and (kind, "eob", ratio) in snr and (kind, other, ratio) in snr:
+                        d = snr[kind, "eob", ratio] - snr[kind, other, ratio]
+                        print(f"eob_minus_{other} {kind}@{ratio} {d:+.2f} dB")
 
 
 if __name__ == "__main__":
