@@ -46,16 +46,43 @@ def rate_knob(codec, slf=None) -> tuple:
     return name, float(lo), float(hi), scale, bool(decreasing)
 
 
-def _search(codec, slf, measure, accept, max_trials, device):
+class _Plain:
+    """Trials of a codec that offers no ``rate_trials``: each a plain encode."""
+
+    def __init__(self, slf, device):
+        self.slf, self.device = slf, device
+
+    def encode(self, codec) -> bytes:
+        return codec.encode(self.slf, device=self.device, progress=False)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
+
+
+def _trials(codec, slf, device):
+    """The codec's own trial runner (``codec.rate_trials(slf, device)``: a context manager whose
+    ``encode(codec)`` gives the bytes of ``codec.encode(slf)`` for a codec of the same settings
+    but its rate knobs, reusing what the trials share), or plain encodes."""
+    own = getattr(codec, "rate_trials", None)
+    return own(slf, device) if own is not None else _Plain(slf, device)
+
+
+def _search(codec, slf, measure, accept, max_trials, runner, trials, knob=None, known=None):
     """Find a knob value v with accept(g(v)), g = measure(data) increasing with the file size.
 
-    -> (data, codec, trials, best index). ``measure(data, codec)`` returns (g, extra fields)."""
-    name, lo, hi, scale, decreasing = rate_knob(codec, slf)
+    Appends to ``trials``; -> {s: (g, data, codec, trial index)}. ``measure(data, codec)`` returns
+    (g, extra fields); ``knob`` (default: the codec's rate knob) is the parameter searched;
+    ``known``: the (g, data, codec, trial index) of ``codec`` itself, a trial already made."""
+    name, lo, hi, scale, decreasing = rate_knob(codec, slf) if knob is None else knob
+    others = [k for k in _knob_names(codec) if k != name]
     fwd = (lambda v: math.log(v)) if scale == "log" else (lambda v: v)
     inv = (lambda t: math.exp(t)) if scale == "log" else (lambda t: t)
     sgn = -1.0 if decreasing else 1.0           # in s = sgn * t the size rises with s
     s_lo, s_hi = sorted((sgn * fwd(lo), sgn * fwd(hi)))
-    trials, results = [], {}
+    results, start = {}, len(trials)
 
     def run(s):
         s = min(max(s, s_lo), s_hi)
@@ -66,18 +93,20 @@ def _search(codec, slf, measure, accept, max_trials, device):
         cfg[name] = v
         c = get_codec(cfg)
         t0 = time.perf_counter()
-        data = c.encode(slf, device=device, progress=False)
+        data = runner.encode(c)
         sec = time.perf_counter() - t0
         g, extra = measure(data, c)
-        trials.append({name: v, "bytes": len(data), "seconds": sec, **extra})
+        trials.append({name: v, **{k: cfg[k] for k in others}, "bytes": len(data), "seconds": sec, **extra})
         results[s] = (g, data, c, len(trials) - 1)
         return s, g
 
     s0 = sgn * fwd(min(max(float(getattr(codec, name)), lo), hi)) if getattr(codec, name) else (s_lo + s_hi) / 2
     a = b = None                                 # bracket: g(a) < 0 < g(b)
+    if known is not None:
+        results[s0] = known
     s, g = run(s0)
     prev, flat = None, 0
-    while len(trials) < max_trials and not accept(g):
+    while len(trials) - start < max_trials and not accept(g):
         if g < 0:
             a = (s, g) if a is None or s > a[0] else a
         else:
@@ -119,30 +148,37 @@ def _search(codec, slf, measure, accept, max_trials, device):
         step = -g / slope
         span = 4.0 * (abs(s) + 1.0) if scale == "linear" else 3.0
         s, g = run(s + max(-span, min(span, step)) * 1.25)
-    return trials, results
+    return results
+
+
+def _knob_names(codec) -> list:
+    second = codec.rate_knob2() if hasattr(codec, "rate_knob2") else None
+    return [rate_knob(codec)[0]] + ([second[0]] if second else [])
 
 
 def _best(trials, results, key):
-    _, data, c, _ = min(results.values(), key=lambda r: key(trials[r[3]]))
+    _, data, c, _ = min(results, key=lambda r: key(trials[r[3]]))
     return data, c
 
 
-def _miss(codec, trials, target, rel_tol, knob):
+def _miss(codec, trials, target, rel_tol, knobs):
     """Why no trial landed within the tolerance, in words."""
+    def at(t):
+        return ", ".join(f"{k} = {t[k]:.6g}" for k in knobs if k in t)
     small = min(trials, key=lambda t: t["bytes"])
     large = max(trials, key=lambda t: t["bytes"])
     below = [t for t in trials if t["bytes"] < target]
     above = [t for t in trials if t["bytes"] > target]
     if not below:
-        return (f"the smallest file it makes is {small['bytes']} bytes ({knob} = {small[knob]:.6g}, "
+        return (f"the smallest file it makes is {small['bytes']} bytes ({at(small)}, "
                 f"the end of its range or of the search)")
     if not above:
-        return (f"the largest file it makes is {large['bytes']} bytes ({knob} = {large[knob]:.6g}, "
+        return (f"the largest file it makes is {large['bytes']} bytes ({at(large)}, "
                 f"the end of its range or of the search)")
     lo = max(below, key=lambda t: t["bytes"])
     hi = min(above, key=lambda t: t["bytes"])
-    return (f"its sizes jump from {lo['bytes']} to {hi['bytes']} bytes between {knob} = {lo[knob]:.6g} and "
-            f"{hi[knob]:.6g} (no value in between came within {100 * rel_tol:g} % in {len(trials)} trials)")
+    return (f"its sizes jump from {lo['bytes']} to {hi['bytes']} bytes between {at(lo)} and "
+            f"{at(hi)} (no value in between came within {100 * rel_tol:g} % in {len(trials)} trials)")
 
 
 def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None, strict=False):
@@ -161,14 +197,25 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
         r = len(data) / target_bytes - 1.0
         return math.log(len(data) / target_bytes), {"rel_error": r}
 
-    trials, results = _search(codec, slf, measure, lambda g: abs(math.expm1(g)) <= rel_tol, max_trials, device)
+    accept = lambda g: abs(math.expm1(g)) <= rel_tol    # noqa: E731
+    trials = []
+    with _trials(codec, slf, device) as runner:
+        results = list(_search(codec, slf, measure, accept, max_trials, runner, trials).values())
+        second = codec.rate_knob2(slf) if hasattr(codec, "rate_knob2") else None
+        if second is not None and not any(accept(math.log(t["bytes"] / target_bytes)) or t["bytes"] > target_bytes
+                                          for t in trials):
+            # Every file under the budget: the first knob's largest file is what the second
+            # stage starts from (EOB: its noise support's kappa lowered, fewer positions left out).
+            top = max(results, key=lambda r: trials[r[3]]["bytes"])
+            more = _search(top[2], slf, measure, accept, max_trials, runner, trials, second, top).values()
+            results += [r for r in more if r is not top]
     # Within the tolerance: the nearest. Else a budget is a cap: the nearest file under it (one
     # over it would compare unfairly), or the nearest over it when every file is.
     under = any(t["rel_error"] < 0 for t in trials)
     data, c = _best(trials, results, lambda t: (under and t["rel_error"] > rel_tol, abs(t["rel_error"])))
     err = len(data) / target_bytes - 1.0
     if abs(err) > rel_tol:
-        why = _miss(c, trials, target_bytes, rel_tol, rate_knob(codec)[0])
+        why = _miss(c, trials, target_bytes, rel_tol, _knob_names(codec))
         msg = (f"{c.codec_id}: no file within {100 * rel_tol:g} % of {target_bytes} bytes: {why}; the nearest "
                f"has {len(data)} ({100 * err:+.1f} %) after {len(trials)} trials")
         if strict:
@@ -192,7 +239,9 @@ def encode_to_snr(codec, slf, target_snr_db, tol_db=0.1, max_trials=16, device=N
         g = snr - target_snr_db if np.isfinite(snr) else 1e3
         return g, {"snr_db": snr}
 
-    trials, results = _search(codec, slf, measure, lambda g: 0.0 <= g <= tol_db, max_trials, device)
+    trials = []
+    with _trials(codec, slf, device) as runner:
+        results = list(_search(codec, slf, measure, lambda g: 0.0 <= g <= tol_db, max_trials, runner, trials).values())
     ok = [t for t in trials if t["snr_db"] >= target_snr_db]
     if ok:
         data, c = _best(trials, results, lambda t: (t["snr_db"] < target_snr_db, t["bytes"]))

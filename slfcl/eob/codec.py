@@ -33,10 +33,11 @@ def _int_or_auto(text):
 _int_or_auto.__name__ = "int"      # argparse: "invalid int value" ("auto" is the one word taken)
 
 AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays
-# "auto" clusters: each count coded at the tolerance, the smallest file kept. Not always 16: a
-# cluster restricts its members to its own exemplars, and on a small object their bytes do not
-# pay (docs/eob.md).
-AUTO_CLUSTER_STEPS = (16, 8, 4, 2, 1)
+# "auto" clusters: the counts coded at the tolerance from the fewest clusters up, until one makes
+# no smaller file than the best before it; the smallest file kept. Not always 16: a cluster
+# restricts its members to its own exemplars, and on a small object their bytes do not pay
+# (docs/eob.md).
+AUTO_CLUSTER_STEPS = (1, 2, 4, 8, 16)
 
 
 @register_codec
@@ -44,8 +45,9 @@ class EOBCodec(Codec):
     """Clustered exemplar orthonormal bases (CEOB; Miandji, Kronander and Unger).
 
     n_clusters      K-means clusters, each with its own exemplar set: a number (an upper bound), or
-                    "auto": 16, 8, 4, 2 and 1 clusters each coded at the tolerance, the smallest
-                    file kept (a small object cannot pay for many dictionaries)
+                    "auto": 1, 2, 4, 8 and 16 clusters coded at the tolerance in turn, each trained
+                    when reached, until a count's file is no smaller than the best before it;
+                    the smallest file kept (a small object cannot pay for many dictionaries)
     n_exemplars     exemplar pairs (U_a, V_a) per cluster, an upper bound (fewer where a cluster
                     has fewer HRDFs, or where an exemplar does not pay for its bytes), or "auto"
     train_sparsity  T, coefficients per HRDF during training
@@ -147,6 +149,22 @@ class EOBCodec(Codec):
         top = float(np.sqrt(np.max(np.sum(H * H, axis=(1, 2, 3))))) if H.size else 1.0
         top = top if top > 0 else 1.0
         return 1e-7 * top, 1.01 * top
+
+    def rate_knob2(self, slf=None):
+        """slfcl.rate's second stage of the rate knob, where the tolerance's largest file (its
+        least tolerance) is still under a budget: the noise support's kappa, from this codec's
+        down to 0 (a linear scale; smaller: fewer positions left out, a larger file), so the
+        support's ceiling moves with the budget. None where no support is made."""
+        if self.noise_kappa <= 0 or self.noise == "off" or \
+                (slf is not None and self.noise == "variance" and as_slf(slf).variance is None):
+            return None
+        return ("noise_kappa", 0.0, self.noise_kappa, "linear", True)
+
+    def rate_trials(self, slf, device=None):
+        """slfcl.rate's trial runner: a context manager whose ``encode(codec)`` gives
+        ``codec.encode(slf)``'s bytes, the trials sharing each cluster count's prepared bases,
+        noise support and projections (:class:`slfcl.eob.encoder.Trials`)."""
+        return encoder.Trials(as_slf(slf), device)
 
     def _cluster_choices(self, n_lit: int) -> tuple[int, ...]:
         """The cluster counts :meth:`encode` tries, in order."""

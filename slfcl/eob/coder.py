@@ -27,11 +27,18 @@ _CODERS: OrderedDict = OrderedDict()
 CACHE_BYTES = 512 << 20      # chunk coders a process keeps between passes (the last one always)
 
 
+_CONTROLLER = []
+
+
 def one_thread():
     """BLAS/OpenMP at one thread inside a task, so a task gives the same bits in this process as in
-    a Dask worker (which runs its tasks with one BLAS thread)."""
-    from threadpoolctl import threadpool_limits
-    return threadpool_limits(limits=1)
+    a Dask worker (which runs its tasks with one BLAS thread). The libraries are looked up once per
+    process (a lookup per task cost ~8 ms, a tenth of a small encode)."""
+    from threadpoolctl import ThreadpoolController
+    if not _CONTROLLER:
+        import sklearn.cluster  # noqa: F401  (its OpenMP runtime loaded first, so it is limited too)
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1)
 
 
 def coded(H_lin, tr):

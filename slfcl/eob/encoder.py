@@ -10,11 +10,11 @@ per-chunk side):
 
 1. check: values and atlas layout checked, the valid radiance summed (its mean sets the
    transfer's offset, :mod:`slfcl.transfer`), a digest of the data (the training cache's key);
-2. learning, per cluster count (``n_clusters="auto"``: 16, 8, 4, 2, 1): K-means on a uniform
+2. learning, per cluster count (``n_clusters="auto"``: 1, 2, 4, 8, 16): K-means on a uniform
    sample of at most ``kmeans_sample`` valid texels (this process, one thread), one scan giving
-   every count's labels (nearest centre) and the energies, then a training task per cluster on a
-   sample of at most ``max_train`` of its HRDFs (proportional to |H|, slfcl.cluster). Cached
-   (:mod:`slfcl.cache`): a rate search's trials learn once;
+   every count's labels (nearest centre) and the energies; then, when a count is first coded, a
+   training task per cluster on a sample of at most ``max_train`` of its HRDFs (proportional to
+   |H|, slfcl.cluster). Cached (:mod:`slfcl.cache`): a rate search's trials learn once;
 3. noise: the capture's variance, or the estimate (a pass; pooled per cluster here), then the
    noise support (a pass summing every (cluster, exemplar) position's energy less kappa x noise);
 4. with several counts, each count's floor (what its support leaves out): the least is the base
@@ -28,7 +28,13 @@ per-chunk side):
    per cluster, the exemplar whose saving falls shortest of its bytes (an HRDF's candidates are its
    own cluster's exemplars and the shared DCT pair, which stays: the clusters prune
    independently, so this is the greedy over the whole object); then 5 and 6 again with the live
-   exemplars, the smaller file kept. Of the counts, the smallest file meeting the target wins.
+   exemplars, the smaller file kept. "auto" codes the counts from the fewest clusters up and
+   stops at the first whose file is no smaller than the best before it (:func:`_counts`); of
+   the counts coded, the smallest file meeting the target wins.
+
+A rate search's trials share more through a :class:`Trials`: each count's prepared bases,
+support and chunk coders (their projections), keyed by what they depend on, so a trial redoes
+only passes 5 to 7 (and 3 where kappa or the bases' rounding step changed).
 
 What stays proportional to N in this process: a few arrays of one value per texel (mask, energy,
 labels per count, then exemplar, count and step) and the file itself.
@@ -167,36 +173,73 @@ def _kmeans(src, valid_rows, codec, choices, kmeans_sample, chunk_texels, tr):
     return centres, log_scale
 
 
-def _learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample, max_train, chunk_texels, device, timer):
-    """Energies, weighted energies, and per cluster count its labels and trained exemplars."""
+def _learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample, chunk_texels, timer):
+    """Energies, weighted energies, and per cluster count its labels; the exemplars are trained
+    per count when a count is first coded (:func:`_trained`), into ``learned["trained"]``."""
     centres, log_scale = _kmeans(src, valid_rows, codec, choices, kmeans_sample, chunk_texels, tr)
     timer.lap("cluster")
     scans = run.map(scan_task, [(src, a, b, tr, centres, codec.feature, log_scale) for a, b in chunks], "scan", "chunk")
     energy = np.concatenate([s["energy"] for s in scans])
     weighted = {w: math.fsum(s["weighted"][w] for s in scans) for w in rd.WEIGHTS}
-    norms = np.sqrt(energy)
-    n_exemplars = codec._sizes()[1]
-    labels, trained = {}, {}
+    labels = {}
     for k in choices:
         raw = np.concatenate([s["labels"][k] for s in scans])
         # Dense labels in order of first appearance (as cluster.kmeans numbers them).
         _, first, inv = np.unique(raw, return_index=True, return_inverse=True)
         labels[k] = np.argsort(np.argsort(first))[inv].astype(np.int32).reshape(-1)
-        sample = cluster.training_sample(norms, labels[k], codec.train_fraction,
-                                         lambda c, k=k: np.random.default_rng([codec.random_state, 0x7A, k, c]), max_train)
-        calls = [(src, valid_rows[sample[labels[k][sample] == c]], tr, codec._unit_training(), n_exemplars,
+    return {"energy": energy, "weighted": weighted, "labels": labels, "trained": {}}
+
+
+def _trained(learned, k, run, src, valid_rows, codec, tr, max_train, device, timer):
+    """Count ``k``'s trained exemplars (a training task per cluster), trained once per learned state."""
+    if k not in learned["trained"]:
+        lab = learned["labels"][k]
+        sample = cluster.training_sample(np.sqrt(learned["energy"]), lab, codec.train_fraction,
+                                         lambda c: np.random.default_rng([codec.random_state, 0x7A, k, c]), max_train)
+        calls = [(src, valid_rows[sample[lab[sample] == c]], tr, codec._unit_training(), codec._sizes()[1],
                   codec.train_sparsity, codec.max_iter, codec.tol, [codec.random_state, 0xE0, k, c],
-                  device if run.local else None) for c in range(int(labels[k].max()) + 1)]
-        trained[k] = run.map(train_task, calls, f"train EOB ({k} clusters)", "cluster")
-    timer.lap("train")
-    return {"energy": energy, "weighted": weighted, "labels": labels, "trained": trained}
+                  device if run.local else None) for c in range(int(lab.max()) + 1)]
+        learned["trained"][k] = run.map(train_task, calls, f"train EOB ({k} clusters)", "cluster")
+        timer.lap("train")
+    return learned["trained"][k]
 
 
-def encode_memory(slf, codec, device=None, progress=None) -> bytes:
-    """EOB file bytes of an in-memory SLF: the pipeline on one chunk, in this process."""
-    src = MemorySource(slf)
+def encode_memory(slf, codec, device=None, progress=None, state=None) -> bytes:
+    """EOB file bytes of an in-memory SLF: the pipeline on one chunk, in this process. ``state``:
+    a :class:`Trials` of the same SLF, whose trials reuse each other's bases and candidates."""
+    src = MemorySource(slf) if state is None else state.src
     return encode_source(src, codec, Runner(None, progress), max(src.n_texels, 1), KMEANS_SAMPLE, MAX_TRAIN,
-                         RD_ROUNDS, device)
+                         RD_ROUNDS, device, state)
+
+
+class Trials:
+    """What the trials of one rate search over one SLF share beyond the training cache: per
+    cluster count, bases precision, noise support and kappa, the prepared configuration and its
+    chunk coders (the projections), so a trial redoes only the allocation, the coding and the
+    pruning. A trial's bytes are those of a plain encode at its settings (the same passes on
+    the same values). Use as a context manager: leaving it lets the chunk coders go."""
+
+    def __init__(self, slf, device=None):
+        self.src, self.device = MemorySource(slf), device
+        self.preps, self.same = {}, None
+
+    def encode(self, codec) -> bytes:
+        """``codec.encode(slf)``'s bytes (``codec.stats_`` set), sharing this search's state."""
+        return encode_memory(self.src.slf, codec, self.device, False, self)
+
+    def key(self, codec):
+        """The settings a prepared configuration does not depend on only through its key."""
+        cfg = codec.get_config()
+        for name in ("tolerance", "noise_kappa"):
+            cfg.pop(name)
+        return repr(sorted(cfg.items()))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.preps.clear()
+        cc.forget()
 
 
 def _noise_spec(codec, has_variance):
@@ -209,7 +252,7 @@ def _noise_spec(codec, has_variance):
     return "estimate", "estimated"
 
 
-def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, rounds, device=None) -> bytes:
+def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, rounds, device=None, state=None) -> bytes:
     """The pipeline (see the module) over ``src``, a ChunkedSLF or a MemorySource."""
     t0 = time.perf_counter()
     n, m1, m2, nc = src.shape
@@ -236,32 +279,70 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
     del checks, texels
     timer.lap("check")
     # Training depends on neither the tolerance nor the rate: the rate search reuses it. All
-    # counts' training is one cache entry (one per count would cycle through the cache).
+    # counts' learning is one cache entry (one per count would cycle through the cache); a
+    # count's exemplars are trained when it is first coded.
     key = ("eob-train", digest, tr, choices, codec._sizes()[1], codec.train_sparsity, codec.train_fraction,
            codec.max_iter, codec.tol, codec.feature, codec._unit_training(), codec.random_state, kmeans_sample,
            max_train, chunk_texels)
     learned, warm = cached(key, lambda: _learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample,
-                                               max_train, chunk_texels, device, timer))
+                                               chunk_texels, timer))
+    trained_before = set(learned["trained"])
+    train = lambda k: _trained(learned, k, run, src, valid_rows, codec, tr, max_train, device, timer)  # noqa: E731
     enc = _Encoder(run, src, chunks, codec, learned, tr, rounds, header, geo, timer)
     spec, noise_from = _noise_spec(codec, src.has_variance)
+    if state is not None and state.same not in (None, (state.key(codec), key)):
+        raise ValueError("a Trials serves one SLF and one codec configuration (but its rate knobs)")
     try:
-        preps = [enc.prepare(k, spec) for k in choices]
-        base = min(enc.floor(p) for p in preps) if len(preps) > 1 else None
-        results = [enc.encode_count(p, base) for p in preps]
+        def prepared(k):
+            if state is None:
+                return enc.prepare(k, spec, train(k))
+            pk = (k, enc.bases_key(), codec.noise_kappa, None if codec.threshold == "rd" else codec.tolerance)
+            if pk not in state.preps:
+                state.preps[pk] = enc.prepare(k, spec, train(k))
+            return state.preps[pk]
+        results = _counts(enc, choices, prepared)
     finally:
-        if run.local:
+        if run.local and state is None:
             cc.forget()          # this process's chunk coders are this encode's: let them go
-    met = [r for r in results if r[1]["reached"]]
+    if state is not None:
+        state.same = (state.key(codec), key)
+    met = {k: r for k, r in results.items() if r[1]["reached"]}
     # None meets a tolerance of 0 (all the worth kept): the file of the least floor.
-    data, stats = min(met, key=lambda r: len(r[0])) if met else min(results, key=lambda r: r[1]["floor"])
-    stats.update({"seconds": timer.seconds, "total_s": time.perf_counter() - t0, "cached_training": warm,
-                  "noise": noise_from, "clusters_tried": {p["k"]: len(r[0]) for p, r in zip(preps, results)},
-                  "clusters_met": [p["k"] for p, r in zip(preps, results) if r[1]["reached"]],
-                  "floors": {p["k"]: r[1]["floor"] for p, r in zip(preps, results)},
+    data, stats = min(met.values(), key=lambda r: len(r[0])) if met else \
+        min(results.values(), key=lambda r: r[1]["floor"])
+    stats.update({"seconds": timer.seconds, "total_s": time.perf_counter() - t0,
+                  "cached_training": warm and set(results) <= trained_before,
+                  "noise": noise_from, "clusters_tried": {k: len(r[0]) for k, r in results.items()},
+                  "clusters_met": list(met), "floors": {k: r[1]["floor"] for k, r in results.items()},
                   "streaming": isinstance(src, ChunkedSLF), "chunks": len(chunks), "chunk_texels": chunk_texels,
                   "raw_bytes": int(valid_rows.size) * m1 * m2 * nc * 4 if isinstance(src, ChunkedSLF) else src.slf.nbytes})
     codec.stats_ = stats
     return data
+
+
+def _counts(enc, choices, prepared) -> dict:
+    """{count: (file, stats)} of the cluster counts coded, fewest clusters first: a count is
+    trained and coded only while the previous one's file is smaller than the best before it
+    ("auto": a count whose file grows ends the walk; the next would pay for still more
+    dictionaries). Every count codes to the same target, the tolerance on top of the least floor
+    of the counts coded; when a new count lowers that floor, the best file so far is coded again
+    on it, so the files compared always share one target."""
+    preps, results, best = {}, {}, None
+    for k in choices:
+        preps[k] = prepared(k)
+        if "floor0" not in preps[k]:
+            preps[k]["floor0"] = enc.floor(preps[k])
+        base = min(p["floor0"] for p in preps.values()) if len(choices) > 1 else None
+        if best is not None and results[best][2] != base:
+            results[best] = enc.encode_count(preps[best], base) + (base,)
+        results[k] = enc.encode_count(preps[k], base) + (base,)
+        r = results[k][1]
+        if not r["reached"]:
+            continue
+        if best is not None and len(results[k][0]) >= len(results[best][0]):
+            break
+        best = k
+    return {k: r[:2] for k, r in results.items()}
 
 
 class _Encoder:
@@ -281,9 +362,14 @@ class _Encoder:
     def _each(self, p, method, *args, desc=None):
         return self.run.map(cc.chunk_task, self._calls(p, method, *args), desc or method.replace("_", " "), "chunk")
 
-    def prepare(self, k, spec) -> dict:
+    def bases_key(self):
+        """What of the tolerance the prepared bases depend on: their rounding step (or nothing)."""
+        return quant.basis_step_exponent(self.codec.basis_dtype, self.codec.tolerance, self.codec.threshold,
+                                         float(self.learned["energy"].max(initial=0.0)), self.m1, self.m2)
+
+    def prepare(self, k, spec, trained) -> dict:
         """One cluster count's bases, noise and support: its configuration of the chunk coders."""
-        codec, trained = self.codec, self.learned["trained"][k]
+        codec = self.codec
         Us, Vs, ce = [], [], []
         for res in trained:
             ce.append(list(range(len(Us), len(Us) + len(res["U"]))))

@@ -148,6 +148,18 @@ def dequantise_bases(q: np.ndarray, exponent: np.ndarray) -> np.ndarray:
 
 
 
+def basis_step_exponent(basis_dtype, tolerance, allocation, max_energy, m1, m2):
+    """The bases' step exponent at ``tolerance`` ("auto": the basis share of its error budget;
+    "absolute": relative to the largest HRDF energy), None for float16/float32 bases. Tolerances
+    with the same exponent give the same bases."""
+    if basis_dtype != "auto":
+        return None
+    rel2 = Budget.for_bases(basis_dtype).basis * float(tolerance) ** 2
+    if allocation == "absolute":
+        rel2 /= max(max_energy, 1e-300)
+    return basis_exponent(rel2, m1, m2)
+
+
 def prepare_bases(Us, Vs, shared, m1, m2, basis_dtype, tolerance, allocation, max_energy):
     """The exemplar pairs at the precision the file stores them (the coder projects with exactly
     these values): "auto" integers at the step the budget's basis share allows ("absolute":
@@ -157,10 +169,7 @@ def prepare_bases(Us, Vs, shared, m1, m2, basis_dtype, tolerance, allocation, ma
     E = len(Us)
     budget = Budget.for_bases(basis_dtype)
     if basis_dtype == "auto":
-        rel2 = budget.basis * float(tolerance) ** 2
-        if allocation == "absolute":
-            rel2 /= max(max_energy, 1e-300)
-        basis_exp = np.full(E, basis_exponent(rel2, m1, m2), np.int16)
+        basis_exp = np.full(E, basis_step_exponent(basis_dtype, tolerance, allocation, max_energy, m1, m2), np.int16)
         U = dequantise_bases(quantise_bases(np.array(Us), basis_exp), basis_exp)
         V = dequantise_bases(quantise_bases(np.array(Vs), basis_exp), basis_exp)
     else:

@@ -148,11 +148,15 @@ def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAP
             # (e - N) and keeps its noise N, so it is worth e - 2N (N: the HRDF's noise per
             # coefficient, N_i / mm, as good as white in the coded domain); the dropped share
             # is what the signal loses, 1 - N_i/|H_i|^2 - the kept worth.
+            # A kappa under 2 (slfcl.rate's second stage: a budget beyond what kappa 2 allows)
+            # counts the noise as min(kappa, 2) / 2 of what it is, so the file grows continuously
+            # to the one without a support (kappa 0: every coefficient at its energy).
+            f = min(float(kappa), 2.0)
             share = noise_total[ph[sl]] / energy[ph[sl]]
-            e = rel[sl].astype(np.float64) - 2.0 * (share / mm)[:, None]
+            e = rel[sl].astype(np.float64) - f * (share / mm)[:, None]
             e = np.where(~support[ps[sl]] | (e <= 0), 0.0, e)
             usable[sl] = np.sum(e > 0, axis=1)
-            out = np.maximum(1.0 - share - np.sum(e, axis=1), 0.0)
+            out = np.maximum(1.0 - 0.5 * f * share - np.sum(e, axis=1), 0.0)
         e = -np.sort(-e, axis=1)
         rel[sl] = e
         # Summed from the small end (all positive terms, no cancellation), in float64.
@@ -251,16 +255,30 @@ def _kcap(cand, floor2):
                          cand.usable)
 
 
+def count_above(rel, a, t) -> np.ndarray:
+    """Per row i, how many of rel[i] (descending) have rel[i, j] * a[i] > t, the product in
+    float64: a binary search per row (log2(mm) + 1 columns read instead of mm; the products are
+    non-increasing along a row, so the count is the same as counting them all)."""
+    n, mm = rel.shape
+    a = np.asarray(a, np.float64)
+    lo, hi = np.zeros(n, np.int64), np.full(n, mm, np.int64)
+    rows = np.arange(n)
+    while True:
+        open_ = lo < hi
+        if not open_.any():
+            return lo
+        mid = (lo + hi) // 2
+        above = open_ & (rel[rows, np.minimum(mid, mm - 1)].astype(np.float64) * a > t)
+        lo = np.where(above, mid + 1, lo)
+        hi = np.where(open_ & ~above, mid, hi)
+
+
 def _rd_counts(cand, t, weight, kcap):
     """Per pair, coefficients of weighted energy above t (at most kcap), their weighted dropped
     energy and the Lagrangian cost D + t * count (t = lambda * bytes per coefficient). The
     weighted energies are the products :func:`eligible` ranks, so counts and threshold agree."""
     a = (weight * cand.energy)[cand.pair_hrdf]
-    k = np.zeros(a.size, np.int64)
-    step = max(1, CHUNK_BYTES // (cand.rel.shape[1] * 8))
-    for s in range(0, a.size, step):
-        k[s:s + step] = np.sum(cand.rel[s:s + step].astype(np.float64) * a[s:s + step, None] > t, axis=1)
-    k = np.minimum(k, kcap)
+    k = np.minimum(count_above(cand.rel, a, t), kcap)
     rows = np.arange(k.size)
     D = a * cand.tail[rows, k]
     return k, D, D + np.where(k > 0, t * np.maximum(k, 1), 0.0)   # no inf * 0
