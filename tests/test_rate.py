@@ -86,18 +86,23 @@ def test_every_codec_within_two_percent_on_the_builtin_scene(runtime, mitsuba_ex
     from slfcl.capture import capture_slf, load_scene
     slf = capture_slf(load_scene("builtin:spheres", texels=16), objects=["sphere"], angular=(8, 8), spp=4,
                       progress=False)["sphere"]
-    # EOB without its noise support: with it, the capture's 4-spp noise caps EOB's largest file
-    # below this budget (checked after the loop), which is not what this test is about.
+    # EOB without its noise support here; with it (after the loop) the budget needs the second stage.
     codecs = {"eob": slfcl.EOBCodec(n_clusters=4, n_exemplars=4, train_sparsity=8, max_iter=5, noise="off"),
               "cpca": CPCACodec(n_clusters=16), "sh": SHCodec(order=1), "ksvd": KSVDCodec(n_atoms=32, sparsity=4)}
     target = slf.nbytes // 15
     for name, codec in codecs.items():
         data, used, trials = rate.encode_to_size(codec, slf, target, rel_tol=0.02)
         assert abs(len(data) / target - 1) <= 0.02, (name, [t["bytes"] for t in trials])
-    # With the support the largest file is the denoised one: under the budget, said in a warning.
-    with pytest.warns(RuntimeWarning, match=r"the largest file it makes is \d+ bytes"):
-        data, used, trials = rate.encode_to_size(eob(), slf, target, rel_tol=0.02)
-    assert len(data) < target and len(data) == max(t["bytes"] for t in trials)
+    # With the support the tolerance's largest file (the denoised one) is under this budget: the
+    # second stage lowers kappa until the budget is met.
+    data, used, trials = rate.encode_to_size(eob(), slf, target, rel_tol=0.02, strict=True)
+    assert abs(len(data) / target - 1) <= 0.02 and used.noise_kappa < eob().noise_kappa
+    lo = rate.rate_knob(eob(), slf)[1]
+    first = [t for t in trials if t["noise_kappa"] == eob().noise_kappa]
+    edge = min(first, key=lambda t: t["tolerance"])
+    # The premise: the tolerance alone (down to its range's end) falls short of the budget.
+    assert edge["tolerance"] == pytest.approx(lo) and edge["bytes"] < target / 1.02, trials
+    assert used.encode(slf, progress=False) == data
 
 
 def test_a_byte_budget_trains_once_per_cluster_count(runtime, slf, monkeypatch):
