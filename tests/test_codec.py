@@ -218,19 +218,39 @@ def test_quantise_spends_the_noise_budget(rng, nc):
     assert np.all(np.abs(back0 - val) <= 2.0 ** -14 * peak[owner][:, None] * (np.sqrt(3) if nc == 3 else 1))
 
 
-def test_rate_trials_reuse_every_cluster_counts_training(runtime):
-    """With n_clusters="auto" an encode trains each of several cluster counts (more than the
-    learned-state cache holds entries): an encode at another tolerance, or another budget's, reuses
-    all of them (no training at all), with the bytes of a cold encode."""
+def test_rate_trials_reuse_every_cluster_counts_training(runtime, monkeypatch):
+    """With n_clusters="auto" every cluster count's learned state is one cache entry (one entry
+    per count cycled through the cache): encodes at other tolerances train only the counts their
+    walk reaches that no encode before trained, each cluster once, with the bytes of a cold encode."""
     from slfcl import cache
+    from slfcl.eob import encoder
+    trained = []
+    real = encoder.train_task
+
+    def counted(*args, **kw):
+        trained.append(tuple(args[8][2:4]))       # its seed: [random_state, 0xE0, count, cluster]
+        return real(*args, **kw)
+
+    monkeypatch.setattr(encoder, "train_task", counted)
     s = glossy_slf(12, 12, 6, 6, seed=7)
+    kw = dict(n_exemplars=2, train_sparsity=4, max_iter=2)
+    tolerances = (0.017, 0.05, 0.003, 0.0005, 0.2)
     cache.clear()
-    c = slfcl.EOBCodec(n_exemplars=2, train_sparsity=4, max_iter=2)
-    c.encode(s, progress=False)
-    assert len(c.stats_["clusters_tried"]) > cache._CACHE_SIZE          # the case that thrashed
-    warm = slfcl.EOBCodec(n_exemplars=2, train_sparsity=4, max_iter=2, tolerance=0.05)
-    data = warm.encode(s, progress=False)
-    assert warm.stats_["cached_training"] and warm.stats_["seconds"].get("train", 0.0) < 0.05, warm.stats_["seconds"]
-    cache.clear()
-    cold = slfcl.EOBCodec(n_exemplars=2, train_sparsity=4, max_iter=2, tolerance=0.05)
-    assert cold.encode(s, progress=False) == data and not cold.stats_["cached_training"]
+    counts, files = set(), {}
+    for tol in tolerances:
+        before = len(trained)
+        warm = slfcl.EOBCodec(tolerance=tol, **kw)
+        files[tol] = warm.encode(s, progress=False)
+        tried = set(warm.stats_["clusters_tried"])
+        new = trained[before:]
+        # Only the counts not trained before, each of their clusters once.
+        assert {k for k, _ in new} == tried - counts and len(set(new)) == len(new), (tol, new, counts)
+        assert warm.stats_["cached_training"] == (not new)
+        if not new:
+            assert warm.stats_["seconds"].get("train", 0.0) < 0.05, warm.stats_["seconds"]
+        counts |= tried
+    assert len(counts) > 1 and len(set(trained)) == len(trained)
+    for tol in tolerances:
+        cache.clear()
+        cold = slfcl.EOBCodec(tolerance=tol, **kw)
+        assert cold.encode(s, progress=False) == files[tol] and not cold.stats_["cached_training"]

@@ -350,10 +350,11 @@ def test_support_floor_is_what_no_allocation_keeps(case, rng):
 
 
 def test_auto_clusters_take_the_smallest_file(runtime, rng):
-    """EOB's "auto" clusters: 16, 8, 4, 2 and 1 coded to one target, the tolerance on top of the
-    least of their noise floors; of those that meet it the smallest file is kept; the count of the
-    least floor always meets it, and its file is then the one a fixed count makes, section for
-    section; sizes never grow with the tolerance (what the rate search needs)."""
+    """EOB's "auto" clusters: 1, 2, 4, 8 and 16 coded in turn to one target, the tolerance on top
+    of the least of their noise floors, until two counts in a row make no smaller file than the
+    best before them; of those that meet it the smallest file is kept; the count of the least floor always
+    meets it, and its file is then the one a fixed count makes, section for section; sizes never
+    grow with the tolerance (what the rate search needs)."""
     import slfcl
     from slfcl import container
     from test_noise_aware import noisy_slf
@@ -363,7 +364,20 @@ def test_auto_clusters_take_the_smallest_file(runtime, rng):
     data = auto.encode(slf, device=runtime, progress=False)
     st = auto.stats_
     tried, met, floors = st["clusters_tried"], st["clusters_met"], st["floors"]   # count -> bytes, floor
-    assert list(tried) == [16, 8, 4, 2, 1] and len(set(tried.values())) > 1
+    ks = list(tried)
+    assert ks == [1, 2, 4, 8, 16][:len(ks)] and len(ks) > 1
+    # The walk ends at the second count in a row (of those met) that makes no smaller file than
+    # the best before it, or after 16.
+    best, misses = None, 0
+    for i, q in enumerate(ks):
+        if q not in met:
+            continue
+        if best is not None and tried[q] >= best:
+            misses += 1
+            assert misses < 2 or i == len(ks) - 1, (tried, met)
+            continue
+        best, misses = tried[q], 0
+    assert len(ks) == 5 or misses == 2, (tried, met)
     least = min(floors, key=floors.get)
     assert least in met and len(data) == min(tried[k] for k in met)
     k = min(met, key=lambda k: (tried[k], -k))

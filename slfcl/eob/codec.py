@@ -33,8 +33,8 @@ def _int_or_auto(text):
 _int_or_auto.__name__ = "int"      # argparse: "invalid int value" ("auto" is the one word taken)
 
 AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps what pays
-# "auto" clusters: the counts coded at the tolerance from the fewest clusters up, until one makes
-# no smaller file than the best before it; the smallest file kept. Not always 16: a cluster
+# "auto" clusters: the counts coded at the tolerance from the fewest clusters up, until two in a
+# row make no smaller file than the best before them; the smallest file kept. Not always 16: a cluster
 # restricts its members to its own exemplars, and on a small object their bytes do not pay
 # (docs/eob.md).
 AUTO_CLUSTER_STEPS = (1, 2, 4, 8, 16)
@@ -46,7 +46,7 @@ class EOBCodec(Codec):
 
     n_clusters      K-means clusters, each with its own exemplar set: a number (an upper bound), or
                     "auto": 1, 2, 4, 8 and 16 clusters coded at the tolerance in turn, each trained
-                    when reached, until a count's file is no smaller than the best before it;
+                    when reached, until two counts in a row make no smaller file than the best;
                     the smallest file kept (a small object cannot pay for many dictionaries)
     n_exemplars     exemplar pairs (U_a, V_a) per cluster, an upper bound (fewer where a cluster
                     has fewer HRDFs, or where an exemplar does not pay for its bytes), or "auto"

@@ -29,7 +29,7 @@ per-chunk side):
    own cluster's exemplars and the shared DCT pair, which stays: the clusters prune
    independently, so this is the greedy over the whole object); then 5 and 6 again with the live
    exemplars, the smaller file kept. "auto" codes the counts from the fewest clusters up and
-   stops at the first whose file is no smaller than the best before it (:func:`_counts`); of
+   stops at the second in a row whose file is no smaller than the best before it (:func:`_counts`); of
    the counts coded, the smallest file meeting the target wins.
 
 A rate search's trials share more through a :class:`Trials`: each count's prepared bases,
@@ -320,14 +320,19 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
     return data
 
 
+# "auto" clusters: the walk ends at the second count in a row whose file is no smaller than the
+# best before it. Sizes over the counts are not unimodal: ending at the first rise kept 1
+# cluster's 149 kB where 16 clusters made 132 kB (glossy_slf 32x32 8x8 at 5:1, docs/eob.md).
+AUTO_PATIENCE = 2
+
+
 def _counts(enc, choices, prepared) -> dict:
     """{count: (file, stats)} of the cluster counts coded, fewest clusters first: a count is
-    trained and coded only while the previous one's file is smaller than the best before it
-    ("auto": a count whose file grows ends the walk; the next would pay for still more
-    dictionaries). Every count codes to the same target, the tolerance on top of the least floor
+    trained and coded only until :data:`AUTO_PATIENCE` counts in a row made no smaller file than
+    the best before them ("auto": the next would pay for still more dictionaries). Every count codes to the same target, the tolerance on top of the least floor
     of the counts coded; when a new count lowers that floor, the best file so far is coded again
     on it, so the files compared always share one target."""
-    preps, results, best = {}, {}, None
+    preps, results, best, misses = {}, {}, None, 0
     for k in choices:
         preps[k] = prepared(k)
         if "floor0" not in preps[k]:
@@ -340,8 +345,11 @@ def _counts(enc, choices, prepared) -> dict:
         if not r["reached"]:
             continue
         if best is not None and len(results[k][0]) >= len(results[best][0]):
-            break
-        best = k
+            misses += 1
+            if misses == AUTO_PATIENCE:
+                break
+            continue
+        best, misses = k, 0
     return {k: r[:2] for k, r in results.items()}
 
 
