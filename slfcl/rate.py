@@ -15,6 +15,11 @@ A target out of reach (beyond what the knob's range can make, or inside a step o
 a RuntimeWarning, or with ``strict=True`` a ValueError, that names why: the smallest (largest)
 file the codec makes, or the two sizes the target falls between.
 
+A codec may offer a second knob, ``rate_knob2(slf)`` (same tuple), searched from the largest file
+under the budget when the first knob found none within the tolerance (EOB: its noise support's
+kappa, so the support's ceiling moves with the budget), and ``rate_trials(slf, device)``, a
+context manager whose ``encode(codec)`` makes the trials' files reusing what they share.
+
 The search: start at the codec's own value, extrapolate (secant on log size) until the target
 is bracketed, then Illinois regula falsi (a bisection that converges superlinearly) until the size
 is within ``rel_tol``. The size is that of the whole file (``len(encode(slf))``). Every trial
@@ -202,11 +207,13 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
     with _trials(codec, slf, device) as runner:
         results = list(_search(codec, slf, measure, accept, max_trials, runner, trials).values())
         second = codec.rate_knob2(slf) if hasattr(codec, "rate_knob2") else None
-        if second is not None and not any(accept(math.log(t["bytes"] / target_bytes)) or t["bytes"] > target_bytes
-                                          for t in trials):
-            # Every file under the budget: the first knob's largest file is what the second
-            # stage starts from (EOB: its noise support's kappa lowered, fewer positions left out).
-            top = max(results, key=lambda r: trials[r[3]]["bytes"])
+        below = [r for r in results if trials[r[3]]["bytes"] < target_bytes]
+        if second is not None and below and not any(accept(math.log(t["bytes"] / target_bytes)) for t in trials):
+            # No file within the tolerance: every file under the budget (the first knob's
+            # ceiling), or the budget inside a jump of its sizes (EOB: a count or a bases' step
+            # changed). The largest file under the budget is what the second stage starts from
+            # (EOB: its noise support's kappa lowered, fewer positions left out, a larger file).
+            top = max(below, key=lambda r: trials[r[3]]["bytes"])
             more = _search(top[2], slf, measure, accept, max_trials, runner, trials, second, top).values()
             results += [r for r in more if r is not top]
     # Within the tolerance: the nearest. Else a budget is a cap: the nearest file under it (one

@@ -30,6 +30,8 @@ CODECS = {"eob": eob, "eob-absolute": lambda: slfcl.EOBCodec(n_clusters=4, n_exe
 # SNR floors a little under what each codec reaches here at each ratio (measured at 12:1: eob 35.1,
 # eob-absolute 36.4, cpca 31.9, sh 10.3, ksvd 29.6 dB; at 20:1: 27.5, 29.0, 22.9, 8.05, 18.1); a
 # decoder that outputs each texel's mean reaches 5.1 dB.
+RATIOS_5_200 = (5, 10, 20, 50, 100, 200)
+
 SNR_FLOORS = {12: {"eob": 34.5, "eob-absolute": 35.5, "cpca": 31.0, "sh": 9.5, "ksvd": 29.0},
               20: {"eob": 27.0, "eob-absolute": 28.5, "cpca": 22.0, "sh": 7.5, "ksvd": 17.5}}
 
@@ -105,27 +107,71 @@ def test_every_codec_within_two_percent_on_the_builtin_scene(runtime, mitsuba_ex
     assert used.encode(slf, progress=False) == data
 
 
-def test_a_byte_budget_trains_once_per_cluster_count(runtime, slf, monkeypatch):
-    """Training depends on neither the tolerance nor the budget: every trial of a rate search
-    reuses it, so a budget costs one training per cluster (of every count "auto" tries)."""
+def test_a_byte_budget_trains_once_per_cluster_count(runtime, monkeypatch):
+    """Training depends on neither the tolerance, kappa nor the budget: a rate search trains each
+    cluster count its trials reach once (every cluster of it once), and "auto" trains only the
+    counts its walk reaches (here fewer than the five)."""
     from slfcl import cache
     from slfcl.eob import encoder
     calls = []
-    real = encoder.train_cluster
+    real = encoder.train_task
 
-    def counted(H, *a, **k):
-        calls.append(len(H))
-        return real(H, *a, **k)
+    def counted(*args, **kw):
+        calls.append(tuple(args[8][2:4]))       # its seed: [random_state, 0xE0, count, cluster]
+        return real(*args, **kw)
 
-    monkeypatch.setattr(encoder, "train_cluster", counted)
-    codec = slfcl.EOBCodec(n_exemplars=4, train_sparsity=8, max_iter=5)    # n_clusters="auto"
-    cache.clear()
-    codec.encode(slf, progress=False)
-    once = len(calls)
-    tried = codec.stats_["clusters_tried"]
-    assert len(tried) > 1 and once >= len(tried)     # several counts, at least a cluster each
-    calls.clear()
+    monkeypatch.setattr(encoder, "train_task", counted)
+    slf = glossy_slf(rows=12, cols=12, m1=6, m2=6, seed=7)     # small: few clusters pay
+    codec = slfcl.EOBCodec(n_exemplars=2, train_sparsity=4, max_iter=3)    # n_clusters="auto"
     cache.clear()
     data, used, trials = rate.encode_to_size(codec, slf, slf.nbytes // 20, rel_tol=0.02)
-    assert len(trials) > 2
-    assert len(calls) == once, f"{len(trials)} trials trained {len(calls)} clusters, one encode {once}"
+    assert len(trials) > 2 and abs(len(data) / (slf.nbytes // 20) - 1) <= 0.02, trials
+    counts = {k for k, _ in calls}
+    assert len(set(calls)) == len(calls), f"{len(trials)} trials trained {sorted(calls)}"
+    assert set(used.stats_["clusters_tried"]) <= counts and 1 < len(counts) < 5, sorted(calls)
+    # Every cluster of each count trained: as many as a fixed count's encode trains.
+    for k in counts:
+        before = len(calls)
+        cache.clear()
+        slfcl.EOBCodec(n_clusters=k, n_exemplars=2, train_sparsity=4, max_iter=3).encode(slf, progress=False)
+        assert sorted(c for q, c in calls[:before] if q == k) == sorted(c for _, c in calls[before:]), k
+
+
+def test_trials_give_the_bytes_of_a_plain_encode(runtime):
+    """A rate search's trials share each count's prepared bases, support and projections
+    (encoder.Trials): every trial's file is, byte for byte, the one a plain encode at its settings
+    makes, whatever the order of tolerances and kappas (back to earlier ones too)."""
+    from test_noise_aware import noisy_slf
+    _, noisy = noisy_slf(0.1, m=8)
+    base = slfcl.EOBCodec(n_exemplars=3, train_sparsity=6, max_iter=3)
+    settings = [(0.017, 4.0), (0.003, 4.0), (0.017, 2.5), (0.05, 1.0), (0.003, 0.0), (0.017, 4.0), (1e-4, 3.0)]
+    cfg = {k: v for k, v in base.get_config().items() if k != "id"}
+    got = {}
+    with base.rate_trials(noisy) as trials:
+        for tol, kappa in settings:
+            c = slfcl.EOBCodec(**{**cfg, "tolerance": tol, "noise_kappa": kappa})
+            got[tol, kappa] = trials.encode(c)
+            assert c.stats_["noise"] == "variance"
+        with pytest.raises(ValueError, match="one SLF and one codec configuration"):
+            trials.encode(slfcl.EOBCodec(**{**cfg, "n_exemplars": 2}))
+    assert len(set(got.values())) == len(got)          # the settings make different files
+    for (tol, kappa), data in got.items():
+        plain = slfcl.EOBCodec(**{**cfg, "tolerance": tol, "noise_kappa": kappa})
+        assert plain.encode(noisy, progress=False) == data, (tol, kappa)
+
+
+def test_noise_support_reaches_every_budget_from_5_to_200(runtime):
+    """With the capture's variance the support leaves noise out, which caps the tolerance's
+    largest file; the second stage (kappa lowered) moves that ceiling with the budget, so every
+    budget from 5:1 to 200:1 is met within 2 %."""
+    from test_noise_aware import noisy_slf
+    _, noisy = noisy_slf(0.1, rows=24, cols=24, m=8)
+    kw = dict(n_exemplars=4, train_sparsity=6, max_iter=4)
+    capped = 0
+    for ratio in RATIOS_5_200:
+        target = noisy.nbytes // ratio
+        data, used, trials = rate.encode_to_size(slfcl.EOBCodec(**kw), noisy, target, rel_tol=0.02, strict=True)
+        assert abs(len(data) / target - 1) <= 0.02, (ratio, [(t["tolerance"], t["noise_kappa"], t["bytes"]) for t in trials])
+        assert used.encode(noisy, progress=False) == data
+        capped += used.noise_kappa < kw.get("noise_kappa", slfcl.EOBCodec().noise_kappa)
+    assert capped >= 1       # the premise: some budget lies above what kappa's default allows
