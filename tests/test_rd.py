@@ -170,10 +170,11 @@ def test_size_falls_monotonically_with_the_rate_knob(runtime, small):
     assert all(b <= a + 0.05 for a, b in zip(snrs, snrs[1:])), snrs
     # "rd": tolerance is the object's relative error; the SNR is -20 log10(tolerance) and not
     # much more (what the values' rounding leaves unspent); the quantised bases' share of the
-    # budget holds on average only (up to 3 % more error, 0.13 dB); a coder that overspends (half
-    # the error budget: -3 dB) fails here.
+    # budget holds on average only (up to 3 % more error, 0.13 dB; 0.152 dB at 0.003 with another
+    # CPU's BLAS kernels, whose training rounds differently); a coder that overspends (half the
+    # error budget: -3 dB) fails here.
     for tol, snr in zip(np.geomspace(0.003, 0.5, 9)[:6], snrs[:6]):
-        assert -20 * np.log10(tol) - 0.15 <= snr <= -20 * np.log10(tol) + 0.6, (tol, snr)
+        assert -20 * np.log10(tol) - 0.2 <= snr <= -20 * np.log10(tol) + 0.6, (tol, snr)
 
 
 def test_rd_beats_per_hrdf_thresholds_at_equal_bytes(runtime, small):
