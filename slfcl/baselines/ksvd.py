@@ -51,7 +51,7 @@ from ..container import FormatError
 from ..layout import as_slf, assemble, check_choice, check_number, geometry_from, geometry_parts, section
 from . import kernels
 from .float16 import quantise16
-from .quant import (LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits, rd_start, solve_budget, steps_section,
+from .quant import (LAMBDA_PER_BIT, gauss_bits_noise, label_bits, rd_start, solve_budget, steps_section,
                     unzigzag, v1_config, valid_rows, zigzag)
 
 MAX_TRAIN = 20000
@@ -145,6 +145,85 @@ def omp_path(Dict: np.ndarray, X: np.ndarray, T: int):
     return R, order
 
 
+class Planner:
+    """The rate-distortion plan of one dictionary prefix's OMP paths (R (n, T+1), order (n, T))
+    at a quantisation step (see the module): per HRDF the path steps kept, per atom whether it
+    stays, and the modelled bits and error. ``bits(step, prune)`` is remembered per step and
+    computes both prune settings at once (they share everything up to the atoms' choice): the
+    budget's log-bisection starts every search from the same interval, so the rate search's
+    trials, and the prefixes' two settings, ask for many of the same steps. The arithmetic is
+    the float64 twin's (:func:`slfcl.baselines.reference.ksvd_plan`) operation for operation."""
+
+    def __init__(self, R, order, A, D, kappa=0.0, step_noise=None):
+        self.R, self.order, self.A, self.D = R, order, int(A), int(D)
+        n, T1 = R.shape
+        self.T = T1 - 1
+        self.g = np.maximum(R[:, :-1] - R[:, 1:], 0.0)                 # (n, T) gains along the path
+        self.sg = np.sqrt(self.g)
+        self.idx_bits = float(np.log2(max(A, 2)))
+        valid = order >= 0
+        self.support = step_noise is not None and kappa > 0
+        if self.support:
+            valid &= np.cumprod(self.g > kappa * step_noise, axis=1).astype(bool)
+            self.kappa, self.step_noise = kappa, step_noise
+        self.valid = valid
+        self.vorder = np.where(valid, order, 0)
+        self.steps = np.arange(self.T)[None, :]
+        self.memo: dict = {}
+
+    def _core(self, step):
+        """Everything the prune setting does not change."""
+        g, T, A, D = self.g, self.T, self.A, self.D
+        lam = LAMBDA_PER_BIT * step * step
+        r = self.sg / step
+        gb, gn = gauss_bits_noise(r)
+        b = np.where(self.valid, self.idx_bits + gb, np.inf)
+        e = g * gn
+        J = np.concatenate([self.R[:, :1], self.R[:, 1:] + np.cumsum(e + lam * b, axis=1)], axis=1)
+        stop = np.argmin(J, axis=1)                                     # steps kept per HRDF
+        take = self.steps < stop[:, None]
+        a = self.order[take]
+        gt, et = g[take], e[take]
+        U = np.bincount(a, weights=gt, minlength=A)
+        bt = b[take]
+        cgain = np.bincount(a, weights=gt - et - lam * np.where(self.valid[take], bt, 0), minlength=A)
+        ra = np.sqrt(U / D) / step
+        rb, rn = gauss_bits_noise(ra)
+        abits = D * rb + 32.0
+        anoise = U * rn
+        pays = cgain - anoise > lam * abits
+        base = U > 0
+        if self.support:
+            base &= U > self.kappa * np.bincount(a, weights=self.step_noise[take], minlength=A)
+        return lam, b, e, stop, take, abits, anoise, pays, base
+
+    def _keep(self, core, prune):
+        lam, b, e, stop, take, abits, anoise, pays, base = core
+        keep = base & pays if prune else base.copy()
+        kt = take & keep[self.vorder]
+        counts = kt.sum(axis=1)
+        bits = float(np.sum(np.where(kt, b, 0.0)) + np.sum(abits[keep]) + label_bits(counts, self.T + 1))
+        return bits, kt, keep
+
+    def bits(self, step, prune) -> float:
+        key = (bool(prune), float(step))
+        if key not in self.memo:
+            core = self._core(step)
+            for p in (True, False):
+                self.memo[(p, float(step))] = self._keep(core, p)[0]
+        return self.memo[key]
+
+    def plan(self, step, prune):
+        """(bits, err, kept steps (n, T), kept atoms (A,)) at ``step``."""
+        core = self._core(step)
+        lam, b, e, stop, take, abits, anoise, pays, base = core
+        bits, kt, keep = self._keep(core, prune)
+        n = len(self.R)
+        err = float(np.sum(self.R[np.arange(n), stop]) + np.sum(np.where(take & ~kt, self.g, 0.0))
+                    + np.sum(np.where(kt, e, 0.0)) + np.sum(anoise[keep]))
+        return bits, err, kt, keep
+
+
 @register_codec
 class KSVDCodec(Codec):
     """Learned sparse dictionary (see the module).
@@ -219,8 +298,8 @@ class KSVDCodec(Codec):
 
     def _dictionary(self, X, Hkey):
         """Trained atoms ordered by the energy their training codes carry, and per candidate
-        prefix size the OMP path of every HRDF: (Dict, {A: (R (n, T+1), order (n, T))}),
-        learnt once per input (the rate search only changes ``bits``)."""
+        prefix size the OMP path of every HRDF: (Dict, {A: (R (n, T+1), order (n, T))}, {} for
+        the prefixes' planners), learnt once per input (the rate search only changes ``bits``)."""
         nv, D = X.shape
         top = min(AUTO_MAX_ATOMS, max(MIN_PREFIX, nv // 4)) if self.n_atoms == "auto" else self.n_atoms
         T = min(self.max_coefs or RD_MAX_COEFS, D)
@@ -236,56 +315,33 @@ class KSVDCodec(Codec):
             sizes = [A]
             while self.prune and sizes[-1] // 2 >= MIN_PREFIX:
                 sizes.append(sizes[-1] // 2)
-            return Dict, {a: omp_path(Dict[:a], X, min(T, a)) for a in sizes}
+            return Dict, {a: omp_path(Dict[:a], X, min(T, a)) for a in sizes}, {}
         return cached(("ksvd-rd", Hkey, top, T, self.sparsity, self.ksvd_iter, self.alpha, self.random_state,
                        self.prune), learn)[0]
 
     def _planner(self, R, order, A, D, prune_atoms=None, step_noise=None):
         """plan(step) -> (modelled bits, modelled error, kept path steps (n, T), kept atoms (A,));
         ``prune_atoms`` (default: ``prune``) drops the atoms that do not pay for themselves;
-        ``step_noise`` (n, T): the noise energy of each path step's coefficient (the support)."""
+        ``step_noise`` (n, T): the noise energy of each path step's coefficient (the support).
+        ``plan.bits(step)``: the bits alone, remembered per step (what the budget's search asks)."""
+        pl = Planner(R, order, A, D, self.noise_kappa, step_noise)
         prune_atoms = self.prune if prune_atoms is None else prune_atoms
-        n, T1 = R.shape
-        T = T1 - 1
-        g = np.maximum(R[:, :-1] - R[:, 1:], 0.0)                      # (n, T) gains along the path
-        idx_bits = float(np.log2(max(A, 2)))
-        valid = order >= 0
-        kappa = self.noise_kappa
-        if step_noise is not None and kappa > 0:
-            valid &= np.cumprod(g > kappa * step_noise, axis=1).astype(bool)
 
         def plan(step):
-            lam = LAMBDA_PER_BIT * step * step
-            r = np.sqrt(g) / step
-            b = np.where(valid, idx_bits + gauss_bits(r), np.inf)
-            e = g * gauss_noise(r)
-            J = np.concatenate([R[:, :1], R[:, 1:] + np.cumsum(e + lam * b, axis=1)], axis=1)
-            stop = np.argmin(J, axis=1)                                 # steps kept per HRDF
-            take = np.arange(T)[None, :] < stop[:, None]
-            a = order[take]
-            U = np.bincount(a, weights=g[take], minlength=A)
-            cgain = np.bincount(a, weights=(g - e - lam * np.where(valid, b, 0))[take], minlength=A)
-            ra = np.sqrt(U / D) / step
-            abits = D * gauss_bits(ra) + 32.0
-            anoise = U * gauss_noise(ra)
-            keep = (U > 0) & ((cgain - anoise > lam * abits) | (not prune_atoms))
-            if step_noise is not None and kappa > 0:
-                keep &= U > kappa * np.bincount(a, weights=step_noise[take], minlength=A)
-            kt = take & keep[np.where(valid, order, 0)]
-            counts = kt.sum(axis=1)
-            bits = float(np.sum(np.where(kt, b, 0.0)) + np.sum(abits[keep]) + label_bits(counts, T + 1))
-            err = float(np.sum(R[np.arange(n), stop]) + np.sum(np.where(take & ~kt, g, 0.0))
-                        + np.sum(np.where(kt, e, 0.0)) + np.sum(anoise[keep]))
-            return bits, err, kt, keep
+            return pl.plan(step, prune_atoms)
+        plan.bits = lambda step: pl.bits(step, prune_atoms)
         return plan
 
-    def _plan(self, R, order, A, D, budget_bits, peak, prune_atoms=None, step_noise=None):
-        """The step whose plan meets the budget: (step, modelled error, kept steps, kept atoms)."""
-        plan = self._planner(R, order, A, D, prune_atoms, step_noise)
+    def _plan(self, R, order, A, D, budget_bits, peak, prune_atoms=None, step_noise=None, planner=None):
+        """The step whose plan meets the budget: (step, modelled error, kept steps, kept atoms).
+        ``planner``: a :class:`Planner` of these paths kept from an earlier encode (its bits per
+        step remembered: the rate search's trials ask for many of the same steps)."""
+        pl = planner or Planner(R, order, A, D, self.noise_kappa, step_noise)
+        pa = self.prune if prune_atoms is None else prune_atoms
         scale = float(np.sqrt(max(np.sum(R[:, 0]), 1e-300)))
         fine = max(peak * 2.0 ** -24, scale * 1e-15)      # as CPCA: float32's precision
-        step = solve_budget(lambda s: plan(s)[0], budget_bits, lo=fine, hi=max(scale * 10.0, 2 * fine))
-        bits, err, kt, keep = plan(step)
+        step = solve_budget(lambda s: pl.bits(s, pa), budget_bits, lo=fine, hi=max(scale * 10.0, 2 * fine))
+        bits, err, kt, keep = pl.plan(step, pa)
         return step, err, kt, keep
 
     def _encode_rd(self, slf) -> bytes:
@@ -295,18 +351,24 @@ class KSVDCodec(Codec):
         nv = len(X)
         lit = np.linalg.norm(X, axis=1) > 0
         if lit.any():
-            Dict, paths = self._dictionary(X, data_key(Hv))
+            Dict, paths, planners = self._dictionary(X, data_key(Hv))
             timer.lap("train")
             # The noise energy each atom's coefficient would hold in each HRDF (independent cells).
             atom_noise = None if V is None else V @ (Dict.T ** 2)                  # (nv, atoms)
+            support = atom_noise is not None and self.noise_kappa > 0
+            vkey = (self.noise_kappa, data_key(np.ascontiguousarray(V))) if support else None
             best = None
             # Per prefix, with and without dropping atoms one by one (the model's per-atom price
             # ignores that users would recode: at high rates keeping them all can model better).
             for A, (R, order) in paths.items():
-                sn = None if atom_noise is None else \
-                    np.take_along_axis(atom_noise, np.maximum(order, 0), axis=1) * (order >= 0)
+                pl = planners.get((A, vkey))
+                if pl is None:         # kept with the dictionary: the next trial's search asks the same steps
+                    sn = None if not support else \
+                        np.take_along_axis(atom_noise, np.maximum(order, 0), axis=1) * (order >= 0)
+                    pl = planners[(A, vkey)] = Planner(R, order, A, D, self.noise_kappa, sn)
                 for pa in ((True, False) if self.prune else (False,)):
-                    step, err, kt, keep = self._plan(R, order, A, D, budget, float(np.max(np.abs(X))), pa, sn)
+                    step, err, kt, keep = self._plan(R, order, A, D, budget, float(np.max(np.abs(X))), pa,
+                                                     planner=pl)
                     if best is None or err < best[0]:
                         best = (err, A, step, kt, keep, order, R)
             _, A, step, kt, keep, order, R = best

@@ -71,6 +71,7 @@ _LR, _BITS, _NOISE = _tables()
 
 
 _D = _LR[1] - _LR[0]
+_PAIRS = np.stack([_BITS, _NOISE], axis=1)          # (grid, 2): one gather serves both tables
 
 
 def _lookup(lr, table):
@@ -90,6 +91,30 @@ def gauss_noise(r) -> np.ndarray:
     r = np.maximum(np.asarray(r, np.float64), 2.0 ** -10)
     lr = np.log2(r)
     return np.where(lr > _LR[-1], 1.0 / (12 * r * r), _lookup(lr, _NOISE))
+
+
+def gauss_bits_noise(r) -> tuple[np.ndarray, np.ndarray]:
+    """(gauss_bits(r), gauss_noise(r)) from one logarithm and one table position: the same
+    values bit for bit, about half the work of the two calls."""
+    rm = np.maximum(np.asarray(r, np.float64), 2.0 ** -10)
+    lr = np.log2(rm)
+    x = np.clip(lr, _LR[0], _LR[-1])
+    x -= _LR[0]
+    x /= _D
+    i = x.astype(np.int64)
+    np.minimum(i, len(_LR) - 2, out=i)
+    f = x - i
+    g = 1.0 - f
+    lo, up = np.take(_PAIRS, i, axis=0), np.take(_PAIRS, i + 1, axis=0)
+    bits = lo[..., 0] * g
+    bits += up[..., 0] * f
+    noise = lo[..., 1] * g
+    noise += up[..., 1] * f
+    hi = lr > _LR[-1]
+    if hi.any():
+        bits = np.where(hi, lr + 2.047, bits)
+        noise = np.where(hi, 1.0 / (12 * rm * rm), noise)
+    return bits, noise
 
 
 def label_bits(labels: np.ndarray, k: int) -> float:

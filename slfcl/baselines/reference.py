@@ -1,6 +1,7 @@
 """Float64 numpy twins of the baselines' decode kernels. Tests compare each kernel with its twin;
 nothing in the data path calls these. The SH twin evaluates the basis with scipy's complex
-``sph_harm_y`` (an implementation independent of the recurrence in sh.cl and sh.py)."""
+``sph_harm_y`` (an implementation independent of the recurrence in sh.cl and sh.py). ``ksvd_plan``
+is the first form of K-SVD's rate-distortion planner, the twin of the faster one the encoder runs."""
 from __future__ import annotations
 
 import numpy as np
@@ -94,3 +95,39 @@ def shade_cpca(obj, uv, view_dir, objects, atlas, shape, records, weights, means
         out[live] += w[live, k][:, None] * h
     out[obj < 0] = 0
     return np.maximum(out, 0.0)
+
+
+def ksvd_plan(R, order, A, D, step, prune=True, kappa=0.0, step_noise=None):
+    """K-SVD's rate-distortion plan at ``step`` as first written (two table lookups per value,
+    everything recomputed per step): the twin of :class:`slfcl.baselines.ksvd.Planner`.
+    -> (modelled bits, modelled error, kept path steps (n, T), kept atoms (A,))."""
+    from .quant import LAMBDA_PER_BIT, gauss_bits, gauss_noise, label_bits
+    n, T1 = R.shape
+    T = T1 - 1
+    g = np.maximum(R[:, :-1] - R[:, 1:], 0.0)
+    idx_bits = float(np.log2(max(A, 2)))
+    valid = order >= 0
+    if step_noise is not None and kappa > 0:
+        valid &= np.cumprod(g > kappa * step_noise, axis=1).astype(bool)
+    lam = LAMBDA_PER_BIT * step * step
+    r = np.sqrt(g) / step
+    b = np.where(valid, idx_bits + gauss_bits(r), np.inf)
+    e = g * gauss_noise(r)
+    J = np.concatenate([R[:, :1], R[:, 1:] + np.cumsum(e + lam * b, axis=1)], axis=1)
+    stop = np.argmin(J, axis=1)
+    take = np.arange(T)[None, :] < stop[:, None]
+    a = order[take]
+    U = np.bincount(a, weights=g[take], minlength=A)
+    cgain = np.bincount(a, weights=(g - e - lam * np.where(valid, b, 0))[take], minlength=A)
+    ra = np.sqrt(U / D) / step
+    abits = D * gauss_bits(ra) + 32.0
+    anoise = U * gauss_noise(ra)
+    keep = (U > 0) & ((cgain - anoise > lam * abits) | (not prune))
+    if step_noise is not None and kappa > 0:
+        keep &= U > kappa * np.bincount(a, weights=step_noise[take], minlength=A)
+    kt = take & keep[np.where(valid, order, 0)]
+    counts = kt.sum(axis=1)
+    bits = float(np.sum(np.where(kt, b, 0.0)) + np.sum(abits[keep]) + label_bits(counts, T + 1))
+    err = float(np.sum(R[np.arange(n), stop]) + np.sum(np.where(take & ~kt, g, 0.0))
+                + np.sum(np.where(kt, e, 0.0)) + np.sum(anoise[keep]))
+    return bits, err, kt, keep
