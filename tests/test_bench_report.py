@@ -17,7 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--set", "eob.n_clusters=2", "--set", "eob.n_exemplars=2", "--set", "eob.train_sparsity=4",
         "--set", "eob.max_iter=2", "--set", "cpca.n_clusters=4", "--set", "cpca.n_components=2",
         "--set", "ksvd.n_atoms=16", "--set", "ksvd.sparsity=3"]
-ROW = re.compile(r"^(\w+) +@ +(\S+): search +([\d.]+) s \( *(\d+) trials\), encode +([\d.]+) s, (.*)$", re.M)
+ROW = re.compile(r"^(\w+) +@ +(\S+): search +([\d.]+) s \( *(\d+) trials\), encode +([\d.]+) s; "
+                 r"CPU +([\d.]+) s, +([\d.]+) s; (.*)$", re.M)
 SWEEP = re.compile(r"^eob sweep max_iter +(\d+): encode +([\d.]+) s$", re.M)
 FIGURE = re.compile(r"^(\w+): (\S+)$", re.M)
 
@@ -43,7 +44,10 @@ def test_bench_report_prints_the_figures_of_its_own_report(runtime, tmp_path, ca
     rows = [r for r in rec["rows"] if r["codec"] != "raw"]
     printed = ROW.findall(text)
     assert len(printed) == len(rows) == 6, text
-    for (codec, budget, search, trials, encode, status), r in zip(printed, rows):
+    cpu = {}
+    for (codec, budget, search, trials, encode, search_cpu, encode_cpu, status), r in zip(printed, rows):
+        cpu[codec] = cpu.get(codec, 0.0) + float(search_cpu) + float(encode_cpu)
+        assert float(search_cpu) > 0 and float(encode_cpu) > 0
         assert (codec, budget) == (r["codec"], r["budget"])
         assert float(search) == pytest.approx(r["search_s"], abs=0.0051) and int(trials) == len(r["trials"])
         assert float(encode) == pytest.approx(r["encode_s"], abs=0.0051)
@@ -69,6 +73,13 @@ def test_bench_report_prints_the_figures_of_its_own_report(runtime, tmp_path, ca
     eob = figures["eob_search_s"] + figures["eob_encode_s"] + sw
     assert figures["eob_share"] == pytest.approx(eob / figures["report_s"], rel=1e-12)
     assert 0 < figures["eob_share"] < 1
+    # CPU seconds: the codecs' rows add up to their totals, and with the sweep and the rest to the whole
+    for c, v in cpu.items():
+        assert figures[f"{c}_cpu_s"] == pytest.approx(v, abs=0.03)
+    whole = sum(figures[f"{c}_cpu_s"] for c in cpu) + figures["eob_sweep_cpu_s"] + figures["other_cpu_s"]
+    assert whole == pytest.approx(figures["report_cpu_s"], rel=1e-9) and figures["other_cpu_s"] > 0
+    assert figures["eob_cpu_share"] == pytest.approx(
+        (figures["eob_cpu_s"] + figures["eob_sweep_cpu_s"]) / figures["report_cpu_s"], rel=1e-12)
 
 
 def test_bench_report_planner_figures(runtime, tmp_path, capsys):

@@ -117,3 +117,27 @@ def test_encodes_give_the_first_forms_bytes(rng, monkeypatch, noise):
     assert [len(x) for x in new] == [len(x) for x in old]
     assert new == old
     assert len(set(new)) == len(new)             # premise: every budget made another file
+
+
+@pytest.mark.parametrize("noise", ["off", "variance"])
+def test_rate_bounds_end_where_the_file_stops_growing(rng, noise):
+    """"rd": the knob's top is where every prefix's plan sits at its finest step: a file there
+    holds the sections of the file at bits = 16 (only the header's bits differ), and a file a
+    little below it is smaller, so the search loses nothing and stops trying values past it."""
+    from slfcl import container
+    slf = glossy_slf(int(rng.integers(6, 9)), int(rng.integers(6, 9)), 5, 5, seed=int(rng.integers(0, 2 ** 31)),
+                     invalid_fraction=0.1)
+    kw = dict(n_atoms=16, sparsity=3)
+    if noise == "variance":
+        slf.variance = (0.05 * slf.radiance) ** 2 * rng.uniform(0.5, 2.0, slf.radiance.shape).astype(np.float32)
+        kw.update(gamma=1 / 3, noise="variance")
+    cache.clear()
+    lo, hi = KSVDCodec(**kw).rate_bounds(slf)
+    assert lo == 0.0 and 0.0 < hi < 16.0
+    top, at16 = (container.unpack(KSVDCodec(bits=b, **kw).encode(slf)) for b in (hi, 16.0))
+    assert set(top[1]) == set(at16[1])
+    for k in top[1]:
+        assert np.array_equal(top[1][k], at16[1][k]), k
+    assert top[0]["codec"]["bits"] == hi and at16[0]["codec"]["bits"] == 16.0
+    below = KSVDCodec(bits=0.9 * hi, **kw).encode(slf)
+    assert len(below) < len(container.pack(*top))

@@ -256,6 +256,45 @@ def test_later_budgets_start_their_search_next_to_the_target():
     assert got == pytest.approx(1.5, rel=1e-6)                               # linear knob, log size
 
 
+def test_a_flat_of_equal_sizes_brackets_at_its_end_nearest_the_target():
+    """start_near where several trials made the same bytes (K-SVD past its largest file; EOB's
+    tolerance below the one that keeps everything): the bracket's end is the trial of the flat on
+    the target's side, not the one the sort by size happens to put first (which started K-SVD's
+    search at 20:1 inside the flat, and the search ended on its smallest file)."""
+    from slfcl.baselines import KSVDCodec
+    from slfcl.report.measure import start_near
+    tr = [{"bits": 1.6, "bytes": 254912}, {"bits": 3.6, "bytes": 475904}, {"bits": 4.66, "bytes": 475904},
+          {"bits": 10.5, "bytes": 475904}, {"bits": 16.0, "bytes": 475888}]
+    goal = np.log(309965)
+    want = 1.6 + (goal - np.log(254912)) / (np.log(475904) - np.log(254912)) * (3.6 - 1.6)
+    assert start_near(KSVDCodec(), None, tr, 309965).bits == pytest.approx(want, rel=1e-12)
+    eob = slfcl.EOBCodec()                                   # decreasing knob, log scale
+    tr = [{"tolerance": 1e-4, "bytes": 407232}, {"tolerance": 3e-4, "bytes": 407232},
+          {"tolerance": 3e-3, "bytes": 255600}, {"tolerance": 0.017, "bytes": 157952}]
+    t = (np.log(300000) - np.log(255600)) / (np.log(407232) - np.log(255600))
+    want = np.exp(np.log(3e-3) + t * (np.log(3e-4) - np.log(3e-3)))
+    assert start_near(eob, None, tr, 300000).tolerance == pytest.approx(want, rel=1e-12)
+
+
+def test_learning_runs_once_per_codec_and_the_cold_figure_adds_it(inputs, monkeypatch):
+    """The first budget's cold figure: the timed encode plus the learning (a cold encode of the
+    search's start less its warm re-encode), learnt once for the search, the timed encodes and
+    the other budgets: K-SVD's dictionary learnt once in a report of three budgets."""
+    from slfcl.baselines import ksvd
+    d, big = inputs
+    calls = []
+    learn = ksvd.learn_dictionary
+    monkeypatch.setattr(ksvd, "learn_dictionary", lambda *a, **k: calls.append(1) or learn(*a, **k))
+    codecs = {"ksvd": report.default_codec("ksvd", n_atoms=16, sparsity=3)}
+    rows, _ = report.measure_codecs(big, "big", codecs, [("ratio", 8.0), ("ratio", 12.0), ("bytes", 9000.0)],
+                                    progress=False, repeat=1)
+    assert len(calls) == 1
+    first = next(r for r in rows if r["budget"] == "8x")
+    assert first["encode_cold"] and first["learn_s"] >= 0 and first["encode_s"] >= first["learn_s"]
+    assert all(not r["encode_cold"] and "learn_s" not in r for r in rows if r is not first)
+    assert all(r["status"].startswith("ok") for r in rows), [r["status"] for r in rows]
+
+
 def test_one_image_psnr_for_the_report_and_the_judge(rng):
     """measure.image_psnr, which both harnesses use: over the foreground only, a one-channel
     image compared as grey with a three-channel one, views pooled into one mean squared error,

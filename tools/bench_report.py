@@ -6,7 +6,9 @@ report   ``slfcl.report.run_report`` at the command's defaults (every codec, eve
          report_cpu_s (the process's CPU seconds, all threads: on a loaded machine), then per
          codec the seconds of its rate searches (search_s, with the trials) and its timed encodes
          (encode_s), per budget, then the sweep's seconds per run; other_s = the rest (decodes,
-         shading, plots, files); eob_share = EOB's searches, encodes and sweep over report_s.
+         shading, plots, files); eob_share = EOB's searches, encodes and sweep over report_s;
+         the same in process CPU seconds (<codec>_cpu_s: searches and encodes, eob_sweep_cpu_s,
+         other_cpu_s, eob_cpu_share), the figures to scale to a quiet machine.
 planner  (--planner) K-SVD's planning on the object's own OMP paths (the report's K-SVD: 64 atoms,
          each prefix, both prune settings) for the bits per value a rate search asks at each
          default budget (the budget's own bits and four trials within 2 % around it, in that
@@ -33,27 +35,51 @@ from slfcl.report import CODEC_NAMES, DEFAULT_BUDGETS, DEFAULT_ITERATIONS
 
 
 def report_times(slf_path, obj, out, **kw) -> dict:
-    from slfcl.report import run_report
-    t, c0 = time.perf_counter(), time.process_time()
-    res = run_report(str(slf_path), out, object=obj, progress=True, **kw)
-    total = time.perf_counter() - t
-    figures = {"report_s": total, "report_cpu_s": time.process_time() - c0}
-    eob = parts = 0.0
+    import slfcl.report as rep
+    from slfcl.report import measure
+    cpu: dict = {}                  # (part, codec) -> process CPU seconds of each call, in call order
+
+    def counted(fn, part):
+        def wrapper(*a, **k):
+            c = time.process_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                cpu.setdefault((part, a[0].codec_id), []).append(time.process_time() - c)
+        return wrapper
+    saved = measure.encode_to_size, measure._fresh_encode, rep.eob_sweep
+    measure.encode_to_size = counted(saved[0], "search")
+    measure._fresh_encode = counted(saved[1], "encode")
+    rep.eob_sweep = counted(saved[2], "sweep")
+    try:
+        t, c0 = time.perf_counter(), time.process_time()
+        res = rep.run_report(str(slf_path), out, object=obj, progress=True, **kw)
+        total, total_cpu = time.perf_counter() - t, time.process_time() - c0
+    finally:
+        measure.encode_to_size, measure._fresh_encode, rep.eob_sweep = saved
+    figures = {"report_s": total, "report_cpu_s": total_cpu}
+    eob = parts = parts_cpu = 0.0
+    seen: dict = {}
     for r in res["rows"]:
         c = r["codec"]
+        i = seen[c] = seen.get(c, -1) + 1         # the rows of a codec come in the order it ran them
         s, e = r.get("search_s") or 0.0, r.get("encode_s") or 0.0
+        sc, ec = (cpu.get((p, c), [])[i] if i < len(cpu.get((p, c), [])) else 0.0 for p in ("search", "encode"))
         print(f"{c:5s} @ {r['budget']:>6s}: search {s:8.2f} s ({r.get('search_trials', 0):2d} trials), "
-              f"encode {e:7.2f} s, {r['status'][:60]}")
-        figures[f"{c}_search_s"] = figures.get(f"{c}_search_s", 0.0) + s
-        figures[f"{c}_encode_s"] = figures.get(f"{c}_encode_s", 0.0) + e
+              f"encode {e:7.2f} s; CPU {sc:8.2f} s, {ec:7.2f} s; {r['status'][:60]}")
+        for k, v in ((f"{c}_search_s", s), (f"{c}_encode_s", e), (f"{c}_cpu_s", sc + ec)):
+            figures[k] = figures.get(k, 0.0) + v
         eob += (s + e) if c == "eob" else 0.0
-        parts += s + e
+        parts, parts_cpu = parts + s + e, parts_cpu + sc + ec
     for sw in res["sweep"]:
         print(f"eob sweep max_iter {sw['max_iter']:2d}: encode {sw['encode_s']:7.2f} s")
     sweep = sum(sw["encode_s"] for sw in res["sweep"])
     figures["eob_sweep_s"] = sweep
+    figures["eob_sweep_cpu_s"] = sum(cpu.get(("sweep", "eob"), []))
     figures["other_s"] = total - parts - sweep          # decodes, shading, plots, files
+    figures["other_cpu_s"] = total_cpu - parts_cpu - figures["eob_sweep_cpu_s"]
     figures["eob_share"] = (eob + sweep) / total
+    figures["eob_cpu_share"] = (figures.get("eob_cpu_s", 0.0) + figures["eob_sweep_cpu_s"]) / total_cpu
     return figures
 
 

@@ -289,7 +289,51 @@ class KSVDCodec(Codec):
         return cfg if self.threshold == "rd" else v1_config(cfg, self._added)
 
     def rate_bounds(self, slf) -> tuple[float, float]:
-        return self.rate_knob[1:3]
+        """The knob's range; "rd": ``bits`` up to where the plan stops changing (every prefix's
+        step at the finest its budget search can reach, float32's precision): above it every
+        file is that one (but for the bits in its header), so a rate search for a larger file
+        ends there at once instead of trying values that all give the same bytes."""
+        lo, hi = self.rate_knob[1:3]
+        if self.threshold != "rd" or slf is None:
+            return lo, hi
+        return lo, min(hi, max(self._saturation_bits(as_slf(slf)), lo + 1e-6))
+
+    def _planners(self, X, V, Dict, paths, planners):
+        """(A, (R, order), Planner) per dictionary prefix, the planners kept in ``planners`` (the
+        dictionary's cache entry) per noise support: the next trial's search asks the same steps."""
+        D = X.shape[1]
+        # The noise energy each atom's coefficient would hold in each HRDF (independent cells).
+        atom_noise = None if V is None else V @ (Dict.T ** 2)                  # (nv, atoms)
+        support = atom_noise is not None and self.noise_kappa > 0
+        vkey = (self.noise_kappa, data_key(np.ascontiguousarray(V))) if support else None
+        for A, (R, order) in paths.items():
+            pl = planners.get((A, vkey))
+            if pl is None:
+                sn = None if not support else \
+                    np.take_along_axis(atom_noise, np.maximum(order, 0), axis=1) * (order >= 0)
+                pl = planners[(A, vkey)] = Planner(R, order, A, D, self.noise_kappa, sn)
+            yield A, (R, order), pl
+
+    def _saturation_bits(self, slf) -> float:
+        """The bits per value from which every prefix's budget search ends on its finest step
+        (the modelled bits there, the file's fixed cost added, with a margin for the header's
+        own length): the most the knob can buy. Learns the dictionary (cached, as an encode)."""
+        Hv, X, V, header, sections, _, _ = rd_start(self, slf)
+        nv, D = X.shape
+        if nv == 0 or not np.any(X):
+            return self.rate_knob[2]
+        Dict, paths, planners = self._dictionary(X, data_key(Hv))
+        peak = float(np.max(np.abs(X)))
+        most = 0.0
+        for A, (R, order), pl in self._planners(X, V, Dict, paths, planners):
+            scale = float(np.sqrt(max(np.sum(R[:, 0]), 1e-300)))
+            fine = max(peak * 2.0 ** -24, scale * 1e-15)      # as _plan
+            # the step a budget no plan exceeds ends on (every bisection step goes down)
+            last = solve_budget(lambda s: -1.0, 0.0, lo=fine, hi=max(scale * 10.0, 2 * fine))
+            for pa in ((True, False) if self.prune else (False,)):
+                most = max(most, pl.bits(last, pa), pl.bits(fine, pa))
+        overhead = len(container.pack(header, sections)) + 8 * 80 + 64   # as rd_start, + the header's bits
+        return (most + 8.0 * overhead) / (nv * D)
 
     def encode(self, slf, device=None, progress=None) -> bytes:
         return self._encode_rd(as_slf(slf)) if self.threshold == "rd" else self._encode_v1(slf)
@@ -353,19 +397,10 @@ class KSVDCodec(Codec):
         if lit.any():
             Dict, paths, planners = self._dictionary(X, data_key(Hv))
             timer.lap("train")
-            # The noise energy each atom's coefficient would hold in each HRDF (independent cells).
-            atom_noise = None if V is None else V @ (Dict.T ** 2)                  # (nv, atoms)
-            support = atom_noise is not None and self.noise_kappa > 0
-            vkey = (self.noise_kappa, data_key(np.ascontiguousarray(V))) if support else None
             best = None
             # Per prefix, with and without dropping atoms one by one (the model's per-atom price
             # ignores that users would recode: at high rates keeping them all can model better).
-            for A, (R, order) in paths.items():
-                pl = planners.get((A, vkey))
-                if pl is None:         # kept with the dictionary: the next trial's search asks the same steps
-                    sn = None if not support else \
-                        np.take_along_axis(atom_noise, np.maximum(order, 0), axis=1) * (order >= 0)
-                    pl = planners[(A, vkey)] = Planner(R, order, A, D, self.noise_kappa, sn)
+            for A, (R, order), pl in self._planners(X, V, Dict, paths, planners):
                 for pa in ((True, False) if self.prune else (False,)):
                     step, err, kt, keep = self._plan(R, order, A, D, budget, float(np.max(np.abs(X))), pa,
                                                      planner=pl)

@@ -6,9 +6,11 @@ then per (codec, budget):
 
 - **bytes, ratio** (raw float32 radiance of the valid texels / file bytes);
 - **SNR** (dB) of the decoded radiance over the valid texels (:mod:`slfcl.metrics`);
-- **encode s**: one fresh encode of the setting the rate search chose: at a codec's first budget
-  cold (learned-state caches cleared), at the others reusing the clusters and dictionaries learned
-  there (training depends on neither the rate knob nor the budget; the search's own trials are in
+- **encode s**: one fresh encode of the setting the rate search chose, reusing the clusters and
+  dictionaries learned (training depends on neither the rate knob nor the budget); at a codec's
+  first budget cold: that encode plus the learning (``learn_s``), measured once before the
+  search as a cold encode (learned-state caches cleared) of its start setting less the search's
+  first trial, the same setting with what it learned (the search's own trials are in
   ``report.json``); **decode s**: ``slfcl.decode`` of the
   file (after one warm-up decode, which pays the kernel build);
 - **shade ms/frame**: kernel time (OpenCL profiling, best of ``repeat``, after a warm-up launch)
@@ -125,8 +127,9 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
         "image PSNR: sRGB tone map of clip(radiance, 0, 1), peak 1, over the object's pixels, against the "
         "reference frame; PSNR vs raw: the same against the uncompressed SLF shaded by shade_raw",
         "encode s: one fresh encode of the chosen setting (the rate search took search_s, in report.csv), "
-        f"cold (training included) at the first budget ({budget_label(*blist[0])}); at the others it reuses the "
-        "clusters and dictionaries learned there (encode_cold in report.csv); decode s: slfcl.decode after a warm-up",
+        f"reusing the clusters and dictionaries learned; at the first budget ({budget_label(*blist[0])}) cold: plus "
+        "the learning (learn_s in report.json: a cold encode of the search's start setting less its warm "
+        "re-encode; encode_cold in report.csv); decode s: slfcl.decode after a warm-up",
         f"shade ms/frame: OpenCL kernel time, best of {repeat} after a warm-up, "
         + (f"{view.shape[1]}x{view.shape[0]} view" if gb is not None else
            f"synthetic {view.shape[1]}x{view.shape[0]} view over the atlas (no --gbuffer; timing only)")

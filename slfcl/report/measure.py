@@ -156,18 +156,25 @@ def start_near(codec, slf, trials: list, target: int):
     """``codec`` with its rate knob set where the ``trials`` of other budgets (knob value, bytes)
     put ``target`` bytes: interpolated in log size between the two trials around it (the knob on
     its own scale), else the trial nearest in size; ``codec`` itself without trials. The search
-    then starts next to the target instead of at the codec's default."""
-    name, lo, hi, scale, _ = rate_knob(codec, slf)
-    pts = sorted((math.log(t["bytes"]), float(t[name])) for t in trials if t.get("bytes", 0) > 0 and name in t)
+    then starts next to the target instead of at the codec's default. The size only grows (or
+    only falls) with the knob, so of trials with the same bytes (a flat, e.g. where the codec's
+    largest file is reached) the one nearest the target's side is the bracket's end."""
+    if not trials:
+        return codec                      # (and the knob's range, which may cost learning, not asked)
+    name, lo, hi, scale, decreasing = rate_knob(codec, slf)
+    pts = [(math.log(t["bytes"]), float(t[name])) for t in trials if t.get("bytes", 0) > 0 and name in t]
     if not pts:
         return codec
     f = (lambda v: math.log(v)) if scale == "log" else (lambda v: v)
     inv = (lambda t: math.exp(t)) if scale == "log" else (lambda t: t)
     goal = math.log(target)
+    # toward larger files: a larger knob (a smaller one where it is decreasing)
+    up = (lambda p: -p[1]) if decreasing else (lambda p: p[1])
     below = [p for p in pts if p[0] <= goal]
     above = [p for p in pts if p[0] > goal]
-    if below and above and above[0][0] > below[-1][0] and min(below[-1][1], above[0][1]) > (0 if scale == "log" else -math.inf):
-        (g0, v0), (g1, v1) = below[-1], above[0]
+    if below and above:
+        (g0, v0), (g1, v1) = max(below, key=up), min(above, key=up)
+    if below and above and g1 > g0 and min(v0, v1) > (0 if scale == "log" else -math.inf):
         value = inv(f(v0) + (goal - g0) / (g1 - g0) * (f(v1) - f(v0)))
     else:
         value = min(pts, key=lambda p: abs(p[0] - goal))[1]
@@ -295,6 +302,11 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
         target = int(round(slf.nbytes / v)) if kind == "ratio" else int(round(v))
         row = {"codec": cname, "budget": label, "target_bytes": target, "status": "ok"}
         try:
+            row["encode_cold"] = (kind, v) == tuple(budgets[0])
+            if row["encode_cold"]:
+                # One cold encode (the learned state emptied) at the search's start: what learning
+                # costs, measured once; what it learns then serves the search and the other budgets.
+                _, cold_s = _fresh_encode(codecs[cname], slf, device, cold=True)
             # the search starts where this codec's trials at the other budgets put the target
             codec = start_near(codecs[cname], slf, seen.setdefault(cname, []), target)
             t0 = time.perf_counter()
@@ -306,8 +318,16 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             seen[cname] += trials
             row["trials"] = trials
             notes = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
-            row["encode_cold"] = (kind, v) == tuple(budgets[0])
-            fresh, row["encode_s"] = _fresh_encode(used, slf, device, cold=row["encode_cold"])
+            fresh, row["encode_s"] = _fresh_encode(used, slf, device, cold=False)
+            if row["encode_cold"]:
+                # cold = this encode + the learning: the cold encode at the start less the search's
+                # first trial, the same setting encoded again with what it had learned
+                first = trials[0]
+                knob = rate_knob(codec)[0]
+                warm_s = first["seconds"] if math.isclose(first[knob], getattr(codec, knob), rel_tol=1e-12) else \
+                    _fresh_encode(codec, slf, device, cold=False)[1]
+                row["learn_s"] = max(cold_s - warm_s, 0.0)
+                row["encode_s"] += row["learn_s"]
             if fresh != data:
                 notes.append("the timed re-encode gave other bytes (not deterministic); its file is used")
                 data = fresh
