@@ -135,6 +135,47 @@ def side_by_side(path, left: np.ndarray, left_title: str, img: np.ndarray, img_t
     plt.close(fig)
 
 
+def encode_jobs(jobs, n_objects: int) -> int:
+    """Processes that encode the objects: ``jobs``, or 0: one per core, at most 2 (the machine the
+    demo is timed on), never more than the objects."""
+    import os
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 0:
+        raise ValueError(f"--jobs must be a whole number >= 0 (0: one per core, at most 2), got {jobs!r}")
+    if jobs == 0:
+        jobs = min(2, os.cpu_count() or 1)
+    return max(1, min(jobs, n_objects))
+
+
+def _encode_one(item):
+    """(name, file, encode seconds, mean coefficients per texel) of one object."""
+    from .codecs import get_codec
+    name, slf, config, progress = item
+    codec = get_codec(config)
+    t = time.perf_counter()
+    data = codec.encode(slf, progress=progress)
+    return name, data, time.perf_counter() - t, codec.stats_["mean_count"]
+
+
+def encode_objects(slfs: dict, config: dict, jobs: int, progress: bool):
+    """Each object encoded on its own (its file depends on it alone): in this process with one
+    job, else in ``jobs`` processes (the encoder is mostly one thread: a 2-core machine encodes two
+    objects at once), largest first so the last to finish is small. Yields in the objects' order."""
+    items = [(name, slf, config, progress and jobs == 1) for name, slf in slfs.items()]
+    if jobs == 1:
+        yield from map(_encode_one, items)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    big_first = sorted(items, key=lambda it: -it[1].n_valid)
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {it[0]: pool.submit(_encode_one, it) for it in big_first}
+        for name in slfs:
+            res = futures[name].result()
+            if progress:
+                print(f"encode: {name} in {res[2]:.1f} s ({jobs} processes)", flush=True)
+            yield res
+
+
 def raw_bytes_of(slfs: dict) -> int:
     return sum(s.nbytes for s in slfs.values())
 
@@ -156,15 +197,15 @@ def run_demo(args) -> int:
         slfs, gbs, refs = _cached_capture(out, st, progress)
 
     codec = EOBCodec(n_clusters=4, n_exemplars=4, max_iter=5) if args.quick else EOBCodec()
+    jobs = encode_jobs(getattr(args, "jobs", 0), len(slfs))
     parts, rows = {}, []
     t_all = time.perf_counter()
-    for name, slf in slfs.items():
-        t = time.perf_counter()
-        parts[name] = codec.encode(slf, progress=progress)
-        t_enc = time.perf_counter() - t
-        back = decode(parts[name])
-        rows.append((name, slf.n_valid, len(parts[name]), slf.nbytes / len(parts[name]),
-                     snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]), t_enc, codec.stats_["mean_count"]))
+    for name, data, t_enc, mean_count in encode_objects(slfs, codec.get_config(), jobs, progress):
+        parts[name] = data
+        slf = slfs[name]
+        back = decode(data)
+        rows.append((name, slf.n_valid, len(data), slf.nbytes / len(data),
+                     snr_db(slf.radiance[slf.mask], back.radiance[slf.mask]), t_enc, mean_count))
     t_encode = time.perf_counter() - t_all
     scene_bytes = pack_scene(parts)
     container.save(out / "scene.slfc", scene_bytes)
@@ -205,6 +246,7 @@ def run_demo(args) -> int:
         "psnr_uncompressed_vs_reference_db": float(np.mean(psnr_raw)) if psnr_raw else None,
         "psnr_vs_uncompressed_db": float(np.mean(psnr_codec)),
         "encode_s": t_encode,
+        "encode_jobs": jobs,
         "fps_kernel": 1e3 / float(np.mean(kernel_ms)),
         "fps_wall": 1e3 / float(np.mean(wall_ms)),
         "resolution": f"{w}x{h}",

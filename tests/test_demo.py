@@ -1,5 +1,6 @@
 """`slfcl demo --quick`: the README's main job, end to end on the small built-in scene."""
 import json
+import os
 
 import numpy as np
 import pytest
@@ -36,9 +37,14 @@ def test_demo_quick_writes_everything_and_reuses_its_cache(runtime, tmp_path, ca
     assert w >= 3 * 0.9 * MIN_PANEL_WIDTH and h >= 0.9 * MIN_PANEL_WIDTH * 72 / 96, (w, h)
     frame = io.load_frame(out / "frame_000.exr")
     assert frame.shape == (72, 96, 3) and np.all(np.isfinite(frame)) and frame.max() > 0
-    # Second run: the capture and the views come from the cache.
-    assert main(["demo", "--quick", "-q", "-o", str(out)]) == 0
+    # Second run: the capture and the views come from the cache; the objects encoded in this
+    # process one after the other make the file the parallel encode made.
+    first = (out / "scene.slfc").read_bytes()
+    assert figures["encode_jobs"] == min(2, os.cpu_count() or 1, len(unpack_scene(container.load(out / "scene.slfc"))))
+    assert main(["demo", "--quick", "-q", "--jobs", "1", "-o", str(out)]) == 0
     assert "from the cache" in capsys.readouterr().out
+    assert json.loads((out / "figures.json").read_text())["encode_jobs"] == 1
+    assert (out / "scene.slfc").read_bytes() == first
 
 
 def rederive(out, figures):

@@ -12,5 +12,7 @@ def register(sub) -> None:
     m.add_argument("-o", "--output", default="slfcl-out", help="output folder (default slfcl-out)")
     m.add_argument("--quick", action="store_true", help="a small run, for tests")
     m.add_argument("--synthetic", action="store_true", help="use the built-in synthetic SLF (no renderer needed)")
+    m.add_argument("-j", "--jobs", type=int, default=0,
+                   help="processes encoding the objects (default 0: one per core, at most 2; the files are the same)")
     m.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     m.set_defaults(func=cmd_demo)
