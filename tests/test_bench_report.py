@@ -47,7 +47,7 @@ def test_bench_report_prints_the_figures_of_its_own_report(runtime, tmp_path, ca
     cpu = {}
     for (codec, budget, search, trials, encode, search_cpu, encode_cpu, status), r in zip(printed, rows):
         cpu[codec] = cpu.get(codec, 0.0) + float(search_cpu) + float(encode_cpu)
-        assert float(search_cpu) > 0 and float(encode_cpu) > 0
+        assert float(search_cpu) >= 0 and float(encode_cpu) >= 0
         assert (codec, budget) == (r["codec"], r["budget"])
         assert float(search) == pytest.approx(r["search_s"], abs=0.0051) and int(trials) == len(r["trials"])
         assert float(encode) == pytest.approx(r["encode_s"], abs=0.0051)
@@ -75,7 +75,7 @@ def test_bench_report_prints_the_figures_of_its_own_report(runtime, tmp_path, ca
     assert 0 < figures["eob_share"] < 1
     # CPU seconds: the codecs' rows add up to their totals, and with the sweep and the rest to the whole
     for c, v in cpu.items():
-        assert figures[f"{c}_cpu_s"] == pytest.approx(v, abs=0.03)
+        assert figures[f"{c}_cpu_s"] == pytest.approx(v, abs=0.03) and figures[f"{c}_cpu_s"] > 0
     whole = sum(figures[f"{c}_cpu_s"] for c in cpu) + figures["eob_sweep_cpu_s"] + figures["other_cpu_s"]
     assert whole == pytest.approx(figures["report_cpu_s"], rel=1e-9) and figures["other_cpu_s"] > 0
     assert figures["eob_cpu_share"] == pytest.approx(

@@ -20,6 +20,7 @@ planner  (--planner) K-SVD's planning on the object's own OMP paths (the report'
 
 Usage: python tools/bench_report.py --slf FILE [--object NAME] [--out DIR] [--planner] [--no-report]
        [--codecs eob,cpca,sh,ksvd] [--budgets 10,20,30,60,100] [--iterations 0,1,2,4,8] [--set CODEC.PARAM=V]
+(a script imports the slfcl its environment has installed: PYTHONPATH=. measures this checkout's)
 """
 import argparse
 import json
@@ -37,7 +38,7 @@ from slfcl.report import CODEC_NAMES, DEFAULT_BUDGETS, DEFAULT_ITERATIONS
 def report_times(slf_path, obj, out, **kw) -> dict:
     import slfcl.report as rep
     from slfcl.report import measure
-    cpu: dict = {}                  # (part, codec) -> process CPU seconds of each call, in call order
+    calls: list = []                # (part, codec, process CPU seconds) of each call, in call order
 
     def counted(fn, part):
         def wrapper(*a, **k):
@@ -45,7 +46,7 @@ def report_times(slf_path, obj, out, **kw) -> dict:
             try:
                 return fn(*a, **k)
             finally:
-                cpu.setdefault((part, a[0].codec_id), []).append(time.process_time() - c)
+                calls.append((part, a[0].codec_id, time.process_time() - c))
         return wrapper
     saved = measure.encode_to_size, measure._fresh_encode, rep.eob_sweep
     measure.encode_to_size = counted(saved[0], "search")
@@ -58,13 +59,23 @@ def report_times(slf_path, obj, out, **kw) -> dict:
     finally:
         measure.encode_to_size, measure._fresh_encode, rep.eob_sweep = saved
     figures = {"report_s": total, "report_cpu_s": total_cpu}
+    # A codec's budgets run one after the other, each one search; its encodes (the first budget's
+    # cold one before the search, the timed ones after) belong to the budget of the search they follow.
+    cpu: dict = {}                  # (codec, budget index) -> [search CPU s, encode CPU s]
+    searches: dict = {}
+    for part, c, sec in calls:
+        if part == "sweep":
+            continue
+        if part == "search":
+            searches[c] = searches.get(c, -1) + 1
+        cpu.setdefault((c, max(searches.get(c, 0), 0)), [0.0, 0.0])[part == "encode"] += sec
     eob = parts = parts_cpu = 0.0
     seen: dict = {}
     for r in res["rows"]:
         c = r["codec"]
         i = seen[c] = seen.get(c, -1) + 1         # the rows of a codec come in the order it ran them
         s, e = r.get("search_s") or 0.0, r.get("encode_s") or 0.0
-        sc, ec = (cpu.get((p, c), [])[i] if i < len(cpu.get((p, c), [])) else 0.0 for p in ("search", "encode"))
+        sc, ec = cpu.get((c, i), (0.0, 0.0))
         print(f"{c:5s} @ {r['budget']:>6s}: search {s:8.2f} s ({r.get('search_trials', 0):2d} trials), "
               f"encode {e:7.2f} s; CPU {sc:8.2f} s, {ec:7.2f} s; {r['status'][:60]}")
         for k, v in ((f"{c}_search_s", s), (f"{c}_encode_s", e), (f"{c}_cpu_s", sc + ec)):
@@ -75,7 +86,7 @@ def report_times(slf_path, obj, out, **kw) -> dict:
         print(f"eob sweep max_iter {sw['max_iter']:2d}: encode {sw['encode_s']:7.2f} s")
     sweep = sum(sw["encode_s"] for sw in res["sweep"])
     figures["eob_sweep_s"] = sweep
-    figures["eob_sweep_cpu_s"] = sum(cpu.get(("sweep", "eob"), []))
+    figures["eob_sweep_cpu_s"] = sum(sec for part, _, sec in calls if part == "sweep")
     figures["other_s"] = total - parts - sweep          # decodes, shading, plots, files
     figures["other_cpu_s"] = total_cpu - parts_cpu - figures["eob_sweep_cpu_s"]
     figures["eob_share"] = (eob + sweep) / total
