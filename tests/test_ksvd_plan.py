@@ -125,7 +125,8 @@ def test_rate_bounds_end_where_the_file_stops_growing(rng, noise):
     holds the sections of the file at bits = 16 (only the header's bits differ), and a file a
     little below it is smaller, so the search loses nothing and stops trying values past it."""
     from slfcl import container
-    slf = glossy_slf(int(rng.integers(6, 9)), int(rng.integers(6, 9)), 5, 5, seed=int(rng.integers(0, 2 ** 31)),
+    # enough texels that the atoms and the fixed cost leave the top below 16 bits per value
+    slf = glossy_slf(int(rng.integers(11, 15)), int(rng.integers(11, 15)), 5, 5, seed=int(rng.integers(0, 2 ** 31)),
                      invalid_fraction=0.1)
     kw = dict(n_atoms=16, sparsity=3)
     if noise == "variance":
