@@ -10,7 +10,7 @@ per-chunk side):
 
 1. check: values and atlas layout checked, the valid radiance summed (its mean sets the
    transfer's offset, :mod:`slfcl.transfer`), a digest of the data (the training cache's key);
-2. learning, per cluster count (``n_clusters="auto"``: 1, 2, 4, 8, 16): K-means on a uniform
+2. learning (:mod:`slfcl.eob.learn`), per cluster count (``n_clusters="auto"``: 1, 2, 4, 8, 16): K-means on a uniform
    sample of at most ``kmeans_sample`` valid texels (this process, one thread), one scan giving
    every count's labels (nearest centre) and the energies; then, when a count is first coded, a
    training task per cluster on a sample of at most ``max_train`` of its HRDFs (proportional to
@@ -50,7 +50,7 @@ import uuid
 
 import numpy as np
 
-from .. import cluster, container, transfer
+from .. import container, transfer
 from ..cache import cached
 from ..chunked import ChunkedSLF, MemorySource, unique_texels
 from ..layout import Timer, geometry_of
@@ -58,7 +58,8 @@ from ..tasks import Runner
 from . import coder as cc
 from . import format as fmt
 from . import quant, rd
-from .train import dct_basis, train_cluster
+from .learn import learn, trained
+from .train import dct_basis
 
 KMEANS_SAMPLE = 16384
 MAX_TRAIN = 4096
@@ -99,109 +100,6 @@ def check_task(src, a, b):
         # Per texel sums: their exact sum over every chunk does not depend on the chunking.
         return {"texels": texels, "sums": Hv.sum(axis=(1, 2, 3), dtype=np.float64), "values": int(Hv.size),
                 "lit": int(np.count_nonzero(Hv.reshape(len(Hv), -1).any(axis=1))), "digest": h.hexdigest()}
-
-
-def scan_task(src, a, b, tr, centres, kind, log_scale):
-    """Energies, raw labels per cluster count (nearest centre) and weighted energies of [a, b)."""
-    with cc.one_thread():
-        Hv = cc.read_chunk(src, a, b, tr)[1]
-        energy = np.sum(Hv.astype(np.float64) ** 2, axis=(1, 2, 3))
-        F = _features(Hv, kind, log_scale) if len(Hv) else None
-        labels = {k: _nearest(F, c).astype(np.int32) if F is not None else np.zeros(0, np.int32)
-                  for k, c in centres.items()}
-        return {"energy": energy, "labels": labels,
-                "weighted": {"none": math.fsum(energy), "tonemap": math.fsum(rd.tonemap_weight(Hv) * energy)}}
-
-
-def train_task(src, rows, tr, unit, n_exemplars, sparsity, max_iter, tol, seed, runtime=None):
-    """Exemplars of one cluster from its training HRDFs (texel rows of the source)."""
-    with cc.one_thread():
-        H = cc.coded(src.read_rows(rows), tr)
-        if unit:
-            # Unit-norm HRDFs: the energy then counts shape, not intensity, as the relative and rd
-            # thresholds weigh a coefficient (docs/eob.md).
-            norms = np.sqrt(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))
-            H = (H / norms[:, None, None, None]).astype(np.float32)
-        res = train_cluster(H, n_exemplars, sparsity, max_iter, tol, np.random.default_rng(seed), runtime)
-        return {"U": res.U, "V": res.V, "energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(len(rows)),
-                "reseeded": res.reseeded, "reverted": res.reverted}
-
-
-def _features(h, kind, log_scale):
-    """K-means features; "log" with the scale of the K-means sample (not of the chunk)."""
-    if kind == "log":
-        s = np.asarray(h, np.float64).sum(axis=3).reshape(len(h), -1)
-        return np.log1p(s / log_scale).astype(np.float32)
-    return cluster.features(h, kind)
-
-
-def _nearest(F, centres):
-    """Index of the nearest centre (first on ties), float64."""
-    if len(centres) == 1:
-        return np.zeros(len(F), np.int64)
-    F = F.astype(np.float64)
-    d = (centres * centres).sum(axis=1)[None, :] - 2.0 * F @ centres.T
-    return np.argmin(d, axis=1)
-
-
-def _kmeans(src, valid_rows, codec, choices, kmeans_sample, chunk_texels, tr):
-    """({count: centres (k, m1*m2) float64}, log feature scale) from one uniform sample of valid texels."""
-    import warnings
-
-    from sklearn.cluster import KMeans
-    from sklearn.exceptions import ConvergenceWarning
-    rng = np.random.default_rng([codec.random_state, 0x4B4D])
-    nv = valid_rows.size
-    rows = valid_rows[np.sort(rng.choice(nv, size=min(kmeans_sample, nv), replace=False))]
-    parts = [cc.coded(src.read_rows(rows[s:s + chunk_texels]), tr) for s in range(0, rows.size, chunk_texels)]
-    log_scale = 1.0
-    if codec.feature == "log":
-        pos = np.concatenate([p.sum(axis=3, dtype=np.float64).ravel() for p in parts])
-        pos = pos[pos > 0]
-        log_scale = float(np.median(pos)) if pos.size else 1.0
-    F = np.concatenate([_features(p, codec.feature, log_scale) for p in parts])
-    del parts
-    centres = {}
-    for k in choices:
-        if min(k, len(F)) <= 1:
-            centres[k] = np.zeros((1, F.shape[1]))
-            continue
-        with cc.one_thread(), warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)  # duplicate points: fewer clusters, by design
-            km = KMeans(n_clusters=min(k, len(F)), random_state=codec.random_state, n_init=2).fit(F)
-        centres[k] = km.cluster_centers_.astype(np.float64)
-    return centres, log_scale
-
-
-def _learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample, chunk_texels, timer):
-    """Energies, weighted energies, and per cluster count its labels; the exemplars are trained
-    per count when a count is first coded (:func:`_trained`), into ``learned["trained"]``."""
-    centres, log_scale = _kmeans(src, valid_rows, codec, choices, kmeans_sample, chunk_texels, tr)
-    timer.lap("cluster")
-    scans = run.map(scan_task, [(src, a, b, tr, centres, codec.feature, log_scale) for a, b in chunks], "scan", "chunk")
-    energy = np.concatenate([s["energy"] for s in scans])
-    weighted = {w: math.fsum(s["weighted"][w] for s in scans) for w in rd.WEIGHTS}
-    labels = {}
-    for k in choices:
-        raw = np.concatenate([s["labels"][k] for s in scans])
-        # Dense labels in order of first appearance (as cluster.kmeans numbers them).
-        _, first, inv = np.unique(raw, return_index=True, return_inverse=True)
-        labels[k] = np.argsort(np.argsort(first))[inv].astype(np.int32).reshape(-1)
-    return {"energy": energy, "weighted": weighted, "labels": labels, "trained": {}}
-
-
-def _trained(learned, k, run, src, valid_rows, codec, tr, max_train, device, timer):
-    """Count ``k``'s trained exemplars (a training task per cluster), trained once per learned state."""
-    if k not in learned["trained"]:
-        lab = learned["labels"][k]
-        sample = cluster.training_sample(np.sqrt(learned["energy"]), lab, codec.train_fraction,
-                                         lambda c: np.random.default_rng([codec.random_state, 0x7A, k, c]), max_train)
-        calls = [(src, valid_rows[sample[lab[sample] == c]], tr, codec._unit_training(), codec._sizes()[1],
-                  codec.train_sparsity, codec.max_iter, codec.tol, [codec.random_state, 0xE0, k, c],
-                  device if run.local else None) for c in range(int(lab.max()) + 1)]
-        learned["trained"][k] = run.map(train_task, calls, f"train EOB ({k} clusters)", "cluster")
-        timer.lap("train")
-    return learned["trained"][k]
 
 
 def encode_memory(slf, codec, device=None, progress=None, state=None) -> bytes:
@@ -284,10 +182,10 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
     key = ("eob-train", digest, tr, choices, codec._sizes()[1], codec.train_sparsity, codec.train_fraction,
            codec.max_iter, codec.tol, codec.feature, codec._unit_training(), codec.random_state, kmeans_sample,
            max_train, chunk_texels)
-    learned, warm = cached(key, lambda: _learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample,
+    learned, warm = cached(key, lambda: learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample,
                                                chunk_texels, timer))
     trained_before = set(learned["trained"])
-    train = lambda k: _trained(learned, k, run, src, valid_rows, codec, tr, max_train, device, timer)  # noqa: E731
+    train = lambda k: trained(learned, k, run, src, valid_rows, codec, tr, max_train, device, timer)  # noqa: E731
     enc = _Encoder(run, src, chunks, codec, learned, tr, rounds, header, geo, timer)
     spec, noise_from = _noise_spec(codec, src.has_variance)
     if state is not None and state.same not in (None, (state.key(codec), key)):
