@@ -15,9 +15,12 @@ A target out of reach (beyond what the knob's range can make, or inside a step o
 a RuntimeWarning, or with ``strict=True`` a ValueError, that names why: the smallest (largest)
 file the codec makes, or the two sizes the target falls between.
 
-A codec may offer a second knob, ``rate_knob2(slf)`` (same tuple), searched from the largest file
-under the budget when the first knob found none within the tolerance (EOB: its noise support's
-kappa, so the support's ceiling moves with the budget), and ``rate_trials(slf, device)``, a
+A codec may offer a second knob, ``rate_knob2(slf)`` (same tuple), searched with ``fill=True``
+from the largest file under the budget when the first knob found none within the tolerance (EOB:
+its noise support's kappa, so the support's ceiling moves with the budget). Not by default: what
+the second knob adds is fidelity to the noisy input, not to the scene (EOB on builtin:spheres at
+20:1, SNR against a 512-spp capture: the plane 31.3 dB in its capped file of -37 %, 23.9 dB filled;
+``tools/bench_images.py``), so a budget is a cap, met or under; and ``rate_trials(slf, device)``, a
 context manager whose ``encode(codec)`` makes the trials' files reusing what they share.
 
 The search: start at the codec's own value, extrapolate (secant on log size) until the target
@@ -186,13 +189,14 @@ def _miss(codec, trials, target, rel_tol, knobs):
             f"{at(hi)} (no value in between came within {100 * rel_tol:g} % in {len(trials)} trials)")
 
 
-def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None, strict=False):
+def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device=None, strict=False, fill=False):
     """Encode ``slf`` with ``codec``'s rate knob tuned so the file is within ``rel_tol`` of
     ``target_bytes``. -> (bytes, codec used, trials). If no knob value lands within the tolerance
     (target beyond the knob's range, or a step of the size larger than the tolerance), the nearest
     trial under the target is returned (the nearest over it if none is) and a RuntimeWarning says
     why (the smallest or largest file the codec makes, or the sizes the target falls between);
-    with ``strict`` a ValueError does."""
+    with ``strict`` a ValueError does. ``fill``: search the codec's second knob too (see the
+    module) where the first finds no file within the tolerance."""
     slf = as_slf(slf)
     check_number("target_bytes", target_bytes, 1)
     check_number("rel_tol", rel_tol, 0.0, 1.0, lo_open=True)
@@ -208,7 +212,7 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
         results = list(_search(codec, slf, measure, accept, max_trials, runner, trials).values())
         second = codec.rate_knob2(slf) if hasattr(codec, "rate_knob2") else None
         below = [r for r in results if trials[r[3]]["bytes"] < target_bytes]
-        if second is not None and below and not any(accept(math.log(t["bytes"] / target_bytes)) for t in trials):
+        if fill and second is not None and below and not any(accept(math.log(t["bytes"] / target_bytes)) for t in trials):
             # No file within the tolerance: every file under the budget (the first knob's
             # ceiling), or the budget inside a jump of its sizes (EOB: a count or a bases' step
             # changed). The largest file under the budget is what the second stage starts from

@@ -97,7 +97,7 @@ def test_every_codec_within_two_percent_on_the_builtin_scene(runtime, mitsuba_ex
         assert abs(len(data) / target - 1) <= 0.02, (name, [t["bytes"] for t in trials])
     # With the support the tolerance's largest file (the denoised one) is under this budget: the
     # second stage lowers kappa until the budget is met.
-    data, used, trials = rate.encode_to_size(eob(), slf, target, rel_tol=0.02, strict=True)
+    data, used, trials = rate.encode_to_size(eob(), slf, target, rel_tol=0.02, strict=True, fill=True)
     assert abs(len(data) / target - 1) <= 0.02 and used.noise_kappa < eob().noise_kappa
     lo = rate.rate_knob(eob(), slf)[1]
     first = [t for t in trials if t["noise_kappa"] == eob().noise_kappa]
@@ -105,6 +105,11 @@ def test_every_codec_within_two_percent_on_the_builtin_scene(runtime, mitsuba_ex
     # The premise: the tolerance alone (down to its range's end) falls short of the budget.
     assert edge["tolerance"] == pytest.approx(lo) and edge["bytes"] < target / 1.02, trials
     assert used.encode(slf, progress=False) == data
+    # Without fill the budget is a cap: the tolerance's largest file, kappa untouched, a warning.
+    with pytest.warns(RuntimeWarning, match=r"the largest file it makes is \d+ bytes"):
+        capped, c2, t2 = rate.encode_to_size(eob(), slf, target, rel_tol=0.02)
+    assert len(capped) == edge["bytes"] and all(t["noise_kappa"] == eob().noise_kappa for t in t2)
+    assert c2.noise_kappa == eob().noise_kappa
 
 
 def test_a_byte_budget_trains_once_per_cluster_count(runtime, monkeypatch):
@@ -170,7 +175,8 @@ def test_noise_support_reaches_every_budget_from_5_to_200(runtime):
     capped = 0
     for ratio in RATIOS_5_200:
         target = noisy.nbytes // ratio
-        data, used, trials = rate.encode_to_size(slfcl.EOBCodec(**kw), noisy, target, rel_tol=0.02, strict=True)
+        data, used, trials = rate.encode_to_size(slfcl.EOBCodec(**kw), noisy, target, rel_tol=0.02, strict=True,
+                                                 fill=True)
         assert abs(len(data) / target - 1) <= 0.02, (ratio, [(t["tolerance"], t["noise_kappa"], t["bytes"]) for t in trials])
         assert used.encode(noisy, progress=False) == data
         capped += used.noise_kappa < kw.get("noise_kappa", slfcl.EOBCodec().noise_kappa)
