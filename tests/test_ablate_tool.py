@@ -67,11 +67,13 @@ def test_ablate_eob_prints_what_the_library_computes(pair, capsys):
     tool = _tool()
     assert tool.main(["--input", str(tmp / "in.exr"), "--converged", str(tmp / "conv.exr"), "--ratios", "10",
                       "--vary", "noise_kappa=0", "--vary", "unit=0", "--vary", "max_train=9",
+                      "--vary", "noise_kappa=0+unit=0",
                       "--baselines", "cpca", "-q"]) == 0
     assert (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training) == saved
     printed = _rows(capsys.readouterr().out)
     assert set(printed) == {("a", "-", "input"), *(("a", "10:1", v) for v in
-                            ("eob", "eob noise_kappa=0", "eob unit=0", "eob max_train=9", "cpca"))}
+                            ("eob", "eob noise_kappa=0", "eob unit=0", "eob max_train=9",
+                             "eob noise_kappa=0+unit=0", "cpca"))}
     s, c = noisy["a"], clean["a"]
     m = c.mask & s.mask
     assert np.array_equal(m, c.mask)
@@ -103,6 +105,8 @@ def test_ablate_eob_prints_what_the_library_computes(pair, capsys):
                            lambda mp: mp.setattr(eob_codec.EOBCodec, "_unit_training", lambda self: False)),
             "train9": check("eob max_train=9", get_codec({"id": "eob", **small["eob"]}),
                             lambda mp: mp.setattr(encoder, "MAX_TRAIN", 9)),
+            "both": check("eob noise_kappa=0+unit=0", get_codec({"id": "eob", **small["eob"], "noise_kappa": 0.0}),
+                          lambda mp: mp.setattr(eob_codec.EOBCodec, "_unit_training", lambda self: False)),
             "cpca": check("cpca", get_codec({"id": "cpca", **small["cpca"], **judge.KNOWLEDGE["cpca"]}))}
     # The variant changes the file (else the row would not be a variant), and d_best is the
     # difference to the one baseline's SNR.
@@ -116,7 +120,8 @@ def test_ablate_eob_prints_what_the_library_computes(pair, capsys):
 def test_ablate_eob_refuses_bad_arguments(pair, capsys):
     tmp, *_ = pair
     tool = _tool()
-    for bad in (["--vary", "noise_kappa"], ["--ratios", "0.5"], ["--peak", "0"]):
+    for bad in (["--vary", "noise_kappa"], ["--vary", "unit=0+noise_kappa"], ["--vary", "unit=0+noise_kappa=1,2"],
+                ["--vary", "unit=0+unit=1"], ["--ratios", "0.5"], ["--peak", "0"]):
         with pytest.raises(SystemExit) as e:
             tool.main(["--input", str(tmp / "in.exr"), "--converged", str(tmp / "conv.exr"), *bad])
         assert e.value.code == 2, bad
@@ -124,3 +129,10 @@ def test_ablate_eob_refuses_bad_arguments(pair, capsys):
         tool.main(["--input", str(tmp / "in.exr"), "--converged", str(tmp / "conv.exr"), "--objects", "zz"])
     with pytest.raises(SystemExit, match="go together"):
         tool.main(["--input", str(tmp / "in.exr")])
+
+
+def test_parse_vary_gives_one_row_per_value_and_one_per_combination():
+    tool = _tool()
+    assert tool.parse_vary(["noise_kappa=1,2.5", "basis_dtype=float16+unit=0", "prune=False"]) == [
+        ("eob noise_kappa=1", {"noise_kappa": 1}), ("eob noise_kappa=2.5", {"noise_kappa": 2.5}),
+        ("eob basis_dtype=float16+unit=0", {"basis_dtype": "float16", "unit": 0}), ("eob prune=False", {"prune": False})]

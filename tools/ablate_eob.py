@@ -19,9 +19,9 @@ it (:func:`slfcl.rate.encode_to_size`, within --rel-tol), decoded, and measured:
 
 A row "input" gives the uncompressed input's SNR (its noise), the ceiling no codec is judged
 above by much. Variants (--vary NAME=v1,v2,..., repeatable; one row per value, every other
-setting at EOB's defaults as slfcl report uses them) are EOB's constructor parameters (noise_kappa,
-n_exemplars, train_sparsity, n_clusters, gamma, max_iter, train_fraction, basis_dtype, ...) and
-four settings of the pipeline the constructor does not take:
+setting at EOB's defaults as slfcl report uses them; NAME=v+NAME2=w: one row with both) are EOB's
+constructor parameters (noise_kappa, n_exemplars, train_sparsity, n_clusters, gamma, max_iter,
+train_fraction, basis_dtype, ...) and four settings of the pipeline the constructor does not take:
 
   max_train=N     at most N training HRDFs per cluster (slfcl.eob.encoder.MAX_TRAIN)
   basis_share=F   the bases' share of the error budget (slfcl.eob.quant.BASIS_SHARE)
@@ -67,14 +67,21 @@ def parse_value(text):
 
 
 def parse_vary(specs) -> list:
-    """[(label, {parameter: value})] from "NAME=v1,v2" specs, in order."""
+    """[(label, {parameter: value})] from "NAME=v1,v2" specs (one variant per value) and
+    "NAME=v+NAME2=w" specs (one variant with both settings: what two changes do together), in order."""
     out = []
     for spec in specs or []:
-        name, sep, values = spec.partition("=")
-        if not sep or not name or not values:
-            raise ValueError(f"--vary takes NAME=v1,v2,..., got {spec!r}")
-        for v in values.split(","):
-            out.append((f"eob {name}={v}", {name: parse_value(v)}))
+        parts = [p.partition("=") for p in spec.split("+")]
+        if any(not sep or not name or not values for name, sep, values in parts):
+            raise ValueError(f"--vary takes NAME=v1,v2,... or NAME=v+NAME2=w, got {spec!r}")
+        if len(parts) == 1:
+            name, _, values = parts[0]
+            out += [(f"eob {name}={v}", {name: parse_value(v)}) for v in values.split(",")]
+            continue
+        names = [name for name, _, _ in parts]
+        if any("," in values for _, _, values in parts) or len(set(names)) < len(names):
+            raise ValueError(f"--vary: a combined variant takes one value per setting, each setting once, got {spec!r}")
+        out.append((f"eob {spec}", {name: parse_value(values) for name, _, values in parts}))
     return out
 
 
@@ -220,7 +227,8 @@ def main(argv=None) -> int:
     ap.add_argument("--converged", help="SLF file of the converged reference of the same objects")
     ap.add_argument("--objects", default="", help="comma-separated objects (default: all)")
     ap.add_argument("--ratios", default="20,50", help="comma-separated compression ratios")
-    ap.add_argument("--vary", action="append", help="NAME=v1,v2,...: EOB variants, one setting changed (repeatable)")
+    ap.add_argument("--vary", action="append",
+                    help="NAME=v1,v2,...: EOB variants, one setting changed; NAME=v+NAME2=w: both (repeatable)")
     ap.add_argument("--baselines", default="cpca,ksvd", help="comma-separated baselines at equal knowledge ('' for none)")
     ap.add_argument("--rel-tol", type=float, default=0.02, help="rate control's tolerance on the size")
     ap.add_argument("--peak", type=float, default=0.05, help="the lobe peaks' share of the cells for peak%%")
