@@ -34,6 +34,8 @@ transfer and the capture's variance, as bench_images gives them).
 Usage: python tools/ablate_eob.py [--scene spheres] [--cache .bench_cache] [--ref-spp 512]
          [--objects sphere] [--ratios 20,50] [--vary noise_kappa=0,1,2,8] [--vary unit=0]
          [--baselines cpca,ksvd] [--input in.exr --converged conv.exr] [--json out.json]
+
+As a script it imports the slfcl the environment installs; PYTHONPATH=. measures this checkout's.
 """
 import argparse
 import contextlib
