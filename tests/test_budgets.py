@@ -134,7 +134,7 @@ def test_pruning_never_adds_bytes_or_cost_at_a_step(runtime, slf):
     X = slf.radiance[slf.mask].reshape(slf.n_valid, -1).astype(np.float64)
     D = X.shape[1]
     codec = KSVDCodec(n_atoms=24, ksvd_iter=1)
-    _, paths = codec._dictionary(X, data_key(slf.radiance[slf.mask]))
+    _, paths, _ = codec._dictionary(X, data_key(slf.radiance[slf.mask]))
     A = max(paths)
     R, order = paths[A]
     pruned = codec._planner(R, order, A, D)
