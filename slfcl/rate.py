@@ -78,12 +78,14 @@ def _trials(codec, slf, device):
     return own(slf, device) if own is not None else _Plain(slf, device)
 
 
-def _search(codec, slf, measure, accept, max_trials, runner, trials, knob=None, known=None):
+def _search(codec, slf, measure, accept, max_trials, runner, trials, knob=None, known=None, log_size=False):
     """Find a knob value v with accept(g(v)), g = measure(data) increasing with the file size.
 
     Appends to ``trials``; -> {s: (g, data, codec, trial index)}. ``measure(data, codec)`` returns
     (g, extra fields); ``knob`` (default: the codec's rate knob) is the parameter searched;
-    ``known``: the (g, data, codec, trial index) of ``codec`` itself, a trial already made."""
+    ``known``: the (g, data, codec, trial index) of ``codec`` itself, a trial already made;
+    ``log_size``: g is log(bytes / target), so a linear knob's first step can take the bytes as
+    proportional to the knob's distance from the bottom of its range (bits per value)."""
     name, lo, hi, scale, decreasing = rate_knob(codec, slf) if knob is None else knob
     others = [k for k in _knob_names(codec) if k != name]
     fwd = (lambda v: math.log(v)) if scale == "log" else (lambda v: v)
@@ -146,6 +148,12 @@ def _search(codec, slf, measure, accept, max_trials, runner, trials, knob=None, 
         edge = s_hi if g < 0 else s_lo
         if s == edge:
             break                                # the target lies beyond the knob's range
+        if len(pts) == 1 and scale == "linear" and log_size and s - s_lo > 1e-9 * max(1.0, abs(s)):
+            # Bytes ~ (s - s_lo). The generic step below takes a linear knob from a file too large
+            # to the bottom of its range (bits 0: K-SVD's 1 248-byte file), and regula falsi then
+            # crawls back from that far end (6-9 trials at 30-100:1 in slfcl report).
+            s, g = run(s_lo + (s - s_lo) * math.exp(-g))
+            continue
         if len(pts) >= 2:
             (k1, g1), (k2, g2_) = (pts[-2:] if g < 0 else pts[:2])
             slope = (g2_ - g1) / (k2 - k1) if k2 != k1 and g2_ != g1 else 0.0
@@ -209,7 +217,7 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
     accept = lambda g: abs(math.expm1(g)) <= rel_tol    # noqa: E731
     trials = []
     with _trials(codec, slf, device) as runner:
-        results = list(_search(codec, slf, measure, accept, max_trials, runner, trials).values())
+        results = list(_search(codec, slf, measure, accept, max_trials, runner, trials, log_size=True).values())
         second = codec.rate_knob2(slf) if hasattr(codec, "rate_knob2") else None
         below = [r for r in results if trials[r[3]]["bytes"] < target_bytes]
         if fill and second is not None and below and not any(accept(math.log(t["bytes"] / target_bytes)) for t in trials):
@@ -218,7 +226,7 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
             # changed). The largest file under the budget is what the second stage starts from
             # (EOB: its noise support's kappa lowered, fewer positions left out, a larger file).
             top = max(below, key=lambda r: trials[r[3]]["bytes"])
-            more = _search(top[2], slf, measure, accept, max_trials, runner, trials, second, top).values()
+            more = _search(top[2], slf, measure, accept, max_trials, runner, trials, second, top, log_size=True).values()
             results += [r for r in more if r is not top]
     # Within the tolerance: the nearest. Else a budget is a cap: the nearest file under it (one
     # over it would compare unfairly), or the nearest over it when every file is.

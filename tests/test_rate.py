@@ -181,3 +181,17 @@ def test_noise_support_reaches_every_budget_from_5_to_200(runtime):
         assert used.encode(noisy, progress=False) == data
         capped += used.noise_kappa < kw.get("noise_kappa", slfcl.EOBCodec().noise_kappa)
     assert capped >= 1       # the premise: some budget lies above what kappa's default allows
+
+
+@pytest.mark.parametrize("make", [lambda: CPCACodec(n_clusters=16), lambda: KSVDCodec(n_atoms=64, sparsity=4)])
+def test_a_linear_knob_steps_down_in_proportion_not_to_the_bottom(runtime, slf, make):
+    """From a first file too large, the bits step in proportion to the bytes: no trial at the
+    bottom of the range (bits 0, the codec's smallest file), which left regula falsi crawling
+    back from the far end (6-9 trials per budget in slfcl report)."""
+    codec = make()
+    lo = rate.rate_knob(codec, slf)[1]
+    target = slf.nbytes // 50
+    data, used, trials = rate.encode_to_size(codec, slf, target, rel_tol=0.02)
+    assert trials[0]["bytes"] > 1.2 * target                     # the premise: it starts too large
+    assert abs(len(data) / target - 1) <= 0.02 and all(t["bits"] > lo for t in trials), trials
+    assert len(trials) <= 6, [(t["bits"], t["bytes"]) for t in trials]
