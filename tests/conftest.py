@@ -131,6 +131,20 @@ def one_blas_thread():
         yield
 
 
+@pytest.fixture
+def trainings(monkeypatch):
+    """The (cluster count, cluster) of every EOB training task run while the test runs, in order
+    (read from the task's seed, [random_state, 0xE0, count, cluster])."""
+    from slfcl.eob import learn
+    calls, real = [], learn.train_task
+
+    def counted(*args, **kw):
+        calls.append(tuple(args[8][2:4]))
+        return real(*args, **kw)
+    monkeypatch.setattr(learn, "train_task", counted)
+    return calls
+
+
 # ------------------------------------------------------------------------------ G-buffers
 
 def _random_gbuffer(rng, h, w, objects):

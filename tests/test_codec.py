@@ -218,20 +218,12 @@ def test_quantise_spends_the_noise_budget(rng, nc):
     assert np.all(np.abs(back0 - val) <= 2.0 ** -14 * peak[owner][:, None] * (np.sqrt(3) if nc == 3 else 1))
 
 
-def test_rate_trials_reuse_every_cluster_counts_training(runtime, monkeypatch):
+def test_rate_trials_reuse_every_cluster_counts_training(runtime, trainings):
     """With n_clusters="auto" every cluster count's learned state is one cache entry (one entry
     per count cycled through the cache): encodes at other tolerances train only the counts their
     walk reaches that no encode before trained, each cluster once, with the bytes of a cold encode."""
     from slfcl import cache
-    from slfcl.eob import learn
-    trained = []
-    real = learn.train_task
-
-    def counted(*args, **kw):
-        trained.append(tuple(args[8][2:4]))       # its seed: [random_state, 0xE0, count, cluster]
-        return real(*args, **kw)
-
-    monkeypatch.setattr(learn, "train_task", counted)
+    trained = trainings
     s = glossy_slf(12, 12, 6, 6, seed=7)
     kw = dict(n_exemplars=2, train_sparsity=4, max_iter=2)
     tolerances = (0.017, 0.05, 0.003, 0.0005, 0.2)

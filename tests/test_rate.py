@@ -112,20 +112,12 @@ def test_every_codec_within_two_percent_on_the_builtin_scene(runtime, mitsuba_ex
     assert c2.noise_kappa == eob().noise_kappa
 
 
-def test_a_byte_budget_trains_once_per_cluster_count(runtime, monkeypatch):
+def test_a_byte_budget_trains_once_per_cluster_count(runtime, trainings):
     """Training depends on neither the tolerance, kappa nor the budget: a rate search trains each
     cluster count its trials reach once (every cluster of it once), and "auto" trains only the
     counts its walk reaches (here fewer than the five)."""
     from slfcl import cache
-    from slfcl.eob import learn
-    calls = []
-    real = learn.train_task
-
-    def counted(*args, **kw):
-        calls.append(tuple(args[8][2:4]))       # its seed: [random_state, 0xE0, count, cluster]
-        return real(*args, **kw)
-
-    monkeypatch.setattr(learn, "train_task", counted)
+    calls = trainings
     slf = glossy_slf(rows=12, cols=12, m1=6, m2=6, seed=7)     # small: few clusters pay
     codec = slfcl.EOBCodec(n_exemplars=2, train_sparsity=4, max_iter=3)    # n_clusters="auto"
     cache.clear()

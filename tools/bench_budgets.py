@@ -77,22 +77,17 @@ def main(argv=None):
     with threadpool_limits(1, "blas"):
         for name in names:
             codec = CODECS[name]()
-            for ratio in reach:
-                r = run(codec, clean, ratio, clean)
-                if "error" in r:
-                    print(f"reach {name:<5} {ratio:>4}:1 ERROR {r['error']} ({r['seconds']:.1f} s)")
-                else:
-                    snr["reach", name, ratio] = r["snr"]
-                    print(f"reach {name:<5} {ratio:>4}:1 bytes {r['bytes']:>8} ({100 * r['rel']:+6.1f} %) "
-                          f"SNR {r['snr']:6.2f} dB trials {r['trials']:>2} {r['seconds']:6.1f} s {r['warning'][:90]}")
-            for ratio in ratios:
-                r = run(codec, noisy, ratio, clean)
-                if "error" in r:
-                    print(f"converged {name:<5} {ratio:>4}:1 ERROR {r['error']}")
-                else:
-                    snr["converged", name, ratio] = r["snr"]
-                    print(f"converged {name:<5} {ratio:>4}:1 bytes {r['bytes']:>8} ({100 * r['rel']:+6.1f} %) "
-                          f"SNR_vs_clean {r['snr']:6.2f} dB {r['seconds']:6.1f} s {r['warning'][:90]}")
+            # "reach": the clean SLF coded; "converged": the noisy one coded, judged against the clean.
+            for kind, given, rs, label in (("reach", clean, reach, "SNR"), ("converged", noisy, ratios, "SNR_vs_clean")):
+                for ratio in rs:
+                    r = run(codec, given, ratio, clean)
+                    if "error" in r:
+                        print(f"{kind} {name:<5} {ratio:>4}:1 ERROR {r['error']} ({r['seconds']:.1f} s)")
+                        continue
+                    snr[kind, name, ratio] = r["snr"]
+                    trials = f"trials {r['trials']:>2} " if kind == "reach" else ""
+                    print(f"{kind} {name:<5} {ratio:>4}:1 bytes {r['bytes']:>8} ({100 * r['rel']:+6.1f} %) "
+                          f"{label} {r['snr']:6.2f} dB {trials}{r['seconds']:6.1f} s {r['warning'][:90]}")
 
     if "eob" in names:
         for kind, rs in (("reach", reach), ("converged", ratios)):
