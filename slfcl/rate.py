@@ -23,7 +23,8 @@ the second knob adds is fidelity to the noisy input, not to the scene (EOB on bu
 ``tools/bench_images.py``), so a budget is a cap, met or under; and ``rate_trials(slf, device)``, a
 context manager whose ``encode(codec)`` makes the trials' files reusing what they share.
 
-The search: start at the codec's own value, extrapolate (secant on log size) until the target
+The search: start at the codec's own value, extrapolate (secant on log size; from one trial on a
+linear knob, the bytes taken as proportional to the knob above its range's bottom) until the target
 is bracketed, then Illinois regula falsi (a bisection that converges superlinearly) until the size
 is within ``rel_tol``. The size is that of the whole file (``len(encode(slf))``). Every trial
 is recorded: knob value, bytes, relative error, seconds (and SNR for :func:`encode_to_snr`).
