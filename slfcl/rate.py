@@ -115,7 +115,7 @@ def _search(codec, slf, measure, accept, max_trials, runner, trials, knob=None, 
     a = b = None                                 # bracket: g(a) < 0 < g(b)
     if known is not None:
         results[s0] = known
-    s, g = run(s0)
+    s, g = run(s0)                               # (a known start is not encoded again)
     prev, flat = None, 0
     while len(trials) - start < max_trials and not accept(g):
         if g < 0:
@@ -219,9 +219,9 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
     trials = []
     with _trials(codec, slf, device) as runner:
         results = list(_search(codec, slf, measure, accept, max_trials, runner, trials, log_size=True).values())
-        second = codec.rate_knob2(slf) if hasattr(codec, "rate_knob2") else None
+        second = codec.rate_knob2(slf) if fill and hasattr(codec, "rate_knob2") else None
         below = [r for r in results if trials[r[3]]["bytes"] < target_bytes]
-        if fill and second is not None and below and not any(accept(math.log(t["bytes"] / target_bytes)) for t in trials):
+        if second is not None and below and not any(accept(math.log(t["bytes"] / target_bytes)) for t in trials):
             # No file within the tolerance: every file under the budget (the first knob's
             # ceiling), or the budget inside a jump of its sizes (EOB: a count or a bases' step
             # changed). The largest file under the budget is what the second stage starts from

@@ -227,9 +227,10 @@ AUTO_PATIENCE = 2
 def _counts(enc, choices, prepared) -> dict:
     """{count: (file, stats)} of the cluster counts coded, fewest clusters first: a count is
     trained and coded only until :data:`AUTO_PATIENCE` counts in a row made no smaller file than
-    the best before them ("auto": the next would pay for still more dictionaries). Every count codes to the same target, the tolerance on top of the least floor
-    of the counts coded; when a new count lowers that floor, the best file so far is coded again
-    on it, so the files compared always share one target."""
+    the best before them ("auto": the next would pay for still more dictionaries). Every count
+    codes to the same target, the tolerance on top of the least floor of the counts coded; when a
+    new count lowers that floor, the best file so far is coded again on it, so the files compared
+    always share one target."""
     preps, results, best, misses = {}, {}, None, 0
     for k in choices:
         preps[k] = prepared(k)
