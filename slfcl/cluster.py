@@ -19,7 +19,7 @@ def features(hrdf: np.ndarray, kind: str = "shape") -> np.ndarray:
     """(n, m1*m2) float32 clustering features of (n, m1, m2, C) HRDFs."""
     h = np.asarray(hrdf, np.float64).sum(axis=3).reshape(len(hrdf), -1)
     if kind == "shape":
-        f = np.sqrt(np.maximum(h, 0.0))
+        f = np.sign(h) * np.sqrt(np.abs(h))      # signed: slfcl.eob.blocks' bands
         n = np.linalg.norm(f, axis=1, keepdims=True)
         return np.divide(f, n, out=np.zeros_like(f), where=n > 0).astype(np.float32)
     if kind == "log":

@@ -119,6 +119,20 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2, runtime=None
                              profile=profile)
 
 
+def unblock(Z, P, runtime=None, profile=None):
+    """The texels of blocks from their bands: Y[k, p] = sum_q P[p, q] Z[k, q] for ``Z`` (n * b^2, D)
+    (block k's band q in row k b^2 + q) and ``P`` (b^2, b^2); (n * b^2, D) float32 in the same order."""
+    rt = get_runtime(runtime)
+    P = np.ascontiguousarray(P, np.float32)
+    bb = P.shape[0]
+    Z = np.ascontiguousarray(Z, np.float32).reshape(-1, bb, np.asarray(Z).shape[-1])
+    n, _, d = Z.shape
+    d_P = rt.to_device(P)
+    out = rt.launch_batched((("blocks.cl",), "unblock", {"BB": bb, "D": d}), n, (bb, d), np.float32,
+                            lambda s, e: (d_P, rt.to_device(Z[s:e])), work_items=d, profile=profile)
+    return out.reshape(n * bb, d)
+
+
 def vector_width(m: int) -> int:
     """The widest OpenCL vector (16, 8, 4, 2 or 1 floats) that divides a row of m floats."""
     return next(w for w in (16, 8, 4, 2, 1) if m % w == 0)

@@ -55,6 +55,19 @@ def reconstruct(U, V, exemplar, offset, coef_idx, coef_val, m1, m2):
     return out
 
 
+def unblock(Z, P):
+    """Twin of ``blocks.cl``: (n * b^2, D) float64, Y[k, p] = sum_q P[p, q] Z[k, q] per block k."""
+    P = np.asarray(P, np.float64)
+    bb = len(P)
+    Z = np.asarray(Z, np.float64).reshape(-1, bb, np.shape(Z)[-1])
+    out = np.zeros_like(Z)
+    for k in range(len(Z)):
+        for p in range(bb):
+            for q in range(bb):
+                out[k, p] += P[p, q] * Z[k, q]
+    return out.reshape(-1, Z.shape[-1])
+
+
 # Shading (shade.cl) ------------------------------------------------------------------------
 
 def footprint(objects, atlas, obj, uv):

@@ -22,7 +22,7 @@ from ..chunked import CHUNK_TEXELS, ChunkedSLF
 from ..layout import as_slf, assemble, check_choice, check_number, check_shadeable
 from ..slf import SurfaceLightField
 from ..tasks import Runner, check_target, open_client
-from . import encoder, rd
+from . import blocks, encoder, rd
 from . import format as fmt
 
 
@@ -80,6 +80,9 @@ class EOBCodec(Codec):
     basis_dtype     storage of the bases: "auto" (integers at the step the tolerance needs,
                     entropy-coded), "float16" or "float32"; coding uses the stored values
     random_state    seed: the same input and seed give identical bytes
+    block           b: code b x b blocks of neighbouring texels through a spatial basis
+                    (slfcl.eob.blocks), 1 (default): every texel alone. b > 1 needs the SLF in
+                    memory and threshold "rd"; such a file is shaded from its decoded light field
     """
 
     codec_id = "eob"
@@ -89,7 +92,7 @@ class EOBCodec(Codec):
                     cells=CellCache("eob_cells.cl", "eob_decode_cells"))
     rate_knob = ("tolerance", 1e-4, 2.0, "log", True)   # slfcl.rate: (name, lo, hi, scale, size falls as it grows)
     _params = ("n_clusters", "n_exemplars", "train_sparsity", "tolerance", "threshold", "noise", "noise_kappa",
-               "noise_floor", "noise_scale", "gamma", "weight", "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state")
+               "noise_floor", "noise_scale", "gamma", "weight", "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state", "block")
     choices = {"threshold": rd.ALLOCATIONS, "noise": noise_mod.NOISE_MODES, "weight": rd.WEIGHTS, "feature": cluster.FEATURES,
                "basis_dtype": ("auto", "float16", "float32")}
     option_types = {"n_clusters": _int_or_auto, "n_exemplars": _int_or_auto}   # for slfcl.cli.options
@@ -97,7 +100,7 @@ class EOBCodec(Codec):
     def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.017, threshold="rd",
                  noise="variance", noise_kappa=rd.SUPPORT_KAPPA, noise_floor=False, noise_scale=1.0, gamma=1 / 3,
                  weight="none", prune=True, train_fraction=0.3, max_iter=20, tol=1e-3,
-                 feature="shape", basis_dtype="auto", random_state=0):
+                 feature="shape", basis_dtype="auto", random_state=0, block=1):
         # "auto" or a number (the command line gives numbers as text)
         n_clusters, n_exemplars = (int(v) if isinstance(v, str) and v.isdigit() else v for v in (n_clusters, n_exemplars))
         if n_clusters != "auto":
@@ -126,6 +129,7 @@ class EOBCodec(Codec):
         check_choice("feature", feature, self.choices["feature"])
         check_choice("basis_dtype", basis_dtype, self.choices["basis_dtype"])
         check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
+        check_number("block", block, 1, blocks.MAX_BLOCK, integer=True)
         self.n_clusters = n_clusters if n_clusters == "auto" else int(n_clusters)
         self.n_exemplars = n_exemplars if n_exemplars == "auto" else int(n_exemplars)
         self.train_sparsity = int(train_sparsity)
@@ -133,7 +137,8 @@ class EOBCodec(Codec):
         self.noise, self.noise_scale, self.weight, self.prune = noise, float(noise_scale), weight, prune
         self.noise_kappa, self.noise_floor = float(noise_kappa), noise_floor
         self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
-        self.basis_dtype, self.random_state = basis_dtype, int(random_state)
+        self.basis_dtype, self.random_state, self.block = basis_dtype, int(random_state), int(block)
+        blocks.check(self)
 
     def _sizes(self):
         return (AUTO_CLUSTERS if self.n_clusters == "auto" else self.n_clusters,
@@ -164,7 +169,7 @@ class EOBCodec(Codec):
         """slfcl.rate's trial runner: a context manager whose ``encode(codec)`` gives
         ``codec.encode(slf)``'s bytes, the trials sharing each cluster count's prepared bases,
         noise support and projections (:class:`slfcl.eob.encoder.Trials`)."""
-        return encoder.Trials(as_slf(slf), device)
+        return blocks.Trials(slf, device) if self.block > 1 else encoder.Trials(as_slf(slf), device)
 
     def _cluster_choices(self, n_lit: int) -> tuple[int, ...]:
         """The cluster counts :meth:`encode` tries, in order."""
@@ -178,6 +183,8 @@ class EOBCodec(Codec):
     def encode(self, slf, device=None, progress=None) -> bytes:
         """The file of an SLF (the pipeline of :mod:`slfcl.eob.encoder` on one in-memory chunk;
         ``device`` trains the exemplars)."""
+        if self.block > 1:
+            return blocks.encode(slf, self, device, progress)
         return encoder.encode_memory(slf, self, device, progress)
 
     @classmethod
@@ -188,7 +195,12 @@ class EOBCodec(Codec):
         return fmt.read_codes(header, sections)
 
     @classmethod
-    def _check_bound(cls, t) -> None:
+    def shades_codes(cls, header) -> bool:
+        """Files of texels coded alone: the shader sums one texel's coefficients, not a block's."""
+        return header.get("blocks") is None
+
+    @classmethod
+    def _check_bound(cls, t, layout=None) -> None:
         """Refuse codes whose radiance could leave float32 (the decoder and the renderer alike):
         |y(x, y)| <= sum_t |U[x, r_t]| |v_t| |V[y, c_t]| <= max|U_e| max|V_e| sum_t |v_t| per
         channel, taken back through the transfer."""
@@ -204,6 +216,8 @@ class EOBCodec(Codec):
         live = count > 0
         bound = np.zeros(nv)
         bound[live] = peak_u[t["exemplar"][live]] * peak_v[t["exemplar"][live]] * total[live].max(axis=1)
+        if layout is not None:          # bounds on the bands: a texel's is sum_q |P[p, q]| band q's
+            bound = blocks.bound(bound, *layout)
         gamma, offset = t["transfer"]
         with np.errstate(over="ignore"):
             check_shadeable(t["geometry"], transfer.inverse(bound, gamma, offset))
@@ -273,10 +287,13 @@ class EOBCodec(Codec):
         t = cls.read_codes(header, sections)
         m1, m2 = t["geometry"]["shape"][1:3]
         gamma, offset = t["transfer"]
-        if gamma < 1:
-            cls._check_bound(t)
+        layout = blocks.from_file(header, sections, t["geometry"])
+        if gamma < 1 or layout is not None:
+            cls._check_bound(t, layout)
         H = kernels.reconstruct(t["U"], t["V"], t["exemplar"], t["offset"], t["idx"], t["val"], m1, m2,
                                 runtime=device)
+        if layout is not None:
+            H = blocks.unblock(H, *layout, runtime=device)
         if gamma < 1:
             H = transfer.inverse(H, gamma, offset).astype(np.float32)
         return assemble(t["geometry"], H)
@@ -302,6 +319,7 @@ def encode_chunked(source, codec=None, chunk_texels: int = CHUNK_TEXELS, workers
     the source at the same path. ``codec.stats_`` gets the encode's figures."""
     codec = EOBCodec() if codec is None else codec
     _check(codec, chunk_texels, kmeans_sample, max_train, rd_rounds)
+    blocks.check(codec, streaming=True)
     src = source if isinstance(source, ChunkedSLF) else ChunkedSLF(source)
     if not check_target(workers, scheduler, client):
         return encoder.encode_source(src, codec, Runner(None, progress), chunk_texels, kmeans_sample, max_train,

@@ -81,7 +81,8 @@ def check_task(src, a, b):
             raise ValueError(f"texel {a + i} has {('row', 'col')[k]} {int(texels[i, k])} outside the atlas {(rows, cols)}")
         Hv = H[mask]
         index = np.flatnonzero(mask) + a
-        for what, bad in (("NaN", np.isnan), ("infinite", np.isinf), ("negative", lambda x: x < 0)):
+        signed = getattr(src, "signed", False)      # slfcl.eob.blocks' bands are differences
+        for what, bad in (("NaN", np.isnan), ("infinite", np.isinf)) + (() if signed else (("negative", lambda x: x < 0),)):
             m = bad(Hv)
             if m.any():
                 i, p, q, ch = np.unravel_index(int(np.argmax(m)), m.shape)
@@ -102,10 +103,11 @@ def check_task(src, a, b):
                 "lit": int(np.count_nonzero(Hv.reshape(len(Hv), -1).any(axis=1))), "digest": h.hexdigest()}
 
 
-def encode_memory(slf, codec, device=None, progress=None, state=None) -> bytes:
+def encode_memory(slf, codec, device=None, progress=None, state=None, src=None) -> bytes:
     """EOB file bytes of an in-memory SLF: the pipeline on one chunk, in this process. ``state``:
-    a :class:`Trials` of the same SLF, whose trials reuse each other's bases and candidates."""
-    src = MemorySource(slf) if state is None else state.src
+    a :class:`Trials` of the same SLF, whose trials reuse each other's bases and candidates;
+    ``src``: a MemorySource given instead of the SLF (slfcl.eob.blocks' coded rows)."""
+    src = state.src if state is not None else src if src is not None else MemorySource(slf)
     return encode_source(src, codec, Runner(None, progress), max(src.n_texels, 1), KMEANS_SAMPLE, MAX_TRAIN,
                          RD_ROUNDS, device, state)
 
@@ -118,7 +120,7 @@ class Trials:
     the same values). Use as a context manager: leaving it lets the chunk coders go."""
 
     def __init__(self, slf, device=None):
-        self.src, self.device = MemorySource(slf), device
+        self.src, self.device = slf if isinstance(slf, MemorySource) else MemorySource(slf), device
         self.preps, self.same = {}, None
 
     def encode(self, codec) -> bytes:
