@@ -167,6 +167,9 @@ def test_damaged_block_sections_are_format_errors():
         h = {**header, "blocks": {**header["blocks"], **change}}
         with pytest.raises(FormatError):
             slfcl.decode(container.pack(h, sections))
+    old = {k: v for k, v in header.items() if k != "blocks"}       # a reader that knows no blocks
+    with pytest.raises(FormatError, match="'count' is missing"):
+        slfcl.decode(container.pack(old, sections))
     s = dict(sections)
     s.pop("block_basis")
     with pytest.raises(FormatError, match="block_basis"):
@@ -185,3 +188,18 @@ def test_block_files_are_shaded_from_their_decoded_light_field():
     assert name == "raw*"
     plain = EOBCodec(n_clusters=1, max_iter=2).encode(slf)
     assert renderer_for({"obj": plain}, {"obj": slfcl.decode(plain)})[1] == "eob"
+
+
+def test_auto_keeps_the_smallest_of_its_block_sizes():
+    slf = _object(16, 16)
+    settings = dict(tolerance=0.02, n_clusters=1, n_exemplars=2, max_iter=2)
+    files = {b: EOBCodec(block=b, **settings).encode(slf) for b in blocks.AUTO_BLOCKS}
+    auto = EOBCodec(block="auto", **settings)
+    data = auto.encode(slf)
+    assert auto.stats_["blocks_tried"] == {b: len(f) for b, f in files.items()}
+    best = min(files, key=lambda b: len(files[b]))
+    assert data == files[best] and auto.stats_["block"] == best
+    # A rate search with "auto": its trials' files are plain encodes too.
+    target = slf.nbytes // 30
+    got, used, _ = rate.encode_to_size(auto, slf, target)
+    assert abs(len(got) / target - 1) <= 0.02 and used.encode(slf) == got

@@ -43,6 +43,7 @@ from ..container import FormatError
 from ..layout import as_slf, geometry_of, section
 
 MAX_BLOCK = 8
+AUTO_BLOCKS = (1, 2, 4)       # block="auto": each coded at the tolerance, the smallest file kept
 
 
 def layout(texels: np.ndarray, atlas_shape, b: int) -> tuple[np.ndarray, np.ndarray]:
@@ -156,7 +157,7 @@ class _Rows:
 
 
 def check(codec, streaming: bool = False) -> None:
-    """ValueError where a codec's settings cannot code blocks (b > 1)."""
+    """ValueError where a codec's settings cannot code blocks (b > 1 or "auto")."""
     if codec.block == 1:
         return
     if streaming:
@@ -209,6 +210,7 @@ def rewrap(data: bytes, slf, codec, prep) -> bytes:
         header["transfer"] = transfer.to_header(gamma, offset)
     header["blocks"] = {"size": codec.block, "count": int(len(prep["members"]))}
     sections.update(geo_sections)
+    sections["band_count"] = sections.pop("count")      # format.read_codes says why
     sections["block_basis"] = prep["P"]
     return container.pack(header, sections)
 
@@ -237,39 +239,62 @@ def from_file(header: dict, sections: dict, geometry: dict):
     return members, alone, P
 
 
-def encode(slf, codec, device=None, progress=None, state=None) -> bytes:
-    """The file of an SLF coded in blocks (codec.block > 1): its coded rows through the 2D
-    pipeline (at gamma 1: they are in the transfer's domain already), the file rewrapped.
-    ``state``: a :class:`Trials` of the same SLF."""
-    from . import encoder
-    check(codec)
-    prep = state.prepared(codec) if state is not None else prepare(slf, codec)
+def _with_block(codec, b: int):
     config = codec.get_config()
     config.pop("id", None)
-    inner = type(codec)(**{**config, "gamma": 1.0, "block": 1})
-    data = encoder.encode_memory(None, inner, device, progress, state.inner if state is not None else None,
-                                 src=prep["rows"])
-    codec.stats_ = {**inner.stats_, "block": codec.block, "blocks": int(len(prep["members"])),
-                    "alone": int(len(prep["alone"])), "raw_bytes": as_slf(slf).nbytes}
-    return rewrap(data, slf, codec, prep)
+    return type(codec)(**{**config, "block": b})
+
+
+def encode(slf, codec, device=None, progress=None, state=None) -> bytes:
+    """The file of an SLF at ``codec.block`` (b > 1: its coded rows through the 2D pipeline at
+    gamma 1, they are in the transfer's domain already, the file rewrapped; "auto": each of
+    :data:`AUTO_BLOCKS` at the tolerance, the smallest file kept). ``state``: a :class:`Trials`
+    of the same SLF."""
+    from . import encoder
+    check(codec)
+    slf = as_slf(slf) if state is None else state.slf
+    best, tried = None, {}
+    for b in (AUTO_BLOCKS if codec.block == "auto" else (codec.block,)):
+        one = _with_block(codec, b) if codec.block == "auto" else codec
+        if b == 1:
+            data = encoder.encode_memory(slf, one, device, progress, state.plain() if state is not None else None)
+        else:
+            prep = state.prepared(one) if state is not None else prepare(slf, one)
+            inner = _with_block(one, 1)
+            inner.gamma = 1.0
+            data = encoder.encode_memory(None, inner, device, progress,
+                                         state.inners[prep["key"]] if state is not None else None, src=prep["rows"])
+            one.stats_ = {**inner.stats_, "blocks": int(len(prep["members"])), "alone": int(len(prep["alone"])),
+                          "raw_bytes": slf.nbytes}
+            data = rewrap(data, slf, one, prep)
+        tried[b] = len(data)
+        if best is None or len(data) < len(best[0]):
+            best = (data, one.stats_)
+    codec.stats_ = {**best[1], "block": min(tried, key=tried.get), "blocks_tried": tried}
+    return best[0]
 
 
 class Trials:
-    """A rate search's shared state for a codec with blocks: the coded rows made once, the 2D
-    pipeline's :class:`slfcl.eob.encoder.Trials` over them."""
+    """A rate search's shared state for a codec with blocks (or "auto"): per block size the coded
+    rows made once and the 2D pipeline's :class:`slfcl.eob.encoder.Trials` over them (b = 1:
+    over the SLF itself)."""
 
     def __init__(self, slf, device=None):
-        self.slf, self.device, self.prep, self.inner = as_slf(slf), device, None, None
+        self.slf, self.device, self.preps, self.inners = as_slf(slf), device, {}, {}
 
     def prepared(self, codec) -> dict:
         from . import encoder
         key = (codec.block, codec.gamma, codec.noise)
-        if self.prep is None:
-            self.prep = prepare(self.slf, codec)
-            self.inner = encoder.Trials(self.prep["rows"], self.device)
-        elif self.prep["key"] != key:
-            raise ValueError("a Trials serves one SLF and one codec configuration (but its rate knobs)")
-        return self.prep
+        if key not in self.preps:
+            self.preps[key] = prepare(self.slf, codec)
+            self.inners[key] = encoder.Trials(self.preps[key]["rows"], self.device)
+        return self.preps[key]
+
+    def plain(self):
+        from . import encoder
+        if 1 not in self.inners:
+            self.inners[1] = encoder.Trials(self.slf, self.device)
+        return self.inners[1]
 
     def encode(self, codec) -> bytes:
         return encode(self.slf, codec, self.device, False, self)
@@ -278,5 +303,5 @@ class Trials:
         return self
 
     def __exit__(self, *exc):
-        if self.inner is not None:
-            self.inner.__exit__(*exc)
+        for inner in self.inners.values():
+            inner.__exit__(*exc)

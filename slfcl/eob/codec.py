@@ -81,8 +81,9 @@ class EOBCodec(Codec):
                     entropy-coded), "float16" or "float32"; coding uses the stored values
     random_state    seed: the same input and seed give identical bytes
     block           b: code b x b blocks of neighbouring texels through a spatial basis
-                    (slfcl.eob.blocks), 1 (default): every texel alone. b > 1 needs the SLF in
-                    memory and threshold "rd"; such a file is shaded from its decoded light field
+                    (slfcl.eob.blocks), 1 (default): every texel alone; "auto": 1, 2 and 4 coded
+                    at the tolerance, the smallest file kept. b > 1 needs the SLF in memory and
+                    threshold "rd"; such a file is shaded from its decoded light field
     """
 
     codec_id = "eob"
@@ -95,7 +96,7 @@ class EOBCodec(Codec):
                "noise_floor", "noise_scale", "gamma", "weight", "prune", "train_fraction", "max_iter", "tol", "feature", "basis_dtype", "random_state", "block")
     choices = {"threshold": rd.ALLOCATIONS, "noise": noise_mod.NOISE_MODES, "weight": rd.WEIGHTS, "feature": cluster.FEATURES,
                "basis_dtype": ("auto", "float16", "float32")}
-    option_types = {"n_clusters": _int_or_auto, "n_exemplars": _int_or_auto}   # for slfcl.cli.options
+    option_types = {"n_clusters": _int_or_auto, "n_exemplars": _int_or_auto, "block": _int_or_auto}   # for slfcl.cli.options
 
     def __init__(self, n_clusters="auto", n_exemplars="auto", train_sparsity=16, tolerance=0.017, threshold="rd",
                  noise="variance", noise_kappa=rd.SUPPORT_KAPPA, noise_floor=False, noise_scale=1.0, gamma=1 / 3,
@@ -129,7 +130,9 @@ class EOBCodec(Codec):
         check_choice("feature", feature, self.choices["feature"])
         check_choice("basis_dtype", basis_dtype, self.choices["basis_dtype"])
         check_number("random_state", random_state, 0, 2 ** 32 - 1, integer=True)
-        check_number("block", block, 1, blocks.MAX_BLOCK, integer=True)
+        block = int(block) if isinstance(block, str) and block.isdigit() else block
+        if block != "auto":
+            check_number("block", block, 1, blocks.MAX_BLOCK, integer=True)
         self.n_clusters = n_clusters if n_clusters == "auto" else int(n_clusters)
         self.n_exemplars = n_exemplars if n_exemplars == "auto" else int(n_exemplars)
         self.train_sparsity = int(train_sparsity)
@@ -137,7 +140,8 @@ class EOBCodec(Codec):
         self.noise, self.noise_scale, self.weight, self.prune = noise, float(noise_scale), weight, prune
         self.noise_kappa, self.noise_floor = float(noise_kappa), noise_floor
         self.max_iter, self.tol, self.feature = int(max_iter), float(tol), feature
-        self.basis_dtype, self.random_state, self.block = basis_dtype, int(random_state), int(block)
+        self.basis_dtype, self.random_state, self.block = basis_dtype, int(random_state), \
+            block if block == "auto" else int(block)
         blocks.check(self)
 
     def _sizes(self):
@@ -169,7 +173,7 @@ class EOBCodec(Codec):
         """slfcl.rate's trial runner: a context manager whose ``encode(codec)`` gives
         ``codec.encode(slf)``'s bytes, the trials sharing each cluster count's prepared bases,
         noise support and projections (:class:`slfcl.eob.encoder.Trials`)."""
-        return blocks.Trials(slf, device) if self.block > 1 else encoder.Trials(as_slf(slf), device)
+        return encoder.Trials(as_slf(slf), device) if self.block == 1 else blocks.Trials(slf, device)
 
     def _cluster_choices(self, n_lit: int) -> tuple[int, ...]:
         """The cluster counts :meth:`encode` tries, in order."""
@@ -183,7 +187,7 @@ class EOBCodec(Codec):
     def encode(self, slf, device=None, progress=None) -> bytes:
         """The file of an SLF (the pipeline of :mod:`slfcl.eob.encoder` on one in-memory chunk;
         ``device`` trains the exemplars)."""
-        if self.block > 1:
+        if self.block != 1:
             return blocks.encode(slf, self, device, progress)
         return encoder.encode_memory(slf, self, device, progress)
 

@@ -303,13 +303,16 @@ def read_coefficients(sections: dict, count, exemplar, mm: int, c: int, section,
 def read_codes(header, sections) -> dict:
     """The checked tables of an EOB file: geometry, bases U, V (float32), and per valid texel
     its exemplar, coefficient offsets, packed indices and dequantised values (float32)."""
-    geo = geometry_from(header, sections, per_texel="count")
+    # A file of blocks (slfcl.eob.blocks) names its counts band_count: a reader that knows no
+    # blocks refuses it ("section 'count' is missing") instead of decoding bands as texels.
+    count_name = "band_count" if "blocks" in header else "count"
+    geo = geometry_from(header, sections, per_texel=count_name)
     n, m1, m2, c = geo["shape"]
     nv = int(geo["mask"].sum())
     U, V = read_bases(sections, m1, m2, section, FormatError)
     E = U.shape[0]
     exemplar = section(sections, "exemplar", np.uint16, (nv,))
-    count = section(sections, "count", np.uint32, (nv,))
+    count = section(sections, count_name, np.uint32, (nv,))
     step = section(sections, "step", np.int16, (nv,))
     if np.any(count > m1 * m2):
         raise FormatError(f"a texel claims more than m1*m2 = {m1 * m2} coefficients")
