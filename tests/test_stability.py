@@ -444,7 +444,7 @@ def _clang():
 def _programs():
     """Every program slfcl builds, as (files, defines), with the specialisations the code makes:
     project.cl's key widths with and without coefficients, reconstruct.cl's row widths, the
-    baselines' decoders, each registered codec's (and the raw SLF's) shader and cell-cache decode
+    blocks' decode, the baselines' decoders, each registered codec's (and the raw SLF's) shader and cell-cache decode
     pass, for one and three channels."""
     import slfcl.baselines  # noqa: F401  (registers the baseline codecs)
     from slfcl import codecs, render
@@ -453,6 +453,7 @@ def _programs():
     progs += [(("reconstruct.cl",), kernels.defines(8, m2, nc, VW=kernels.vector_width(m2)))
               for m2 in (64, 16, 8, 4, 6, 5) for nc in (1, 3)]
     progs += [((f,), kernels.defines(16, 16, 3)) for f in ("cpca.cl", "ksvd.cl", "sh.cl")]
+    progs += [(("blocks.cl",), {"BB": bb, "D": 768}) for bb in (4, 9, 16)]      # slfcl.eob.blocks' decode
     for cls in [render.RawSLF, *codecs._REGISTRY.values()]:
         shader = getattr(cls, "shader", None)
         if shader is None:
