@@ -151,6 +151,25 @@ def test_bench_budgets_prints_what_rate_and_metrics_compute(capsys):
         assert d == f"{got[kind, 'eob'] - got[kind, other]:+.2f}", (other, kind)
 
 
+def test_bench_budgets_gives_every_codec_the_transfer_and_eob_its_settings(capsys):
+    import slfcl
+    from slfcl.baselines import CPCACodec
+    from slfcl.eob import EOBCodec
+    from slfcl.synthetic import glossy_slf
+    tool = _tool("bench_budgets")
+    tool.main(["--texels", "8", "--codecs", "eob,cpca", "--reach", "10", "--ratios", "", "--gamma", "1",
+               "--eob", "block=2,n_clusters=1"])
+    text = capsys.readouterr().out
+    eob, cpca = EOBCodec(gamma=1.0, block=2, n_clusters=1), CPCACodec(gamma=1.0)
+    assert f"eob: {eob!r}" in text and f"cpca: {cpca!r}" in text
+    clean = glossy_slf(8, 8, 16, 16, seed=0)
+    for name, codec in (("eob", eob), ("cpca", cpca)):
+        data, _, _ = rate.encode_to_size(codec, clean, clean.nbytes // 10)
+        assert re.search(rf"^reach {name} +10:1 bytes +{len(data)} ", text, flags=re.M), name
+    with pytest.raises(SystemExit):
+        tool.main(["--eob", "block=9"])
+
+
 @pytest.mark.parametrize("mode", [["--tolerance", "0.03"], ["--snr", "30"]])
 def test_bench_codec_prints_what_the_codec_makes(capsys, mode):
     import slfcl
