@@ -114,6 +114,21 @@ def test_bench_images_prints_what_judge_computes(small_world, capsys, tmp_path):
                            rtol=0, atol=1e-9)
 
 
+def test_bench_images_hands_a_codec_its_settings(small_world, capsys, tmp_path):
+    tool = _tool("bench_images")
+    out_json = tmp_path / "out.json"
+    assert tool.main(["--scenes", "spheres", "--ratios", "10", "--codecs", "eob", "--set", "eob.block=2", "--repeat",
+                      "1", "-q", "--spp", "4", "--ref-spp", "64", "--cache", str(tmp_path), "--json", str(out_json)]) == 0
+    rows = json.loads(out_json.read_text())["builtin:spheres raw"]["rows"]
+    eob = [r for r in rows if r["codec"] == "eob"]
+    assert len(eob) == 1 and not eob[0]["status"].startswith("failed"), eob
+    # The judge's knowledge stays (gamma 1/3), the setting is added; a file of blocks shades decoded.
+    assert all(c["block"] == 2 and abs(c["gamma"] - 1 / 3) < 1e-12 for c in eob[0]["config"].values())
+    assert eob[0]["shader"] == "raw*"
+    with pytest.raises(SystemExit):
+        tool.main(["--set", "block=2"])
+
+
 def test_bench_budgets_prints_what_rate_and_metrics_compute(capsys):
     import slfcl
     from threadpoolctl import threadpool_limits
@@ -158,7 +173,7 @@ def test_bench_budgets_gives_every_codec_the_transfer_and_eob_its_settings(capsy
     from slfcl.synthetic import glossy_slf
     tool = _tool("bench_budgets")
     tool.main(["--texels", "8", "--codecs", "eob,cpca", "--reach", "10", "--ratios", "", "--gamma", "1",
-               "--eob", "block=2,n_clusters=1"])
+               "--set", "eob.block=2", "--set", "eob.n_clusters=1"])
     text = capsys.readouterr().out
     eob, cpca = EOBCodec(gamma=1.0, block=2, n_clusters=1), CPCACodec(gamma=1.0)
     assert f"eob: {eob!r}" in text and f"cpca: {cpca!r}" in text
@@ -167,7 +182,7 @@ def test_bench_budgets_gives_every_codec_the_transfer_and_eob_its_settings(capsy
         data, _, _ = rate.encode_to_size(codec, clean, clean.nbytes // 10)
         assert re.search(rf"^reach {name} +10:1 bytes +{len(data)} ", text, flags=re.M), name
     with pytest.raises(SystemExit):
-        tool.main(["--eob", "block=9"])
+        tool.main(["--set", "eob.block=9"])
 
 
 @pytest.mark.parametrize("mode", [["--tolerance", "0.03"], ["--snr", "30"]])

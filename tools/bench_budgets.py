@@ -19,11 +19,12 @@ Issue 26's clean comparison (EOB >= CPCA + 1 dB at 30, 100 and 200:1):
     python tools/bench_budgets.py --texels 64 --codecs eob,cpca --reach 30,100,200 --ratios ""
 
 Equal knowledge: ``--gamma G`` gives every codec that takes a transfer the same one (default:
-each its own, EOB 1/3 and the others 1, while SNR is measured on linear radiance); ``--eob k=v,..``
-sets EOB's parameters (``--eob block=4``: blocks of texels, slfcl.eob.blocks).
+each its own, EOB 1/3 and the others 1, while SNR is measured on linear radiance); ``--set
+CODEC.PARAMETER=VALUE`` (repeatable, as ``slfcl report --set``) sets a codec's parameter
+(``--set eob.block=4``: blocks of texels, slfcl.eob.blocks).
 
 Usage: python tools/bench_budgets.py [--texels 32] [--noise 0.1] [--codecs eob,cpca,sh,ksvd]
-         [--gamma 1] [--eob block=4]
+         [--gamma 1] [--set eob.block=4]
 """
 import argparse
 import time
@@ -35,6 +36,7 @@ from threadpoolctl import threadpool_limits
 import slfcl
 from slfcl import metrics, rate
 from slfcl.baselines import CPCACodec, KSVDCodec, SHCodec
+from slfcl.cli.report import parse_set
 from slfcl.eob import EOBCodec
 from slfcl.synthetic import glossy_slf
 
@@ -56,15 +58,6 @@ def run(codec, slf, ratio, ref):
             "seconds": time.perf_counter() - t, "warning": "; ".join(str(x.message) for x in w)}
 
 
-def _value(text):
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return {"True": True, "False": False}.get(text, text)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--texels", type=int, default=32)
@@ -74,17 +67,22 @@ def main(argv=None):
     ap.add_argument("--ratios", default="10,20,50,100")
     ap.add_argument("--skip-reach", action="store_true")
     ap.add_argument("--gamma", type=float, default=None, help="the transfer of every codec that takes one")
-    ap.add_argument("--eob", default="", help="EOB's parameters, k=v,... (values as the command line takes them)")
+    ap.add_argument("--set", action="append", default=[], metavar="CODEC.PARAMETER=VALUE",
+                    help="a codec's parameter (repeatable)")
     a = ap.parse_args(argv)
     names = [c.strip() for c in a.codecs.split(",") if c.strip()]
     unknown = sorted(set(names) - set(CODECS))
     if unknown:
         ap.error(f"unknown codecs {unknown}: choose from {', '.join(CODECS)}")
     try:
-        eob_params = {k: _value(v) for k, v in (kv.split("=", 1) for kv in a.eob.split(",") if kv.strip())}
-        EOBCodec(**eob_params)
+        params = parse_set(a.set)
+        for name in names:
+            params.setdefault(name, {})
+            if a.gamma is not None and "gamma" in CODECS[name]._params:
+                params[name]["gamma"] = a.gamma
+            CODECS[name](**params[name])
     except (ValueError, TypeError) as e:
-        ap.error(f"--eob {a.eob!r}: {e}")
+        ap.error(str(e))
     reach = [] if a.skip_reach else [int(r) for r in a.reach.split(",") if r.strip()]
     ratios = [int(r) for r in a.ratios.split(",") if r.strip()]
     snr = {}                                   # (measurement, codec, ratio) -> SNR
@@ -97,10 +95,7 @@ def main(argv=None):
           f"{metrics.snr_db(clean.radiance[clean.mask], noisy.radiance[clean.mask]):.2f} dB (noise {a.noise} x rms)")
     with threadpool_limits(1, "blas"):
         for name in names:
-            params = dict(eob_params) if name == "eob" else {}
-            if a.gamma is not None and "gamma" in CODECS[name]._params:
-                params["gamma"] = a.gamma
-            codec = CODECS[name](**params)
+            codec = CODECS[name](**params[name])
             print(f"{name}: {codec!r}")
             # "reach": the clean SLF coded; "converged": the noisy one coded, judged against the clean.
             for kind, given, rs, label in (("reach", clean, reach, "SNR"), ("converged", noisy, ratios, "SNR_vs_clean")):

@@ -28,7 +28,7 @@ Then per scene:
 
 Usage: python tools/bench_images.py [--scenes spheres,teapot,teapot-glossy] [--denoise | --both] [--clamp-sigma K]
          [--ratios 10,20,50,100] [--codecs eob,cpca,sh,ksvd] [--texels 16] [--angular 8x8]
-         [--spp 32] [--ref-spp 1024] [--cache .bench_cache] [--json out.json]
+         [--spp 32] [--ref-spp 1024] [--cache .bench_cache] [--json out.json] [--set eob.block=auto]
 The first run captures (about texels x directions x (spp + ref_spp) rays at ~0.5-1 M rays/s on
 2 cores: minutes per scene); later runs read the cache.
 """
@@ -37,6 +37,7 @@ import sys
 import time
 from pathlib import Path
 
+from slfcl.cli.report import parse_set
 from slfcl.report import judge
 
 
@@ -64,6 +65,8 @@ def main(argv=None):
     ap.add_argument("--no-blind", action="store_true", help="leave out the noise-blind baseline rows")
     ap.add_argument("--blind-only-eob", action="store_true",
                     help="the baselines as before (linear, noise-blind): EOB alone told the transfer and the variance")
+    ap.add_argument("--set", action="append", default=[], metavar="CODEC.PARAMETER=VALUE",
+                    help="a codec's parameter, on top of the judge's (repeatable; as slfcl report --set)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--cache", default=".bench_cache", help="folder of the cached captures")
     ap.add_argument("--json", help="write every row and summary here")
@@ -73,6 +76,10 @@ def main(argv=None):
     ratios = [float(r) if "." in r else int(r) for r in a.ratios.split(",") if r.strip()]
     codecs = [c.strip() for c in a.codecs.split(",") if c.strip()]
     modes = [False, True] if a.both else [a.denoise]
+    try:
+        params = parse_set(a.set)
+    except ValueError as e:
+        ap.error(str(e))
     out = {}
     t_all = time.perf_counter()
     for name in [s.strip() for s in a.scenes.split(",") if s.strip()]:
@@ -93,7 +100,7 @@ def main(argv=None):
                 dn = {"clamp_sigma": a.clamp_sigma}
             res = judge.judge(inp, pair["converged"], pair.get("views", pair["gbuffer"]), codecs=codecs, ratios=ratios,
                               denoise=dn, exposure=a.exposure, repeat=a.repeat, progress=not a.quiet, log=_log,
-                              knowledge=not a.blind_only_eob, blind=not a.no_blind)
+                              knowledge=not a.blind_only_eob, blind=not a.no_blind, params=params)
             label = ("denoised input (OIDN RTLightmap" + (f", clamp_sigma {a.clamp_sigma})" if isinstance(dn, dict)
                                                            else ")")) if dn else "raw input"
             print(f"\n### {scene}, {label}\n")
