@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .tasks import in_processes, local_processes
+
 
 def _settings(quick: bool) -> dict:
     if quick:
@@ -136,14 +138,8 @@ def side_by_side(path, left: np.ndarray, left_title: str, img: np.ndarray, img_t
 
 
 def encode_jobs(jobs, n_objects: int) -> int:
-    """Processes that encode the objects: ``jobs``, or 0: one per core, at most 2 (the machine the
-    demo is timed on), never more than the objects."""
-    import os
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 0:
-        raise ValueError(f"--jobs must be a whole number >= 0 (0: one per core, at most 2), got {jobs!r}")
-    if jobs == 0:
-        jobs = min(2, os.cpu_count() or 1)
-    return max(1, min(jobs, n_objects))
+    """Processes that encode the objects (:func:`slfcl.tasks.local_processes`)."""
+    return local_processes(jobs, n_objects)
 
 
 def _encode_one(item):
@@ -164,16 +160,13 @@ def encode_objects(slfs: dict, config: dict, jobs: int, progress: bool):
     if jobs == 1:
         yield from map(_encode_one, items)
         return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-    big_first = sorted(items, key=lambda it: -it[1].n_valid)
-    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {it[0]: pool.submit(_encode_one, it) for it in big_first}
-        for name in slfs:
-            res = futures[name].result()
-            if progress:
-                print(f"encode: {name} in {res[2]:.1f} s ({jobs} processes)", flush=True)
-            yield res
+    big_first = sorted(range(len(items)), key=lambda i: -items[i][1].n_valid)
+    done = dict(zip(big_first, in_processes(_encode_one, [items[i] for i in big_first], jobs)))
+    for i in range(len(items)):
+        res = done[i]
+        if progress:
+            print(f"encode: {res[0]} in {res[2]:.1f} s ({jobs} processes)", flush=True)
+        yield res
 
 
 def raw_bytes_of(slfs: dict) -> int:

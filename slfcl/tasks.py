@@ -129,3 +129,29 @@ class Runner:
             return out
         finally:
             bar.close()
+
+
+def local_processes(jobs, n_items: int) -> int:
+    """How many processes of this machine run ``n_items`` independent pieces of work: ``jobs``, or
+    0: one per core, at most 2 (the machine the demo and the report are timed on), never more
+    than the pieces. The work is mostly one thread each: a 2-core machine runs two at once."""
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 0:
+        raise ValueError(f"--jobs must be a whole number >= 0 (0: one per core, at most 2), got {jobs!r}")
+    if jobs == 0:
+        jobs = min(2, os.cpu_count() or 1)
+    return max(1, min(int(jobs), n_items))
+
+
+def in_processes(fn, items: list, processes: int):
+    """``fn`` over ``items`` (picklable, ``fn`` a module-level function): in this process with one,
+    else in ``processes`` fresh (spawned) ones, started in the items' order; yields the results
+    in that order."""
+    if processes <= 1:
+        yield from map(fn, items)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(fn, it) for it in items]
+        for f in futures:
+            yield f.result()

@@ -322,3 +322,27 @@ def test_json_safe_writes_what_json_cannot_hold():
     got = json_safe({1: (np.float32(0.5), np.int64(3), np.bool_(True), float("inf"), float("nan")), "p": Path("x")})
     assert json.loads(json.dumps(got)) == {"1": [0.5, 3, True, "inf", "nan"], "p": "x"}
     assert type(got["1"][1]) is int and type(got["1"][2]) is bool
+
+
+def test_processes_give_the_rows_of_one_process(inputs, tmp_path):
+    """slfcl report's default runs the codecs in two processes: the same files and figures as one
+    process (timings aside), the codecs split by cost, the notes saying so."""
+    d, big = inputs
+    params = {"eob": {"n_clusters": 2, "n_exemplars": 2, "train_sparsity": 4, "max_iter": 2},
+              "cpca": {"n_clusters": 4, "n_components": 2}}
+    kw = dict(gbuffer=str(d / "view.exr"), reference=str(d / "ref.exr"), codecs="eob,cpca,sh", budgets="8,9kB",
+              iterations=(0, 1), params=params, progress=False)
+    one = report.run_report(str(d / "slf.exr"), tmp_path / "one", jobs=1, **kw)
+    two = report.run_report(str(d / "slf.exr"), tmp_path / "two", jobs=2, **kw)
+    assert one["groups"] == [["eob", "cpca", "sh"]] and two["groups"] == [["eob"], ["cpca", "sh"]]
+    keys = ("codec", "budget", "bytes", "snr_db", "image_psnr_db", "psnr_vs_raw_db", "config", "status")
+    assert [tuple(r[k] for k in keys) for r in one["rows"]] == [tuple(r[k] for k in keys) for r in two["rows"]]
+    assert [(s["max_iter"], s["bytes"], s["snr_db"]) for s in one["sweep"]] == \
+        [(s["max_iter"], s["bytes"], s["snr_db"]) for s in two["sweep"]]
+    assert "measured in 2 processes at once (eob | cpca, sh)" in (tmp_path / "two" / "report.md").read_text()
+    assert "processes at once" not in (tmp_path / "one" / "report.md").read_text()
+    assert report.codec_groups(["sh", "cpca", "ksvd", "eob"], 2, True) == [["eob"], ["ksvd", "sh", "cpca"]]
+    assert report.codec_groups(["eob", "cpca"], 4, False) == [["eob"], ["cpca"]]
+    with pytest.raises(ValueError, match="jobs"):
+        report.run_report(str(d / "slf.exr"), tmp_path / "bad", jobs=-1, **kw)
+    assert not (tmp_path / "bad").exists()

@@ -35,6 +35,19 @@ from slfcl.cli.report import parse_set
 from slfcl.report import CODEC_NAMES, DEFAULT_BUDGETS, DEFAULT_ITERATIONS
 
 
+def report_wall(slf_path, obj, out, jobs, **kw) -> dict:
+    """The report in ``jobs`` processes (slfcl report's default is 0: one per core, at most 2):
+    its wall seconds and the CPU seconds of this process and its children."""
+    import resource
+    import slfcl.report as rep
+    t = time.perf_counter()
+    c0 = time.process_time() + resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime
+    res = rep.run_report(str(slf_path), out, object=obj, progress=True, jobs=jobs, **kw)
+    cpu = time.process_time() + resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime - c0
+    return {"report_s": time.perf_counter() - t, "report_cpu_s": cpu,
+            "groups": " | ".join(",".join(g) for g in res["groups"]), "failures": len(res["failures"])}
+
+
 def report_times(slf_path, obj, out, **kw) -> dict:
     import slfcl.report as rep
     from slfcl.report import measure
@@ -54,7 +67,7 @@ def report_times(slf_path, obj, out, **kw) -> dict:
     rep.eob_sweep = counted(saved[2], "sweep")
     try:
         t, c0 = time.perf_counter(), time.process_time()
-        res = rep.run_report(str(slf_path), out, object=obj, progress=True, **kw)
+        res = rep.run_report(str(slf_path), out, object=obj, progress=True, jobs=1, **kw)
         total, total_cpu = time.perf_counter() - t, time.process_time() - c0
     finally:
         measure.encode_to_size, measure._fresh_encode, rep.eob_sweep = saved
@@ -144,6 +157,9 @@ def main(argv=None):
     ap.add_argument("--iterations", default=",".join(map(str, DEFAULT_ITERATIONS)),
                     help="the EOB sweep's max_iter values (default: the report's; empty: none)")
     ap.add_argument("--set", action="append", metavar="CODEC.PARAM=VALUE", help="as slfcl report's --set")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="1 (default): the report in this process, with the breakdown per codec; otherwise "
+                         "as slfcl report --jobs (0: its default), its wall and CPU seconds only")
     a = ap.parse_args(argv)
     kw = dict(codecs=a.codecs, budgets=a.budgets, params=parse_set(a.set),
               iterations=[int(v) for v in a.iterations.split(",") if v.strip()])
@@ -152,7 +168,10 @@ def main(argv=None):
         figures.update(planner_times(a.slf, a.object))
     if not a.no_report:
         with tempfile.TemporaryDirectory() as tmp:
-            figures.update(report_times(a.slf, a.object, a.out or tmp, **kw))
+            if a.jobs == 1:
+                figures.update(report_times(a.slf, a.object, a.out or tmp, **kw))
+            else:
+                figures.update(report_wall(a.slf, a.object, a.out or tmp, a.jobs, **kw))
     for k, v in figures.items():
         print(f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}")
     return figures

@@ -114,7 +114,7 @@ def _cmd_report(args) -> int:
     ref = io.load_frame(args.reference) if args.reference else None
     res = run_report(slfs, args.output, gbuffer=gb, reference=ref, codecs=args.codecs,
                      budgets=args.budgets, object=args.object, iterations=iters, params=params,
-                     progress=not args.quiet, repeat=args.repeat, blas=args.blas_threads)
+                     progress=not args.quiet, repeat=args.repeat, blas=args.blas_threads, jobs=args.jobs)
     print((Path(args.output) / "report.md").read_text())
     print("files: " + ", ".join(str(p) for p in res["files"]))
     if res["failures"]:
@@ -146,6 +146,9 @@ def register(sub) -> None:
     p.add_argument("--repeat", type=int, default=3, help="shading launches timed per codec (best of; default 3)")
     p.add_argument("--blas-threads", type=int, default=1,
                    help="BLAS threads while encoding (default 1: timings without oversubscription; 0: library default)")
+    p.add_argument("-j", "--jobs", type=int, default=0,
+                   help="processes measuring the codecs at once (default 0: one per core, at most 2; the same "
+                        "files and figures, timings of codecs that share the machine; 1: one at a time)")
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars (a flag: give it, no value)")
     p.set_defaults(func=cmd_report)

@@ -48,6 +48,7 @@ import numpy as np
 from .measure import (CODEC_NAMES, COLUMNS, DEFAULT_BUDGETS, DEFAULT_ITERATIONS, REPORT_DEFAULTS, SYNTHETIC_VIEW,
                       atlas_view, blas_threads, budget_label, choose_object, default_codec, eob_sweep, measure_codecs,
                       parse_budget)
+from ..tasks import in_processes, local_processes
 from .plots import (json_safe, plot_crops, plot_eob_iterations, plot_error_vs_time, plot_rate_distortion,
                     save_figure, write_lod, write_tables, write_text)
 
@@ -56,9 +57,50 @@ __all__ = ["run_report", "measure_codecs", "eob_sweep", "default_codec", "parse_
            "COLUMNS", "DEFAULT_BUDGETS", "DEFAULT_ITERATIONS", "REPORT_DEFAULTS", "SYNTHETIC_VIEW"]
 
 
+# What a codec's rows cost (its searches, timed encodes, decodes and shading), relative, to split the
+# codecs over processes: on the demo's teapot object (tools/bench_report.py) EOB 88 s plus its
+# iteration sweep 30 s, K-SVD 74 s, CPCA 9 s, SH 10 s.
+CODEC_COST = {"eob": 9.0, "ksvd": 7.0}
+SWEEP_COST = 3.0
+
+
+def codec_groups(names, processes: int, sweep: bool) -> list:
+    """The codecs split into at most ``processes`` groups of about equal cost (:data:`CODEC_COST`,
+    the EOB sweep with EOB), the costliest placed first, each on the least loaded group."""
+    def cost(c):
+        return CODEC_COST.get(c, 1.0) + (SWEEP_COST if c == "eob" and sweep else 0.0)
+    groups, load = [[] for _ in range(max(processes, 1))], [0.0] * max(processes, 1)
+    for c in sorted(names, key=lambda c: -cost(c)):
+        i = load.index(min(load))
+        groups[i].append(c)
+        load[i] += cost(c)
+    return [g for g in groups if g]
+
+
+def _measure_group(item) -> tuple:
+    """One group's rows and extras (:func:`measure_codecs`), and the EOB sweep when EOB is among
+    them: (rows, extras, sweep, failures). A module-level function: processes run it."""
+    s, name, instances, blist, gb, ref, device, progress, repeat, blas, iterations = item
+    from ..cl import get_runtime
+    rt = get_runtime(device)
+    rows, extras = measure_codecs(s, name, instances, blist, gb=gb, reference=ref, device=rt,
+                                  progress=progress, repeat=repeat, blas=blas)
+    sweep, failures = [], []
+    if "eob" in instances and iterations:
+        base = next((r for r in rows if r["codec"] == "eob" and r["status"].startswith("ok")), None)
+        try:
+            codec = default_codec("eob", **{k: v for k, v in (base["config"] if base else
+                                                               instances["eob"].get_config()).items() if k != "id"})
+            sweep = eob_sweep(codec, s, iterations, device=rt, progress=progress, blas=blas)
+        except Exception as e:
+            failures.append(f"EOB iteration sweep: {type(e).__name__}: {e}")
+            print(f"slfcl report: the EOB iteration sweep failed: {e}", file=sys.stderr)
+    return rows, extras, sweep, failures
+
+
 def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, budgets=DEFAULT_BUDGETS,
                object=None, iterations=DEFAULT_ITERATIONS, params=None, device=None, progress=True, repeat=3,
-               blas=1) -> dict:
+               blas=1, jobs=1) -> dict:
     """Write the report (see the module) into folder ``output``.
 
     slf        path of an SLF file (.exr, .npz, .npy), a SurfaceLightField, or {name: SLF}
@@ -68,11 +110,15 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
     object     which object of a multi-object file (default: the one with the most valid texels)
     iterations max_iter values of the EOB sweep (empty: no sweep)
     blas       BLAS threads while encoding (default 1, see :func:`blas_threads`; 0: the library's choice)
-    -> {"rows", "raw", "sweep", "files", "failures"}
+    jobs       processes measuring the codecs at once (:func:`codec_groups`; 0: one per core, at most
+               2; slfcl report's default): the same files and figures, but the timings of codecs
+               that share the machine; a device given as a Runtime keeps everything in this process
+    -> {"rows", "raw", "sweep", "files", "failures", "groups"} (groups: the codecs of each process)
     """
     from .. import io
     from ..cl import get_runtime
     from ..slf import SurfaceLightField
+    local_processes(jobs, 1)                 # a bad count is refused before anything is written
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
     if isinstance(slf, SurfaceLightField):
@@ -105,22 +151,30 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
             raise ValueError(f"codec {c!r}: {e}") from None
     blist = [parse_budget(b) for b in (budgets.split(",") if isinstance(budgets, str) else budgets)]
     rt = get_runtime(device)
-    rows, extras = measure_codecs(s, name, instances, blist, gb=gb, reference=ref, device=rt,
-                                  progress=progress, repeat=repeat, blas=blas)
-    failures += [f"{r['codec']} @ {r['budget']}: {r['status']}" for r in rows if not r["status"].startswith("ok")]
+    movable = device is None or isinstance(device, str)
+    processes = local_processes(jobs, len(instances)) if movable else 1
+    groups = codec_groups(list(instances), processes, bool(iterations))
+    work = [(s, name, {c: instances[c] for c in g}, blist, gb, ref, device if len(groups) > 1 else rt, progress,
+             repeat, blas, iterations) for g in groups]
+    rows, sweep, extras = [], [], None
+    for g_rows, g_extras, g_sweep, g_failures in in_processes(_measure_group, work, len(groups)):
+        rows += g_rows
+        sweep += g_sweep
+        failures += g_failures
+        if extras is None:
+            extras = g_extras
+        else:
+            for k in ("stats", "files"):
+                extras[k].update(g_extras[k])
+            for label, imgs in g_extras["images"].items():
+                extras["images"].setdefault(label, {}).update(imgs)
+    order = {budget_label(*b): i for i, b in enumerate(blist)}
+    rows.sort(key=lambda r: (order[r["budget"]], names.index(r["codec"])))      # by budget, then as named
+    failures = [f"{r['codec']} @ {r['budget']}: {r['status']}" for r in rows if not r["status"].startswith("ok")] \
+        + failures
     view = extras["gb"]
     title = (f"{name}: {s.n_valid} texels of {s.angular_shape[0]}x{s.angular_shape[1]}x{s.channels}, "
              f"raw {s.nbytes} B")
-    sweep = []
-    if "eob" in instances and iterations:
-        base = next((r for r in rows if r["codec"] == "eob" and r["status"].startswith("ok")), None)
-        try:
-            codec = default_codec("eob", **{k: v for k, v in (base["config"] if base else
-                                                               instances["eob"].get_config()).items() if k != "id"})
-            sweep = eob_sweep(codec, s, iterations, device=rt, progress=progress, blas=blas)
-        except Exception as e:
-            failures.append(f"EOB iteration sweep: {type(e).__name__}: {e}")
-            print(f"slfcl report: the EOB iteration sweep failed: {e}", file=sys.stderr)
     notes = [
         f"object {title}; device {rt.device.name}; ratio = raw float32 bytes of the valid texels / file bytes",
         "SNR = 10 log10(sum ref^2 / sum (ref - decoded)^2) over all values of the valid texels",
@@ -137,7 +191,9 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
         "codecs: class defaults but for the rate knob" + "".join(
             f"; {c}: " + ", ".join(f"{k}={v}" for k, v in {**REPORT_DEFAULTS.get(c, {}), **params.get(c, {})}.items())
             for c in names if {**REPORT_DEFAULTS.get(c, {}), **params.get(c, {})})
-        + f"; BLAS threads while encoding: {blas or 'library default'}",
+        + f"; BLAS threads while encoding: {blas or 'library default'}"
+        + (f"; measured in {len(groups)} processes at once ({' | '.join(', '.join(g) for g in groups)}): "
+           "the timings are of codecs that shared the machine" if len(groups) > 1 else ""),
         "shader raw*: SH and K-SVD have no shader of their own here; they are shaded from their decoded SLF "
         "by the raw shader, so their shading speed is the raw shader's, not a property of the codec",
     ]
@@ -165,4 +221,4 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
     jpath = out / "report.json"
     write_text(jpath, json.dumps(json_safe(summary), indent=1) + "\n")
     files.append(jpath)
-    return {"rows": rows, "raw": extras["raw"], "sweep": sweep, "files": files, "failures": failures}
+    return {"rows": rows, "raw": extras["raw"], "sweep": sweep, "files": files, "failures": failures, "groups": groups}
