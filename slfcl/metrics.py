@@ -5,10 +5,18 @@
 - ``psnr_db(ref, test, peak)`` = 10 log10(peak^2 / mean (ref - test)^2); slfcl compares images
   after :func:`tonemap` (so values lie in [0, 1]) with peak = 1.
 - ``tonemap(rgb, exposure)`` = sRGB encoding of clip(exposure * rgb, 0, 1) (no operator curve).
+- ``noise_snr_db(radiance, variance)`` = 10 log10(sum radiance^2 / sum variance): the SNR of a
+  Monte-Carlo capture against its own mean (what its noise alone costs).
 """
 from __future__ import annotations
 
 import numpy as np
+
+
+def noise_snr_db(radiance, variance) -> float:
+    noise = float(np.sum(np.asarray(variance, np.float64)))
+    sig = float(np.sum(np.asarray(radiance, np.float64) ** 2))
+    return float("inf") if noise == 0.0 else (float("-inf") if sig == 0.0 else 10.0 * np.log10(sig / noise))
 
 
 def snr_db(ref, test) -> float:

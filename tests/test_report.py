@@ -346,3 +346,21 @@ def test_processes_give_the_rows_of_one_process(inputs, tmp_path):
     with pytest.raises(ValueError, match="jobs"):
         report.run_report(str(d / "slf.exr"), tmp_path / "bad", jobs=-1, **kw)
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_captured_input_states_its_own_noise(tmp_path):
+    """With the capture's variance the report says what the input's noise alone costs in SNR (the
+    figure a codec that leaves the noise out scores near), in the notes, the raw row and the plot."""
+    slf = glossy_slf(9, 10, 6, 6, seed=5)
+    rng = np.random.default_rng(2)
+    var = ((0.1 * slf.radiance + 1e-3) ** 2).astype(np.float32)
+    noisy = slf.with_radiance(np.maximum(slf.radiance + rng.normal(size=var.shape) * np.sqrt(var), 0).astype(np.float32))
+    noisy.variance = var
+    res = report.run_report({"obj": noisy}, tmp_path / "n", codecs="sh", budgets=[8], iterations=(), progress=False)
+    m = noisy.mask
+    want = 10 * np.log10(np.sum(noisy.radiance[m].astype(np.float64) ** 2) / np.sum(var[m].astype(np.float64)))
+    assert res["raw"]["noise_snr_db"] == pytest.approx(want, rel=1e-12)
+    assert f"that noise alone (the capture's variance) is at {want:.2f} dB" in (tmp_path / "n" / "report.md").read_text()
+    quiet = report.run_report({"obj": slf}, tmp_path / "c", codecs="sh", budgets=[8], iterations=(), progress=False)
+    assert quiet["raw"]["noise_snr_db"] is None
+    assert "that noise alone" not in (tmp_path / "c" / "report.md").read_text()

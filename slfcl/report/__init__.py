@@ -178,6 +178,10 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
     notes = [
         f"object {title}; device {rt.device.name}; ratio = raw float32 bytes of the valid texels / file bytes",
         "SNR = 10 log10(sum ref^2 / sum (ref - decoded)^2) over all values of the valid texels",
+    ] + ([f"SNR is against the input, its Monte-Carlo noise included: that noise alone (the capture's variance) "
+          f"is at {extras['raw']['noise_snr_db']:.2f} dB; a codec that leaves the noise out (EOB's noise support) "
+          "scores near it, one that codes the noise above it; slfcl report --converged judges against a converged "
+          "capture instead"] if extras["raw"]["noise_snr_db"] is not None else []) + [
         "image PSNR: sRGB tone map of clip(radiance, 0, 1), peak 1, over the object's pixels, against the "
         "reference frame; PSNR vs raw: the same against the uncompressed SLF shaded by shade_raw",
         "encode s: one fresh encode of the chosen setting (the rate search took search_s, in report.csv), "
@@ -199,7 +203,7 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
     ]
     all_rows = [extras["raw"]] + rows
     files = write_tables(all_rows, out, notes + [f"failed: {f}" for f in failures])
-    plots = [("rate_distortion", lambda: plot_rate_distortion(rows, out, title)),
+    plots = [("rate_distortion", lambda: plot_rate_distortion(rows, out, title, extras["raw"]["noise_snr_db"])),
              ("error_vs_time", lambda: plot_error_vs_time(rows, out, title, extras["raw"]))]
     if sweep:
         plots.append(("eob_iterations", lambda: plot_eob_iterations(sweep, out, title)))

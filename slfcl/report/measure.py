@@ -16,7 +16,7 @@ from .. import cache
 from ..codecs import codec_class, decode, get_codec
 from ..container import unpack
 from ..gbuffer import GBuffer
-from ..metrics import psnr_db, snr_db, tonemap
+from ..metrics import noise_snr_db, psnr_db, snr_db, tonemap
 from ..rate import encode_to_size, rate_knob
 from ..render import Renderer
 
@@ -287,7 +287,8 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
                "bytes": slf.nbytes, "ratio": 1.0, "snr_db": math.inf,
                "image_psnr_db": image_psnr(reference, raw_img, fg) if reference is not None else None,
                "psnr_vs_raw_db": None, "encode_s": None, "decode_s": None, "shade_ms": raw_ms, "shader": "raw",
-               "status": "ok"}
+               "status": "ok", "noise_snr_db": None if slf.variance is None else
+               noise_snr_db(ref, slf.variance[slf.mask])}
     extras = {"raw": raw_row, "images": {}, "stats": {}, "files": {}, "gb": view, "raw_image": raw_img, "fg": fg}
     rows = []
     # A codec's budgets one after the other: its first budget's encode is timed cold, the later

@@ -108,7 +108,8 @@ def log_x(ax) -> None:
     ax.xaxis.set_minor_formatter(NullFormatter())
 
 
-def plot_rate_distortion(rows, out: Path, title: str) -> Path:
+def plot_rate_distortion(rows, out: Path, title: str, noise_snr=None) -> Path:
+    """SNR (and image PSNR) against bytes; ``noise_snr``: the input's own noise, a line."""
     plt = _plt()
     ok = _ok(rows)
     with_img = any(r.get("image_psnr_db") is not None for r in ok)
@@ -119,7 +120,10 @@ def plot_rate_distortion(rows, out: Path, title: str) -> Path:
         axes[0, 0].plot(x, [r["snr_db"] for r in rs], "o-", color=COLOURS.get(cname), label=cname)
         if with_img:
             axes[0, 1].plot(x, [r.get("image_psnr_db") for r in rs], "o-", color=COLOURS.get(cname), label=cname)
-    axes[0, 0].set(xlabel="file bytes", ylabel="SNR of the radiance (dB)", title="rate-distortion")
+    if noise_snr is not None and np.isfinite(noise_snr):
+        axes[0, 0].axhline(noise_snr, color="0.4", linestyle="--", linewidth=1,
+                           label=f"the input's own noise ({noise_snr:.1f} dB)")
+    axes[0, 0].set(xlabel="file bytes", ylabel="SNR of the radiance vs the input (dB)", title="rate-distortion")
     log_x(axes[0, 0])
     if with_img:
         axes[0, 1].set(xlabel="file bytes", ylabel="image PSNR vs reference (dB)",
