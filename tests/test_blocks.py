@@ -203,3 +203,7 @@ def test_auto_keeps_the_smallest_of_its_block_sizes():
     target = slf.nbytes // 30
     got, used, _ = rate.encode_to_size(auto, slf, target)
     assert abs(len(got) / target - 1) <= 0.02 and used.encode(slf) == got
+    # A size whose layout makes no block (a 3-texel-wide atlas has no 4 x 4 square) is not tried.
+    thin = _object(3, 40)
+    auto.encode(thin)
+    assert set(auto.stats_["blocks_tried"]) == {1, 2}

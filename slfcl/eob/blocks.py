@@ -254,7 +254,9 @@ def encode(slf, codec, device=None, progress=None, state=None) -> bytes:
     check(codec)
     slf = as_slf(slf) if state is None else state.slf
     best, tried = None, {}
-    for b in (AUTO_BLOCKS if codec.block == "auto" else (codec.block,)):
+    sizes = (codec.block,) if codec.block != "auto" else \
+        [b for b in AUTO_BLOCKS if b == 1 or len(layout(slf.texels[slf.mask], slf.atlas_shape, b)[0])]
+    for b in sizes:        # "auto" leaves out a size whose layout makes no block: it would code every texel alone
         one = _with_block(codec, b) if codec.block == "auto" else codec
         if b == 1:
             data = encoder.encode_memory(slf, one, device, progress, state.plain() if state is not None else None)
