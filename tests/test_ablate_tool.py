@@ -13,7 +13,7 @@ import pytest
 from slfcl import container, io, rate, transfer
 from slfcl.codecs import decode, get_codec
 from slfcl.eob import codec as eob_codec
-from slfcl.eob import encoder, quant
+from slfcl.eob import encoder, quant, rd
 from slfcl.report import judge, measure
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,17 +63,18 @@ def pair(tmp_path, monkeypatch):
 
 def test_ablate_eob_prints_what_the_library_computes(pair, capsys):
     tmp, noisy, clean, small = pair
-    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training)
+    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, rd.WIENER)
     tool = _tool()
     assert tool.main(["--input", str(tmp / "in.exr"), "--converged", str(tmp / "conv.exr"), "--ratios", "10",
                       "--vary", "noise_kappa=0", "--vary", "unit=0", "--vary", "max_train=9",
-                      "--vary", "noise_kappa=0+unit=0",
+                      "--vary", "noise_kappa=0+unit=0", "--vary", "wiener=0",
                       "--baselines", "cpca", "-q"]) == 0
-    assert (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training) == saved
+    assert (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training,
+            rd.WIENER) == saved
     printed = _rows(capsys.readouterr().out)
     assert set(printed) == {("a", "-", "input"), *(("a", "10:1", v) for v in
                             ("eob", "eob noise_kappa=0", "eob unit=0", "eob max_train=9",
-                             "eob noise_kappa=0+unit=0", "cpca"))}
+                             "eob noise_kappa=0+unit=0", "eob wiener=0", "cpca"))}
     s, c = noisy["a"], clean["a"]
     m = c.mask & s.mask
     assert np.array_equal(m, c.mask)
@@ -107,6 +108,8 @@ def test_ablate_eob_prints_what_the_library_computes(pair, capsys):
                             lambda mp: mp.setattr(encoder, "MAX_TRAIN", 9)),
             "both": check("eob noise_kappa=0+unit=0", get_codec({"id": "eob", **small["eob"], "noise_kappa": 0.0}),
                           lambda mp: mp.setattr(eob_codec.EOBCodec, "_unit_training", lambda self: False)),
+            "wiener0": check("eob wiener=0", get_codec({"id": "eob", **small["eob"]}),
+                             lambda mp: mp.setattr(rd, "WIENER", False)),
             "cpca": check("cpca", get_codec({"id": "cpca", **small["cpca"], **judge.KNOWLEDGE["cpca"]}))}
     # The variant changes the file (else the row would not be a variant), and d_best is the
     # difference to the one baseline's SNR.

@@ -440,3 +440,53 @@ def test_support_kappa_is_the_documented_default_and_leaves_out_more_as_it_grows
     floors = [rd.support_floor(at[k]) for k in sorted(at)]
     assert all(b < a for a, b in zip(kept, kept[1:])), kept
     assert all(b > a for a, b in zip(floors, floors[1:])), floors
+
+
+@pytest.mark.parametrize("kind", ["cells", "white"])
+def test_wiener_shrinks_each_kept_value_by_its_gain(case, rng, kind):
+    """rd.wiener: every kept value times max(0, 1 - N / e), N its channel-summed noise energy (the
+    variance on the squared basis pair, or white), e its channel-summed energy; the residual grows
+    by what the shrink takes (float64 einsums as the twin)."""
+    H, labels, U, V, ce, _ = case
+    n, m1, m2, C = H.shape
+    mm = m1 * m2
+    var = (rng.uniform(0.2, 1.0, H.shape) * 0.5 * H.astype(np.float64).mean()) ** 2
+    noise = ("cells", var) if kind == "cells" else ("white", var.sum(axis=(1, 2, 3)))
+    cand = rd.candidates(H, labels, U, V, ce, noise, 2.5)
+    E = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
+    c = rd.codes(H, U, V, cand, rd.rate_distortion(cand, 1e-6 * float(np.sum(E))))
+    got = rd.wiener(c, U, V, noise, mm)
+    shrunk = 0
+    for h in np.flatnonzero(c.count > 0):
+        a = c.exemplar[h]
+        if kind == "cells":
+            N = np.einsum("xr,xyc,ys->rsc", U[a] ** 2, var[h], V[a] ** 2).sum(-1).ravel()
+        else:
+            N = np.full(mm, var[h].sum() / mm)
+        sl = slice(c.offset[h], c.offset[h + 1])
+        e = np.sum(c.val[sl] ** 2, axis=1)
+        g = np.clip(1 - N[c.idx[sl].astype(int)] / e, 0, 1)
+        assert np.allclose(got.val[sl], c.val[sl] * g[:, None], rtol=1e-9, atol=0)
+        assert got.residual[h] == pytest.approx(c.residual[h] + np.sum((1 - g) ** 2 * e), rel=1e-9)
+        shrunk += int(np.sum(g < 1))
+    assert shrunk > 10                                  # the noise is large enough to move values
+    assert np.array_equal(got.idx, c.idx) and np.array_equal(got.offset, c.offset)
+
+
+def test_the_wiener_shrink_brings_a_noisy_object_nearer_the_truth(runtime, monkeypatch):
+    """With a noise support, EOB's file with the shrink (the default) is nearer the clean SLF than
+    the same allocation without it, in the domain it codes (the transfer's; linear at gamma 1)."""
+    import slfcl
+    from slfcl import metrics, transfer
+    from test_noise_aware import noisy_slf
+    clean, slf = noisy_slf(0.2, m=8)
+    m = clean.mask
+    e = transfer.offset_for(clean.radiance[m])
+    for gamma in (1 / 3, 1.0):
+        snr = {}
+        for on in (False, True):
+            monkeypatch.setattr(rd, "WIENER", on)
+            c = slfcl.EOBCodec(n_clusters=2, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=1e-3, gamma=gamma)
+            back = slfcl.decode(c.encode(slf, device=runtime, progress=False), device=runtime)
+            snr[on] = metrics.snr_db(transfer.forward(clean.radiance[m], gamma, e), transfer.forward(back.radiance[m], gamma, e))
+        assert snr[True] > snr[False] + 0.1, (gamma, snr)

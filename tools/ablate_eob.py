@@ -21,12 +21,13 @@ A row "input" gives the uncompressed input's SNR (its noise), the ceiling no cod
 above by much. Variants (--vary NAME=v1,v2,..., repeatable; one row per value, every other
 setting at EOB's defaults as slfcl report uses them; NAME=v+NAME2=w: one row with both) are EOB's
 constructor parameters (noise_kappa, n_exemplars, train_sparsity, n_clusters, gamma, max_iter,
-train_fraction, basis_dtype, ...) and four settings of the pipeline the constructor does not take:
+train_fraction, basis_dtype, ...) and five settings of the pipeline the constructor does not take:
 
   max_train=N     at most N training HRDFs per cluster (slfcl.eob.encoder.MAX_TRAIN)
   basis_share=F   the bases' share of the error budget (slfcl.eob.quant.BASIS_SHARE)
   quant_share=F   the values' share (slfcl.eob.quant.QUANT_SHARE)
   unit=0|1        unit-norm training HRDFs (EOBCodec._unit_training)
+  wiener=0|1      the Wiener shrink of the kept values under a noise support (slfcl.eob.rd.WIENER)
 
 The baselines (--baselines, default cpca,ksvd) run at equal knowledge (judge.KNOWLEDGE: the
 transfer and the capture's variance, as bench_images gives them).
@@ -49,12 +50,12 @@ import numpy as np
 from slfcl import container, io
 from slfcl.codecs import decode
 from slfcl.eob import codec as eob_codec
-from slfcl.eob import encoder, quant
+from slfcl.eob import encoder, quant, rd
 from slfcl.rate import encode_to_size
 from slfcl.report import judge
 from slfcl.report.measure import blas_threads, default_codec
 
-PIPELINE = ("max_train", "basis_share", "quant_share", "unit")
+PIPELINE = ("max_train", "basis_share", "quant_share", "unit", "wiener")
 BASIS_SECTIONS = ("U", "V", "basis_step", "shared_dct")
 
 
@@ -90,7 +91,7 @@ def parse_vary(specs) -> list:
 @contextlib.contextmanager
 def pipeline(settings: dict):
     """The pipeline settings of a variant in force (the module values restored after)."""
-    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training)
+    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, rd.WIENER)
     try:
         if "max_train" in settings:
             encoder.MAX_TRAIN = int(settings["max_train"])
@@ -101,11 +102,14 @@ def pipeline(settings: dict):
         if "unit" in settings:
             unit = bool(int(settings["unit"]))
             eob_codec.EOBCodec._unit_training = lambda self: unit and self.threshold != "absolute"
+        if "wiener" in settings:
+            rd.WIENER = bool(int(settings["wiener"]))
         yield
     finally:
         encoder.MAX_TRAIN = saved[0]
         quant.Budget.for_bases = saved[1]
         eob_codec.EOBCodec._unit_training = saved[2]
+        rd.WIENER = saved[3]
 
 
 def peak_share(conv, test, peak) -> float:

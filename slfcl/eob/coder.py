@@ -81,6 +81,7 @@ class ChunkCoder:
         support = ctx.get("support")
         self.cand = rd.candidates(H, self.labels, bases.U, bases.V, ctx["cluster_exemplars"],
                                   noise if support is not None else None, ctx["kappa"], support)
+        self.shrink = noise if support is not None and rd.WIENER else None      # rd.wiener
         self.energy = self.cand.energy
         budget: quant.Budget = ctx["budget"]
         self.floor2 = noise2 if ctx["noise_floor"] else None
@@ -143,6 +144,8 @@ class ChunkCoder:
         ctx, alloc = self.ctx, self.allocate(p)
         bases, budget = ctx["bases"], ctx["budget"]
         c = rd.codes(self.H, bases.U, bases.V, self.cand, alloc)
+        if self.shrink is not None:
+            c = rd.wiener(c, bases.U, bases.V, self.shrink, self.H.shape[1] * self.H.shape[2])
         if ctx["allocation"] == "rd":
             # The quantisation share of the object's target, spread evenly over its coefficients.
             with np.errstate(divide="ignore", invalid="ignore"):
