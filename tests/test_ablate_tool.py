@@ -13,7 +13,7 @@ import pytest
 from slfcl import container, io, rate, transfer
 from slfcl.codecs import decode, get_codec
 from slfcl.eob import codec as eob_codec
-from slfcl.eob import encoder, quant, rd
+from slfcl.eob import coder, encoder, quant
 from slfcl.report import judge, measure
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,14 +63,14 @@ def pair(tmp_path, monkeypatch):
 
 def test_ablate_eob_prints_what_the_library_computes(pair, capsys):
     tmp, noisy, clean, small = pair
-    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, rd.WIENER)
+    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, coder.WIENER)
     tool = _tool()
     assert tool.main(["--input", str(tmp / "in.exr"), "--converged", str(tmp / "conv.exr"), "--ratios", "10",
                       "--vary", "noise_kappa=0", "--vary", "unit=0", "--vary", "max_train=9",
                       "--vary", "noise_kappa=0+unit=0", "--vary", "wiener=0",
                       "--baselines", "cpca", "-q"]) == 0
     assert (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training,
-            rd.WIENER) == saved
+            coder.WIENER) == saved
     printed = _rows(capsys.readouterr().out)
     assert set(printed) == {("a", "-", "input"), *(("a", "10:1", v) for v in
                             ("eob", "eob noise_kappa=0", "eob unit=0", "eob max_train=9",
@@ -109,7 +109,7 @@ def test_ablate_eob_prints_what_the_library_computes(pair, capsys):
             "both": check("eob noise_kappa=0+unit=0", get_codec({"id": "eob", **small["eob"], "noise_kappa": 0.0}),
                           lambda mp: mp.setattr(eob_codec.EOBCodec, "_unit_training", lambda self: False)),
             "wiener0": check("eob wiener=0", get_codec({"id": "eob", **small["eob"]}),
-                             lambda mp: mp.setattr(rd, "WIENER", False)),
+                             lambda mp: mp.setattr(coder, "WIENER", False)),
             "cpca": check("cpca", get_codec({"id": "cpca", **small["cpca"], **judge.KNOWLEDGE["cpca"]}))}
     # The variant changes the file (else the row would not be a variant), and d_best is the
     # difference to the one baseline's SNR.

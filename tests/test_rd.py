@@ -5,7 +5,7 @@ from scipy.stats import ortho_group
 
 from slfcl import reference
 from slfcl.eob import format as fmt
-from slfcl.eob import quant, rd
+from slfcl.eob import coder, quant, rd
 from slfcl.eob.train import dct_basis
 from slfcl.synthetic import glossy_slf
 
@@ -444,7 +444,7 @@ def test_support_kappa_is_the_documented_default_and_leaves_out_more_as_it_grows
 
 @pytest.mark.parametrize("kind", ["cells", "white"])
 def test_wiener_shrinks_each_kept_value_by_its_gain(case, rng, kind):
-    """rd.wiener: every kept value times max(0, 1 - N / e), N its channel-summed noise energy (the
+    """coder.wiener: every kept value times max(0, 1 - N / e), N its channel-summed noise energy (the
     variance on the squared basis pair, or white), e its channel-summed energy; the residual grows
     by what the shrink takes (float64 einsums as the twin)."""
     H, labels, U, V, ce, _ = case
@@ -455,7 +455,7 @@ def test_wiener_shrinks_each_kept_value_by_its_gain(case, rng, kind):
     cand = rd.candidates(H, labels, U, V, ce, noise, 2.5)
     E = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
     c = rd.codes(H, U, V, cand, rd.rate_distortion(cand, 1e-6 * float(np.sum(E))))
-    got = rd.wiener(c, U, V, noise, mm)
+    got = coder.wiener(c, U, V, noise, mm)
     shrunk = 0
     for h in np.flatnonzero(c.count > 0):
         a = c.exemplar[h]
@@ -485,7 +485,7 @@ def test_the_wiener_shrink_brings_a_noisy_object_nearer_the_truth(runtime, monke
     for gamma in (1 / 3, 1.0):
         snr = {}
         for on in (False, True):
-            monkeypatch.setattr(rd, "WIENER", on)
+            monkeypatch.setattr(coder, "WIENER", on)
             c = slfcl.EOBCodec(n_clusters=2, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=1e-3, gamma=gamma)
             back = slfcl.decode(c.encode(slf, device=runtime, progress=False), device=runtime)
             snr[on] = metrics.snr_db(transfer.forward(clean.radiance[m], gamma, e), transfer.forward(back.radiance[m], gamma, e))

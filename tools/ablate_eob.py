@@ -27,7 +27,7 @@ train_fraction, basis_dtype, ...) and five settings of the pipeline the construc
   basis_share=F   the bases' share of the error budget (slfcl.eob.quant.BASIS_SHARE)
   quant_share=F   the values' share (slfcl.eob.quant.QUANT_SHARE)
   unit=0|1        unit-norm training HRDFs (EOBCodec._unit_training)
-  wiener=0|1      the Wiener shrink of the kept values under a noise support (slfcl.eob.rd.WIENER)
+  wiener=0|1      the Wiener shrink of the kept values under a noise support (slfcl.eob.coder.WIENER)
 
 The baselines (--baselines, default cpca,ksvd) run at equal knowledge (judge.KNOWLEDGE: the
 transfer and the capture's variance, as bench_images gives them).
@@ -50,7 +50,7 @@ import numpy as np
 from slfcl import container, io
 from slfcl.codecs import decode
 from slfcl.eob import codec as eob_codec
-from slfcl.eob import encoder, quant, rd
+from slfcl.eob import coder, encoder, quant
 from slfcl.rate import encode_to_size
 from slfcl.report import judge
 from slfcl.report.measure import blas_threads, default_codec
@@ -91,7 +91,7 @@ def parse_vary(specs) -> list:
 @contextlib.contextmanager
 def pipeline(settings: dict):
     """The pipeline settings of a variant in force (the module values restored after)."""
-    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, rd.WIENER)
+    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, coder.WIENER)
     try:
         if "max_train" in settings:
             encoder.MAX_TRAIN = int(settings["max_train"])
@@ -103,13 +103,13 @@ def pipeline(settings: dict):
             unit = bool(int(settings["unit"]))
             eob_codec.EOBCodec._unit_training = lambda self: unit and self.threshold != "absolute"
         if "wiener" in settings:
-            rd.WIENER = bool(int(settings["wiener"]))
+            coder.WIENER = bool(int(settings["wiener"]))
         yield
     finally:
         encoder.MAX_TRAIN = saved[0]
         quant.Budget.for_bases = saved[1]
         eob_codec.EOBCodec._unit_training = saved[2]
-        rd.WIENER = saved[3]
+        coder.WIENER = saved[3]
 
 
 def peak_share(conv, test, peak) -> float:

@@ -68,6 +68,32 @@ def chunk_noise(spec, H_lin, H, var, labels, tr):
     return ("white", n2), n2
 
 
+WIENER = True      # with a noise support, the kept values shrunk by their Wiener gain (wiener)
+
+
+def wiener(c: fmt.Codes, U, V, noise, mm: int) -> fmt.Codes:
+    """The kept values shrunk by their empirical Wiener gain, max(0, 1 - N / e) (e: a coefficient's
+    channel-summed energy, N: its noise energy, :func:`slfcl.eob.rd._noise_energy`; one gain for its channels,
+    so its colour stays): the expected error against the truth of a value holding e = s + N is
+    least at that gain, where keeping it whole keeps all of N. The shrink's energy joins each
+    HRDF's residual (its error against the input)."""
+    count = c.count
+    live = np.flatnonzero(count > 0)
+    step = max(1, rd.CHUNK_BYTES // (mm * 8 * 4))
+    val, residual = c.val.copy(), c.residual.copy()
+    for s in range(0, live.size, step):
+        hs = live[s:s + step]
+        N = rd._noise_energy(noise, U, V, hs, c.exemplar[hs], mm)               # (len(hs), mm)
+        owner = np.repeat(np.arange(len(hs)), count[hs])
+        rows = np.concatenate([np.arange(c.offset[h], c.offset[h + 1]) for h in hs])
+        n = N[owner, c.idx[rows].astype(np.int64)]
+        e = np.sum(val[rows] ** 2, axis=1)
+        g = np.where(e > 0, noise_mod.wiener_gain(e, n), 1.0)
+        val[rows] *= g[:, None]
+        residual[hs] += np.bincount(owner, (1.0 - g) ** 2 * e, minlength=len(hs))
+    return fmt.Codes(c.exemplar, c.offset, c.idx, val, residual)
+
+
 class ChunkCoder:
     """One chunk's candidates under one configuration ``ctx`` of the encoder (bases, cluster
     exemplars, allocation, noise, support)."""
@@ -81,7 +107,7 @@ class ChunkCoder:
         support = ctx.get("support")
         self.cand = rd.candidates(H, self.labels, bases.U, bases.V, ctx["cluster_exemplars"],
                                   noise if support is not None else None, ctx["kappa"], support)
-        self.shrink = noise if support is not None and rd.WIENER else None      # rd.wiener
+        self.shrink = noise if support is not None and WIENER else None      # wiener
         self.energy = self.cand.energy
         budget: quant.Budget = ctx["budget"]
         self.floor2 = noise2 if ctx["noise_floor"] else None
@@ -145,7 +171,7 @@ class ChunkCoder:
         bases, budget = ctx["bases"], ctx["budget"]
         c = rd.codes(self.H, bases.U, bases.V, self.cand, alloc)
         if self.shrink is not None:
-            c = rd.wiener(c, bases.U, bases.V, self.shrink, self.H.shape[1] * self.H.shape[2])
+            c = wiener(c, bases.U, bases.V, self.shrink, self.H.shape[1] * self.H.shape[2])
         if ctx["allocation"] == "rd":
             # The quantisation share of the object's target, spread evenly over its coefficients.
             with np.errstate(divide="ignore", invalid="ignore"):

@@ -32,7 +32,7 @@ noise. What no allocation can keep (out of the support, or of no positive worth)
 floor (:func:`support_floor`); the tolerance is the error allowed on top of it, so every
 tolerance is reachable, the file shrinks steadily as the tolerance grows (what the rate search
 needs), and 0 gives the largest denoised file instead of coding the noise. The values kept are then shrunk by their empirical Wiener gain, max(0, 1 - N/e) per coefficient
-(:func:`wiener`, :data:`WIENER`): what a kept value holds of its noise is taken out in expectation.
+(:func:`slfcl.eob.coder.wiener`): what a kept value holds of its noise is taken out in expectation.
 One HRDF cannot tell a noisy coefficient from a signal one;
 the members of a cluster, which share their shape, can: the test is what a shared dictionary
 (CPCA's components, K-SVD's atoms) does implicitly, and it leaves the format unchanged (the file
@@ -50,7 +50,6 @@ import numpy as np
 from .format import Codes
 
 CHUNK_BYTES = 32 << 20      # float64 coefficients projected at a time
-WIENER = True               # with a noise support, the kept values shrunk by their Wiener gain (wiener)
 
 
 def _project(H, U, V, ph, pe):
@@ -524,30 +523,6 @@ def codes(H, U, V, cand: Candidates, alloc: Allocation) -> Codes:
             val[offset[h]:offset[h + 1]] = S[r, sel]
             residual[h] = float(np.sum(np.delete(e[r], sel)))
     return Codes(exemplar, offset, idx, val, residual)
-
-
-def wiener(c: Codes, U, V, noise, mm: int) -> Codes:
-    """The kept values shrunk by their empirical Wiener gain, max(0, 1 - N / e) (e: a coefficient's
-    channel-summed energy, N: its noise energy, :func:`_noise_energy`; one gain for its channels,
-    so its colour stays): the expected error against the truth of a value holding e = s + N is
-    least at that gain, where keeping it whole keeps all of N. The shrink's energy joins each
-    HRDF's residual (its error against the input)."""
-    count = c.count
-    live = np.flatnonzero(count > 0)
-    step = max(1, CHUNK_BYTES // (mm * 8 * 4))
-    val, residual = c.val.copy(), c.residual.copy()
-    for s in range(0, live.size, step):
-        hs = live[s:s + step]
-        N = _noise_energy(noise, U, V, hs, c.exemplar[hs], mm)               # (len(hs), mm)
-        owner = np.repeat(np.arange(len(hs)), count[hs])
-        rows = np.concatenate([np.arange(c.offset[h], c.offset[h + 1]) for h in hs])
-        n = N[owner, c.idx[rows].astype(np.int64)]
-        e = np.sum(val[rows] ** 2, axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            g = np.where(e > 0, np.clip(1.0 - n / e, 0.0, 1.0), 1.0)
-        val[rows] *= g[:, None]
-        residual[hs] += np.bincount(owner, (1.0 - g) ** 2 * e, minlength=len(hs))
-    return Codes(c.exemplar, c.offset, c.idx, val, residual)
 
 
 ALLOCATIONS = ("rd", "relative", "absolute")
