@@ -173,9 +173,14 @@ def check(codec, streaming: bool = False) -> None:
         raise ValueError(f"block = {codec.block} cannot cluster on feature='log' (bands are signed)")
 
 
+def _key(codec) -> tuple:
+    """What the coded rows depend on besides the SLF."""
+    return codec.block, codec.gamma, codec.noise
+
+
 def prepare(slf, codec) -> dict:
-    """The coded rows of an SLF at ``codec``'s block size and transfer, with what the file needs."""
-    slf = as_slf(slf)
+    """The coded rows of a (validated) SLF at ``codec``'s block size and transfer, with what the
+    file needs."""
     b = codec.block
     mask = slf.mask
     H = slf.radiance[mask].astype(np.float64)
@@ -190,19 +195,16 @@ def prepare(slf, codec) -> dict:
     if slf.variance is not None and codec.noise in ("variance", "auto"):
         var = variance(transfer.variance(slf.variance[mask], H, codec.gamma, offset), members, alone, P)
     return {"rows": CodedRows(Z, var, slf.name, slf.mapping), "P": P, "members": members, "alone": alone,
-            "transfer": (codec.gamma, offset), "key": (b, codec.gamma, codec.noise)}
+            "transfer": (codec.gamma, offset), "key": _key(codec)}
 
 
 def rewrap(data: bytes, slf, codec, prep) -> bytes:
-    """The 2D pipeline's file of the coded rows made the object's file: its geometry, transfer,
-    codec settings and the blocks (header field ``blocks``, section ``block_basis``)."""
-    slf = as_slf(slf)
+    """The 2D pipeline's file of the coded rows (all valid, in one row: no geometry sections, and
+    no transfer: gamma 1) made the (validated) SLF's file: its geometry, transfer, codec settings
+    and the blocks (header field ``blocks``, section ``block_basis``)."""
     header, sections = container.unpack(data)
     geo_header, geo_sections = geometry_of(slf.radiance.shape, slf.mask, slf.texels, slf.atlas_shape, slf.mapping,
                                            slf.name)
-    for name in ("mask", "texels", "transfer"):
-        sections.pop(name, None)
-    header.pop("transfer", None)
     header.update(geo_header)
     header["codec"] = codec.get_config()
     gamma, offset = prep["transfer"]
@@ -239,10 +241,11 @@ def from_file(header: dict, sections: dict, geometry: dict):
     return members, alone, P
 
 
-def _with_block(codec, b: int):
+def _with(codec, **changes):
+    """A copy of ``codec`` with ``changes`` to its settings."""
     config = codec.get_config()
     config.pop("id", None)
-    return type(codec)(**{**config, "block": b})
+    return type(codec)(**{**config, **changes})
 
 
 def encode(slf, codec, device=None, progress=None, state=None) -> bytes:
@@ -257,13 +260,12 @@ def encode(slf, codec, device=None, progress=None, state=None) -> bytes:
     sizes = (codec.block,) if codec.block != "auto" else \
         [b for b in AUTO_BLOCKS if b == 1 or len(layout(slf.texels[slf.mask], slf.atlas_shape, b)[0])]
     for b in sizes:        # "auto" leaves out a size whose layout makes no block: it would code every texel alone
-        one = _with_block(codec, b) if codec.block == "auto" else codec
+        one = _with(codec, block=b) if codec.block == "auto" else codec
         if b == 1:
             data = encoder.encode_memory(slf, one, device, progress, state.plain() if state is not None else None)
         else:
             prep = state.prepared(one) if state is not None else prepare(slf, one)
-            inner = _with_block(one, 1)
-            inner.gamma = 1.0
+            inner = _with(one, block=1, gamma=1.0)
             data = encoder.encode_memory(None, inner, device, progress,
                                          state.inners[prep["key"]] if state is not None else None, src=prep["rows"])
             one.stats_ = {**inner.stats_, "blocks": int(len(prep["members"])), "alone": int(len(prep["alone"])),
@@ -286,7 +288,7 @@ class Trials:
 
     def prepared(self, codec) -> dict:
         from . import encoder
-        key = (codec.block, codec.gamma, codec.noise)
+        key = _key(codec)
         if key not in self.preps:
             self.preps[key] = prepare(self.slf, codec)
             self.inners[key] = encoder.Trials(self.preps[key]["rows"], self.device)

@@ -85,7 +85,7 @@ def wiener(c: fmt.Codes, U, V, noise, mm: int) -> fmt.Codes:
         hs = live[s:s + step]
         N = rd._noise_energy(noise, U, V, hs, c.exemplar[hs], mm)               # (len(hs), mm)
         owner = np.repeat(np.arange(len(hs)), count[hs])
-        rows = np.concatenate([np.arange(c.offset[h], c.offset[h + 1]) for h in hs])
+        rows = slice(c.offset[hs[0]], c.offset[hs[-1] + 1])    # the HRDFs between keep nothing
         n = N[owner, c.idx[rows].astype(np.int64)]
         e = np.sum(val[rows] ** 2, axis=1)
         g = np.where(e > 0, noise_mod.wiener_gain(e, n), 1.0)
