@@ -137,11 +137,6 @@ def side_by_side(path, left: np.ndarray, left_title: str, img: np.ndarray, img_t
     plt.close(fig)
 
 
-def encode_jobs(jobs, n_objects: int) -> int:
-    """Processes that encode the objects (:func:`slfcl.tasks.local_processes`)."""
-    return local_processes(jobs, n_objects)
-
-
 def _encode_one(item):
     """(name, file, encode seconds, mean coefficients per texel) of one object."""
     from .codecs import get_codec
@@ -190,7 +185,7 @@ def run_demo(args) -> int:
         slfs, gbs, refs = _cached_capture(out, st, progress)
 
     codec = EOBCodec(n_clusters=4, n_exemplars=4, max_iter=5) if args.quick else EOBCodec()
-    jobs = encode_jobs(getattr(args, "jobs", 0), len(slfs))
+    jobs = local_processes(getattr(args, "jobs", 0), len(slfs))      # processes encoding the objects
     parts, rows = {}, []
     t_all = time.perf_counter()
     for name, data, t_enc, mean_count in encode_objects(slfs, codec.get_config(), jobs, progress):

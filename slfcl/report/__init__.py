@@ -45,10 +45,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..tasks import in_processes, local_processes
 from .measure import (CODEC_NAMES, COLUMNS, DEFAULT_BUDGETS, DEFAULT_ITERATIONS, REPORT_DEFAULTS, SYNTHETIC_VIEW,
                       atlas_view, blas_threads, budget_label, choose_object, default_codec, eob_sweep, measure_codecs,
-                      parse_budget)
-from ..tasks import in_processes, local_processes
+                      parse_budget, sort_rows)
 from .plots import (json_safe, plot_crops, plot_eob_iterations, plot_error_vs_time, plot_rate_distortion,
                     save_figure, write_lod, write_tables, write_text)
 
@@ -168,8 +168,7 @@ def run_report(slf, output, gbuffer=None, reference=None, codecs=CODEC_NAMES, bu
                 extras[k].update(g_extras[k])
             for label, imgs in g_extras["images"].items():
                 extras["images"].setdefault(label, {}).update(imgs)
-    order = {budget_label(*b): i for i, b in enumerate(blist)}
-    rows.sort(key=lambda r: (order[r["budget"]], names.index(r["codec"])))      # by budget, then as named
+    sort_rows(rows, blist, names)
     failures = [f"{r['codec']} @ {r['budget']}: {r['status']}" for r in rows if not r["status"].startswith("ok")] \
         + failures
     view = extras["gb"]

@@ -365,10 +365,14 @@ def _measure(slf, name, codecs, budgets, gb, reference, device, progress, repeat
             if progress:
                 traceback.print_exc(file=sys.stderr)
         rows.append(row)
-    order = {budget_label(*b): i for i, b in enumerate(budgets)}
-    names = list(codecs)
-    rows.sort(key=lambda r: (order[r["budget"]], names.index(r["codec"])))      # by budget, as the tables list them
+    sort_rows(rows, budgets, list(codecs))
     return rows, extras
+
+
+def sort_rows(rows: list, budgets, names: list) -> None:
+    """``rows`` in place by budget, then codec as ``names`` lists them (as the tables list them)."""
+    order = {budget_label(*b): i for i, b in enumerate(budgets)}
+    rows.sort(key=lambda r: (order[r["budget"]], names.index(r["codec"])))
 
 
 def eob_sweep(codec, slf, iterations=DEFAULT_ITERATIONS, device=None, progress=True, blas=1):
