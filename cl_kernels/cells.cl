@@ -4,7 +4,10 @@
  * covers many pixels of a frame and they all see it from nearly the same direction, so a
  * single-pass shader decodes the same direction cells again and again. Instead, all on the device
  * (no read-back mid-frame):
- *  1. cells_sample, per sampled pixel (every stride-th of every stride-th row): its texels and
+ *  0. the host lists the frame's object pixels and, of those, the sampled ones (every stride-th
+ *     pixel of every stride-th row): every per-pixel pass runs over a list (footprint.cl's PIXELS),
+ *     so the background costs no work-item;
+ *  1. cells_sample, per sampled pixel: its texels and
  *     direction cells (i0..i1, j0..j1); cells_need merges them per texel into a window
  *     [i_lo, i_hi] x [j_lo, j_hi] by atomic min / max;
  *  2. cells_place, one work-item: the windows widened by a margin of cells, placed one after the
@@ -13,13 +16,14 @@
  *  3. the codec's decode pass, per listed texel: each cell of its window decoded to radiance,
  *     into the cache as NC planes of the window's cells (the codec's file says how);
  *  4. cells_atlas, per atlas entry: its texel's cache record (at_first, at_i, at_j, at_n);
- *  5. cells_shade, per pixel: the bilinear interpolation of the cached cells, texels weighted and
- *     renormalised as every shader does (footprint.cl): the raw-SLF shader's work. A texel whose
- *     cells are not all cached (the samples of step 1 missed them) marks its pixel (-1);
- *  6. cells_finish, per pixel: a marked pixel shaded from the codes (the codec's
+ *  5. cells_shade, per listed pixel: the bilinear interpolation of the cached cells, texels weighted and
+ *     renormalised as every shader does (footprint.cl): the raw-SLF shader's work, into planes of
+ *     the listed pixels. A texel whose cells are not all cached (the samples of step 1 missed
+ *     them) marks its pixel (-1);
+ *  6. cells_finish, per listed pixel: a marked pixel shaded from the codes (the codec's
  *     shade_texel_capped, the single-pass shader's work), and every pixel written interleaved
- *     (P, NC) into the frame the host returns (a buffer on the host's array where the device
- *     shares host memory), so the host only maps it.
+ *     (P, NC) into the frame the host returns (a buffer on the host's zeroed array where the
+ *     device shares host memory: the background's zeros), so the host only maps it.
  * The sampling and the margin decide the speed only: the image is the single-pass shader's up to
  * float rounding (the interpolation of decoded cells against the codec's own interpolation).
  * docs/kernels.md has the variants measured.
@@ -46,21 +50,19 @@
  * vectorises (footprint.cl's note); cells_need merges it by atomics, which do not vectorise. */
 __kernel void cells_sample(
     GBUFFER,                            /* footprint.cl */
-    const int width, const int height, const int stride,   /* every stride-th pixel of every stride-th row */
-    const int n_samples,                /* ceil(height / stride) * ceil(width / stride) */
-    __global uint *sampled)             /* (6, n_samples): texel k = 0..3 (or -1), i0 | i1 << 16, j0 | j1 << 16 */
+    PIXELS,                             /* the sampled object pixels */
+    __global uint *sampled)             /* (6, n_list): texel k = 0..3 (or -1), i0 | i1 << 16, j0 | j1 << 16 */
 {
-    const int g = get_global_id(0), cols = (width + stride - 1) / stride;
-    if (g >= n_samples) return;
-    const int x = (g % cols) * stride, y = (g / cols) * stride;
-    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, y * width + x);
+    const int g = get_global_id(0);
+    if (g >= n_list) return;
+    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, pix_list[g]);
 #pragma unroll
     for (int k = 0; k < 4; ++k) {
         float w;
-        sampled[k * n_samples + g] = (uint)texel_k(objects, n_objects, atlas, &px, k, &w);
+        sampled[k * n_list + g] = (uint)texel_k(objects, n_objects, atlas, &px, k, &w);
     }
-    sampled[4 * n_samples + g] = (uint)px.i0 | (uint)px.i1 << 16;      /* M1, M2 <= 65536 */
-    sampled[5 * n_samples + g] = (uint)px.j0 | (uint)px.j1 << 16;
+    sampled[4 * n_list + g] = (uint)px.i0 | (uint)px.i1 << 16;      /* M1, M2 <= 65536 */
+    sampled[5 * n_list + g] = (uint)px.j0 | (uint)px.j1 << 16;
 }
 
 __kernel void cells_need(
@@ -142,19 +144,19 @@ __kernel void cells_atlas(
  * whether valid or not (entry 0, value 0 stand in) and masked by selects, so PoCL vectorises it. */
 __kernel void cells_shade(
     GBUFFER,                            /* footprint.cl (atlas: unused, the cache records replace it) */
+    PIXELS,                             /* the object pixels */
     __global const int *at_first,       /* cells_atlas's tables */
     __global const int *at_i,
     __global const int *at_j,
     __global const int *at_n,
     __global const float *cache,
-    const int n_pix,
-    __global float *out)                /* (NC, P); -1 in channel 0: a texel's cells were not cached */
+    __global float *out)                /* (NC, n_list); -1 in channel 0: a texel's cells were not cached */
 {
-    const int p = get_global_id(0);
-    if (p >= n_pix) return;
+    const int g = get_global_id(0);
+    if (g >= n_list) return;
     float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
     int miss = 0;
-    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, p);
+    const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, pix_list[g]);
 #pragma unroll                          /* an inner loop would keep the work-item loop from vectorising */
     for (int k = 0; k < 4; ++k) {
         float w;
@@ -182,23 +184,24 @@ __kernel void cells_shade(
         a2 = use ? fma(w, h2, a2) : a2;
 #endif
     }
-    store(out, p, n_pix, a0, a1, a2, wsum);
-    if (miss) out[p] = -1.0f;           /* radiance is >= 0: the mark cannot be a value */
+    store(out, g, n_list, a0, a1, a2, wsum);
+    if (miss) out[g] = -1.0f;           /* radiance is >= 0: the mark cannot be a value */
 }
 
 /* Step 6: the frame interleaved; the pixels cells_shade marked shaded from the codes. */
 __kernel void cells_finish(
     GBUFFER,                            /* footprint.cl */
+    PIXELS,                             /* the object pixels */
     SHADE_TABLES,                       /* the codec's texel file */
     const int cap,
-    const int n_pix,
-    __global const float *planes,       /* (NC, P) cells_shade's frame */
+    __global const float *planes,       /* (NC, n_list) cells_shade's values */
     __global int *counts,               /* cells_place's; [3] += the pixels shaded here */
-    __global float *out)                /* (P, NC) */
+    __global float *out)                /* (P, NC), the background's zeros left as they are */
 {
-    const int p = get_global_id(0);
-    if (p >= n_pix) return;
-    float r0 = planes[p];
+    const int g = get_global_id(0);
+    if (g >= n_list) return;
+    const int p = pix_list[g];
+    const float r0 = planes[g];
     if (r0 < 0.0f) {
         float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
         const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, p);
@@ -219,7 +222,7 @@ __kernel void cells_finish(
     }
     out[NC * p] = r0;
 #if NC == 3
-    out[NC * p + 1] = planes[n_pix + p];
-    out[NC * p + 2] = planes[2 * n_pix + p];
+    out[NC * p + 1] = planes[n_list + g];
+    out[NC * p + 2] = planes[2 * n_list + g];
 #endif
 }

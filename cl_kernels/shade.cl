@@ -7,17 +7,19 @@
  * Memory layout, for cache-friendly reads: the G-buffer as the GBuffer holds it (object index, uv
  * pairs, direction triples), read once per pixel, coalesced; then the objects (rows,
  * cols, first atlas entry) and the concatenated atlas images (texel record or -1), then the
- * codec's tables. The frame is written in NC planes of n_pix values.
+ * codec's tables. The frame is written in NC planes of n_pix values, at the listed pixels.
  */
 
 __kernel void shade(
     GBUFFER,                            /* footprint.cl */
+    PIXELS,                             /* footprint.cl: the object pixels */
     SHADE_TABLES,
     const int n_pix,
-    __global float *out)                /* (NC, P) */
+    __global float *out)                /* (NC, P); the background's zeros written by the host's fill */
 {
-    const int p = get_global_id(0);
-    if (p >= n_pix) return;
+    const int g = get_global_id(0);
+    if (g >= n_list) return;
+    const int p = pix_list[g];
     float a0 = 0.0f, a1 = 0.0f, a2 = 0.0f, wsum = 0.0f;
     const pixel_t px = pixel_prologue(pix_object, pix_uv, pix_dir, p);
 #pragma unroll                          /* an inner loop would keep the work-item loop from vectorising */

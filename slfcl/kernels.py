@@ -133,6 +133,32 @@ def unblock(Z, P, runtime=None, profile=None):
     return out.reshape(n * bb, d)
 
 
+def enqueue_list_pixels(rt, pix_object, shape, stride, count, out):
+    """Enqueue pixels.cl's list_pixels: the object pixels of the (H, W) = ``shape`` slots in the
+    device buffer ``pix_object`` on every ``stride``-th row and column, their numbers into ``out``,
+    ``count`` (one int, zeroed by the caller) counting them -> the launch's event."""
+    h, w = shape
+    runs = -(-h // stride) * -(-(-(-w // stride)) // 64)        # pixels.cl's RUN pixels per work-item
+    return rt.launch(rt.kernel(("pixels.cl",), "list_pixels", {}), runs, pix_object, np.int32(w), np.int32(h),
+                     np.int32(stride), count, out)
+
+
+def list_pixels(obj, stride=1, runtime=None) -> np.ndarray:
+    """The numbers of the object pixels (obj >= 0) of the (H, W) slots ``obj`` on every
+    stride-th row and column, in the kernel's own order (its twin lists them ascending)."""
+    rt = get_runtime(runtime)
+    obj = np.ascontiguousarray(obj, np.int32)
+    n = int(np.count_nonzero(obj[::stride, ::stride] >= 0))
+    if n == 0:
+        return np.zeros(0, np.int32)
+    count, out = rt.to_device(np.zeros(1, np.int32)), rt.empty(4 * n)
+    enqueue_list_pixels(rt, rt.to_device(obj), obj.shape, stride, count, out)
+    got = rt.to_host(out, n, np.int32)
+    if rt.to_host(count, 1, np.int32)[0] != n:
+        raise RuntimeError("list_pixels listed another number of pixels than the host counted")
+    return got
+
+
 def vector_width(m: int) -> int:
     """The widest OpenCL vector (16, 8, 4, 2 or 1 floats) that divides a row of m floats."""
     return next(w for w in (16, 8, 4, 2, 1) if m % w == 0)

@@ -70,6 +70,15 @@ def unblock(Z, P):
 
 # Shading (shade.cl) ------------------------------------------------------------------------
 
+def list_pixels(obj, stride=1):
+    """Twin of pixels.cl's list_pixels: the numbers y * W + x of the object pixels (obj >= 0) of
+    the (H, W) slots ``obj`` on every stride-th row and column, ascending (the kernel's list holds
+    the same numbers in an order of its own)."""
+    obj = np.asarray(obj)
+    ys, xs = np.nonzero(obj[::stride, ::stride] >= 0)
+    return ys * stride * obj.shape[1] + xs * stride
+
+
 def footprint(objects, atlas, obj, uv):
     """Twin of footprint.cl's texel_k over k = 0..3: (P, 4) texel records (-1 unused) and weights summing to 1
     over the valid texels of each pixel's 2 x 2 neighbourhood (zero where none is valid)."""

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import container, reference
+from . import container, kernels, reference
 from .cl import get_runtime
 from .codecs import Shader, codec_class
 from .gbuffer import GBuffer
@@ -200,6 +200,7 @@ class Renderer:
                           rt.to_device(self.atlas)]
         self._device_tables = [rt.to_device(a) for a in self.tables.values()]
         self._kept = rt.kept_buffers()
+        self._all_pixels = (-1, None)       # (P, the list 0..P-1 on the device) of the last full frame
         self.cell_cache = bool(cell_cache) and self.shader.cells is not None
         if self.cell_cache:
             files = self.shader.cell_files
@@ -233,15 +234,37 @@ class Renderer:
         directions (P, 3)."""
         return self._slots(gb), gb.uv.reshape(-1, 2), gb.view_dir.reshape(-1, 3)
 
-    def _pixels(self, gb: GBuffer) -> list:
+    def _pixels(self, gb: GBuffer) -> tuple[list, dict, dict]:
         """The G-buffer on the device as the kernels read it (footprint.cl's GBUFFER): object
-        slots, uv and view directions as the GBuffer holds them; then the scene's geometry."""
-        if self.rt.shares_host_memory:      # the device reads the G-buffer's own arrays (no copy)
-            self._frame_arrays = [np.ascontiguousarray(a) for a in (self._slots(gb), gb.uv, gb.view_dir)]  # kept alive
-            return [self.rt.wrap(a) for a in self._frame_arrays] + self._geometry
-        kept = self._kept
-        return [kept.upload("pix_object", self._slots(gb)), kept.upload("pix_uv", gb.uv),
-                kept.upload("pix_dir", gb.view_dir), *self._geometry]
+        slots, uv and view directions as the GBuffer holds them, then the scene's geometry; the
+        pixel lists the passes run over (footprint.cl's PIXELS), {name: (buffer, length)}, built on
+        the device (pixels.cl): "pixels" the object pixels, and with the cell cache "samples" those
+        of them on its sampling grid (every need_stride-th pixel of every need_stride-th row); and
+        the events of their launches."""
+        rt, kept = self.rt, self._kept
+        slots = self._slots(gb)
+        if rt.shares_host_memory:           # the device reads the G-buffer's own arrays (no copy)
+            self._frame_arrays = [np.ascontiguousarray(a) for a in (slots, gb.uv, gb.view_dir)]  # kept alive
+            pix = [rt.wrap(a) for a in self._frame_arrays]
+        else:
+            pix = [kept.upload("pix_object", slots), kept.upload("pix_uv", gb.uv), kept.upload("pix_dir", gb.view_dir)]
+        h, w = gb.shape
+        on = (slots >= 0).reshape(h, w)
+        strides = {"pixels": 1, **({"samples": self.need_stride} if self.cell_cache else {})}
+        lists, events = {}, {}
+        for name, s in strides.items():
+            n = int(np.count_nonzero(on[::s, ::s]))     # the host knows the launch sizes: no read-back
+            if s == 1 and n == h * w:       # objects everywhere: the list of all pixels, kept on the device
+                if self._all_pixels[0] != n:
+                    self._all_pixels = (n, rt.to_device(np.arange(n, dtype=np.int32)))
+                lists[name] = (self._all_pixels[1], n)
+                continue
+            lists[name] = (kept.device(name, 4 * max(n, 1)), n)
+            if n:
+                count = kept.device(f"{name}_count", 4)
+                events[f"fill_{name}"] = rt.fill(count, np.zeros(1, np.int32), 4)
+                events[f"list_{name}"] = kernels.enqueue_list_pixels(rt, pix[0], (h, w), s, count, lists[name][0])
+        return pix + self._geometry, lists, events
 
     def _cap(self, lod) -> int:
         if lod is None:
@@ -266,40 +289,44 @@ class Renderer:
         cap = self._cap(lod)
         rt = self.rt
         n = int(np.prod(gb.shape))
-        pix = self._pixels(gb)
-        if self.cell_cache:
-            events, img = self._render_cells(pix, gb.shape, cap)
+        pix, lists, listing = self._pixels(gb)
+        d_list, n_list = lists["pixels"]
+        if n_list == 0:               # background alone: nothing to shade
+            events, img = {}, np.zeros((n, self.channels), np.float32)
+            if self.cell_cache:
+                self.cache_stats = {"cells": 0, "texels": 0, "missed_pixels": 0, "wanted_cells": 0}
+        elif self.cell_cache:
+            events, img = self._render_cells(pix, lists, n, cap)
         else:
-            d_out = self._kept.device("out", n * self.channels * 4)
+            nbytes = n * self.channels * 4
+            d_out = self._kept.device("out", nbytes)
             kernel = self.kernel
             if cap < self.maxk:       # the single pass takes the cap as its bound (one build per cap)
                 kernel = rt.kernel(self.shader.files, self.shader.kernel, {**self._defines, self.shader.bound: cap})
-            events = {"shade": rt.launch(kernel, n, *pix, *self._device_tables, np.int32(n), d_out)} if n else {}
+            events = {"fill": rt.fill(d_out, np.zeros(1, np.float32), nbytes),      # the background
+                      "shade": rt.launch(kernel, n_list, *pix, d_list, np.int32(n_list), *self._device_tables,
+                                         np.int32(n), d_out)}
             img = np.stack(self._kept.download("out", d_out, (self.channels, n), np.float32), axis=-1)  # channel planes
         img = img.reshape(*gb.shape, self.channels)
-        ms = {k: 1e-6 * (ev.profile.end - ev.profile.start) for k, ev in events.items()}
+        ms = {k: 1e-6 * (ev.profile.end - ev.profile.start) for k, ev in {**listing, **events}.items()}
         self.timing = {"kernel_ms": sum(ms.values()), "wall_ms": 1e3 * (time.perf_counter() - t0), "passes_ms": ms}
         return img
 
-    def _render_cells(self, pix, shape, cap) -> tuple[dict, np.ndarray]:
+    def _render_cells(self, pix, lists, n, cap) -> tuple[dict, np.ndarray]:
         """The launches of cells.cl (its header says the steps), all enqueued at once: the host
         waits once, for the frame -> their events, (P, C) radiance."""
         rt, kept = self.rt, self._kept
-        h, w = shape
-        n, s = h * w, self.need_stride
         nc = self.channels
         nt = max(len(self.tables["records"]), 1)
-        img = np.empty((n, nc), np.float32)
-        if n == 0:
-            self.cache_stats = {"cells": 0, "texels": 0, "missed_pixels": 0}
-            return {}, img
+        img = np.zeros((n, nc), np.float32)       # the background's zeros (fresh pages: no cost)
+        (d_list, n_list), (d_samples, ns) = lists["pixels"], lists["samples"]
         k = self._cells
         need = kept.device("need", nt * 16)
         ev = {"fill": rt.fill(need, np.array([self.m1, -1, self.m2, -1], np.int32), nt * 16)}
-        ns = -(-h // s) * -(-w // s)
-        sampled = kept.device("sampled", 6 * ns * 4)
-        ev["sample"] = rt.launch(k["cells_sample"], ns, *pix, np.int32(w), np.int32(h), np.int32(s), np.int32(ns), sampled)
-        ev["need"] = rt.launch(k["cells_need"], ns, sampled, np.int32(ns), need)
+        if ns:
+            sampled = kept.device("sampled", 6 * ns * 4)
+            ev["sample"] = rt.launch(k["cells_sample"], ns, *pix, d_samples, np.int32(ns), sampled)
+            ev["need"] = rt.launch(k["cells_need"], ns, sampled, np.int32(ns), need)
         capacity = self._cache_capacity
         rec, live, counts = kept.device("cache_rec", nt * 16), kept.device("live", nt * 4), kept.device("counts", 16)
         ev["place"] = rt.launch(k["cells_place"], 1, need, np.int32(len(self.tables["records"])), np.int32(self.margin),
@@ -309,11 +336,15 @@ class Renderer:
         na = len(self.atlas)
         at = [kept.device(f"at{i}", na * 4) for i in range(4)]
         ev["atlas"] = rt.launch(k["cells_atlas"], na, self._geometry[2], np.int32(na), rec, *at)
-        planes = kept.device("planes", n * nc * 4)
-        ev["shade"] = rt.launch(k["cells_shade"], n, *pix, *at, cache, np.int32(n), planes)
-        d_img = rt.wrap(img, writable=True) if rt.shares_host_memory else kept.device("img", img.nbytes)
-        ev["finish"] = rt.launch(k["cells_finish"], n, *pix, *self._device_tables, np.int32(cap), np.int32(n), planes,
-                                 counts, d_img)
+        planes = kept.device("planes", n_list * nc * 4)
+        ev["shade"] = rt.launch(k["cells_shade"], n_list, *pix, d_list, np.int32(n_list), *at, cache, planes)
+        if rt.shares_host_memory:
+            d_img = rt.wrap(img, writable=True)
+        else:
+            d_img = kept.device("img", img.nbytes)
+            ev["fill_frame"] = rt.fill(d_img, np.zeros(1, np.float32), img.nbytes)
+        ev["finish"] = rt.launch(k["cells_finish"], n_list, *pix, d_list, np.int32(n_list), *self._device_tables,
+                                 np.int32(cap), planes, counts, d_img)
         rt.finish_wrapped(d_img, img)
         c = rt.to_host(counts, 4, np.int32)
         if c[1] > capacity:           # the windows did not all fit: a larger cache from the next frame on

@@ -37,7 +37,9 @@ def test_shade_eob_and_raw_match_twins(runtime, rng, scene_objects, h, w, random
         assert np.all(img[gb.object_index < 0] == 0)
         # Relative to the twin; where the twin is all zero (a 1x1 view of background) the image must be too.
         assert np.linalg.norm(img - ref) <= 1e-5 * np.linalg.norm(ref), rel(img, ref)
-        assert r.timing["kernel_ms"] > 0 and r.timing["wall_ms"] >= r.timing["kernel_ms"]
+        # a frame of background alone launches nothing (the passes run over the object pixels)
+        assert (r.timing["kernel_ms"] > 0) == bool(np.any(gb.object_index >= 0))
+        assert r.timing["wall_ms"] >= r.timing["kernel_ms"]
 
 
 @pytest.mark.parametrize("gamma", [1.0, 0.5])
@@ -384,3 +386,44 @@ def test_the_renderer_runs_the_passes_the_shader_declares(runtime, rng, scene_ob
     a = plain.render(gb)
     assert np.array_equal(a, single.render(gb)) and np.any(a > 0) and not hasattr(plain, "cache_stats")
     assert rel(cached.render(gb), a) <= 1e-5 and cached.cache_stats["cells"] > 0      # decoded by the cache
+
+
+@pytest.mark.parametrize("cell_cache", [True, False])
+@pytest.mark.parametrize("shared_memory", [True, False])
+def test_background_is_black_after_a_frame_that_covered_it(runtime, rng, scene_objects, random_gbuffer, monkeypatch,
+                                                           cell_cache, shared_memory):
+    """Every pass runs over the frame's object pixels only (footprint.cl's PIXELS): a frame's
+    background is exactly zero even where the buffers kept from the last frame of that size hold
+    its objects, the object pixels are those a fresh renderer shades, and a frame of background
+    alone launches no shading."""
+    from slfcl import cl as slcl
+    if not shared_memory:
+        monkeypatch.setattr(slcl.Runtime, "shares_host_memory", property(lambda self: False))
+    enc = {k: cached_codec("eob").encode(v, progress=False) for k, v in scene_objects.items()}
+    full = random_gbuffer(rng, 19, 41, list(enc))
+    full.object_index[:] = rng.integers(0, len(enc), full.object_index.shape)      # no background
+    holed = GBuffer(np.where(rng.random(full.object_index.shape) < 0.6, -1, full.object_index), full.uv,
+                    full.view_dir, full.objects)
+    r = Renderer(enc, device=runtime, cell_cache=cell_cache)
+    before = r.render(full)
+    img = r.render(holed)
+    bg = holed.object_index < 0
+    assert np.mean(before[bg] > 0) > 0.5                # what the kept buffers held there
+    assert rel(before, r.reference(full)) <= 1e-5        # a frame of objects alone: the list of all pixels
+    assert np.all(img[bg] == 0) and np.any(img[~bg] > 0)
+    assert np.array_equal(img, Renderer(enc, device=runtime, cell_cache=cell_cache).render(holed))
+    empty = GBuffer(np.full_like(full.object_index, -1), full.uv, full.view_dir, full.objects)
+    assert np.all(r.render(empty) == 0) and r.timing["passes_ms"] == {}
+
+
+@pytest.mark.parametrize("h,w", [(1, 1), (37, 53), (61, 7), (3, 203)])
+@pytest.mark.parametrize("stride", [1, 3, 4])
+def test_list_pixels_matches_its_twin(runtime, rng, h, w, stride):
+    """pixels.cl's list: the object pixels of every stride-th row and column, each once, whatever
+    the coverage (none, some, all), across runs of its work-items and ragged row ends."""
+    from slfcl import kernels, reference
+    for cover in (0.0, rng.uniform(0.2, 0.8), 1.0):
+        slots = np.where(rng.random((h, w)) < cover, rng.integers(0, 3, (h, w)), -1).astype(np.int32)
+        want = reference.list_pixels(slots, stride)
+        got = kernels.list_pixels(slots, stride, runtime=runtime)
+        assert len(got) == len(want) and np.array_equal(np.sort(got), want) and np.all(slots.ravel()[want] >= 0)

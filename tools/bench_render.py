@@ -10,6 +10,7 @@ shade_wall_ms   shade_ms + host_ms, the median over --repeat frames of each fram
 single_pass_ms  the single-pass EOB shader (shade.cl + eob_shade.cl) on the same view; cells_speedup
                 = single_pass_ms / shade_ms
 floor_ms        gbuffer_copy kernel: reads the same G-buffer, writes the same frame (memory floor)
+                at the same pixels (the object pixels: every shader skips the background)
 shade_vs_floor  floor_ms / shade_ms (1 = shading as fast as just moving the pixels)
 shade_vs_raw    shade_ms / shade_raw_ms (the uncompressed-SLF shader on the same view; goal <= 1);
                 pass_vs_raw: the cache's per-pixel pass alone / shade_raw_ms, and cache_passes_ms the
@@ -112,11 +113,13 @@ def main():
     rt = eob.rt
     copy = rt.kernel(("bench.cl",), "gbuffer_copy", {"NC": eob.channels})
     n = int(np.prod(gb.shape))
-    bufs = eob._pixels(gb)[:3]          # object slots, uv, view directions: what every shader reads
+    pix, lists, _ = eob._pixels(gb)
+    bufs = pix[:3]                      # object slots, uv, view directions: what every shader reads
+    d_list, n_list = lists["pixels"]    # of the pixels every shader shades
     out = rt.empty(n * eob.channels * 4)
 
     def floor_once():
-        ev = rt.launch(copy, n, *bufs, np.int32(n), out)
+        ev = rt.launch(copy, n_list, *bufs, d_list, np.int32(n_list), np.int32(n), out)
         ev.wait()
         return 1e-6 * (ev.profile.end - ev.profile.start)
     floor_once()
