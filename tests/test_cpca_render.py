@@ -44,7 +44,9 @@ def test_shade_cpca_matches_twin(runtime, rng, scene, h, w, ci, random_gbuffer):
     assert np.all(img[gb.object_index < 0] == 0) and np.all(img >= 0)
     # Relative to the twin; where the twin is all zero (a 1x1 view of background) the image must be too.
     assert np.linalg.norm(img - ref) <= 1e-5 * np.linalg.norm(ref), rel(img, ref)
-    assert r.timing["kernel_ms"] > 0 and r.timing["wall_ms"] >= r.timing["kernel_ms"]
+    # a frame of background alone launches nothing (the passes run over the object pixels)
+    assert (r.timing["kernel_ms"] > 0) == bool(np.any(gb.object_index >= 0))
+    assert r.timing["wall_ms"] >= r.timing["kernel_ms"]
 
 
 def test_greedy_allocation_left_clusters_without_components(scene):
