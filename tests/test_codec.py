@@ -110,6 +110,45 @@ def test_training_energy_never_rises_and_bases_stay_orthonormal(runtime, rng):
         assert np.max(np.abs(B.T @ B - np.eye(len(B)))) < 1e-6
 
 
+def test_training_updates_each_exemplar_from_its_own_members(runtime, rng):
+    """train_cluster updates all exemplars with one projection per step; each exemplar's
+    Procrustes steps read its own members only, so one iteration equals the update exemplar by
+    exemplar, each on its members alone (its U, then the members re-thresholded, then its V,
+    kept where their residual did not rise), written here in float64 numpy."""
+    from slfcl.eob.train import bases_of, dense_codes, polar
+    H = glossy_slf(rows=11, cols=13, m1=5, m2=7, seed=int(rng.integers(1 << 30))).radiance
+    H = H[np.any(H > 0, axis=(1, 2, 3))].astype(np.float32)
+    K, T = 4, 6
+    seed = int(rng.integers(1 << 30))
+    start = eob.train_cluster(H, K, T, max_iter=0, rng=np.random.default_rng(seed), runtime=runtime)
+    after = eob.train_cluster(H, K, T, max_iter=1, tol=-1.0, rng=np.random.default_rng(seed), runtime=runtime)
+    n, m1, m2, _ = H.shape
+
+    def top_t(Hs, U, V):        # per HRDF: S = U^T H V with its T largest (channel-summed) kept
+        S = np.einsum("ip,nijc,jq->npqc", U, Hs.astype(np.float64), V)
+        e = (S ** 2).sum(axis=-1).reshape(len(Hs), -1)
+        keep = np.zeros_like(e, bool)
+        np.put_along_axis(keep, np.argsort(-e, axis=1, kind="stable")[:, :T], True, axis=1)
+        S = S * keep.reshape(len(Hs), m1, m2, 1)
+        return S, ((Hs - np.einsum("ip,npqc,jq->nijc", U, S, V)) ** 2).sum(axis=(1, 2, 3))
+
+    res = np.stack([top_t(H, start.U[a], start.V[a])[1] for a in range(K)], axis=1)
+    assign = np.argmin(res, axis=1)
+    U, V = start.U.copy(), start.V.copy()
+    for a in range(K):
+        Hm = H[assign == a].astype(np.float64)
+        if len(Hm) == 0:
+            continue
+        S, _ = top_t(Hm, U[a], V[a])
+        Ua = polar(np.tensordot(np.einsum("nijc,jq->niqc", Hm, V[a]), S, axes=([0, 2, 3], [0, 2, 3])), U[a])
+        S, _ = top_t(Hm, Ua, V[a])
+        Va = polar(np.tensordot(np.einsum("nijc,ip->npjc", Hm, Ua), S, axes=([0, 1, 3], [0, 1, 3])), V[a])
+        if top_t(Hm, Ua, Va)[1].sum() <= res[assign == a, a].sum():
+            U[a], V[a] = Ua, Va
+    assert len(np.unique(assign)) > 1          # more than one exemplar updated
+    assert np.max(np.abs(after.U - U)) < 1e-4 and np.max(np.abs(after.V - V)) < 1e-4
+
+
 def test_polar_factor(rng):
     for shape_rank in [(6, 6), (6, 2), (6, 0)]:
         m, r = shape_rank

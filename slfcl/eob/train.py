@@ -132,27 +132,37 @@ def train_cluster(H: np.ndarray, n_exemplars: int, sparsity: int, max_iter: int 
         if it > 0 and (out.energy[-2] - E) <= tol * out.energy[-2]:
             break
         worst = np.argsort(-res[np.arange(n), assign], kind="stable")
+        # The exemplars' updates are independent of each other (each reads its own members and
+        # pair only), so each of the two projections runs once for all of them: the members
+        # grouped by exemplar, every pair with its own exemplar's new bases.
+        order = np.argsort(assign, kind="stable")          # the members of exemplar a: order[start[a]:end[a]]
+        sizes = np.bincount(assign, minlength=K)
+        end = np.cumsum(sizes)
+        start = end - sizes
+        groups = {a: order[start[a]:end[a]] for a in range(K) if sizes[a]}
+        Un, Vn = U.copy(), V.copy()
         for a in range(K):
-            members = np.flatnonzero(assign == a)
-            if members.size == 0:
+            if a not in groups:
                 # Re-seed from the worst-fit HRDFs: the next assignment takes it only if it helps.
                 U[a], V[a] = bases_of(H[worst[:max(1, n // K)]])
                 out.reseeded += 1
                 continue
+            members = groups[a]
             p = pick[members]
             S = dense_codes(idx[p], val[p], cnt[p], m1, m2)
-            old = math.fsum(res[members, a])
             HV = np.einsum("nijc,jq->niqc", Hd[members], V[a])
-            Ua = polar(np.tensordot(HV, S, axes=([0, 2, 3], [0, 2, 3])), U[a])
-            ph = np.arange(members.size)
-            _, c1, i1, v1 = kernels.project(H[members], Ua[None], V[a][None], ph, np.zeros_like(ph),
-                                            kmax=T, coeffs=True, runtime=runtime)
-            S = dense_codes(i1, v1, c1, m1, m2)
-            UH = np.einsum("nijc,ip->npjc", Hd[members], Ua)
-            Va = polar(np.tensordot(UH, S, axes=([0, 1, 3], [0, 1, 3])), V[a])
-            r2, _ = kernels.project(H[members], Ua[None], Va[None], ph, np.zeros_like(ph), kmax=T, runtime=runtime)
-            if math.fsum(r2) <= old:
-                U[a], V[a] = Ua, Va
+            Un[a] = polar(np.tensordot(HV, S, axes=([0, 2, 3], [0, 2, 3])), U[a])
+        _, c1, i1, v1 = kernels.project(H, Un, V, order, assign[order], kmax=T, coeffs=True, runtime=runtime)
+        for a, members in groups.items():
+            at = slice(start[a], end[a])
+            S = dense_codes(i1[at], v1[at], c1[at], m1, m2)
+            UH = np.einsum("nijc,ip->npjc", Hd[members], Un[a])
+            Vn[a] = polar(np.tensordot(UH, S, axes=([0, 1, 3], [0, 1, 3])), V[a])
+        r2, _ = kernels.project(H, Un, Vn, order, assign[order], kmax=T, runtime=runtime)
+        for a, members in groups.items():
+            # kept only if the members' residual did not rise (float32 rounding, see the module)
+            if math.fsum(r2[start[a]:end[a]]) <= math.fsum(res[members, a]):
+                U[a], V[a] = Un[a], Vn[a]
             else:
                 out.reverted += 1
     return out
