@@ -76,6 +76,21 @@ def dense_codes(idx, val, count, m1, m2):
     return S.reshape(P, m1, m2, nc)
 
 
+def procrustes_u(H, V, S) -> np.ndarray:
+    """sum_i H_i V S_i^T over HRDFs and channels (H, S: (n, m1, m2, C); V: (m2, m2)), whose polar
+    factor is the best U for fixed V and codes S; in two matrix products (BLAS), not an einsum's
+    loops (which took a third of the training's time)."""
+    n, m1, m2, nc = H.shape
+    HV = (H.transpose(0, 1, 3, 2).reshape(-1, m2) @ V).reshape(n, m1, nc, m2)       # (n, i, c, q)
+    return np.tensordot(HV, S, axes=([0, 2, 3], [0, 3, 2]))
+
+
+def procrustes_v(H, U, S) -> np.ndarray:
+    """sum_i H_i^T U S_i over HRDFs and channels: the polar factor's argument for V given U, S."""
+    UH = np.tensordot(U, H, axes=([0], [1]))                                           # (p, n, j, c)
+    return np.tensordot(UH, S, axes=([0, 1, 3], [1, 0, 3]))
+
+
 @dataclass
 class TrainResult:
     U: np.ndarray                    # (K, m1, m1) float64, orthonormal
@@ -150,14 +165,12 @@ def train_cluster(H: np.ndarray, n_exemplars: int, sparsity: int, max_iter: int 
             members = groups[a]
             p = pick[members]
             S = dense_codes(idx[p], val[p], cnt[p], m1, m2)
-            HV = np.einsum("nijc,jq->niqc", Hd[members], V[a])
-            Un[a] = polar(np.tensordot(HV, S, axes=([0, 2, 3], [0, 2, 3])), U[a])
+            Un[a] = polar(procrustes_u(Hd[members], V[a], S), U[a])
         _, c1, i1, v1 = kernels.project(H, Un, V, order, assign[order], kmax=T, coeffs=True, runtime=runtime)
         for a, members in groups.items():
             at = slice(start[a], end[a])
             S = dense_codes(i1[at], v1[at], c1[at], m1, m2)
-            UH = np.einsum("nijc,ip->npjc", Hd[members], Un[a])
-            Vn[a] = polar(np.tensordot(UH, S, axes=([0, 1, 3], [0, 1, 3])), V[a])
+            Vn[a] = polar(procrustes_v(Hd[members], Un[a], S), V[a])
         r2, _ = kernels.project(H, Un, Vn, order, assign[order], kmax=T, runtime=runtime)
         for a, members in groups.items():
             # kept only if the members' residual did not rise (float32 rounding, see the module)
