@@ -6,7 +6,9 @@ SurfaceLightField, and shades any G-buffer of those objects: ``image = renderer.
 transfers, in milliseconds. A file is shaded straight from its codes by the passes its codec's
 shader declares (:class:`slfcl.codecs.Shader`); an uncompressed SLF by ``shade_raw``, the same
 interpolation on raw radiance, so image error splits into capture/interpolation error and codec
-error. Every shader shares footprint.cl's texel and direction lookup. The scene's tables are built
+error. Every shader shares footprint.cl's texel and direction lookup, and every per-pixel pass
+runs over the frame's object pixels only (listed on the device, pixels.cl: the branch-free passes
+would compute the background too). The scene's tables are built
 once and kept on the device, and so are a frame's buffers (:class:`slfcl.cl.KeptBuffers`), for
 the next frame.
 
