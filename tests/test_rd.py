@@ -353,7 +353,8 @@ def test_support_floor_is_what_no_allocation_keeps(case, rng):
 def test_auto_clusters_take_the_smallest_file(runtime, rng):
     """EOB's "auto" clusters: 1, 2, 4, 8 and 16 coded in turn to one target, the tolerance on top
     of the least of their noise floors, until two counts in a row make no smaller file than the
-    best before them; of those that meet it the smallest file is kept; the count of the least floor always
+    best before them or miss the target one of them met; of those that meet it the smallest file
+    is kept; the count of the least floor always
     meets it, and its file is then the one a fixed count makes, section for section; sizes never
     grow with the tolerance (what the rate search needs)."""
     import slfcl
@@ -367,13 +368,13 @@ def test_auto_clusters_take_the_smallest_file(runtime, rng):
     tried, met, floors = st["clusters_tried"], st["clusters_met"], st["floors"]   # count -> bytes, floor
     ks = list(tried)
     assert ks == [1, 2, 4, 8, 16][:len(ks)] and len(ks) > 1
-    # The walk ends at the second count in a row (of those met) that makes no smaller file than
-    # the best before it, or after 16.
+    # The walk ends at the second count in a row that makes no smaller file than the best before
+    # it or does not meet the target one before it met, or after 16.
     best, misses = None, 0
     for i, q in enumerate(ks):
-        if q not in met:
+        if q not in met and best is None:
             continue
-        if best is not None and tried[q] >= best:
+        if best is not None and (q not in met or tried[q] >= best):
             misses += 1
             assert misses < 2 or i == len(ks) - 1, (tried, met)
             continue
@@ -490,3 +491,33 @@ def test_the_wiener_shrink_brings_a_noisy_object_nearer_the_truth(runtime, monke
             back = slfcl.decode(c.encode(slf, device=runtime, progress=False), device=runtime)
             snr[on] = metrics.snr_db(transfer.forward(clean.radiance[m], gamma, e), transfer.forward(back.radiance[m], gamma, e))
         assert snr[True] > snr[False] + 0.1, (gamma, snr)
+
+
+@pytest.mark.parametrize("case", ["one met, then misses", "none met", "sizes rise twice"])
+def test_the_cluster_walk_stops_where_more_clusters_cannot_pay(case):
+    """encoder._counts, on a stand-in coder: after a count met the target, the walk stops at the
+    second count in a row that makes no smaller file or cannot meet it (more clusters, fewer
+    members per noise support: higher floors); while none met, it goes on looking for the least
+    floor; the counts after the stop are neither trained nor coded."""
+    from slfcl.eob import encoder
+    # count -> (bytes, met): what the stand-in coder makes of each count
+    made = {"one met, then misses": {1: (100, True), 2: (90, False), 4: (80, False), 8: (10, True), 16: (5, True)},
+            "none met": {1: (100, False), 2: (90, False), 4: (80, False), 8: (70, False), 16: (60, False)},
+            "sizes rise twice": {1: (100, True), 2: (90, True), 4: (95, True), 8: (91, True), 16: (10, True)}}[case]
+    prepared = []
+
+    class Coder:
+        def floor(self, p):
+            return 1.0 / p["k"]
+
+        def encode_count(self, p, base):
+            b, met = made[p["k"]]
+            return b"x" * b, {"reached": met, "floor": 1.0 / p["k"]}
+
+    def prepare(k):
+        prepared.append(k)
+        return {"k": k}
+    out = encoder._counts(Coder(), (1, 2, 4, 8, 16), prepare)
+    want = {"one met, then misses": [1, 2, 4], "none met": [1, 2, 4, 8, 16], "sizes rise twice": [1, 2, 4, 8]}[case]
+    assert prepared == want and list(out) == want
+    assert all(len(out[k][0]) == made[k][0] for k in want)

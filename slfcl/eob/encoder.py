@@ -229,7 +229,10 @@ AUTO_PATIENCE = 2
 def _counts(enc, choices, prepared) -> dict:
     """{count: (file, stats)} of the cluster counts coded, fewest clusters first: a count is
     trained and coded only until :data:`AUTO_PATIENCE` counts in a row made no smaller file than
-    the best before them ("auto": the next would pay for still more dictionaries). Every count
+    the best before them, or could not meet the target that one before them met ("auto": the next
+    would pay for still more dictionaries; under noise, more clusters have fewer members to hold
+    their noise support, so their floors rise: a demo-size teapot at 20:1 and 40:1 trained all
+    five counts for the one count that met the target, 1). Every count
     codes to the same target, the tolerance on top of the least floor of the counts coded; when a
     new count lowers that floor, the best file so far is coded again on it, so the files compared
     always share one target."""
@@ -243,9 +246,9 @@ def _counts(enc, choices, prepared) -> dict:
             results[best] = enc.encode_count(preps[best], base) + (base,)
         results[k] = enc.encode_count(preps[k], base) + (base,)
         r = results[k][1]
-        if not r["reached"]:
-            continue
-        if best is not None and len(results[k][0]) >= len(results[best][0]):
+        if not r["reached"] and best is None:
+            continue                    # nothing met yet: the walk looks for the least floor
+        if best is not None and (not r["reached"] or len(results[k][0]) >= len(results[best][0])):
             misses += 1
             if misses == AUTO_PATIENCE:
                 break
