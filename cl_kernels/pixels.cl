@@ -8,8 +8,8 @@
  * The runs land in the order their atomics come, so the list's order varies between frames and is
  * of no account: each pass writes a pixel's values at its number, or at its place in the list for
  * a later pass of the same frame that reads the same list. The host counts the pixels itself (the
- * launch sizes) and zeroes *count; the numpy twin is slfcl.reference.list_pixels. */
-#define RUN 64
+ * launch sizes) and zeroes *count; the numpy twin is slfcl.reference.list_pixels.
+ * Compile-time constant: RUN (slfcl.kernels.LIST_RUN). */
 
 __kernel void list_pixels(
     __global const int *pix_object,     /* (height, width) object slot, -1 background */

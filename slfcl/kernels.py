@@ -133,14 +133,18 @@ def unblock(Z, P, runtime=None, profile=None):
     return out.reshape(n * bb, d)
 
 
+LIST_RUN = 64      # pixels.cl: the pixels of a row one work-item lists (one atomic a run)
+
+
 def enqueue_list_pixels(rt, pix_object, shape, stride, count, out):
     """Enqueue pixels.cl's list_pixels: the object pixels of the (H, W) = ``shape`` slots in the
     device buffer ``pix_object`` on every ``stride``-th row and column, their numbers into ``out``,
     ``count`` (one int, zeroed by the caller) counting them -> the launch's event."""
     h, w = shape
-    runs = -(-h // stride) * -(-(-(-w // stride)) // 64)        # pixels.cl's RUN pixels per work-item
-    return rt.launch(rt.kernel(("pixels.cl",), "list_pixels", {}), runs, pix_object, np.int32(w), np.int32(h),
-                     np.int32(stride), count, out)
+    cols = -(-w // stride)
+    runs = -(-h // stride) * -(-cols // LIST_RUN)
+    return rt.launch(rt.kernel(("pixels.cl",), "list_pixels", {"RUN": LIST_RUN}), runs, pix_object, np.int32(w),
+                     np.int32(h), np.int32(stride), count, out)
 
 
 def list_pixels(obj, stride=1, runtime=None) -> np.ndarray:

@@ -463,7 +463,7 @@ def _programs():
             progs.append((shader.files, d))
             if shader.cells is not None:
                 progs.append((shader.cell_files, d))
-    progs.append((("pixels.cl",), {}))          # the renderer's lists of object pixels
+    progs.append((("pixels.cl",), {"RUN": kernels.LIST_RUN}))     # the renderer's lists of object pixels
     progs.append((("bench.cl",), {"NC": 3}))   # tools/bench_render.py's memory floor
     return progs
 
