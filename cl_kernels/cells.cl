@@ -4,9 +4,9 @@
  * covers many pixels of a frame and they all see it from nearly the same direction, so a
  * single-pass shader decodes the same direction cells again and again. Instead, all on the device
  * (no read-back mid-frame):
- *  0. the host lists the frame's object pixels and, of those, the sampled ones (every stride-th
- *     pixel of every stride-th row): every per-pixel pass runs over a list (footprint.cl's PIXELS),
- *     so the background costs no work-item;
+ *  0. the frame's object pixels listed and, of those, the sampled ones (every stride-th pixel of
+ *     every stride-th row; pixels.cl): every per-pixel pass runs over a list (footprint.cl's
+ *     PIXELS), so the background costs no work-item;
  *  1. cells_sample, per sampled pixel: its texels and
  *     direction cells (i0..i1, j0..j1); cells_need merges them per texel into a window
  *     [i_lo, i_hi] x [j_lo, j_hi] by atomic min / max;

@@ -4,8 +4,8 @@
  * Compile-time constants: M1, M2 (directions), NC (channels).
  *
  * One work-item per pixel p of the G-buffer (object o, uv, view direction d in o's shading frame):
- *  1. background (o < 0): zero (the host lists the object pixels, PIXELS: a background pixel gets
- *     no work-item, its zero comes from the frame's buffer);
+ *  1. background (o < 0): zero (the passes run over a list of the object pixels, PIXELS: a
+ *     background pixel gets no work-item, its zero comes from the frame's buffer);
  *  2. texels: the four atlas texels around uv (texel (row, col) is centred at uv = ((col + .5) /
  *     cols, (row + .5) / rows)), bilinear weights renormalised over the valid ones only, so
  *     nothing bleeds from off-chart texels and chart seams do not show; the atlas image maps a
@@ -43,8 +43,9 @@
     __global const int *objects, const int n_objects, __global const int *atlas
 #define GBUFFER_ARGS pix_object, pix_uv, pix_dir, objects, n_objects, atlas
 
-/* The pixels a per-pixel pass shades: the G-buffer's object pixels, listed by the host (pixel
- * numbers, ascending). One work-item per listed pixel, so the background costs no work-item: the
+/* The pixels a per-pixel pass shades: the G-buffer's object pixels, listed on the device
+ * (pixels.cl; pixel numbers, in an order of no account). One work-item per listed pixel, so the
+ * background costs no work-item: the
  * passes are branch-free (computed whether a pixel is valid or not, see the note above), and a
  * frame where objects cover a seventh of the pixels would otherwise pay for all of them. */
 #define PIXELS __global const int *pix_list, const int n_list

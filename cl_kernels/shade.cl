@@ -5,7 +5,7 @@
  * tex < 0 adds nothing): eob_shade.cl, raw_shade.cl, cpca_shade.cl.
  *
  * Memory layout, for cache-friendly reads: the G-buffer as the GBuffer holds it (object index, uv
- * pairs, direction triples), read once per pixel, coalesced; then the objects (rows,
+ * pairs, direction triples), read once per listed object pixel; then the objects (rows,
  * cols, first atlas entry) and the concatenated atlas images (texel record or -1), then the
  * codec's tables. The frame is written in NC planes of n_pix values, at the listed pixels.
  */
