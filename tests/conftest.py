@@ -133,15 +133,21 @@ def one_blas_thread():
 
 @pytest.fixture
 def trainings(monkeypatch):
-    """The (cluster count, cluster) of every EOB training task run while the test runs, in order
-    (read from the task's seed, [random_state, 0xE0, count, cluster])."""
+    """The (cluster count, cluster) of every EOB cluster trained while the test runs, in order
+    (read from its task's seed, [random_state, 0xE0, count, cluster]): a task of one cluster
+    (train_task, on a cluster of processes) or of a count's clusters in lockstep (train_tasks)."""
     from slfcl.eob import learn
-    calls, real = [], learn.train_task
+    calls, one, many = [], learn.train_task, learn.train_tasks
 
     def counted(*args, **kw):
         calls.append(tuple(args[8][2:4]))
-        return real(*args, **kw)
+        return one(*args, **kw)
+
+    def counted_many(group):
+        calls.extend(tuple(c[8][2:4]) for c in group)
+        return many(group)
     monkeypatch.setattr(learn, "train_task", counted)
+    monkeypatch.setattr(learn, "train_tasks", counted_many)
     return calls
 
 

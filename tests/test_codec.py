@@ -149,6 +149,29 @@ def test_training_updates_each_exemplar_from_its_own_members(runtime, rng):
     assert np.max(np.abs(after.U - U)) < 1e-4 and np.max(np.abs(after.V - V)) < 1e-4
 
 
+def test_clusters_trained_in_lockstep_are_each_trained_alone(runtime, rng):
+    """train_clusters runs each step's projections once for all clusters still iterating: every
+    cluster's exemplars, energies and counts are bit for bit what training it alone gives, with
+    clusters of other sizes, one that stops early (converged), one of a single HRDF and a black one."""
+    H = glossy_slf(rows=11, cols=13, m1=5, m2=7, seed=int(rng.integers(1 << 30))).radiance.astype(np.float32)
+    lit = H[np.any(H > 0, axis=(1, 2, 3))]
+    parts = [lit[:37], lit[37:38], np.zeros((5, 5, 7, 3), np.float32), lit[38:]]
+    seeds = [int(s) for s in rng.integers(1 << 30, size=len(parts))]
+    together = eob.train_clusters(parts, 4, 6, max_iter=6, tol=1e-2, rngs=[np.random.default_rng(s) for s in seeds],
+                                  runtime=runtime)
+    iterations = set()
+    for Hc, s, got in zip(parts, seeds, together):
+        alone = eob.train_cluster(Hc, 4, 6, max_iter=6, tol=1e-2, rng=np.random.default_rng(s), runtime=runtime)
+        assert np.array_equal(got.U, alone.U) and np.array_equal(got.V, alone.V)
+        assert got.energy == alone.energy and (got.reseeded, got.reverted) == (alone.reseeded, alone.reverted)
+        iterations.add(len(alone.energy))
+        # each stops at its own first relative drop <= tol, at E = 0, or after max_iter updates
+        E = got.energy
+        drops = [(a - b) > 1e-2 * a for a, b in zip(E[:-1], E[1:])]
+        assert all(drops[:-1]) and (len(E) in (0, 7) or E[-1] == 0.0 or not drops[-1]), E
+    assert len(iterations) > 2           # the clusters stopped after different numbers of iterations
+
+
 def test_polar_factor(rng):
     for shape_rank in [(6, 6), (6, 2), (6, 0)]:
         m, r = shape_rank

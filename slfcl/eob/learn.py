@@ -11,7 +11,7 @@ import numpy as np
 from .. import cluster
 from . import coder as cc
 from . import rd
-from .train import train_cluster
+from .train import train_cluster, train_clusters
 
 
 def scan_task(src, a, b, tr, centres, kind, log_scale):
@@ -26,18 +26,38 @@ def scan_task(src, a, b, tr, centres, kind, log_scale):
                 "weighted": {"none": math.fsum(energy), "tonemap": math.fsum(rd.tonemap_weight(Hv) * energy)}}
 
 
+def _training_hrdfs(src, rows, tr, unit):
+    H = cc.coded(src.read_rows(rows), tr)
+    if unit:
+        # Unit-norm HRDFs: the energy then counts shape, not intensity, as the relative and rd
+        # thresholds weigh a coefficient (docs/eob.md).
+        norms = np.sqrt(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))
+        H = (H / norms[:, None, None, None]).astype(np.float32)
+    return H
+
+
+def _result(res, rows):
+    return {"U": res.U, "V": res.V, "energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(len(rows)),
+            "reseeded": res.reseeded, "reverted": res.reverted}
+
+
 def train_task(src, rows, tr, unit, n_exemplars, sparsity, max_iter, tol, seed, runtime=None):
     """Exemplars of one cluster from its training HRDFs (texel rows of the source)."""
     with cc.one_thread():
-        H = cc.coded(src.read_rows(rows), tr)
-        if unit:
-            # Unit-norm HRDFs: the energy then counts shape, not intensity, as the relative and rd
-            # thresholds weigh a coefficient (docs/eob.md).
-            norms = np.sqrt(np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3)))
-            H = (H / norms[:, None, None, None]).astype(np.float32)
-        res = train_cluster(H, n_exemplars, sparsity, max_iter, tol, np.random.default_rng(seed), runtime)
-        return {"U": res.U, "V": res.V, "energy": res.energy, "seconds": res.seconds, "train_hrdfs": int(len(rows)),
-                "reseeded": res.reseeded, "reverted": res.reverted}
+        res = train_cluster(_training_hrdfs(src, rows, tr, unit), n_exemplars, sparsity, max_iter, tol,
+                            np.random.default_rng(seed), runtime)
+        return _result(res, rows)
+
+
+def train_tasks(calls) -> list:
+    """[train_task(*call) for call in calls] (calls differing in rows and seed only), the clusters
+    trained in lockstep (:func:`slfcl.eob.train.train_clusters`: fewer launches, the same exemplars)."""
+    with cc.one_thread():
+        src, _, tr, unit, n_exemplars, sparsity, max_iter, tol, _, runtime = calls[0]
+        Hs = [_training_hrdfs(src, c[1], tr, unit) for c in calls]
+        res = train_clusters(Hs, n_exemplars, sparsity, max_iter, tol, [np.random.default_rng(c[8]) for c in calls],
+                             runtime)
+        return [_result(r, c[1]) for r, c in zip(res, calls)]
 
 
 def features(h, kind, log_scale):
@@ -112,6 +132,9 @@ def trained(learned, k, run, src, valid_rows, codec, tr, max_train, device, time
         calls = [(src, valid_rows[sample[lab[sample] == c]], tr, codec._unit_training(), codec._sizes()[1],
                   codec.train_sparsity, codec.max_iter, codec.tol, [codec.random_state, 0xE0, k, c],
                   device if run.local else None) for c in range(int(lab.max()) + 1)]
-        learned["trained"][k] = run.map(train_task, calls, f"train EOB ({k} clusters)", "cluster")
+        if run.local:       # in this process: all clusters in lockstep, one task
+            learned["trained"][k] = run.map(train_tasks, [(calls,)], f"train EOB ({k} clusters)", "count")[0]
+        else:
+            learned["trained"][k] = run.map(train_task, calls, f"train EOB ({k} clusters)", "cluster")
         timer.lap("train")
     return learned["trained"][k]

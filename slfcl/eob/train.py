@@ -104,78 +104,131 @@ class TrainResult:
 def train_cluster(H: np.ndarray, n_exemplars: int, sparsity: int, max_iter: int = 20, tol: float = 1e-3,
                   rng: np.random.Generator | None = None, runtime=None, on_iteration=None) -> TrainResult:
     """Train min(n_exemplars, len(H)) exemplar pairs on HRDFs H (n, m1, m2, C) float32."""
-    rng = np.random.default_rng(0) if rng is None else rng
-    H = np.ascontiguousarray(H, np.float32)
-    n, m1, m2, nc = H.shape
-    if n == 0 or not np.any(H):
-        return TrainResult(np.zeros((0, m1, m1)), np.zeros((0, m2, m2)))  # nothing to fit
+    cb = None if on_iteration is None else (lambda c, it, E: on_iteration(it, E))    # noqa: E731
+    return train_clusters([H], n_exemplars, sparsity, max_iter, tol, [rng], runtime, cb)[0]
+
+
+class _Cluster:
+    """One cluster's state while :func:`train_clusters` trains it."""
+
+    def __init__(self, H, n_exemplars, rng):
+        self.H = np.ascontiguousarray(H, np.float32)
+        self.n, m1, m2, _ = self.H.shape
+        self.rng = np.random.default_rng(0) if rng is None else rng
+        self.live = self.n > 0 and bool(np.any(self.H))
+        self.K = max(1, min(int(n_exemplars), self.n)) if self.live else 0
+        self.Hd = self.H.astype(np.float64)
+        self.out = TrainResult(np.zeros((self.K, m1, m1)), np.zeros((self.K, m2, m2)))
+
+
+def _project(clusters, U, V, pairs, T, runtime, coeffs=False):
+    """kernels.project over every cluster's pairs at once: ``U``, ``V`` and ``pairs`` are per
+    cluster (its bases (K, m, m); its (HRDF, exemplar) pairs, numbered within it) -> the outputs
+    split back per cluster. One launch for all: each pair's result is its own (bit for bit as
+    alone), and a launch costs more than the small clusters' work."""
+    h_off = np.cumsum([0] + [c.n for c in clusters])
+    e_off = np.cumsum([0] + [len(u) for u in U])
+    ph = np.concatenate([h + o for (h, _), o in zip(pairs, h_off)])
+    pe = np.concatenate([a + o for (_, a), o in zip(pairs, e_off)])
+    got = kernels.project(np.concatenate([c.H for c in clusters]), np.concatenate(U), np.concatenate(V), ph, pe,
+                          kmax=T, coeffs=coeffs, runtime=runtime)
+    ends = np.cumsum([len(h) for h, _ in pairs])[:-1]
+    return list(zip(*(np.split(x, ends) for x in got)))
+
+
+def train_clusters(Hs, n_exemplars: int, sparsity: int, max_iter: int = 20, tol: float = 1e-3, rngs=None,
+                   runtime=None, on_iteration=None) -> list:
+    """:func:`train_cluster` for each cluster of HRDFs in ``Hs`` (each (n, m1, m2, C) float32,
+    with its own generator of ``rngs``), the clusters in lockstep: each step's projections run
+    once for all clusters still iterating (the results are each cluster's alone, bit for bit;
+    the launches are fewer by the number of clusters). ``on_iteration(cluster, it, E)``."""
+    rngs = [None] * len(Hs) if rngs is None else rngs
+    todo = [_Cluster(H, n_exemplars, r) for H, r in zip(Hs, rngs)]
+    live = [c for c in todo if c.live]
+    if not live:
+        return [c.out for c in todo]
+    m1, m2 = live[0].H.shape[1:3]
     T = min(int(sparsity), m1 * m2)
-    K = max(1, min(int(n_exemplars), n))
-    Hd = H.astype(np.float64)
     t0 = time.perf_counter()
-
-    def residuals(U, V, members, exemplar, coeffs=False):
-        return kernels.project(H, U, V, members, exemplar, kmax=T, coeffs=coeffs, runtime=runtime)
-
     # Initialisation, k-means++ style: each new exemplar is the SVD basis of one HRDF drawn with
     # probability proportional to its residual under the exemplars chosen so far.
-    U = np.zeros((K, m1, m1))
-    V = np.zeros((K, m2, m2))
-    best = np.sum(Hd ** 2, axis=(1, 2, 3))
-    for a in range(K):
-        w = best / best.sum() if best.sum() > 0 else None
-        seed = int(rng.choice(n, p=w))
-        U[a], V[a] = bases_of(H[seed:seed + 1])
-        r, _ = residuals(U, V, np.arange(n), np.full(n, a))
-        best = np.minimum(best, r)
-
-    out = TrainResult(U, V)
-    all_h = np.repeat(np.arange(n), K)
-    all_a = np.tile(np.arange(K), n)
+    best = {id(c): np.sum(c.Hd ** 2, axis=(1, 2, 3)) for c in live}
+    for a in range(max(c.K for c in live)):
+        now = [c for c in live if a < c.K]
+        for c in now:
+            b = best[id(c)]
+            seed = int(c.rng.choice(c.n, p=b / b.sum() if b.sum() > 0 else None))
+            c.out.U[a], c.out.V[a] = bases_of(c.H[seed:seed + 1])
+        got = _project(now, [c.out.U for c in now], [c.out.V for c in now],
+                       [(np.arange(c.n), np.full(c.n, a)) for c in now], T, runtime)
+        for c, (r, _) in zip(now, got):
+            best[id(c)] = np.minimum(best[id(c)], r)
     for it in range(max_iter + 1):
-        res, cnt, idx, val = residuals(U, V, all_h, all_a, coeffs=True)
-        res = res.reshape(n, K)
-        assign = np.argmin(res, axis=1)
-        pick = np.arange(n) * K + assign
-        E = math.fsum(res[np.arange(n), assign])
-        out.energy.append(E)
-        out.seconds.append(time.perf_counter() - t0)
-        if on_iteration is not None:
-            on_iteration(it, E)
-        if it == max_iter or E == 0.0:
-            break
-        if it > 0 and (out.energy[-2] - E) <= tol * out.energy[-2]:
-            break
-        worst = np.argsort(-res[np.arange(n), assign], kind="stable")
-        # The exemplars' updates are independent of each other (each reads its own members and
-        # pair only), so each of the two projections runs once for all of them: the members
-        # grouped by exemplar, every pair with its own exemplar's new bases.
-        order = np.argsort(assign, kind="stable")          # the members of exemplar a: order[start[a]:end[a]]
-        sizes = np.bincount(assign, minlength=K)
-        end = np.cumsum(sizes)
-        start = end - sizes
-        groups = {a: order[start[a]:end[a]] for a in range(K) if sizes[a]}
-        Un, Vn = U.copy(), V.copy()
-        for a in range(K):
-            if a not in groups:
-                # Re-seed from the worst-fit HRDFs: the next assignment takes it only if it helps.
-                U[a], V[a] = bases_of(H[worst[:max(1, n // K)]])
-                out.reseeded += 1
+        pairs = [(np.repeat(np.arange(c.n), c.K), np.tile(np.arange(c.K), c.n)) for c in live]
+        got = _project(live, [c.out.U for c in live], [c.out.V for c in live], pairs, T, runtime, coeffs=True)
+        going = []
+        for c, (res, cnt, idx, val) in zip(live, got):
+            n, K, out = c.n, c.K, c.out
+            res = res.reshape(n, K)
+            c.assign = np.argmin(res, axis=1)
+            c.res, c.codes = res, (cnt, idx, val)
+            c.pick = np.arange(n) * K + c.assign
+            E = math.fsum(res[np.arange(n), c.assign])
+            out.energy.append(E)
+            out.seconds.append(time.perf_counter() - t0)
+            if on_iteration is not None:
+                on_iteration(todo.index(c), it, E)
+            if it == max_iter or E == 0.0:
                 continue
-            members = groups[a]
-            p = pick[members]
+            if it > 0 and (out.energy[-2] - E) <= tol * out.energy[-2]:
+                continue
+            going.append(c)
+        live = going
+        if not live:
+            break
+        _update(live, T, runtime)
+    return [c.out for c in todo]
+
+
+def _update(clusters, T, runtime):
+    """One iteration's exemplar updates (step 2 and 3 of the module) of every cluster, from its
+    assignment. The exemplars' updates are independent of each other (each reads its own members
+    and pair only), so each of the two projections runs once for all of them: the members grouped
+    by exemplar, every pair with its own exemplar's new bases."""
+    for c in clusters:
+        n, K, U, V = c.n, c.K, c.out.U, c.out.V
+        m1, m2 = c.H.shape[1:3]
+        cnt, idx, val = c.codes
+        worst = np.argsort(-c.res[np.arange(n), c.assign], kind="stable")
+        c.order = np.argsort(c.assign, kind="stable")          # the members of exemplar a: order[start[a]:end[a]]
+        sizes = np.bincount(c.assign, minlength=K)
+        c.end = np.cumsum(sizes)
+        c.start = c.end - sizes
+        c.groups = {a: c.order[c.start[a]:c.end[a]] for a in range(K) if sizes[a]}
+        c.Un, c.Vn = U.copy(), V.copy()
+        for a in range(K):
+            if a not in c.groups:
+                # Re-seed from the worst-fit HRDFs: the next assignment takes it only if it helps.
+                U[a], V[a] = bases_of(c.H[worst[:max(1, n // K)]])
+                c.out.reseeded += 1
+                continue
+            members = c.groups[a]
+            p = c.pick[members]
             S = dense_codes(idx[p], val[p], cnt[p], m1, m2)
-            Un[a] = polar(procrustes_u(Hd[members], V[a], S), U[a])
-        _, c1, i1, v1 = kernels.project(H, Un, V, order, assign[order], kmax=T, coeffs=True, runtime=runtime)
-        for a, members in groups.items():
-            at = slice(start[a], end[a])
+            c.Un[a] = polar(procrustes_u(c.Hd[members], V[a], S), U[a])
+    pairs = [(c.order, c.assign[c.order]) for c in clusters]
+    got = _project(clusters, [c.Un for c in clusters], [c.out.V for c in clusters], pairs, T, runtime, coeffs=True)
+    for c, (_, c1, i1, v1) in zip(clusters, got):
+        m1, m2 = c.H.shape[1:3]
+        for a, members in c.groups.items():
+            at = slice(c.start[a], c.end[a])
             S = dense_codes(i1[at], v1[at], c1[at], m1, m2)
-            Vn[a] = polar(procrustes_v(Hd[members], Un[a], S), V[a])
-        r2, _ = kernels.project(H, Un, Vn, order, assign[order], kmax=T, runtime=runtime)
-        for a, members in groups.items():
+            c.Vn[a] = polar(procrustes_v(c.Hd[members], c.Un[a], S), c.out.V[a])
+    got = _project(clusters, [c.Un for c in clusters], [c.Vn for c in clusters], pairs, T, runtime)
+    for c, (r2, _) in zip(clusters, got):
+        for a, members in c.groups.items():
             # kept only if the members' residual did not rise (float32 rounding, see the module)
-            if math.fsum(r2[start[a]:end[a]]) <= math.fsum(res[members, a]):
-                U[a], V[a] = Un[a], Vn[a]
+            if math.fsum(r2[c.start[a]:c.end[a]]) <= math.fsum(c.res[members, a]):
+                c.out.U[a], c.out.V[a] = c.Un[a], c.Vn[a]
             else:
-                out.reverted += 1
-    return out
+                c.out.reverted += 1
