@@ -15,6 +15,8 @@ Minimise  E = sum_i |H_i - U_a S_i V_a^T|^2  with |S_i|_0 <= T, over K exemplar 
 
 Stops when the relative drop of E is below ``tol`` or after ``max_iter`` iterations. Sums of
 residuals use math.fsum (exact, order-independent), so "E never rises" holds to the last bit.
+Several clusters train in lockstep (:func:`train_clusters`, what :func:`train_cluster` runs on
+one): each step's projections are one launch for all of them, each cluster's result its own.
 """
 from __future__ import annotations
 
