@@ -143,8 +143,9 @@ class ChunkedSLF:
                 raise FormatError(f"chunked SLF: {Path(f.name).name} ends {where} ({self.path})")
             done += k
 
-    def read_rows(self, rows: np.ndarray) -> np.ndarray:
-        """Radiance of the given texels (sorted, increasing), runs of neighbours read at once."""
+    def read_rows(self, rows: np.ndarray, variance: bool = False) -> np.ndarray:
+        """Radiance (or ``variance``) of the given texels (sorted, increasing), runs of neighbours
+        read at once."""
         rows = np.asarray(rows, np.int64)
         out = np.empty((rows.size,) + self.shape[1:], np.float32)
         if rows.size == 0:
@@ -154,9 +155,11 @@ class ChunkedSLF:
         cut = np.flatnonzero(np.diff(rows) != 1) + 1
         starts = np.concatenate([[0], cut])
         ends = np.concatenate([cut, [rows.size]])
-        with open(self.path / "radiance.npy", "rb", buffering=0) as f:
+        if variance and not self.has_variance:
+            raise ValueError(f"{self.path} has no variance.npy")
+        with open(self.path / ("variance.npy" if variance else "radiance.npy"), "rb", buffering=0) as f:
             for s, e in zip(starts, ends):
-                self._read_into(f, int(rows[s]), out[s:e], "early")
+                self._read_into(f, int(rows[s]), out[s:e], "early", self._var_offset if variance else None)
         return out
 
     def __repr__(self):
@@ -318,5 +321,5 @@ class MemorySource:
     def read_variance(self, a: int, b: int):
         return None if self.slf.variance is None else self.slf.variance[a:b]
 
-    def read_rows(self, rows) -> np.ndarray:
-        return self.slf.radiance[np.asarray(rows, np.int64)]
+    def read_rows(self, rows, variance: bool = False) -> np.ndarray:
+        return (self.slf.variance if variance else self.slf.radiance)[np.asarray(rows, np.int64)]

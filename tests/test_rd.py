@@ -5,7 +5,7 @@ from scipy.stats import ortho_group
 
 from slfcl import reference
 from slfcl.eob import format as fmt
-from slfcl.eob import coder, quant, rd
+from slfcl.eob import coder, neighbours, quant, rd
 from slfcl.eob.train import dct_basis
 from slfcl.synthetic import glossy_slf
 
@@ -472,6 +472,93 @@ def test_wiener_shrinks_each_kept_value_by_its_gain(case, rng, kind):
         shrunk += int(np.sum(g < 1))
     assert shrunk > 10                                  # the noise is large enough to move values
     assert np.array_equal(got.idx, c.idx) and np.array_equal(got.offset, c.offset)
+
+
+def _atlas(n, rng, rows=9):
+    """(n, 2) distinct atlas slots of a rows x ceil(..) atlas with holes, in a random order."""
+    cols = -(-2 * n // rows)
+    slots = rng.permutation(rows * cols)[:n]
+    return np.stack(np.divmod(slots, cols), axis=1)
+
+
+@pytest.mark.parametrize("radius", [0, 1, 2])
+def test_atlas_neighbours_are_the_same_clusters_texels_around(rng, radius):
+    """neighbours.atlas_neighbours against a loop over every pair: per texel, the texel at each offset
+    (row-major over the window, the texel itself at the centre) if it is there and in its cluster."""
+    for n in (1, 2, 37, 61):
+        tex = _atlas(n, rng)
+        labels = rng.integers(0, 3, n)
+        got = neighbours.atlas_neighbours(tex + np.array([5, 2]), labels, radius)
+        w = 2 * radius + 1
+        assert got.shape == (n, w * w)
+        for i in range(n):
+            for q, (dr, dc) in enumerate((dr, dc) for dr in range(-radius, radius + 1) for dc in range(-radius, radius + 1)):
+                at = np.flatnonzero((tex[:, 0] == tex[i, 0] + dr) & (tex[:, 1] == tex[i, 1] + dc) & (labels == labels[i]))
+                assert got[i, q] == (at[0] if at.size else -1)
+        assert np.array_equal(got[:, w * w // 2], np.arange(n))
+
+
+@pytest.mark.parametrize("kind", ["cells", "white"])
+def test_the_wiener_gain_pools_the_atlas_neighbours(case, rng, kind):
+    """coder.wiener with the candidates' pooled energies (rd.candidates with neighbours): a kept
+    value's gain is max(0, 1 - N / e^), e^ = N + max(mean_j (e_j - N_j), 0) over its lit neighbours j
+    (itself included), each projected on the texel's own exemplar (float64 einsums as the twin)."""
+    H, labels, U, V, ce, _ = case
+    n, m1, m2, C = H.shape
+    mm = m1 * m2
+    var = (rng.uniform(0.2, 1.0, H.shape) * 0.5 * H.astype(np.float64).mean()) ** 2
+    noise = ("cells", var) if kind == "cells" else ("white", var.sum(axis=(1, 2, 3)))
+    cand = rd.candidates(H, labels, U, V, ce, noise, 2.5)
+    E = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
+    alloc = rd.rate_distortion(cand, 1e-6 * float(np.sum(E)))
+    c = rd.codes(H, U, V, cand, alloc)
+    nb = neighbours.atlas_neighbours(_atlas(n, rng, rows=5), labels, 1)
+    pooled = neighbours.pooled(rd.candidates(H, labels, U, V, ce, noise, 2.5, keep_signal=True), nb, U, V, ce)
+    assert pooled.shape == cand.rel.shape
+    got = coder.wiener(c, U, V, noise, mm, pooled[np.maximum(alloc.pair, 0)])
+    Hd = H.astype(np.float64)
+
+    def energies(j, a):
+        S = np.einsum("xr,xyc,ys->rsc", U[a], Hd[j], V[a])
+        N = (np.einsum("xr,xyc,ys->rsc", U[a] ** 2, var[j], V[a] ** 2).sum(-1) if kind == "cells"
+             else np.full((m1, m2), var[j].sum() / mm))
+        return np.sum(S ** 2, -1).ravel(), N.ravel()
+
+    pooled = 0
+    for h in np.flatnonzero(c.count > 0):
+        a = c.exemplar[h]
+        _, N = energies(h, a)
+        around = [energies(j, a) for j in nb[h] if j >= 0 and E[j] > 0]
+        s2 = np.maximum(np.mean([e - Nj for e, Nj in around], axis=0), 0)
+        sl = slice(c.offset[h], c.offset[h + 1])
+        k = c.idx[sl].astype(int)
+        g = np.clip(1 - N[k] / (N[k] + s2[k]), 0, 1)
+        assert np.allclose(got.val[sl], c.val[sl] * g[:, None], rtol=1e-5, atol=1e-6 * np.abs(c.val[sl]).max())
+        e = np.sum(c.val[sl] ** 2, axis=1)
+        assert got.residual[h] == pytest.approx(c.residual[h] + np.sum((1 - g) ** 2 * e), rel=1e-5, abs=1e-9 * e.sum())
+        pooled += len(around) > 1
+    assert pooled > 10
+
+
+@pytest.mark.parametrize("gamma", [1 / 3, 1.0])
+def test_pooling_the_neighbours_brings_a_noisy_object_nearer_the_truth(runtime, monkeypatch, gamma):
+    """On a noisy object whose light changes smoothly over the atlas, the Wiener gain pooled over
+    the 3 x 3 neighbours (the default) leaves a file nearer the clean SLF than each texel's own
+    gain, in the domain coded."""
+    import slfcl
+    from slfcl import metrics, transfer
+    from test_noise_aware import noisy_slf
+    clean, slf = noisy_slf(0.2, rows=24, cols=24, m=8)
+    m = clean.mask
+    e = transfer.offset_for(clean.radiance[m])
+    assert coder.WIENER_RADIUS == 1
+    snr = {}
+    for radius in (0, 1):
+        monkeypatch.setattr(coder, "WIENER_RADIUS", radius)
+        c = slfcl.EOBCodec(n_clusters=2, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=1e-3, gamma=gamma)
+        back = slfcl.decode(c.encode(slf, device=runtime, progress=False), device=runtime)
+        snr[radius] = metrics.snr_db(transfer.forward(clean.radiance[m], gamma, e), transfer.forward(back.radiance[m], gamma, e))
+    assert snr[1] > snr[0] + 0.1, snr
 
 
 def test_the_wiener_shrink_brings_a_noisy_object_nearer_the_truth(runtime, monkeypatch):

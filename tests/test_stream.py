@@ -59,8 +59,15 @@ def test_chunked_source_round_trips(rng, tmp_path, source):
     src = ChunkedSLF(path)
     rows = np.sort(rng.choice(slf.n_texels, 37, replace=False))
     assert np.array_equal(src.read_rows(rows), slf.radiance[rows])
+    with pytest.raises(ValueError, match="no variance.npy"):
+        src.read_rows(rows, variance=True)
+    var = rng.uniform(0, 1, slf.radiance.shape).astype(np.float32)
+    noisy = SurfaceLightField(slf.radiance, slf.texels, slf.atlas_shape, slf.mask, slf.mapping, slf.name, variance=var)
+    other = ChunkedSLF(write_chunked(tmp_path / "var.slfd", noisy, block_texels=53))
+    assert np.array_equal(other.read_rows(rows, variance=True), var[rows])
+    assert np.array_equal(other.read_rows(rows), slf.radiance[rows])
     assert np.array_equal(src.read(13, 200), slf.radiance[13:200])
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["slf.slfd"]      # no temporary left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["slf.slfd", "var.slfd"]      # no temporary left
 
 
 def test_writer_leaves_nothing_on_error(tmp_path):
@@ -223,7 +230,7 @@ def test_reads_stay_within_a_chunk(runtime, monkeypatch, source):
     seen = []
     real_read, real_rows = ChunkedSLF.read, ChunkedSLF.read_rows
     monkeypatch.setattr(ChunkedSLF, "read", lambda self, a, b: seen.append(b - a) or real_read(self, a, b))
-    monkeypatch.setattr(ChunkedSLF, "read_rows", lambda self, r: seen.append(len(r)) or real_rows(self, r))
+    monkeypatch.setattr(ChunkedSLF, "read_rows", lambda self, r, **kw: seen.append(len(r)) or real_rows(self, r, **kw))
     encode_chunked(path, EOBCodec(**SMALL), chunk_texels=61, progress=False, kmeans_sample=500, max_train=50)
     assert seen and max(seen) <= 61, max(seen)
 

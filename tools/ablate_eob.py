@@ -21,13 +21,14 @@ A row "input" gives the uncompressed input's SNR (its noise), the ceiling no cod
 above by much. Variants (--vary NAME=v1,v2,..., repeatable; one row per value, every other
 setting at EOB's defaults as slfcl report uses them; NAME=v+NAME2=w: one row with both) are EOB's
 constructor parameters (noise_kappa, n_exemplars, train_sparsity, n_clusters, gamma, max_iter,
-train_fraction, basis_dtype, ...) and five settings of the pipeline the constructor does not take:
+train_fraction, basis_dtype, ...) and six settings of the pipeline the constructor does not take:
 
   max_train=N     at most N training HRDFs per cluster (slfcl.eob.encoder.MAX_TRAIN)
   basis_share=F   the bases' share of the error budget (slfcl.eob.quant.BASIS_SHARE)
   quant_share=F   the values' share (slfcl.eob.quant.QUANT_SHARE)
   unit=0|1        unit-norm training HRDFs (EOBCodec._unit_training)
   wiener=0|1      the Wiener shrink of the kept values under a noise support (slfcl.eob.coder.WIENER)
+  wiener_radius=R its signal estimate over the (2R + 1)^2 atlas neighbours (slfcl.eob.coder.WIENER_RADIUS)
 
 The baselines (--baselines, default cpca,ksvd) run at equal knowledge (judge.KNOWLEDGE: the
 transfer and the capture's variance, as bench_images gives them).
@@ -55,7 +56,7 @@ from slfcl.rate import encode_to_size
 from slfcl.report import judge
 from slfcl.report.measure import blas_threads, default_codec
 
-PIPELINE = ("max_train", "basis_share", "quant_share", "unit", "wiener")
+PIPELINE = ("max_train", "basis_share", "quant_share", "unit", "wiener", "wiener_radius")
 BASIS_SECTIONS = ("U", "V", "basis_step", "shared_dct")
 
 
@@ -91,7 +92,7 @@ def parse_vary(specs) -> list:
 @contextlib.contextmanager
 def pipeline(settings: dict):
     """The pipeline settings of a variant in force (the module values restored after)."""
-    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, coder.WIENER)
+    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, coder.WIENER, coder.WIENER_RADIUS)
     try:
         if "max_train" in settings:
             encoder.MAX_TRAIN = int(settings["max_train"])
@@ -104,12 +105,15 @@ def pipeline(settings: dict):
             eob_codec.EOBCodec._unit_training = lambda self: unit and self.threshold != "absolute"
         if "wiener" in settings:
             coder.WIENER = bool(int(settings["wiener"]))
+        if "wiener_radius" in settings:
+            coder.WIENER_RADIUS = int(settings["wiener_radius"])
         yield
     finally:
         encoder.MAX_TRAIN = saved[0]
         quant.Budget.for_bases = saved[1]
         eob_codec.EOBCodec._unit_training = saved[2]
         coder.WIENER = saved[3]
+        coder.WIENER_RADIUS = saved[4]
 
 
 def peak_share(conv, test, peak) -> float:

@@ -136,8 +136,10 @@ def bound(row_bound: np.ndarray, members: np.ndarray, alone: np.ndarray, P: np.n
 
 class CodedRows(MemorySource):
     """The coded rows as the 2D pipeline's source (MemorySource's reads): one row of "texels", all
-    valid, values signed (bands are differences); ``signed`` tells the pipeline's checks so."""
+    valid, values signed (bands are differences); ``signed`` tells the pipeline's checks so, and
+    ``atlas`` that rows next to each other are no neighbours on the surface."""
     signed = True
+    atlas = False
 
     def __init__(self, Z: np.ndarray, var: np.ndarray | None, name: str, mapping: str):
         n = len(Z)

@@ -22,6 +22,7 @@ from .. import noise as noise_mod
 from .. import transfer
 from . import format as fmt
 from . import quant, rd
+from . import neighbours as nbrs
 
 _CODERS: OrderedDict = OrderedDict()
 CACHE_BYTES = 512 << 20      # chunk coders a process keeps between passes (the last one always)
@@ -69,14 +70,18 @@ def chunk_noise(spec, H_lin, H, var, labels, tr):
 
 
 WIENER = True      # with a noise support, the kept values shrunk by their Wiener gain (wiener)
+WIENER_RADIUS = 1  # the gain's signal estimate pools the (2r + 1)^2 atlas neighbours of a texel (0: its own)
 
 
-def wiener(c: fmt.Codes, U, V, noise, mm: int) -> fmt.Codes:
-    """The kept values shrunk by their empirical Wiener gain, max(0, 1 - N / e) (e: a coefficient's
-    channel-summed energy, N: its noise energy, :func:`slfcl.eob.rd._noise_energy`; one gain for its channels,
-    so its colour stays): the expected error against the truth of a value holding e = s + N is
-    least at that gain, where keeping it whole keeps all of N. The shrink's energy joins each
-    HRDF's residual (its error against the input)."""
+def wiener(c: fmt.Codes, U, V, noise, mm: int, pooled=None) -> fmt.Codes:
+    """The kept values shrunk by their empirical Wiener gain, max(0, 1 - N / e) (N: a coefficient's
+    noise energy, :func:`slfcl.eob.rd._noise_energy`; e: its channel-summed energy, one gain for its
+    channels, so its colour stays): the expected error against the truth of a value holding
+    e = s + N is least at that gain, where keeping it whole keeps all of N. With ``pooled`` ((n, mm)
+    per HRDF, its pair's :attr:`slfcl.eob.rd.Candidates.pooled`) the signal s is the mean over the
+    texel's atlas neighbours, each projected on the texel's exemplar: e = N + max(mean_j (e_j - N_j), 0),
+    so one texel's noise does not decide its own gain (neighbouring texels see nearly the same
+    light; docs/eob.md). The shrink's energy joins each HRDF's residual (its error against the input)."""
     count = c.count
     live = np.flatnonzero(count > 0)
     step = max(1, rd.CHUNK_BYTES // (mm * 8 * 4))
@@ -86,9 +91,11 @@ def wiener(c: fmt.Codes, U, V, noise, mm: int) -> fmt.Codes:
         N = rd._noise_energy(noise, U, V, hs, c.exemplar[hs], mm)               # (len(hs), mm)
         owner = np.repeat(np.arange(len(hs)), count[hs])
         rows = slice(c.offset[hs[0]], c.offset[hs[-1] + 1])    # the HRDFs between keep nothing
-        n = N[owner, c.idx[rows].astype(np.int64)]
+        pos = c.idx[rows].astype(np.int64)
+        n = N[owner, pos]
         e = np.sum(val[rows] ** 2, axis=1)
-        g = np.where(e > 0, noise_mod.wiener_gain(e, n), 1.0)
+        e_hat = e if pooled is None else n + pooled[hs[owner], pos]
+        g = np.where(e > 0, noise_mod.wiener_gain(e_hat, n), 1.0)
         val[rows] *= g[:, None]
         residual[hs] += np.bincount(owner, (1.0 - g) ** 2 * e, minlength=len(hs))
     return fmt.Codes(c.exemplar, c.offset, c.idx, val, residual)
@@ -98,16 +105,20 @@ class ChunkCoder:
     """One chunk's candidates under one configuration ``ctx`` of the encoder (bases, cluster
     exemplars, allocation, noise, support)."""
 
-    def __init__(self, H, labels, noise, noise2, ctx):
+    def __init__(self, H, labels, noise, noise2, ctx, neighbours=None, halo=None):
         self.H, self.labels, self.ctx = H, np.asarray(labels), ctx
         n = len(H)
         self.n = n
         bases: fmt.Bases = ctx["bases"]
         self.weight = rd.tonemap_weight(H) if ctx["weight"] == "tonemap" else np.ones(n)
         support = ctx.get("support")
-        self.cand = rd.candidates(H, self.labels, bases.U, bases.V, ctx["cluster_exemplars"],
-                                  noise if support is not None else None, ctx["kappa"], support)
         self.shrink = noise if support is not None and WIENER else None      # wiener
+        pool = self.shrink is not None and neighbours is not None
+        self.cand = rd.candidates(H, self.labels, bases.U, bases.V, ctx["cluster_exemplars"],
+                                  noise if support is not None else None, ctx["kappa"], support, pool)
+        if pool:       # the Wiener gain's signal from the texel's neighbours (slfcl.eob.neighbours)
+            self.cand.pooled = nbrs.pooled(self.cand, neighbours, bases.U, bases.V, ctx["cluster_exemplars"], halo)
+            self.cand.signal = None
         self.energy = self.cand.energy
         budget: quant.Budget = ctx["budget"]
         self.floor2 = noise2 if ctx["noise_floor"] else None
@@ -118,7 +129,8 @@ class ChunkCoder:
             # An HRDF the empty code already fits stores nothing (an infinite drop budget).
             self.drop2 = np.where(self.energy <= self.thr2, np.inf, budget.drop * self.thr2)
         self._picks = ((None, None), ())
-        self.nbytes = H.nbytes + self.cand.rel.nbytes + self.cand.tail.nbytes + 8 * self.cand.pair_hrdf.size * 3
+        self.nbytes = (H.nbytes + self.cand.rel.nbytes + self.cand.tail.nbytes + 8 * self.cand.pair_hrdf.size * 3
+                       + (0 if self.cand.pooled is None else self.cand.pooled.nbytes))
 
     def picks(self, ts, live):
         """The rd rounds' picks for thresholds ``ts``; a round extends the previous round's picks
@@ -171,7 +183,8 @@ class ChunkCoder:
         bases, budget = ctx["bases"], ctx["budget"]
         c = rd.codes(self.H, bases.U, bases.V, self.cand, alloc)
         if self.shrink is not None:
-            c = wiener(c, bases.U, bases.V, self.shrink, self.H.shape[1] * self.H.shape[2])
+            pooled = None if self.cand.pooled is None else self.cand.pooled[np.maximum(alloc.pair, 0)]
+            c = wiener(c, bases.U, bases.V, self.shrink, self.H.shape[1] * self.H.shape[2], pooled)
         if ctx["allocation"] == "rd":
             # The quantisation share of the object's target, spread evenly over its coefficients.
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -199,12 +212,37 @@ def _coder(src, a, b, labels, ctx):
     spec = ctx.get("noise")
     H_lin, H, var = read_chunk(src, a, b, ctx["transfer"], spec is not None and spec["kind"] == "cells")
     noise, noise2 = chunk_noise(spec, H_lin, H, var, labels, ctx["transfer"])
-    coder = ChunkCoder(H, labels, noise, noise2, ctx)
+    nb, halo = (None, None) if ctx.get("neighbours") is None else _halo(src, a, len(H), labels, ctx)
+    coder = ChunkCoder(H, labels, noise, noise2, ctx, nb, halo)
     _CODERS[key] = coder
     while len(_CODERS) > 1 and (len(_CODERS) > int(getattr(src, "cached_chunks", 1))
                                 or sum(c.nbytes for c in _CODERS.values()) > CACHE_BYTES):
         _CODERS.popitem(last=False)
     return coder
+
+
+def _halo(src, a, n, labels, ctx):
+    """The chunk's rows of the object's neighbour table (``ctx["neighbours"]``, over the valid
+    texels), numbered within the chunk, past ``n`` the halo: the neighbours outside the chunk, read
+    here (coded HRDFs, their cluster, their noise), so that every texel pools the same neighbours
+    however the texels are chunked."""
+    mask = np.asarray(src.mask())
+    o = int(np.count_nonzero(mask[:a]))
+    table = ctx["neighbours"][o:o + n]
+    inside = (table >= o) & (table < o + n)
+    outside = (table >= 0) & ~inside
+    rows = np.unique(table[outside])
+    nb = np.where(inside, table - o, -1)
+    at = np.searchsorted(rows, table[outside])
+    nb[outside] = n + at
+    lab = np.empty(rows.size, np.int64)
+    lab[at] = np.asarray(labels)[np.nonzero(outside)[0]]       # a neighbour is of its texel's cluster
+    texel_rows = np.flatnonzero(mask)[rows]
+    spec, tr = ctx["noise"], ctx["transfer"]
+    H_lin = src.read_rows(texel_rows)
+    var = src.read_rows(texel_rows, variance=True) if spec["kind"] == "cells" else None
+    H = coded(H_lin, tr)
+    return nb, (H, lab, chunk_noise(spec, H_lin, H, var, lab, tr)[0])
 
 
 def forget() -> None:

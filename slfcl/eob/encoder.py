@@ -57,6 +57,7 @@ from ..layout import Timer, geometry_of
 from ..tasks import Runner
 from . import coder as cc
 from . import format as fmt
+from . import neighbours as nbrs
 from . import quant, rd
 from .learn import learn, trained
 from .train import dct_basis
@@ -176,6 +177,7 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
         header["transfer"] = transfer.to_header(*tr)
     choices = codec._cluster_choices(sum(c["lit"] for c in checks))
     digest = hashlib.blake2b("".join(c["digest"] for c in checks).encode(), digest_size=16).hexdigest()
+    valid_texels = texels[mask]
     del checks, texels
     timer.lap("check")
     # Training depends on neither the tolerance nor the rate: the rate search reuses it. All
@@ -188,7 +190,7 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
                                                chunk_texels, timer))
     trained_before = set(learned["trained"])
     train = lambda k: trained(learned, k, run, src, valid_rows, codec, tr, max_train, device, timer)  # noqa: E731
-    enc = _Encoder(run, src, chunks, codec, learned, tr, rounds, header, geo, timer)
+    enc = _Encoder(run, src, chunks, codec, learned, tr, rounds, header, geo, timer, valid_texels)
     spec, noise_from = _noise_spec(codec, src.has_variance)
     if state is not None and state.same not in (None, (state.key(codec), key)):
         raise ValueError("a Trials serves one SLF and one codec configuration (but its rate knobs)")
@@ -260,8 +262,9 @@ def _counts(enc, choices, prepared) -> dict:
 class _Encoder:
     """The passes of one encode after the learning (see the module)."""
 
-    def __init__(self, run, src, chunks, codec, learned, tr, rounds, header, geo, timer):
+    def __init__(self, run, src, chunks, codec, learned, tr, rounds, header, geo, timer, valid_texels):
         self.run, self.src, self.chunks, self.codec, self.learned = run, src, chunks, codec, learned
+        self.valid_texels = valid_texels
         self.tr, self.rounds, self.header, self.geo, self.timer = tr, rounds, header, geo, timer
         self.m1, self.m2 = src.shape[1:3]
         self.offsets = np.concatenate([[0], np.cumsum([int(np.count_nonzero(src.mask()[a:b])) for a, b in chunks])])
@@ -307,6 +310,9 @@ class _Encoder:
             spec = {"kind": "white", "ratio": codec.noise_scale * _pooled(ratio, self.learned, k, len(trained))}
         ctx["noise"] = spec
         if spec is not None and codec.noise_kappa > 0:
+            # The Wiener gain pools each texel's atlas neighbours (of its cluster; slfcl.eob.neighbours).
+            if cc.WIENER and cc.WIENER_RADIUS > 0 and getattr(self.src, "atlas", True):
+                ctx["neighbours"] = nbrs.atlas_neighbours(self.valid_texels, self.learned["labels"][k], cc.WIENER_RADIUS)
             p["ctx_f"] = self.run.scatter(ctx)
             sums = self.run.map(cc.support_task, [c[:5] for c in self._calls(p)], "noise support", "chunk")
             acc = np.zeros_like(sums[0])

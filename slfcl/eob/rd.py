@@ -25,18 +25,16 @@ sum_i (e_ij - kappa N_ij) > 0 (N_ij: the Monte-Carlo noise energy of coefficient
 per-cell variance projected on the squared basis pair; or white noise of the HRDF's noise
 energy). Keeping a position for every member saves its signal, sum (e - N), and keeps its noise,
 sum N: worth it where sum (e - 2N) > 0, so kappa = 2 is the break-even and larger kappa leaves
-out more of what is mostly noise. With a noise support the allocation counts distortion against the truth rather than against the
-noisy input: a kept coefficient is worth e - 2N (the signal it saves, e - N, less the noise it
-keeps, N), what is never kept costs its signal only, so an exemplar is not preferred for keeping
-noise. What no allocation can keep (out of the support, or of no positive worth) is the object's
-floor (:func:`support_floor`); the tolerance is the error allowed on top of it, so every
-tolerance is reachable, the file shrinks steadily as the tolerance grows (what the rate search
-needs), and 0 gives the largest denoised file instead of coding the noise. The values kept are then shrunk by their empirical Wiener gain, max(0, 1 - N/e) per coefficient
-(:func:`slfcl.eob.coder.wiener`): what a kept value holds of its noise is taken out in expectation.
-One HRDF cannot tell a noisy coefficient from a signal one;
-the members of a cluster, which share their shape, can: the test is what a shared dictionary
-(CPCA's components, K-SVD's atoms) does implicitly, and it leaves the format unchanged (the file
-holds the coefficients kept; only the encoder knows why).
+out more of what is mostly noise. One HRDF cannot tell a noisy coefficient from a signal one; the
+members of a cluster, which share their shape, can (what a shared dictionary, CPCA's components or
+K-SVD's atoms, does implicitly); the format is unchanged. With a noise support the allocation
+counts distortion against the truth: a kept coefficient is worth e - 2N (the signal it saves,
+e - N, less the noise it keeps), what is never kept costs its signal only. What no allocation can
+keep (out of the support, or of no positive worth) is the object's floor (:func:`support_floor`);
+the tolerance is the error allowed on top of it, so every tolerance is reachable, the file shrinks
+steadily as the tolerance grows, and 0 gives the largest denoised file. The values kept are then
+shrunk by their Wiener gain, its signal pooled over the texel's atlas neighbours
+(:func:`slfcl.eob.coder.wiener`, :mod:`slfcl.eob.neighbours`).
 
 Exemplar pruning (:func:`prune`): an exemplar stays only while what it saves (the rise of its
 members' costs if they moved to their next-best exemplar of the cluster) exceeds its own bytes.
@@ -73,6 +71,8 @@ class Candidates:
     pair_slot: np.ndarray | None = None   # (P,) row of ``support`` the pair codes within
     support: np.ndarray | None = None     # (slots, mm) bool: positions a pair may keep (None: all)
     usable: np.ndarray | None = None      # (P,) nonzero in-support energies (None: mm)
+    signal: np.ndarray | None = None      # (P, mm) float32 energies less noise (keep_signal)
+    pooled: np.ndarray | None = None      # (P, mm) float32 the neighbours' (slfcl.eob.neighbours.pooled)
 
     def first(self, n):
         """(n,) index of each HRDF's first pair (HRDFs without candidates: -1)."""
@@ -96,16 +96,8 @@ def _noise_energy(noise, U, V, ph, pe, mm):
     return N.sum(axis=2)
 
 
-def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAPPA, support=None) -> Candidates:
-    """Project every lit HRDF on every exemplar of its cluster; with ``noise`` ("cells", variance)
-    or ("white", per-HRDF noise energy), restrict each (cluster, exemplar) to its noise support
-    (see the module): the one ``support`` gives ((clusters * width, m1*m2) bool, from
-    :func:`support_sums` over every HRDF of the object, summed over its chunks), else
-    the one these HRDFs make."""
-    H = np.asarray(H)
-    n, m1, m2, nc = H.shape
-    mm = m1 * m2
-    energy = np.sum(np.asarray(H, np.float64) ** 2, axis=(1, 2, 3))
+def pairs(labels, energy, cluster_exemplars):
+    """(HRDF, exemplar, support slot) of every lit HRDF with each exemplar of its cluster, by HRDF."""
     ph, pe, ps = [], [], []
     width = max((len(ex) for ex in cluster_exemplars), default=0)
     for c, ex in enumerate(cluster_exemplars):
@@ -119,21 +111,38 @@ def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAP
         ps.append(np.tile(c * width + np.arange(len(ex), dtype=np.int64), members.size))
     ph, pe, ps = (np.concatenate(a) if a else np.zeros(0, np.int64) for a in (ph, pe, ps))
     order = np.argsort(ph, kind="stable")
-    ph, pe, ps = ph[order], pe[order], ps[order]
+    return ph[order], pe[order], ps[order]
+
+
+def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAPPA, support=None,
+               keep_signal=False) -> Candidates:
+    """Project every lit HRDF on every exemplar of its cluster; with ``noise`` ("cells", variance or
+    "white", noise energies) within its noise support: ``support`` ((clusters * width, m1*m2) bool,
+    :func:`support_sums` over the object), else these HRDFs'; ``keep_signal``: keep ``signal``."""
+    H = np.asarray(H)
+    n, m1, m2, nc = H.shape
+    mm = m1 * m2
+    energy = np.sum(np.asarray(H, np.float64) ** 2, axis=(1, 2, 3))
+    width = max((len(ex) for ex in cluster_exemplars), default=0)
+    ph, pe, ps = pairs(labels, energy, cluster_exemplars)
     P = ph.size
     rel = np.empty((P, mm), np.float32)
     tail = np.empty((P, mm + 1), np.float32)
     step = max(1, CHUNK_BYTES // (mm * nc * 8 * 3))
-    given, support, usable = support, None, None
+    given, support, usable, signal = support, None, None, None
     if noise is not None:
         # First pass: the members' energy and noise per (cluster, exemplar) and position.
         acc = np.zeros((len(cluster_exemplars) * width, mm))
+        signal = np.empty((P, mm), np.float32) if keep_signal else None
         for s in range(0, P, step):
             sl = slice(s, min(P, s + step))
             S = _project(H, U, V, ph[sl], pe[sl])
             e = np.sum(S * S, axis=2)
+            N = _noise_energy(noise, U, V, ph[sl], pe[sl], mm) if given is None or signal is not None else None
             if given is None:
-                np.add.at(acc, ps[sl], e - float(kappa) * _noise_energy(noise, U, V, ph[sl], pe[sl], mm))
+                np.add.at(acc, ps[sl], e - float(kappa) * N)
+            if signal is not None:
+                signal[sl] = e - N
             rel[sl] = e / energy[ph[sl]][:, None]
         support = acc > 0 if given is None else np.asarray(given, bool)
         usable = np.zeros(P, np.int64)
@@ -165,7 +174,8 @@ def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAP
         t = np.cumsum(e[:, ::-1], axis=1)[:, ::-1] + np.asarray(out)[..., None]
         tail[sl, :mm] = t
         tail[sl, mm] = out
-    return Candidates(ph, pe, rel, tail, energy, ps if support is not None else None, support, usable)
+    return Candidates(ph, pe, rel, tail, energy, ps if support is not None else None, support, usable, signal)
+
 
 
 def support_sums(H, labels, U, V, cluster_exemplars, noise, kappa=SUPPORT_KAPPA) -> np.ndarray:
