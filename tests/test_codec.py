@@ -189,6 +189,23 @@ def test_polar_factor(rng):
     assert np.allclose(eob.polar(Z, np.eye(4)), np.eye(4))
 
 
+def test_polars_of_a_stack_equal_each_alone(rng):
+    # The training's updates take every exemplar's polar factor in one batched SVD: each must be
+    # bit for bit the matrix's alone (a file does not depend on how many exemplars it has).
+    m = 7
+    Z = np.stack([rng.normal(size=(m, m)), rng.normal(size=(m, 2)) @ rng.normal(size=(2, m)),
+                  np.zeros((m, m)), 1e30 * rng.normal(size=(m, m)), 1e-30 * rng.normal(size=(m, m))])
+    prev = np.stack([np.linalg.qr(rng.normal(size=(m, m)))[0] for _ in Z])
+    for p in (prev, None):
+        got = eob.polars(Z, p)
+        for i, z in enumerate(Z):
+            alone = eob.polar(z, None if p is None else p[i])
+            assert np.array_equal(got[i], alone), i
+            assert np.max(np.abs(alone.T @ alone - np.eye(m))) < 1e-6
+    with pytest.raises(ValueError, match="non-finite"):
+        eob.polars(np.stack([np.eye(3), np.full((3, 3), np.inf)]))
+
+
 def test_training_sample_is_proportional_and_skips_black(rng):
     norms = np.concatenate([np.zeros(50), np.full(50, 1.0), np.full(50, 9.0)])
     labels = np.zeros(150, int)

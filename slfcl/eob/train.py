@@ -36,15 +36,22 @@ def polar(Z: np.ndarray, prev: np.ndarray | None = None, eps: float = 1e-9) -> n
     signal), ``Z + eps |Z| prev`` keeps them as in ``prev`` instead of an arbitrary SVD basis.
     """
     Z = np.asarray(Z, np.float64)
+    return polars(Z[None], None if prev is None else np.asarray(prev, np.float64)[None], eps)[0]
+
+
+def polars(Z: np.ndarray, prev: np.ndarray | None = None, eps: float = 1e-9) -> np.ndarray:
+    """:func:`polar` of each matrix of a stack Z (k, m, m) (``prev`` (k, m, m) or None), in one
+    batched SVD: each result bit for bit the matrix's alone."""
+    Z = np.asarray(Z, np.float64)
     # The polar factor of c Z (c > 0) is that of Z: scale to max |z| = 1 first, so |Z|^2 can
     # neither overflow (HDR sums of 1e300) nor lose the eps |Z| prev term to underflow (1e-300).
-    peak = float(np.max(np.abs(Z))) if Z.size else 0.0
-    if peak > 0 and np.isfinite(peak):
-        Z = Z / peak
-    elif not np.isfinite(peak):
+    peak = np.max(np.abs(Z), axis=(1, 2)) if Z.size else np.zeros(len(Z))
+    if not np.all(np.isfinite(peak)):
         raise ValueError("polar: Z holds non-finite values")
+    Z = Z / np.where(peak > 0, peak, 1.0)[:, None, None]
     if prev is not None:
-        Z = Z + eps * (np.linalg.norm(Z) if peak > 0 else 1.0) * np.asarray(prev, np.float64)
+        size = np.array([np.linalg.norm(z) if p > 0 else 1.0 for z, p in zip(Z, peak)])
+        Z = Z + (eps * size)[:, None, None] * np.asarray(prev, np.float64)
     P, _, Qt = np.linalg.svd(Z)
     return P @ Qt
 
@@ -213,19 +220,20 @@ def _update(clusters, T, runtime):
                 # Re-seed from the worst-fit HRDFs: the next assignment takes it only if it helps.
                 U[a], V[a] = bases_of(c.H[worst[:max(1, n // K)]])
                 c.out.reseeded += 1
-                continue
-            members = c.groups[a]
-            p = c.pick[members]
-            S = dense_codes(idx[p], val[p], cnt[p], m1, m2)
-            c.Un[a] = polar(procrustes_u(c.Hd[members], V[a], S), U[a])
+        S = dense_codes(idx[c.pick], val[c.pick], cnt[c.pick], m1, m2)          # every member's codes
+        groups = list(c.groups.items())
+        if groups:
+            Z = np.stack([procrustes_u(c.Hd[members], V[a], S[members]) for a, members in groups])
+            c.Un[[a for a, _ in groups]] = polars(Z, U[[a for a, _ in groups]])
     pairs = [(c.order, c.assign[c.order]) for c in clusters]
     got = _project(clusters, [c.Un for c in clusters], [c.out.V for c in clusters], pairs, T, runtime, coeffs=True)
     for c, (_, c1, i1, v1) in zip(clusters, got):
         m1, m2 = c.H.shape[1:3]
-        for a, members in c.groups.items():
-            at = slice(c.start[a], c.end[a])
-            S = dense_codes(i1[at], v1[at], c1[at], m1, m2)
-            c.Vn[a] = polar(procrustes_v(c.Hd[members], c.Un[a], S), c.out.V[a])
+        S = dense_codes(i1, v1, c1, m1, m2)                                  # in the members' order
+        groups = list(c.groups.items())
+        if groups:
+            Z = np.stack([procrustes_v(c.Hd[members], c.Un[a], S[c.start[a]:c.end[a]]) for a, members in groups])
+            c.Vn[[a for a, _ in groups]] = polars(Z, c.out.V[[a for a, _ in groups]])
     got = _project(clusters, [c.Un for c in clusters], [c.Vn for c in clusters], pairs, T, runtime)
     for c, (r2, _) in zip(clusters, got):
         for a, members in c.groups.items():
