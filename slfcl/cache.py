@@ -34,5 +34,13 @@ def cached(key, compute) -> tuple[object, bool]:
     return value, False
 
 
+def peek(key):
+    """The value cached under ``key`` (now the most recent), or None: nothing is computed."""
+    if key not in _CACHE:
+        return None
+    _CACHE.move_to_end(key)
+    return _CACHE[key]
+
+
 def clear() -> None:
     _CACHE.clear()

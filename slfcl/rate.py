@@ -23,6 +23,12 @@ the second knob adds is fidelity to the noisy input, not to the scene (EOB on bu
 ``tools/bench_images.py``), so a budget is a cap, met or under; and ``rate_trials(slf, device)``, a
 context manager whose ``encode(codec)`` makes the trials' files reusing what they share.
 
+A codec whose encodes make a choice of their own may offer ``rate_pin`` (None, or a function
+of a trial's codec after its encode giving the codec with that choice fixed): at the first trial
+within :data:`PIN_WITHIN` of the budget the search goes on with that trial's choice pinned (EOB: the
+cluster count its walk chose there), so each later trial codes one choice instead of trying them
+all, and the size no longer jumps where the choice would change.
+
 The search: start at the codec's own value, extrapolate (secant on log size; from one trial on a
 linear knob, the bytes taken as proportional to the knob above its range's bottom) until the target
 is bracketed, then Illinois regula falsi (a bisection that converges superlinearly) until the size
@@ -40,6 +46,12 @@ import numpy as np
 from . import metrics
 from .codecs import decode, get_codec
 from .layout import as_slf, check_number
+
+
+# slfcl.rate pins a codec's own choices (``rate_pin``) at the first trial within this share of the
+# budget: EOB's cluster walk codes three to five counts a trial and moves the size where it changes
+# its count (a sphere's search at 50:1: +31 %, +14 %, +40 %, -28 % as the tolerance fell).
+PIN_WITHIN = 0.35
 
 
 def rate_knob(codec, slf=None) -> tuple:
@@ -79,14 +91,16 @@ def _trials(codec, slf, device):
     return own(slf, device) if own is not None else _Plain(slf, device)
 
 
-def _search(codec, slf, measure, accept, max_trials, runner, trials, knob=None, known=None, log_size=False):
+def _search(codec, slf, measure, accept, max_trials, runner, trials, knob=None, known=None, log_size=False,
+            until=None, tag=None):
     """Find a knob value v with accept(g(v)), g = measure(data) increasing with the file size.
 
     Appends to ``trials``; -> {s: (g, data, codec, trial index)}. ``measure(data, codec)`` returns
     (g, extra fields); ``knob`` (default: the codec's rate knob) is the parameter searched;
     ``known``: the (g, data, codec, trial index) of ``codec`` itself, a trial already made;
     ``log_size``: g is log(bytes / target), so a linear knob's first step can take the bytes as
-    proportional to the knob's distance from the bottom of its range (bits per value)."""
+    proportional to the knob's distance from the bottom of its range (bits per value); ``until``:
+    also stop at a g it accepts; ``tag``: fields added to every trial's record."""
     name, lo, hi, scale, decreasing = rate_knob(codec, slf) if knob is None else knob
     others = [k for k in _knob_names(codec) if k != name]
     fwd = (lambda v: math.log(v)) if scale == "log" else (lambda v: v)
@@ -107,7 +121,8 @@ def _search(codec, slf, measure, accept, max_trials, runner, trials, knob=None, 
         data = runner.encode(c)
         sec = time.perf_counter() - t0
         g, extra = measure(data, c)
-        trials.append({name: v, **{k: cfg[k] for k in others}, "bytes": len(data), "seconds": sec, **extra})
+        trials.append({name: v, **{k: cfg[k] for k in others}, **(tag or {}), "bytes": len(data), "seconds": sec,
+                       **extra})
         results[s] = (g, data, c, len(trials) - 1)
         return s, g
 
@@ -117,7 +132,7 @@ def _search(codec, slf, measure, accept, max_trials, runner, trials, knob=None, 
         results[s0] = known
     s, g = run(s0)                               # (a known start is not encoded again)
     prev, flat = None, 0
-    while len(trials) - start < max_trials and not accept(g):
+    while len(trials) - start < max_trials and not accept(g) and not (until is not None and until(g)):
         if g < 0:
             a = (s, g) if a is None or s > a[0] else a
         else:
@@ -216,9 +231,21 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
         return math.log(len(data) / target_bytes), {"rel_error": r}
 
     accept = lambda g: abs(math.expm1(g)) <= rel_tol    # noqa: E731
+    near = lambda g: abs(math.expm1(g)) <= PIN_WITHIN   # noqa: E731
     trials = []
     with _trials(codec, slf, device) as runner:
-        results = list(_search(codec, slf, measure, accept, max_trials, runner, trials, log_size=True).values())
+        pins = getattr(codec, "rate_pin", None) is not None
+        results = list(_search(codec, slf, measure, accept, max_trials, runner, trials, log_size=True,
+                               until=near if pins else None).values())
+        close = [r for r in results if near(r[0]) and not accept(r[0])]
+        if pins and close and not any(accept(r[0]) for r in results) and len(trials) < max_trials:
+            # A trial near the budget: the rest of the search codes its choice (EOB: its cluster count).
+            g, _, c, _ = min(close, key=lambda r: abs(r[0]))
+            pinned = c.rate_pin()
+            if pinned is not None:
+                tag = {k: v for k, v in pinned.get_config().items() if v != c.get_config()[k]}
+                results += _search(pinned, slf, measure, accept, max_trials - len(trials), runner, trials,
+                                   log_size=True, tag={"pinned": tag}).values()
         second = codec.rate_knob2(slf) if fill and hasattr(codec, "rate_knob2") else None
         below = [r for r in results if trials[r[3]]["bytes"] < target_bytes]
         if second is not None and below and not any(accept(math.log(t["bytes"] / target_bytes)) for t in trials):

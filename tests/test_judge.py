@@ -119,10 +119,11 @@ def test_a_failing_codec_is_one_row(scene):
 
 
 def test_summary_compares_eob_with_the_best_other_within_budget():
-    def row(codec, ratio, psnr, status="ok", encode_s=None):
+    def row(codec, ratio, psnr, status="ok", encode_s=None, search_s=None):
         return {"codec": codec, "ratio_target": ratio, "image_psnr_db": psnr, "status": status, "ratio": ratio,
-                "encode_s": encode_s}
-    rows = [row("input", 1, 30.0), row("eob", 20, 31.5, encode_s=6.0), row("cpca", 20, 30.5, encode_s=1.5), row("sh", 20, 29.0),
+                "encode_s": encode_s, "search_s": search_s}
+    rows = [row("input", 1, 30.0), row("eob", 20, 31.5, encode_s=6.0, search_s=10.0),
+            row("cpca", 20, 30.5, encode_s=1.5, search_s=4.0), row("sh", 20, 29.0),
             row("ksvd", 20, 33.0, "budget not reached: nearest a 900 B for 500 B (+80 %)"),
             row("eob", 50, 25.0, "budget not reached: nearest a 300 B for 200 B (+50 %)"), row("cpca", 50, 28.0)]
     s = summary(rows)
@@ -131,6 +132,7 @@ def test_summary_compares_eob_with_the_best_other_within_budget():
     assert "eob_minus_best_other_db@100" not in s
     # Encode time over CPCA's only where both reached the budget (EOB missed 50:1).
     assert s["encode_vs_cpca@20"] == pytest.approx(4.0) and "encode_vs_cpca@50" not in s
+    assert s["search_vs_cpca@20"] == pytest.approx(2.5) and "search_vs_cpca@50" not in s
     assert s["eob20_minus_lowspp_input_db"] == pytest.approx(1.5) and s["eob20_beats_lowspp_input"] is True
     # With a denoised input the comparison is still against the noisy low-spp capture.
     s = summary([row("noisy input", 1, 32.0)] + rows)

@@ -95,11 +95,14 @@ def test_every_codec_within_two_percent_on_the_builtin_scene(runtime, mitsuba_ex
     for name, codec in codecs.items():
         data, used, trials = rate.encode_to_size(codec, slf, target, rel_tol=0.02)
         assert abs(len(data) / target - 1) <= 0.02, (name, [t["bytes"] for t in trials])
-    # With the support the tolerance's largest file (the denoised one) is under this budget: the
+    # With the support the tolerance's largest file (the denoised one) is under a budget that a
+    # lower kappa makes (one of its files: EOB's sizes jump by up to a tenth where a support
+    # position enters, so a budget picked blind may lie in a jump on another CPU's capture): the
     # second stage lowers kappa until the budget is met.
+    lo = rate.rate_knob(eob(), slf)[1]
+    target = len(slfcl.EOBCodec.from_config({**eob().get_config(), "tolerance": lo, "noise_kappa": 1.0}).encode(slf, progress=False))
     data, used, trials = rate.encode_to_size(eob(), slf, target, rel_tol=0.02, strict=True, fill=True)
     assert abs(len(data) / target - 1) <= 0.02 and used.noise_kappa < eob().noise_kappa
-    lo = rate.rate_knob(eob(), slf)[1]
     first = [t for t in trials if t["noise_kappa"] == eob().noise_kappa]
     edge = min(first, key=lambda t: t["tolerance"])
     # The premise: the tolerance alone (down to its range's end) falls short of the budget.
@@ -141,20 +144,58 @@ def test_trials_give_the_bytes_of_a_plain_encode(runtime):
     from test_noise_aware import noisy_slf
     _, noisy = noisy_slf(0.1, m=8)
     base = slfcl.EOBCodec(n_exemplars=3, train_sparsity=6, max_iter=3)
-    settings = [(0.017, 4.0), (0.003, 4.0), (0.017, 2.5), (0.05, 1.0), (0.003, 0.0), (0.017, 4.0), (1e-4, 3.0)]
+    settings = [(0.017, 4.0, "auto"), (0.003, 4.0, "auto"), (0.017, 2.5, "auto"), (0.05, 1.0, "auto"), (0.003, 0.0, "auto"),
+                (0.017, 4.0, 2), (0.017, 4.0, "auto"), (1e-4, 3.0, 1), (1e-4, 3.0, "auto")]
     cfg = {k: v for k, v in base.get_config().items() if k != "id"}
     got = {}
     with base.rate_trials(noisy) as trials:
-        for tol, kappa in settings:
-            c = slfcl.EOBCodec(**{**cfg, "tolerance": tol, "noise_kappa": kappa})
-            got[tol, kappa] = trials.encode(c)
+        for tol, kappa, k in settings:      # a count of the walk's too, as a pinned search codes it
+            c = slfcl.EOBCodec(**{**cfg, "tolerance": tol, "noise_kappa": kappa, "n_clusters": k})
+            got[tol, kappa, k] = trials.encode(c)
             assert c.stats_["noise"] == "variance"
         with pytest.raises(ValueError, match="one SLF and one codec configuration"):
             trials.encode(slfcl.EOBCodec(**{**cfg, "n_exemplars": 2}))
     assert len(set(got.values())) == len(got)          # the settings make different files
-    for (tol, kappa), data in got.items():
-        plain = slfcl.EOBCodec(**{**cfg, "tolerance": tol, "noise_kappa": kappa})
-        assert plain.encode(noisy, progress=False) == data, (tol, kappa)
+    for (tol, kappa, k), data in got.items():
+        plain = slfcl.EOBCodec(**{**cfg, "tolerance": tol, "noise_kappa": kappa, "n_clusters": k})
+        assert plain.encode(noisy, progress=False) == data, (tol, kappa, k)
+
+
+def test_a_rate_search_pins_the_count_its_walk_chose(runtime, trainings, monkeypatch):
+    """At the first trial within PIN_WITHIN of the budget the search codes that trial's cluster
+    count alone: every later trial codes one count, trains nothing new, and the codec returned
+    names its count and remakes the file."""
+    from test_noise_aware import noisy_slf
+
+    from slfcl import cache
+    from slfcl.eob import encoder
+    coded, counts = [], encoder._counts
+    monkeypatch.setattr(encoder, "_counts", lambda enc, choices, prepared: coded.append(choices) or
+                        counts(enc, choices, prepared))
+    _, noisy = noisy_slf(0.1, rows=20, cols=20, m=8)
+    codec = slfcl.EOBCodec(n_exemplars=3, train_sparsity=6, max_iter=3)
+    for ratio in (12, 25):
+        cache.clear()
+        coded.clear()
+        target = noisy.nbytes // ratio
+        data, used, trials = rate.encode_to_size(codec, noisy, target, rel_tol=0.02)
+        assert abs(len(data) / target - 1) <= 0.02, trials
+        first = next(i for i, t in enumerate(trials) if "pinned" in t)
+        walked = trials[first - 1]
+        assert abs(walked["rel_error"]) <= rate.PIN_WITHIN and all(abs(t["rel_error"]) > 0.02 for t in trials[:first])
+        assert all(abs(t["rel_error"]) > rate.PIN_WITHIN for t in trials[:first - 1]), trials
+        pin = trials[first]["pinned"]
+        assert set(pin) == {"n_clusters"} and all(t.get("pinned") == pin for t in trials[first:])
+        assert all(len(c) == 1 for c in coded[first:]) and len(coded[first - 1]) > 1, coded
+        assert len(set(trainings)) == len(trainings)          # nothing trained twice
+        again = slfcl.EOBCodec.from_config({**codec.get_config(), "tolerance": walked["tolerance"]})
+        assert len(again.encode(noisy, progress=False)) == walked["bytes"] and again.stats_["count"] == pin["n_clusters"]
+        assert used.n_clusters == pin["n_clusters"] and used.encode(noisy, progress=False) == data
+        trainings.clear()
+    # A fixed count is never pinned: the search is the one before.
+    data, used, trials = rate.encode_to_size(slfcl.EOBCodec(n_clusters=2, n_exemplars=3, train_sparsity=6, max_iter=3),
+                                             noisy, noisy.nbytes // 12, rel_tol=0.02)
+    assert not any("pinned" in t for t in trials) and used.n_clusters == 2
 
 
 def test_noise_support_reaches_every_budget_from_5_to_200(runtime):

@@ -50,7 +50,7 @@ def _tables(text):
         first = next(b for b in body.split("\n\n") if b.lstrip().startswith("| codec"))   # the main table
         rows = [[c.strip() for c in ln.strip().strip("|").split("|")] for ln in first.strip().splitlines()
                 if ln.startswith("| ") and not ln.startswith("| codec")]
-        summ = dict(re.findall(r"^(eob\w*@?\d*|best_other@\d+|encode_vs_cpca@\d+): (\S+(?: \(noise-blind\))?)", body, flags=re.M))
+        summ = dict(re.findall(r"^(eob\w*@?\d*|best_other@\d+|(?:encode|search)_vs_cpca@\d+): (\S+(?: \(noise-blind\))?)", body, flags=re.M))
         out[title.strip()] = (rows, summ)
     return out
 
@@ -99,11 +99,12 @@ def test_bench_images_prints_what_judge_computes(small_world, capsys, tmp_path):
                       judge.fmt(w["image_psnr_db"]), judge.fmt(w["snr_conv_db"]), judge.fmt(w["snr_input_db"]),
                       judge.fmt(w["snr_conv_transfer_db"])]
             assert got[:8] == expect, (title, got, expect)
-            assert got[10] == w["shader"] and got[11] == w["status"].replace("|", "/"), (got, w["status"])
+            assert got[11] == w["shader"] and got[12] == w["status"].replace("|", "/"), (got, w["status"])
         assert judge.object_table(want["rows"]) in text
-        # Timings differ run to run: encode_vs_cpca is checked for presence and sign, the rest exactly.
-        timing = {k for k in want["summary"] if k.startswith("encode_vs_cpca@")}
-        assert timing == {k for k in summ if k.startswith("encode_vs_cpca@")} and timing, (summ, want["summary"])
+        # Timings differ run to run: encode_ and search_vs_cpca are checked for presence and sign, the rest exactly.
+        timing = {k for k in want["summary"] if k.startswith(("encode_vs_cpca@", "search_vs_cpca@"))}
+        assert timing == {k for k in summ if k.startswith(("encode_vs_cpca@", "search_vs_cpca@"))} and timing, (summ, want["summary"])
+        assert {k.split("@")[0] for k in timing} == {"encode_vs_cpca", "search_vs_cpca"}
         assert all(float(summ[k]) > 0 for k in timing)
         figures = {k: judge.fmt(v) for k, v in want["summary"].items() if k != "why" and k not in timing}
         assert {k: v for k, v in summ.items() if k not in timing} == figures, (summ, figures)

@@ -15,7 +15,7 @@ rows "<codec> (noise-blind)" (--no-blind: not):
   SNR conv/input  SLF SNR against the converged SLF / against the SLF the codecs were given
   SNR conv (transfer)  against the converged SLF in the transfer's domain (cube root)
   per object      each object's SNR against the converged SLF (linear / transfer), each view's PSNR
-  bytes, encode s, shade ms, status (a codec that cannot reach a budget says so, with its nearest size)
+  bytes, encode s, search s, shade ms, status (a codec that cannot reach a budget says so, with its nearest size)
 
 Then per scene:
   eob_minus_best_other_db@R    EOB's image PSNR - the best of CPCA / SH / K-SVD at R:1 (R = 10, 20, 50, 100;
@@ -23,6 +23,7 @@ Then per scene:
   eob20_minus_lowspp_input_db  EOB at 20:1 - the uncompressed low-spp input (not denoised)
   eob20_beats_lowspp_input     whether that is >= 0 (compression that denoises)
   encode_vs_cpca@R             EOB's encode seconds over CPCA's at R:1 (one cold encode each, both within budget)
+  search_vs_cpca@R             the same of the rate searches (each object's encode_to_size from a cleared cache)
   eob_minus_best_other_snr[_y]_OBJECT@R  per object: EOB's SNR against the converged SLF (linear /
                                in the transfer's domain) - the best other codec's
 

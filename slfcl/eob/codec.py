@@ -36,8 +36,7 @@ AUTO_CLUSTERS, AUTO_EXEMPLARS = 16, 8    # upper bounds of "auto": pruning keeps
 # "auto" clusters: the counts coded at the tolerance from the fewest clusters up, until two in a
 # row make no smaller file than the best before them; the smallest file kept. Not always 16: a cluster
 # restricts its members to its own exemplars, and on a small object their bytes do not pay
-# (docs/eob.md).
-AUTO_CLUSTER_STEPS = (1, 2, 4, 8, 16)
+# (docs/eob.md). The counts: slfcl.eob.encoder.AUTO_CLUSTER_STEPS.
 
 
 @register_codec
@@ -175,11 +174,21 @@ class EOBCodec(Codec):
         noise support and projections (:class:`slfcl.eob.encoder.Trials`)."""
         return encoder.Trials(as_slf(slf), device) if self.block == 1 else blocks.Trials(slf, device)
 
+    @property
+    def rate_pin(self):
+        """slfcl.rate's pin, None where an encode makes no choice of its own (a fixed cluster
+        count, blocks): a function giving, after an "auto" encode (``stats_`` set), this codec
+        with the cluster count its walk chose, so a rate search's later trials code one count,
+        not the walk's three to five (the learned state and each count's training shared: the
+        same clusters and exemplars)."""
+        if self.n_clusters != "auto" or self.block != 1:
+            return None
+        return lambda: None if "count" not in getattr(self, "stats_", {}) else \
+            type(self).from_config({**self.get_config(), "n_clusters": int(self.stats_["count"])})
+
     def _cluster_choices(self, n_lit: int) -> tuple[int, ...]:
         """The cluster counts :meth:`encode` tries, in order."""
-        if self.n_clusters != "auto":
-            return (self.n_clusters,)
-        return tuple(k for k in AUTO_CLUSTER_STEPS if k <= max(n_lit, 1)) or (1,)
+        return encoder.walk_counts(n_lit) if self.n_clusters == "auto" else (self.n_clusters,)
 
     def _unit_training(self):
         return self.threshold != "absolute"

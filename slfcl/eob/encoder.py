@@ -51,7 +51,7 @@ import uuid
 import numpy as np
 
 from .. import container, transfer
-from ..cache import cached
+from ..cache import cached, peek
 from ..chunked import ChunkedSLF, MemorySource, unique_texels
 from ..layout import Timer, geometry_of
 from ..tasks import Runner
@@ -118,7 +118,9 @@ class Trials:
     cluster count, bases precision, noise support and kappa, the prepared configuration and its
     chunk coders (the projections), so a trial redoes only the allocation, the coding and the
     pruning. A trial's bytes are those of a plain encode at its settings (the same passes on
-    the same values). Use as a context manager: leaving it lets the chunk coders go."""
+    the same values). Its codecs may differ in the rate knobs and in a cluster count of the walk's
+    (the rate search pins the walk's choice: :meth:`slfcl.eob.EOBCodec.rate_pin`). Use as a
+    context manager: leaving it lets the chunk coders go."""
 
     def __init__(self, slf, device=None):
         self.src, self.device = slf if isinstance(slf, MemorySource) else MemorySource(slf), device
@@ -131,7 +133,7 @@ class Trials:
     def key(self, codec):
         """The settings a prepared configuration does not depend on only through its key."""
         cfg = codec.get_config()
-        for name in ("tolerance", "noise_kappa"):
+        for name in ("tolerance", "noise_kappa", "n_clusters"):
             cfg.pop(name)
         return repr(sorted(cfg.items()))
 
@@ -175,7 +177,8 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
     tr = (codec.gamma, transfer.offset_for(np.array([mean])) if codec.gamma < 1 else 0.0)
     if codec.gamma < 1:
         header["transfer"] = transfer.to_header(*tr)
-    choices = codec._cluster_choices(sum(c["lit"] for c in checks))
+    n_lit = sum(c["lit"] for c in checks)
+    choices = codec._cluster_choices(n_lit)
     digest = hashlib.blake2b("".join(c["digest"] for c in checks).encode(), digest_size=16).hexdigest()
     valid_texels = texels[mask]
     del checks, texels
@@ -183,9 +186,13 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
     # Training depends on neither the tolerance nor the rate: the rate search reuses it. All
     # counts' learning is one cache entry (one per count would cycle through the cache); a
     # count's exemplars are trained when it is first coded.
-    key = ("eob-train", digest, tr, choices, codec._sizes()[1], codec.train_sparsity, codec.train_fraction,
-           codec.max_iter, codec.tol, codec.feature, codec._unit_training(), codec.random_state, kmeans_sample,
-           max_train, chunk_texels)
+    key = lambda counts: ("eob-train", digest, tr, counts, codec._sizes()[1], codec.train_sparsity,  # noqa: E731
+                          codec.train_fraction, codec.max_iter, codec.tol, codec.feature, codec._unit_training(),
+                          codec.random_state, kmeans_sample, max_train, chunk_texels)
+    # A count of the walk's alone (a rate search pinned it: slfcl.rate) takes the walk's learned
+    # state where it is cached: each count's K-means and training do not depend on the others.
+    walk = key(walk_counts(n_lit))
+    key = walk if choices[0] in walk_counts(n_lit) and peek(walk) is not None else key(choices)
     learned, warm = cached(key, lambda: learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample,
                                                chunk_texels, timer))
     trained_before = set(learned["trained"])
@@ -193,7 +200,7 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
     enc = _Encoder(run, src, chunks, codec, learned, tr, rounds, header, geo, timer, valid_texels)
     spec, noise_from = _noise_spec(codec, src.has_variance)
     if state is not None and state.same not in (None, (state.key(codec), key)):
-        raise ValueError("a Trials serves one SLF and one codec configuration (but its rate knobs)")
+        raise ValueError("a Trials serves one SLF and one codec configuration (but its rate knobs and cluster count)")
     try:
         def prepared(k):
             if state is None:
@@ -210,9 +217,10 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
         state.same = (state.key(codec), key)
     met = {k: r for k, r in results.items() if r[1]["reached"]}
     # None meets a tolerance of 0 (all the worth kept): the file of the least floor.
-    data, stats = min(met.values(), key=lambda r: len(r[0])) if met else \
-        min(results.values(), key=lambda r: r[1]["floor"])
-    stats.update({"seconds": timer.seconds, "total_s": time.perf_counter() - t0,
+    pool = met or results
+    count = min(pool, key=lambda k: len(pool[k][0]) if met else pool[k][1]["floor"])
+    data, stats = results[count]
+    stats.update({"count": count, "seconds": timer.seconds, "total_s": time.perf_counter() - t0,
                   "cached_training": warm and set(results) <= trained_before,
                   "noise": noise_from, "clusters_tried": {k: len(r[0]) for k, r in results.items()},
                   "clusters_met": list(met), "floors": {k: r[1]["floor"] for k, r in results.items()},
@@ -220,6 +228,14 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
                   "raw_bytes": int(valid_rows.size) * m1 * m2 * nc * 4 if isinstance(src, ChunkedSLF) else src.slf.nbytes})
     codec.stats_ = stats
     return data
+
+
+AUTO_CLUSTER_STEPS = (1, 2, 4, 8, 16)
+
+
+def walk_counts(n_lit: int) -> tuple[int, ...]:
+    """The cluster counts "auto" walks for an object of ``n_lit`` lit texels, in order."""
+    return tuple(k for k in AUTO_CLUSTER_STEPS if k <= max(n_lit, 1)) or (1,)
 
 
 # "auto" clusters: the walk ends at the second count in a row whose file is no smaller than the

@@ -21,7 +21,8 @@ object of the scene to the same ratio), and measures per (codec, ratio):
   weigh no more than a display shows); per object in ``objects``;
 - **bytes** (all objects' files), **ratio** (raw float32 bytes of the valid texels / bytes),
   **encode s** (one cold encode per object of the setting the rate search chose, learned-state
-  cache cleared, summed), **shade ms** (OpenCL kernel time of the frame, best of ``repeat`` after
+  cache cleared, summed), **search s** (each object's whole rate search, ``encode_to_size``, from
+  a cleared cache, summed: what a budget costs), **shade ms** (OpenCL kernel time of the frame, best of ``repeat`` after
   a warm-up); codecs with a shader (EOB, CPCA) are shaded from their codes by
   :class:`slfcl.render.Renderer`, the others from their decoded SLF by the raw shader
   (``shader = "raw*"``);
@@ -84,7 +85,7 @@ SCENE_OBJECTS = {"spheres": None, "teapot": ("teapot", "floor"), "teapot-glossy"
 # dictionaries (one 192-value vector per component or atom) cost a quarter of what they do here.
 DEFAULTS = dict(texels=16, angular=(16, 16), spp=32, ref_spp=1024, seed=0, ref_seed=1)
 COLUMNS = ("codec", "ratio_target", "bytes", "ratio", "image_psnr_db", "snr_conv_db", "snr_input_db",
-           "snr_conv_transfer_db", "encode_s", "shade_ms", "shader", "settings", "status")
+           "snr_conv_transfer_db", "encode_s", "search_s", "shade_ms", "shader", "settings", "status")
 
 
 # Captures -------------------------------------------------------------------------------------
@@ -311,7 +312,8 @@ def judge(inputs: dict, converged: dict, gbuffer, codecs=CODECS, ratios=RATIOS, 
             TRANSFER_GAMMA, "; ".join(f"{k} {v}" for k, v in KNOWLEDGE.items())) if knowledge and not isinstance(codecs, dict)
             else "as given") + ("; '(noise-blind)' rows: linear, no variance" if blind and not isinstance(codecs, dict) else ""),
         "every object rate-controlled to the ratio (encode_to_size, within {:.0%}); bytes: all objects' files".format(rel_tol),
-        "encode s: one cold encode per object of the chosen setting, summed; shade ms: OpenCL kernel time, "
+        "encode s: one cold encode per object of the chosen setting, summed; search s: the rate searches, "
+        "each from a cleared cache, summed; shade ms: OpenCL kernel time, "
         f"best of {repeat} after a warm-up (first view); shader raw*: shaded from the decoded SLF by the raw shader",
         "codecs: slfcl report's defaults (slfcl.report.default_codec) but for the rate knob",
         f"texels: those valid in both captures ({dropped} valid in only one were left out)",
@@ -336,18 +338,22 @@ def _raw_row(label, slfs, given, converged, gb, conv_img, fg, exposure, repeat, 
     return {"codec": label, "ratio_target": 1, "bytes": nbytes, "ratio": 1.0, **_image_figures(conv_img, img, fg, exposure),
             "snr_conv_db": slf_snr(converged, slfs), "snr_input_db": slf_snr(given, slfs),
             "snr_conv_transfer_db": slf_snr_transfer(converged, slfs), "objects": per_object(converged, slfs, given),
-            "encode_s": None, "shade_ms": ms, "shader": "raw", "settings": "uncompressed float32", "status": "ok"}
+            "encode_s": None, "search_s": None, "shade_ms": ms, "shader": "raw", "settings": "uncompressed float32", "status": "ok"}
 
 
 def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol, exposure, repeat, device, progress):
     row = {"codec": cname, "ratio_target": ratio, "status": "ok"}
     try:
         files, decoded, enc_s, short, under, notes, settings, configs = {}, {}, 0.0, [], [], [], [], {}
+        search_s = 0.0
         for k, s in given.items():
             target = max(1, int(round(s.nbytes / ratio)))
+            cache.clear()                                  # the whole search, cold: what a budget costs
+            t = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)      # judged below from the size itself
                 data, used, _ = encode_to_size(codec, s, target, rel_tol=rel_tol, device=device)
+            search_s += time.perf_counter() - t
             if len(data) / target - 1 > rel_tol:
                 short.append(f"{k} {len(data)} B for {target} B ({100 * (len(data) / target - 1):+.0f} %)")
             elif len(data) / target - 1 < -rel_tol:
@@ -367,7 +373,7 @@ def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol,
         renderer, row["shader"] = renderer_for(files, decoded, device)
         img, row["shade_ms"] = _images(renderer, gb, repeat)
         nbytes = sum(len(d) for d in files.values())
-        row.update(bytes=nbytes, ratio=sum(s.nbytes for s in given.values()) / nbytes, encode_s=enc_s,
+        row.update(bytes=nbytes, ratio=sum(s.nbytes for s in given.values()) / nbytes, encode_s=enc_s, search_s=search_s,
                    **_image_figures(conv_img, img, fg, exposure), snr_conv_db=slf_snr(converged, decoded),
                    snr_input_db=slf_snr(given, decoded), snr_conv_transfer_db=slf_snr_transfer(converged, decoded),
                    objects=per_object(converged, decoded, given), settings="; ".join(settings), config=configs)
@@ -395,7 +401,8 @@ def _reached(r) -> bool:
 def summary(rows) -> dict:
     """Per ratio R of :data:`COMPARE_RATIOS` present: ``eob_minus_best_other_db@R`` (EOB's image
     PSNR minus the best other codec's, both within budget), ``best_other@R``, per object the SLF
-    SNR margins, ``encode_vs_cpca@R`` (EOB's encode seconds over CPCA's, both within budget); then EOB at 20:1
+    SNR margins, ``encode_vs_cpca@R`` (EOB's encode seconds over CPCA's, both within budget),
+    ``search_vs_cpca@R`` (the same of the rate searches' seconds); then EOB at 20:1
     against the uncompressed low-spp input (``noisy input`` if the input was denoised, else
     ``input``). A figure that cannot be given is None, and ``why`` says why."""
     codec_rows = [r for r in rows if r["codec"] not in ("input", "noisy input")]
@@ -430,6 +437,8 @@ def summary(rows) -> dict:
         cpca = next((r for r in others if r["codec"] == "cpca"), None)
         if e is not None and cpca is not None and e.get("encode_s") and cpca.get("encode_s"):
             out[f"encode_vs_cpca@{ratio}"] = e["encode_s"] / cpca["encode_s"]
+        if e is not None and cpca is not None and e.get("search_s") and cpca.get("search_s"):
+            out[f"search_vs_cpca@{ratio}"] = e["search_s"] / cpca["search_s"]
         # Per object, the SLF SNR against the converged capture (linear; y: in the transfer's domain).
         if e is not None and others and e.get("objects"):
             for obj in e["objects"]:
@@ -461,9 +470,9 @@ def fmt(v, nd=2):
 def table(rows) -> str:
     """The rows as a Markdown table."""
     head = ("codec", "ratio", "bytes", "real ratio", "image PSNR dB", "SNR vs conv dB", "SNR vs input dB",
-            "SNR vs conv (transfer) dB", "encode s", "shade ms", "shader", "status")
+            "SNR vs conv (transfer) dB", "encode s", "search s", "shade ms", "shader", "status")
     keys = ("codec", "ratio_target", "bytes", "ratio", "image_psnr_db", "snr_conv_db", "snr_input_db",
-            "snr_conv_transfer_db", "encode_s", "shade_ms", "shader", "status")
+            "snr_conv_transfer_db", "encode_s", "search_s", "shade_ms", "shader", "status")
     nd = {"ratio": 1, "shade_ms": 3}
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
