@@ -443,27 +443,36 @@ def test_support_kappa_is_the_documented_default_and_leaves_out_more_as_it_grows
     assert all(b > a for a, b in zip(floors, floors[1:])), floors
 
 
+def _shrink_case(case, rng, kind):
+    """The case's HRDFs with a noise a fair share of them ("cells": per-cell variance, "white": its
+    sum), coded at a small target -> (H, labels, U, V, ce, var, noise, candidates, allocation, codes)."""
+    H, labels, U, V, ce, _ = case
+    var = (rng.uniform(0.2, 1.0, H.shape) * 0.5 * H.astype(np.float64).mean()) ** 2
+    noise = ("cells", var) if kind == "cells" else ("white", var.sum(axis=(1, 2, 3)))
+    cand = rd.candidates(H, labels, U, V, ce, noise, 2.5)
+    alloc = rd.rate_distortion(cand, 1e-6 * float(np.sum(H.astype(np.float64) ** 2)))
+    return H, labels, U, V, ce, var, noise, cand, alloc, rd.codes(H, U, V, cand, alloc)
+
+
+def _noise_twin(var, kind, Ua, Va, j):
+    """(m1 * m2,) float64 noise energy of HRDF j's coefficients on the pair (Ua, Va), channels summed."""
+    if kind == "cells":
+        return np.einsum("xr,xyc,ys->rsc", Ua ** 2, var[j], Va ** 2).sum(-1).ravel()
+    return np.full(Ua.shape[1] * Va.shape[1], var[j].sum() / (Ua.shape[1] * Va.shape[1]))
+
+
 @pytest.mark.parametrize("kind", ["cells", "white"])
 def test_wiener_shrinks_each_kept_value_by_its_gain(case, rng, kind):
     """coder.wiener: every kept value times max(0, 1 - N / e), N its channel-summed noise energy (the
     variance on the squared basis pair, or white), e its channel-summed energy; the residual grows
     by what the shrink takes (float64 einsums as the twin)."""
-    H, labels, U, V, ce, _ = case
-    n, m1, m2, C = H.shape
-    mm = m1 * m2
-    var = (rng.uniform(0.2, 1.0, H.shape) * 0.5 * H.astype(np.float64).mean()) ** 2
-    noise = ("cells", var) if kind == "cells" else ("white", var.sum(axis=(1, 2, 3)))
-    cand = rd.candidates(H, labels, U, V, ce, noise, 2.5)
-    E = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
-    c = rd.codes(H, U, V, cand, rd.rate_distortion(cand, 1e-6 * float(np.sum(E))))
+    H, labels, U, V, ce, var, noise, cand, alloc, c = _shrink_case(case, rng, kind)
+    mm = H.shape[1] * H.shape[2]
     got = coder.wiener(c, U, V, noise, mm)
     shrunk = 0
     for h in np.flatnonzero(c.count > 0):
         a = c.exemplar[h]
-        if kind == "cells":
-            N = np.einsum("xr,xyc,ys->rsc", U[a] ** 2, var[h], V[a] ** 2).sum(-1).ravel()
-        else:
-            N = np.full(mm, var[h].sum() / mm)
+        N = _noise_twin(var, kind, U[a], V[a], h)
         sl = slice(c.offset[h], c.offset[h + 1])
         e = np.sum(c.val[sl] ** 2, axis=1)
         g = np.clip(1 - N[c.idx[sl].astype(int)] / e, 0, 1)
@@ -503,15 +512,9 @@ def test_the_wiener_gain_pools_the_atlas_neighbours(case, rng, kind):
     """coder.wiener with the candidates' pooled energies (rd.candidates with neighbours): a kept
     value's gain is max(0, 1 - N / e^), e^ = N + max(mean_j (e_j - N_j), 0) over its lit neighbours j
     (itself included), each projected on the texel's own exemplar (float64 einsums as the twin)."""
-    H, labels, U, V, ce, _ = case
-    n, m1, m2, C = H.shape
-    mm = m1 * m2
-    var = (rng.uniform(0.2, 1.0, H.shape) * 0.5 * H.astype(np.float64).mean()) ** 2
-    noise = ("cells", var) if kind == "cells" else ("white", var.sum(axis=(1, 2, 3)))
-    cand = rd.candidates(H, labels, U, V, ce, noise, 2.5)
+    H, labels, U, V, ce, var, noise, cand, alloc, c = _shrink_case(case, rng, kind)
+    n, mm = len(H), H.shape[1] * H.shape[2]
     E = np.sum(H.astype(np.float64) ** 2, axis=(1, 2, 3))
-    alloc = rd.rate_distortion(cand, 1e-6 * float(np.sum(E)))
-    c = rd.codes(H, U, V, cand, alloc)
     nb = neighbours.atlas_neighbours(_atlas(n, rng, rows=5), labels, 1)
     pooled = neighbours.pooled(rd.candidates(H, labels, U, V, ce, noise, 2.5, keep_signal=True), nb, U, V, ce)
     assert pooled.shape == cand.rel.shape
@@ -520,9 +523,7 @@ def test_the_wiener_gain_pools_the_atlas_neighbours(case, rng, kind):
 
     def energies(j, a):
         S = np.einsum("xr,xyc,ys->rsc", U[a], Hd[j], V[a])
-        N = (np.einsum("xr,xyc,ys->rsc", U[a] ** 2, var[j], V[a] ** 2).sum(-1) if kind == "cells"
-             else np.full((m1, m2), var[j].sum() / mm))
-        return np.sum(S ** 2, -1).ravel(), N.ravel()
+        return np.sum(S ** 2, -1).ravel(), _noise_twin(var, kind, U[a], V[a], j)
 
     pooled = 0
     for h in np.flatnonzero(c.count > 0):

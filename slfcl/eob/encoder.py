@@ -186,13 +186,14 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
     # Training depends on neither the tolerance nor the rate: the rate search reuses it. All
     # counts' learning is one cache entry (one per count would cycle through the cache); a
     # count's exemplars are trained when it is first coded.
-    key = lambda counts: ("eob-train", digest, tr, counts, codec._sizes()[1], codec.train_sparsity,  # noqa: E731
-                          codec.train_fraction, codec.max_iter, codec.tol, codec.feature, codec._unit_training(),
-                          codec.random_state, kmeans_sample, max_train, chunk_texels)
+    def learned_key(counts):
+        return ("eob-train", digest, tr, counts, codec._sizes()[1], codec.train_sparsity, codec.train_fraction,
+                codec.max_iter, codec.tol, codec.feature, codec._unit_training(), codec.random_state, kmeans_sample,
+                max_train, chunk_texels)
     # A count of the walk's alone (a rate search pinned it: slfcl.rate) takes the walk's learned
     # state where it is cached: each count's K-means and training do not depend on the others.
-    walk = key(walk_counts(n_lit))
-    key = walk if choices[0] in walk_counts(n_lit) and peek(walk) is not None else key(choices)
+    walk = walk_counts(n_lit)
+    key = learned_key(walk) if choices[0] in walk and peek(learned_key(walk)) is not None else learned_key(choices)
     learned, warm = cached(key, lambda: learn(run, src, chunks, valid_rows, codec, choices, tr, kmeans_sample,
                                                chunk_texels, timer))
     trained_before = set(learned["trained"])

@@ -177,7 +177,6 @@ def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAP
     return Candidates(ph, pe, rel, tail, energy, ps if support is not None else None, support, usable, signal)
 
 
-
 def support_sums(H, labels, U, V, cluster_exemplars, noise, kappa=SUPPORT_KAPPA) -> np.ndarray:
     """(clusters * width, m1*m2) float64: per (cluster, exemplar) and position, the members'
     energy less kappa times their noise, summed over these HRDFs (the noise support is where the

@@ -213,7 +213,8 @@ def _update(clusters, T, runtime):
         sizes = np.bincount(c.assign, minlength=K)
         c.end = np.cumsum(sizes)
         c.start = c.end - sizes
-        c.groups = {a: c.order[c.start[a]:c.end[a]] for a in range(K) if sizes[a]}
+        c.ids = np.flatnonzero(sizes)                          # the exemplars with members
+        c.groups = {a: c.order[c.start[a]:c.end[a]] for a in c.ids}
         c.Un, c.Vn = U.copy(), V.copy()
         for a in range(K):
             if a not in c.groups:
@@ -221,19 +222,17 @@ def _update(clusters, T, runtime):
                 U[a], V[a] = bases_of(c.H[worst[:max(1, n // K)]])
                 c.out.reseeded += 1
         S = dense_codes(idx[c.pick], val[c.pick], cnt[c.pick], m1, m2)          # every member's codes
-        groups = list(c.groups.items())
-        if groups:
-            Z = np.stack([procrustes_u(c.Hd[members], V[a], S[members]) for a, members in groups])
-            c.Un[[a for a, _ in groups]] = polars(Z, U[[a for a, _ in groups]])
+        if c.ids.size:
+            Z = np.stack([procrustes_u(c.Hd[c.groups[a]], V[a], S[c.groups[a]]) for a in c.ids])
+            c.Un[c.ids] = polars(Z, U[c.ids])
     pairs = [(c.order, c.assign[c.order]) for c in clusters]
     got = _project(clusters, [c.Un for c in clusters], [c.out.V for c in clusters], pairs, T, runtime, coeffs=True)
     for c, (_, c1, i1, v1) in zip(clusters, got):
         m1, m2 = c.H.shape[1:3]
         S = dense_codes(i1, v1, c1, m1, m2)                                  # in the members' order
-        groups = list(c.groups.items())
-        if groups:
-            Z = np.stack([procrustes_v(c.Hd[members], c.Un[a], S[c.start[a]:c.end[a]]) for a, members in groups])
-            c.Vn[[a for a, _ in groups]] = polars(Z, c.out.V[[a for a, _ in groups]])
+        if c.ids.size:
+            Z = np.stack([procrustes_v(c.Hd[c.groups[a]], c.Un[a], S[c.start[a]:c.end[a]]) for a in c.ids])
+            c.Vn[c.ids] = polars(Z, c.out.V[c.ids])
     got = _project(clusters, [c.Un for c in clusters], [c.Vn for c in clusters], pairs, T, runtime)
     for c, (r2, _) in zip(clusters, got):
         for a, members in c.groups.items():

@@ -344,8 +344,7 @@ def _raw_row(label, slfs, given, converged, gb, conv_img, fg, exposure, repeat, 
 def _codec_row(cname, codec, ratio, given, converged, gb, conv_img, fg, rel_tol, exposure, repeat, device, progress):
     row = {"codec": cname, "ratio_target": ratio, "status": "ok"}
     try:
-        files, decoded, enc_s, short, under, notes, settings, configs = {}, {}, 0.0, [], [], [], [], {}
-        search_s = 0.0
+        files, decoded, enc_s, search_s, short, under, notes, settings, configs = {}, {}, 0.0, 0.0, [], [], [], [], {}
         for k, s in given.items():
             target = max(1, int(round(s.nbytes / ratio)))
             cache.clear()                                  # the whole search, cold: what a budget costs
@@ -435,10 +434,9 @@ def summary(rows) -> dict:
             out[f"best_other@{ratio}"] = best["codec"]
         # EOB's encode time over CPCA's at the same budget (both reached it): what rate control costs.
         cpca = next((r for r in others if r["codec"] == "cpca"), None)
-        if e is not None and cpca is not None and e.get("encode_s") and cpca.get("encode_s"):
-            out[f"encode_vs_cpca@{ratio}"] = e["encode_s"] / cpca["encode_s"]
-        if e is not None and cpca is not None and e.get("search_s") and cpca.get("search_s"):
-            out[f"search_vs_cpca@{ratio}"] = e["search_s"] / cpca["search_s"]
+        for what in ("encode", "search"):
+            if e is not None and cpca is not None and e.get(f"{what}_s") and cpca.get(f"{what}_s"):
+                out[f"{what}_vs_cpca@{ratio}"] = e[f"{what}_s"] / cpca[f"{what}_s"]
         # Per object, the SLF SNR against the converged capture (linear; y: in the transfer's domain).
         if e is not None and others and e.get("objects"):
             for obj in e["objects"]:
