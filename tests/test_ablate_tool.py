@@ -139,3 +139,11 @@ def test_parse_vary_gives_one_row_per_value_and_one_per_combination():
     assert tool.parse_vary(["noise_kappa=1,2.5", "basis_dtype=float16+unit=0", "prune=False"]) == [
         ("eob noise_kappa=1", {"noise_kappa": 1}), ("eob noise_kappa=2.5", {"noise_kappa": 2.5}),
         ("eob basis_dtype=float16+unit=0", {"basis_dtype": "float16", "unit": 0}), ("eob prune=False", {"prune": False})]
+
+
+def test_pipeline_settings_are_in_force_inside_and_restored_after():
+    from slfcl.eob import blocks
+    saved = (coder.WIENER_RADIUS, blocks.POOL_BANDS, encoder.MAX_TRAIN)
+    with _tool().pipeline({"wiener_radius": 2, "pool_bands": 0, "max_train": 7}):
+        assert (coder.WIENER_RADIUS, blocks.POOL_BANDS, encoder.MAX_TRAIN) == (2, False, 7)
+    assert (coder.WIENER_RADIUS, blocks.POOL_BANDS, encoder.MAX_TRAIN) == saved

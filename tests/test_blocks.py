@@ -207,3 +207,42 @@ def test_auto_keeps_the_smallest_of_its_block_sizes():
     thin = _object(3, 40)
     auto.encode(thin)
     assert set(auto.stats_["blocks_tried"]) == {1, 2}
+
+
+@pytest.mark.parametrize("rows,cols,b,invalid", [(7, 11, 2, 0.0), (13, 5, 2, 0.2), (31, 29, 3, 0.3), (17, 13, 4, 0.1)])
+def test_band_planes_make_the_same_band_of_neighbouring_blocks_neighbours(rows, cols, b, invalid):
+    """blocks.band_planes against a loop over every pair of coded rows: two rows are 8-neighbours
+    on the planes exactly where they are the same band of blocks whose cells touch, or two lone
+    texels that touch on the atlas (never a band and a lone texel, never two bands of one block)."""
+    from slfcl.eob import neighbours
+    rng = np.random.default_rng(rows * cols + b)
+    tex = _atlas(rng, rows, cols, invalid)
+    members, alone = blocks.layout(tex, (rows, cols), b)
+    assert len(members) and len(alone)
+    coords = blocks.band_planes(tex, members, alone, b)
+    nb, bb = members.shape
+    assert len(np.unique(coords, axis=0)) == len(coords) == nb * bb + len(alone)
+    # What each coded row is: (band, block cell) or (None, atlas place).
+    what = [(q, tuple(tex[members[k, 0]] // b)) for k in range(nb) for q in range(bb)]
+    what += [(None, tuple(tex[i])) for i in alone]
+    table = neighbours.atlas_neighbours(coords, np.zeros(len(coords), np.int64), 1)
+    for i, (qi, pi) in enumerate(what):
+        expect = {j for j, (qj, pj) in enumerate(what)
+                  if qj == qi and max(abs(pi[0] - pj[0]), abs(pi[1] - pj[1])) <= 1}
+        assert set(table[i][table[i] >= 0]) == expect, (i, what[i])
+
+
+def test_pooling_the_bands_brings_a_noisy_object_nearer_the_truth(monkeypatch):
+    """With blocks, the Wiener gain of a band pools the same band of the neighbouring blocks
+    (the default): the file is nearer the clean SLF than with each band's own gain."""
+    from test_noise_aware import noisy_slf
+    clean, slf = noisy_slf(0.2, rows=32, cols=32, m=8)
+    m = clean.mask
+    snr = {}
+    for pool in (False, True):
+        monkeypatch.setattr(blocks, "POOL_BANDS", pool)
+        c = EOBCodec(block=2, gamma=1.0, n_clusters=2, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=3e-3)
+        data = c.encode(slf, progress=False)
+        assert c.encode(slf, progress=False) == data
+        snr[pool] = metrics.snr_db(clean.radiance[m], slfcl.decode(data).radiance[m])
+    assert snr[True] > snr[False] + 0.1, snr

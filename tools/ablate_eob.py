@@ -21,7 +21,7 @@ A row "input" gives the uncompressed input's SNR (its noise), the ceiling no cod
 above by much. Variants (--vary NAME=v1,v2,..., repeatable; one row per value, every other
 setting at EOB's defaults as slfcl report uses them; NAME=v+NAME2=w: one row with both) are EOB's
 constructor parameters (noise_kappa, n_exemplars, train_sparsity, n_clusters, gamma, max_iter,
-train_fraction, basis_dtype, ...) and six settings of the pipeline the constructor does not take:
+train_fraction, basis_dtype, ...) and seven settings of the pipeline the constructor does not take:
 
   max_train=N     at most N training HRDFs per cluster (slfcl.eob.encoder.MAX_TRAIN)
   basis_share=F   the bases' share of the error budget (slfcl.eob.quant.BASIS_SHARE)
@@ -29,6 +29,8 @@ train_fraction, basis_dtype, ...) and six settings of the pipeline the construct
   unit=0|1        unit-norm training HRDFs (EOBCodec._unit_training)
   wiener=0|1      the Wiener shrink of the kept values under a noise support (slfcl.eob.coder.WIENER)
   wiener_radius=R its signal estimate over the (2R + 1)^2 atlas neighbours (slfcl.eob.coder.WIENER_RADIUS)
+  pool_bands=0|1  with blocks, a band's estimate over the same band of the neighbouring blocks
+                  (slfcl.eob.blocks.POOL_BANDS)
 
 The baselines (--baselines, default cpca,ksvd) run at equal knowledge (judge.KNOWLEDGE: the
 transfer and the capture's variance, as bench_images gives them).
@@ -51,12 +53,12 @@ import numpy as np
 from slfcl import container, io
 from slfcl.codecs import decode
 from slfcl.eob import codec as eob_codec
-from slfcl.eob import coder, encoder, quant
+from slfcl.eob import blocks, coder, encoder, quant
 from slfcl.rate import encode_to_size
 from slfcl.report import judge
 from slfcl.report.measure import blas_threads, default_codec
 
-PIPELINE = ("max_train", "basis_share", "quant_share", "unit", "wiener", "wiener_radius")
+PIPELINE = ("max_train", "basis_share", "quant_share", "unit", "wiener", "wiener_radius", "pool_bands")
 BASIS_SECTIONS = ("U", "V", "basis_step", "shared_dct")
 
 
@@ -92,7 +94,8 @@ def parse_vary(specs) -> list:
 @contextlib.contextmanager
 def pipeline(settings: dict):
     """The pipeline settings of a variant in force (the module values restored after)."""
-    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, coder.WIENER, coder.WIENER_RADIUS)
+    saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, coder.WIENER,
+             coder.WIENER_RADIUS, blocks.POOL_BANDS)
     try:
         if "max_train" in settings:
             encoder.MAX_TRAIN = int(settings["max_train"])
@@ -107,6 +110,8 @@ def pipeline(settings: dict):
             coder.WIENER = bool(int(settings["wiener"]))
         if "wiener_radius" in settings:
             coder.WIENER_RADIUS = int(settings["wiener_radius"])
+        if "pool_bands" in settings:
+            blocks.POOL_BANDS = bool(int(settings["pool_bands"]))
         yield
     finally:
         encoder.MAX_TRAIN = saved[0]
@@ -114,6 +119,7 @@ def pipeline(settings: dict):
         eob_codec.EOBCodec._unit_training = saved[2]
         coder.WIENER = saved[3]
         coder.WIENER_RADIUS = saved[4]
+        blocks.POOL_BANDS = saved[5]
 
 
 def peak_share(conv, test, peak) -> float:

@@ -22,6 +22,10 @@ coded alone. Coded rows: the blocks' bands (row k b^2 + q: band q of block k), t
 texels in the order of the valid texels. A block that straddles two charts is coded correctly, only
 less compactly (the atlas does not say where charts end).
 
+Under a noise support the Wiener gain of a band pools the same band of the neighbouring blocks, as a
+texel's pools its atlas neighbours (:func:`band_planes` lays the coded rows out so that the 2D
+pipeline's neighbour table finds them; docs/eob.md has the figures).
+
 P is the Karhunen-Loeve basis of the object's blocks (eigenvectors of the b^2 x b^2 Gram matrix of
 their texels, by decreasing energy; each column's sign makes its sum >= 0), stored as float32 and
 used as stored. Orthonormal: the bands hold the texels' energy and their coding errors are the
@@ -43,6 +47,7 @@ from ..container import FormatError
 from ..layout import as_slf, geometry_of, section
 
 MAX_BLOCK = 8
+POOL_BANDS = True             # the Wiener gain of a band pools the same band of the neighbouring blocks
 AUTO_BLOCKS = (1, 2, 4)       # block="auto": each coded at the tolerance, the smallest file kept
 
 
@@ -118,6 +123,23 @@ def unblock(Z: np.ndarray, members: np.ndarray, alone: np.ndarray, P: np.ndarray
     return out.reshape(Z.shape)
 
 
+def band_planes(texels: np.ndarray, members: np.ndarray, alone: np.ndarray, b: int, gap: int = 3) -> np.ndarray:
+    """(rows, 2) int64 atlas coordinates of the coded rows for the neighbour pooling: band q of the
+    block at block cell (i, j) at (q (I + gap) + i, j), the lone texels at their own atlas places in
+    a plane after the bands' (I: the block rows), so that rows next to each other are the same band
+    of neighbouring blocks, or neighbouring lone texels; ``gap`` rows keep the planes apart."""
+    texels = np.asarray(texels, np.int64).reshape(-1, 2)
+    nb, bb = members.shape
+    cell = texels[members[:, 0]] // b if nb else np.zeros((0, 2), np.int64)
+    plane = int(cell[:, 0].max(initial=-1)) + 1 + gap
+    q = np.tile(np.arange(bb), nb)
+    out = np.empty((nb * bb + len(alone), 2), np.int64)
+    out[:nb * bb, 0] = q * plane + np.repeat(cell[:, 0], bb)
+    out[:nb * bb, 1] = np.repeat(cell[:, 1], bb)
+    out[nb * bb:] = texels[alone] + np.array([bb * plane, 0])
+    return out
+
+
 def variance(var: np.ndarray, members: np.ndarray, alone: np.ndarray, P: np.ndarray) -> np.ndarray:
     """Each coded row's per-cell noise variance: sum_p P[p, q]^2 var_p (independent cells)."""
     return np.maximum(forward(var, members, alone, np.asarray(P, np.float64) ** 2), 0.0)
@@ -136,18 +158,21 @@ def bound(row_bound: np.ndarray, members: np.ndarray, alone: np.ndarray, P: np.n
 
 class CodedRows(MemorySource):
     """The coded rows as the 2D pipeline's source (MemorySource's reads): one row of "texels", all
-    valid, values signed (bands are differences); ``signed`` tells the pipeline's checks so, and
-    ``atlas`` that rows next to each other are no neighbours on the surface."""
+    valid, values signed (bands are differences); ``signed`` tells the pipeline's checks so. With
+    ``coords`` (:func:`band_planes`) the rows have atlas places whose neighbours are the Wiener
+    gain's to pool (``atlas``); without, all lie in one row and none is pooled."""
     signed = True
-    atlas = False
 
-    def __init__(self, Z: np.ndarray, var: np.ndarray | None, name: str, mapping: str):
+    def __init__(self, Z: np.ndarray, var: np.ndarray | None, name: str, mapping: str, coords=None):
         n = len(Z)
-        rows = np.stack([np.zeros(n, np.int64), np.arange(n)], axis=1).astype(np.int32)
+        self.atlas = coords is not None
+        rows = np.stack([np.zeros(n, np.int64), np.arange(n)], axis=1) if coords is None else np.asarray(coords)
         self.slf = _Rows(np.ascontiguousarray(Z, np.float32), None if var is None else
-                         np.ascontiguousarray(var, np.float32), np.ones(n, bool), rows)
+                         np.ascontiguousarray(var, np.float32), np.ones(n, bool), rows.astype(np.int32))
         self.shape = tuple(Z.shape)
-        self.atlas_shape, self.mapping, self.name = (1, max(n, 1)), mapping, name
+        self.atlas_shape = (1, max(n, 1)) if coords is None else (int(rows[:, 0].max(initial=0)) + 1,
+                                                                   int(rows[:, 1].max(initial=0)) + 1)
+        self.mapping, self.name = mapping, name
         self.has_variance = var is not None
         self.path = f"the coded rows of {name!r}" if name else "the coded rows"
 
@@ -196,7 +221,8 @@ def prepare(slf, codec) -> dict:
     var = None
     if slf.variance is not None and codec.noise in ("variance", "auto"):
         var = variance(transfer.variance(slf.variance[mask], H, codec.gamma, offset), members, alone, P)
-    return {"rows": CodedRows(Z, var, slf.name, slf.mapping), "P": P, "members": members, "alone": alone,
+    coords = band_planes(slf.texels[mask], members, alone, b) if POOL_BANDS else None
+    return {"rows": CodedRows(Z, var, slf.name, slf.mapping, coords), "P": P, "members": members, "alone": alone,
             "transfer": (codec.gamma, offset), "key": _key(codec)}
 
 
@@ -213,6 +239,8 @@ def rewrap(data: bytes, slf, codec, prep) -> bytes:
     if gamma < 1:
         header["transfer"] = transfer.to_header(gamma, offset)
     header["blocks"] = {"size": codec.block, "count": int(len(prep["members"]))}
+    for name in ("mask", "texels"):           # the coded rows' own layout is not the file's
+        sections.pop(name, None)
     sections.update(geo_sections)
     sections["band_count"] = sections.pop("count")      # format.read_codes says why
     sections["block_basis"] = prep["P"]
