@@ -78,7 +78,8 @@ class Shader:
              radiance (footprint.cl's GBUFFER: the G-buffer's arrays, the objects in planes)
     tables   the names of the tables it reads, in argument order: keys of ``shading_tables``
     refs     per column of the ``records`` table (one int4 per valid texel): the table whose rows
-             it counts, shifted when the objects of a scene are concatenated, or None
+             it counts, shifted when the objects of a scene are concatenated, or None; or a dict
+             {table: such columns} for int4 tables besides ``records``
     bound    the compile-time constant that gets the scene's largest ``records[:, 2]`` (a bound
              against damaged tables, and the cap of a level of detail), if any
     defines  further compile-time constants
@@ -89,7 +90,7 @@ class Shader:
     kernel: str
     tables: tuple
     twin: Callable
-    refs: tuple = ()
+    refs: tuple | dict = ()
     bound: str | None = None
     defines: dict = field(default_factory=dict)
     cells: CellCache | None = None
@@ -135,6 +136,13 @@ class Codec:
         """Whether the renderer shades this file straight from its codes (else: decode it and
         shade the light field). A codec whose shader cannot take some of its files overrides it."""
         return cls.shader is not None
+
+    @classmethod
+    def shading_class(cls, header):
+        """The class whose shader shades this file from its codes: the codec's own, or a subclass
+        for files its own shader cannot take (a scene of several objects takes the subclass of
+        them all, :func:`slfcl.render.scene_tables`)."""
+        return cls
 
     @classmethod
     def shading_tables(cls, header, sections) -> dict:

@@ -118,13 +118,15 @@ def direction_cells(d, m1, m2):
     return (np.clip(i, 0, m1 - 1), np.clip(i + 1, 0, m1 - 1), np.clip(j, 0, m2 - 1), np.clip(j + 1, 0, m2 - 1)), fa, fb
 
 
-def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, transfer=None, cap=None):
+def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, transfer=None, cap=None, segments=None):
     """Twin of shade.cl's shade_eob: (P, C) radiance. records (n, 4): exemplar, first, count, -;
     coefs (total, 4): values, then the index r | c << 16 as the bits of the last lane; transfer
     (n_objects, 4): 1/g, e^g, e, g per object (None: linear). A linear texel interpolates U and V
     rows (separable); a texel with g < 1 takes its coded value y at the four direction cells back
     to radiance, then interpolates (the bilinear interpolation of the decoded HRDF). ``cap``: only
-    the first min(count, cap) coefficients of each texel (the level of detail)."""
+    the first min(count, cap) coefficients of each texel (the level of detail). With ``segments``
+    (eob_shade.cl's SEGMENTS: records (first segment, segments, -, -); segments (exemplar, first,
+    count, weight bits)) a texel's y is the weighted sum of its segments', each capped alike."""
     from .transfer import inverse
     m1, m2, C = shape
     obj = np.asarray(obj)
@@ -141,16 +143,23 @@ def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, tr
     for k in range(4):
         live = np.flatnonzero(tex[:, k] >= 0)
         rec = np.asarray(records)[tex[live, k]]
-        a, first, count = rec[:, 0], rec[:, 1], rec[:, 2]
+        if segments is None:            # one segment per texel, weight 1
+            at, a, first, count, ws = np.arange(live.size), rec[:, 0], rec[:, 1], rec[:, 2], np.ones(live.size)
+        else:
+            seg = np.ascontiguousarray(segments, np.int32)
+            at = np.repeat(np.arange(live.size), rec[:, 1])
+            g = np.repeat(rec[:, 0] - np.cumsum(rec[:, 1]) + rec[:, 1], rec[:, 1]) + np.arange(at.size)
+            a, first, count = seg[g, 0], seg[g, 1], seg[g, 2]
+            ws = seg[g, 3].view(np.float32).astype(np.float64)
         if cap is not None:
             count = np.minimum(count, cap)
         y = np.zeros((live.size, 4, C))          # coded value at cells (i0 j0), (i0 j1), (i1 j0), (i1 j1)
-        for n in range(int(count.max()) if live.size else 0):
+        for n in range(int(count.max()) if count.size else 0):
             m = n < count
-            px, aa, ct = live[m], a[m], first[m] + n
+            px, aa, ct = live[at[m]], a[m], first[m] + n
             r, c = rows[ct], cols[ct]
             for q, (ii, jj) in enumerate(((i0, j0), (i0, j1), (i1, j0), (i1, j1))):
-                y[m, q] += (U[aa, ii[px], r] * V[aa, jj[px], c])[:, None] * val[ct]
+                np.add.at(y[:, q], at[m], (ws[m] * U[aa, ii[px], r] * V[aa, jj[px], c])[:, None] * val[ct])
         g = np.ones(live.size) if t is None else np.float32(t[obj[live], 3]).astype(np.float64)
         curved = g != 1.0
         for o in np.unique(obj[live][curved]):

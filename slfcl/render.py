@@ -77,9 +77,9 @@ class RawSLF:
         return {"geometry": geo, "radiance": np.ascontiguousarray(rad, np.float32)}
 
 
-def shading_tables(name, obj) -> tuple[type, dict]:
+def shading_tables(name, obj, shading=None) -> tuple[type, dict]:
     """(the class whose shader shades ``obj``, its tables): an uncompressed SLF, or the content of
-    a .slfc file of a codec that declares a shader."""
+    a .slfc file of a codec that declares a shader (its ``shading_class``, or ``shading``)."""
     if isinstance(obj, SurfaceLightField):
         return RawSLF, RawSLF.shading_tables(obj)
     header, sections = container.unpack(obj)
@@ -87,6 +87,7 @@ def shading_tables(name, obj) -> tuple[type, dict]:
     if not cls.shades_codes(header):
         raise ValueError(f"object {name!r}: the renderer cannot shade this {cls.codec_id!r} file from its codes; "
                          "decode the file (slfcl.decode) and shade the SurfaceLightField")
+    cls = cls.shading_class(header) if shading is None else shading
     return cls, cls.shading_tables(header, sections)
 
 
@@ -95,11 +96,12 @@ def concatenate_tables(shader: Shader, parts: list) -> dict:
     that count rows of another table shifted by the rows of the objects before it."""
     bases = dict.fromkeys(shader.tables, 0)
     joined = {k: [] for k in shader.tables}
+    refs = shader.refs if isinstance(shader.refs, dict) else {"records": shader.refs}
     for t in parts:
         for k in shader.tables:
             a = t[k]
-            if k == "records":
-                a = a.astype(np.int64) + np.array([bases[r] if r else 0 for r in shader.refs], np.int64)
+            if k in refs:
+                a = a.astype(np.int64) + np.array([bases[r] if r else 0 for r in refs[k]], np.int64)
             joined[k].append(a)
         for k in shader.tables:
             bases[k] += len(t[k])
@@ -110,8 +112,9 @@ def concatenate_tables(shader: Shader, parts: list) -> dict:
     for k, a in tables.items():
         if a.size >= 2 ** 31:
             raise ValueError(f"the scene's {k} ({a.size} values) exceed the shaders' 2^31 limit: render it in parts")
-    if "records" in tables:
-        tables["records"] = tables["records"].astype(np.int32).reshape(-1, 4)
+    for k in refs:
+        if k in tables:
+            tables[k] = tables[k].astype(np.int32).reshape(-1, 4)
     return tables
 
 
@@ -157,6 +160,13 @@ def scene_tables(objects: dict) -> SceneTables:
     ids = sorted({c.codec_id for c in classes})
     if len(ids) != 1:
         raise ValueError(f"one scene, one codec: the objects hold {', '.join(ids)}")
+    # Objects whose shading classes differ (EOB files with and without blocks) are all shaded by
+    # the one that derives from every other (it takes their files too), each object's tables its.
+    widest = [c for c in classes if all(issubclass(c, k) for k in classes)]
+    if not widest:
+        raise ValueError(f"the objects' files need different shaders ({', '.join(sorted({c.__name__ for c in classes}))})")
+    if len(set(classes)) > 1:
+        classes, parts = zip(*(shading_tables(k, v, widest[0]) for k, v in objects.items()))
     geometries = [t["geometry"] for t in parts]
     obj_rows, atlas, shape = scene_geometry(names, geometries)
     tables = concatenate_tables(classes[0].shader, list(parts))

@@ -179,15 +179,67 @@ def test_damaged_block_sections_are_format_errors():
         slfcl.decode(container.pack(header, s))
 
 
-def test_block_files_are_shaded_from_their_decoded_light_field():
-    slf = _object()
-    data = EOBCodec(block=2, n_clusters=1, max_iter=2).encode(slf)
-    with pytest.raises(ValueError, match="decode the file"):
-        Renderer({"obj": data})
-    _, name = renderer_for({"obj": data}, {"obj": slfcl.decode(data)})
-    assert name == "raw*"
-    plain = EOBCodec(n_clusters=1, max_iter=2).encode(slf)
-    assert renderer_for({"obj": plain}, {"obj": slfcl.decode(plain)})[1] == "eob"
+@pytest.mark.parametrize("b,gamma", [(2, 1 / 3), (3, 1.0), (2, 1.0), (4, 0.5)])
+def test_block_files_are_shaded_from_their_codes(runtime, rng, b, gamma):
+    """A scene holding a file coded in blocks (beside one of texels alone) is shaded from its codes
+    (EOBSegments: a texel sums its block's bands, weighted): the single pass and the cell cache
+    against the float64 twin, and against the decoded light fields shaded raw; a prime-sized atlas
+    with masked texels (blocks end at them and at the atlas's edge: lone texels among blocks)."""
+    from slfcl.eob.codec import EOBSegments
+    from test_lod import shade_decoded, smooth_gbuffer, truncated_codes
+    big, small = _object(13, 17, m=8, invalid=0.2 if b < 4 else 0.03, seed=1), _object(5, 3, m=8, invalid=0.1, seed=2)
+    kw = dict(gamma=gamma, n_clusters=2, n_exemplars=3, max_iter=3, tolerance=0.01)
+    enc = {"big": EOBCodec(block=b, **kw).encode(big, progress=False), "small": EOBCodec(**kw).encode(small, progress=False)}
+    members, alone, layout_P = blocks.from_file(*container.unpack(enc["big"]), {"mask": big.mask, "texels": big.texels,
+                                                                                "atlas_shape": big.atlas_shape})
+    assert len(members) and len(alone)
+    dec = {k: slfcl.decode(v, device=runtime) for k, v in enc.items()}
+    gb = smooth_gbuffer(rng, 53, 61, list(enc))
+    raw = Renderer(dec, device=runtime).render(gb) if gamma < 1 else None
+    for cache in (False, True):
+        r = Renderer(enc, device=runtime, cell_cache=cache)
+        assert r._source is EOBSegments and r.cell_cache == cache and r._defines["SEGMENTS"] == 1
+        img = r.render(gb)
+        ref = r.reference(gb)
+        assert np.any(img > 0) and np.all(img[gb.object_index < 0] == 0)
+        assert np.linalg.norm(img - ref) <= 1e-5 * np.linalg.norm(ref)
+        if raw is None:         # linear: the decoder clamps each cell at 0, the shader the pixel
+            codes = truncated_codes(enc, 1 << 30, coded=True)
+            codes["big"] = (codes["big"][0], blocks.inverse(codes["big"][1], members, alone, layout_P))
+            raw = np.maximum(shade_decoded(r, gb, codes), 0.0)
+        assert np.linalg.norm(img - raw) <= 1e-5 * np.linalg.norm(raw)
+    assert renderer_for(enc, dec)[1] == "eob"
+    # Files of texels alone keep the shader without segments.
+    plain = Renderer({"small": enc["small"]}, device=runtime)
+    assert plain._source is EOBCodec and "SEGMENTS" not in plain._defines
+
+
+def test_a_block_files_level_of_detail_error_bound_holds(runtime, rng):
+    """Capping each coded row at its first N coefficients: every texel's coded HRDF (the weighted
+    sum of its block's capped bands) moves by at most lod_error_bound, and so does every pixel of a
+    linear file."""
+    from test_lod import smooth_gbuffer, truncated_codes
+    slf = _object(13, 17, m=8, invalid=0.2, seed=3)
+    for gamma in (1.0, 1 / 3):
+        data = EOBCodec(block=2, gamma=gamma, n_clusters=2, n_exemplars=3, max_iter=3, tolerance=0.005).encode(slf)
+        header, sections = container.unpack(data)
+        geo = {"mask": slf.mask, "texels": slf.texels, "atlas_shape": slf.atlas_shape}
+        layout = blocks.from_file(header, sections, geo)
+        r = Renderer({"obj": data}, device=runtime)
+        maxk = int(r.tables["records"][:, 2].max())
+        full = blocks.inverse(truncated_codes({"obj": data}, maxk, coded=True)["obj"][1], *layout)
+        for cap in (0, 1, int(rng.integers(2, maxk))):
+            bound = r.lod_error_bound(cap)
+            cut = blocks.inverse(truncated_codes({"obj": data}, cap, coded=True)["obj"][1], *layout)
+            err = np.sqrt(np.sum((full - cut) ** 2, axis=(1, 2, 3)))
+            assert np.all(err <= bound * (1 + 1e-4) + 1e-6), (cap, float(np.max(err - bound)))
+            assert np.any(err > 0) and np.any(bound > 0) == (cap < maxk)
+            if gamma == 1.0:
+                gb = smooth_gbuffer(rng, 23, 29, ["obj"])
+                diff = np.abs(r.render(gb, lod=cap).astype(np.float64) - r.render(gb))
+                tex, _ = reference.footprint(r.objects, r.atlas, *r.pixel_arrays(gb)[:2])
+                worst = np.where(tex >= 0, bound[np.maximum(tex, 0)], 0.0).max(axis=1)
+                assert np.all(diff.reshape(len(worst), -1).max(axis=1) <= worst * (1 + 1e-4) + 1e-5)
 
 
 def test_auto_keeps_the_smallest_of_its_block_sizes():

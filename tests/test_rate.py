@@ -198,6 +198,33 @@ def test_a_rate_search_pins_the_count_its_walk_chose(runtime, trainings, monkeyp
     assert not any("pinned" in t for t in trials) and used.n_clusters == 2
 
 
+def test_a_rate_search_pins_the_block_size_and_count_an_auto_encode_kept(runtime, monkeypatch):
+    """block="auto": at the first trial within PIN_WITHIN of the budget the search goes on with the
+    block size that trial kept and its count: every later trial codes one size and one count, and
+    the codec returned names both and remakes the file."""
+    from test_noise_aware import noisy_slf
+
+    from slfcl import cache
+    from slfcl.eob import blocks, encoder
+    coded, counts = [], encoder._counts
+    monkeypatch.setattr(encoder, "_counts", lambda enc, choices, prepared: coded.append(choices) or
+                        counts(enc, choices, prepared))
+    _, noisy = noisy_slf(0.1, rows=20, cols=20, m=8)
+    codec = slfcl.EOBCodec(block="auto", n_exemplars=3, train_sparsity=6, max_iter=3)
+    cache.clear()
+    target = noisy.nbytes // 15
+    data, used, trials = rate.encode_to_size(codec, noisy, target, rel_tol=0.02)
+    assert abs(len(data) / target - 1) <= 0.02, trials
+    first = next(i for i, t in enumerate(trials) if "pinned" in t)
+    pin = trials[first]["pinned"]
+    assert set(pin) == {"block", "n_clusters"} and all(t.get("pinned") == pin for t in trials[first:])
+    sizes = len(blocks.AUTO_BLOCKS)          # 20 x 20 texels hold whole 2 x 2 and 4 x 4 blocks: each size coded
+    assert len(coded) == sizes * first + len(trials) - first, (len(coded), first, len(trials))
+    assert all(len(c) == 1 for c in coded[sizes * first:]), coded
+    assert (used.block, used.n_clusters) == (pin["block"], pin["n_clusters"])
+    assert used.encode(noisy, progress=False) == data
+
+
 def test_noise_support_reaches_every_budget_from_5_to_200(runtime):
     """With the capture's variance the support leaves noise out, which caps the tolerance's
     largest file; the second stage (kappa lowered) moves that ceiling with the budget, so every

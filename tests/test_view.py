@@ -380,3 +380,20 @@ def test_mesh_file_and_uncompressed_slf(chromium, mitsuba_extra, rng, runtime, t
     finally:
         page.close()
         srv.stop()
+
+
+def test_block_files_are_shown_decoded(rng, random_gbuffer, tmp_path):
+    """The browser's EOB shader sums one texel's coefficients: a file coded in blocks is decoded and
+    shaded raw there (and says so), and the viewer's tables refuse a scene that needs segments."""
+    from slfcl.view import tables
+    slfs = _slfs(rng, {"obj": (8, 10)})
+    enc = {k: slfcl.EOBCodec(block=2, n_clusters=1, n_exemplars=2, max_iter=2).encode(s, progress=False)
+           for k, s in slfs.items()}
+    slfcl.save(tmp_path / "blocks.slfc", pack_scene(enc))
+    site = export.view_files([tmp_path / "blocks.slfc"], gbuffer=random_gbuffer(rng, 9, 14, ["obj"]))
+    pane = json.loads(site["data/view.json"])["panes"][0]
+    assert pane["codec"] == "raw" and "(eob, decoded)" in pane["label"]
+    with pytest.raises(ValueError, match="decode them"):
+        tables.scene_tables(enc)
+    plain = {k: slfcl.EOBCodec(n_clusters=1, n_exemplars=2, max_iter=2).encode(s, progress=False) for k, s in slfs.items()}
+    assert tables.scene_tables(plain)[0]["codec"] == "eob"

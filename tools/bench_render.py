@@ -20,11 +20,12 @@ shade_vs_raw    shade_ms / shade_raw_ms (the uncompressed-SLF shader on the same
 mpix_per_s      megapixels shaded per second;  fps = 1000 / shade_ms
 Also the uncompressed-SLF shader (shade_raw) on the same view, for comparison.
 
-Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr [--slf slfs.exr] | --synthetic [--texels N]]
+Usage: python tools/bench_render.py [--scene-file scene.slfc --gbuffer view.exr [--slf slfs.exr] | --synthetic [--texels N]] [--block B]
                                     [--repeat 5] [--save PREFIX]
 --slf adds the uncompressed SLFs of the scene file (for shade_raw_ms); --save writes what a default
 or --synthetic run made and coded (PREFIX.slfc, PREFIX.gbuffer.exr, PREFIX.slf.exr) so later runs
 can skip it.
+--block B codes with EOBCodec(block=B) (default 1).
 --synthetic shades the synthetic glossy SLF (--texels N: N x N texels, 64 by default; 16 x 16 x 3,
 default EOBCodec) on a 1280x720 view of its atlas (no renderer needed); a large N makes a raw SLF
 that no cache of the machine holds (N = 256: 201 MB).
@@ -68,7 +69,10 @@ def main():
     ap.add_argument("--texels", type=int, default=64, help="--synthetic: an atlas of N x N texels (default 64)")
     ap.add_argument("--slf")
     ap.add_argument("--save")
+    ap.add_argument("--block", default="1", help="--synthetic and the default scene: EOBCodec(block=B), B an int "
+                    "or auto (a block file's texels sum their block's bands: eob_shade.cl's SEGMENTS)")
     a = ap.parse_args()
+    block = a.block if a.block == "auto" else int(a.block)
     slfs = None
     if a.synthetic:
         import slfcl
@@ -77,7 +81,7 @@ def main():
         if a.texels < 1:
             ap.error(f"--texels must be >= 1, not {a.texels}")
         slfs = {"synthetic": glossy_slf(a.texels, a.texels, 16, 16)}
-        parts = {"synthetic": slfcl.EOBCodec().encode(slfs["synthetic"], progress=False)}
+        parts = {"synthetic": slfcl.EOBCodec(block=block).encode(slfs["synthetic"], progress=False)}
         h, w = 720, 1280
         y, x = np.mgrid[0:h, 0:w]
         th = np.radians(60) * (x / w)
@@ -97,7 +101,7 @@ def main():
         slfs = capture_slf(scene, angular=(16, 16), spp=16, progress=False)
         print(f"capture_s: {time.perf_counter() - t:.1f}")
         t = time.perf_counter()
-        parts = {k: slfcl.EOBCodec().encode(v, progress=False) for k, v in slfs.items()}
+        parts = {k: slfcl.EOBCodec(block=block).encode(v, progress=False) for k, v in slfs.items()}
         print(f"encode_s: {time.perf_counter() - t:.1f}")
         gb = capture_gbuffer(scene, orbit_cameras(scene, n=1, width=1280, height=720)[0], objects=list(slfs))
     if a.save and not a.scene_file:

@@ -82,7 +82,8 @@ class EOBCodec(Codec):
     block           b: code b x b blocks of neighbouring texels through a spatial basis
                     (slfcl.eob.blocks), 1 (default): every texel alone; "auto": 1, 2 and 4 coded
                     at the tolerance, the smallest file kept. b > 1 needs the SLF in memory and
-                    threshold "rd"; such a file is shaded from its decoded light field
+                    threshold "rd"; the renderer shades such files from their codes too
+                    (:class:`EOBSegments`: a texel is a weighted sum of its block's bands)
     """
 
     codec_id = "eob"
@@ -177,14 +178,21 @@ class EOBCodec(Codec):
     @property
     def rate_pin(self):
         """slfcl.rate's pin, None where an encode makes no choice of its own (a fixed cluster
-        count, blocks): a function giving, after an "auto" encode (``stats_`` set), this codec
-        with the cluster count its walk chose, so a rate search's later trials code one count,
-        not the walk's three to five (the learned state and each count's training shared: the
-        same clusters and exemplars)."""
-        if self.n_clusters != "auto" or self.block != 1:
+        count and block size): a function giving, after an encode (``stats_`` set), this codec
+        with the choices it made, the cluster count its walk chose ("auto") and the block size
+        it kept (block="auto"), so a rate search's later trials code one block size and one
+        count, not three sizes of the walk's three to five counts (the learned state and each
+        count's training shared: the same clusters and exemplars)."""
+        if self.n_clusters != "auto" and self.block != "auto":
             return None
-        return lambda: None if "count" not in getattr(self, "stats_", {}) else \
-            type(self).from_config({**self.get_config(), "n_clusters": int(self.stats_["count"])})
+
+        def pin():
+            stats = getattr(self, "stats_", {})
+            made = {"block": stats.get("block") if self.block == "auto" else None,
+                    "n_clusters": stats.get("count") if self.n_clusters == "auto" else None}
+            made = {k: int(v) for k, v in made.items() if v is not None}
+            return type(self).from_config({**self.get_config(), **made}) if made else None
+        return pin
 
     def _cluster_choices(self, n_lit: int) -> tuple[int, ...]:
         """The cluster counts :meth:`encode` tries, in order."""
@@ -208,9 +216,9 @@ class EOBCodec(Codec):
         return fmt.read_codes(header, sections)
 
     @classmethod
-    def shades_codes(cls, header) -> bool:
-        """Files of texels coded alone: the shader sums one texel's coefficients, not a block's."""
-        return header.get("blocks") is None
+    def shading_class(cls, header):
+        """Files coded in blocks are shaded by :class:`EOBSegments` (a texel sums its block's bands)."""
+        return EOBSegments if header.get("blocks") is not None else cls
 
     @classmethod
     def _check_bound(cls, t, layout=None) -> None:
@@ -253,7 +261,8 @@ class EOBCodec(Codec):
         t = cls.read_codes(header, sections)
         m2, nc = t["geometry"]["shape"][2:]
         count = np.diff(t["offset"])
-        cls._check_bound(t)
+        layout = blocks.from_file(header, sections, t["geometry"])
+        cls._check_bound(t, layout)
         gamma, offset = t["transfer"]
         records = np.stack([t["exemplar"], t["offset"][:-1], count, np.zeros_like(count)], axis=1)
         # Each texel's coefficients in order of significance (stored energy, largest first; ties
@@ -313,6 +322,68 @@ class EOBCodec(Codec):
 
 
 # The streaming driver (the in-memory one is EOBCodec.encode): the same pipeline over a chunked SLF.
+
+class EOBSegments(EOBCodec):
+    """EOB's shader for a scene that holds files coded in blocks (slfcl.eob.blocks; eob_shade.cl's
+    SEGMENTS): a texel's coded HRDF is the weighted sum of coded rows, y = sum_q P[p, q] y_q over
+    its block's bands, each row coded as a texel is; a texel coded alone, and every texel of a file
+    without blocks in the same scene, is its own row at weight 1. The transfer back is of the
+    texel's y, so a pixel is the decoded light field's (up to float rounding)."""
+    shader = Shader(files=("footprint.cl", "eob_shade.cl", "shade.cl"), kernel="shade",
+                    tables=("records", "segments", "coefs", "U", "V", "transfer"),
+                    refs={"records": ("segments", None, None, None), "segments": ("U", "coefs", None, None)},
+                    bound="MAXK", defines={"SEGMENTS": 1}, twin=reference.shade_eob,
+                    cells=CellCache("eob_cells.cl", "eob_decode_cells"))
+
+    @classmethod
+    def shading_tables(cls, header, sections) -> dict:
+        """EOBCodec's tables of the coded rows, the rows' records made segments (exemplar, first
+        coefficient, count, weight as float bits; rows that keep nothing left out), and per valid
+        texel one int4 record (first segment, segments, their largest count, 0)."""
+        t = EOBCodec.shading_tables(header, sections)
+        rows = t["records"]
+        nv = len(rows)
+        layout = blocks.from_file(header, sections, t["geometry"])
+        members, alone, P = layout if layout is not None else \
+            (np.zeros((0, 1), np.int64), np.arange(nv, dtype=np.int64), np.ones((1, 1), np.float32))
+        nb, bb = members.shape
+        # (texel, row, weight) of every band of every block texel, then of every lone texel
+        texel = np.concatenate([np.repeat(members.ravel(), bb), alone])
+        row = np.concatenate([(np.arange(nb)[:, None, None] * bb + np.arange(bb)[None, None, :]
+                               + np.zeros((1, bb, 1), np.int64)).ravel(), nb * bb + np.arange(len(alone))])
+        weight = np.concatenate([np.tile(np.asarray(P, np.float32), (nb, 1)).ravel(), np.ones(len(alone), np.float32)])
+        keep = rows[row, 2] > 0
+        order = np.argsort(texel[keep], kind="stable")
+        texel, row, weight = texel[keep][order], row[keep][order], weight[keep][order]
+        segments = np.stack([rows[row, 0], rows[row, 1], rows[row, 2],
+                             weight.astype(np.float32).view(np.int32)], axis=1).astype(np.int32)
+        n = np.bincount(texel, minlength=nv)
+        largest = np.zeros(nv, np.int64)
+        np.maximum.at(largest, texel, rows[row, 2])
+        records = np.stack([np.cumsum(n) - n, n, largest, np.zeros(nv, np.int64)], axis=1)
+        return {**t, "records": records, "segments": segments}
+
+    @staticmethod
+    def cell_tables(tables: dict, texel_object: np.ndarray) -> list:
+        out = EOBCodec.cell_tables(tables, texel_object)
+        return out[:2] + ["segments"] + out[2:]
+
+    @classmethod
+    def lod_error_bound(cls, tables: dict, cap: int, channels: int) -> np.ndarray:
+        """EOBCodec's bound per coded row (the segments' distinct rows, which cover the
+        coefficients in order), a texel's the sum over its segments of their row's times |weight|
+        (the triangle inequality over y = sum_q w_q y_q)."""
+        seg = tables["segments"].astype(np.int64)
+        firsts, at = np.unique(seg[:, 1], return_index=True)
+        rows = np.stack([seg[at, 0], firsts, seg[at, 2], np.zeros_like(firsts)], axis=1)
+        per_row = EOBCodec.lod_error_bound({**tables, "records": rows}, cap, channels)
+        weight = np.abs(tables["segments"][:, 3].view(np.float32).astype(np.float64))
+        per = per_row[np.searchsorted(firsts, seg[:, 1])] * weight if len(seg) else np.zeros(0)
+        rec = tables["records"].astype(np.int64)
+        owner = np.repeat(np.arange(len(rec)), rec[:, 1])
+        index = np.repeat(rec[:, 0], rec[:, 1]) + np.arange(len(owner)) - np.repeat(np.cumsum(rec[:, 1]) - rec[:, 1], rec[:, 1])
+        return np.bincount(owner, per[index], minlength=len(rec))
+
 
 def _check(codec, chunk_texels, kmeans_sample, max_train, rounds):
     if not isinstance(codec, EOBCodec):

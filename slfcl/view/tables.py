@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import render
+from ..codecs import codec_class
 
 # The codecs the page shades, by the shader file that holds their GLSL (beside this module).
 GLSL = {"eob": "eob.glsl", "raw": "raw.glsl", "cpca": "cpca.glsl"}
@@ -60,6 +61,9 @@ def scene_tables(objects: dict) -> tuple[dict, dict]:
     names, codec, tables = scene.names, scene.codec_id, scene.tables
     if codec not in GLSL:
         raise ValueError(f"the viewer has no shader for codec {codec!r} (it shades {', '.join(sorted(GLSL))})")
+    if codec != "raw" and scene.source is not codec_class({"codec": {"id": codec}}):
+        raise ValueError(f"the viewer has no shader for these {codec!r} files ({scene.source.__name__}): "
+                         "decode them (slfcl.decode) and view the light fields")
     obj_rows, atlas, (m1, m2, nc) = scene.objects, scene.atlas, scene.shape
     if nc not in (1, 3):
         raise ValueError(f"the viewer shades 1 or 3 channels, the objects have {nc}")
