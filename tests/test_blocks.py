@@ -179,15 +179,16 @@ def test_damaged_block_sections_are_format_errors():
         slfcl.decode(container.pack(header, s))
 
 
-@pytest.mark.parametrize("b,gamma", [(2, 1 / 3), (3, 1.0), (2, 1.0), (4, 0.5)])
-def test_block_files_are_shaded_from_their_codes(runtime, rng, b, gamma):
+@pytest.mark.parametrize("b,gamma,nc", [(2, 1 / 3, 3), (3, 1.0, 3), (2, 1.0, 1), (4, 0.5, 3), (2, 0.5, 1)])
+def test_block_files_are_shaded_from_their_codes(runtime, rng, b, gamma, nc):
     """A scene holding a file coded in blocks (beside one of texels alone) is shaded from its codes
     (EOBSegments: a texel sums its block's bands, weighted): the single pass and the cell cache
     against the float64 twin, and against the decoded light fields shaded raw; a prime-sized atlas
     with masked texels (blocks end at them and at the atlas's edge: lone texels among blocks)."""
     from slfcl.eob.codec import EOBSegments
     from test_lod import shade_decoded, smooth_gbuffer, truncated_codes
-    big, small = _object(13, 17, m=8, invalid=0.2 if b < 4 else 0.03, seed=1), _object(5, 3, m=8, invalid=0.1, seed=2)
+    big = glossy_slf(13, 17, 8, 8, channels=nc, invalid_fraction=0.2 if b < 4 else 0.03, seed=1)
+    small = glossy_slf(5, 3, 8, 8, channels=nc, invalid_fraction=0.1, seed=2)
     kw = dict(gamma=gamma, n_clusters=2, n_exemplars=3, max_iter=3, tolerance=0.01)
     enc = {"big": EOBCodec(block=b, **kw).encode(big, progress=False), "small": EOBCodec(**kw).encode(small, progress=False)}
     members, alone, layout_P = blocks.from_file(*container.unpack(enc["big"]), {"mask": big.mask, "texels": big.texels,

@@ -444,8 +444,8 @@ def _clang():
 def _programs():
     """Every program slfcl builds, as (files, defines), with the specialisations the code makes:
     project.cl's key widths with and without coefficients, reconstruct.cl's row widths, the
-    blocks' decode, the baselines' decoders, each registered codec's (and the raw SLF's) shader and cell-cache decode
-    pass, for one and three channels."""
+    blocks' decode, the baselines' decoders, each registered codec's (its shading subclasses', and the raw SLF's)
+    shader and cell-cache decode pass, for one and three channels."""
     import slfcl.baselines  # noqa: F401  (registers the baseline codecs)
     from slfcl import codecs, render
     progs = [(("project.cl",), {"M1": 64, "M2": 64, "NC": 1, "KW": kw, **extra})
@@ -454,7 +454,9 @@ def _programs():
               for m2 in (64, 16, 8, 4, 6, 5) for nc in (1, 3)]
     progs += [((f,), kernels.defines(16, 16, 3)) for f in ("cpca.cl", "ksvd.cl", "sh.cl")]
     progs += [(("blocks.cl",), {"BB": bb, "D": 768}) for bb in (4, 9, 16)]      # slfcl.eob.blocks' decode
-    for cls in [render.RawSLF, *codecs._REGISTRY.values()]:
+    # A codec's shading subclasses (slfcl.eob.codec.EOBSegments: files coded in blocks) have shaders too.
+    shading = [sub for c in codecs._REGISTRY.values() for sub in c.__subclasses__() if sub.shader is not c.shader]
+    for cls in [render.RawSLF, *codecs._REGISTRY.values(), *shading]:
         shader = getattr(cls, "shader", None)
         if shader is None:
             continue
