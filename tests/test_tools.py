@@ -123,9 +123,10 @@ def test_bench_images_hands_a_codec_its_settings(small_world, capsys, tmp_path):
     rows = json.loads(out_json.read_text())["builtin:spheres raw"]["rows"]
     eob = [r for r in rows if r["codec"] == "eob"]
     assert len(eob) == 1 and not eob[0]["status"].startswith("failed"), eob
-    # The judge's knowledge stays (gamma 1/3), the setting is added; a file of blocks shades decoded.
+    # The judge's knowledge stays (gamma 1/3), the setting is added; a file of blocks shades from its
+    # codes (slfcl.eob.codec.EOBSegments).
     assert all(c["block"] == 2 and abs(c["gamma"] - 1 / 3) < 1e-12 for c in eob[0]["config"].values())
-    assert eob[0]["shader"] == "raw*"
+    assert eob[0]["shader"] == "eob"
     with pytest.raises(SystemExit):
         tool.main(["--set", "block=2"])
 
