@@ -43,6 +43,9 @@ def _slfs(rng, shapes, m=(8, 8), channels=3):
 def _encode(kind, slfs):
     if kind == "raw":
         return dict(slfs)
+    if kind.startswith("eob-blocks"):       # the lid in 2 x 2 blocks beside a body of texels alone
+        gamma = 1.0 if kind.endswith("-linear") else 1 / 3
+        return {k: slfcl.EOBCodec(**EOB, gamma=gamma, block=2 if k == "lid" else 1).encode(s) for k, s in slfs.items()}
     codec = {"eob": slfcl.EOBCodec(**EOB), "eob-linear": slfcl.EOBCodec(**EOB, gamma=1.0),
              "cpca": slfcl.get_codec({"id": "cpca", "n_clusters": 2, "n_components": 3})}[kind]
     return {k: codec.encode(s) for k, s in slfs.items()}
@@ -64,11 +67,13 @@ def _open(chromium, files, query="", **kw):
     return srv, page
 
 
-@pytest.mark.parametrize("kind", ["eob", "eob-linear", "cpca", "raw", "eob-gray", "raw-gray"])
+@pytest.mark.parametrize("kind", ["eob", "eob-linear", "cpca", "raw", "eob-gray", "raw-gray", "eob-blocks",
+                                  "eob-blocks-linear", "eob-blocks-gray"])
 def test_deferred_matches_the_renderer(chromium, rng, random_gbuffer, runtime, kind):
     """Per pixel of a random G-buffer (texel edges, atlas corners, grazing, below-horizon and pole
     directions, background, an object the file lacks): the page's frame is the Renderer's within
-    float32 rounding; for EOB and CPCA also at a level of detail."""
+    float32 rounding; for EOB and CPCA also at a level of detail; a file coded in blocks beside one
+    of texels alone too (the shader's SEGMENTS)."""
     gray = kind.endswith("-gray")
     objects = _encode(kind.removesuffix("-gray"), _slfs(rng, {"lid": (11, 13), "body": (7, 5)}, (7, 9) if gray else (8, 8),
                                                       channels=1 if gray else 3))
@@ -76,6 +81,8 @@ def test_deferred_matches_the_renderer(chromium, rng, random_gbuffer, runtime, k
     renderer = Renderer(objects)
     with pytest.warns(UserWarning, match="absent"):
         ref = renderer.render(gb)
+    if kind.startswith("eob-blocks"):
+        assert renderer.shader.defines == {"SEGMENTS": 1}
     srv, page = _open(chromium, export.build([("a.slfc", objects, None)], gbuffer=gb), "?hud=0")
     try:
         img = browser.read_linear(page)
@@ -380,20 +387,3 @@ def test_mesh_file_and_uncompressed_slf(chromium, mitsuba_extra, rng, runtime, t
     finally:
         page.close()
         srv.stop()
-
-
-def test_block_files_are_shown_decoded(rng, random_gbuffer, tmp_path):
-    """The browser's EOB shader sums one texel's coefficients: a file coded in blocks is decoded and
-    shaded raw there (and says so), and the viewer's tables refuse a scene that needs segments."""
-    from slfcl.view import tables
-    slfs = _slfs(rng, {"obj": (8, 10)})
-    enc = {k: slfcl.EOBCodec(block=2, n_clusters=1, n_exemplars=2, max_iter=2).encode(s, progress=False)
-           for k, s in slfs.items()}
-    slfcl.save(tmp_path / "blocks.slfc", pack_scene(enc))
-    site = export.view_files([tmp_path / "blocks.slfc"], gbuffer=random_gbuffer(rng, 9, 14, ["obj"]))
-    pane = json.loads(site["data/view.json"])["panes"][0]
-    assert pane["codec"] == "raw" and "(eob, decoded)" in pane["label"]
-    with pytest.raises(ValueError, match="decode them"):
-        tables.scene_tables(enc)
-    plain = {k: slfcl.EOBCodec(n_clusters=1, n_exemplars=2, max_iter=2).encode(s, progress=False) for k, s in slfs.items()}
-    assert tables.scene_tables(plain)[0]["codec"] == "eob"

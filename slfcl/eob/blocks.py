@@ -34,8 +34,8 @@ bands unchanged; band q's noise is sum_p P[p, q]^2 var_p (independent cells).
 
 In memory only (a chunked encode refuses b > 1), "rd" allocation only. The renderer shades such a
 file from its codes (:class:`slfcl.eob.codec.EOBSegments`: per texel the sum over its block's bands,
-y = sum_q P[p, q] y_q, each band a texel's sum over its coefficients, then the transfer back); the
-browser viewer shows it decoded.
+y = sum_q P[p, q] y_q, each band a texel's sum over its coefficients, then the transfer back), and
+so does the browser viewer (eob.glsl's SEGMENTS).
 """
 from __future__ import annotations
 

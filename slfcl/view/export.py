@@ -188,11 +188,8 @@ def view_files(inputs: list, scene=None, texels=None, gbuffer=None, camera: dict
         objects = unpack_scene(data)
         label = Path(f).name
         headers = [container.unpack(b)[0] for b in objects.values()]
-        # SH, K-SVD (no shader of their own), CPCA in a transfer, EOB in blocks (the browser's shader
-        # sums one texel's coefficients): shown decoded, raw
-        shaderless = sorted({codec_class(h).codec_id for h in headers if not codec_class(h).shades_codes(h)
-                             or codec_class(h).shading_class(h) is not codec_class(h)})
-        if shaderless:
+        shaderless = sorted({codec_class(h).codec_id for h in headers if not codec_class(h).shades_codes(h)})
+        if shaderless:                # SH, K-SVD (no shader of their own), CPCA in a transfer: shown decoded, raw
             objects = {k: decode(b) for k, b in objects.items()}
             label += f" ({', '.join(shaderless)}, decoded)"
         panes.append((label, objects, len(data)))

@@ -14,7 +14,9 @@ needs at once (one texture fetch costs about as much as the arithmetic around it
             packed r | c << 16 bits would be a denormal float, which a GPU may flush); U float32 x2
             (n_exemplars, M1 columns r, M1 + 1 cells i = -1 .. M1 - 1): (U[clamp(i), r],
             U[clamp(i + 1), r]), the two rows a pixel interpolates between, in one fetch; V likewise
-            with M2; transfer float32 x4 per object (1/g, e^g, e, g)
+            with M2; transfer float32 x4 per object (1/g, e^g, e, g); with files coded in blocks
+            (the shader's SEGMENTS) records int32 x4 (first segment, segments, largest count, 0) and
+            segments int32 x4 (exemplar, first coefficient, count, weight as float bits)
   raw       radiance float32 x4 (n_texels, M1, M2): a cell's channels (a fourth lane of 0)
   CPCA      records int32 x4 (cluster, first weight, q, first component); weights float32 x1;
             means and comps float32 x4 ((rows, M1, M2): a cell's channels, a fourth lane of 0)
@@ -24,7 +26,6 @@ from __future__ import annotations
 import numpy as np
 
 from .. import render
-from ..codecs import codec_class
 
 # The codecs the page shades, by the shader file that holds their GLSL (beside this module).
 GLSL = {"eob": "eob.glsl", "raw": "raw.glsl", "cpca": "cpca.glsl"}
@@ -61,9 +62,6 @@ def scene_tables(objects: dict) -> tuple[dict, dict]:
     names, codec, tables = scene.names, scene.codec_id, scene.tables
     if codec not in GLSL:
         raise ValueError(f"the viewer has no shader for codec {codec!r} (it shades {', '.join(sorted(GLSL))})")
-    if codec != "raw" and scene.source is not codec_class({"codec": {"id": codec}}):
-        raise ValueError(f"the viewer has no shader for these {codec!r} files ({scene.source.__name__}): "
-                         "decode them (slfcl.decode) and view the light fields")
     obj_rows, atlas, (m1, m2, nc) = scene.objects, scene.atlas, scene.shape
     if nc not in (1, 3):
         raise ValueError(f"the viewer shades 1 or 3 channels, the objects have {nc}")
@@ -74,6 +72,8 @@ def scene_tables(objects: dict) -> tuple[dict, dict]:
         coefs[:, 3] = ((rc & 0xFFFF) * m2 + (rc >> 16)).astype(np.float32)
         out.update(records=tables["records"], coefs=coefs, U=row_pairs(tables["U"]), V=row_pairs(tables["V"]),
                    transfer=tables["transfer"])
+        if "segments" in tables:      # files coded in blocks (slfcl.eob.codec.EOBSegments)
+            out["segments"] = tables["segments"]
     elif codec == "raw":           # the Renderer's channel planes (n, C, M1, M2) -> a cell's channels
         out["radiance"] = cell_channels(np.asarray(tables["radiance"]).transpose(0, 2, 3, 1), nc)
     else:
@@ -82,7 +82,7 @@ def scene_tables(objects: dict) -> tuple[dict, dict]:
     out = {k: np.ascontiguousarray(v, np.int32 if np.issubdtype(np.asarray(v).dtype, np.integer) else np.float32)
            for k, v in out.items()}
     desc = {"codec": codec, "names": names, "m1": int(m1), "m2": int(m2), "nc": int(nc), "bound": scene.bound,
-            "glsl": GLSL[codec],
+            "glsl": GLSL[codec], "defines": {k: int(v) for k, v in scene.shader.defines.items()},
             "tables": {k: {"dtype": "int32" if a.dtype == np.int32 else "float32", "components": _components(a),
                            "count": int(a.size // _components(a))} for k, a in out.items()}}
     return desc, out

@@ -130,7 +130,8 @@ class Pane {
       if (name === "objects") this.objectRows = arr;        // rows, cols, first entry, 0 per object
       this.textures[name] = tableTexture(gl, arr, t.components, `${d.label}: table ${name}`, this.texw);
     }
-    this.defines = `#define M1 ${d.m1}\n#define M2 ${d.m2}\n#define NC ${d.nc}\n#define TEXW ${this.texw}\n#define TEXW_SHIFT ${Math.round(Math.log2(this.texw))}\n#define MAXK ${Math.max(d.bound, 1)}\n`;
+    this.defines = `#define M1 ${d.m1}\n#define M2 ${d.m2}\n#define NC ${d.nc}\n#define TEXW ${this.texw}\n#define TEXW_SHIFT ${Math.round(Math.log2(this.texw))}\n#define MAXK ${Math.max(d.bound, 1)}\n`
+      + Object.entries(d.defines || {}).map(([k, v]) => `#define ${k} ${v}\n`).join("");   // the shader's (SEGMENTS)
   }
 
   shadingProgram() {                 // the codec's shading of a G-buffer (given or rasterised)
