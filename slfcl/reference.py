@@ -148,9 +148,9 @@ def shade_eob(obj, uv, view_dir, objects, atlas, shape, records, coefs, U, V, tr
         else:
             seg = np.ascontiguousarray(segments, np.int32)
             at = np.repeat(np.arange(live.size), rec[:, 1])
-            g = np.repeat(rec[:, 0] - np.cumsum(rec[:, 1]) + rec[:, 1], rec[:, 1]) + np.arange(at.size)
-            a, first, count = seg[g, 0], seg[g, 1], seg[g, 2]
-            ws = seg[g, 3].view(np.float32).astype(np.float64)
+            si = np.repeat(rec[:, 0] - np.cumsum(rec[:, 1]) + rec[:, 1], rec[:, 1]) + np.arange(at.size)
+            a, first, count = seg[si, 0], seg[si, 1], seg[si, 2]
+            ws = seg[si, 3].view(np.float32).astype(np.float64)
         if cap is not None:
             count = np.minimum(count, cap)
         y = np.zeros((live.size, 4, C))          # coded value at cells (i0 j0), (i0 j1), (i1 j0), (i1 j1)

@@ -166,7 +166,9 @@ def scene_tables(objects: dict) -> SceneTables:
     if not widest:
         raise ValueError(f"the objects' files need different shaders ({', '.join(sorted({c.__name__ for c in classes}))})")
     if len(set(classes)) > 1:
-        classes, parts = zip(*(shading_tables(k, v, widest[0]) for k, v in objects.items()))
+        parts = [p if c is widest[0] else shading_tables(k, v, widest[0])[1]
+                 for (k, v), c, p in zip(objects.items(), classes, parts)]
+        classes = (widest[0],) * len(parts)
     geometries = [t["geometry"] for t in parts]
     obj_rows, atlas, shape = scene_geometry(names, geometries)
     tables = concatenate_tables(classes[0].shader, list(parts))

@@ -69,10 +69,9 @@ def main():
     ap.add_argument("--texels", type=int, default=64, help="--synthetic: an atlas of N x N texels (default 64)")
     ap.add_argument("--slf")
     ap.add_argument("--save")
-    ap.add_argument("--block", default="1", help="--synthetic and the default scene: EOBCodec(block=B), B an int "
+    ap.add_argument("--block", default=1, type=lambda v: v if v == "auto" else int(v), help="--synthetic and the default scene: EOBCodec(block=B), B an int "
                     "or auto (a block file's texels sum their block's bands: eob_shade.cl's SEGMENTS)")
     a = ap.parse_args()
-    block = a.block if a.block == "auto" else int(a.block)
     slfs = None
     if a.synthetic:
         import slfcl
@@ -81,7 +80,7 @@ def main():
         if a.texels < 1:
             ap.error(f"--texels must be >= 1, not {a.texels}")
         slfs = {"synthetic": glossy_slf(a.texels, a.texels, 16, 16)}
-        parts = {"synthetic": slfcl.EOBCodec(block=block).encode(slfs["synthetic"], progress=False)}
+        parts = {"synthetic": slfcl.EOBCodec(block=a.block).encode(slfs["synthetic"], progress=False)}
         h, w = 720, 1280
         y, x = np.mgrid[0:h, 0:w]
         th = np.radians(60) * (x / w)
@@ -101,7 +100,7 @@ def main():
         slfs = capture_slf(scene, angular=(16, 16), spp=16, progress=False)
         print(f"capture_s: {time.perf_counter() - t:.1f}")
         t = time.perf_counter()
-        parts = {k: slfcl.EOBCodec(block=block).encode(v, progress=False) for k, v in slfs.items()}
+        parts = {k: slfcl.EOBCodec(block=a.block).encode(v, progress=False) for k, v in slfs.items()}
         print(f"encode_s: {time.perf_counter() - t:.1f}")
         gb = capture_gbuffer(scene, orbit_cameras(scene, n=1, width=1280, height=720)[0], objects=list(slfs))
     if a.save and not a.scene_file:

@@ -258,6 +258,12 @@ class EOBCodec(Codec):
         coefficient, count, 0); per coefficient one float4 (its values, the packed index
         r | c << 16 in the last lane: one load per coefficient); the bases U, V; per object its
         transfer back (1/g, e^g, e, g)."""
+        return cls._row_tables(header, sections)[0]
+
+    @classmethod
+    def _row_tables(cls, header, sections) -> tuple[dict, tuple | None]:
+        """(:meth:`shading_tables` of the file's coded rows, its blocks' layout or None): a file
+        coded in blocks has one row per band, :class:`EOBSegments` makes them its texels' segments."""
         t = cls.read_codes(header, sections)
         m2, nc = t["geometry"]["shape"][2:]
         count = np.diff(t["offset"])
@@ -275,7 +281,7 @@ class EOBCodec(Codec):
         # What the kernel takes the pixel back with: 1/g, e^g, e, g (g = 1: nothing to do).
         back = np.array([[1.0 / gamma, offset ** gamma, offset, gamma]], np.float32)
         return {"geometry": t["geometry"], "records": records, "coefs": coefs, "U": t["U"], "V": t["V"],
-                "transfer": back}
+                "transfer": back}, layout
 
     @staticmethod
     def cell_tables(tables: dict, texel_object: np.ndarray) -> list:
@@ -321,8 +327,6 @@ class EOBCodec(Codec):
         return assemble(t["geometry"], H)
 
 
-# The streaming driver (the in-memory one is EOBCodec.encode): the same pipeline over a chunked SLF.
-
 class EOBSegments(EOBCodec):
     """EOB's shader for a scene that holds files coded in blocks (slfcl.eob.blocks; eob_shade.cl's
     SEGMENTS): a texel's coded HRDF is the weighted sum of coded rows, y = sum_q P[p, q] y_q over
@@ -340,17 +344,17 @@ class EOBSegments(EOBCodec):
         """EOBCodec's tables of the coded rows, the rows' records made segments (exemplar, first
         coefficient, count, weight as float bits; rows that keep nothing left out), and per valid
         texel one int4 record (first segment, segments, their largest count, 0)."""
-        t = EOBCodec.shading_tables(header, sections)
+        t, layout = EOBCodec._row_tables(header, sections)
         rows = t["records"]
         nv = len(rows)
-        layout = blocks.from_file(header, sections, t["geometry"])
         members, alone, P = layout if layout is not None else \
             (np.zeros((0, 1), np.int64), np.arange(nv, dtype=np.int64), np.ones((1, 1), np.float32))
         nb, bb = members.shape
-        # (texel, row, weight) of every band of every block texel, then of every lone texel
+        # (texel, row, weight) of every band q of every block texel p (row k bb + q, weight P[p, q]),
+        # then of every lone texel (its row, weight 1)
         texel = np.concatenate([np.repeat(members.ravel(), bb), alone])
-        row = np.concatenate([(np.arange(nb)[:, None, None] * bb + np.arange(bb)[None, None, :]
-                               + np.zeros((1, bb, 1), np.int64)).ravel(), nb * bb + np.arange(len(alone))])
+        bands = np.broadcast_to(np.arange(nb * bb).reshape(nb, 1, bb), (nb, bb, bb))
+        row = np.concatenate([bands.ravel(), nb * bb + np.arange(len(alone))])
         weight = np.concatenate([np.tile(np.asarray(P, np.float32), (nb, 1)).ravel(), np.ones(len(alone), np.float32)])
         keep = rows[row, 2] > 0
         order = np.argsort(texel[keep], kind="stable")
@@ -384,6 +388,8 @@ class EOBSegments(EOBCodec):
         index = np.repeat(rec[:, 0], rec[:, 1]) + np.arange(len(owner)) - np.repeat(np.cumsum(rec[:, 1]) - rec[:, 1], rec[:, 1])
         return np.bincount(owner, per[index], minlength=len(rec))
 
+
+# The streaming driver (the in-memory one is EOBCodec.encode): the same pipeline over a chunked SLF.
 
 def _check(codec, chunk_texels, kmeans_sample, max_train, rounds):
     if not isinstance(codec, EOBCodec):
