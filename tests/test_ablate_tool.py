@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slfcl import container, io, rate, transfer
+from slfcl import container, hemisphere, io, rate, transfer
 from slfcl.codecs import decode, get_codec
 from slfcl.eob import codec as eob_codec
 from slfcl.eob import coder, encoder, quant
@@ -80,6 +80,11 @@ def test_ablate_eob_prints_what_the_library_computes(pair, capsys):
     assert np.array_equal(m, c.mask)
     target = int(round(s.nbytes / 10))
     e = transfer.offset_for(c.radiance[m])
+    # Grazing: the cells whose centre is more than 60 degrees from the normal, from the map's own
+    # definition (slfcl.hemisphere), checked to be neither none nor all of them.
+    m1, m2 = c.radiance.shape[1:3]
+    graze = hemisphere.square_to_hemisphere(hemisphere.cell_centres(m1, m2))[..., 2] < np.cos(np.pi / 3)
+    assert 0 < graze.sum() < graze.size
 
     def check(variant, codec, patch=None):
         with pytest.MonkeyPatch.context() as mp:
@@ -93,11 +98,12 @@ def test_ablate_eob_prints_what_the_library_computes(pair, capsys):
         assert got[5] == f"{_snr(c.radiance[m], out):.2f}"
         y = lambda h: transfer.forward(np.maximum(h, 0), 1 / 3, e)
         assert got[6] == f"{_snr(y(c.radiance[m]), y(out)):.2f}"
-        assert got[8] == f"{100 * _peak(c.radiance[m], out, 0.05):.1f}"
+        assert got[8] == f"{_snr(c.radiance[m][:, graze], out[:, graze]):.2f}"
+        assert got[9] == f"{100 * _peak(c.radiance[m], out, 0.05):.1f}"
         if codec.codec_id == "eob":
             d = container.describe(data)
             basis = sum(x["stored_bytes"] for x in d["sections"] if x["name"] in ("U", "V", "basis_step", "shared_dct"))
-            assert got[9] == f"{100 * basis / len(data):.1f}"
+            assert got[10] == f"{100 * basis / len(data):.1f}"
         return got
 
     rows = {"eob": check("eob", get_codec({"id": "eob", **small["eob"]})),

@@ -14,6 +14,9 @@ it (:func:`slfcl.rate.encode_to_size`, within --rel-tol), decoded, and measured:
   peak%           the share of the error energy (decoded - converged, summed over channels) in the
                   cells (texel, direction) that hold the top --peak fraction of the converged
                   object's energy: the lobe peaks
+  snr_g           snr over the grazing directions only, the cells whose centre is more than 60
+                  degrees from the normal (cos < 0.5; slfcl.hemisphere.directions): what a view
+                  that sees the surface at a low angle shows
   basis%          EOB only: the share of the file in its bases (sections U, V, basis_step, shared_dct)
   s               seconds of the whole rate search
 
@@ -50,8 +53,9 @@ import warnings
 
 import numpy as np
 
-from slfcl import container, io
+from slfcl import container, hemisphere, io
 from slfcl.codecs import decode
+from slfcl.metrics import snr_db
 from slfcl.eob import codec as eob_codec
 from slfcl.eob import blocks, coder, encoder, quant
 from slfcl.rate import encode_to_size
@@ -134,6 +138,18 @@ def peak_share(conv, test, peak) -> float:
     return float(err[top].sum()) / total if total > 0 else 0.0
 
 
+GRAZING_COS = 0.5      # snr_g: directions more than 60 degrees from the normal
+
+
+def grazing_snr(conv, test) -> float:
+    """SNR (dB) of ``test`` against ``conv`` (one object) over the direction cells whose centre has
+    cos(theta) < GRAZING_COS, every valid texel."""
+    m = conv.mask
+    m1, m2 = conv.radiance.shape[1:3]
+    graze = hemisphere.directions(m1, m2)[..., 2] < GRAZING_COS
+    return snr_db(conv.radiance[m][:, graze], test.radiance[m][:, graze])
+
+
 def basis_share(data) -> float:
     """Share of an EOB file's bytes in its bases."""
     d = container.describe(data)
@@ -151,7 +167,7 @@ def measure(label, codec, settings, given, conv, target, rel_tol, peak) -> dict:
     name = given.name
     row = {"variant": label, "bytes": len(data), "target": target, "rel": len(data) / target - 1.0,
            "snr": judge.slf_snr({name: conv}, {name: out}), "snr_y": judge.slf_snr_transfer({name: conv}, {name: out}),
-           "peak": peak_share(conv, out, peak), "basis": basis_share(data) if used.codec_id == "eob" else None,
+           "peak": peak_share(conv, out, peak), "snr_g": grazing_snr(conv, out), "basis": basis_share(data) if used.codec_id == "eob" else None,
            "seconds": sec, "trials": len(trials)}
     knob = judge.rate_knob(used)[0]
     row["knob"] = f"{knob}={used.get_config()[knob]:.4g}"
@@ -195,13 +211,13 @@ def fmt(v, digits=2):
 
 
 def table(rows) -> str:
-    head = "| object | ratio | variant | bytes | rel% | snr | snr_y | d_best | peak% | basis% | knob | s |"
-    lines = [head, "|" + "---|" * 12]
+    head = "| object | ratio | variant | bytes | rel% | snr | snr_y | d_best | snr_g | peak% | basis% | knob | s |"
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
-        lines.append("| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |".format(
+        lines.append("| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |".format(
             r["object"], f"{r['ratio']}:1" if r["ratio"] else "-", r["variant"], r["bytes"],
             fmt(None if r["rel"] is None else 100 * r["rel"], 1), fmt(r["snr"]), fmt(r["snr_y"]), fmt(r["d_best"]),
-            fmt(None if r["peak"] is None else 100 * r["peak"], 1),
+            fmt(r["snr_g"]), fmt(None if r["peak"] is None else 100 * r["peak"], 1),
             fmt(None if r["basis"] is None else 100 * r["basis"], 1), r["knob"], fmt(r["seconds"], 1)))
     return "\n".join(lines)
 
@@ -215,7 +231,7 @@ def run(inputs, conv, objects, ratios, vary, baselines, rel_tol=0.02, peak=0.05,
         given, ref = inputs[o], conv[o]
         rows.append({"object": o, "ratio": None, "variant": "input", "bytes": given.nbytes, "rel": None,
                      "snr": judge.slf_snr({o: ref}, {o: given}), "snr_y": judge.slf_snr_transfer({o: ref}, {o: given}),
-                     "d_best": None, "peak": peak_share(ref, given, peak), "basis": None, "knob": "-", "seconds": None})
+                     "d_best": None, "peak": peak_share(ref, given, peak), "snr_g": grazing_snr(ref, given), "basis": None, "knob": "-", "seconds": None})
         for ratio in ratios:
             target = max(1, int(round(given.nbytes / ratio)))
             here = []
