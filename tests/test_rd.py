@@ -541,6 +541,91 @@ def test_the_wiener_gain_pools_the_atlas_neighbours(case, rng, kind):
     assert pooled > 10
 
 
+@pytest.mark.parametrize("kind", ["cells", "white"])
+def test_a_kept_value_shrinks_towards_its_neighbours_mean(case, rng, kind):
+    """coder.local_wiener with neighbours.local_mean against a loop over every kept value (float64
+    einsums as the twin): the texel's same-cluster atlas neighbours j (itself among them, black ones
+    too) projected on its exemplar, weights w_j = 1 / max(N_j, their median N), the mean
+    mu = sum w S / W, its noise n = sum w^2 N / W^2, mu shrunk by max(0, 1 - n / |mu|^2), the spread
+    D = max(sum w |S|^2 / W - |mu|^2 - (sum w N / W - n), 0), the value mu' + D / (D + N) (y - mu');
+    a texel with no neighbour: its own Wiener gain. The residual grows by |x - y|^2."""
+    H, labels, U, V, ce, var, noise, cand, alloc, c = _shrink_case(case, rng, kind)
+    n, mm = len(H), H.shape[1] * H.shape[2]
+    nb = neighbours.atlas_neighbours(_atlas(n, rng, rows=5), labels, 1)
+    assert neighbours.LOCAL_WEIGHT == "median"
+    local = neighbours.local_mean(c, U, V, H, noise, nb, mm)
+    got = coder.local_wiener(c, U, V, noise, mm, local)
+    Hd = H.astype(np.float64)
+    alone = together = moved = 0
+    for h in np.flatnonzero(c.count > 0):
+        a = c.exemplar[h]
+        sl = slice(c.offset[h], c.offset[h + 1])
+        k = c.idx[sl].astype(int)
+        y = c.val[sl].astype(np.float64)
+        N = _noise_twin(var, kind, U[a], V[a], h)[k]
+        js = [j for j in nb[h] if j >= 0]
+        if len(js) < 2:
+            e = np.sum(y ** 2, axis=1)
+            want = y * np.clip(1 - N / e, 0, 1)[:, None]
+            alone += 1
+        else:
+            S = np.stack([np.einsum("xr,xyc,ys->rsc", U[a], Hd[j], V[a]).reshape(mm, -1)[k] for j in js])
+            Nj = np.stack([_noise_twin(var, kind, U[a], V[a], j)[k] for j in js])
+            w = 1.0 / np.maximum(Nj, np.median(Nj, axis=0))
+            W = w.sum(axis=0)
+            mu = np.einsum("jk,jkc->kc", w, S) / W[:, None]
+            n_mu = np.sum(w * w * Nj, axis=0) / W ** 2
+            D = np.maximum(np.sum(w * np.sum(S ** 2, axis=2), axis=0) / W - np.sum(mu ** 2, axis=1)
+                           - (np.sum(w * Nj, axis=0) / W - n_mu), 0)
+            mu = mu * np.clip(1 - n_mu / np.sum(mu ** 2, axis=1), 0, 1)[:, None]
+            want = mu + (D / (D + N))[:, None] * (y - mu)
+            together += 1
+            moved += int(np.sum(np.abs(want - y) > 1e-3 * np.abs(y).max()))
+        assert np.allclose(got.val[sl], want, rtol=1e-5, atol=1e-6 * np.abs(y).max()), h
+        assert got.residual[h] == pytest.approx(c.residual[h] + np.sum((want - y) ** 2), rel=1e-5, abs=1e-9 * np.sum(y ** 2))
+    assert together > 10 and moved > 10
+    assert np.array_equal(got.idx, c.idx) and np.array_equal(got.offset, c.offset)
+
+
+def _fireflies(rng, rows=23, cols=19, m=6, share=0.01):
+    """A smooth clean SLF, and the same with Monte-Carlo-like noise: small Gaussian noise in every
+    cell and, in ``share`` of the cells, a firefly (one sample of 40 times the mean radiance); each
+    cell's variance as a sample variance would say (a firefly's own square counts in its cell's)."""
+    from slfcl.synthetic import glossy_slf
+    clean = glossy_slf(rows, cols, m, m, seed=int(rng.integers(1000)), black_fraction=0.0, roughness=(0.3, 0.5))
+    C = clean.radiance.astype(np.float64)
+    base = (0.05 * C + 0.01 * C.mean()) ** 2
+    H = C + rng.normal(size=C.shape) * np.sqrt(base)
+    fly = rng.random(C.shape[:3]) < share
+    spike = 40.0 * C.mean()
+    H[fly] += spike
+    var = base.copy()
+    var[fly] += spike ** 2 / 16
+    slf = slfcl.SurfaceLightField(np.maximum(H, 0).astype(np.float32), atlas_shape=clean.atlas_shape,
+                                  variance=var.astype(np.float32), name="fireflies")
+    return clean, slf
+
+
+def test_the_neighbours_mean_weighs_a_firefly_less(runtime, monkeypatch, rng):
+    """On an object with fireflies (rare cells far brighter, their variance saying so), a kept value
+    shrunk towards its neighbours' mean weighted by 1 / max(N_j, the median N) leaves a file nearer
+    the clean SLF than the unweighted mean (which a neighbour's firefly moves) and than the shrink
+    towards zero, in the domain coded."""
+    from slfcl import metrics, transfer
+    clean, slf = _fireflies(rng)
+    m = clean.mask
+    gamma = 1 / 3
+    e = transfer.offset_for(clean.radiance[m])
+    snr = {}
+    for mode, weight in (("zero", "median"), ("none", "none"), ("median", "median")):
+        monkeypatch.setattr(coder, "LOCAL_MEAN", mode != "zero")
+        monkeypatch.setattr(neighbours, "LOCAL_WEIGHT", weight)
+        c = slfcl.EOBCodec(n_clusters=1, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=1e-3, gamma=gamma)
+        back = slfcl.decode(c.encode(slf, device=runtime, progress=False), device=runtime)
+        snr[mode] = metrics.snr_db(transfer.forward(clean.radiance[m], gamma, e), transfer.forward(back.radiance[m], gamma, e))
+    assert snr["median"] > max(snr["none"], snr["zero"]) + 0.1, snr
+
+
 @pytest.mark.parametrize("gamma", [1 / 3, 1.0])
 def test_pooling_the_neighbours_brings_a_noisy_object_nearer_the_truth(runtime, monkeypatch, gamma):
     """On a noisy object whose light changes smoothly over the atlas, the Wiener gain pooled over

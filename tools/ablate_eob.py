@@ -24,7 +24,7 @@ A row "input" gives the uncompressed input's SNR (its noise), the ceiling no cod
 above by much. Variants (--vary NAME=v1,v2,..., repeatable; one row per value, every other
 setting at EOB's defaults as slfcl report uses them; NAME=v+NAME2=w: one row with both) are EOB's
 constructor parameters (noise_kappa, n_exemplars, train_sparsity, n_clusters, gamma, max_iter,
-train_fraction, basis_dtype, ...) and seven settings of the pipeline the constructor does not take:
+train_fraction, basis_dtype, ...) and eight settings of the pipeline the constructor does not take:
 
   max_train=N     at most N training HRDFs per cluster (slfcl.eob.encoder.MAX_TRAIN)
   basis_share=F   the bases' share of the error budget (slfcl.eob.quant.BASIS_SHARE)
@@ -34,6 +34,8 @@ train_fraction, basis_dtype, ...) and seven settings of the pipeline the constru
   wiener_radius=R its signal estimate over the (2R + 1)^2 atlas neighbours (slfcl.eob.coder.WIENER_RADIUS)
   pool_bands=0|1  with blocks, a band's estimate over the same band of the neighbouring blocks
                   (slfcl.eob.blocks.POOL_BANDS)
+  local_mean=0|1  a kept value shrinks towards its neighbours' mean instead of zero
+                  (slfcl.eob.coder.LOCAL_MEAN)
 
 The baselines (--baselines, default cpca,ksvd) run at equal knowledge (judge.KNOWLEDGE: the
 transfer and the capture's variance, as bench_images gives them).
@@ -62,7 +64,7 @@ from slfcl.rate import encode_to_size
 from slfcl.report import judge
 from slfcl.report.measure import blas_threads, default_codec
 
-PIPELINE = ("max_train", "basis_share", "quant_share", "unit", "wiener", "wiener_radius", "pool_bands")
+PIPELINE = ("max_train", "basis_share", "quant_share", "unit", "wiener", "wiener_radius", "pool_bands", "local_mean", "local_weight")
 BASIS_SECTIONS = ("U", "V", "basis_step", "shared_dct")
 
 
@@ -99,7 +101,7 @@ def parse_vary(specs) -> list:
 def pipeline(settings: dict):
     """The pipeline settings of a variant in force (the module values restored after)."""
     saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, coder.WIENER,
-             coder.WIENER_RADIUS, blocks.POOL_BANDS)
+             coder.WIENER_RADIUS, blocks.POOL_BANDS, coder.LOCAL_MEAN, coder.nbrs.LOCAL_WEIGHT)
     try:
         if "max_train" in settings:
             encoder.MAX_TRAIN = int(settings["max_train"])
@@ -116,6 +118,10 @@ def pipeline(settings: dict):
             coder.WIENER_RADIUS = int(settings["wiener_radius"])
         if "pool_bands" in settings:
             blocks.POOL_BANDS = bool(int(settings["pool_bands"]))
+        if "local_mean" in settings:
+            coder.LOCAL_MEAN = bool(int(settings["local_mean"]))
+        if "local_weight" in settings:
+            coder.nbrs.LOCAL_WEIGHT = str(settings["local_weight"])
         yield
     finally:
         encoder.MAX_TRAIN = saved[0]
@@ -124,6 +130,8 @@ def pipeline(settings: dict):
         coder.WIENER = saved[3]
         coder.WIENER_RADIUS = saved[4]
         blocks.POOL_BANDS = saved[5]
+        coder.LOCAL_MEAN = saved[6]
+        coder.nbrs.LOCAL_WEIGHT = saved[7]
 
 
 def peak_share(conv, test, peak) -> float:

@@ -71,6 +71,7 @@ def chunk_noise(spec, H_lin, H, var, labels, tr):
 
 WIENER = True      # with a noise support, the kept values shrunk by their Wiener gain (wiener)
 WIENER_RADIUS = 1  # the gain's signal estimate pools the (2r + 1)^2 atlas neighbours of a texel (0: its own)
+LOCAL_MEAN = True  # a kept value shrinks towards its neighbours' mean, not towards zero (local_wiener)
 
 
 def wiener(c: fmt.Codes, U, V, noise, mm: int, pooled=None) -> fmt.Codes:
@@ -101,6 +102,36 @@ def wiener(c: fmt.Codes, U, V, noise, mm: int, pooled=None) -> fmt.Codes:
     return fmt.Codes(c.exemplar, c.offset, c.idx, val, residual)
 
 
+def local_wiener(c: fmt.Codes, U, V, noise, mm: int, local) -> fmt.Codes:
+    """The kept values as the linear least-squares estimate from the texel and its neighbourhood,
+    x = mu + D / (D + N) (y - mu) (mu, D: :func:`slfcl.eob.neighbours.local_mean`; N: the
+    coefficient's own noise energy, one gain for its channels): where the neighbours agree (D small)
+    the value is their mean, which holds a fraction of the noise; where they differ, the texel's
+    own; a texel whose own noise is large (a firefly) takes its neighbours'. :func:`wiener` shrinks
+    towards zero instead, which keeps all the noise of a strong coefficient. A texel with no
+    neighbour but itself keeps its own Wiener gain, max(0, 1 - N / e). The change joins each
+    HRDF's residual."""
+    mu, D, seen = local
+    count = c.count
+    live = np.flatnonzero(count > 0)
+    if live.size == 0:
+        return c
+    N = rd._noise_energy(noise, U, V, live, c.exemplar[live], mm)
+    owner = np.repeat(np.arange(len(live)), count[live])
+    rows = slice(c.offset[live[0]], c.offset[live[-1] + 1])    # the HRDFs between keep nothing
+    n = N[owner, c.idx[rows].astype(np.int64)]
+    y = np.asarray(c.val[rows], np.float64)
+    m, d = mu[rows], D[rows]
+    g = np.divide(d, d + n, out=np.ones_like(d), where=d + n > 0)
+    e = np.sum(y * y, axis=1)
+    alone = y * np.where(e > 0, noise_mod.wiener_gain(e, n), 1.0)[:, None]
+    x = np.where((seen[rows] >= 2)[:, None], m + g[:, None] * (y - m), alone)
+    val, residual = c.val.copy(), c.residual.copy()
+    val[rows] = x
+    residual[live] += np.bincount(owner, np.sum((x - y) ** 2, axis=1), minlength=len(live))
+    return fmt.Codes(c.exemplar, c.offset, c.idx, val, residual)
+
+
 class ChunkCoder:
     """One chunk's candidates under one configuration ``ctx`` of the encoder (bases, cluster
     exemplars, allocation, noise, support)."""
@@ -114,9 +145,17 @@ class ChunkCoder:
         support = ctx.get("support")
         self.shrink = noise if support is not None and WIENER else None      # wiener
         pool = self.shrink is not None and neighbours is not None
+        local = pool and LOCAL_MEAN
         self.cand = rd.candidates(H, self.labels, bases.U, bases.V, ctx["cluster_exemplars"],
-                                  noise if support is not None else None, ctx["kappa"], support, pool)
-        if pool:       # the Wiener gain's signal from the texel's neighbours (slfcl.eob.neighbours)
+                                  noise if support is not None else None, ctx["kappa"], support, pool and not local)
+        self.local = None
+        if local:      # the neighbours' values for local_wiener, the halo's past the chunk's
+            if halo is not None and len(halo[0]):
+                Hh, _, (kind, vh) = halo
+                self.local = (neighbours, np.concatenate([H, Hh]), (kind, np.concatenate([noise[1], vh])))
+            else:
+                self.local = (neighbours, H, noise)
+        elif pool:     # the Wiener gain's signal from the texel's neighbours (slfcl.eob.neighbours)
             self.cand.pooled = nbrs.pooled(self.cand, neighbours, bases.U, bases.V, ctx["cluster_exemplars"], halo)
             self.cand.signal = None
         self.energy = self.cand.energy
@@ -130,7 +169,8 @@ class ChunkCoder:
             self.drop2 = np.where(self.energy <= self.thr2, np.inf, budget.drop * self.thr2)
         self._picks = ((None, None), ())
         self.nbytes = (H.nbytes + self.cand.rel.nbytes + self.cand.tail.nbytes + 8 * self.cand.pair_hrdf.size * 3
-                       + (0 if self.cand.pooled is None else self.cand.pooled.nbytes))
+                       + (0 if self.cand.pooled is None else self.cand.pooled.nbytes)
+                       + (0 if self.local is None or self.local[1] is H else self.local[1].nbytes))
 
     def picks(self, ts, live):
         """The rd rounds' picks for thresholds ``ts``; a round extends the previous round's picks
@@ -182,9 +222,14 @@ class ChunkCoder:
         ctx, alloc = self.ctx, self.allocate(p)
         bases, budget = ctx["bases"], ctx["budget"]
         c = rd.codes(self.H, bases.U, bases.V, self.cand, alloc)
-        if self.shrink is not None:
+        mm = self.H.shape[1] * self.H.shape[2]
+        if self.local is not None:
+            nb, Hall, noise_all = self.local
+            c = local_wiener(c, bases.U, bases.V, self.shrink, mm,
+                             nbrs.local_mean(c, bases.U, bases.V, Hall, noise_all, nb, mm))
+        elif self.shrink is not None:
             pooled = None if self.cand.pooled is None else self.cand.pooled[np.maximum(alloc.pair, 0)]
-            c = wiener(c, bases.U, bases.V, self.shrink, self.H.shape[1] * self.H.shape[2], pooled)
+            c = wiener(c, bases.U, bases.V, self.shrink, mm, pooled)
         if ctx["allocation"] == "rd":
             # The quantisation share of the object's target, spread evenly over its coefficients.
             with np.errstate(divide="ignore", invalid="ignore"):

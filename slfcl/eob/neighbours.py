@@ -1,8 +1,10 @@
 """Neighbours of a texel on the atlas, and what they tell of its signal.
 
-Neighbouring texels see nearly the same light, so a coefficient's signal energy is better estimated
-from the texel's neighbourhood than from the texel alone, whose own energy holds its noise: the
-Wiener gain of a kept value (:func:`slfcl.eob.coder.wiener`) divides by the pooled estimate. The
+Neighbouring texels see nearly the same light, so a coefficient is better estimated from the
+texel's neighbourhood than from the texel alone, whose own value holds its noise: a kept value
+moves towards its neighbours' mean as far as they agree (:func:`local_mean`,
+:func:`slfcl.eob.coder.local_wiener`), or, with ``LOCAL_MEAN`` off, its Wiener gain divides by the
+neighbours' pooled signal energy (:func:`pooled`, :func:`slfcl.eob.coder.wiener`). The
 neighbours are those of a chunk of texels (the encoder's unit of work), so a texel at a chunk's
 edge pools fewer of them.
 """
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import noise as noise_mod
 from . import rd
 
 
@@ -69,3 +72,71 @@ def pooled(cand, neighbours, U, V, cluster_exemplars, halo=None) -> np.ndarray:
         total[ok] += signal[first[j[ok]] + k[ok]]
         seen[ok] += 1
     return np.maximum(total / seen[:, None], 0.0).astype(np.float32)
+
+
+# local_mean's weights: "median" 1 / max(N_j, the median N of the neighbourhood); "noise" 1 / N_j;
+# "none" equal (docs/eob.md has all three measured).
+LOCAL_WEIGHT = "median"
+NOISE_TINY = 1e-30     # a noise energy counted as at least this, so that weights 1/N stay finite
+
+
+def local_mean(c, U, V, H, noise, neighbours, mm: int):
+    """What its atlas neighbours say of each kept coefficient of codes ``c`` (the unshrunk
+    projections): the neighbours j of :func:`atlas_neighbours` (the texel among them), each
+    projected on the texel's own exemplar, S_j with noise energy N_j (``H`` and ``noise``: the
+    chunk's HRDFs and, past them, the halo's). Weights w_j = 1 / max(N_j, the neighbourhood's
+    median N): a neighbour with a firefly counts less, while noise that grows with the signal
+    does not pull the mean towards the darker neighbours. Returns over the kept rows K:
+
+      mu (K, C)   the weighted mean sum w S / W, shrunk towards zero by its own Wiener gain
+                  (its noise: n = sum w^2 N / W^2)
+      D (K,)      the signal by which the neighbours differ: their weighted spread about the
+                  mean less what noise spreads them, max(sum w |S - mu|^2 / W - (sum w N / W - n), 0)
+      seen (K,)   how many neighbours there were (1: the texel alone)
+    """
+    count = c.count
+    K, C = c.val.shape
+    mu, D, seen = np.zeros((K, C)), np.zeros(K), np.zeros(K)
+    live = np.flatnonzero(count > 0)
+    Q = neighbours.shape[1]
+    step = max(1, rd.CHUNK_BYTES // (mm * C * 8 * Q))
+    for s in range(0, live.size, step):
+        hs = live[s:s + step]
+        owner = np.repeat(np.arange(len(hs)), count[hs])
+        rows = slice(c.offset[hs[0]], c.offset[hs[-1] + 1])    # the HRDFs between keep nothing
+        pos = c.idx[rows].astype(np.int64)
+        ex = c.exemplar[hs]
+        vals, Ns = np.zeros((Q, len(pos), C)), np.full((Q, len(pos)), np.nan)
+        for q in range(Q):
+            j = neighbours[hs, q]
+            ok = np.flatnonzero(j >= 0)
+            if ok.size == 0:
+                continue
+            S = rd._project(H, U, V, j[ok], ex[ok])                            # (ok, mm, C)
+            N = rd._noise_energy(noise, U, V, j[ok], ex[ok], mm)
+            at = np.full(len(hs), -1, np.int64)
+            at[ok] = np.arange(ok.size)
+            k = at[owner]
+            has = k >= 0
+            vals[q, has] = S[k[has], pos[has]]
+            Ns[q, has] = N[k[has], pos[has]]
+        present = ~np.isnan(Ns)
+        cnt = present.sum(axis=0).astype(np.float64)
+        med = np.nanmedian(Ns, axis=0) if len(pos) else np.zeros(0)   # every row has itself
+        Ns = np.nan_to_num(Ns)
+        Nw = {"none": np.ones_like(Ns), "median": np.maximum(Ns, med), "noise": Ns}[LOCAL_WEIGHT]
+        w = np.where(present, 1.0 / np.maximum(Nw, NOISE_TINY), 0.0)
+        W = w.sum(axis=0)
+        tot = np.einsum("qk,qkc->kc", w, vals)
+        tot2 = np.einsum("qk,qk->k", w, np.sum(vals * vals, axis=2))
+        # The noise in the weighted spread: sum_j w_j N_j / W less the mean's, sum w_j^2 N_j / W^2.
+        wn = np.einsum("qk,qk->k", w, Ns)
+        wn2 = np.einsum("qk,qk->k", w * w, Ns)
+        Ws = np.maximum(W, NOISE_TINY)
+        m = tot / Ws[:, None]
+        n_mean = wn2 / Ws ** 2
+        spread = tot2 / Ws - np.sum(m * m, axis=1)
+        d = np.maximum(spread - (wn / Ws - n_mean), 0.0)
+        g_mean = noise_mod.wiener_gain(np.sum(m * m, axis=1), n_mean)
+        mu[rows], D[rows], seen[rows] = m * g_mean[:, None], d, cnt
+    return mu, D, seen
