@@ -193,6 +193,30 @@ def _best(trials, results, key):
     return data, c
 
 
+DOMINANT = True    # the file with fewer bytes and less error than the nearest wins (_dominant)
+
+
+def _dominant(trials, results, data, c, least_bytes=0):
+    """(data, codec) of the trial with the least error among those no larger than ``data`` whose
+    codec measures its error (``rate_distortion``), where it is less than ``data``'s: where the
+    sizes are not monotone in the knob (EOB: a step of its bases, an exemplar pruned), a file with
+    fewer bytes and less error than the one nearest the budget is better on both counts. Only
+    trials pinned as ``data``'s was (the same choices made, :meth:`rate_pin`) compete, so the codec
+    returned stays one that codes its choice, not one that makes it again; none under
+    ``least_bytes``."""
+    chosen = next((t for _, d, _, t in results if d is data), None)
+    err = None if chosen is None else trials[chosen].get("distortion")
+    if err is None:
+        return data, c
+    pin = trials[chosen].get("pinned")
+    better = [r for r in results if trials[r[3]].get("distortion") is not None and trials[r[3]].get("pinned") == pin
+              and least_bytes <= trials[r[3]]["bytes"] <= len(data) and trials[r[3]]["distortion"] < err]
+    if not better:
+        return data, c
+    _, d, c2, _ = min(better, key=lambda r: (trials[r[3]]["distortion"], trials[r[3]]["bytes"]))
+    return d, c2
+
+
 def _miss(codec, trials, target, rel_tol, knobs):
     """Why no trial landed within the tolerance, in words."""
     def at(t):
@@ -220,7 +244,10 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
     trial under the target is returned (the nearest over it if none is) and a RuntimeWarning says
     why (the smallest or largest file the codec makes, or the sizes the target falls between);
     with ``strict`` a ValueError does. ``fill``: search the codec's second knob too (see the
-    module) where the first finds no file within the tolerance."""
+    module) where the first finds no file within the tolerance. A budget is a cap: where a trial
+    no larger than the file found has less error by the codec's own measure (``rate_distortion``,
+    EOB's), that trial's file is returned (:func:`_dominant`; with ``strict`` or ``fill`` only one
+    within the tolerance)."""
     slf = as_slf(slf)
     check_number("target_bytes", target_bytes, 1)
     check_number("rel_tol", rel_tol, 0.0, 1.0, lo_open=True)
@@ -228,7 +255,10 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
 
     def measure(data, c):
         r = len(data) / target_bytes - 1.0
-        return math.log(len(data) / target_bytes), {"rel_error": r}
+        extra = {"rel_error": r}
+        if hasattr(c, "rate_distortion"):
+            extra["distortion"] = c.rate_distortion()
+        return math.log(len(data) / target_bytes), extra
 
     accept = lambda g: abs(math.expm1(g)) <= rel_tol    # noqa: E731
     near = lambda g: abs(math.expm1(g)) <= PIN_WITHIN   # noqa: E731
@@ -261,10 +291,16 @@ def encode_to_size(codec, slf, target_bytes, rel_tol=0.02, max_trials=16, device
     under = any(t["rel_error"] < 0 for t in trials)
     data, c = _best(trials, results, lambda t: (under and t["rel_error"] > rel_tol, abs(t["rel_error"])))
     err = len(data) / target_bytes - 1.0
+    nearest = len(data)
+    if DOMINANT:
+        # A budget is a cap; asked to fill it, or to land within the tolerance, no smaller file.
+        data, c = _dominant(trials, results, data, c, (1 - rel_tol) * target_bytes if fill or strict else 0)
     if abs(err) > rel_tol:
         why = _miss(c, trials, target_bytes, rel_tol, _knob_names(codec))
         msg = (f"{c.codec_id}: no file within {100 * rel_tol:g} % of {target_bytes} bytes: {why}; the nearest "
-               f"has {len(data)} ({100 * err:+.1f} %) after {len(trials)} trials")
+               f"has {nearest} ({100 * err:+.1f} %) after {len(trials)} trials")
+        if len(data) != nearest:
+            msg += f"; returned: {len(data)} bytes, which has less error"
         if strict:
             raise ValueError(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)

@@ -255,3 +255,47 @@ def test_a_linear_knob_steps_down_in_proportion_not_to_the_bottom(runtime, slf, 
     assert trials[0]["bytes"] > 1.2 * target                     # the premise: it starts too large
     assert abs(len(data) / target - 1) <= 0.02 and all(t["bits"] > lo for t in trials), trials
     assert len(trials) <= 6, [(t["bits"], t["bytes"]) for t in trials]
+
+
+def test_a_smaller_file_with_less_error_wins_over_the_nearest():
+    """rate._dominant, on made-up trials whose sizes and errors are not monotone in the knob: of
+    the files no larger than the one nearest the budget, the one with the least error wins where
+    it has less error than the nearest and was pinned as it was, and none under the least size
+    asked; otherwise (no such file, or a codec that measures no error) the nearest stays."""
+    def case(made):
+        trials = [{"bytes": b, "distortion": d} for b, d in made]
+        results = [(0.0, bytes(b), f"codec {i}", i) for i, (b, _) in enumerate(made)]
+        return trials, results
+
+    # (bytes, error): the nearest to a 1000-byte budget is 990 B with error 5.0.
+    trials, results = case([(1200, 1.0), (990, 5.0), (900, 4.0), (700, 3.5), (400, 9.0)])
+    data, c = rate._dominant(trials, results, results[1][1], results[1][2])
+    assert (len(data), c) == (700, "codec 3")       # fewer bytes and the least error of those
+    trials, results = case([(1200, 1.0), (990, 5.0), (900, 6.0), (400, 9.0)])
+    assert rate._dominant(trials, results, results[1][1], results[1][2])[1] == "codec 1"
+    trials, results = case([(990, None), (700, 3.5)])
+    assert rate._dominant(trials, results, results[0][1], results[0][2])[1] == "codec 0"
+    # Only trials pinned as the nearest was compete (a walk's trial would make its choice again).
+    trials, results = case([(990, 5.0), (700, 3.5), (800, 4.5)])
+    trials[0]["pinned"] = trials[2]["pinned"] = {"n_clusters": 2}
+    assert rate._dominant(trials, results, results[0][1], results[0][2])[1] == "codec 2"
+    # Asked to fill the budget (or to land within the tolerance): no file under least_bytes.
+    trials, results = case([(990, 5.0), (700, 3.5), (980, 4.8)])
+    assert rate._dominant(trials, results, results[0][1], results[0][2], 975)[1] == "codec 2"
+
+
+def test_eob_measures_each_trials_error_against_its_input(runtime, slf):
+    """Every trial of an EOB rate search records the error the encode measured against its input
+    (EOBCodec.rate_distortion: the encode's residual), and no trial the search made pinned as the
+    file returned was has both fewer bytes and less error than it."""
+    data, used, trials = rate.encode_to_size(eob(), slf, slf.nbytes // 30, device=runtime)
+    assert all(t["distortion"] is not None and t["distortion"] > 0 for t in trials)
+    again = type(used).from_config(used.get_config())
+    assert len(again.encode(slf, device=runtime, progress=False)) == len(data)
+    assert again.rate_distortion() == pytest.approx(again.stats_["residual2"])
+    mine = [t for t in trials if t["bytes"] == len(data)]
+    assert mine
+    err = min(t["distortion"] for t in mine)
+    pins = {repr(t.get("pinned")) for t in mine}
+    assert not any(t["bytes"] <= len(data) and t["distortion"] < err * (1 - 1e-12) and repr(t.get("pinned")) in pins
+                   for t in trials)

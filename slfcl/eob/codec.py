@@ -175,6 +175,14 @@ class EOBCodec(Codec):
         noise support and projections (:class:`slfcl.eob.encoder.Trials`)."""
         return encoder.Trials(as_slf(slf), device) if self.block == 1 else blocks.Trials(slf, device)
 
+    def rate_distortion(self) -> float | None:
+        """slfcl.rate's measure of a trial, after an encode (``stats_`` set): the file's error
+        against the input, in the domain coded (channel-summed squared error), so that among the
+        files a rate search made the one with fewer bytes and less error wins where the sizes are
+        not monotone in the tolerance (docs/eob.md)."""
+        value = getattr(self, "stats_", {}).get("residual2")
+        return None if value is None else float(value)
+
     @property
     def rate_pin(self):
         """slfcl.rate's pin, None where an encode makes no choice of its own (a fixed cluster
