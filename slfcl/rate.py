@@ -199,7 +199,7 @@ DOMINANT = True    # the file with fewer bytes and less error than the nearest w
 def _dominant(trials, results, data, c, least_bytes=0):
     """(data, codec) of the trial with the least error among those no larger than ``data`` whose
     codec measures its error (``rate_distortion``), where it is less than ``data``'s: where the
-    sizes are not monotone in the knob (EOB: a step of its bases, an exemplar pruned), a file with
+    sizes are not monotone in the knob (EOB: at some tolerances fewer exemplars survive), a file with
     fewer bytes and less error than the one nearest the budget is better on both counts. Only
     trials pinned as ``data``'s was (the same choices made, :meth:`rate_pin`) compete, so the codec
     returned stays one that codes its choice, not one that makes it again; none under
