@@ -58,14 +58,16 @@ inline __attribute__((always_inline)) void cells_store_row(const FVEC *y0, const
     }
 }
 
+/* A texel's coded rows into its window of cells: its record's one row or, in a scene with block
+ * files (eob_shade.cl's SEGMENTS), its segments, each scaled by its weight, summed into one y per
+ * cell before the transfer back. */
+__kernel void eob_decode_cells(
+    CELLS_LIST,                         /* cells.cl */
+    __global const int *texel_object,   /* (n_texels,) object slot (its transfer) */
+    __global const int4 *records,       /* eob_shade.cl's tables (SEGMENTS: and segments), but V transposed: */
 #ifdef SEGMENTS
-/* A texel of a scene with block files (eob_shade.cl's SEGMENTS): its segments' products, each
- * scaled by its weight, summed into one y per cell before the transfer back. */
-__kernel void eob_decode_cells(
-    CELLS_LIST,                         /* cells.cl */
-    __global const int *texel_object,   /* (n_texels,) object slot (its transfer) */
-    __global const int4 *records,       /* eob_shade.cl's tables with SEGMENTS, but V transposed: */
     __global const int4 *segments,
+#endif
     __global const float4 *coefs,
     __global const float *U,
     __global const float *Vt,           /* (n_exemplars, M2, M2) Vt[e, c, j] = V[e, j, c], then 16 values */
@@ -74,37 +76,6 @@ __kernel void eob_decode_cells(
 {
     CELLS_TEXEL;
     const int4 rec = records[tex];
-    const float4 tr = transfer[texel_object[tex]];
-    __global float *H = cache + cr.x;
-    for (int j0 = cr.z; j0 < cr.z + nj; j0 += 16) {          /* the window's columns, 16 at a time */
-        for (int a = 0; a < ni; ++a) {
-            FVEC y0[16 / FW], y1[16 / FW], y2[16 / FW];
-#pragma unroll
-            for (int q = 0; q < 16 / FW; ++q) y0[q] = y1[q] = y2[q] = 0.0f;
-            for (int g = rec.x; g < rec.x + rec.y; ++g) {
-                const int4 seg = segments[g];
-                const int end = seg.y + min(min(seg.z, MAXK), cap);
-                cells_add_row(y0, y1, y2, coefs, U + seg.x * M1 * M1 + (cr.y + a) * M1, Vt, seg.x, seg.y, end, j0,
-                              as_float(seg.w));
-            }
-            cells_store_row(y0, y1, y2, H, a, j0 - cr.z, min(16, nj - (j0 - cr.z)), ni, nj, tr);
-        }
-    }
-}
-#else
-__kernel void eob_decode_cells(
-    CELLS_LIST,                         /* cells.cl */
-    __global const int *texel_object,   /* (n_texels,) object slot (its transfer) */
-    __global const int4 *records,       /* eob_shade.cl's tables, but V transposed: */
-    __global const float4 *coefs,
-    __global const float *U,
-    __global const float *Vt,           /* (n_exemplars, M2, M2) Vt[e, c, j] = V[e, j, c], then 16 values */
-    __global const float4 *transfer,    /*   of padding: a vector load past the last row stays inside */
-    CELLS_CACHE)
-{
-    CELLS_TEXEL;
-    const int4 rec = records[tex];
-    const int ex = rec.x, end = rec.y + min(min(rec.z, MAXK), cap);
     const float4 tr = transfer[texel_object[tex]];
     __global float *H = cache + cr.x;
     for (int j0 = cr.z; j0 < cr.z + nj; j0 += 16) {          /* the window's columns, 16 at a time */
@@ -113,9 +84,18 @@ __kernel void eob_decode_cells(
             FVEC y0[16 / FW], y1[16 / FW], y2[16 / FW];
 #pragma unroll
             for (int q = 0; q < 16 / FW; ++q) y0[q] = y1[q] = y2[q] = 0.0f;
-            cells_add_row(y0, y1, y2, coefs, U + ex * M1 * M1 + (cr.y + a) * M1, Vt, ex, rec.y, end, j0, 1.0f);
+#ifdef SEGMENTS
+            for (int g = rec.x; g < rec.x + rec.y; ++g) {
+                const int4 seg = segments[g];             /* (exemplar, first, count, weight bits) */
+#else
+            {
+                const int4 seg = (int4)(rec.x, rec.y, rec.z, as_int(1.0f));    /* the record: one row */
+#endif
+                const int end = seg.y + min(min(seg.z, MAXK), cap);
+                cells_add_row(y0, y1, y2, coefs, U + seg.x * M1 * M1 + (cr.y + a) * M1, Vt, seg.x, seg.y, end, j0,
+                              as_float(seg.w));
+            }
             cells_store_row(y0, y1, y2, H, a, j0 - cr.z, min(16, nj - (j0 - cr.z)), ni, nj, tr);
         }
     }
 }
-#endif
