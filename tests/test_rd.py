@@ -554,7 +554,7 @@ def test_a_kept_value_shrinks_towards_its_neighbours_mean(case, rng, kind):
     nb = neighbours.atlas_neighbours(_atlas(n, rng, rows=5), labels, 1)
     assert neighbours.LOCAL_WEIGHT == "median"
     local = neighbours.local_mean(c, U, V, H, noise, nb, mm)
-    got = coder.local_wiener(c, U, V, noise, mm, local)
+    got = coder.local_wiener(c, local)
     Hd = H.astype(np.float64)
     alone = together = moved = 0
     for h in np.flatnonzero(c.count > 0):

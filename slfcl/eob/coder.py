@@ -102,26 +102,24 @@ def wiener(c: fmt.Codes, U, V, noise, mm: int, pooled=None) -> fmt.Codes:
     return fmt.Codes(c.exemplar, c.offset, c.idx, val, residual)
 
 
-def local_wiener(c: fmt.Codes, U, V, noise, mm: int, local) -> fmt.Codes:
+def local_wiener(c: fmt.Codes, local) -> fmt.Codes:
     """The kept values as the linear least-squares estimate from the texel and its neighbourhood,
-    x = mu + D / (D + N) (y - mu) (mu, D: :func:`slfcl.eob.neighbours.local_mean`; N: the
-    coefficient's own noise energy, one gain for its channels): where the neighbours agree (D small)
+    x = mu + D / (D + N) (y - mu) (mu, D and N, the coefficient's own noise energy, one gain for
+    its channels: :func:`slfcl.eob.neighbours.local_mean`): where the neighbours agree (D small)
     the value is their mean, which holds a fraction of the noise; where they differ, the texel's
     own; a texel whose own noise is large (a firefly) takes its neighbours'. :func:`wiener` shrinks
     towards zero instead, which keeps all the noise of a strong coefficient. A texel with no
     neighbour but itself keeps its own Wiener gain, max(0, 1 - N / e). The change joins each
     HRDF's residual."""
-    mu, D, seen = local
+    mu, D, seen, N = local
     count = c.count
     live = np.flatnonzero(count > 0)
     if live.size == 0:
         return c
-    N = rd._noise_energy(noise, U, V, live, c.exemplar[live], mm)
     owner = np.repeat(np.arange(len(live)), count[live])
     rows = slice(c.offset[live[0]], c.offset[live[-1] + 1])    # the HRDFs between keep nothing
-    n = N[owner, c.idx[rows].astype(np.int64)]
     y = np.asarray(c.val[rows], np.float64)
-    m, d = mu[rows], D[rows]
+    m, d, n = mu[rows], D[rows], N[rows]
     g = np.divide(d, d + n, out=np.ones_like(d), where=d + n > 0)
     e = np.sum(y * y, axis=1)
     alone = y * np.where(e > 0, noise_mod.wiener_gain(e, n), 1.0)[:, None]
@@ -225,8 +223,7 @@ class ChunkCoder:
         mm = self.H.shape[1] * self.H.shape[2]
         if self.local is not None:
             nb, Hall, noise_all = self.local
-            c = local_wiener(c, bases.U, bases.V, self.shrink, mm,
-                             nbrs.local_mean(c, bases.U, bases.V, Hall, noise_all, nb, mm))
+            c = local_wiener(c, nbrs.local_mean(c, bases.U, bases.V, Hall, noise_all, nb, mm))
         elif self.shrink is not None:
             pooled = None if self.cand.pooled is None else self.cand.pooled[np.maximum(alloc.pair, 0)]
             c = wiener(c, bases.U, bases.V, self.shrink, mm, pooled)

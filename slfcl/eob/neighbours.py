@@ -93,10 +93,11 @@ def local_mean(c, U, V, H, noise, neighbours, mm: int):
       D (K,)      the signal by which the neighbours differ: their weighted spread about the
                   mean less what noise spreads them, max(sum w |S - mu|^2 / W - (sum w N / W - n), 0)
       seen (K,)   how many neighbours there were (1: the texel alone)
+      N (K,)      the texel's own noise energy (the centre of the neighbourhood)
     """
     count = c.count
     K, C = c.val.shape
-    mu, D, seen = np.zeros((K, C)), np.zeros(K), np.zeros(K)
+    mu, D, seen, own = np.zeros((K, C)), np.zeros(K), np.zeros(K), np.zeros(K)
     live = np.flatnonzero(count > 0)
     Q = neighbours.shape[1]
     step = max(1, rd.CHUNK_BYTES // (mm * C * 8 * Q))
@@ -124,7 +125,10 @@ def local_mean(c, U, V, H, noise, neighbours, mm: int):
         cnt = present.sum(axis=0).astype(np.float64)
         med = np.nanmedian(Ns, axis=0) if len(pos) else np.zeros(0)   # every row has itself
         Ns = np.nan_to_num(Ns)
-        Nw = {"none": np.ones_like(Ns), "median": np.maximum(Ns, med), "noise": Ns}[LOCAL_WEIGHT]
+        if LOCAL_WEIGHT == "median":
+            Nw = np.maximum(Ns, med)
+        else:
+            Nw = Ns if LOCAL_WEIGHT == "noise" else np.ones_like(Ns)
         w = np.where(present, 1.0 / np.maximum(Nw, NOISE_TINY), 0.0)
         W = w.sum(axis=0)
         tot = np.einsum("qk,qkc->kc", w, vals)
@@ -138,5 +142,5 @@ def local_mean(c, U, V, H, noise, neighbours, mm: int):
         spread = tot2 / Ws - np.sum(m * m, axis=1)
         d = np.maximum(spread - (wn / Ws - n_mean), 0.0)
         g_mean = noise_mod.wiener_gain(np.sum(m * m, axis=1), n_mean)
-        mu[rows], D[rows], seen[rows] = m * g_mean[:, None], d, cnt
-    return mu, D, seen
+        mu[rows], D[rows], seen[rows], own[rows] = m * g_mean[:, None], d, cnt, Ns[Q // 2]
+    return mu, D, seen, own
