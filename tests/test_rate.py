@@ -137,11 +137,16 @@ def test_a_byte_budget_trains_once_per_cluster_count(runtime, trainings):
         assert sorted(c for q, c in calls[:before] if q == k) == sorted(c for _, c in calls[before:]), k
 
 
-def test_trials_give_the_bytes_of_a_plain_encode(runtime):
-    """A rate search's trials share each count's prepared bases, support and projections
-    (encoder.Trials): every trial's file is, byte for byte, the one a plain encode at its settings
-    makes, whatever the order of tolerances and kappas (back to earlier ones too)."""
+def test_trials_give_the_bytes_of_a_plain_encode(runtime, monkeypatch):
+    """A rate search's trials share each count's prepared bases, support and projections, and the
+    check of the SLF, which runs once (encoder.Trials): every trial's file is, byte for byte, the
+    one a plain encode at its settings makes, whatever the order of tolerances and kappas (back to
+    earlier ones too)."""
     from test_noise_aware import noisy_slf
+
+    from slfcl.eob import encoder
+    checked, check = [], encoder.check_task
+    monkeypatch.setattr(encoder, "check_task", lambda *a: checked.append(a[1:]) or check(*a))
     _, noisy = noisy_slf(0.1, m=8)
     base = slfcl.EOBCodec(n_exemplars=3, train_sparsity=6, max_iter=3)
     settings = [(0.017, 4.0, "auto"), (0.003, 4.0, "auto"), (0.017, 2.5, "auto"), (0.05, 1.0, "auto"), (0.003, 0.0, "auto"),
@@ -155,6 +160,7 @@ def test_trials_give_the_bytes_of_a_plain_encode(runtime):
             assert c.stats_["noise"] == "variance"
         with pytest.raises(ValueError, match="one SLF and one codec configuration"):
             trials.encode(slfcl.EOBCodec(**{**cfg, "n_exemplars": 2}))
+    assert checked == [(0, noisy.n_texels)]            # one check for every trial
     assert len(set(got.values())) == len(got)          # the settings make different files
     for (tol, kappa, k), data in got.items():
         plain = slfcl.EOBCodec(**{**cfg, "tolerance": tol, "noise_kappa": kappa, "n_clusters": k})

@@ -116,15 +116,15 @@ def encode_memory(slf, codec, device=None, progress=None, state=None, src=None) 
 class Trials:
     """What the trials of one rate search over one SLF share beyond the training cache: per
     cluster count, bases precision, noise support and kappa, the prepared configuration and its
-    chunk coders (the projections), so a trial redoes only the allocation, the coding and the
-    pruning. A trial's bytes are those of a plain encode at its settings (the same passes on
-    the same values). Its codecs may differ in the rate knobs and in a cluster count of the walk's
+    chunk coders (the projections), and the check pass's results (the SLF's checks, sums and
+    digest), so a trial redoes only the allocation, the coding and the pruning. A trial's bytes
+    are those of a plain encode at its settings (the same passes on the same values). Its codecs may differ in the rate knobs and in a cluster count of the walk's
     (the rate search pins the walk's choice: :meth:`slfcl.eob.EOBCodec.rate_pin`). Use as a
     context manager: leaving it lets the chunk coders go."""
 
     def __init__(self, slf, device=None):
         self.src, self.device = slf if isinstance(slf, MemorySource) else MemorySource(slf), device
-        self.preps, self.same = {}, None
+        self.preps, self.same, self.checks = {}, None, None
 
     def encode(self, codec) -> bytes:
         """``codec.encode(slf)``'s bytes (``codec.stats_`` set), sharing this search's state."""
@@ -167,7 +167,11 @@ def encode_source(src, codec, run, chunk_texels, kmeans_sample, max_train, round
     if valid_rows.size == 0:
         raise ValueError(f"{src.path} has no valid texel to encode")
     chunks = [(a, min(n, a + chunk_texels)) for a in range(0, n, chunk_texels)]
-    checks = run.map(check_task, [(src, a, b) for a, b in chunks], "check", "chunk")
+    # A rate search's trials read the same SLF: it is checked (and digested) once.
+    checks = state.checks if state is not None and state.checks is not None else \
+        run.map(check_task, [(src, a, b) for a, b in chunks], "check", "chunk")
+    if state is not None:
+        state.checks = checks
     texels = np.concatenate([c["texels"] for c in checks])
     unique_texels(src, texels[mask], valid_rows)
     header, geo = geometry_of(src.shape, mask, texels, src.atlas_shape, src.mapping, src.name)
