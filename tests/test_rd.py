@@ -694,3 +694,65 @@ def test_the_cluster_walk_stops_where_more_clusters_cannot_pay(case):
     want = {"one met, then misses": [1, 2, 4], "none met": [1, 2, 4, 8, 16], "sizes rise twice": [1, 2, 4, 8]}[case]
     assert prepared == want and list(out) == want
     assert all(len(out[k][0]) == made[k][0] for k in want)
+
+
+@pytest.mark.parametrize("kind", ["cells", "white"])
+def test_near_leaves_out_the_neighbours_that_hold_other_light(rng, kind):
+    """neighbours.near against a loop over every (texel, neighbour) of the window (float64): a
+    neighbour stays where |H_i - H_j|^2 / (N_i + N_j) <= the limit (N: the HRDF's noise energy),
+    else -1, but a texel far from every neighbour keeps them all; the texel itself (the centre)
+    always stays; nothing else of the table changes."""
+    for n, radius in ((83, 1), (61, 2)):
+        H = rng.gamma(2.0, 1.0, (n, 5, 3, 2)).astype(np.float32)
+        H[rng.random(n) < 0.3] *= 4.0                     # some texels hold other light
+        var = rng.uniform(0.05, 0.5, H.shape)
+        noise = ("cells", var) if kind == "cells" else ("white", var.sum(axis=(1, 2, 3)))
+        Ntot = var.sum(axis=(1, 2, 3))
+        table = neighbours.atlas_neighbours(_atlas(n, rng, rows=7), (rng.random(n) < 0.2).astype(int), radius)
+        centre = table.shape[1] // 2
+        d = {(i, q): np.sum((H[i].astype(np.float64) - H[j]) ** 2) / (Ntot[i] + Ntot[j])
+             for i in range(n) for q, j in enumerate(table[i]) if q != centre and j >= 0}
+        limit = float(np.quantile(list(d.values()), 0.7))   # about a third of the neighbours go
+        got = neighbours.near(table, H, noise, limit)
+        assert got.shape == table.shape
+        alone = 0
+        for i in range(n):
+            mine = [d[i, q] for q in range(table.shape[1]) if (i, q) in d]
+            keep_all = bool(mine) and min(mine) > limit
+            alone += keep_all
+            for q, j in enumerate(table[i]):
+                want = j if (i, q) not in d or d[i, q] <= limit or keep_all else -1
+                assert got[i, q] == want, (i, q, d.get((i, q)))
+        assert np.sum(got < 0) > np.sum(table < 0) + 5 and np.sum((got >= 0) & (table >= 0)) > n + 5
+        assert alone > 0
+
+
+def test_a_mean_over_the_near_neighbours_keeps_other_light_out(runtime, monkeypatch, rng):
+    """On a noisy object whose texels hold one of two HRDFs (a lobe and its turned copy), scattered over
+    the atlas, in one cluster, the local mean over the neighbours near in units of their noise
+    (neighbours.LOCAL_NEAR) leaves a file nearer the clean SLF than the mean over the whole 3 x 3
+    window, which averages the other light in; a limit past every distance gives the window's bytes."""
+    from slfcl import metrics, transfer
+    from slfcl.synthetic import glossy_slf
+    src = glossy_slf(20, 23, 8, 8, seed=int(rng.integers(1000)), black_fraction=0.0, roughness=(0.05, 0.1))
+    # Two HRDFs of the same energy, one the other turned by 180 degrees: the texel whose lobe moves most.
+    R = src.radiance.astype(np.float64)
+    i = int(np.argmax(np.sum((R - R[:, ::-1, ::-1]) ** 2, axis=(1, 2, 3)) / np.sum(R ** 2, axis=(1, 2, 3))))
+    pick = rng.random(src.n_texels) < 0.5
+    C = np.where(pick[:, None, None, None], R[i, ::-1, ::-1], R[i])
+    var = (0.2 * C) ** 2 + (0.01 * C.mean()) ** 2
+    H = np.maximum(C + rng.normal(size=C.shape) * np.sqrt(var), 0)
+    slf = slfcl.SurfaceLightField(H.astype(np.float32), atlas_shape=src.atlas_shape, variance=var.astype(np.float32),
+                                  name="mixed")
+    gamma, m = 1 / 3, src.mask
+    e = transfer.offset_for(C[m])
+    assert neighbours.LOCAL_NEAR == 5.0
+    snr, files = {}, {}
+    for limit in (0.0, 5.0, 1e30):
+        monkeypatch.setattr(neighbours, "LOCAL_NEAR", limit)
+        c = slfcl.EOBCodec(n_clusters=1, n_exemplars=3, train_sparsity=6, max_iter=3, tolerance=1e-3, gamma=gamma)
+        files[limit] = c.encode(slf, device=runtime, progress=False)
+        back = slfcl.decode(files[limit], device=runtime)
+        snr[limit] = metrics.snr_db(transfer.forward(C[m], gamma, e), transfer.forward(back.radiance[m], gamma, e))
+    assert files[1e30] == files[0.0]
+    assert snr[5.0] > snr[0.0] + 1.0, snr

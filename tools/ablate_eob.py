@@ -24,7 +24,7 @@ A row "input" gives the uncompressed input's SNR (its noise), the ceiling no cod
 above by much. Variants (--vary NAME=v1,v2,..., repeatable; one row per value, every other
 setting at EOB's defaults as slfcl report uses them; NAME=v+NAME2=w: one row with both) are EOB's
 constructor parameters (noise_kappa, n_exemplars, train_sparsity, n_clusters, gamma, max_iter,
-train_fraction, basis_dtype, ...) and ten settings of the pipeline the constructor does not take:
+train_fraction, basis_dtype, ...) and eleven settings of the pipeline the constructor does not take:
 
   max_train=N     at most N training HRDFs per cluster (slfcl.eob.encoder.MAX_TRAIN)
   basis_share=F   the bases' share of the error budget (slfcl.eob.quant.BASIS_SHARE)
@@ -39,6 +39,8 @@ train_fraction, basis_dtype, ...) and ten settings of the pipeline the construct
   local_weight=W  the neighbours' weights: median, none, noise (slfcl.eob.neighbours.LOCAL_WEIGHT)
   dominant=0|1    the rate search keeps a smaller file with less error than the nearest
                   (slfcl.rate.DOMINANT)
+  local_near=L    the neighbours' mean over those within L of the texel in units of their noise
+                  (slfcl.eob.neighbours.LOCAL_NEAR; 0: the whole window)
 
 The baselines (--baselines, default cpca,ksvd) run at equal knowledge (judge.KNOWLEDGE: the
 transfer and the capture's variance, as bench_images gives them).
@@ -67,7 +69,7 @@ from slfcl.rate import encode_to_size
 from slfcl.report import judge
 from slfcl.report.measure import blas_threads, default_codec
 
-PIPELINE = ("max_train", "basis_share", "quant_share", "unit", "wiener", "wiener_radius", "pool_bands", "local_mean", "local_weight", "dominant")
+PIPELINE = ("max_train", "basis_share", "quant_share", "unit", "wiener", "wiener_radius", "pool_bands", "local_mean", "local_weight", "dominant", "local_near")
 BASIS_SECTIONS = ("U", "V", "basis_step", "shared_dct")
 
 
@@ -104,7 +106,8 @@ def parse_vary(specs) -> list:
 def pipeline(settings: dict):
     """The pipeline settings of a variant in force (the module values restored after)."""
     saved = (encoder.MAX_TRAIN, quant.Budget.__dict__["for_bases"], eob_codec.EOBCodec._unit_training, coder.WIENER,
-             coder.WIENER_RADIUS, blocks.POOL_BANDS, coder.LOCAL_MEAN, coder.nbrs.LOCAL_WEIGHT, rate.DOMINANT)
+             coder.WIENER_RADIUS, blocks.POOL_BANDS, coder.LOCAL_MEAN, coder.nbrs.LOCAL_WEIGHT, rate.DOMINANT,
+             coder.nbrs.LOCAL_NEAR)
     try:
         if "max_train" in settings:
             encoder.MAX_TRAIN = int(settings["max_train"])
@@ -127,6 +130,8 @@ def pipeline(settings: dict):
             coder.nbrs.LOCAL_WEIGHT = str(settings["local_weight"])
         if "dominant" in settings:
             rate.DOMINANT = bool(int(settings["dominant"]))
+        if "local_near" in settings:
+            coder.nbrs.LOCAL_NEAR = float(settings["local_near"])
         yield
     finally:
         encoder.MAX_TRAIN = saved[0]
@@ -138,6 +143,7 @@ def pipeline(settings: dict):
         coder.LOCAL_MEAN = saved[6]
         coder.nbrs.LOCAL_WEIGHT = saved[7]
         rate.DOMINANT = saved[8]
+        coder.nbrs.LOCAL_NEAR = saved[9]
 
 
 def peak_share(conv, test, peak) -> float:

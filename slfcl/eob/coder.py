@@ -153,6 +153,9 @@ class ChunkCoder:
                 self.local = (neighbours, np.concatenate([H, Hh]), (kind, np.concatenate([noise[1], vh])))
             else:
                 self.local = (neighbours, H, noise)
+            if nbrs.LOCAL_NEAR > 0:
+                table, Hn, nz = self.local
+                self.local = (nbrs.near(table, Hn, nz, nbrs.LOCAL_NEAR), Hn, nz)
         elif pool:     # the Wiener gain's signal from the texel's neighbours (slfcl.eob.neighbours)
             self.cand.pooled = nbrs.pooled(self.cand, neighbours, bases.U, bases.V, ctx["cluster_exemplars"], halo)
             self.cand.signal = None

@@ -74,6 +74,37 @@ def pooled(cand, neighbours, U, V, cluster_exemplars, halo=None) -> np.ndarray:
     return np.maximum(total / seen[:, None], 0.0).astype(np.float32)
 
 
+# local_mean's neighbours: those of the window whose HRDF lies within LOCAL_NEAR of the texel's in
+# units of their noise (near: about 1 for the same light); 0: the whole window. A neighbour that
+# sees other light (a teapot's curve turns it to another part of the room) only widens the spread
+# D; measured 3, 4, 5 and 8 (docs/eob.md).
+LOCAL_NEAR = 5.0
+
+
+def near(table, H, noise, limit: float) -> np.ndarray:
+    """``table`` (a window of neighbours per HRDF, the HRDF itself at the centre column) with -1
+    for the neighbours j whose HRDF lies further from the texel's than ``limit`` in units of their
+    noise, |H_i - H_j|^2 / (N_i + N_j) (N: the HRDF's noise energy; about 1 where both hold the same
+    light). A texel far from every neighbour keeps them all: it is the one that is off (a firefly
+    larger than its variance says), and the local mean's spread still tells an edge."""
+    table = np.array(table, np.int64)
+    n, Q = table.shape
+    kind, val = noise
+    Ntot = np.asarray(val, np.float64) if kind == "white" else np.sum(np.asarray(val, np.float64), axis=(1, 2, 3))
+    Hf = np.asarray(H, np.float64).reshape(len(H), -1)
+    far = np.zeros(table.shape, bool)
+    for q in range(Q):
+        if q == Q // 2:
+            continue
+        ok = np.flatnonzero(table[:, q] >= 0)
+        j = table[ok, q]
+        d = np.sum((Hf[ok] - Hf[j]) ** 2, axis=1) / np.maximum(Ntot[ok] + Ntot[j], NOISE_TINY)
+        far[ok[d > limit], q] = True
+    others = np.sum(table >= 0, axis=1) - 1
+    drop = far & (np.sum(far, axis=1) < others)[:, None]
+    return np.where(drop, -1, table)
+
+
 # local_mean's weights: "median" 1 / max(N_j, the median N of the neighbourhood); "noise" 1 / N_j;
 # "none" equal (docs/eob.md has all three measured).
 LOCAL_WEIGHT = "median"
