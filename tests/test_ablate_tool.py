@@ -150,6 +150,6 @@ def test_parse_vary_gives_one_row_per_value_and_one_per_combination():
 def test_pipeline_settings_are_in_force_inside_and_restored_after():
     from slfcl.eob import blocks, neighbours
     saved = (coder.WIENER_RADIUS, blocks.POOL_BANDS, encoder.MAX_TRAIN, neighbours.LOCAL_NEAR)
-    with _tool().pipeline({"wiener_radius": 2, "pool_bands": 0, "max_train": 7, "local_near": 0}):
-        assert (coder.WIENER_RADIUS, blocks.POOL_BANDS, encoder.MAX_TRAIN, neighbours.LOCAL_NEAR) == (2, False, 7, 0.0)
+    with _tool().pipeline({"wiener_radius": 2, "pool_bands": 0, "max_train": 7, "local_near": 5}):
+        assert (coder.WIENER_RADIUS, blocks.POOL_BANDS, encoder.MAX_TRAIN, neighbours.LOCAL_NEAR) == (2, False, 7, 5.0)
     assert (coder.WIENER_RADIUS, blocks.POOL_BANDS, encoder.MAX_TRAIN, neighbours.LOCAL_NEAR) == saved

@@ -730,8 +730,9 @@ def test_near_leaves_out_the_neighbours_that_hold_other_light(rng, kind):
 def test_a_mean_over_the_near_neighbours_keeps_other_light_out(runtime, monkeypatch, rng):
     """On a noisy object whose texels hold one of two HRDFs (a lobe and its turned copy), scattered over
     the atlas, in one cluster, the local mean over the neighbours near in units of their noise
-    (neighbours.LOCAL_NEAR) leaves a file nearer the clean SLF than the mean over the whole 3 x 3
-    window, which averages the other light in; a limit past every distance gives the window's bytes."""
+    (neighbours.LOCAL_NEAR = 5) leaves a file nearer the clean SLF than the mean over the whole 3 x 3
+    window (the default), which averages the other light in; a limit past every distance gives the
+    window's bytes."""
     from slfcl import metrics, transfer
     from slfcl.synthetic import glossy_slf
     src = glossy_slf(20, 23, 8, 8, seed=int(rng.integers(1000)), black_fraction=0.0, roughness=(0.05, 0.1))
@@ -746,7 +747,7 @@ def test_a_mean_over_the_near_neighbours_keeps_other_light_out(runtime, monkeypa
                                   name="mixed")
     gamma, m = 1 / 3, src.mask
     e = transfer.offset_for(C[m])
-    assert neighbours.LOCAL_NEAR == 5.0
+    assert neighbours.LOCAL_NEAR == 0.0           # off by default (docs/eob.md)
     snr, files = {}, {}
     for limit in (0.0, 5.0, 1e30):
         monkeypatch.setattr(neighbours, "LOCAL_NEAR", limit)

@@ -74,11 +74,11 @@ def pooled(cand, neighbours, U, V, cluster_exemplars, halo=None) -> np.ndarray:
     return np.maximum(total / seen[:, None], 0.0).astype(np.float32)
 
 
-# local_mean's neighbours: those of the window whose HRDF lies within LOCAL_NEAR of the texel's in
-# units of their noise (near: about 1 for the same light); 0: the whole window. A neighbour that
-# sees other light (a teapot's curve turns it to another part of the room) only widens the spread
-# D; measured 3, 4, 5 and 8 (docs/eob.md).
-LOCAL_NEAR = 5.0
+# local_mean's neighbours: with LOCAL_NEAR > 0 those of the window whose HRDF lies within LOCAL_NEAR
+# of the texel's in units of their noise (near: about 1 for the same light); 0 (the default): the
+# whole window. At 5 the teapots' SLFs come nearer the converged capture (up to +0.96 dB) but their
+# images do not: what moves is the bright part, which an image clips (docs/eob.md).
+LOCAL_NEAR = 0.0
 
 
 def near(table, H, noise, limit: float) -> np.ndarray:
