@@ -34,6 +34,13 @@ def from_variance(variance: np.ndarray) -> np.ndarray:
     return np.sum(np.asarray(variance, np.float64), axis=(1, 2, 3))
 
 
+def spec_energy(noise) -> np.ndarray:
+    """(n,) float64 noise energy per HRDF of a coder's noise: ("white", energies) or ("cells",
+    per-cell variance), as slfcl.eob.rd takes it."""
+    kind, val = noise
+    return np.asarray(val, np.float64) if kind == "white" else from_variance(val)
+
+
 def _chi2_quantile(q: float, dof: int) -> float:
     from scipy.stats import chi2
     return float(chi2.ppf(q, dof))

@@ -118,9 +118,10 @@ class Trials:
     cluster count, bases precision, noise support and kappa, the prepared configuration and its
     chunk coders (the projections), and the check pass's results (the SLF's checks, sums and
     digest), so a trial redoes only the allocation, the coding and the pruning. A trial's bytes
-    are those of a plain encode at its settings (the same passes on the same values). Its codecs may differ in the rate knobs and in a cluster count of the walk's
-    (the rate search pins the walk's choice: :meth:`slfcl.eob.EOBCodec.rate_pin`). Use as a
-    context manager: leaving it lets the chunk coders go."""
+    are those of a plain encode at its settings (the same passes on the same values). Its codecs
+    may differ in the rate knobs and in a cluster count of the walk's (the rate search pins the
+    walk's choice: :meth:`slfcl.eob.EOBCodec.rate_pin`). Use as a context manager: leaving it lets
+    the chunk coders go."""
 
     def __init__(self, slf, device=None):
         self.src, self.device = slf if isinstance(slf, MemorySource) else MemorySource(slf), device

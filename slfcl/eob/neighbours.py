@@ -87,10 +87,9 @@ def near(table, H, noise, limit: float) -> np.ndarray:
     noise, |H_i - H_j|^2 / (N_i + N_j) (N: the HRDF's noise energy; about 1 where both hold the same
     light). A texel far from every neighbour keeps them all: it is the one that is off (a firefly
     larger than its variance says), and the local mean's spread still tells an edge."""
-    table = np.array(table, np.int64)
-    n, Q = table.shape
-    kind, val = noise
-    Ntot = np.asarray(val, np.float64) if kind == "white" else np.sum(np.asarray(val, np.float64), axis=(1, 2, 3))
+    table = np.asarray(table, np.int64)
+    Q = table.shape[1]
+    Ntot = noise_mod.spec_energy(noise)
     Hf = np.asarray(H, np.float64).reshape(len(H), -1)
     far = np.zeros(table.shape, bool)
     for q in range(Q):

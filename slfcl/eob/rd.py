@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import noise as noise_mod
 from .format import Codes
 
 CHUNK_BYTES = 32 << 20      # float64 coefficients projected at a time
@@ -146,8 +147,7 @@ def candidates(H, labels, U, V, cluster_exemplars, noise=None, kappa=SUPPORT_KAP
             rel[sl] = e / energy[ph[sl]][:, None]
         support = acc > 0 if given is None else np.asarray(given, bool)
         usable = np.zeros(P, np.int64)
-        kind, val = noise
-        noise_total = np.asarray(val, np.float64) if kind == "white" else np.sum(np.asarray(val, np.float64), axis=(1, 2, 3))
+        noise_total = noise_mod.spec_energy(noise)
     for s in range(0, P, step):
         sl = slice(s, min(P, s + step))
         if support is None:
